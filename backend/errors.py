@@ -1,0 +1,23 @@
+"""Errors raised by the backend package; the API layer maps them to HTTP responses."""
+
+from __future__ import annotations
+
+
+class BackendError(Exception):
+    """Base class of every error the backend raises on purpose."""
+
+
+class DatabaseNotMigrated(BackendError, RuntimeError):
+    """The database schema is missing or older than the code expects."""
+
+
+class DatabaseUnavailable(BackendError, ConnectionError):
+    """The database server could not be reached or started."""
+
+
+class NotFound(BackendError, LookupError):
+    """A facility, zone or point that the request names does not exist."""
+
+
+class Conflict(BackendError, ValueError):
+    """The request would duplicate or contradict stored data."""

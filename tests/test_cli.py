@@ -1,0 +1,128 @@
+"""The ``canopy`` command line, run as a user runs it (a subprocess of the installed script)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import typer.main
+
+from backend.cli import app
+
+CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
+
+
+def run(*args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run([CANOPY, *args], capture_output=True, text=True, env=full_env, timeout=timeout)
+
+
+def _all_command_paths() -> list[list[str]]:
+    """Every command and group path of the CLI, walked from the click tree."""
+    root = typer.main.get_command(app)
+    paths: list[list[str]] = [[]]
+
+    def walk(cmd, prefix):
+        for name, sub in getattr(cmd, "commands", {}).items():
+            paths.append([*prefix, name])
+            walk(sub, [*prefix, name])
+
+    walk(root, [])
+    return paths
+
+
+def test_script_is_installed():
+    assert CANOPY is not None
+
+
+@pytest.mark.parametrize("path", _all_command_paths(), ids=lambda p: " ".join(p) or "canopy")
+def test_help_everywhere(path):
+    r = run(*path, "--help")
+    assert r.returncode == 0, r.stderr
+    assert "Usage" in r.stdout
+
+
+def test_each_package_contributes_commands():
+    names = {p[0] for p in _all_command_paths() if p}
+    assert {"version", "serve", "demo", "db", "twin"} <= names
+
+
+def test_version():
+    r = run("version")
+    assert r.returncode == 0 and r.stdout.startswith("canopy ")
+
+
+def test_db_upgrade_and_status_on_external_url(db_url):
+    r = run("db", "upgrade", env={"DATABASE_URL": db_url})
+    assert r.returncode == 0, r.stderr
+    assert "already at revision 0001_catalogue" in r.stdout
+    r = run("db", "status", env={"DATABASE_URL": db_url})
+    assert r.returncode == 0 and "schema: 0001_catalogue" in r.stdout
+
+
+def test_bad_database_url_is_a_clear_error():
+    r = run("db", "status", env={"DATABASE_URL": "mysql://root@localhost/x"})
+    assert r.returncode != 0
+    assert "DATABASE_URL must be a PostgreSQL URL" in r.stderr + r.stdout
+
+
+def test_serve_refuses_unmigrated_database(new_database):
+    r = run("serve", "--port", "1", env={"DATABASE_URL": new_database()})
+    assert r.returncode == 2
+    assert "run `canopy db upgrade` first" in r.stderr
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.network
+def test_serve_answers_healthz(db_url):
+    port = _free_port()
+    proc = subprocess.Popen([CANOPY, "serve", "--port", str(port)], env={**os.environ, "DATABASE_URL": db_url},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        body = None
+        for _ in range(150):  # at most ~15 s
+            try:
+                r = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1)
+                body = r.json()
+                break
+            except httpx.TransportError:
+                time.sleep(0.1)
+        assert body is not None, "server did not answer"
+        assert body["status"] == "ok" and body["database"]["revision"] == "0001_catalogue"
+        assert httpx.get(f"http://127.0.0.1:{port}/docs", timeout=5).status_code == 200
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+
+
+def test_twin_vpd_paper_point():
+    r = run("twin", "vpd", "--t", "24", "--rh", "55", "--same-vpd-at", "25.5", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    # independent evaluation of eqs. 1-2 and 7 at the paper's example point
+    import math
+
+    es = lambda t: 0.61094 * math.exp(17.625 * t / (t + 243.04))  # noqa: E731
+    vpd = es(24) * (1 - 0.55)
+    assert out["vpd_air_kpa"] == pytest.approx(vpd, rel=1e-9)
+    assert out["same_vpd"][0]["rh_pct"] == pytest.approx(100 * (1 - vpd / es(25.5)), rel=1e-9)
+
+
+def test_twin_vpd_out_of_range_is_one_line_error():
+    r = run("twin", "vpd", "--t", "24", "--rh", "130")
+    assert r.returncode == 2
+    assert "rh" in r.stderr.lower() and "100" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -1,0 +1,29 @@
+"""`canopy demo` end to end on the embedded default (a fresh embedded PostgreSQL in a temp folder)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "DATABASE_URL"}
+    env["CANOPY_HOME"] = str(tmp_path / "home")
+    r = subprocess.run([CANOPY, "demo"], capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    out = r.stdout
+    assert "embedded PostgreSQL under" in out
+    assert "schema (empty) -> 0001_catalogue" in out
+    assert "/healthz -> ok" in out
+    assert "demo finished" in out
+    assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()
+    # the embedded server was stopped when the demo exited
+    assert not (tmp_path / "home" / "pg" / "postmaster.pid").exists()
