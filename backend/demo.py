@@ -52,6 +52,13 @@ def _serve_once(app, console: Console) -> dict:
         thread.join(timeout=10)
 
 
+def shipped_facilities() -> list[Path]:
+    """The example facility specs in ``datasets/facilities`` (libraries of templates/recipes excluded)."""
+    from twin.spec.load import DATA_DIR
+
+    return sorted(p for p in DATA_DIR.glob("*.toml") if p.stem not in {"equipment-templates", "recipes"})
+
+
 def run_demo(*, home: str | None = None, console: Console | None = None) -> dict:
     """Run the demo; return a summary dict (used by the tests)."""
     console = console or Console()
@@ -69,7 +76,21 @@ def run_demo(*, home: str | None = None, console: Console | None = None) -> dict
     console.print(f"{where}: schema {before or '(empty)'} -> {after}")
     summary["revision"] = after
 
-    _step(console, "2. psychrometrics (paper eqs. 1, 2, 7)")
+    _step(console, "2. facility catalogue")
+    from sqlalchemy.orm import Session
+
+    from .catalog import register_file
+
+    registered = []
+    with Session(engine) as session:
+        for path in shipped_facilities():
+            reg = register_file(session, path, replace=True)
+            registered.append(reg)
+            console.print(f"{path.name}: {reg.facility_id} ({reg.zones} zones, {reg.points} points)")
+        session.commit()
+    summary["facilities"] = {r.facility_id: {"zones": r.zones, "points": r.points} for r in registered}
+
+    _step(console, "3. psychrometrics (paper eqs. 1, 2, 7)")
     from twin import psychro
 
     vpd = float(psychro.vpd_air_kpa(24.0, 55.0))
@@ -78,7 +99,7 @@ def run_demo(*, home: str | None = None, console: Console | None = None) -> dict
                   "(the paper's text says 52 %; its equations give this value)")
     summary["paper_point"] = {"vpd_kpa": vpd, "rh_at_25_5_pct": rh}
 
-    _step(console, "3. API")
+    _step(console, "4. API")
     from .api.app import create_app
 
     summary["health"] = _serve_once(create_app(engine), console)

@@ -23,6 +23,7 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     assert "embedded PostgreSQL under" in out
     assert "schema (empty) -> 0001_catalogue" in out
     assert "/healthz -> ok" in out
+    assert "nevada-desert-40k (16 zones" in out and "-> 5 facilities" in out
     assert "demo finished" in out
     assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()
     # the embedded server was stopped when the demo exited

@@ -28,7 +28,7 @@ class Facility(Base):
 
     id: Mapped[str] = mapped_column(sa.String(64), primary_key=True, comment="stable slug, e.g. nv-desert-40k")
     name: Mapped[str] = mapped_column(sa.String(200))
-    kind: Mapped[str] = mapped_column(sa.String(32), comment="greenhouse | indoor")
+    kind: Mapped[str] = mapped_column(sa.String(32), comment="greenhouse | indoor | vertical_farm")
     latitude_deg: Mapped[float] = mapped_column(sa.Float)
     longitude_deg: Mapped[float] = mapped_column(sa.Float)
     elevation_m: Mapped[float] = mapped_column(sa.Float)
@@ -40,7 +40,7 @@ class Facility(Base):
     zones: Mapped[list[Zone]] = relationship(back_populates="facility", cascade="all, delete-orphan")
 
     __table_args__ = (
-        sa.CheckConstraint("kind IN ('greenhouse', 'indoor')", name="kind"),
+        sa.CheckConstraint("kind IN ('greenhouse', 'indoor', 'vertical_farm')", name="kind"),
         sa.CheckConstraint("latitude_deg BETWEEN -90 AND 90", name="latitude"),
         sa.CheckConstraint("longitude_deg BETWEEN -180 AND 180", name="longitude"),
     )
