@@ -90,7 +90,7 @@ def run_demo(*, home: str | None = None, console: Console | None = None) -> dict
         session.commit()
     summary["facilities"] = {r.facility_id: {"zones": r.zones, "points": r.points} for r in registered}
 
-    _step(console, "3. psychrometrics (paper eqs. 1, 2, 7)")
+    _step(console, "3. psychrometrics (paper eqs. 1, 2, 5)")
     from twin import psychro
 
     vpd = float(psychro.vpd_air_kpa(24.0, 55.0))
