@@ -1,0 +1,509 @@
+"""Energy-optimal VPD decomposition (paper eqs. 6-9) and the cascading VPD outer loop.
+
+The outer loop of the cascade (paper Sec. III-A/B, Fig. 2) picks the temperature and humidity
+setpoints ``(T*, RH*)`` on the VPD constraint surface that minimise the energy proxy of eq. (6)
+
+.. math::
+
+    E(T, RH) = \\alpha_h\\max(T - T_{cur}, 0) + \\alpha_c\\max(T_{cur} - T, 0)
+             + \\alpha_d\\max(RH_{cur} - RH, 0) + \\alpha_m\\max(RH - RH_{cur}, 0)
+
+subject to the VPD constraint, :math:`T_{min} \\le T \\le T_{max}`,
+:math:`RH_{min} \\le RH \\le RH_{max}`. On the constraint (eq. 8, air mode)
+:math:`RH^*(T) = 100(1 - VPD/e_s(T))`, which is strictly increasing in T, so the RH bounds are
+an interval of T and the problem is 1-D (eq. 9).
+
+Exact solution. The breakpoints :math:`T_{cur}` and :math:`T_{rh}` (where
+:math:`RH^*(T_{rh}) = RH_{cur}`) split the feasible interval into at most three pieces; on each
+piece :math:`E = a T + b\\,RH^*(T) + c` with constants a, b, c:
+
+* :math:`T > \\max(T_{cur}, T_{rh})`: heating and humidifying, E increasing;
+* :math:`T < \\min(T_{cur}, T_{rh})`: cooling and dehumidifying, E decreasing;
+* :math:`T_{rh} < T < T_{cur}`: cooling and humidifying, :math:`-\\alpha_c T + \\alpha_m RH^*`,
+  concave (RH* is concave in T because :math:`1/e_s` is convex), so its minimum is at an end;
+* :math:`T_{cur} < T < T_{rh}`: heating and dehumidifying, :math:`\\alpha_h T - \\alpha_d RH^*`,
+  **convex**, so the minimum can be interior, where :math:`dRH^*/dT = \\alpha_h/\\alpha_d`.
+
+The candidate set is therefore the feasible interval's ends, :math:`T_{cur}`, :math:`T_{rh}`
+and the stationary points of each piece; evaluating all of them gives the global minimum. (A
+candidate list of ends and breakpoints alone, without the stationary point, misses the
+interior optimum of the heat-and-dehumidify piece; ``tests/twin/control`` has a case.)
+Roots are found by Brent's method to 1e-9 in T.
+
+Leaf and canopy modes (eqs. 3 and the multi-point average of Sec. III-A). The leaf-air
+temperature offsets :math:`\\Delta_i = T_{leaf,i} - T_{air}` measured at the outer-loop sample
+are held constant over the outer period, and the air's vapour pressure
+:math:`e_a = e_s(T)RH/100` is taken as uniform over the canopy (well-mixed moisture), so
+
+.. math:: VPD_{canopy}(T, RH) = \\frac{1}{n}\\sum_i e_s(T + \\Delta_i) - e_s(T)\\frac{RH}{100},
+          \\qquad RH^*(T) = 100\\,\\frac{\\bar e_s(T+\\Delta) - VPD}{e_s(T)}.
+
+Leaf mode is the case n = 1 (eq. 3); air mode is :math:`\\Delta = 0` (eq. 2). RH*(T) is
+checked to be increasing on the bounds (it is for leaf offsets of a few kelvin); stationary
+points are bracketed on a 256-interval grid of each piece and refined by Brent (in air mode
+g is monotone, so the piece's ends bracket its only root). dRH*/dT is analytic.
+
+Units: T in degC, RH in %, VPD in kPa; :math:`\\alpha_h, \\alpha_c` in cost per K and
+:math:`\\alpha_d, \\alpha_m` in cost per %RH (any consistent cost unit, e.g. kWh).
+
+References
+----------
+.. [1] Paper (seed) Sec. III-B, eqs. (1)-(3), (6)-(9).
+.. [2] R. P. Brent, *Algorithms for Minimization without Derivatives*, Prentice-Hall, 1973.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import brentq
+
+from twin.errors import DomainError, TwinError
+from twin.psychro import (
+    d_saturation_vapour_pressure_kpa_per_k,
+    rh_for_vpd,
+    saturation_vapour_pressure_kpa,
+)
+
+__all__ = [
+    "CascadeVPD",
+    "DecompositionResult",
+    "EnergyCoefficients",
+    "InfeasibleVPDError",
+    "energy_cost",
+    "rh_star_pct",
+    "solve_decomposition",
+    "t_for_rh_star",
+]
+
+VPDMode = Literal["air", "leaf", "canopy"]
+_XTOL = 1e-12
+_GRID = 256
+
+
+class InfeasibleVPDError(TwinError, ValueError):
+    """No temperature within the bounds meets the VPD target with RH inside its bounds."""
+
+
+@dataclass(frozen=True)
+class EnergyCoefficients:
+    """Energy cost coefficients of eq. (6), each >= 0.
+
+    Attributes
+    ----------
+    heat : float
+        α_h, cost of raising T [cost/K].
+    cool : float
+        α_c, cost of lowering T [cost/K].
+    dehum : float
+        α_d, cost of lowering RH [cost/%RH].
+    hum : float
+        α_m, cost of raising RH [cost/%RH].
+    """
+
+    heat: float
+    cool: float
+    dehum: float
+    hum: float
+
+    def __post_init__(self) -> None:
+        for name in ("heat", "cool", "dehum", "hum"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise DomainError(f"alpha {name}: expected a finite value >= 0, found {v!r}")
+
+
+@dataclass(frozen=True)
+class DecompositionResult:
+    """Solution of eq. (9).
+
+    Attributes
+    ----------
+    t_c : float
+        T* [degC].
+    rh_pct : float
+        RH* [%].
+    cost : float
+        E(T*, RH*) [cost].
+    t_feasible_c : tuple of float
+        Feasible interval of T (T bounds intersected with the RH bounds) [degC].
+    candidates_c : tuple of float
+        Every candidate temperature evaluated [degC].
+    """
+
+    t_c: float
+    rh_pct: float
+    cost: float
+    t_feasible_c: tuple[float, float]
+    candidates_c: tuple[float, ...]
+
+
+def energy_cost(
+    t_c: float, rh_pct: float, *, t_cur_c: float, rh_cur_pct: float, alpha: EnergyCoefficients
+) -> float:
+    """Energy proxy E(T, RH) of eq. (6) [cost]."""
+    return (
+        alpha.heat * max(t_c - t_cur_c, 0.0)
+        + alpha.cool * max(t_cur_c - t_c, 0.0)
+        + alpha.dehum * max(rh_cur_pct - rh_pct, 0.0)
+        + alpha.hum * max(rh_pct - rh_cur_pct, 0.0)
+    )
+
+
+def rh_star_pct(
+    t_c: float, *, vpd_kpa: float, leaf_offsets_k: Sequence[float] = (0.0,)
+) -> float:
+    """RH on the VPD constraint at air temperature ``t_c`` (eq. 8; leaf/canopy form above).
+
+    Parameters
+    ----------
+    t_c : float
+        Air temperature [degC].
+    vpd_kpa : float
+        VPD target [kPa].
+    leaf_offsets_k : sequence of float
+        Leaf (or canopy point) minus air temperature [K]; ``(0.0,)`` is air VPD.
+
+    Returns
+    -------
+    float
+        RH* [%]; may lie outside [0, 100] where the target is unreachable at ``t_c``.
+    """
+    if len(leaf_offsets_k) == 1 and leaf_offsets_k[0] == 0.0:
+        return float(rh_for_vpd(t_c, vpd_kpa, check=False))
+    es_air = float(saturation_vapour_pressure_kpa(t_c, check=False))
+    es_leaf = float(
+        np.mean(saturation_vapour_pressure_kpa(t_c + np.asarray(leaf_offsets_k), check=False))
+    )
+    return 100.0 * (es_leaf - vpd_kpa) / es_air
+
+
+def _drh_dt(t_c, *, vpd_kpa: float, leaf_offsets_k: Sequence[float]):
+    """dRH*/dT [%/K] (scalar or array ``t_c``), analytic from e_s and de_s/dT of eq. (1).
+
+    .. math:: \\frac{dRH^*}{dT} = 100\\,\\frac{\\bar e_s'(T+\\Delta)e_s(T)
+              - (\\bar e_s(T+\\Delta) - VPD)e_s'(T)}{e_s(T)^2}
+    """
+    t = np.asarray(t_c, dtype=float)
+    offs = np.asarray(leaf_offsets_k, dtype=float).reshape((-1,) + (1,) * t.ndim)
+    es_a = saturation_vapour_pressure_kpa(t, check=False)
+    des_a = d_saturation_vapour_pressure_kpa_per_k(t, check=False)
+    es_l = np.mean(saturation_vapour_pressure_kpa(t + offs, check=False), axis=0)
+    des_l = np.mean(d_saturation_vapour_pressure_kpa_per_k(t + offs, check=False), axis=0)
+    out = 100.0 * (des_l * es_a - (es_l - vpd_kpa) * des_a) / es_a**2
+    return float(out) if out.ndim == 0 else out
+
+
+def _rh_star_vec(t_c: np.ndarray, *, vpd_kpa: float, leaf_offsets_k: Sequence[float]) -> np.ndarray:
+    offs = np.asarray(leaf_offsets_k, dtype=float).reshape(-1, 1)
+    es_a = saturation_vapour_pressure_kpa(t_c, check=False)
+    es_l = np.mean(saturation_vapour_pressure_kpa(t_c + offs, check=False), axis=0)
+    return 100.0 * (es_l - vpd_kpa) / es_a
+
+
+def t_for_rh_star(
+    rh_pct: float,
+    *,
+    vpd_kpa: float,
+    t_lo_c: float,
+    t_hi_c: float,
+    leaf_offsets_k: Sequence[float] = (0.0,),
+) -> float | None:
+    """Temperature in ``[t_lo_c, t_hi_c]`` where RH*(T) = ``rh_pct`` (Brent, |ΔT| < 1e-9 K).
+
+    Returns None when ``rh_pct`` is outside [RH*(t_lo), RH*(t_hi)] (RH* increasing).
+    """
+
+    def f(t: float) -> float:
+        return rh_star_pct(t, vpd_kpa=vpd_kpa, leaf_offsets_k=leaf_offsets_k) - rh_pct
+
+    f_lo, f_hi = f(t_lo_c), f(t_hi_c)
+    if f_lo == 0.0:
+        return t_lo_c
+    if f_hi == 0.0:
+        return t_hi_c
+    if f_lo > 0.0 or f_hi < 0.0:
+        return None
+    return float(brentq(f, t_lo_c, t_hi_c, xtol=_XTOL, rtol=4 * np.finfo(float).eps))
+
+
+def _check_increasing(*, vpd_kpa: float, t_min_c: float, t_max_c: float,
+                      leaf_offsets_k: Sequence[float]) -> None:
+    ts = np.linspace(t_min_c, t_max_c, _GRID + 1)
+    rh = _rh_star_vec(ts, vpd_kpa=vpd_kpa, leaf_offsets_k=leaf_offsets_k)
+    if np.any(np.diff(rh) <= 0):
+        i = int(np.argmax(np.diff(rh) <= 0))
+        raise DomainError(
+            "RH*(T): expected increasing in T on the bounds (needed for the exact solution), "
+            f"found RH*({ts[i]:.3f}) = {rh[i]:.4f} % >= RH*({ts[i + 1]:.3f}) = {rh[i + 1]:.4f} % "
+            f"with leaf offsets {list(leaf_offsets_k)!r} K"
+        )
+
+
+def solve_decomposition(
+    *,
+    vpd_target_kpa: float,
+    t_cur_c: float,
+    rh_cur_pct: float,
+    t_min_c: float,
+    t_max_c: float,
+    rh_min_pct: float,
+    rh_max_pct: float,
+    alpha: EnergyCoefficients,
+    leaf_offsets_k: Sequence[float] = (0.0,),
+) -> DecompositionResult:
+    """Solve eq. (9) exactly: the global minimum of E(T, RH*(T)) over the feasible T interval.
+
+    Parameters
+    ----------
+    vpd_target_kpa : float
+        VPD target [kPa], > 0.
+    t_cur_c, rh_cur_pct : float
+        Current air temperature [degC] and RH [%] (the reference point of eq. 6).
+    t_min_c, t_max_c : float
+        Temperature bounds [degC], within [-40, 60].
+    rh_min_pct, rh_max_pct : float
+        RH bounds [%], within [0, 100].
+    alpha : EnergyCoefficients
+        α_h, α_c, α_d, α_m.
+    leaf_offsets_k : sequence of float
+        Leaf/canopy minus air temperatures [K]; ``(0.0,)`` for air VPD.
+
+    Returns
+    -------
+    DecompositionResult
+
+    Raises
+    ------
+    InfeasibleVPDError
+        No T in the bounds meets the VPD with RH in its bounds (the message says which bound).
+    DomainError
+        Bounds out of order or outside the psychrometric range, VPD <= 0, RH*(T) not increasing.
+    """
+    vals = dict(vpd_target_kpa=vpd_target_kpa, t_cur_c=t_cur_c, rh_cur_pct=rh_cur_pct,
+                t_min_c=t_min_c, t_max_c=t_max_c, rh_min_pct=rh_min_pct, rh_max_pct=rh_max_pct)
+    for k, v in vals.items():
+        if not math.isfinite(float(v)):
+            raise DomainError(f"{k}: expected a finite number, found {v!r}")
+    if not vpd_target_kpa > 0:
+        raise DomainError(f"vpd_target_kpa: expected > 0, found {vpd_target_kpa!r}")
+    if not -40.0 <= t_min_c <= t_max_c <= 60.0:
+        raise DomainError(
+            "T bounds: expected -40 <= t_min_c <= t_max_c <= 60 degC, found "
+            f"[{t_min_c!r}, {t_max_c!r}]"
+        )
+    if not 0.0 <= rh_min_pct <= rh_max_pct <= 100.0:
+        raise DomainError(
+            f"RH bounds: expected 0 <= rh_min_pct <= rh_max_pct <= 100 %, found "
+            f"[{rh_min_pct!r}, {rh_max_pct!r}]"
+        )
+    offs = tuple(float(x) for x in leaf_offsets_k)
+    if not offs or not all(math.isfinite(x) for x in offs):
+        raise DomainError(f"leaf_offsets_k: expected >= 1 finite offset, found {offs!r}")
+    air = offs == (0.0,)
+    if not air and t_max_c > t_min_c:
+        _check_increasing(vpd_kpa=vpd_target_kpa, t_min_c=t_min_c, t_max_c=t_max_c,
+                          leaf_offsets_k=offs)
+
+    def rh(t: float) -> float:
+        return rh_star_pct(t, vpd_kpa=vpd_target_kpa, leaf_offsets_k=offs)
+
+    rh_at_min, rh_at_max = rh(t_min_c), rh(t_max_c)
+    if rh_at_max < rh_min_pct:
+        raise InfeasibleVPDError(
+            f"VPD {vpd_target_kpa:g} kPa: expected RH* >= rh_min {rh_min_pct:g} % somewhere in "
+            f"[{t_min_c:g}, {t_max_c:g}] degC, found at most RH*({t_max_c:g} degC) = "
+            f"{rh_at_max:.3f} % (target too dry for the RH floor; raise t_max or lower rh_min)"
+        )
+    if rh_at_min > rh_max_pct:
+        raise InfeasibleVPDError(
+            f"VPD {vpd_target_kpa:g} kPa: expected RH* <= rh_max {rh_max_pct:g} % somewhere in "
+            f"[{t_min_c:g}, {t_max_c:g}] degC, found at least RH*({t_min_c:g} degC) = "
+            f"{rh_at_min:.3f} % (target too humid for the RH ceiling; lower t_min or raise rh_max)"
+        )
+    t_lo = t_for_rh_star(rh_min_pct, vpd_kpa=vpd_target_kpa, t_lo_c=t_min_c, t_hi_c=t_max_c,
+                         leaf_offsets_k=offs)
+    t_hi = t_for_rh_star(rh_max_pct, vpd_kpa=vpd_target_kpa, t_lo_c=t_min_c, t_hi_c=t_max_c,
+                         leaf_offsets_k=offs)
+    t_lo = float(t_min_c) if t_lo is None else max(float(t_min_c), t_lo)
+    t_hi = float(t_max_c) if t_hi is None else min(float(t_max_c), t_hi)
+
+    cands = [t_lo, t_hi]
+    if t_lo < t_cur_c < t_hi:
+        cands.append(float(t_cur_c))
+    t_rh = t_for_rh_star(rh_cur_pct, vpd_kpa=vpd_target_kpa, t_lo_c=t_lo, t_hi_c=t_hi,
+                         leaf_offsets_k=offs)
+    if t_rh is not None:
+        cands.append(t_rh)
+    # stationary points of each piece: a + b dRH*/dT = 0 with the piece's signs
+    edges = sorted(set(cands))
+    for left, right in zip(edges[:-1], edges[1:], strict=False):
+        if right - left <= 1e-9:
+            continue
+        mid = 0.5 * (left + right)
+        a = alpha.heat if mid > t_cur_c else -alpha.cool
+        b = alpha.hum if rh(mid) > rh_cur_pct else -alpha.dehum
+        if b == 0.0:
+            continue
+
+        def g(t: float, a: float = a, b: float = b) -> float:
+            return a + b * _drh_dt(t, vpd_kpa=vpd_target_kpa, leaf_offsets_k=offs)
+
+        if air:
+            # air mode: dRH*/dT = 100 VPD e_s'/e_s^2 is strictly decreasing (RH* concave), so
+            # g is monotone on the piece and has at most one root, bracketed by the ends
+            g_l, g_r = g(left), g(right)
+            if g_l * g_r < 0.0:
+                cands.append(float(brentq(g, left, right, xtol=_XTOL)))
+            continue
+        grid = np.linspace(left, right, _GRID + 1)
+        gv = a + b * _drh_dt(grid, vpd_kpa=vpd_target_kpa, leaf_offsets_k=offs)
+        for i in range(_GRID):
+            if gv[i] == 0.0:
+                cands.append(float(grid[i]))
+            elif gv[i] * gv[i + 1] < 0.0:
+                cands.append(float(brentq(g, grid[i], grid[i + 1], xtol=_XTOL)))
+
+    best: tuple[float, float, float] | None = None
+    for t in cands:
+        r = rh(t)
+        c = energy_cost(t, r, t_cur_c=t_cur_c, rh_cur_pct=rh_cur_pct, alpha=alpha)
+        key = (c, abs(t - t_cur_c))
+        if best is None or key < (best[2], abs(best[0] - t_cur_c)):
+            best = (t, r, c)
+    assert best is not None
+    return DecompositionResult(
+        t_c=best[0], rh_pct=best[1], cost=best[2], t_feasible_c=(t_lo, t_hi),
+        candidates_c=tuple(sorted(cands)),
+    )
+
+
+class CascadeVPD:
+    """Outer loop of the cascading VPD controller (paper Fig. 2).
+
+    Block interface: inputs ``t_air_c``, ``rh_pct``, ``vpd_target_kpa`` (and ``t_leaf_c`` in
+    leaf mode, ``canopy_t_c`` in canopy mode); outputs ``t_sp_c``, ``rh_sp_pct``, the setpoints
+    of the inner temperature and humidity PID loops. The decomposition is re-solved once per
+    ``outer_period_s``; between solves the last setpoints are held.
+
+    Bandwidth separation. A cascade is well behaved when the inner loops settle well within one
+    outer period, so the outer loop sees them as (nearly) static [Sec. III-A, ref. 10 there]:
+    the paper asks for inner loops 3-10× faster. With the closed-loop bandwidth of a sampled
+    loop at most a fixed fraction of its sampling rate, the constructor enforces
+    ``outer_period_s >= separation * inner_period_s`` with ``separation >= 3`` (default 3;
+    up to 10 is the paper's range, more is allowed and only slows the outer loop).
+
+    Parameters
+    ----------
+    mode : {"air", "leaf", "canopy"}
+        Which VPD the target refers to (eqs. 2, 3, multi-point average).
+    t_min_c, t_max_c : float
+        Temperature bounds [degC].
+    rh_min_pct, rh_max_pct : float
+        RH bounds [%].
+    alpha : EnergyCoefficients
+        α_h, α_c, α_d, α_m of eq. (6).
+    outer_period_s : float
+        Outer-loop period [s].
+    inner_period_s : float
+        Period of the slowest inner loop [s].
+    separation : float, optional
+        Minimum ratio outer/inner period (>= 3).
+    """
+
+    inputs = ("t_air_c", "rh_pct", "vpd_target_kpa", "t_leaf_c", "canopy_t_c")
+    outputs = ("t_sp_c", "rh_sp_pct")
+
+    def __init__(
+        self,
+        *,
+        mode: VPDMode = "air",
+        t_min_c: float,
+        t_max_c: float,
+        rh_min_pct: float,
+        rh_max_pct: float,
+        alpha: EnergyCoefficients,
+        outer_period_s: float,
+        inner_period_s: float,
+        separation: float = 3.0,
+    ) -> None:
+        if mode not in ("air", "leaf", "canopy"):
+            raise DomainError(f"mode: expected 'air', 'leaf' or 'canopy', found {mode!r}")
+        if not separation >= 3.0:
+            raise DomainError(f"separation: expected >= 3 (paper: 3-10x), found {separation!r}")
+        if not (inner_period_s > 0 and outer_period_s > 0):
+            raise DomainError(
+                f"periods: expected > 0, found outer {outer_period_s!r} s, "
+                f"inner {inner_period_s!r} s"
+            )
+        if outer_period_s < separation * inner_period_s:
+            raise DomainError(
+                f"outer_period_s: expected >= {separation:g} x inner_period_s = "
+                f"{separation * inner_period_s:g} s (cascade bandwidth separation), found "
+                f"{outer_period_s:g} s"
+            )
+        self.mode: VPDMode = mode
+        self.t_min_c, self.t_max_c = float(t_min_c), float(t_max_c)
+        self.rh_min_pct, self.rh_max_pct = float(rh_min_pct), float(rh_max_pct)
+        self.alpha = alpha
+        self.outer_period_s = float(outer_period_s)
+        self.inner_period_s = float(inner_period_s)
+        self.separation = float(separation)
+        self._next_solve_s = -math.inf
+        self.setpoints: tuple[float, float] | None = None
+        self.last: DecompositionResult | None = None
+
+    def offsets_k(
+        self, *, t_air_c: float, t_leaf_c: float | None, canopy_t_c: Sequence[float] | None
+    ) -> tuple[float, ...]:
+        """Leaf/canopy minus air temperature offsets for the current mode [K]."""
+        if self.mode == "air":
+            return (0.0,)
+        if self.mode == "leaf":
+            if t_leaf_c is None or not math.isfinite(t_leaf_c):
+                raise DomainError(
+                    f"t_leaf_c: expected a finite leaf temperature in leaf mode, found {t_leaf_c!r}"
+                )
+            return (float(t_leaf_c) - t_air_c,)
+        if canopy_t_c is None or len(canopy_t_c) == 0:
+            raise DomainError(
+                f"canopy_t_c: expected >= 1 canopy temperature in canopy mode, found {canopy_t_c!r}"
+            )
+        pts = [float(x) for x in canopy_t_c]
+        if not all(math.isfinite(x) for x in pts):
+            raise DomainError(f"canopy_t_c: expected finite temperatures, found {pts!r}")
+        return tuple(x - t_air_c for x in pts)
+
+    def step(
+        self,
+        *,
+        time_s: float,
+        t_air_c: float,
+        rh_pct: float,
+        vpd_target_kpa: float,
+        t_leaf_c: float | None = None,
+        canopy_t_c: Sequence[float] | None = None,
+    ) -> tuple[float, float]:
+        """Return ``(t_sp_c, rh_sp_pct)``, re-solving eq. (9) when an outer period has passed.
+
+        Raises
+        ------
+        InfeasibleVPDError
+            From :func:`solve_decomposition`; the held setpoints are kept unchanged.
+        """
+        if self.setpoints is not None and time_s < self._next_solve_s:
+            return self.setpoints
+        offs = self.offsets_k(t_air_c=t_air_c, t_leaf_c=t_leaf_c, canopy_t_c=canopy_t_c)
+        res = solve_decomposition(
+            vpd_target_kpa=vpd_target_kpa, t_cur_c=t_air_c, rh_cur_pct=rh_pct,
+            t_min_c=self.t_min_c, t_max_c=self.t_max_c, rh_min_pct=self.rh_min_pct,
+            rh_max_pct=self.rh_max_pct, alpha=self.alpha, leaf_offsets_k=offs,
+        )
+        self.last = res
+        self.setpoints = (res.t_c, res.rh_pct)
+        self._next_solve_s = time_s + self.outer_period_s
+        return self.setpoints
