@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -47,3 +48,38 @@ def vpd(
     for row in out["same_vpd"]:
         table.add_row(f"RH for same VPD at {row['t_c']:g} °C", f"{row['rh_pct']:.2f}", "%")
     console.print(table)
+
+
+@app.command()
+def simulate(
+    facility: Path = typer.Option(..., "--facility", exists=True, dir_okay=False, help="facility spec TOML"),
+    days: float = typer.Option(1.0, min=0.001, max=366, help="simulated days"),
+    out: Path = typer.Option(Path("run.parquet"), help="output Parquet file (one row per sample and zone)"),
+    controller: str = typer.Option("baseline", help="baseline | cascade | open-loop"),
+    actions: Path = typer.Option(None, exists=True, dir_okay=False,
+                                 help="recorded actuator signals (CSV/Parquet) for --controller open-loop"),
+    start: str = typer.Option("2025-07-01T00:00:00Z", help="start time (ISO 8601, UTC)"),
+    seed: int = typer.Option(0, help="seed of weather and forecast errors"),
+    control_period_s: float = typer.Option(60.0, help="control period [s] (physics step is 10 s)"),
+) -> None:
+    """Simulate a facility under a controller and write columnar results with units."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .sim import FacilityEnv
+    from .sim.policies import make_policy
+    from .sim.runner import run_episode, write_parquet
+    from .spec import load_facility
+
+    spec = load_facility(facility)
+    env = FacilityEnv(spec, start_utc=start, days=days, seed=seed, control_period_s=control_period_s)
+    policy = make_policy(controller, env, actions_path=actions)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
+                  TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task(f"{spec.id} ({env.n_zones} zones, {days:g} d, {controller})", total=env.n_control)
+        res = run_episode(env, policy, seed=seed, progress=lambda k, n: bar.update(task, completed=k))
+    write_parquet(res, out, facility_id=spec.id, meta={"canopy.controller": controller, "canopy.seed": seed,
+                                                       "canopy.start": start, "canopy.days": days})
+    e = {k: float(res[k][-1].sum()) for k in ("e_hvac_kwh", "e_lights_kwh", "water_use_l")}
+    console.print(f"wrote {out}: {res['time_s'].size} samples x {env.n_zones} zones in {res['wall_s']:.1f} s; "
+                  f"HVAC {e['e_hvac_kwh']:.0f} kWh, lights {e['e_lights_kwh']:.0f} kWh, water {e['water_use_l']:.0f} L, "
+                  f"cost ${res['cost_usd']:.0f}")

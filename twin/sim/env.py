@@ -1,0 +1,486 @@
+"""A facility twin as a Gymnasium-style environment.
+
+:class:`FacilityEnv` couples the pieces of the twin for one facility:
+
+- the zone physics (:class:`twin.physics.ZoneModel`, numba kernel, ``dt_s`` step),
+- the weather (a :class:`twin.weather.WeatherSeries`, by default generated from the climate
+  normals of the facility's ``weather_station``) and its forecast view,
+- for facilities with greenhouse zones, the MuJoCo scene: roof vents and screens move with their
+  real travel times (:class:`twin.scene.mechanisms.Mechanisms`) and their *positions*, not the
+  commands, drive the physics; transmitted solar per zone is ray-cast from the sun position
+  (:class:`twin.scene.light.LightModel`) every ``light_period_s``,
+- disturbances (door-open, equipment trip) injected at known times, for recovery-time studies.
+
+The interface follows Gymnasium: ``reset(*, seed, options) -> (obs, info)`` and
+``step(action) -> (obs, reward, terminated, truncated, info)``. Actions are an array of shape
+``(n_zones, 10)`` of fractions in [0, 1] in the order of :data:`twin.physics.ACTION_NAMES`.
+Observations are a dict of numpy arrays (per zone) and floats (site-wide). The reward is the
+paper's eq. 14 multi-objective reward (VPD tracking, energy cost, switching, constraint violation).
+
+Gymnasium itself is not imported: the observation is a dict of variable-size arrays that its
+``spaces`` would only restate; :func:`twin.sim.check.check_twin` is the checker.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Literal
+from zoneinfo import ZoneInfo
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twin import psychro
+from twin.errors import SimulationError, SpecError
+from twin.physics import ACTION_NAMES, OUTPUT_NAMES, PARAM_NAMES, ZoneModel, ZoneWeather, initial_state
+from twin.physics.facility import params_from_facility
+from twin.weather.series import WeatherSeries, to_epoch_s
+from twin.weather.solar import sun_position
+
+__all__ = ["Disturbance", "FacilityEnv", "RewardWeights", "N_ACTIONS"]
+
+N_ACTIONS = len(ACTION_NAMES)
+_A = {n: i for i, n in enumerate(ACTION_NAMES)}
+_O = {n: i for i, n in enumerate(OUTPUT_NAMES)}
+_P = {n: i for i, n in enumerate(PARAM_NAMES)}
+_ENERGY = ("e_heating_kwh", "e_cooling_kwh", "e_dehum_kwh", "e_humidifier_kwh", "e_lights_kwh",
+           "e_fans_kwh", "e_pump_kwh")
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """A disturbance injected into one zone for a time window.
+
+    Attributes
+    ----------
+    kind : {"door_open", "equipment_trip"}
+        ``door_open`` adds ``magnitude`` air changes per hour of outdoor air [1/h] (a loading-dock
+        door open is 5-20 ACH for a room of a few hundred m³; ASHRAE Fundamentals 2021 ch. 16);
+        ``equipment_trip`` removes the fraction ``magnitude`` [-] of the ``channel`` equipment's
+        output (1 = the unit trips off).
+    zone : str
+        Zone id.
+    start_s : float
+        Start, seconds after the environment's start [s].
+    duration_s : float
+        Length [s].
+    magnitude : float
+        See ``kind``.
+    channel : str
+        Action channel an equipment trip affects (default the cooling coil).
+    """
+
+    kind: Literal["door_open", "equipment_trip"]
+    zone: str
+    start_s: float
+    duration_s: float
+    magnitude: float = 10.0
+    channel: str = "cool_frac"
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the paper's eq. 14 reward (one control step).
+
+    ``w1`` on squared VPD error summed over zones [1/kPa²], ``w2`` on energy cost [1/USD], ``w3`` on
+    actuator switching (sum of |Δaction| over zones and channels) [-], ``w4`` on squared bound
+    violations of T [1/K²], RH [1/%²] and CO2 [1/(100 ppm)²]. Defaults weigh 0.1 kPa of VPD error
+    in one zone like 1 cent of energy (a design choice, documented in docs/sim.md).
+    """
+
+    w1: float = 1.0
+    w2: float = 1.0
+    w3: float = 0.001
+    w4: float = 0.1
+
+
+@dataclass
+class _Recorder:
+    time_s: list = field(default_factory=list)
+    outputs: list = field(default_factory=list)
+    actions: list = field(default_factory=list)
+
+
+class FacilityEnv:
+    """The twin of one facility, stepped one control period at a time.
+
+    Parameters
+    ----------
+    facility : twin.spec.Facility
+        A validated facility specification.
+    start_utc : datetime, str or float
+        Start of the run (naive datetimes are UTC).
+    days : float
+        Length of the episode [day]; ``truncated`` turns true at its end.
+    seed : int
+        Seed of the generated weather and forecast errors; the run is deterministic for a seed.
+    dt_s : float
+        Physics step [s] (10 s, issue #3).
+    control_period_s : float
+        Time one :meth:`step` advances [s]; a multiple of ``dt_s``.
+    record_every_s : float, optional
+        Sample spacing of :meth:`results` [s] (default ``control_period_s``); divides it.
+    weather : WeatherSeries, optional
+        Outdoor weather covering the episode; default generated from the facility's climate
+        normals station with ``seed``.
+    disturbances : sequence of Disturbance
+    light_period_s : float
+        How often transmitted solar is ray-cast for greenhouse zones [s].
+    scene : bool, optional
+        Build the MuJoCo scene (vents, screens, ray-cast light). Default: when the facility has
+        greenhouse zones (indoor rooms see no sun and have no mechanisms).
+    initial : dict, optional
+        Initial air state: ``t_air_c``, ``rh_pct``, ``co2_ppm`` (default 22 °C, 60 %, 420 ppm).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        facility,
+        *,
+        start_utc: datetime | str | float,
+        days: float,
+        seed: int = 0,
+        dt_s: float = 10.0,
+        control_period_s: float = 60.0,
+        record_every_s: float | None = None,
+        weather: WeatherSeries | None = None,
+        disturbances: tuple[Disturbance, ...] | list[Disturbance] = (),
+        light_period_s: float = 900.0,
+        scene: bool | None = None,
+        initial: dict | None = None,
+        reward_weights: RewardWeights = RewardWeights(),
+    ) -> None:
+        if days <= 0:
+            raise SpecError(f"days: expected > 0, found {days}")
+        ratio = control_period_s / dt_s
+        if dt_s <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise SpecError(f"control_period_s: expected a positive multiple of dt_s={dt_s}, found {control_period_s}")
+        rec = control_period_s if record_every_s is None else record_every_s
+        rratio = control_period_s / rec
+        if abs(rratio - round(rratio)) > 1e-9 or abs(rec / dt_s - round(rec / dt_s)) > 1e-9:
+            raise SpecError(f"record_every_s: expected a multiple of dt_s dividing control_period_s, found {rec}")
+        self.facility = facility
+        self.seed = int(seed)
+        self.dt_s = float(dt_s)
+        self.control_period_s = float(control_period_s)
+        self.steps_per_control = int(round(ratio))
+        self.record_every = int(round(rec / dt_s))
+        self.start_s = to_epoch_s(start_utc)
+        self.days = float(days)
+        self.n_control = int(math.ceil(days * 86400.0 / control_period_s))
+        self.light_period_s = float(light_period_s)
+        self.reward_weights = reward_weights
+        self._initial = {"t_air_c": 22.0, "rh_pct": 60.0, "co2_ppm": 420.0, **(initial or {})}
+        fp = params_from_facility(facility)
+        self.zone_ids: list[str] = list(fp.zone_ids)
+        self.n_zones = len(self.zone_ids)
+        self.action_names = ACTION_NAMES
+        self._params = fp.params
+        self._adjacency = fp.adjacency
+        self.param_notes = fp.notes
+        self._zone_index = {z: i for i, z in enumerate(self.zone_ids)}
+        for d in disturbances:
+            if d.zone not in self._zone_index:
+                raise SpecError(f"disturbance zone: expected one of {self.zone_ids}, found {d.zone!r}")
+            if d.channel not in _A:
+                raise SpecError(f"disturbance channel: expected one of {list(ACTION_NAMES)}, found {d.channel!r}")
+        self.disturbances = tuple(disturbances)
+        self._tz = ZoneInfo(facility.location.time_zone)
+        kinds = {z.kind for z in facility.zones}
+        self.use_scene = ("greenhouse" in kinds) if scene is None else bool(scene)
+        self._weather_in = weather
+        self._scene = None
+        self._model: ZoneModel | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def _build_weather(self) -> None:
+        end_s = self.start_s + self.n_control * self.control_period_s
+        if self._weather_in is None:
+            from twin.weather.normals import generate_weather
+
+            station = self.facility.weather_station
+            if not station:
+                raise SpecError(f"facility {self.facility.id!r}: expected a weather_station (or pass weather=)")
+            start = datetime.fromtimestamp(self.start_s - 3600.0, tz=timezone.utc)
+            self.weather = generate_weather(station=station, start=start, days=self.days + 2.0 / 24.0 + 1e-6,
+                                            seed=self.seed, step_s=3600.0)
+        else:
+            self.weather = self._weather_in
+        w = self.weather
+        if w.time_s[0] > self.start_s or w.time_s[-1] < end_s:
+            raise SimulationError(
+                f"weather: expected coverage of [{self.start_s}, {end_s}] s, found [{w.time_s[0]}, {w.time_s[-1]}]"
+            )
+        # physics-step grid (mid-step values)
+        t_steps = self.start_s + (np.arange(self.n_control * self.steps_per_control) + 0.5) * self.dt_s
+        on = w.at(t_steps)
+        self._t_out = np.ascontiguousarray(on.t_air_c)
+        self._rh_out = np.ascontiguousarray(np.clip(on.rh_pct, 0.0, 100.0))
+        self._wind = np.ascontiguousarray(on.wind_m_s)
+        self._ghi = on.ghi_w_m2
+        self._step_times = t_steps
+
+    def _build_scene(self) -> None:
+        from twin.scene.facility import layout_from_facility
+        from twin.scene.light import LightModel
+        from twin.scene.mechanisms import Mechanisms
+        from twin.scene.mjcf import build_scene
+
+        scene = build_scene(layout_from_facility(self.facility))
+        self._scene = scene
+        self._mech = Mechanisms(scene)
+        self._light = LightModel(scene, self._mech.data)
+        names = [z.name for z in scene.layout.zones]
+        try:
+            self._scene_order = np.array([names.index(z) for z in self.zone_ids])
+        except ValueError as exc:
+            raise SimulationError(f"scene zones {names} do not match facility zones {self.zone_ids}") from exc
+        env_of_scene = np.empty(len(names), dtype=np.int64)
+        env_of_scene[self._scene_order] = np.arange(self.n_zones)
+        self._mech_env_zone = env_of_scene[np.asarray(self._mech.zone_index, dtype=np.int64)]
+        kinds = np.asarray(self._mech.kinds)
+        self._mech_sel = {k: np.flatnonzero(kinds == k) for k in ("vent", "screen")}
+        self._mech_cmd = {k: None for k in ("vent", "screen")}
+        self._has_mech = {}
+        for k in ("vent", "screen"):
+            m = np.zeros(self.n_zones, dtype=bool)
+            m[self._mech_env_zone[self._mech_sel[k]]] = True
+            self._has_mech[k] = m
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Start a new episode. ``seed`` replaces the constructor's seed (weather, forecast errors)."""
+        if seed is not None:
+            self.seed = int(seed)
+        if options:
+            unknown = set(options) - {"initial"}
+            if unknown:
+                raise SpecError(f"reset options: expected only 'initial', found {sorted(unknown)}")
+            self._initial.update(options.get("initial", {}))
+        self._build_weather()
+        if self.use_scene:
+            self._build_scene()
+        st = initial_state(self._params, t_air_c=self._initial["t_air_c"], rh_pct=self._initial["rh_pct"],
+                           co2_ppm=self._initial["co2_ppm"])
+        self._model = ZoneModel(self._params, adjacency=self._adjacency, dt_s=self.dt_s, state=st)
+        self._base_infiltration = self._model._P[:, :, _P["ach_infiltration_per_h"]].copy()
+        self._k = 0
+        self._solar = np.zeros((self.steps_per_control, self.n_zones))
+        self._next_light_s = self.start_s
+        self._light_now = np.zeros(self.n_zones)
+        self._led_ppfd = np.zeros(self.n_zones)
+        self._prev_action = np.zeros((self.n_zones, N_ACTIONS))
+        self._energy_prev = np.zeros((self.n_zones, len(_ENERGY)))
+        self._water_prev = np.zeros(self.n_zones)
+        self._rec = _Recorder()
+        self._last_out = None
+        self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
+        obs = self._observe(self._initial_outputs())
+        return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
+
+    def _initial_outputs(self) -> NDArray:
+        out = np.zeros((self.n_zones, len(OUTPUT_NAMES)))
+        st = self._model.state[0]
+        t = st[:, 0]
+        out[:, _O["t_air_c"]] = t
+        out[:, _O["t_leaf_c"]] = st[:, 6]
+        p_kpa = self._params.p_atm_pa / 1000.0 if np.ndim(self._params.p_atm_pa) else float(self._params.p_atm_pa) / 1000.0
+        rh = psychro.rh_from_humidity_ratio(t, st[:, 2], p_kpa=p_kpa, check=False)
+        out[:, _O["rh_pct"]] = rh
+        out[:, _O["vpd_air_kpa"]] = psychro.vpd_air_kpa(t, np.clip(rh, 0, 100), check=False)
+        out[:, _O["vpd_leaf_kpa"]] = psychro.vpd_leaf_kpa(st[:, 6], t, np.clip(rh, 0, 100), check=False)
+        out[:, _O["co2_ppm"]] = st[:, 3]
+        return out
+
+    @property
+    def time_s(self) -> float:
+        """Current simulated time [s since epoch, UTC]."""
+        return self.start_s + self._k * self.control_period_s
+
+    def local_time(self, t_s: float | None = None) -> datetime:
+        return datetime.fromtimestamp(self.time_s if t_s is None else t_s, tz=self._tz)
+
+    def price_usd_kwh(self, t_s: float | None = None) -> float:
+        lt = self.local_time(t_s)
+        return self.facility.tariff.price_usd_kwh(hour=lt.hour, weekday=lt.weekday() < 5, month=lt.month)
+
+    def _observe(self, out: NDArray) -> dict:
+        i = min(self._k * self.steps_per_control, len(self._step_times) - 1)
+        lt = self.local_time()
+        obs = {name: out[:, _O[name]].copy() for name in
+               ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3",
+                "ec_ds_m", "ppfd_umol_m2_s")}
+        obs.update(time_s=self.time_s, local_hour=lt.hour + lt.minute / 60.0, weekday=lt.weekday() < 5,
+                   month=lt.month, t_out_c=float(self._t_out[i]), rh_out_pct=float(self._rh_out[i]),
+                   ghi_w_m2=float(self._ghi[i]), price_usd_kwh=self.price_usd_kwh(),
+                   elapsed_s=self._k * self.control_period_s)
+        return obs
+
+    def forecast(self, *, horizon_s: float, step_s: float = 3600.0) -> dict:
+        """Weather forecast issued now (seeded error growing with lead time; :mod:`twin.weather.forecast`)."""
+        from twin.weather.forecast import make_forecast
+
+        horizon = min(horizon_s, self.weather.time_s[-1] - self.time_s)
+        fc = make_forecast(self.weather, issued_s=self.time_s, horizon_s=max(horizon, step_s), seed=self.seed,
+                           step_s=step_s)
+        s = fc.series
+        return {"time_s": s.time_s, "t_out_c": s.t_air_c, "rh_out_pct": s.rh_pct, "ghi_w_m2": s.ghi_w_m2}
+
+    def _apply_disturbances(self, a: NDArray, t_rel_s: float) -> None:
+        inf = self._base_infiltration.copy()
+        for d in self.disturbances:
+            if not d.active(t_rel_s):
+                continue
+            z = self._zone_index[d.zone]
+            if d.kind == "door_open":
+                inf[:, z] += d.magnitude
+            else:
+                a[z, _A[d.channel]] *= max(0.0, 1.0 - d.magnitude)
+        self._model._P[:, :, _P["ach_infiltration_per_h"]] = inf
+
+    def _solar_for_period(self, a: NDArray) -> NDArray:
+        """Move vents/screens toward the commanded positions (real travel times), write their actual
+        positions into ``a``, and return transmitted solar per zone on this period's physics steps [W/m²]."""
+        if not self.use_scene:
+            return np.zeros((self.steps_per_control, self.n_zones))
+        mech = self._mech
+        for kind, ch in (("vent", "vent_open"), ("screen", "screen_pos")):
+            sel = self._mech_sel[kind]
+            if sel.size == 0:
+                continue
+            target = a[self._mech_env_zone[sel], _A[ch]]
+            if not np.array_equal(target, self._mech_cmd[kind]):
+                mech.command(**{kind: {mech.names[j]: float(v) for j, v in zip(sel, target)}})
+                self._mech_cmd[kind] = target
+        if not mech.at_rest():
+            mech.advance(self.control_period_s)
+        for kind, ch in (("vent", "vent_open"), ("screen", "screen_pos")):
+            has = self._has_mech[kind]
+            if has.any():
+                pos = mech.zone_positions(kind)[self._scene_order]
+                a[has, _A[ch]] = np.clip(pos[has], 0.0, 1.0)
+        if self.time_s >= self._next_light_s:
+            i0 = self._k * self.steps_per_control
+            self._next_light_s = self.time_s + self.light_period_s
+            t_mid = self.time_s + 0.5 * self.light_period_s
+            sp = sun_position(np.array([t_mid]), latitude_deg=self.facility.location.latitude_deg,
+                              longitude_deg=self.facility.location.longitude_deg)
+            zen, azi = float(sp.zenith_deg[0]), float(sp.azimuth_deg[0])
+            ghi = float(np.mean(self._ghi[i0:i0 + self.steps_per_control]))
+            dni, dhi = _erbs(ghi, zen, t_mid)
+            if dni + dhi > 0.0:
+                res = self._light.compute(zenith_deg=zen, azimuth_deg=azi, dni_w_m2=dni, dhi_w_m2=dhi)
+                self._light_now = res.transmitted_w_m2[self._scene_order]
+            else:
+                self._light_now = np.zeros(self.n_zones)
+        return np.broadcast_to(self._light_now, (self.steps_per_control, self.n_zones)).copy()
+
+    def step(self, action: ArrayLike) -> tuple[dict, float, bool, bool, dict]:
+        """Advance one control period with ``action`` held; see the module docstring."""
+        if self._model is None:
+            raise SimulationError("step() before reset(): call reset(seed=...) first")
+        if self._k >= self.n_control:
+            raise SimulationError(f"episode over after {self.n_control} steps: call reset()")
+        a = np.array(action, dtype=np.float64)
+        if a.shape != (self.n_zones, N_ACTIONS):
+            raise SimulationError(f"action: expected shape ({self.n_zones}, {N_ACTIONS}), found {a.shape}")
+        if not np.all(np.isfinite(a)) or a.min() < 0.0 or a.max() > 1.0:
+            bad = np.argwhere(~np.isfinite(a) | (a < 0) | (a > 1))[0]
+            raise SimulationError(
+                f"action: expected fractions in [0, 1], found {a[tuple(bad)]!r} for zone "
+                f"{self.zone_ids[bad[0]]!r} channel {ACTION_NAMES[bad[1]]!r}"
+            )
+        t_rel = self._k * self.control_period_s
+        self._apply_disturbances(a, t_rel)
+        solar = self._solar_for_period(a)
+        i0 = self._k * self.steps_per_control
+        i1 = i0 + self.steps_per_control
+        w = ZoneWeather(self._t_out[i0:i1], self._rh_out[i0:i1], self._wind[i0:i1], solar)
+        out, _ = self._model.advance(a, w, n_steps=self.steps_per_control, record_every=self.record_every)
+        out = out[0]  # one variant
+        last = out[-1]
+        energy = last[:, [_O[n] for n in _ENERGY]]
+        d_energy = energy - self._energy_prev
+        self._energy_prev = energy
+        water = last[:, _O["water_use_l"]]
+        d_water = water - self._water_prev
+        self._water_prev = water
+        price = self.price_usd_kwh()
+        cost = float(d_energy.sum() * price)
+        self._totals["cost_usd"] += cost
+        self._totals["energy_kwh"] += d_energy.sum(axis=0)
+        self._rec.time_s.append(self.time_s + (np.arange(out.shape[0]) + 1) * self.record_every * self.dt_s)
+        self._rec.outputs.append(out)
+        self._rec.actions.append(a)
+        switching = float(np.abs(a - self._prev_action).sum())
+        self._prev_action = a
+        self._k += 1
+        obs = self._observe(last)
+        reward = self._reward(obs, cost, switching)
+        truncated = self._k >= self.n_control
+        info = {"energy_kwh": dict(zip(_ENERGY, d_energy.sum(axis=0).tolist())), "cost_usd": cost,
+                "water_l": float(d_water.sum()), "price_usd_kwh": price, "switching": switching}
+        return obs, reward, False, truncated, info
+
+    def _reward(self, obs: dict, cost: float, switching: float) -> float:
+        """Paper eq. 14 against each zone's current recipe targets when known (else VPD 1.0 kPa)."""
+        w = self.reward_weights
+        target = getattr(self, "vpd_target_kpa", None)
+        vpd_t = np.full(self.n_zones, 1.0) if target is None else np.asarray(target, dtype=float)
+        err = float(np.sum((vpd_t - obs["vpd_air_kpa"]) ** 2))
+        viol = float(np.sum(np.maximum(0.0, obs["rh_pct"] - 95.0) ** 2))
+        return -w.w1 * err - w.w2 * cost - w.w3 * switching - w.w4 * viol
+
+    def results(self) -> dict[str, NDArray]:
+        """Columnar results so far: ``time_s`` (n_samples,), each output (n_samples, n_zones), actions
+        (n_control, n_zones, 10) under ``actions``, and ``zone_ids``."""
+        if not self._rec.outputs:
+            raise SimulationError("results(): no step taken yet")
+        out = np.concatenate(self._rec.outputs, axis=0)
+        res: dict = {"time_s": np.concatenate(self._rec.time_s), "zone_ids": list(self.zone_ids)}
+        for name, i in _O.items():
+            res[name] = np.ascontiguousarray(out[:, :, i])
+        res["actions"] = np.stack(self._rec.actions)
+        res["cost_usd"] = self._totals["cost_usd"]
+        return res
+
+    def flows(self) -> dict[str, NDArray]:
+        """Flow accumulators of the physics (per zone), for budgets."""
+        return {k: v[0] for k, v in self._model.flows().items()}
+
+
+#: Solar constant [W/m²] used by Erbs et al. (1982) with Spencer's eccentricity correction.
+SOLAR_CONSTANT_W_M2 = 1367.0
+
+
+def _erbs(ghi_w_m2: float, zenith_deg: float, t_s: float) -> tuple[float, float]:
+    """Split GHI into DNI and DHI [W/m²] with the Erbs et al. (1982) diffuse-fraction correlation.
+
+    Clearness index ``kt = GHI / (I0 cos z)``; diffuse fraction ``1 - 0.09 kt`` for kt <= 0.22,
+    ``0.9511 - 0.1604 kt + 4.388 kt² - 16.638 kt³ + 12.336 kt⁴`` for kt <= 0.80, else 0.165.
+    Erbs, D. G., Klein, S. A., Duffie, J. A., "Estimation of the diffuse radiation fraction for
+    hourly, daily and monthly-average global radiation", Solar Energy 28(4), 293-302, 1982.
+    The tests compare this with ``pvlib.irradiance.erbs``.
+    """
+    cosz = math.cos(math.radians(zenith_deg))
+    if ghi_w_m2 <= 0.0 or cosz <= 0.0:
+        return 0.0, max(ghi_w_m2, 0.0)
+    doy = datetime.fromtimestamp(t_s, tz=timezone.utc).timetuple().tm_yday
+    i0 = SOLAR_CONSTANT_W_M2 * (1.0 + 0.033 * math.cos(2.0 * math.pi * doy / 365.0))
+    kt = min(max(ghi_w_m2 / (i0 * max(cosz, 0.065)), 0.0), 1.0)
+    if kt <= 0.22:
+        df = 1.0 - 0.09 * kt
+    elif kt <= 0.80:
+        df = 0.9511 - 0.1604 * kt + 4.388 * kt**2 - 16.638 * kt**3 + 12.336 * kt**4
+    else:
+        df = 0.165
+    dhi = df * ghi_w_m2
+    dni = max((ghi_w_m2 - dhi) / cosz, 0.0) if zenith_deg < 87.0 else 0.0
+    return dni, dhi

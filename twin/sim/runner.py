@@ -1,0 +1,207 @@
+"""Running the twin: policies, open-loop replay, whole episodes, batches, Parquet output."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twin.errors import SimulationError, SpecError
+from twin.physics import ACTION_NAMES, OUTPUTS, ZoneModel, ZoneParams, ZoneWeather
+from twin.physics.facility import params_from_facility
+from twin.sim.env import N_ACTIONS, FacilityEnv
+
+__all__ = ["Policy", "ConstantPolicy", "ActionSeries", "OpenLoopPolicy", "run_episode", "write_parquet",
+           "read_parquet", "run_variants", "BatchResult"]
+
+UNITS = {c.name: c.unit for c in OUTPUTS}
+
+
+class Policy(Protocol):
+    """Anything that maps an observation to actions of shape ``(n_zones, 10)``."""
+
+    def act(self, obs: dict) -> NDArray: ...
+
+
+@dataclass
+class ConstantPolicy:
+    """The same actions every step (open-loop experiments, benchmarks)."""
+
+    actions: NDArray
+
+    def act(self, obs: dict) -> NDArray:
+        return self.actions
+
+
+@dataclass(frozen=True)
+class ActionSeries:
+    """Recorded actuator signals: ``time_s`` (n,) [s since epoch], ``actions`` (n, n_zones, 10)."""
+
+    time_s: NDArray
+    zone_ids: list[str]
+    actions: NDArray
+
+    @classmethod
+    def from_file(cls, path: str | Path, *, zone_ids: list[str]) -> "ActionSeries":
+        """Read a long table (CSV or Parquet) with columns ``time_s``, ``zone`` and one column per
+        action channel (``heat_frac`` ...); missing channels are 0. Rows are sorted by time."""
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        path = Path(path)
+        if not path.exists():
+            raise SpecError(f"actions file: expected a CSV or Parquet file at {str(path)!r}; found none")
+        try:
+            table = pq.read_table(path) if path.suffix.lower() in (".parquet", ".pq") else pacsv.read_csv(path)
+        except Exception as exc:  # pyarrow raises ArrowInvalid and friends
+            raise SpecError(f"actions file {path}: could not be read as {path.suffix or 'CSV'}: {exc}") from exc
+        cols = set(table.column_names)
+        for need in ("time_s", "zone"):
+            if need not in cols:
+                raise SpecError(f"actions file {path}: expected a column {need!r}; found {sorted(cols)}")
+        unknown = cols - {"time_s", "zone"} - set(ACTION_NAMES)
+        if unknown:
+            raise SpecError(f"actions file {path}: unknown columns {sorted(unknown)}; expected among {list(ACTION_NAMES)}")
+        t = np.asarray(table.column("time_s").to_numpy(), dtype=float)
+        z = [str(v) for v in table.column("zone").to_pylist()]
+        bad = sorted(set(z) - set(zone_ids))
+        if bad:
+            raise SpecError(f"actions file {path}: unknown zones {bad}; expected among {zone_ids}")
+        times = np.unique(t)
+        zi = {k: i for i, k in enumerate(zone_ids)}
+        acts = np.zeros((times.size, len(zone_ids), N_ACTIONS))
+        rows = np.searchsorted(times, t)
+        zrow = np.array([zi[k] for k in z])
+        for c, name in enumerate(ACTION_NAMES):
+            if name in cols:
+                v = np.asarray(table.column(name).to_numpy(), dtype=float)
+                if np.any(~np.isfinite(v)) or v.min() < 0 or v.max() > 1:
+                    raise SpecError(f"actions file {path}: column {name!r} expected fractions in [0, 1], "
+                                    f"found [{np.nanmin(v)}, {np.nanmax(v)}]")
+                acts[rows, zrow, c] = v
+        return cls(times, list(zone_ids), acts)
+
+    def at(self, t_s: float) -> NDArray:
+        """Actions in force at ``t_s`` (the last row at or before it; the first row before the start)."""
+        i = int(np.searchsorted(self.time_s, t_s, side="right")) - 1
+        return self.actions[max(i, 0)]
+
+
+@dataclass
+class OpenLoopPolicy:
+    """Replays an :class:`ActionSeries` instead of a controller (calibration, replaying a site)."""
+
+    series: ActionSeries
+
+    def act(self, obs: dict) -> NDArray:
+        return self.series.at(obs["time_s"])
+
+
+def run_episode(env: FacilityEnv, policy: Policy, *, seed: int | None = None,
+                progress: Callable[[int, int], None] | None = None) -> dict:
+    """Reset ``env``, run ``policy`` to the end of the episode, return :meth:`FacilityEnv.results`
+    plus ``wall_s`` and ``total_reward``."""
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(env, obs)
+    total = 0.0
+    done = False
+    k = 0
+    while not done:
+        obs, r, terminated, truncated, _ = env.step(policy.act(obs))
+        total += r
+        k += 1
+        done = terminated or truncated
+        if progress is not None and (k % 60 == 0 or done):
+            progress(k, env.n_control)
+    res = env.results()
+    res["wall_s"] = time.perf_counter() - t0
+    res["total_reward"] = total
+    return res
+
+
+def write_parquet(res: dict, path: str | Path, *, facility_id: str, meta: dict | None = None) -> Path:
+    """Write results as a long table: one row per (sample, zone), one column per output (unit in the
+    name), with the units and run metadata in the Parquet key-value metadata."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    zones = res["zone_ids"]
+    n = res["time_s"].size
+    cols = {"time_s": np.repeat(res["time_s"], len(zones)),
+            "zone": np.tile(np.asarray(zones, dtype=object), n)}
+    for name in UNITS:
+        cols[name] = res[name].reshape(-1)
+    table = pa.table(cols)
+    md = {"canopy.facility_id": facility_id, "canopy.units": json.dumps(UNITS), **(meta or {})}
+    table = table.replace_schema_metadata({k: str(v) for k, v in md.items()})
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path, compression="zstd")
+    return path
+
+
+def read_parquet(path: str | Path) -> tuple[dict[str, NDArray], dict[str, str]]:
+    """Read a file written by :func:`write_parquet`: columns and metadata."""
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(path)
+    md = {k.decode(): v.decode() for k, v in (t.schema.metadata or {}).items()}
+    return {c: t.column(c).to_numpy(zero_copy_only=False) for c in t.column_names}, md
+
+
+@dataclass
+class BatchResult:
+    """Physics-only batch: per-variant totals and the wall time."""
+
+    zone_ids: list[str]
+    energy_kwh: NDArray  # (n_variants, n_zones) e_hvac at the end
+    t_air_mean_c: NDArray  # (n_variants, n_zones)
+    wall_s: float
+    sim_s: float
+
+
+def run_variants(facility, *, overrides: list[dict[str, ArrayLike]], days: float, actions: ArrayLike,
+                 weather: ZoneWeather | None = None, t_out_c: float = 30.0, rh_out_pct: float = 30.0,
+                 dt_s: float = 10.0, record_every: int = 360, threads: str = "serial") -> BatchResult:
+    """Advance many parameter variants of one facility together (one kernel call over the variant
+    axis). ``overrides[i]`` maps parameter names of :data:`twin.physics.PARAM_NAMES` to values
+    (scalar or per zone) for variant ``i``; ``actions`` is held (open loop)."""
+    if not overrides:
+        raise SpecError("overrides: expected at least one variant, found none")
+    fp = params_from_facility(facility)
+    base = fp.params
+    variants = []
+    for i, ov in enumerate(overrides):
+        vals = base.as_dict()
+        for k, v in ov.items():
+            if k not in vals:
+                from difflib import get_close_matches
+
+                hint = get_close_matches(k, list(vals), n=1)
+                raise SpecError(f"overrides[{i}]: unknown parameter {k!r}" + (f"; did you mean {hint[0]!r}?" if hint else ""))
+            vals[k] = np.broadcast_to(np.asarray(v, dtype=float), (base.n_zones,)).copy()
+        variants.append(ZoneParams(base.n_zones, **{k: np.broadcast_to(v, (base.n_zones,)) for k, v in vals.items()}))
+    params = ZoneParams.stack(variants)
+    n_steps = int(round(days * 86400.0 / dt_s))
+    if weather is None:
+        weather = ZoneWeather.constant(n_steps=n_steps, n_zones=base.n_zones, t_out_c=t_out_c, rh_out_pct=rh_out_pct)
+    model = ZoneModel(params, adjacency=fp.adjacency, dt_s=dt_s, threads=threads)
+    t0 = time.perf_counter()
+    out, _ = model.advance(actions, weather, n_steps=n_steps, record_every=record_every)
+    wall = time.perf_counter() - t0
+    from twin.physics import OUTPUT_NAMES
+
+    o = {n: i for i, n in enumerate(OUTPUT_NAMES)}
+    if not np.all(np.isfinite(out)):
+        raise SimulationError("batch: non-finite outputs")
+    return BatchResult(fp.zone_ids, out[:, -1, :, o["e_hvac_kwh"]], out[:, :, :, o["t_air_c"]].mean(axis=1), wall,
+                       n_steps * dt_s)
