@@ -178,7 +178,13 @@ class FacilityEnv:
         self.light_period_s = float(light_period_s)
         self.reward_weights = reward_weights
         self._initial = {"t_air_c": 22.0, "rh_pct": 60.0, "co2_ppm": 420.0, **(initial or {})}
+        kinds = {z.kind for z in facility.zones}
+        self.use_scene = ("greenhouse" in kinds) if scene is None else bool(scene)
         fp = params_from_facility(facility)
+        if self.use_scene:
+            # the ray-cast light already passes through the screens in their current positions;
+            # the kernel's own screen attenuation would count them twice (its UA saving stays)
+            fp.params.set("screen_solar_transmissivity", 1.0)
         self.zone_ids: list[str] = list(fp.zone_ids)
         self.n_zones = len(self.zone_ids)
         self.action_names = ACTION_NAMES
@@ -193,8 +199,6 @@ class FacilityEnv:
                 raise SpecError(f"disturbance channel: expected one of {list(ACTION_NAMES)}, found {d.channel!r}")
         self.disturbances = tuple(disturbances)
         self._tz = ZoneInfo(facility.location.time_zone)
-        kinds = {z.kind for z in facility.zones}
-        self.use_scene = ("greenhouse" in kinds) if scene is None else bool(scene)
         self._weather_in = weather
         self._scene = None
         self._model: ZoneModel | None = None

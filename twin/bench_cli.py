@@ -1,0 +1,58 @@
+"""``canopy bench twin`` and ``canopy bench telemetry``: the twin's benchmarks.
+
+Each prints a table of its figures, or one JSON object with ``--json``. Figures are measured on
+the machine that runs the command; the machine's core count is printed with them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+
+def emit(title: str, figures: dict, *, json_out: bool, notes: list[str] | None = None) -> None:
+    """Print benchmark figures as a table or as one JSON object (adds ``cpu_count``)."""
+    figures = {**figures, "cpu_count": os.cpu_count()}
+    if json_out:
+        print(json.dumps(figures, default=float))
+        return
+    table = Table("figure", "value", title=title)
+    for k, v in figures.items():
+        table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    console.print(table)
+    for n in notes or []:
+        console.print(n)
+
+
+def twin(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    quick: bool = typer.Option(False, "--quick", help="3 days and 8 variants x 1 day instead of 30 days and 64 x 7"),
+    shipped: bool = typer.Option(False, "--shipped", help="the shipped 30-zone Illinois facility instead of the synthetic 30-zone one"),
+) -> None:
+    """Zone physics speed: a 30-zone facility for 30 days at the 10 s step with all equipment active
+    (target <= 10 s wall on one core, < 1 GiB), and 64 variants for 7 days (target <= 60 s)."""
+    from twin.physics.bench import run_benchmark
+    from twin.spec import load_facility
+    from twin.spec.load import DATA_DIR
+
+    fac = load_facility(DATA_DIR / "illinois-continental-120k.toml") if shipped else None
+    fig = run_benchmark(quick=quick, facility=fac)
+    fig["facility"] = "illinois-continental-120k" if shipped else "synthetic-30"
+    emit("canopy bench twin", fig, json_out=json_out,
+         notes=["numba compile/cache load (compile_s) is excluded from the timed figures"])
+
+
+def telemetry(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    hours: float = typer.Option(6.0, help="simulated hours of the demo-sized file (20 zones x 60 points at 1 Hz)"),
+) -> None:
+    """MCAP telemetry write and read/decode speed and bytes per point."""
+    from twin.telemetry.bench import run_benchmark
+
+    emit("canopy bench telemetry", run_benchmark(hours=hours), json_out=json_out)
