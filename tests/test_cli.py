@@ -16,6 +16,7 @@ import pytest
 import typer.main
 
 from backend.cli import app
+from backend.db import migrate
 
 CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
 
@@ -63,9 +64,9 @@ def test_version():
 def test_db_upgrade_and_status_on_external_url(db_url):
     r = run("db", "upgrade", env={"DATABASE_URL": db_url})
     assert r.returncode == 0, r.stderr
-    assert "already at revision 0001_catalogue" in r.stdout
+    assert f"already at revision {migrate.head_revision()}" in r.stdout
     r = run("db", "status", env={"DATABASE_URL": db_url})
-    assert r.returncode == 0 and "schema: 0001_catalogue" in r.stdout
+    assert r.returncode == 0 and f"schema: {migrate.head_revision()}" in r.stdout
 
 
 def test_bad_database_url_is_a_clear_error():
@@ -101,7 +102,7 @@ def test_serve_answers_healthz(db_url):
             except httpx.TransportError:
                 time.sleep(0.1)
         assert body is not None, "server did not answer"
-        assert body["status"] == "ok" and body["database"]["revision"] == "0001_catalogue"
+        assert body["status"] == "ok" and body["database"]["revision"] == migrate.head_revision()
         assert httpx.get(f"http://127.0.0.1:{port}/docs", timeout=5).status_code == 200
     finally:
         proc.terminate()

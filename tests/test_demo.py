@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from backend.db import migrate
+
 CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
 
 
@@ -21,7 +23,7 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     out = r.stdout
     assert "embedded PostgreSQL under" in out
-    assert "schema (empty) -> 0001_catalogue" in out
+    assert f"schema (empty) -> {migrate.head_revision()}" in out
     assert "/healthz -> ok" in out
     assert "nevada-desert-40k (16 zones" in out and "-> 5 facilities" in out
     assert "demo finished" in out

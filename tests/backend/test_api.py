@@ -7,6 +7,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
 from backend.api.app import create_app
+from backend.db import migrate
 from backend.db.engine import make_engine
 from backend.db.models import Facility, Point, Zone
 from backend.errors import DatabaseNotMigrated
@@ -36,7 +37,7 @@ def test_healthz_reports_database(client):
     body = r.json()
     assert body["status"] == "ok"
     assert body["database"]["ok"] is True
-    assert body["database"]["revision"] == "0001_catalogue"
+    assert body["database"]["revision"] == migrate.head_revision()
     assert body["database"]["migrated"] is True
 
 

@@ -28,8 +28,9 @@ def test_server_is_real_postgresql(engine):
 
 
 def test_migrated_to_head(engine):
-    assert migrate.current_revision(engine) == migrate.head_revision() == "0001_catalogue"
-    assert migrate.check_migrated(engine) == "0001_catalogue"
+    head = migrate.head_revision()
+    assert migrate.current_revision(engine) == head
+    assert migrate.check_migrated(engine) == head
 
 
 def test_models_match_migrations(engine):
@@ -51,8 +52,9 @@ def test_unmigrated_database_is_refused_with_the_command_to_run(new_database):
 def test_upgrade_downgrade_round_trip(new_database):
     eng = make_engine(new_database())
     try:
-        assert migrate.upgrade(eng) == (None, "0001_catalogue")
-        assert migrate.upgrade(eng) == ("0001_catalogue", "0001_catalogue")  # idempotent
+        head = migrate.head_revision()
+        assert migrate.upgrade(eng) == (None, head)
+        assert migrate.upgrade(eng) == (head, head)  # idempotent
         cfg = migrate.alembic_config(eng)
         from alembic import command
 
