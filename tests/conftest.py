@@ -8,8 +8,11 @@ test session creates a fresh database, migrates it with Alembic, and drops it at
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
@@ -28,12 +31,21 @@ def _drop_database(admin_url: str, name: str) -> None:
 
 
 @pytest.fixture(scope="session")
-def pg_admin_url(tmp_path_factory: pytest.TempPathFactory) -> str:
-    """URL of a maintenance database on the server the tests use."""
+def pg_admin_url() -> Iterator[str]:
+    """URL of a maintenance database on the server the tests use.
+
+    The embedded server's folder is a private temporary folder, not pytest's ``tmp_path``: pytest
+    prunes old ``tmp_path`` roots, which would delete a running server's data under a concurrent run.
+    """
     if os.environ.get("DATABASE_URL"):
-        return normalise_url(os.environ["DATABASE_URL"])
-    pg_dir = tmp_path_factory.mktemp("embedded") / "pg"
-    return embedded.to_sqlalchemy_url(embedded.server_uri(pg_dir))
+        yield normalise_url(os.environ["DATABASE_URL"])
+        return
+    root = Path(tempfile.mkdtemp(prefix="canopy-test-pg-"))
+    try:
+        yield embedded.to_sqlalchemy_url(embedded.server_uri(root / "pg"))
+    finally:
+        embedded.stop_server(root / "pg")
+        shutil.rmtree(root, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
@@ -90,4 +102,4 @@ def committed_engine(engine: Engine) -> Iterator[Engine]:
     """For tests whose code commits through its own sessions (the API): tables are emptied afterwards."""
     yield engine
     with engine.begin() as conn:
-        conn.execute(sa.text("TRUNCATE facilities, zones, points RESTART IDENTITY CASCADE"))
+        conn.execute(sa.text("TRUNCATE facilities, zones, points, archive_objects, archive_channels, zone_coverage, ingest_events, rollup_1m, rollup_15m, rollup_1h RESTART IDENTITY CASCADE"))
