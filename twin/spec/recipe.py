@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import re
 
+from twin.psychro import saturation_vapour_pressure_kpa
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
@@ -47,8 +48,9 @@ _PROHIBITED = {"photoperiod_h": "photoperiod", "stage": "growth stage transition
 _CLAUSE = re.compile(r"^\s*([a-z_][a-z0-9_]*)\s*(<=|>=|==|!=|<|>)\s*(-?\d+(?:\.\d+)?)\s*$")
 
 
-def _es_kpa(t_c: np.ndarray) -> np.ndarray:
-    return 0.61094 * np.exp(17.625 * t_c / (t_c + 243.04))
+def _es_kpa(t_c):
+    """Saturation vapour pressure [kPa], paper eq. 1 (:mod:`twin.psychro`), no domain check."""
+    return saturation_vapour_pressure_kpa(t_c, check=False)
 
 
 def parse_condition(text: str) -> list[tuple[str, str, str, float]]:

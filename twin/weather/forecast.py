@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from twin.psychro import saturation_vapour_pressure_kpa
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -73,8 +74,9 @@ class Forecast:
     truth: WeatherSeries
 
 
-def _es_kpa(t_c: NDArray) -> NDArray:
-    return 0.61094 * np.exp(17.625 * t_c / (t_c + 243.04))
+def _es_kpa(t_c):
+    """Saturation vapour pressure [kPa], paper eq. 1 (:mod:`twin.psychro`), no domain check."""
+    return saturation_vapour_pressure_kpa(t_c, check=False)
 
 
 def _dew_from_rh(t_c: NDArray, rh_pct: NDArray) -> NDArray:

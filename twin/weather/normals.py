@@ -50,6 +50,7 @@ from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
 
+from twin.psychro import saturation_vapour_pressure_kpa
 import numpy as np
 from numpy.typing import NDArray
 from scipy import special, stats
@@ -198,8 +199,9 @@ def _ar1(rng: np.random.Generator, n: int, *, phi: float, sd: float) -> NDArray:
     return out
 
 
-def _es_kpa(t_c: NDArray) -> NDArray:
-    return 0.61094 * np.exp(17.625 * t_c / (t_c + 243.04))
+def _es_kpa(t_c):
+    """Saturation vapour pressure [kPa], paper eq. 1 (:mod:`twin.psychro`), no domain check."""
+    return saturation_vapour_pressure_kpa(t_c, check=False)
 
 
 def _cos_join(x: NDArray, xs: NDArray, ys: NDArray) -> NDArray:
