@@ -9,24 +9,69 @@ groups declared in ``pyproject.toml``, so this module does not import ``twin``, 
 from __future__ import annotations
 
 import sys
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 
 import typer
 from rich.console import Console
+from typer.core import TyperGroup
 
 from . import __version__
 
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
 
+class _LazyGroup(TyperGroup):
+    """A command group whose plugin sub-commands are imported only when used.
+
+    Entry points are read at start (cheap); a plugin's module (which may import numba, torch,
+    MuJoCo ...) is imported when its command runs or when a help screen lists it.
+    """
+
+    group: str = ""
+    wrap_function: bool = False
+
+    def _plugins(self) -> dict[str, EntryPoint]:
+        return {ep.name: ep for ep in entry_points(group=self.group)} if self.group else {}
+
+    def list_commands(self, ctx) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(self._plugins()))
+
+    def get_command(self, ctx, name: str):
+        cmd = super().get_command(ctx, name)
+        if cmd is not None:
+            return cmd
+        ep = self._plugins().get(name)
+        if ep is None:
+            return None
+        obj = ep.load()
+        if self.wrap_function:  # a bare function: make it a one-command typer app
+            holder = typer.Typer()
+            holder.command(name=name)(obj)
+            obj = holder
+        cmd = typer.main.get_command(obj)
+        cmd.name = name
+        self.add_command(cmd, name)
+        return cmd
+
+
+class _CommandsGroup(_LazyGroup):
+    group = "canopy.commands"
+
+
+class _BenchGroup(_LazyGroup):
+    group = "canopy.bench"
+    wrap_function = True
+
+
 app = typer.Typer(
+    cls=_CommandsGroup,
     name="canopy",
     help="Canopy: digital twin and fleet analytics for controlled-environment agriculture.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-bench_app = typer.Typer(help="Benchmarks: each prints its figures (add --json for one JSON object).",
+bench_app = typer.Typer(cls=_BenchGroup, help="Benchmarks: each prints its figures (add --json for one JSON object).",
                         no_args_is_help=True)
 
 
@@ -66,17 +111,7 @@ def demo(
     run_demo(home=home, console=console)
 
 
-def _mount_plugins() -> None:
-    for ep in sorted(entry_points(group="canopy.commands"), key=lambda e: e.name):
-        app.add_typer(ep.load(), name=ep.name)
-    benches = sorted(entry_points(group="canopy.bench"), key=lambda e: e.name)
-    for ep in benches:
-        bench_app.command(name=ep.name)(ep.load())
-    if benches:
-        app.add_typer(bench_app, name="bench")
-
-
-_mount_plugins()
+app.add_typer(bench_app, name="bench")
 
 
 def main() -> None:

@@ -32,9 +32,12 @@ def _all_command_paths() -> list[list[str]]:
     paths: list[list[str]] = [[]]
 
     def walk(cmd, prefix):
-        for name, sub in getattr(cmd, "commands", {}).items():
+        if not hasattr(cmd, "list_commands"):
+            return
+        ctx = cmd.context_class(cmd)
+        for name in cmd.list_commands(ctx):
             paths.append([*prefix, name])
-            walk(sub, [*prefix, name])
+            walk(cmd.get_command(ctx, name), [*prefix, name])
 
     walk(root, [])
     return paths
@@ -127,3 +130,14 @@ def test_twin_vpd_out_of_range_is_one_line_error():
     assert r.returncode == 2
     assert "rh" in r.stderr.lower() and "100" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_plugins_are_imported_only_when_used():
+    """`canopy version` must not import the heavy packages (numba kernel, MuJoCo, ingest)."""
+    code = ("import sys; from backend.cli import app; import typer.main; "
+            "cmd = typer.main.get_command(app); "
+            "heavy = [m for m in ('twin.physics.kernel', 'mujoco', 'backend.ingest.pipeline', 'torch') if m in sys.modules]; "
+            "print(heavy)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

@@ -21,9 +21,12 @@ def _cli_paths() -> set[tuple[str, ...]]:
     out: set[tuple[str, ...]] = set()
 
     def walk(cmd, prefix):
-        for name, sub in getattr(cmd, "commands", {}).items():
+        if not hasattr(cmd, "list_commands"):
+            return
+        ctx = cmd.context_class(cmd)
+        for name in cmd.list_commands(ctx):
             out.add((*prefix, name))
-            walk(sub, (*prefix, name))
+            walk(cmd.get_command(ctx, name), (*prefix, name))
 
     walk(root, ())
     return out

@@ -13,6 +13,8 @@ from ..db import migrate
 from ..db.engine import ping
 from .catalog import router as catalog_router
 from .deps import EngineDep
+from .ingest import router as ingest_router
+from .telemetry import router as telemetry_router
 
 
 def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
@@ -53,4 +55,6 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
         return JSONResponse(body, status_code=200 if healthy else 503)
 
     app.include_router(catalog_router)
+    app.include_router(ingest_router)
+    app.include_router(telemetry_router)
     return app

@@ -88,3 +88,4 @@ class Point(Base):
         sa.UniqueConstraint("zone_id", "index", name="uq_points_zone_index"),
         sa.CheckConstraint('"index" >= 0', name="index"),
     )
+from . import models_ingest  # noqa: E402,F401

@@ -1,0 +1,223 @@
+"""Telemetry query routes: rollups or raw samples of one point, and coverage/gap reports.
+
+``GET /api/v1/telemetry?point=...&start=...&end=...&resolution=raw|1m|15m|1h&format=json|csv|parquet``
+
+* ``point``: a point id, or ``facility/zone/name``.
+* ``start``, ``end``: ISO 8601 date-times (a missing offset means UTC); ``start <= t < end``.
+* ``resolution=raw`` reads the archive through each MCAP file's chunk index; the others read the
+  rollup tables. Rollup columns: ``t`` (bucket start), ``t_ns``, ``count``, ``mean``, ``std``
+  (population), ``min``, ``max``, ``last``, ``last_t_ns``. Raw columns: ``t``, ``t_ns``,
+  ``value``, ``quality`` (flag bits, ``docs/telemetry.md``).
+* ``format=json`` answers ``{"point": {...}, "resolution", "start", "end", "n", "columns": {name:
+  [values]}}`` (NaN as ``null``); ``csv`` one header line then one row per sample or bucket;
+  ``parquet`` an Apache Parquet file of the same columns.
+"""
+
+from __future__ import annotations
+
+import io
+from datetime import datetime, timezone
+from typing import Annotated, Literal
+
+import numpy as np
+import pyarrow as pa
+import sqlalchemy as sa
+import pyarrow.parquet as pq
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import Response
+from pydantic import BaseModel
+
+from ..db.models import Facility, Zone
+from ..db.models_ingest import IngestEvent
+from ..errors import NotFound
+
+try:  # msgspec (pinned in requirements.lock) encodes float columns ~5x faster than the json module
+    from msgspec.json import encode as _encode_json
+except ImportError:  # pragma: no cover - fallback keeps the route working without it
+    import json as _json
+
+    def _encode_json(obj: object) -> bytes:
+        return _json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+from ..ingest.query import BadQuery, read_raw, read_rollups, resolve_point, zone_coverage
+from .deps import EngineDep
+from .ingest import StoreDep
+
+router = APIRouter(prefix="/api/v1", tags=["telemetry"])
+
+MAX_RAW_SPAN_S = 31 * 86_400
+"""Longest window a raw query may span [s] (raw answers grow with the sample rate)."""
+
+
+def _ns(dt: datetime) -> int:
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    delta = dt - datetime(1970, 1, 1, tzinfo=timezone.utc)
+    return (delta.days * 86_400 + delta.seconds) * 10**9 + delta.microseconds * 1000
+
+
+def _iso(t_ns: np.ndarray) -> list[str]:
+    return np.datetime_as_string(t_ns.astype("datetime64[ns]"), unit="ms", timezone="UTC").tolist()
+
+
+class IntervalPublic(BaseModel):
+    start_ns: int
+    end_ns: int
+    period_ns: int
+
+
+class GapPublic(BaseModel):
+    start_ns: int
+    end_ns: int
+
+
+class CoveragePublic(BaseModel):
+    zone_id: int
+    start_ns: int
+    end_ns: int
+    intervals: list[IntervalPublic]
+    gaps: list[GapPublic]
+    covered_fraction: float
+
+
+@router.get(
+    "/telemetry", summary="Samples or rollups of one point",
+    responses={200: {"description": "JSON, CSV or Parquet", "content": {
+        "application/json": {}, "text/csv": {}, "application/vnd.apache.parquet": {}}},
+        404: {"description": "unknown point"}, 422: {"description": "malformed parameter"}},
+)
+def get_telemetry(
+    engine: EngineDep,
+    store: StoreDep,
+    point: Annotated[str, Query(description="point id, or facility/zone/name")],
+    start: Annotated[datetime, Query(description="window start (inclusive), ISO 8601")],
+    end: Annotated[datetime, Query(description="window end (exclusive), ISO 8601")],
+    resolution: Annotated[Literal["raw", "1m", "15m", "1h"], Query()] = "1m",
+    format: Annotated[Literal["json", "csv", "parquet"], Query()] = "json",
+) -> Response:
+    s_ns, e_ns = _ns(start), _ns(end)
+    if e_ns <= s_ns:
+        raise HTTPException(422, detail=f"end: expected a time after start {start.isoformat()}, found {end.isoformat()}")
+    if resolution == "raw" and e_ns - s_ns > MAX_RAW_SPAN_S * 10**9:
+        raise HTTPException(422, detail=f"raw window: expected at most {MAX_RAW_SPAN_S // 86_400} days, found "
+                                        f"{(e_ns - s_ns) / 86_400e9:.1f} days; use a rollup resolution")
+    try:
+        with engine.connect() as conn:
+            p = resolve_point(conn, point)
+            if resolution == "raw":
+                cols = read_raw(conn, store, p, start_ns=s_ns, end_ns=e_ns)
+            else:
+                cols = read_rollups(conn, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
+    except NotFound as exc:
+        raise HTTPException(404, detail=str(exc)) from exc
+    except BadQuery as exc:
+        raise HTTPException(422, detail=str(exc)) from exc
+    names = ["t", *cols]
+    n = int(cols["t_ns"].size)
+    if format == "parquet":
+        table = pa.table({"t": pa.array(cols["t_ns"].astype("datetime64[ns]"), type=pa.timestamp("ns", tz="UTC")),
+                          **{k: pa.array(v) for k, v in cols.items()}},
+                         metadata={"point": f"{p.facility_id}/{p.zone_key}/{p.name}", "unit": p.unit,
+                                   "resolution": resolution})
+        buf = io.BytesIO()
+        pq.write_table(table, buf)
+        return Response(buf.getvalue(), media_type="application/vnd.apache.parquet",
+                        headers={"Content-Disposition": f'attachment; filename="{p.name}-{resolution}.parquet"'})
+    iso = _iso(cols["t_ns"])
+    if format == "csv":
+        out = io.StringIO()
+        out.write(",".join(names) + "\n")
+        text_cols = [iso] + [_csv_col(v) for v in cols.values()]
+        out.writelines(",".join(row) + "\n" for row in zip(*text_cols))
+        return Response(out.getvalue(), media_type="text/csv",
+                        headers={"Content-Disposition": f'attachment; filename="{p.name}-{resolution}.csv"'})
+    body = {
+        "point": {"id": p.point_id, "facility_id": p.facility_id, "zone": p.zone_key, "zone_id": p.zone_id,
+                  "name": p.name, "quantity": p.quantity, "unit": p.unit},
+        "resolution": resolution, "start": start.isoformat(), "end": end.isoformat(), "n": n,
+        "columns": {"t": iso, **{k: _json_col(v) for k, v in cols.items()}},
+    }
+    return Response(_encode_json(body), media_type="application/json")
+
+
+def _json_col(v: np.ndarray) -> list:
+    if v.dtype.kind == "f":
+        out = v.astype(np.float64)
+        lst = out.tolist()
+        if np.isnan(out).any():
+            return [None if x != x else x for x in lst]
+        return lst
+    return v.tolist()
+
+
+def _csv_col(v: np.ndarray) -> list[str]:
+    if v.dtype.kind == "f":
+        return ["" if x != x else repr(x) for x in v.astype(np.float64).tolist()]
+    return [str(x) for x in v.tolist()]
+
+
+@router.get("/zones/{zone_id}/coverage", response_model=CoveragePublic, summary="Coverage and gaps of a zone")
+def get_zone_coverage(
+    zone_id: int,
+    engine: EngineDep,
+    start: Annotated[datetime | None, Query(description="window start; default: first covered sample")] = None,
+    end: Annotated[datetime | None, Query(description="window end; default: last covered sample")] = None,
+) -> dict:
+    try:
+        with engine.connect() as conn:
+            return zone_coverage(conn, zone_id, start_ns=None if start is None else _ns(start),
+                                 end_ns=None if end is None else _ns(end))
+    except NotFound as exc:
+        raise HTTPException(404, detail=str(exc)) from exc
+
+
+@router.get("/facilities/{facility_id}/coverage", response_model=list[CoveragePublic],
+            summary="Coverage and gaps of every zone of a facility")
+def get_facility_coverage(
+    facility_id: str,
+    engine: EngineDep,
+    start: Annotated[datetime | None, Query(description="window start; default: per zone, first covered sample")] = None,
+    end: Annotated[datetime | None, Query(description="window end; default: per zone, last covered sample")] = None,
+) -> list[dict]:
+    with engine.connect() as conn:
+        if conn.execute(sa.select(Facility.id).where(Facility.id == facility_id)).scalar() is None:
+            raise HTTPException(404, detail=f"unknown facility {facility_id!r}")
+        zones = conn.execute(sa.select(Zone.id).where(Zone.facility_id == facility_id).order_by(Zone.key)).scalars().all()
+        return [zone_coverage(conn, z, start_ns=None if start is None else _ns(start),
+                              end_ns=None if end is None else _ns(end)) for z in zones]
+
+
+class EventPublic(BaseModel):
+    id: int
+    object_id: int
+    zone_id: int | None
+    point_id: int | None
+    kind: str
+    code: str
+    start_ns: int
+    end_ns: int
+    sample_count: int | None
+    detail: dict
+
+
+@router.get("/zones/{zone_id}/events", response_model=list[EventPublic],
+            summary="Fault labels and data-quality findings of a zone")
+def get_zone_events(
+    zone_id: int,
+    engine: EngineDep,
+    kind: Annotated[Literal["fault", "quality"] | None, Query()] = None,
+    start: Annotated[datetime | None, Query(description="events ending at or after this time")] = None,
+    end: Annotated[datetime | None, Query(description="events starting before this time")] = None,
+) -> list[dict]:
+    with engine.connect() as conn:
+        if conn.execute(sa.select(Zone.id).where(Zone.id == zone_id)).scalar() is None:
+            raise HTTPException(404, detail=f"unknown zone id {zone_id}")
+        q = sa.select(IngestEvent).where(IngestEvent.zone_id == zone_id)
+        if kind is not None:
+            q = q.where(IngestEvent.kind == kind)
+        if start is not None:
+            q = q.where(IngestEvent.end_ns >= _ns(start))
+        if end is not None:
+            q = q.where(IngestEvent.start_ns < _ns(end))
+        rows = conn.execute(q.order_by(IngestEvent.start_ns, IngestEvent.id)).all()
+    return [dict(id=r.id, object_id=r.object_id, zone_id=r.zone_id, point_id=r.point_id, kind=r.kind, code=r.code,
+                 start_ns=r.start_ns, end_ns=r.end_ns, sample_count=r.sample_count, detail=r.detail) for r in rows]

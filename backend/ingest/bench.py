@@ -1,0 +1,153 @@
+"""``canopy bench ingest``: ingest throughput, raw-read baseline, memory, query latency.
+
+1. Writes a synthetic facility file shaped like the demo fleet's (6 zones × 300 points at
+   1 Hz; 1 h, or 10 min with ``--quick``) with :class:`twin.telemetry.writer.TelemetryWriter`.
+2. Baseline: reads and decodes the same file with the mcap library only
+   (``make_reader(...).iter_messages`` + :func:`twin.telemetry.schema.decode_many` per channel).
+3. Ingests it (verify, archive, index, roll up, COPY, merge, commit) into a fresh temporary
+   database on the configured server (embedded PostgreSQL by default), on one core.
+4. Ingests one week of one zone at 0.1 Hz and times 100 one-week, one-point, 1-minute queries
+   through the HTTP API (in-process client): p99.
+
+Printed figures: ``ingest_points_per_s``, ``raw_read_points_per_s``, ``ratio`` (ingest/raw),
+``peak_rss_mib`` (the process's peak resident set), ``query_p99_ms``. Live Zenoh ingest is not
+implemented, so ``live_lost`` and ``live_p99_s`` are ``null``.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import tempfile
+import time
+import uuid
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import sqlalchemy as sa
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from . import synth
+
+T0 = 1_780_000_000 * 10**9
+
+
+def _raw_read(path: Path) -> tuple[int, float]:
+    from mcap.reader import make_reader
+
+    from twin.telemetry.schema import SCHEMA_NAME, decode_many
+
+    t0 = time.perf_counter()
+    per: dict[int, list[bytes]] = defaultdict(list)
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False):
+            if schema is not None and schema.name == SCHEMA_NAME:
+                per[channel.id].append(message.data)
+    n = 0
+    for msgs in per.values():
+        _, v = decode_many(msgs)
+        n += v.size
+    return n, time.perf_counter() - t0
+
+
+def run_bench(*, quick: bool) -> dict:
+    """Run the benchmark; return the figures (see the module docstring)."""
+    from fastapi.testclient import TestClient
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.orm import Session
+
+    from ..api.app import create_app
+    from ..archive.store import LocalStore
+    from ..config import get_settings
+    from ..db import migrate
+    from ..db.engine import database_url, make_engine
+    from ..db.models import Facility
+    from .pipeline import ingest_file
+
+    n_samples = 600 if quick else 3600
+    zones = {f"room-{i}": 300 for i in range(6)}
+    url = make_url(database_url(get_settings()))
+    name = f"canopy_bench_{uuid.uuid4().hex[:10]}"
+    admin = sa.create_engine(url.set(database="postgres"), isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    engine = make_engine(url.set(database=name).render_as_string(hide_password=False))
+    out: dict = {}
+    try:
+        migrate.upgrade(engine)
+        with Session(engine) as s:
+            s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
+                           elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
+            s.commit()
+        with tempfile.TemporaryDirectory(prefix="canopy-bench-") as tmp:
+            tmpd = Path(tmp)
+            f = tmpd / "fleet.mcap"
+            spec = synth.spec_toml({z: (200.0, 800.0) for z in zones} | {"week": (100.0, 400.0)})
+            synth.write_file(f, facility_id="bench-fac", zones=zones, t0_ns=T0, n_samples=n_samples, seed=3,
+                             spec=spec, chunk_size=4 << 20)
+            values = sum(zones.values()) * n_samples
+            n_raw, t_raw = _raw_read(f)
+            store = LocalStore(tmpd / "archive")
+            t0 = time.perf_counter()
+            res = ingest_file(f, engine=engine, store=store, source="cli")
+            t_ing = time.perf_counter() - t0
+            assert n_raw == values == res.values_rolled_up, (n_raw, values, res.values_rolled_up)
+            week = tmpd / "week.mcap"
+            synth.write_file(week, facility_id="bench-fac", zones={"week": 4}, t0_ns=T0, n_samples=7 * 8640,
+                             period_s=10.0, seed=4, spec=spec)
+            ingest_file(week, engine=engine, store=store, source="cli")
+            app = create_app(engine)
+            app.state.archive = store
+            lat = []
+            with TestClient(app) as client:
+                params = {"point": "bench-fac/week/air_te_0", "start": "2026-05-28T20:00:00Z",
+                          "end": "2026-06-04T20:00:00Z", "resolution": "1m"}
+                for i in range(110):
+                    q0 = time.perf_counter()
+                    r = client.get("/api/v1/telemetry", params=params)
+                    dt = time.perf_counter() - q0
+                    if r.status_code != 200 or r.json()["n"] < 10_000:
+                        raise RuntimeError(f"bench query: expected 200 with >= 10000 buckets, found {r.status_code}")
+                    if i >= 10:  # warm-up excluded
+                        lat.append(dt)
+            out = {
+                "ingest_points_per_s": values / t_ing,
+                "raw_read_points_per_s": n_raw / t_raw,
+                "ratio": (values / t_ing) / (n_raw / t_raw),
+                "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                "query_p99_ms": float(np.percentile(np.array(lat) * 1e3, 99)),
+                "live_lost": None,
+                "live_p99_s": None,
+                "live_note": "live ingest not implemented",
+                "values": values,
+                "file_mib": f.stat().st_size / 2**20,
+                "ingest_s": t_ing,
+                "raw_read_s": t_raw,
+                "quick": quick,
+            }
+    finally:
+        engine.dispose()
+        with admin.connect() as c:
+            c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+    return out
+
+
+def bench(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    quick: bool = typer.Option(False, "--quick", help="10 minutes of data instead of 1 hour"),
+) -> None:
+    """Ingest throughput vs. raw mcap read, peak memory, 1-week query p99 (live ingest: not implemented)."""
+    figures = run_bench(quick=quick)
+    if json_out:
+        typer.echo(json.dumps(figures))
+        return
+    t = Table(title="canopy bench ingest")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    for k, v in figures.items():
+        t.add_row(k, "null" if v is None else (f"{v:,.3f}" if isinstance(v, float) else str(v)))
+    Console().print(t)

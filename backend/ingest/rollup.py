@@ -1,0 +1,308 @@
+"""Vectorised rollups and their bulk write (COPY into a staging table, then one merge).
+
+A rollup of one point over one bucket ``[b, b + W)`` holds the count ``n`` of non-missing
+samples, ``min``, ``max``, ``sum``, ``sum of squares`` and the last value with its time. These
+combine exactly over any union of disjoint sample sets (counts, sums and sums of squares add;
+min/max take the extreme; ``last`` is the one with the larger time), so partial rollups of
+several batches or files merge without reading samples again. Mean and standard deviation over
+any window follow from them:
+
+.. math::  \\bar x = S_1 / n, \\qquad \\sigma^2 = S_2 / n - \\bar x^2 \\quad \\text{(population)}
+
+Buckets are aligned to the Unix epoch (``b = floor(t / W) W``).
+
+The write path per file: :meth:`RollupStage.add` turns each batch's rollups into PostgreSQL's
+binary COPY format with numpy (no per-value or per-row Python) and streams it into a temporary
+staging table keyed by (MCAP channel, column); :meth:`RollupStage.merge` maps columns to point
+ids, groups the staged rows and upserts them with ``INSERT ... ON CONFLICT DO UPDATE``, creating
+missing monthly partitions first. Everything runs in the caller's transaction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+import numpy as np
+import sqlalchemy as sa
+from numpy.typing import NDArray
+from sqlalchemy.engine import Connection
+
+from ..db.models_ingest import PARTITION_SCHEMA, RESOLUTIONS
+
+NS = 1_000_000_000
+RES_CODES = {"1m": 1, "15m": 2, "1h": 3}
+_PG_EPOCH_US = 946_684_800 * 1_000_000  # 2000-01-01T00:00:00Z in µs since the Unix epoch
+_STAGE = "_canopy_rollup_stage"
+_MAP = "_canopy_point_map"
+
+
+@dataclass(frozen=True, slots=True)
+class Rollup:
+    """Rollups of ``p`` points over ``k`` buckets (arrays of shape (k, p) unless noted).
+
+    Attributes
+    ----------
+    bucket_ns : int64 array, shape (k,)
+        Bucket start times [ns since the Unix epoch].
+    n : int64 array
+        Non-missing sample counts; rows with ``n == 0`` carry NaN statistics.
+    vmin, vmax, vsum, vsumsq, last_value : float64 arrays
+        In the point's unit (squared for ``vsumsq``).
+    last_t_ns : int64 array
+        Time of ``last_value`` [ns]; -1 where ``n == 0``.
+    """
+
+    bucket_ns: NDArray[np.int64]
+    n: NDArray[np.int64]
+    vmin: NDArray[np.float64]
+    vmax: NDArray[np.float64]
+    vsum: NDArray[np.float64]
+    vsumsq: NDArray[np.float64]
+    last_value: NDArray[np.float64]
+    last_t_ns: NDArray[np.int64]
+
+
+def rollup(t_ns: NDArray[np.int64], values: NDArray[np.floating], *, width_s: int) -> Rollup:
+    """Bucket reductions of time-sorted samples.
+
+    Parameters
+    ----------
+    t_ns : int64 array, shape (n,)
+        Sample times [ns], non-decreasing.
+    values : float array, shape (n, p)
+        Samples; NaN = missing (not counted).
+    width_s : int
+        Bucket width [s].
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim != 2 or v.shape[0] != t.size:
+        raise ValueError(f"rollup: expected values of shape ({t.size}, p), found {v.shape}")
+    if t.size and np.any(np.diff(t) < 0):
+        raise ValueError("rollup: expected non-decreasing t_ns")
+    w = int(width_s) * NS
+    b = np.floor_divide(t, w)
+    if t.size == 0:
+        starts = np.zeros(0, dtype=np.intp)
+    else:
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(b)) + 1))
+    valid = ~np.isnan(v)
+    if starts.size == 0:
+        z = np.zeros((0, v.shape[1]))
+        return Rollup(np.zeros(0, np.int64), z.astype(np.int64), z, z, z, z, z, z.astype(np.int64))
+    v0 = np.where(valid, v, 0.0)
+    n = np.add.reduceat(valid, starts, axis=0, dtype=np.int64)
+    vsum = np.add.reduceat(v0, starts, axis=0)
+    vsumsq = np.add.reduceat(v0 * v0, starts, axis=0)
+    vmin = np.fmin.reduceat(v, starts, axis=0)
+    vmax = np.fmax.reduceat(v, starts, axis=0)
+    rows = np.where(valid, np.arange(t.size)[:, None], -1)
+    li = np.maximum.reduceat(rows, starts, axis=0)
+    ok = li >= 0
+    lic = np.where(ok, li, 0)
+    cols = np.broadcast_to(np.arange(v.shape[1]), li.shape)
+    last_value = np.where(ok, v[lic, cols], np.nan)
+    last_t = np.where(ok, t[lic], -1)
+    return Rollup(b[starts] * w, n, vmin, vmax, vsum, vsumsq, last_value, last_t)
+
+
+def coarsen(r: Rollup, *, width_s: int) -> Rollup:
+    """Combine the rollups ``r`` (time-sorted buckets that nest in ``width_s``) into ``width_s`` buckets."""
+    w = int(width_s) * NS
+    b = np.floor_divide(r.bucket_ns, w)
+    if b.size == 0:
+        return r
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(b)) + 1))
+    n = np.add.reduceat(r.n, starts, axis=0)
+    vsum = np.add.reduceat(np.where(r.n > 0, r.vsum, 0.0), starts, axis=0)
+    vsumsq = np.add.reduceat(np.where(r.n > 0, r.vsumsq, 0.0), starts, axis=0)
+    vmin = np.fmin.reduceat(r.vmin, starts, axis=0)
+    vmax = np.fmax.reduceat(r.vmax, starts, axis=0)
+    rows = np.where(r.n > 0, np.arange(b.size)[:, None], -1)
+    li = np.maximum.reduceat(rows, starts, axis=0)
+    ok = li >= 0
+    lic = np.where(ok, li, 0)
+    cols = np.broadcast_to(np.arange(r.n.shape[1]), li.shape)
+    return Rollup(b[starts] * w, n, vmin, vmax, vsum, vsumsq, np.where(ok, r.last_value[lic, cols], np.nan),
+                  np.where(ok, r.last_t_ns[lic, cols], -1))
+
+
+def rollups(t_ns: NDArray[np.int64], values: NDArray[np.floating]) -> dict[str, Rollup]:
+    """Rollups at every resolution of :data:`RESOLUTIONS`: the finest from the samples, the others
+    by :func:`coarsen` (exact, because epoch-aligned buckets nest)."""
+    items = sorted(RESOLUTIONS.items(), key=lambda kv: kv[1])
+    base_name, base_w = items[0]
+    out = {base_name: rollup(t_ns, values, width_s=base_w)}
+    for name, w in items[1:]:
+        if w % base_w:
+            raise ValueError(f"rollup widths: expected multiples of {base_w} s, found {w} s")
+        out[name] = coarsen(out[base_name], width_s=w)
+    return out
+
+
+def _copy_rows(r: Rollup, *, res: int, channel_id: int) -> bytes:
+    """PostgreSQL binary COPY rows (no header/trailer) of the non-empty cells of ``r``."""
+    k, p = r.n.shape
+    kk, cc = np.nonzero(r.n > 0)
+    m = kk.size
+    dt = np.dtype([
+        ("nf", ">i2"),
+        ("l0", ">i4"), ("res", ">i2"),
+        ("l1", ">i4"), ("chan", ">i4"),
+        ("l2", ">i4"), ("col", ">i4"),
+        ("l3", ">i4"), ("bucket", ">i8"),
+        ("l4", ">i4"), ("n", ">i8"),
+        ("l5", ">i4"), ("vmin", ">f8"),
+        ("l6", ">i4"), ("vmax", ">f8"),
+        ("l7", ">i4"), ("vsum", ">f8"),
+        ("l8", ">i4"), ("vsumsq", ">f8"),
+        ("l9", ">i4"), ("last_value", ">f8"),
+        ("l10", ">i4"), ("last_t_ns", ">i8"),
+    ])
+    a = np.empty(m, dtype=dt)
+    a["nf"] = 11
+    for name, size in (("l0", 2), ("l1", 4), ("l2", 4), ("l3", 8), ("l4", 8), ("l5", 8), ("l6", 8),
+                       ("l7", 8), ("l8", 8), ("l9", 8), ("l10", 8)):
+        a[name] = size
+    a["res"] = res
+    a["chan"] = channel_id
+    a["col"] = cc
+    a["bucket"] = r.bucket_ns[kk] // 1000 - _PG_EPOCH_US
+    a["n"] = r.n[kk, cc]
+    a["vmin"] = r.vmin[kk, cc]
+    a["vmax"] = r.vmax[kk, cc]
+    a["vsum"] = r.vsum[kk, cc]
+    a["vsumsq"] = r.vsumsq[kk, cc]
+    a["last_value"] = r.last_value[kk, cc]
+    a["last_t_ns"] = r.last_t_ns[kk, cc]
+    return a.tobytes()
+
+
+_HEADER = b"PGCOPY\n\xff\r\n\x00" + (0).to_bytes(4, "big") + (0).to_bytes(4, "big")
+_TRAILER = (-1).to_bytes(2, "big", signed=True)
+
+
+class RollupStage:
+    """Staging of one file's rollups inside the caller's transaction (see the module docstring)."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.conn = conn
+        self.rows = 0
+        conn.execute(sa.text(
+            f"CREATE TEMP TABLE {_STAGE} (res smallint, chan int, col int, bucket timestamptz, n bigint, "
+            "vmin float8, vmax float8, vsum float8, vsumsq float8, last_value float8, last_t_ns bigint) "
+            "ON COMMIT DROP"))
+        conn.execute(sa.text(f"CREATE TEMP TABLE {_MAP} (chan int, col int, point_id int) ON COMMIT DROP"))
+
+    def add(self, t_ns: NDArray[np.int64], values: NDArray[np.floating], *, channel_id: int) -> int:
+        """Roll up one time-sorted batch of a channel at every resolution and COPY it in.
+
+        Returns the number of staged rows.
+        """
+        parts = [_copy_rows(r, res=RES_CODES[name], channel_id=channel_id)
+                 for name, r in rollups(t_ns, values).items()]
+        payload = b"".join(parts)
+        n = len(payload)
+        if not n:
+            return 0
+        raw = self.conn.connection.driver_connection
+        with raw.cursor() as cur:
+            with cur.copy(f"COPY {_STAGE} FROM STDIN (FORMAT BINARY)") as cp:
+                cp.write(_HEADER)
+                cp.write(payload)
+                cp.write(_TRAILER)
+            staged = cur.rowcount
+        self.rows += staged
+        return staged
+
+    def map_points(self, channel_id: int, point_ids: list[int]) -> None:
+        """Declare that column ``i`` of ``channel_id`` is point ``point_ids[i]``."""
+        raw = self.conn.connection.driver_connection
+        with raw.cursor() as cur:
+            with cur.copy(f"COPY {_MAP} (chan, col, point_id) FROM STDIN") as cp:
+                for i, pid in enumerate(point_ids):
+                    cp.write_row((channel_id, i, pid))
+
+    def merge(self) -> dict[str, int]:
+        """Upsert the staged rollups into ``rollup_1m/15m/1h``; returns rows upserted per table."""
+        out: dict[str, int] = {}
+        if self.rows == 0:
+            return {f"rollup_{name}": 0 for name in RESOLUTIONS}
+        self.conn.execute(sa.text("SET LOCAL work_mem = '64MB'"))
+        self.conn.execute(sa.text(f"ANALYZE {_STAGE}"))
+        select = (f"SELECT m.point_id, s.bucket, sum(s.n), min(s.vmin), max(s.vmax), sum(s.vsum), sum(s.vsumsq), "
+                  f"(array_agg(s.last_value ORDER BY s.last_t_ns DESC))[1], max(s.last_t_ns) "
+                  f"FROM {_STAGE} s JOIN {_MAP} m ON m.chan = s.chan AND m.col = s.col WHERE s.res = :res "
+                  "GROUP BY m.point_id, s.bucket")
+        for name in RESOLUTIONS:
+            table = f"rollup_{name}"
+            created = ensure_partitions(self.conn, table=table, res_code=RES_CODES[name])
+            r = self.conn.execute(sa.text(f"""
+                INSERT INTO {table} AS r (point_id, bucket, n, vmin, vmax, vsum, vsumsq, last_value, last_t_ns)
+                {select}
+                ON CONFLICT (point_id, bucket) DO UPDATE SET
+                    n = r.n + EXCLUDED.n,
+                    vmin = LEAST(r.vmin, EXCLUDED.vmin),
+                    vmax = GREATEST(r.vmax, EXCLUDED.vmax),
+                    vsum = r.vsum + EXCLUDED.vsum,
+                    vsumsq = r.vsumsq + EXCLUDED.vsumsq,
+                    last_value = CASE WHEN EXCLUDED.last_t_ns >= r.last_t_ns THEN EXCLUDED.last_value
+                                      ELSE r.last_value END,
+                    last_t_ns = GREATEST(r.last_t_ns, EXCLUDED.last_t_ns)
+            """), {"res": RES_CODES[name]})
+            out[table] = r.rowcount
+            for part in created:  # planner statistics for a new partition (autovacuum takes over later)
+                self.conn.execute(sa.text(f'ANALYZE {PARTITION_SCHEMA}."{part}"'))
+        return out
+
+
+def is_partitioned(conn: Connection, table: str) -> bool:
+    """True when ``table`` is a natively partitioned table (False: TimescaleDB hypertable or plain)."""
+    kind = conn.execute(sa.text(
+        "SELECT c.relkind FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+        "WHERE n.nspname = 'public' AND c.relname = :t"), {"t": table}).scalar()
+    return kind == "p"
+
+
+def month_bounds(ts: datetime) -> tuple[datetime, datetime]:
+    """First instant of ``ts``'s UTC month and of the next month."""
+    ts = ts.astimezone(timezone.utc)
+    lo = datetime(ts.year, ts.month, 1, tzinfo=timezone.utc)
+    hi = datetime(ts.year + (ts.month == 12), ts.month % 12 + 1, 1, tzinfo=timezone.utc)
+    return lo, hi
+
+
+def partition_name(table: str, lo: datetime) -> str:
+    """Name of ``table``'s partition for the month starting at ``lo``, e.g. ``rollup_1m_p2026_12``."""
+    return f"{table}_p{lo.year:04d}_{lo.month:02d}"
+
+
+def ensure_partitions(conn: Connection, *, table: str, res_code: int) -> list[str]:
+    """Create the monthly partitions of ``table`` that the staged rows need; return the created names.
+
+    A transaction-scoped advisory lock serialises concurrent creators; the DDL is part of the
+    ingest transaction, so a failed ingest leaves no new partition either.
+    """
+    if not is_partitioned(conn, table):
+        return []
+    months = conn.execute(sa.text(
+        f"SELECT DISTINCT date_trunc('month', bucket AT TIME ZONE 'UTC') FROM {_STAGE} WHERE res = :res"),
+        {"res": res_code}).scalars().all()
+    if not months:
+        return []
+    conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('canopy.rollup_partitions'))"))
+    existing = set(conn.execute(sa.text(
+        "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid "
+        "JOIN pg_class p ON p.oid = i.inhparent WHERE p.relname = :t"), {"t": table}).scalars())
+    created = []
+    for m in sorted(months):
+        lo, hi = month_bounds(m.replace(tzinfo=timezone.utc))
+        name = partition_name(table, lo)
+        if name in existing:
+            continue
+        conn.execute(sa.text(
+            f'CREATE TABLE {PARTITION_SCHEMA}."{name}" PARTITION OF public.{table} '
+            f"FOR VALUES FROM ('{lo.isoformat()}') TO ('{hi.isoformat()}')"))
+        created.append(name)
+    return created

@@ -1,0 +1,467 @@
+"""One streaming, CRC-checked pass over any MCAP file, with byte offsets in every error.
+
+:func:`scan_mcap` drives :class:`mcap.stream_reader.StreamReader` (``validate_crcs=True``,
+``emit_chunks=True``) over a counting file wrapper, so the byte offset of every top-level record
+is known; chunks are opened with :func:`mcap.stream_reader.breakup_chunk` (CRC checked). Every
+failure of the library (``McapError`` and subclasses, ``CRCValidationError``, ``zstandard``/``lz4``
+errors, ``struct.error``, ``UnicodeDecodeError``, ...) becomes a :class:`CorruptFile` or
+:class:`TruncatedFile` naming the record kind, its index and byte offset, and the failed check.
+
+Checks beyond the library's: leading and trailing magic, nothing after the trailing magic,
+chunk compression known, Attachment CRCs, the summary CRC of the Footer, Statistics counts and
+time range equal to what the data section holds, ChunkIndex records pointing at Chunk records
+with matching lengths and time ranges, Message records referring to known channels, channels
+referring to known schemas, repeated schema/channel records identical to the first.
+
+The caller sees records through a :class:`ScanHandler`; the pass keeps only per-channel counts
+and time ranges, so memory does not grow with the file.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO, Protocol
+
+from mcap import records as MR
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
+from mcap.opcode import Opcode
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+from .errors import CorruptFile, EmptyFile, IngestError, TruncatedFile
+
+MAGIC = b"\x89MCAP0\r\n"
+KNOWN_COMPRESSION = ("", "zstd", "lz4")
+RECORD_LIMIT = 4 * 2**30
+"""Largest record the scanner accepts [bytes] (the mcap library's default limit)."""
+
+
+def opcode_name(op: int | None) -> str:
+    """Record kind of an opcode, e.g. ``Chunk``; ``opcode 0x42`` when unknown."""
+    if op is None:
+        return "record"
+    try:
+        return "".join(p.capitalize() for p in Opcode(op).name.split("_"))
+    except ValueError:
+        return f"record (opcode 0x{op:02X})"
+
+
+class _CountingFile:
+    """Read-only wrapper that counts the bytes handed to the reader."""
+
+    def __init__(self, f: BinaryIO) -> None:
+        self._f = f
+        self.pos = 0
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        self.pos += len(data)
+        return data
+
+
+@dataclass
+class ChannelStats:
+    """What the scan learned about one channel."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    metadata: dict[str, str]
+    schema_id: int
+    schema_name: str | None
+    schema_encoding: str | None
+    count: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+
+
+@dataclass
+class ScanResult:
+    """Index of a scanned file.
+
+    Attributes
+    ----------
+    size : int
+        File size [bytes].
+    channels : dict of int to ChannelStats
+    message_count : int
+    start_ns, end_ns : int or None
+        First and last log time over all messages [ns].
+    chunk_count, attachment_count, metadata_count : int
+    metadata : list of (name, dict)
+        Metadata records of the data section.
+    attachments : dict of str to bytes
+        Attachments whose name the handler asked to keep (see :attr:`ScanHandler.keep_attachments`).
+    """
+
+    size: int
+    channels: dict[int, ChannelStats] = field(default_factory=dict)
+    schemas: dict[int, Any] = field(default_factory=dict)
+    message_count: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    chunk_count: int = 0
+    attachment_count: int = 0
+    metadata_count: int = 0
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+
+
+class ScanHandler(Protocol):
+    """Callbacks of :func:`scan_mcap` (all optional in spirit: implement them as no-ops)."""
+
+    keep_attachments: frozenset[str]
+
+    def on_channel(self, ch: ChannelStats, *, offset: int) -> None:
+        """A channel was defined (first occurrence only)."""
+
+    def on_message(self, ch: ChannelStats, msg: MR.Message, *, index: int, offset: int) -> None:
+        """A message (``index``: 0-based over the file, ``offset``: its record or its chunk)."""
+
+    def on_end(self, result: ScanResult) -> None:
+        """The pass finished and every check passed."""
+
+
+@dataclass
+class _Where:
+    index: int = -1  # index of the current top-level record
+    offset: int = len(MAGIC)  # byte offset of the current top-level record
+    inner: str = ""
+
+
+def scan_mcap(path: str | os.PathLike[str], handler: ScanHandler) -> ScanResult:
+    """Verify and index ``path`` in one streaming pass, calling ``handler`` on the way.
+
+    Raises
+    ------
+    EmptyFile
+        Zero bytes.
+    TruncatedFile
+        The file ends inside a record or before Footer and trailing magic.
+    CorruptFile
+        Any other framing, CRC, compression or summary inconsistency.
+    backend.ingest.errors.IngestError
+        Whatever the handler raises passes through unchanged.
+    """
+    p = Path(path)
+    size = p.stat().st_size
+    if size == 0:
+        raise EmptyFile(f"{p.name}: file is empty (0 bytes); expected MCAP magic, records, Footer, magic")
+    res = ScanResult(size=size)
+    where = _Where()
+    with open(p, "rb") as raw, open(p, "rb") as side:
+        cf = _CountingFile(raw)
+        try:
+            _run(cf, side, handler, res, where)
+        except IngestError:
+            raise
+        except CRCValidationError as exc:
+            kind = type(exc.record).__name__
+            what = "data section CRC (DataEnd)" if kind == "DataEnd" else f"{kind} CRC"
+            raise CorruptFile(
+                f"{kind} record #{where.index} at byte offset {where.offset}{where.inner}: {what} check failed: "
+                f"expected 0x{exc.expected:08X}, found 0x{exc.actual:08X}"
+            ) from exc
+        except InvalidMagic as exc:
+            if where.index < 0:
+                raise CorruptFile(
+                    f"byte offset 0: expected MCAP magic {MAGIC.hex(' ')}, found {_peek(side, 0, 8).hex(' ')}"
+                ) from exc
+            raise CorruptFile(
+                f"byte offset {cf.pos - 8}: expected trailing MCAP magic after the Footer, found "
+                f"{_peek(side, cf.pos - 8, 8).hex(' ')}"
+            ) from exc
+        except (EndOfFile, struct.error, RecordLengthLimitExceeded) as exc:
+            raise _truncated(side, size, where, exc) from exc
+        except (McapError, ValueError, KeyError, IndexError, OverflowError, UnicodeDecodeError,
+                MemoryError, zlib.error) as exc:
+            raise _corrupt(side, size, where, exc) from exc
+        except Exception as exc:  # zstandard.ZstdError, lz4 errors: no common base class
+            mod = type(exc).__module__.split(".")[0]
+            if mod in ("zstandard", "lz4", "_zstd"):
+                raise CorruptFile(
+                    f"Chunk record #{where.index} at byte offset {where.offset}: decompression failed "
+                    f"({type(exc).__name__}: {exc})"
+                ) from exc
+            raise
+    handler.on_end(res)
+    return res
+
+
+def _peek(side: BinaryIO, offset: int, n: int) -> bytes:
+    side.seek(max(offset, 0))
+    return side.read(n)
+
+
+def _header_at(side: BinaryIO, offset: int) -> tuple[int | None, int | None]:
+    h = _peek(side, offset, 9)
+    op = h[0] if len(h) >= 1 else None
+    length = struct.unpack("<Q", h[1:9])[0] if len(h) == 9 else None
+    return op, length
+
+
+def _truncated(side: BinaryIO, size: int, where: _Where, exc: BaseException) -> CorruptFile:
+    op, length = _header_at(side, where.offset)
+    if op is None:
+        return TruncatedFile(
+            f"after record #{where.index - 1}: expected another record (at least a Footer and the "
+            f"trailing magic), file ends at byte {size}"
+        )
+    name = opcode_name(op)
+    if length is None:
+        return TruncatedFile(
+            f"{name} record #{where.index} at byte offset {where.offset}: expected a 9-byte record "
+            f"header, file ends at byte {size}"
+        )
+    end = where.offset + 9 + length
+    if end > size:
+        return TruncatedFile(
+            f"{name} record #{where.index} at byte offset {where.offset}: record length {length} "
+            f"expects bytes up to {end}, file ends at byte {size}"
+        )
+    return CorruptFile(
+        f"{name} record #{where.index} at byte offset {where.offset}{where.inner}: fields run past the "
+        f"record's length {length} ({type(exc).__name__}: {exc})"
+    )
+
+
+def _corrupt(side: BinaryIO, size: int, where: _Where, exc: BaseException) -> CorruptFile:
+    op, length = _header_at(side, where.offset)
+    if length is not None and where.offset + 9 + length > size:
+        return TruncatedFile(
+            f"{opcode_name(op)} record #{where.index} at byte offset {where.offset}: record length "
+            f"{length} expects bytes up to {where.offset + 9 + length}, file ends at byte {size}"
+        )
+    return CorruptFile(
+        f"{opcode_name(op)} record #{where.index} at byte offset {where.offset}{where.inner}: "
+        f"unparseable ({type(exc).__name__}: {exc})"
+    )
+
+
+def _attachment_crc(side: BinaryIO, offset: int, a: MR.Attachment) -> tuple[int, int]:
+    """(stored CRC, computed CRC) of an Attachment record at ``offset``."""
+    name = a.name.encode()
+    media = a.media_type.encode()
+    body = (struct.pack("<QQ", a.log_time, a.create_time) + struct.pack("<I", len(name)) + name
+            + struct.pack("<I", len(media)) + media + struct.pack("<Q", len(a.data)))
+    stored = struct.unpack("<I", _peek(side, offset + 9 + len(body) + len(a.data), 4))[0]
+    return stored, zlib.crc32(a.data, zlib.crc32(body))
+
+
+def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResult, where: _Where) -> None:
+    reader = StreamReader(cf, skip_magic=False, emit_chunks=True, validate_crcs=True,
+                          record_size_limit=RECORD_LIMIT)
+    channels = res.channels
+    schemas = res.schemas
+    chunks: dict[int, tuple[int, int, int]] = {}  # offset -> (record length, start, end)
+    chunk_indexes: list[tuple[int, MR.ChunkIndex]] = []
+    stats: tuple[int, MR.Statistics] | None = None
+    footer: tuple[int, MR.Footer] | None = None
+    data_end_seen = False
+    last_end = len(MAGIC)
+    top = -1
+    in_summary = False
+    keep = handler.keep_attachments
+
+    def define(rec: Any, off: int) -> None:
+        if isinstance(rec, MR.Schema):
+            old = schemas.get(rec.id)
+            if old is None:
+                if rec.id == 0:
+                    raise CorruptFile(f"Schema record at byte offset {off}: expected schema id > 0, found 0")
+                schemas[rec.id] = rec
+            elif (old.name, old.encoding, old.data) != (rec.name, rec.encoding, rec.data):
+                raise CorruptFile(
+                    f"Schema record at byte offset {off}: schema id {rec.id} repeated with different "
+                    f"content (expected name {old.name!r}, found {rec.name!r})"
+                )
+        else:
+            old = channels.get(rec.id)
+            if old is None:
+                if rec.schema_id != 0 and rec.schema_id not in schemas:
+                    raise CorruptFile(
+                        f"Channel record at byte offset {off}: channel {rec.id} {rec.topic!r} refers to "
+                        f"schema id {rec.schema_id}, expected a Schema record before it, found none"
+                    )
+                sch = schemas.get(rec.schema_id)
+                ch = ChannelStats(
+                    id=rec.id, topic=rec.topic, message_encoding=rec.message_encoding,
+                    metadata=dict(rec.metadata), schema_id=rec.schema_id,
+                    schema_name=None if sch is None else sch.name,
+                    schema_encoding=None if sch is None else sch.encoding,
+                )
+                channels[rec.id] = ch
+                if not in_summary:
+                    handler.on_channel(ch, offset=off)
+            elif (old.topic, old.message_encoding, old.schema_id, old.metadata) != (
+                    rec.topic, rec.message_encoding, rec.schema_id, dict(rec.metadata)):
+                raise CorruptFile(
+                    f"Channel record at byte offset {off}: channel id {rec.id} repeated with different "
+                    f"content (expected topic {old.topic!r}, found {rec.topic!r})"
+                )
+
+    def message(rec: MR.Message, off: int) -> None:
+        ch = channels.get(rec.channel_id)
+        if ch is None:
+            raise CorruptFile(
+                f"Message #{res.message_count} at byte offset {off}{where.inner}: refers to channel id "
+                f"{rec.channel_id}, expected a Channel record before it, found none"
+            )
+        t = rec.log_time
+        ch.count += 1
+        if ch.start_ns is None or t < ch.start_ns:
+            ch.start_ns = t
+        if ch.end_ns is None or t > ch.end_ns:
+            ch.end_ns = t
+        handler.on_message(ch, rec, index=res.message_count, offset=off)
+        res.message_count += 1
+
+    for rec in reader.records:
+        top += 1
+        off = last_end
+        last_end = cf.pos
+        where.index, where.offset, where.inner = top, off, ""
+        if isinstance(rec, MR.Chunk):
+            if in_summary:
+                raise CorruptFile(f"Chunk record #{top} at byte offset {off}: expected no Chunk after DataEnd")
+            if rec.compression not in KNOWN_COMPRESSION:
+                raise CorruptFile(
+                    f"Chunk record #{top} at byte offset {off}: compression {rec.compression!r}: expected one "
+                    f"of {list(KNOWN_COMPRESSION)} ('' = none)"
+                )
+            inner = breakup_chunk(rec, validate_crc=True)
+            res.chunk_count += 1
+            chunks[off] = (last_end - off - 9, rec.message_start_time, rec.message_end_time)
+            lo = hi = None
+            for j, r in enumerate(inner):
+                where.inner = f" (record {j} inside the chunk)"
+                if isinstance(r, (MR.Schema, MR.Channel)):
+                    define(r, off)
+                elif isinstance(r, MR.Message):
+                    lo = r.log_time if lo is None else min(lo, r.log_time)
+                    hi = r.log_time if hi is None else max(hi, r.log_time)
+                    message(r, off)
+            if lo is not None and (lo, hi) != (rec.message_start_time, rec.message_end_time):
+                raise CorruptFile(
+                    f"Chunk record #{top} at byte offset {off}: expected message_start_time/end_time "
+                    f"{lo}/{hi} (the messages inside), found {rec.message_start_time}/{rec.message_end_time}"
+                )
+            where.index, where.offset, where.inner = top + 1, last_end, ""
+            continue
+        if isinstance(rec, (MR.Schema, MR.Channel)):
+            define(rec, off)
+        elif isinstance(rec, MR.Message):
+            if in_summary:
+                raise CorruptFile(f"Message record #{top} at byte offset {off}: expected no Message after DataEnd")
+            message(rec, off)
+        elif isinstance(rec, MR.Attachment):
+            stored, got = _attachment_crc(side, off, rec)
+            if stored != 0 and stored != got:
+                raise CorruptFile(
+                    f"Attachment record #{top} {rec.name!r} at byte offset {off}: Attachment CRC check failed: "
+                    f"expected 0x{stored:08X}, found 0x{got:08X}"
+                )
+            res.attachment_count += 1
+            if rec.name in keep:
+                res.attachments.setdefault(rec.name, rec.data)
+        elif isinstance(rec, MR.Metadata):
+            if not in_summary:
+                res.metadata_count += 1
+                res.metadata.append((rec.name, dict(rec.metadata)))
+        elif isinstance(rec, MR.DataEnd):
+            data_end_seen = True
+            in_summary = True
+        elif isinstance(rec, MR.Statistics):
+            stats = (off, rec)
+        elif isinstance(rec, MR.ChunkIndex):
+            chunk_indexes.append((off, rec))
+        elif isinstance(rec, MR.Footer):
+            footer = (off, rec)
+        where.index, where.offset, where.inner = top + 1, last_end, ""
+    where.index, where.offset, where.inner = top + 1, last_end, ""
+    if res.message_count:
+        res.start_ns, res.end_ns = _min_time(res), _max_time(res)
+    # The generator has read the trailing magic after the Footer.
+    trailing = res.size - cf.pos
+    if trailing:
+        raise CorruptFile(
+            f"byte offset {cf.pos}: expected the end of the file after the trailing magic, found "
+            f"{trailing} more bytes"
+        )
+    if footer is None:  # pragma: no cover - StreamReader stops only at a Footer
+        raise TruncatedFile(f"file ends at byte {res.size} before a Footer record")
+    _check_summary(side, res, footer, stats, chunks, chunk_indexes, data_end_seen)
+
+
+def _check_summary(side: BinaryIO, res: ScanResult, footer: tuple[int, MR.Footer],
+                   stats: tuple[int, MR.Statistics] | None, chunks: dict[int, tuple[int, int, int]],
+                   chunk_indexes: list[tuple[int, MR.ChunkIndex]], data_end_seen: bool) -> None:
+    foff, f = footer
+    if f.summary_start:
+        if not len(MAGIC) <= f.summary_start <= foff:
+            raise CorruptFile(
+                f"Footer record at byte offset {foff}: summary_start {f.summary_start}: expected an offset "
+                f"in [8, {foff}]"
+            )
+        if f.summary_crc:
+            side.seek(f.summary_start)
+            covered = side.read(foff + 9 + 16 - f.summary_start)
+            got = zlib.crc32(covered)
+            if got != f.summary_crc:
+                raise CorruptFile(
+                    f"Footer record at byte offset {foff}: summary CRC check failed (summary section from "
+                    f"byte {f.summary_start}): expected 0x{f.summary_crc:08X}, found 0x{got:08X}"
+                )
+    if stats is not None:
+        soff, s = stats
+        counts = {cid: ch.count for cid, ch in res.channels.items() if ch.count}
+        stated = {cid: n for cid, n in s.channel_message_counts.items() if n}
+        checks = [
+            ("message_count", s.message_count, res.message_count),
+            ("channel_count", s.channel_count, len(res.channels)),
+            ("schema_count", s.schema_count, len(res.schemas)),
+            ("chunk_count", s.chunk_count, res.chunk_count),
+            ("attachment_count", s.attachment_count, res.attachment_count),
+            ("metadata_count", s.metadata_count, res.metadata_count),
+        ]
+        if res.message_count:
+            checks += [("message_start_time", s.message_start_time, _min_time(res)),
+                       ("message_end_time", s.message_end_time, _max_time(res))]
+        for name, found, expected in checks:
+            if found != expected:
+                raise CorruptFile(
+                    f"Statistics record at byte offset {soff}: {name}: expected {expected} (what the data "
+                    f"section holds), found {found}"
+                )
+        if s.channel_message_counts and stated != counts:
+            raise CorruptFile(
+                f"Statistics record at byte offset {soff}: channel_message_counts: expected {counts} (what "
+                f"the data section holds), found {stated}"
+            )
+    for ioff, ci in chunk_indexes:
+        c = chunks.get(ci.chunk_start_offset)
+        if c is None:
+            raise CorruptFile(
+                f"ChunkIndex record at byte offset {ioff}: chunk_start_offset {ci.chunk_start_offset}: "
+                f"expected the offset of a Chunk record, found none there"
+            )
+        length, lo, hi = c
+        if ci.chunk_length != length + 9 or (ci.message_start_time, ci.message_end_time) != (lo, hi):
+            raise CorruptFile(
+                f"ChunkIndex record at byte offset {ioff}: expected chunk_length {length + 9} and times "
+                f"{lo}..{hi} of the Chunk at {ci.chunk_start_offset}, found {ci.chunk_length} and "
+                f"{ci.message_start_time}..{ci.message_end_time}"
+            )
+    if not data_end_seen and f.summary_start:
+        raise CorruptFile(f"Footer record at byte offset {foff}: expected a DataEnd record before the summary")
+
+
+def _min_time(res: ScanResult) -> int:
+    return min(ch.start_ns for ch in res.channels.values() if ch.start_ns is not None)
+
+
+def _max_time(res: ScanResult) -> int:
+    return max(ch.end_ns for ch in res.channels.values() if ch.end_ns is not None)
