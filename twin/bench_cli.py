@@ -33,17 +33,19 @@ def emit(title: str, figures: dict, *, json_out: bool, notes: list[str] | None =
 def twin(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     quick: bool = typer.Option(False, "--quick", help="3 days and 8 variants x 1 day instead of 30 days and 64 x 7"),
-    shipped: bool = typer.Option(False, "--shipped", help="the shipped 30-zone Illinois facility instead of the synthetic 30-zone one"),
+    synthetic: bool = typer.Option(False, "--synthetic", help="a synthetic 30-zone facility instead of the shipped Illinois one"),
+    serial_batch: bool = typer.Option(False, "--serial-batch", help="run the batch on one core (default: numba threads on all cores)"),
 ) -> None:
     """Zone physics speed: a 30-zone facility for 30 days at the 10 s step with all equipment active
-    (target <= 10 s wall on one core, < 1 GiB), and 64 variants for 7 days (target <= 60 s)."""
+    (target <= 10 s wall on one core, < 1 GiB), and 64 variants for 7 days (target <= 60 s; numba threads
+    over the variants unless --serial-batch)."""
     from twin.physics.bench import run_benchmark
     from twin.spec import load_facility
     from twin.spec.load import DATA_DIR
 
-    fac = load_facility(DATA_DIR / "illinois-continental-120k.toml") if shipped else None
-    fig = run_benchmark(quick=quick, facility=fac)
-    fig["facility"] = "illinois-continental-120k" if shipped else "synthetic-30"
+    fac = None if synthetic else load_facility(DATA_DIR / "illinois-continental-120k.toml")
+    fig = run_benchmark(quick=quick, facility=fac, batch_threads="serial" if serial_batch else "parallel")
+    fig["facility"] = "synthetic-30" if synthetic else "illinois-continental-120k"
     emit("canopy bench twin", fig, json_out=json_out,
          notes=["numba compile/cache load (compile_s) is excluded from the timed figures"])
 

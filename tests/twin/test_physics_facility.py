@@ -83,3 +83,27 @@ def test_each_facility_runs_a_day_and_conserves(path: Path) -> None:
     m = ZoneModel(fp.params, adjacency=fp.adjacency, state=st)
     m.advance(acts, w)
     np.testing.assert_array_equal(m.state, res.state_end)
+
+
+def test_operating_envelope_mapping_from_the_spec() -> None:
+    """Supply airflow gives the heating rise and coil span; the heating source its T_supply."""
+    # Illinois flower room: chilled-water AHU 140.7 kW cooling / 120 kW hot-water heating, 7.5 m3/s
+    fdir = ROOT / "datasets" / "facilities"
+    fac = load_facility(fdir / "illinois-continental-120k.toml")
+    p = params_from_facility(fac).params
+    p_pa = 101325.0 * (1.0 - 2.25577e-5 * fac.location.elevation_m) ** 5.25588  # ASHRAE eq. 3
+    rho_cp = p_pa / (8.314462618 / 0.028966 * 293.15) * 1006.0
+    assert p.cool_coil_span_k[0] == pytest.approx(140_700.0 / (rho_cp * 7.5), rel=1e-4)
+    assert p.heat_supply_rise_k[0] == pytest.approx(120_000.0 / (rho_cp * 7.5), rel=1e-4)
+    assert p.heat_supply_max_c[0] == 80.0  # hot-water coil
+    # glass greenhouse compartments: boiler pipe rails at max_water_c = 80 degC, rated at 20 degC
+    gh = params_from_facility(load_facility(fdir / "glass-greenhouse.toml"))
+    assert gh.params.heat_supply_max_c[0] == 80.0
+    assert gh.params.heat_supply_rise_k[0] == pytest.approx(60.0)
+    # small indoor farm: split heat pumps -> 55 degC supply air
+    small = load_facility(fdir / "small-indoor-farm.toml")
+    sf = params_from_facility(small)
+    assert np.all(sf.params.heat_supply_max_c == 55.0)
+    assert np.all(sf.params.hvac_curves == 1.0)
+    lin = params_from_facility(small, hvac_model="linear")
+    assert np.all(lin.params.hvac_curves == 0.0)

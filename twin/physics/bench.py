@@ -69,8 +69,12 @@ def _rss_mib() -> float:
     return psutil.Process(os.getpid()).memory_info().rss / 2**20
 
 
-def run_benchmark(*, quick: bool = False, facility=None) -> dict[str, float]:
+def run_benchmark(*, quick: bool = False, facility=None, batch_threads: str = "parallel") -> dict[str, float]:
     """Time the kernel; return the figures (wall times in s, memory in MiB).
+
+    ``facility``: a ``twin.spec.Facility`` (e.g. the shipped 30-zone Illinois site) whose zones,
+    partitions, equipment envelopes and HVAC curves replace the synthetic facility; the seeded
+    commands and weather are the same.
 
     Returns
     -------
@@ -97,6 +101,10 @@ def run_benchmark(*, quick: bool = False, facility=None) -> dict[str, float]:
     warm = ZoneModel(params, adjacency=adj)
     w_small = _weather(4, n_zones, 1)
     warm.advance(_actions(4, n_zones, 2), w_small, hold_steps=_CTRL_HOLD_STEPS)
+    if batch_threads == "parallel":
+        warm_p = ZoneModel(ZoneParams.stack([ZoneParams(n_zones, **params.as_dict())] * 2), adjacency=adj,
+                           threads="parallel")
+        warm_p.advance(_actions(4, n_zones, 2), w_small, hold_steps=_CTRL_HOLD_STEPS)
     compile_s = time.perf_counter() - t0
 
     n1 = int(days_single * 86400 / DEFAULT_DT_S)
@@ -119,7 +127,7 @@ def run_benchmark(*, quick: bool = False, facility=None) -> dict[str, float]:
     batch = ZoneParams.stack(variants)
     w2 = _weather(n2, n_zones, 3)
     a2 = _actions(n2, n_zones, 4)
-    bm = ZoneModel(batch, adjacency=adj, state=initial_state(batch, t_air_c=22.0))
+    bm = ZoneModel(batch, adjacency=adj, state=initial_state(batch, t_air_c=22.0), threads=batch_threads)
     t0, c0 = time.perf_counter(), time.process_time()
     out2, _ = bm.advance(a2, w2, hold_steps=_CTRL_HOLD_STEPS, record_every=180)
     batch_wall, batch_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -150,6 +158,7 @@ def run_benchmark(*, quick: bool = False, facility=None) -> dict[str, float]:
         "single_days": float(days_single),
         "batch_variants": float(n_var),
         "batch_days": float(days_batch),
+        "batch_threads": batch_threads,
         "dt_s": DEFAULT_DT_S,
     }
 

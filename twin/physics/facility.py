@@ -15,7 +15,8 @@ import numpy as np
 
 from twin import psychro
 from twin.errors import SpecError
-from twin.physics.params import PARAM_SPECS, Adjacency, ZoneParams
+from twin.physics.constants import CP_DRY_AIR_J_KG_K, R_DRY_AIR_J_KG_K, T_REF_AIR_K
+from twin.physics.params import CURVE_TERMS, HVAC_CURVES, PARAM_SPECS, Adjacency, ZoneParams
 
 __all__ = ["FacilityParams", "params_from_facility", "leaf_boundary_resistance_s_m"]
 
@@ -27,6 +28,14 @@ _SUBSTRATE_M3_PER_M2 = 0.0125
 _AIR_SPEED_M_S = 0.1
 _LEAF_DT_K = 1.0
 _DEFAULTS = {s.name: s.default for s in PARAM_SPECS}
+# Highest delivery temperature of each heating source [degC] (see PARAM_SPECS
+# ``heat_supply_max_c``): heat-pump condensing limit (supply air ~55 degC, ASHRAE HVAC Systems &
+# Equipment 2020 ch. 9), hot-water coil at the usual 80-82 degC supply water, furnace and
+# electric-resistance high-limit switches ~80 degC.
+_HEAT_SUPPLY_MAX_C = {"heat_pump": 55.0, "gas_furnace": 80.0, "hot_water": 80.0,
+                      "electric_resistance": 80.0}
+# Room temperature at which pipe-rail output is rated [degC]; EN 442-2.
+_PIPE_RATING_ROOM_C = 20.0
 
 
 def leaf_boundary_resistance_s_m(leaf_width_m: float, *, air_speed_m_s: float = _AIR_SPEED_M_S,
@@ -59,11 +68,45 @@ def _curve_slope_per_k(curve: Any, *, x_c: float, y_c: float) -> float:
     return float(np.clip(df / 10.0 / f0, -0.2, 0.2))
 
 
+def _curve_row(curve: Any) -> np.ndarray:
+    """A ``Biquadratic`` as the kernel's 10 numbers (a..f, x_min, x_max, y_min, y_max)."""
+    return np.array([float(getattr(curve, t)) for t in CURVE_TERMS])
+
+
+class _CurveMix:
+    """Capacity-weighted mix of the biquadratic curves of a zone's units.
+
+    Coefficients are weighted by capacity (exact for the total capacity when the units share
+    their clip ranges); ranges are those of the largest unit, and a note records a mismatch.
+    """
+
+    def __init__(self) -> None:
+        self.sum = np.zeros(6)
+        self.w = 0.0
+        self.big: tuple[float, np.ndarray] | None = None
+        self.ranges: set[tuple[float, ...]] = set()
+
+    def add(self, row: np.ndarray, weight: float) -> None:
+        if weight <= 0:
+            return
+        self.sum += weight * row[:6]
+        self.w += weight
+        self.ranges.add(tuple(row[6:]))
+        if self.big is None or weight > self.big[0]:
+            self.big = (weight, row)
+
+    def row(self) -> np.ndarray | None:
+        if self.big is None:
+            return None
+        return np.concatenate([self.sum / self.w, self.big[1][6:]])
+
+
 def params_from_facility(
     facility: Any,
     *,
     day: float = 0.0,
     solar_input: Literal["transmitted", "horizontal"] = "transmitted",
+    hvac_model: Literal["curves", "linear"] = "curves",
 ) -> FacilityParams:
     """Build :class:`ZoneParams` and :class:`Adjacency` from a ``twin.spec.Facility``.
 
@@ -77,11 +120,18 @@ def params_from_facility(
         "transmitted": the solar weather input is already transmitted into each zone (the MuJoCo
         scene's output), so the glazing factor is 1. "horizontal": the input is outdoor global
         horizontal irradiance and the zone's ``glazing_transmissivity`` is applied.
+    hvac_model : {"curves", "linear"}
+        "curves": HVAC capacity and COP from the spec's biquadratic curves (indoor wet-bulb or
+        dry-bulb and outdoor dry-bulb), heat-pump heating cut out below
+        ``min_outdoor_heating_c``. "linear": capacity derated linearly in outdoor temperature
+        (slope of the curve at the rating point) and COP a Carnot fraction.
 
     Returns
     -------
     FacilityParams
     """
+    if hvac_model not in ("curves", "linear"):
+        raise SpecError(f"hvac_model: expected 'curves' or 'linear', found {hvac_model!r}")
     if solar_input not in ("transmitted", "horizontal"):
         raise SpecError(f"solar_input: expected 'transmitted' or 'horizontal', found {solar_input!r}")
     zones = list(facility.zones)
@@ -122,6 +172,11 @@ def params_from_facility(
         heat_w = {0: 0.0, 1: 0.0, 2: 0.0}
         heat_eta_w = {0: 0.0, 1: 0.0, 2: 0.0}
         cool_w = cool_cop_w = cool_shr_w = cool_slope_w = heat_slope_w = 0.0
+        # heat-capacity flows [W/K]: coil air of cooling units, heat delivery of heaters
+        rho_cp = p_atm / (R_DRY_AIR_J_KG_K * T_REF_AIR_K) * CP_DRY_AIR_J_KG_K
+        g_cool = g_heat = g_heat_tsup = 0.0
+        mix = {pre: _CurveMix() for pre in HVAC_CURVES}
+        hp_cut_w = hp_w = 0.0
         dh_kg = dh_w = hum_kg = hum_w = hum_steam = co2 = led_w = led_ppf = 0.0
         fan_q = fan_w = vent_a = vent_cd = vent_cw = irr_q = irr_w = hvac_fan = circ_fan = 0.0
         scr_tau, scr_save = 1.0, 0.0
@@ -136,6 +191,11 @@ def params_from_facility(
                 cool_cop_w += qc * e.rated_cooling_cop
                 cool_shr_w += qc * e.sensible_heat_ratio
                 cool_slope_w += qc * _curve_slope_per_k(e.cooling_capacity_ft, x_c=19.4, y_c=35.0)
+                g_air = rho_cp * n * e.supply_airflow_m3_s
+                mix["cc"].add(_curve_row(e.cooling_capacity_ft), qc)
+                mix["ce"].add(_curve_row(e.cooling_eir_ft), qc)
+                if qc > 0:
+                    g_cool += g_air
                 qh = n * e.rated_heating_capacity_w
                 if qh > 0:
                     kind = {"heat_pump": 0, "gas_furnace": 1, "hot_water": 1,
@@ -143,10 +203,23 @@ def params_from_facility(
                     heat_w[kind] += qh
                     heat_eta_w[kind] += qh * e.rated_heating_cop
                     heat_slope_w += qh * _curve_slope_per_k(e.heating_capacity_ft, x_c=21.1, y_c=8.33)
+                    g_heat += g_air
+                    g_heat_tsup += g_air * _HEAT_SUPPLY_MAX_C[e.heating_source]
+                    mix["hc"].add(_curve_row(e.heating_capacity_ft), qh)
+                    mix["he"].add(_curve_row(e.heating_eir_ft), qh)
+                    if kind == 0:
+                        hp_cut_w += qh * e.min_outdoor_heating_c
+                        hp_w += qh
             elif t == "boiler_pipe_heating":
                 qh = n * e.capacity_w
                 heat_w[1] += qh
                 heat_eta_w[1] += qh * e.efficiency
+                g_pipe = qh / max(e.max_water_c - _PIPE_RATING_ROOM_C, 1.0)
+                g_heat += g_pipe
+                g_heat_tsup += g_pipe * e.max_water_c
+                flat = np.array([1.0, 0, 0, 0, 0, 0, -50.0, 60.0, -40.0, 55.0])  # constant curve
+                mix["hc"].add(flat, qh)
+                mix["he"].add(flat, qh)
             elif t == "dehumidifier":
                 dh_kg += n * e.capacity_l_day / 86400.0
                 dh_w += n * e.power_w
@@ -186,6 +259,7 @@ def params_from_facility(
             kind = max(heat_w, key=lambda k: heat_w[k])
             v["heat_kind"] = float(kind)
             eff = heat_eta_w[kind] / heat_w[kind]
+            v["heat_cop_rated"] = float(np.clip(eff, 0.5, 8.0))
             if kind == 0:
                 # Carnot fraction reproducing the rated COP at 21.1 degC in / 8.3 degC out
                 t_sink = 21.1 + 10.0
@@ -194,15 +268,21 @@ def params_from_facility(
                 eff = 1.0
             v["heat_eta"] = float(np.clip(eff, 0.01, 1.0))
             v["heat_cap_slope_per_k"] = heat_slope_w / total_heat
+            if g_heat > 0:
+                v["heat_supply_max_c"] = g_heat_tsup / g_heat
+                v["heat_supply_rise_k"] = float(np.clip(total_heat / g_heat, 1.0, 200.0))
             if len([k for k in heat_w if heat_w[k] > 0]) > 1:
                 notes.append(f"zone {z.id}: mixed heating sources lumped as kind {kind}")
         v["cool_cap_w"] = cool_w
         if cool_w > 0:
             cop = cool_cop_w / cool_w
+            v["cool_cop_rated"] = float(np.clip(cop, 1.0, 10.0))
             t_evap = v["t_adp_c"] - 5.0
             v["cool_eta"] = float(np.clip(cop * (35.0 + 10.0 - t_evap) / (t_evap + 273.15), 0.01, 1.0))
             v["cool_shr"] = float(np.clip(cool_shr_w / cool_w, 0.3, 1.0))
             v["cool_cap_slope_per_k"] = cool_slope_w / cool_w
+            if g_cool > 0:
+                v["cool_coil_span_k"] = float(np.clip(cool_w / g_cool, 1.0, 100.0))
         v["dh_cap_kg_s"] = dh_kg
         v["dh_power_w"] = dh_w
         v["hum_cap_kg_s"] = hum_kg
@@ -227,6 +307,19 @@ def params_from_facility(
         else:
             v["screen_solar_transmissivity"] = 1.0
             v["screen_ua_reduction"] = 0.0
+        if hvac_model == "curves":
+            v["hvac_curves"] = 1.0
+            for pre, m in mix.items():
+                row = m.row()
+                if row is None:
+                    continue
+                for t, val in zip(CURVE_TERMS, row):
+                    v[f"{pre}_{t}"] = float(val)
+                if len(m.ranges) > 1:
+                    notes.append(f"zone {z.id}: units' {pre} curves have different clip ranges; "
+                                 "the largest unit's range is used")
+            if hp_w > 0:
+                v["heat_min_out_c"] = hp_cut_w / hp_w
         v["irr_flow_m3_s"] = irr_q
         v["irr_pump_power_w"] = irr_w
         for k, val in v.items():

@@ -43,7 +43,7 @@ from twin.physics.constants import (
     T_ZERO_CELSIUS_K,
 )
 from twin.physics.layout import ACTION_NAMES, FLOW_NAMES, OUTPUT_NAMES, STATE_NAMES
-from twin.physics.params import PARAM_INDEX
+from twin.physics.params import CURVE_TERMS, PARAM_INDEX, PARAM_NAMES
 
 __all__ = [
     "es_pa",
@@ -54,6 +54,8 @@ __all__ = [
     "acock_canopy_gross_umol_m2_s",
     "phi1",
     "phi2",
+    "biquadratic",
+    "wet_bulb_c",
     "run_kernel",
 ]
 
@@ -70,6 +72,12 @@ _DH_RATING_T_C = 26.7
 _DH_RATING_RH = 0.60
 # Standard acceleration of gravity [m/s2]; CGPM 1901.
 _G_M_S2 = 9.80665
+# Operating-envelope bands [K]: LED drivers' thermal foldback takes output from 100 % at
+# light_t_max_c to 0 over this span (linear foldback of constant-current drivers, e.g. Mean Well
+# HLG derating curves); a dehumidifier's high-pressure cut-out cycles the compressor, whose mean
+# duty falls from 1 at dh_t_max_c to 0 over this span.
+_LED_FOLDBACK_K = 10.0
+_DH_CUTOUT_BAND_K = 5.0
 # Stanghellini (1987) radiation response of stomatal resistance [W/m2]; Vanthoor et al. 2011.
 _RS_C1_W_M2 = 4.30
 _RS_C2_W_M2 = 0.54
@@ -138,6 +146,36 @@ P_THCRIT = _I["theta_crit"]
 P_IRRQ = _I["irr_flow_m3_s"]
 P_IRREC = _I["irr_ec_ds_m"]
 P_IRRW = _I["irr_pump_power_w"]
+P_HSUP = _I["heat_supply_max_c"]
+P_HRISE = _I["heat_supply_rise_k"]
+P_CSPAN = _I["cool_coil_span_k"]
+P_LTMAX = _I["light_t_max_c"]
+P_DHTMAX = _I["dh_t_max_c"]
+P_CURVES = _I["hvac_curves"]
+P_CCOPR = _I["cool_cop_rated"]
+P_HCOPR = _I["heat_cop_rated"]
+P_HMINOUT = _I["heat_min_out_c"]
+# each curve: 10 consecutive parameters a, b, c, d, e, f, x_min, x_max, y_min, y_max
+P_CC0 = _I["cc_a"]
+P_CE0 = _I["ce_a"]
+P_HC0 = _I["hc_a"]
+P_HE0 = _I["he_a"]
+assert [PARAM_NAMES[P_CC0 + k] for k in range(10)] == ["cc_" + t for t in CURVE_TERMS]
+assert P_CE0 == P_CC0 + 10 and P_HC0 == P_CE0 + 10 and P_HE0 == P_HC0 + 10
+# Smallest EIR modifier accepted (keeps COP = rated / EIR finite if a curve is evaluated far
+# outside its fitted range) [-].
+_EIR_MIN = 1e-3
+# The kernel tracks each zone's wet-bulb: converged at the start of a call, then one Newton
+# iteration per step from the previous value. Newton's error after one iteration is
+# |r''/(2 r')| e0^2 with |r''/(2 r')| < 0.05 /K, so for a wet-bulb change e0 <= 0.1 K per step the
+# error is <= 5e-4 K (1e-5 K at the typical <= 0.02 K per 10 s step).
+# Specific heats in the psychrometric (wet-bulb) equation [kJ/(kg K)] and latent heat at 0 degC
+# [kJ/kg]; ASHRAE 2017 Fundamentals ch. 1 eq. 33.
+_PSY_HG0 = 2501.0
+_PSY_CW = 4.186
+_PSY_CV = 1.86
+_PSY_CA = 1.006
+_PSY_DH = 2.326
 
 # --- action, state, flow and output indices (see twin.physics.layout) -----------------------
 A_HEAT, A_COOL, A_DEHUM, A_HUM, A_CO2, A_LIGHT, A_VENT, A_SCREEN, A_FAN, A_IRR = range(10)
@@ -191,6 +229,11 @@ F_CRESP = _F["c_respiration_kg"]
 F_CVENT = _F["c_vent_kg"]
 F_CINF = _F["c_inf_kg"]
 F_TIME = _F["sim_s"]
+F_LIMH = _F["heat_limited_s"]
+F_LIMC = _F["cool_limited_s"]
+F_LIML = _F["light_derated_s"]
+F_LIMDH = _F["dehum_cutout_s"]
+F_BOIL = _F["above_boiling_s"]
 N_FLOWS = len(FLOW_NAMES)
 _O = {n: i for i, n in enumerate(OUTPUT_NAMES)}
 O_TA = _O["t_air_c"]
@@ -320,6 +363,64 @@ def phi2(x: float) -> float:
 
 
 @nb.njit(cache=True)
+def biquadratic(coef, x: float, y: float) -> float:
+    """EnergyPlus Curve:Biquadratic: ``coef`` = (a, b, c, d, e, f, x_min, x_max, y_min, y_max);
+    a + b x + c x^2 + d y + e y^2 + f x y with x, y clipped to their ranges [-]."""
+    xc = min(max(x, coef[6]), coef[7])
+    yc = min(max(y, coef[8]), coef[9])
+    return (coef[0] + coef[1] * xc + coef[2] * xc * xc + coef[3] * yc + coef[4] * yc * yc
+            + coef[5] * xc * yc)
+
+
+@nb.njit(cache=True)
+def _biq(P, v, z, i0, x: float, y: float) -> float:
+    """:func:`biquadratic` on the 10 parameters ``P[v, z, i0:i0 + 10]`` (no slice object)."""
+    xc = min(max(x, P[v, z, i0 + 6]), P[v, z, i0 + 7])
+    yc = min(max(y, P[v, z, i0 + 8]), P[v, z, i0 + 9])
+    return (P[v, z, i0] + P[v, z, i0 + 1] * xc + P[v, z, i0 + 2] * xc * xc
+            + P[v, z, i0 + 3] * yc + P[v, z, i0 + 4] * yc * yc + P[v, z, i0 + 5] * xc * yc)
+
+
+@nb.njit(cache=True)
+def _wet_bulb_newton(t_c: float, w: float, p_pa: float, guess: float, tol: float) -> float:
+    """Newton iterations of :func:`wet_bulb_c` from ``guess`` [degC] to ``tol`` [K]."""
+    ts = guess
+    for _ in range(50):
+        es = es_pa(ts)
+        inv = 1.0 / (p_pa - es)
+        ws = EPSILON_MW_RATIO * es * inv
+        tk = 1.0 / (ts + MAGNUS_C_C)
+        des = es * MAGNUS_B * MAGNUS_C_C * tk * tk
+        dws = EPSILON_MW_RATIO * p_pa * des * inv * inv
+        r = ((_PSY_HG0 - _PSY_DH * ts) * ws - _PSY_CA * (t_c - ts)
+             - w * (_PSY_HG0 + _PSY_CV * t_c - _PSY_CW * ts))
+        dr = -_PSY_DH * ws + (_PSY_HG0 - _PSY_DH * ts) * dws + _PSY_CA + _PSY_CW * w
+        step = r / dr
+        ts -= step
+        if abs(step) < tol:
+            break
+    return ts
+
+
+@nb.njit(cache=True)
+def wet_bulb_c(t_c: float, w: float, p_pa: float) -> float:
+    r"""Thermodynamic wet-bulb temperature [degC] of air at ``t_c`` [degC], humidity ratio ``w``
+    [kg/kg] and pressure ``p_pa`` [Pa].
+
+    Solves the psychrometric equation (ASHRAE 2017 Fundamentals ch. 1 eq. 33, water surface)
+
+    .. math:: W = \frac{(2501 - 2.326 t^*) W_s(t^*) - 1.006 (t - t^*)}{2501 + 1.86 t - 4.186 t^*}
+
+    by Newton's method with the Magnus :math:`e_s` (paper eq. 1), to better than 1e-9 K. Air at
+    or above its boiling point has no wet-bulb; ``t_c`` is returned then.
+    """
+    if es_pa(t_c) >= p_pa:
+        return t_c
+    # the residual is increasing and convex in t*: Newton from the dry-bulb converges downwards
+    return _wet_bulb_newton(t_c, w, p_pa, t_c, 1e-6)
+
+
+@nb.njit(cache=True)
 def _variant(
     v, P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar,
     dt, n_steps, rec_every, rec_start, out,
@@ -340,6 +441,7 @@ def _variant(
     e_dh_rated = np.empty(nz)
     q_part = np.zeros(nz)
     e_kl = np.empty(nz)
+    t_wb_prev = np.empty(nz)  # last wet-bulb per zone: Newton's starting point [degC]
     ln_q10 = np.empty(nz)
     for z in range(nz):
         p = P[v, z, P_PATM]
@@ -355,6 +457,10 @@ def _variant(
             f_abs[z] = 0.0
         e_kl[z] = math.exp(-P[v, z, P_KEXT] * lai)
         ln_q10[z] = math.log(P[v, z, P_Q10])
+        ta0 = state[v, z, S_TA]
+        t_wb_prev[z] = ta0
+        if P[v, z, P_CURVES] == 1.0 and es_pa(ta0) < P[v, z, P_PATM]:
+            t_wb_prev[z] = _wet_bulb_newton(ta0, state[v, z, S_W], P[v, z, P_PATM], ta0, 1e-9)
         w_adp[z] = humidity_ratio(es_pa(P[v, z, P_TADP]), p)
         e_dh[z] = es_pa(P[v, z, P_DHT])
         w_dh[z] = humidity_ratio(e_dh[z], p)
@@ -419,7 +525,14 @@ def _variant(
             crop_frac = min(crop / floor, 1.0) if floor > 0.0 else 0.0
             sol_can = sol_in * crop_frac * f_abs[z]
             sol_mass = sol_in - sol_can
-            el_light = a_light * P[v, z, P_LW]
+            # LED thermal foldback above light_t_max_c (start-of-step air temperature)
+            lim_l = 0.0
+            f_led = 1.0
+            if ta > P[v, z, P_LTMAX]:
+                f_led = max(1.0 - (ta - P[v, z, P_LTMAX]) / _LED_FOLDBACK_K, 0.0)
+                if a_light > 0.0:
+                    lim_l = dt
+            el_light = a_light * f_led * P[v, z, P_LW]
             photons = el_light * P[v, z, P_LEFF] * P[v, z, P_LUTIL]  # umol/s on the canopy
             rad_led = photons / P[v, z, P_LRAD] * f_abs[z]  # W absorbed by the canopy
             q_light_air = el_light - rad_led
@@ -468,13 +581,32 @@ def _variant(
                 resp = P[v, z, P_RDARK] * math.exp(ln_q10[z] * (ta - 20.0) * 0.1)
 
             # --- heating
-            cap_h = P[v, z, P_HCAP] * min(max(1.0 + P[v, z, P_HSLOPE] * (to - _HEAT_RATING_T_C),
-                                              0.1), 1.5)
-            q_heat = a_heat * cap_h
+            curves = P[v, z, P_CURVES] == 1.0
             kind = P[v, z, P_HKIND]
+            if curves:  # spec biquadratic f(indoor dry-bulb, outdoor), heat-pump outdoor cut-out
+                cap_h = 0.0
+                if a_heat > 0.0 and not (kind == 0.0 and to < P[v, z, P_HMINOUT]):
+                    cap_h = P[v, z, P_HCAP] * max(_biq(P, v, z, P_HC0, ta, to), 0.0)
+            else:
+                cap_h = P[v, z, P_HCAP] * min(max(1.0 + P[v, z, P_HSLOPE]
+                                                  * (to - _HEAT_RATING_T_C), 0.1), 1.5)
+            q_heat = a_heat * cap_h
+            # supply-temperature limit: delivery conductance cap/rise times (T_sup,max - T_a)
+            lim_h = 0.0
+            q_heat_max = P[v, z, P_HCAP] / P[v, z, P_HRISE] * max(P[v, z, P_HSUP] - ta, 0.0)
+            if q_heat > q_heat_max:
+                q_heat = q_heat_max
+                lim_h = dt
             el_heat = 0.0
             fuel_heat = 0.0
-            if kind == 0.0:
+            if curves:  # COP (efficiency) = rated / EIR modifier
+                if q_heat > 0.0:
+                    eir_h = max(_biq(P, v, z, P_HE0, ta, to), _EIR_MIN)
+                    if kind == 1.0:
+                        fuel_heat = q_heat * eir_h / P[v, z, P_HCOPR]
+                    else:
+                        el_heat = q_heat * eir_h / P[v, z, P_HCOPR]
+            elif kind == 0.0:
                 t_sink = ta + _COND_APPROACH_K
                 lift = max(t_sink - (to - _EVAP_APPROACH_K), _MIN_LIFT_K)
                 cop = min(max(P[v, z, P_HETA] * (t_sink + T_ZERO_CELSIUS_K) / lift, 1.0),
@@ -486,8 +618,19 @@ def _variant(
                 el_heat = q_heat
 
             # --- cooling coil: sensible + latent (SHR) when wet, limited to the ADP
-            cap_c = P[v, z, P_CCAP] * min(max(1.0 + P[v, z, P_CSLOPE] * (to - _COOL_RATING_T_C),
-                                              0.1), 1.5)
+            t_wb = 0.0
+            cap_c = 0.0
+            if curves:  # spec biquadratic f(indoor wet-bulb, outdoor)
+                if a_cool > 0.0:
+                    if e_s < p_atm:  # one Newton iteration from the last wet-bulb
+                        t_wb = _wet_bulb_newton(ta, w0, p_atm, min(t_wb_prev[z], ta), 1e9)
+                        t_wb_prev[z] = t_wb
+                    else:
+                        t_wb = ta
+                    cap_c = P[v, z, P_CCAP] * max(_biq(P, v, z, P_CC0, t_wb, to), 0.0)
+            else:
+                cap_c = P[v, z, P_CCAP] * min(max(1.0 + P[v, z, P_CSLOPE]
+                                                  * (to - _COOL_RATING_T_C), 0.1), 1.5)
             q_cool = a_cool * cap_c
             m_cond = 0.0
             if q_cool > 0.0 and w0 > w_adp[z]:
@@ -495,13 +638,31 @@ def _variant(
                 m_cond = min(m_cond, m_air[z] * (w0 - w_adp[z]) / dt)
             q_cool_lat = m_cond * LATENT_HEAT_J_KG
             q_cool_sens = q_cool - q_cool_lat
-            t_evap = P[v, z, P_TADP] - _EVAP_APPROACH_K
-            lift_c = max(to + _COND_APPROACH_K - t_evap, _MIN_LIFT_K)
-            cop_c = min(max(P[v, z, P_CETA] * (t_evap + T_ZERO_CELSIUS_K) / lift_c, 1.0),
-                        P[v, z, P_COPMAX])
-            el_cool = q_cool / cop_c
+            # second law on the coil: supply air not colder than the apparatus dew point
+            lim_c = 0.0
+            q_sens_max = P[v, z, P_CCAP] / P[v, z, P_CSPAN] * max(ta - P[v, z, P_TADP], 0.0)
+            if q_cool_sens > q_sens_max:
+                q_cool_sens = q_sens_max
+                q_cool = q_cool_sens + q_cool_lat
+                lim_c = dt
+            if curves:
+                el_cool = 0.0
+                if q_cool > 0.0:
+                    eir_c = max(_biq(P, v, z, P_CE0, t_wb, to), _EIR_MIN)
+                    el_cool = q_cool * eir_c / P[v, z, P_CCOPR]
+            else:
+                t_evap = P[v, z, P_TADP] - _EVAP_APPROACH_K
+                lift_c = max(to + _COND_APPROACH_K - t_evap, _MIN_LIFT_K)
+                cop_c = min(max(P[v, z, P_CETA] * (t_evap + T_ZERO_CELSIUS_K) / lift_c, 1.0),
+                            P[v, z, P_COPMAX])
+                el_cool = q_cool / cop_c
 
             # --- dehumidifier (AHAM rating point), heat rejected to the room
+            # high-pressure cut-out above dh_t_max_c: mean compressor duty falls to 0
+            lim_dh = 0.0
+            if ta > P[v, z, P_DHTMAX] and a_dh > 0.0:
+                a_dh = a_dh * max(1.0 - (ta - P[v, z, P_DHTMAX]) / _DH_CUTOUT_BAND_K, 0.0)
+                lim_dh = dt
             m_dh = 0.0
             if a_dh > 0.0 and e_a > e_dh[z]:
                 m_dh = a_dh * P[v, z, P_DHCAP] * (e_a - e_dh[z]) / e_dh_rated[z]
@@ -522,8 +683,16 @@ def _variant(
             el_pump = a_irr * P[v, z, P_IRRW]
 
             # --- supersaturation from the previous step condenses on surfaces (explicit)
-            w_sat = humidity_ratio(e_s, p_atm)
-            m_surf = m_air[z] * (w0 - w_sat) / dt if w0 > w_sat else 0.0
+            # at or above the boiling point (e_s >= p) air cannot saturate: W_sat is unbounded
+            # (ASHRAE eq. 20 has its pole at e = p), so nothing condenses
+            m_surf = 0.0
+            boil = 0.0
+            if e_s < p_atm:
+                w_sat = humidity_ratio(e_s, p_atm)
+                if w0 > w_sat:
+                    m_surf = m_air[z] * (w0 - w_sat) / dt
+            else:
+                boil = dt
             q_surf = m_surf * LATENT_HEAT_J_KG
 
             # --- two-node sensible heat, trapezoidal rule
@@ -638,6 +807,11 @@ def _variant(
             a[F_CVENT] += ex_c * share_v
             a[F_CINF] += ex_c * (1.0 - share_v)
             a[F_TIME] += dt
+            a[F_LIMH] += lim_h
+            a[F_LIMC] += lim_c
+            a[F_LIML] += lim_l
+            a[F_LIMDH] += lim_dh
+            a[F_BOIL] += boil
 
             # --- record
             if record:

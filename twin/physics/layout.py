@@ -117,6 +117,17 @@ FLOWS: tuple[Channel, ...] = (
     Channel("c_inf_kg", "kg", "net CO2 brought in by infiltration"),
     # time
     Channel("sim_s", "s", "simulated time"),
+    # operating-envelope flags: time during which a commanded unit was held at its envelope
+    Channel("heat_limited_s", "s", "heating commanded but limited by its maximum supply "
+            "temperature (output <= rated / rise * (T_supply,max - T_air))"),
+    Channel("cool_limited_s", "s", "coil sensible cooling commanded but limited by the coil "
+            "apparatus dew point (supply air cannot be colder than T_ADP)"),
+    Channel("light_derated_s", "s", "LEDs commanded but thermally derated (air above "
+            "light_t_max_c, driver thermal foldback)"),
+    Channel("dehum_cutout_s", "s", "dehumidifier commanded but derated or cut out (air above "
+            "dh_t_max_c, high-pressure cut-out)"),
+    Channel("above_boiling_s", "s", "air at or above its boiling point at the zone pressure "
+            "(e_s >= p: no saturation, no surface condensation)"),
 )
 FLOW_NAMES: tuple[str, ...] = tuple(c.name for c in FLOWS)
 

@@ -48,6 +48,8 @@ __all__ = [
     "PARAM_SPECS",
     "PARAM_NAMES",
     "PARAM_INDEX",
+    "HVAC_CURVES",
+    "CURVE_TERMS",
     "HEAT_KIND",
     "HUMIDIFIER_KIND",
     "ZoneParams",
@@ -212,12 +214,80 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               "pump electric power with the valve fully open"),
     ParamSpec("condensate_recovered", "0/1", 0.0, 0.0, 1.0, "facility spec",
               "1 when coil and dehumidifier condensate is reused for irrigation"),
+    # --- operating envelopes (see docs/physics.md, "Operating envelopes") -------------------
+    ParamSpec("heat_supply_max_c", "degC", 55.0, 25.0, 95.0, "heat pumps: condensing limit "
+              "~60-65 degC gives supply air <= ~55 degC (ASHRAE HVAC Systems & Equipment 2020 "
+              "ch. 9); hot-water coils and pipe rails: the supply water temperature (spec "
+              "max_water_c, typically 80-82 degC); furnaces / resistance heaters: high-limit "
+              "switch ~80 degC", "highest temperature at which the heating can deliver heat "
+              "(supply air or heating water); output falls to 0 as the air approaches it"),
+    ParamSpec("heat_supply_rise_k", "K", 15.4, 1.0, 200.0, "AHRI 210/240 [7] nominal airflow "
+              "0.054 m3/s per kW (400 cfm/ton): 1 / (rho c_p * 0.054e-3) = 15.4 K; facility: "
+              "rated heating / (rho c_p supply_airflow); pipe rails: max_water_c - 20 degC "
+              "(EN 442 rating room temperature)", "temperature difference supply - room air "
+              "at rated output; the heat-delivery conductance is heat_cap_w / this"),
+    ParamSpec("cool_coil_span_k", "K", 15.4, 1.0, 100.0, "AHRI 210/240 [7] nominal airflow "
+              "0.054 m3/s per kW (400 cfm/ton); facility: rated cooling / (rho c_p "
+              "supply_airflow)", "rated total cooling / heat-capacity flow of the coil air; "
+              "coil sensible cooling <= cool_cap_w / this * (T_air - T_ADP) (second law: the "
+              "supply air is not colder than the apparatus dew point)"),
+    ParamSpec("light_t_max_c", "degC", 40.0, 20.0, 80.0, "horticultural LED fixture datasheets "
+              "(rated ambient 35-40 degC, e.g. Fluence SPYDR, Gavita Pro 1700e); drivers with "
+              "thermal foldback (e.g. Mean Well HLG series)", "air temperature above which "
+              "LED output and power are derated linearly, to 0 at +10 K"),
+    ParamSpec("dh_t_max_c", "degC", 40.0, 20.0, 60.0, "refrigerant dehumidifier datasheets "
+              "(maximum operating room temperature 35-40 degC)", "air temperature above which "
+              "the dehumidifier is derated linearly (high-pressure cut-out cycling), to 0 at "
+              "+5 K"),
 )
+
+#: The four HVAC performance curves of the spec (``twin.spec.equipment.Biquadratic``, EnergyPlus
+#: ``Curve:Biquadratic``): prefix -> (x variable, description). y is the outdoor dry-bulb.
+HVAC_CURVES: dict[str, tuple[str, str]] = {
+    "cc": ("indoor wet-bulb", "cooling capacity modifier"),
+    "ce": ("indoor wet-bulb", "cooling EIR (1/COP) modifier"),
+    "hc": ("indoor dry-bulb", "heating capacity modifier"),
+    "he": ("indoor dry-bulb", "heating EIR (1/COP) modifier"),
+}
+#: Coefficient suffixes of a curve, in the kernel's order: f = a + b x + c x^2 + d y + e y^2 + f x y,
+#: inputs clipped to [x_min, x_max] x [y_min, y_max].
+CURVE_TERMS: tuple[str, ...] = ("a", "b", "c", "d", "e", "f", "x_min_c", "x_max_c", "y_min_c",
+                                "y_max_c")
+
+
+def _curve_specs() -> tuple[ParamSpec, ...]:
+    src = ("facility spec (EnergyPlus Curve:Biquadratic coefficients of the unit's datasheet "
+           "performance map, twin.spec.equipment.Biquadratic)")
+    units = ("-", "1/degC", "1/degC2", "1/degC", "1/degC2", "1/degC2", "degC", "degC", "degC",
+             "degC")
+    defaults = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -50.0, 60.0, -40.0, 55.0)
+    bounds = ((-100.0, 100.0),) + ((-10.0, 10.0),) * 5 + ((-60.0, 60.0), (-60.0, 80.0),
+                                                           (-60.0, 60.0), (-60.0, 80.0))
+    out = []
+    for pre, (xname, what) in HVAC_CURVES.items():
+        for term, unit, d, (lo, hi) in zip(CURVE_TERMS, units, defaults, bounds):
+            out.append(ParamSpec(f"{pre}_{term}", unit, d, lo, hi, src,
+                                 f"{what}: term {term} (x = {xname}, y = outdoor dry-bulb)"))
+    return tuple(out)
+
+
+PARAM_SPECS = PARAM_SPECS + (
+    ParamSpec("hvac_curves", "code", 0.0, 0.0, 1.0, "facility spec",
+              "0: capacity derated linearly with outdoor T and COP a Carnot fraction; 1: the "
+              "spec's biquadratic capacity and EIR curves (cc_*, ce_*, hc_*, he_*)"),
+    ParamSpec("cool_cop_rated", "W/W", 3.5, 1.0, 10.0, "AHRI 210/240 [7] / datasheet",
+              "cooling COP at rating conditions (curve mode: COP = rated / EIR modifier)"),
+    ParamSpec("heat_cop_rated", "W/W", 3.0, 0.5, 8.0, "AHRI 210/240 [7] / datasheet",
+              "heating COP (boiler / hot water: efficiency, resistance: 1) at rating conditions "
+              "(curve mode)"),
+    ParamSpec("heat_min_out_c", "degC", -60.0, -60.0, 20.0, "datasheet (spec "
+              "min_outdoor_heating_c)", "outdoor cut-out of heat-pump heating in curve mode"),
+) + _curve_specs()
 
 PARAM_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS)
 PARAM_INDEX: dict[str, int] = {n: i for i, n in enumerate(PARAM_NAMES)}
 _SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}
-_INTEGER_CODES = {"heat_kind", "hum_kind", "condensate_recovered"}
+_INTEGER_CODES = {"heat_kind", "hum_kind", "condensate_recovered", "hvac_curves"}
 
 
 def _did_you_mean(name: str) -> str:
@@ -311,6 +381,14 @@ class ZoneParams:
                 )
             if spec.name in _INTEGER_CODES and np.any(v != np.round(v)):
                 raise SpecError(f"{spec.name}: expected an integer code, found {v}")
+        for pre in HVAC_CURVES:
+            for ax in ("x", "y"):
+                lo, hi = self._values[f"{pre}_{ax}_min_c"], self._values[f"{pre}_{ax}_max_c"]
+                if np.any(lo >= hi):
+                    raise SpecError(
+                        f"{pre}_{ax}_min_c/{pre}_{ax}_max_c: expected min < max, found "
+                        f"{lo} and {hi}"
+                    )
         wp, crit, fc = self.theta_wp, self.theta_crit, self.theta_fc
         if np.any(wp > crit) or np.any(crit > fc):
             raise SpecError(

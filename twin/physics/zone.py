@@ -20,6 +20,7 @@ from twin.errors import SimulationError, SpecError
 from twin.physics import kernel as _k
 from twin.physics.constants import (
     CP_DRY_AIR_J_KG_K,
+    LATENT_HEAT_J_KG,
     M_CO2_KG_MOL,
     R_DRY_AIR_J_KG_K,
     R_UNIVERSAL_J_MOL_K,
@@ -333,6 +334,19 @@ class ZoneModel:
             raise SpecError(
                 "adjacency: partition UA too large for the explicit step; expected "
                 f"sum(UA) * dt / C_air <= 0.5, found {rate.max():.3g}"
+            )
+        # operating envelopes act as explicit conductances on the air node [W/K]
+        p = self.params
+        g_env = (p.heat_cap_w / p.heat_supply_rise_k + p.cool_cap_w / p.cool_coil_span_k
+                 + p.light_power_w / _k._LED_FOLDBACK_K
+                 + (p.dh_power_w + p.dh_cap_kg_s * LATENT_HEAT_J_KG) / _k._DH_CUTOUT_BAND_K)
+        rate = np.broadcast_to(g_env, c.shape) / c * self.dt_s
+        if np.any(rate > 1.0):
+            raise SpecError(
+                "equipment: operating-envelope gain too large for the explicit step (zone air "
+                "volume too small for its equipment); expected (heat_cap/rise + cool_cap/span + "
+                "light_power/10 K + dehumidifier heat/5 K) * dt / C_air <= 1, found "
+                f"{rate.max():.3g}"
             )
 
     @staticmethod
