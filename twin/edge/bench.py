@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import psutil
+import typer
 
 from twin.edge.agent import EdgeAgent, MultiAgentLauncher
 from twin.edge.sources import DiurnalSource
@@ -97,3 +98,18 @@ def run_benchmark(*, seconds: float = 20.0, n_agents: int = 30, zones_per_agent:
         "close_cpu_s": close_cpu,
         "buffer_bytes": buffered,
     }
+
+
+def bench(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    seconds: float = typer.Option(20.0, "--seconds", help="wall seconds to run the agents"),
+    agents: int = typer.Option(30, "--agents", help="number of agents"),
+    zones: int = typer.Option(30, "--zones", help="zones per agent (60 points each)"),
+) -> None:
+    """Live agents: CPU cores used by AGENTS agents at 1 Hz with ZONES x 60 points each in one
+    process (issue target: 30 agents x 1,800 points on at most one core)."""
+    from twin.bench_cli import emit
+
+    fig = run_benchmark(seconds=seconds, n_agents=agents, zones_per_agent=zones)
+    emit("canopy bench edge", fig, json_out=json_out,
+         notes=["CPU = process user+system time (all threads, Zenoh's included) / wall time"])

@@ -66,21 +66,6 @@ class _Open:
     messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
 
 
-def _set_next_sequence(writer: TelemetryWriter, zone_id: str, sequence: int) -> None:
-    """Make the writer number the zone's next message ``sequence``.
-
-    ``TelemetryWriter`` numbers each zone's messages from 0 within a file; a rolling buffer
-    needs the agent's numbers, which continue across segments.
-    """
-    table = getattr(writer, "_next_seq", None)
-    if not isinstance(table, dict) or zone_id not in table:
-        raise BufferError(
-            "TelemetryWriter: expected a per-zone sequence counter to continue the agent's "
-            "sequence numbers across segments, found none (telemetry writer changed?)"
-        )
-    table[zone_id] = int(sequence)
-
-
 class RollingBuffer:
     """Bounded, segmented MCAP buffer of one facility.
 
@@ -210,7 +195,8 @@ class RollingBuffer:
             generator_version=GENERATOR_VERSION, chunk_size=self.chunk_bytes,
         )
         for z, pts in self.zones.items():
-            w.add_zone(z, pts)
+            # the agent's numbers continue across segments
+            w.add_zone(z, pts, first_sequence=self.next_sequence[z])
         return _Open(path=path, file=f, writer=w, index=idx)
 
     def append(
@@ -225,10 +211,15 @@ class RollingBuffer:
     ) -> None:
         """Buffer one zone sample; ``message`` is its encoded bytes (as published)."""
         with self._lock:
+            if int(sequence) != self.next_sequence.get(zone_id):
+                raise BufferError(
+                    f"zone {zone_id!r}: expected the next sequence number "
+                    f"{self.next_sequence.get(zone_id)}, found {sequence} (sequence numbers of a "
+                    "zone are contiguous)"
+                )
             if self._open is None:
                 self._open = self._new_segment()
             o = self._open
-            _set_next_sequence(o.writer, zone_id, sequence)
             o.writer.write(zone_id, t_ns, values, quality=quality)
             o.messages.setdefault(zone_id, []).append((int(t_ns), message))
             o.raw_bytes += len(message)

@@ -176,14 +176,18 @@ class TelemetryWriter:
 
     # ------------------------------------------------------------------ zones
 
-    def add_zone(self, zone_id: str, points: Sequence[PointInfo]) -> int:
+    def add_zone(self, zone_id: str, points: Sequence[PointInfo], *, first_sequence: int = 0) -> int:
         """Register a zone's telemetry channel; returns the MCAP channel id.
 
         The catalogue is stored as JSON in channel metadata ``canopy.points``; metadata also
         holds ``canopy.facility_id``, ``canopy.zone_id``, ``canopy.schema_version`` and
-        ``canopy.n_points``.
+        ``canopy.n_points``. The zone's messages are numbered ``first_sequence``,
+        ``first_sequence + 1``, ... (mod 2**32 on the wire): a file that continues a stream (a
+        rolling buffer's next segment) keeps the stream's numbers.
         """
         self._check_open()
+        if isinstance(first_sequence, bool) or not isinstance(first_sequence, (int, np.integer)) or first_sequence < 0:
+            raise TelemetryFormatError(f"first_sequence: expected an integer >= 0, found {first_sequence!r}")
         check_id(zone_id, what="zone_id")
         if zone_id in self._zones:
             raise TelemetryFormatError(f"add_zone: zone {zone_id!r} is already registered")
@@ -203,7 +207,7 @@ class TelemetryWriter:
             },
         )
         self._zones[zone_id] = _Zone(channel_id=ch, layout=layout, points=pts)
-        self._next_seq[zone_id] = 0
+        self._next_seq[zone_id] = int(first_sequence)
         return ch
 
     def zone_layout(self, zone_id: str) -> Layout:
