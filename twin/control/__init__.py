@@ -9,6 +9,14 @@ and a ``step`` method called once per control period. Pure Python + numpy; no nu
 * :mod:`twin.control.decomposition` - energy-optimal VPD decomposition, eqs. (6)-(9); cascade
 * :mod:`twin.control.protection` - compressor guard, interlock, failsafe
 * :mod:`twin.control.fopdt` - exact discrete FOPDT plant and its closed forms
+* :mod:`twin.control.recipe_runtime` - stage schedule and IF/THEN/ELSE rules of the recipes
+* :mod:`twin.control.precool` - predictive pre-cooling / load shifting (forecast + tariff)
+* :mod:`twin.control.policies` - baseline and cascade zone policies for the twin
+* :mod:`twin.control.study` - the before/after study (``canopy bench control``)
+
+``policies`` imports the twin's physics only when a policy is built or tuned, so the names
+exported here keep the controller library importable without the simulation stack;
+``study`` is used through its module (``from twin.control.study import run_study``).
 """
 
 from __future__ import annotations
@@ -26,12 +34,27 @@ from twin.control.decomposition import (
 from twin.control.fopdt import FOPDT, fopdt_ultimate, relay_limit_cycle
 from twin.control.nn_tuner import NeuralGainTuner, SelfTuningPID
 from twin.control.pid import VelocityPID, gains_from_standard, gains_to_standard
+from twin.control.policies import (
+    BaselinePolicy,
+    CascadePolicy,
+    LoopGains,
+    solve_decomposition_air,
+    tune_loops,
+)
+from twin.control.precool import PreCooling
 from twin.control.protection import (
     AlarmRecord,
     CompressorGuard,
     Failsafe,
     Interlock,
     InterlockOutput,
+)
+from twin.control.recipe_runtime import (
+    RecipeRuntime,
+    ZoneTargets,
+    combine_actions,
+    compile_condition,
+    nominal_setpoints,
 )
 from twin.control.relay import (
     FopdtFit,
@@ -48,6 +71,8 @@ from twin.control.relay import (
 __all__ = [
     "FOPDT",
     "AlarmRecord",
+    "BaselinePolicy",
+    "CascadePolicy",
     "CascadeVPD",
     "CompressorGuard",
     "DecompositionResult",
@@ -57,7 +82,11 @@ __all__ = [
     "InfeasibleVPDError",
     "Interlock",
     "InterlockOutput",
+    "LoopGains",
     "NeuralGainTuner",
+    "PreCooling",
+    "RecipeRuntime",
+    "ZoneTargets",
     "RelayTuneResult",
     "RelayTuner",
     "SelfTuningPID",
@@ -65,15 +94,20 @@ __all__ = [
     "VelocityPID",
     "autotune",
     "cohen_coon_pid",
+    "combine_actions",
+    "compile_condition",
     "energy_cost",
     "fit_fopdt_from_limit_cycle",
     "fopdt_ultimate",
     "gains_from_standard",
     "gains_to_standard",
+    "nominal_setpoints",
     "relay_limit_cycle",
     "rh_star_pct",
     "simc_pi",
     "solve_decomposition",
+    "solve_decomposition_air",
     "t_for_rh_star",
+    "tune_loops",
     "ziegler_nichols_pid",
 ]

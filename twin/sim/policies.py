@@ -20,14 +20,12 @@ def make_policy(name: str, env: FacilityEnv, *, actions_path: str | Path | None 
         return OpenLoopPolicy(ActionSeries.from_file(actions_path, zone_ids=env.zone_ids))
     if actions_path is not None:
         raise SpecError(f"--actions is only used with --controller open-loop, not {name!r}")
-    if name == "baseline":
-        from twin.control.policies import BaselinePolicy
+    if name in ("baseline", "cascade"):
+        from twin.control.policies import make_policy as make_zone_policy
 
-        return BaselinePolicy.for_env(env)
-    if name == "cascade":
-        from twin.control.policies import CascadePolicy
-
-        return CascadePolicy.for_env(env)
+        # loops are relay-tuned on the facility's own zone physics at the env's control period
+        return make_zone_policy(name, env.facility, zone_ids=env.zone_ids, control_period_s=env.control_period_s,
+                                forecast=env.forecast)
     from difflib import get_close_matches
 
     hint = get_close_matches(name, CONTROLLERS, n=1)

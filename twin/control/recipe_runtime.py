@@ -1,0 +1,539 @@
+"""Recipe runtime: the stage schedule and the IF/THEN/ELSE rules of a facility's recipes.
+
+Issue #4 item 7. Each zone follows its recipe (``twin.spec.Recipe``): the stage in force is read
+from the day of the crop cycle (the zone's ``crop.day_at_start`` plus the elapsed days, cycling:
+the zones of a facility are in rotation, so a room that finishes a cycle starts the next one),
+and day or night from the photoperiod and the local time. The runtime returns, per zone, the
+targets the controllers track: VPD target, T and RH bounds, light fraction, CO2 setpoint,
+irrigation valve fraction, feed EC, plus the rule adjustments (T / RH offsets, vent and screen
+limits).
+
+Lights-on time. The spec gives the photoperiod, not its clock position. The light period starts
+at ``lights_on_local_h`` (default 19:00 local) and lasts ``photoperiod_h``. Running the lights
+at night is the usual practice of indoor farms on time-of-use tariffs (the lamps are the largest
+load, and their heat is cheaper to remove at night); with 19:00 an 18 h photoperiod ends at
+13:00 and a 12 h one at 07:00, both outside the Nevada 13-19 h on-peak window. Both controllers
+of the study use the same schedule, so the choice does not bias the comparison.
+
+Rules. A rule's condition is parsed by a small recursive-descent parser (no ``eval``) over the
+whitelist :data:`twin.spec.recipe.RULE_VARIABLES`:
+
+.. code-block:: text
+
+    expr    := and_expr ("or" and_expr)*
+    and_expr:= not_expr ("and" not_expr)*
+    not_expr:= "not" not_expr | "(" expr ")" | operand OP operand
+    operand := NAME | NUMBER          OP := < <= > >= == !=
+
+and evaluated element-wise over zones (numpy). When several rules set the same action key
+they combine as documented in :func:`combine_actions`: scales multiply, offsets add (then
+clipped to the L3 guardrail range of :data:`twin.spec.recipe.RULE_ACTIONS`), set-points and
+limits take the last rule's value. A rule whose condition is false applies its ``else`` branch
+if it has one.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin import psychro
+from twin.errors import SpecError
+from twin.spec.recipe import RULE_ACTIONS, RULE_VARIABLES, Recipe, Rule
+
+__all__ = [
+    "CompiledRule",
+    "RecipeRuntime",
+    "RuleExpr",
+    "ZoneTargets",
+    "combine_actions",
+    "compile_condition",
+    "nominal_setpoints",
+]
+
+Array = NDArray[np.float64]
+_TOKEN = re.compile(
+    r"\s*(?:(?P<num>-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?|-?\.\d+(?:[eE][-+]?\d+)?)"
+    r"|(?P<op><=|>=|==|!=|<|>)|(?P<par>[()])|(?P<name>[A-Za-z_][A-Za-z0-9_]*))"
+)
+_OPS: dict[str, Callable[[Array, Array], NDArray[np.bool_]]] = {
+    "<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal,
+    "==": np.equal, "!=": np.not_equal,
+}
+_KEYWORDS = {"and", "or", "not"}
+#: How repeated action keys combine (see :func:`combine_actions`).
+_SCALE_KEYS = {"light_scale", "irrigation_scale"}
+_OFFSET_KEYS = {"t_offset_c", "rh_offset_pct", "ec_offset_ms_cm"}
+
+
+def _tokenize(text: str) -> list[tuple[str, str]]:
+    pos, out = 0, []
+    text = text.rstrip()
+    while pos < len(text):
+        m = _TOKEN.match(text, pos)
+        if m is None or m.end() == pos:
+            raise SpecError(
+                f"rule condition: expected a name, number, comparison or parenthesis at "
+                f"position {pos}, found {text[pos:pos + 10]!r} in {text!r}"
+            )
+        kind = m.lastgroup
+        assert kind is not None
+        val = m.group(kind)
+        if kind == "name" and val in _KEYWORDS:
+            kind = val
+        out.append((kind, val))
+        pos = m.end()
+    return out
+
+
+class RuleExpr:
+    """A parsed condition: ``evaluate(variables) -> bool array``; :attr:`names` lists its inputs.
+
+    Built by :func:`compile_condition`; a tree of closures, never ``eval``.
+    """
+
+    def __init__(self, fn: Callable[[Mapping[str, Array]], NDArray[np.bool_]],
+                 names: frozenset[str], text: str) -> None:
+        self._fn = fn
+        self.names = names
+        self.text = text
+
+    def evaluate(self, variables: Mapping[str, Array | float]) -> NDArray[np.bool_]:
+        """Evaluate over arrays (broadcast) of the variables; missing names raise SpecError."""
+        missing = sorted(self.names - set(variables))
+        if missing:
+            raise SpecError(f"rule {self.text!r}: expected values for {missing}, found none")
+        arrs = {k: np.asarray(variables[k], dtype=float) for k in self.names}
+        return np.asarray(self._fn(arrs), dtype=bool)
+
+
+def compile_condition(text: str) -> RuleExpr:
+    """Parse a rule condition (grammar in the module docstring) into a :class:`RuleExpr`.
+
+    Raises
+    ------
+    SpecError
+        Unknown variable (not in ``RULE_VARIABLES``), syntax error, or trailing input.
+    """
+    toks = _tokenize(text)
+    pos = 0
+    names: set[str] = set()
+
+    def peek() -> str | None:
+        return toks[pos][0] if pos < len(toks) else None
+
+    def take(kind: str) -> str:
+        nonlocal pos
+        if peek() != kind:
+            found = toks[pos][1] if pos < len(toks) else "end of text"
+            raise SpecError(f"rule condition {text!r}: expected {kind!r}, found {found!r}")
+        pos += 1
+        return toks[pos - 1][1]
+
+    def operand() -> Callable[[Mapping[str, Array]], Array]:
+        kind = peek()
+        if kind == "num":
+            v = float(take("num"))
+            return lambda env, v=v: np.float64(v)  # type: ignore[misc]
+        if kind == "name":
+            n = take("name")
+            if n not in RULE_VARIABLES:
+                raise SpecError(
+                    f"rule condition {text!r}: expected a variable among "
+                    f"{sorted(RULE_VARIABLES)}, found {n!r}"
+                )
+            names.add(n)
+            return lambda env, n=n: env[n]  # type: ignore[misc]
+        found = toks[pos][1] if pos < len(toks) else "end of text"
+        raise SpecError(f"rule condition {text!r}: expected a variable or number, found {found!r}")
+
+    def atom() -> Callable[[Mapping[str, Array]], NDArray[np.bool_]]:
+        if peek() == "not":
+            take("not")
+            inner = atom()
+            return lambda env: np.logical_not(inner(env))
+        if peek() == "par" and toks[pos][1] == "(":
+            take("par")
+            inner = expr()
+            if peek() != "par" or toks[pos][1] != ")":
+                found = toks[pos][1] if pos < len(toks) else "end of text"
+                raise SpecError(f"rule condition {text!r}: expected ')', found {found!r}")
+            take("par")
+            return inner
+        left = operand()
+        op = take("op")
+        right = operand()
+        f = _OPS[op]
+        return lambda env: f(left(env), right(env))
+
+    def and_expr() -> Callable[[Mapping[str, Array]], NDArray[np.bool_]]:
+        parts = [atom()]
+        while peek() == "and":
+            take("and")
+            parts.append(atom())
+        if len(parts) == 1:
+            return parts[0]
+        return lambda env: np.logical_and.reduce([p(env) for p in parts])
+
+    def expr() -> Callable[[Mapping[str, Array]], NDArray[np.bool_]]:
+        parts = [and_expr()]
+        while peek() == "or":
+            take("or")
+            parts.append(and_expr())
+        if len(parts) == 1:
+            return parts[0]
+        return lambda env: np.logical_or.reduce([p(env) for p in parts])
+
+    if not toks:
+        raise SpecError("rule condition: expected an expression, found an empty string")
+    fn = expr()
+    if pos != len(toks):
+        raise SpecError(
+            f"rule condition {text!r}: unexpected {toks[pos][1]!r} after the expression")
+    return RuleExpr(fn, frozenset(names), text)
+
+
+@dataclass(frozen=True)
+class CompiledRule:
+    """A recipe rule with its parsed condition."""
+
+    condition: RuleExpr
+    then: Mapping[str, float]
+    else_: Mapping[str, float] | None
+
+    @classmethod
+    def from_rule(cls, rule: Rule) -> "CompiledRule":
+        """Compile a validated ``twin.spec.Rule``."""
+        return cls(compile_condition(rule.if_), dict(rule.then),
+                   None if rule.else_ is None else dict(rule.else_))
+
+
+def _neutral(key: str) -> float:
+    if key in _SCALE_KEYS:
+        return 1.0
+    if key in _OFFSET_KEYS:
+        return 0.0
+    return math.nan  # "not set": the controller keeps its own value
+
+
+def combine_actions(
+    rules: list[CompiledRule], variables: Mapping[str, Array], *, n: int
+) -> dict[str, Array]:
+    """Evaluate ``rules`` in order over ``n`` zones and combine their actions.
+
+    Scales (``light_scale``, ``irrigation_scale``) multiply, offsets (``t_offset_c``,
+    ``rh_offset_pct``, ``ec_offset_ms_cm``) add, and both are clipped to the guardrail range
+    of ``RULE_ACTIONS``; other keys (set-points and limits) take the value of the last rule that
+    sets them, NaN where none does.
+
+    Returns
+    -------
+    dict of str to ndarray, shape (n,)
+        One entry per key of ``RULE_ACTIONS``.
+    """
+    out = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
+    for r in rules:
+        cond = np.broadcast_to(r.condition.evaluate(variables), (n,))
+        for branch, mask in ((r.then, cond), (r.else_, ~cond)):
+            if not branch:
+                continue
+            for k, v in branch.items():
+                if k in _SCALE_KEYS:
+                    out[k] = np.where(mask, out[k] * v, out[k])
+                elif k in _OFFSET_KEYS:
+                    out[k] = np.where(mask, out[k] + v, out[k])
+                else:
+                    out[k] = np.where(mask, v, out[k])
+    for k in _SCALE_KEYS | _OFFSET_KEYS:
+        lo, hi = RULE_ACTIONS[k]
+        out[k] = np.clip(out[k], lo, hi)
+    return out
+
+
+@dataclass(frozen=True)
+class ZoneTargets:
+    """Per-zone targets for one control period (arrays of shape (n_zones,)).
+
+    Attributes
+    ----------
+    is_day : ndarray of bool
+        Lights-on period.
+    stage : ndarray of int
+        Index of the stage in force in the zone's recipe.
+    day_of_stage : ndarray
+        Days since the stage began [day].
+    vpd_kpa : ndarray
+        VPD target (day or night) [kPa].
+    t_min_c, t_max_c : ndarray
+        Temperature bounds after the rule offset [degC].
+    rh_min_pct, rh_max_pct : ndarray
+        RH bounds after the rule offset [%].
+    t_offset_c, rh_offset_pct : ndarray
+        Rule offsets applied [K], [%RH].
+    light_frac : ndarray
+        LED output fraction (PPFD target / installed PPFD, times the rule scale; 0 at night).
+    co2_ppm : ndarray
+        CO2 setpoint during the light period [ppm] (NaN at night: no enrichment).
+    irrigation_frac : ndarray
+        Valve duty over the control period [-].
+    ec_ms_cm : ndarray
+        Feed EC target [mS/cm] (= dS/m).
+    vent_max : ndarray
+        Largest vent / outdoor-air fraction allowed [-] (1 when no rule limits it).
+    screen_close : ndarray
+        Screen position requested by a rule [-] (NaN: controller decides).
+    """
+
+    is_day: NDArray[np.bool_]
+    stage: NDArray[np.int64]
+    day_of_stage: Array
+    vpd_kpa: Array
+    t_min_c: Array
+    t_max_c: Array
+    rh_min_pct: Array
+    rh_max_pct: Array
+    t_offset_c: Array
+    rh_offset_pct: Array
+    light_frac: Array
+    co2_ppm: Array
+    irrigation_frac: Array
+    ec_ms_cm: Array
+    vent_max: Array
+    screen_close: Array
+
+
+class RecipeRuntime:
+    """Stage schedule and rules for every zone of a facility.
+
+    Parameters
+    ----------
+    facility : twin.spec.Facility
+        Zones with recipes; zones without a recipe get the ``default_recipe`` (or raise).
+    lights_on_local_h : float
+        Local clock hour at which the light period starts [h] (module notes: default 19).
+    control_period_s : float
+        Control period [s]; irrigation events are converted to a valve duty over it.
+    zone_ids : sequence of str, optional
+        Zone order of the arrays (default: the facility order).
+
+    Notes
+    -----
+    Irrigation: event k of a day starts ``first_event_h + k * interval_h`` after lights-on and
+    delivers ``volume_l_m2`` per m² of canopy (floor area x planted fraction x tiers), times the
+    rule's ``irrigation_scale``; the valve is open for volume / valve flow
+    (valves x flow per valve of the zone's irrigation equipment). Installed PPFD = sum of fixture
+    power x efficacy x 0.9 utilisation / canopy area (the same utilisation as the physics
+    default, DLC layout practice).
+    """
+
+    def __init__(
+        self,
+        facility,
+        *,
+        lights_on_local_h: float = 19.0,
+        control_period_s: float = 60.0,
+        zone_ids: list[str] | None = None,
+    ) -> None:
+        if not (0.0 <= lights_on_local_h < 24.0):
+            raise SpecError(f"lights_on_local_h: expected in [0, 24), found {lights_on_local_h!r}")
+        if not control_period_s > 0:
+            raise SpecError(f"control_period_s: expected > 0, found {control_period_s!r}")
+        ids = [z.id for z in facility.zones] if zone_ids is None else list(zone_ids)
+        self.zone_ids = ids
+        self.lights_on_local_h = float(lights_on_local_h)
+        self.control_period_s = float(control_period_s)
+        zones = [facility.zone(i) for i in ids]
+        self.recipes: list[Recipe] = []
+        self.rules: list[list[CompiledRule]] = []
+        compiled: dict[str, list[CompiledRule]] = {}
+        n = len(zones)
+        self.day_at_start = np.zeros(n)
+        self.canopy_m2 = np.zeros(n)
+        self.ppfd_installed = np.zeros(n)
+        self.irr_flow_l_s = np.zeros(n)
+        for i, z in enumerate(zones):
+            if z.recipe is None:
+                raise SpecError(
+                    f"zone {z.id!r}: expected a recipe for the recipe runtime, found none")
+            rec = facility.recipes[z.recipe]
+            self.recipes.append(rec)
+            if rec.id not in compiled:
+                compiled[rec.id] = [CompiledRule.from_rule(r) for r in rec.rules]
+            self.rules.append(compiled[rec.id])
+            if z.crop is not None:
+                self.day_at_start[i] = z.crop.day_at_start
+                self.canopy_m2[i] = z.floor_area_m2 * z.crop.planted_fraction * z.geometry.tiers
+            ppf = sum(e.count * e.power_w * e.efficacy_umol_j for e in z.equipment
+                      if e.type == "led")
+            self.ppfd_installed[i] = 0.9 * ppf / self.canopy_m2[i] if self.canopy_m2[i] > 0 else 0.0
+            self.irr_flow_l_s[i] = sum(e.count * e.valves * e.flow_l_min_per_valve / 60.0
+                                       for e in z.equipment if e.type == "irrigation")
+        # group zones by recipe for vectorised rule evaluation
+        self._groups: dict[str, NDArray[np.int64]] = {}
+        for i, rec in enumerate(self.recipes):
+            self._groups.setdefault(rec.id, np.empty(0, dtype=np.int64))
+            self._groups[rec.id] = np.append(self._groups[rec.id], i)
+        self._start_s: float | None = None
+        self._stage_key: int | None = None
+        self._rule_next = -math.inf
+
+    @property
+    def n_zones(self) -> int:
+        """Number of zones."""
+        return len(self.zone_ids)
+
+    def reset(self, *, start_s: float | None = None) -> None:
+        """Set (or clear, to take the next call's time) the time of day 0 [UTC epoch s]."""
+        self._start_s = start_s
+        self._stage_key = None
+        self._rule_next = -math.inf
+
+    _FIELDS = ("vpd_day_kpa", "vpd_night_kpa", "t_min_c", "t_max_c", "rh_min_pct",
+               "rh_max_pct", "photoperiod_h", "ppfd_umol_m2_s", "co2_ppm", "ec_ms_cm")
+
+    def _stage_arrays(self, day_cycle: Array) -> dict[str, Array]:
+        """Stage index, day of stage, stage fields and irrigation events per zone."""
+        n = self.n_zones
+        out: dict[str, Array] = {f: np.zeros(n) for f in self._FIELDS}
+        out["stage"] = np.zeros(n)
+        out["dos"] = np.zeros(n)
+        n_ev = max((s.irrigation.events_per_day for r in self.recipes for s in r.stages), default=0)
+        ev = np.full((n, max(n_ev, 1)), np.nan)
+        dur = np.zeros(n)
+        for i, rec in enumerate(self.recipes):
+            d = float(day_cycle[i])
+            acc = 0.0
+            k = len(rec.stages) - 1
+            for j, st in enumerate(rec.stages):
+                if d < acc + st.duration_days:
+                    k = j
+                    break
+                acc += st.duration_days
+            st = rec.stages[k]
+            out["stage"][i] = k
+            out["dos"][i] = d - acc
+            for f in self._FIELDS:
+                out[f][i] = getattr(st, f)
+            sch = st.irrigation
+            if sch.events_per_day > 0 and self.irr_flow_l_s[i] > 0:
+                ev[i, : sch.events_per_day] = sch.first_event_h + sch.interval_h * np.arange(
+                    sch.events_per_day)
+                dur[i] = sch.volume_l_m2 * self.canopy_m2[i] / self.irr_flow_l_s[i] / 3600.0
+        out["events_h"] = ev  # type: ignore[assignment]
+        out["event_dur_h"] = dur
+        return out
+
+    #: Rules are evaluated every this many seconds (the edge rule engine's period) and their
+    #: actions held in between [s].
+    rule_period_s = 300.0
+
+    def _rule_actions(
+        self, obs: Mapping[str, object], *, local_h: float, dos: Array
+    ) -> dict[str, Array]:
+        n = self.n_zones
+        variables: dict[str, Array] = {
+            "outdoor_t_c": np.full(n, float(obs["t_out_c"])),  # type: ignore[arg-type]
+            "outdoor_rh_pct": np.full(n, float(obs["rh_out_pct"])),  # type: ignore[arg-type]
+            "ghi_w_m2": np.full(n, float(obs["ghi_w_m2"])),  # type: ignore[arg-type]
+            "t_air_c": np.asarray(obs["t_air_c"], dtype=float),
+            "rh_pct": np.asarray(obs["rh_pct"], dtype=float),
+            "vpd_kpa": np.asarray(obs["vpd_air_kpa"], dtype=float),
+            "co2_ppm": np.asarray(obs["co2_ppm"], dtype=float),
+            "ppfd_umol_m2_s": np.asarray(obs["ppfd_umol_m2_s"], dtype=float),
+            "vwc_pct": 100.0 * np.asarray(obs["vwc_m3_m3"], dtype=float),
+            "hour": np.full(n, local_h),
+            "day_of_stage": dos,
+            "price_usd_kwh": np.full(n, float(obs["price_usd_kwh"])),  # type: ignore[arg-type]
+        }
+        acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
+        for idx in self._groups.values():
+            rules = self.rules[int(idx[0])]
+            if not rules:
+                continue
+            sub = {k: a[idx] for k, a in variables.items()}
+            res = combine_actions(rules, sub, n=idx.size)
+            for k in acts:
+                acts[k][idx] = res[k]
+        return acts
+
+    def targets(self, obs: Mapping[str, object]) -> ZoneTargets:
+        """Targets for the control period that starts at ``obs["time_s"]``.
+
+        Parameters
+        ----------
+        obs : mapping
+            The environment observation (``time_s`` [UTC epoch s], ``local_hour`` [h, may be
+            fractional], zone arrays ``t_air_c``, ``rh_pct``, ``vpd_air_kpa``, ``co2_ppm``,
+            ``ppfd_umol_m2_s``, ``vwc_m3_m3``; scalars ``t_out_c``, ``rh_out_pct``, ``ghi_w_m2``,
+            ``price_usd_kwh``).
+
+        Notes
+        -----
+        The stage is re-read every simulated hour and the rules every :attr:`rule_period_s`.
+        """
+        n = self.n_zones
+        t = float(obs["time_s"])  # type: ignore[arg-type]
+        if self._start_s is None:
+            self._start_s = t
+            self._stage_key = None
+            self._rule_next = -math.inf
+        elapsed_d = (t - self._start_s) / 86400.0
+        local_h = float(obs["local_hour"]) % 24.0  # type: ignore[arg-type]
+        key = int((t - self._start_s) // 3600.0)
+        if key != self._stage_key:
+            day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
+                                  for i, rec in enumerate(self.recipes)])
+            self._v = self._stage_arrays(day_cycle)
+            self._stage_key = key
+        v = self._v
+        if t >= self._rule_next:
+            self._acts = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
+            self._rule_next = t + self.rule_period_s
+        acts = self._acts
+        since_on_h = (local_h - self.lights_on_local_h) % 24.0
+        is_day = since_on_h < v["photoperiod_h"]
+        vpd = np.where(is_day, v["vpd_day_kpa"], v["vpd_night_kpa"])
+        t_off, rh_off = acts["t_offset_c"], acts["rh_offset_pct"]
+        frac_ppfd = np.divide(v["ppfd_umol_m2_s"], self.ppfd_installed,
+                              out=np.zeros(n), where=self.ppfd_installed > 0)
+        light = np.where(is_day, np.clip(frac_ppfd, 0.0, 1.0) * acts["light_scale"], 0.0)
+        co2_rule = acts["co2_setpoint_ppm"]
+        co2_sp = np.where(np.isnan(co2_rule), v["co2_ppm"], co2_rule)
+        co2_sp = np.where(is_day, co2_sp, np.nan)
+        # irrigation valve duty over [since_on, since_on + period): overlap with each event
+        per_h = self.control_period_s / 3600.0
+        dur = (v["event_dur_h"] * acts["irrigation_scale"])[:, None]
+        e0 = v["events_h"]
+        with np.errstate(invalid="ignore"):
+            ov = np.minimum(since_on_h + per_h, e0 + dur) - np.maximum(since_on_h, e0)
+        open_h = np.nansum(np.maximum(ov, 0.0), axis=1)
+        irr_frac = np.where(is_day, np.minimum(open_h / per_h, 1.0), 0.0)
+        vent_max = np.where(np.isnan(acts["vent_max_fraction"]), 1.0, acts["vent_max_fraction"])
+        return ZoneTargets(
+            is_day=is_day, stage=v["stage"].astype(np.int64), day_of_stage=v["dos"], vpd_kpa=vpd,
+            t_min_c=v["t_min_c"] + t_off, t_max_c=v["t_max_c"] + t_off,
+            rh_min_pct=np.clip(v["rh_min_pct"] + rh_off, 0.0, 100.0),
+            rh_max_pct=np.clip(v["rh_max_pct"] + rh_off, 0.0, 100.0),
+            t_offset_c=t_off, rh_offset_pct=rh_off, light_frac=light, co2_ppm=co2_sp,
+            irrigation_frac=irr_frac, ec_ms_cm=v["ec_ms_cm"] + acts["ec_offset_ms_cm"],
+            vent_max=vent_max, screen_close=acts["screen_close_fraction"],
+        )
+
+
+def nominal_setpoints(targets: ZoneTargets, *, night_drop_k: float = 2.0) -> tuple[Array, Array]:
+    """Fixed (static) T and RH setpoints that meet the VPD target at the nominal point.
+
+    T_nom = the middle of the T bounds by day, ``night_drop_k`` lower at night (clipped to the
+    bounds); RH_nom = RH*(T_nom) of eq. (8) (paper eq. 5 in ``twin.psychro``), clipped to the RH
+    bounds. Returns ``(t_sp_c, rh_sp_pct)``.
+    """
+    mid = 0.5 * (targets.t_min_c + targets.t_max_c)
+    t_sp = np.clip(np.where(targets.is_day, mid, mid - night_drop_k), targets.t_min_c,
+                   targets.t_max_c)
+    rh = psychro.rh_for_vpd(t_sp, targets.vpd_kpa, check=False)
+    return t_sp, np.clip(rh, targets.rh_min_pct, targets.rh_max_pct)

@@ -1,0 +1,447 @@
+"""The before/after study: baseline vs cascade on the same facilities, weather and seed.
+
+Issue #4, "The before/after study". For each facility (Nevada desert, Illinois continental,
+Florida humid-subtropical) and season (summer: from 1 July; winter: from 1 January; 2025,
+``days`` long) both controllers run on :class:`twin.sim.FacilityEnv` with the same seed (same
+generated weather and forecast errors), the same relay-tuned gains and the same injected
+disturbances. A table in the shape of the paper's Tables IV-VI is built from the runs, plus
+one line per mechanism of the cascade (ablation runs, Nevada summer by default).
+
+Metric definitions (all computed from the recorded samples, one per control period):
+
+* ``hvac_kwh`` - heating (electric + fuel) + cooling + dehumidifier + humidifier + fan
+  energy, summed over zones [kWh]; lights and pumps are excluded (same for both controllers).
+* ``energy_cost`` - that energy priced per control period: electricity at the tariff's price of
+  the period, fuel-fired heating at the tariff's gas price [USD] (no demand charge).
+* ``water_l`` - irrigation + humidifier water - recovered condensate, summed over zones [L].
+* ``vpd_sigma_kpa`` - standard deviation of VPD_air - VPD_target over all zones and samples,
+  after the first ``warmup_h`` hours [kPa].
+* ``recovery_min`` - for each injected disturbance: minutes from its end until
+  |VPD - target| of its zone enters the band ``band_kpa`` (0.15 kPa) and stays in it for
+  ``hold_min`` (15 min); 0 if the zone never left the band; the mean over the disturbances;
+  a disturbance not recovered within 6 h counts 360 min (censored).
+* ``alarms_per_month`` - alarm episodes per 30 days summed over zones: an episode starts when
+  a zone's air T leaves its recipe bounds, its RH leaves its bounds, or |VPD - target| exceeds
+  0.3 kPa, continuously for 10 min (the usual alarm delay of climate computers), and ends when
+  the condition clears; plus failsafe (sensor-loss) alarms.
+* ``conflict_min`` - zone-minutes of conflicting actuation, summed over zones: heating while
+  dehumidifying, heating while cooling, or humidifying while dehumidifying (each output
+  > 1 %).
+* ``on_peak_hvac_kwh`` - the HVAC energy in periods priced >= 1.5 x the run's lowest price.
+
+Disturbances (:func:`default_disturbances`): a door-open (10 ACH of outdoor air for 30 min)
+in the first zone on day 3 at 14:00 UTC+offset, and a trip of the cooling equipment of the
+second zone (60 min) on day 5; both well away from the start transient.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin.control.policies import BaselinePolicy, CascadePolicy, LoopGains, tune_loops
+from twin.control.precool import PreCooling
+from twin.errors import DomainError
+
+__all__ = [
+    "FACILITIES",
+    "EpisodeResult",
+    "RunMetrics",
+    "alarm_episodes",
+    "default_disturbances",
+    "format_table",
+    "recovery_minutes",
+    "run_episode",
+    "run_study",
+    "to_json",
+]
+
+Array = NDArray[np.float64]
+Controller = Literal["baseline", "cascade"]
+#: Facilities of the study (file stems in ``datasets/facilities``), by role.
+FACILITIES: dict[str, str] = {
+    "nevada": "nevada-desert-40k",
+    "illinois": "illinois-continental-120k",
+    "florida": "florida-subtropical",
+}
+SEASON_START = {"summer": datetime(2025, 7, 1, tzinfo=timezone.utc),
+                "winter": datetime(2025, 1, 1, tzinfo=timezone.utc)}
+_DATA = Path(__file__).resolve().parents[2] / "datasets" / "facilities"
+
+
+@dataclass
+class RunMetrics:
+    """One row of the study table (definitions in the module docstring)."""
+
+    facility: str
+    season: str
+    controller: str
+    hvac_kwh: float
+    energy_cost: float
+    water_l: float
+    vpd_sigma_kpa: float
+    recovery_min: float
+    alarms_per_month: float
+    conflict_min: float
+    on_peak_hvac_kwh: float = 0.0
+    heating_kwh: float = 0.0
+    cooling_kwh: float = 0.0
+    dehum_kwh: float = 0.0
+    fans_kwh: float = 0.0
+    in_bounds_pct: float = 0.0
+    wall_s: float = 0.0
+    variant: str = ""
+
+
+@dataclass
+class EpisodeResult:
+    """Metrics plus the arrays they came from (per control period, per zone)."""
+
+    metrics: RunMetrics
+    time_s: Array
+    vpd_kpa: Array
+    vpd_target_kpa: Array
+    hvac_kwh_step: Array
+    price: Array
+    actions: Array
+    extra: dict = field(default_factory=dict)
+
+
+def default_disturbances(zone_ids: Sequence[str], *, days: float) -> list:
+    """Door-open in the first zone (day 3, 30 min, 10 ACH), cooling trip in the second (day 5,
+    60 min); only those that fit in ``days``."""
+    from twin.sim import Disturbance
+
+    out = []
+    z0 = zone_ids[0]
+    z1 = zone_ids[1] if len(zone_ids) > 1 else zone_ids[0]
+    if days > 2.7:
+        out.append(Disturbance(kind="door_open", zone=z0, start_s=2 * 86400 + 14 * 3600.0,
+                               duration_s=1800.0, magnitude=10.0))
+    if days > 4.7:
+        out.append(Disturbance(kind="equipment_trip", zone=z1, start_s=4 * 86400 + 20 * 3600.0,
+                               duration_s=3600.0, magnitude=1.0, channel="cool_frac"))
+    return out
+
+
+def recovery_minutes(
+    err_kpa: Array, *, t_rel_s: Array, end_s: float, band_kpa: float = 0.15,
+    hold_min: float = 15.0, max_min: float = 360.0,
+) -> float:
+    """Minutes from ``end_s`` until |err| is within ``band_kpa`` for ``hold_min`` minutes.
+
+    Parameters
+    ----------
+    err_kpa : ndarray
+        VPD - target of the disturbed zone at the sample times [kPa].
+    t_rel_s : ndarray
+        Sample times relative to the run start [s], increasing, evenly spaced.
+    end_s : float
+        End of the disturbance [s].
+
+    Returns
+    -------
+    float
+        0 if the zone stays in the band from ``end_s`` on (it never needed to recover),
+        ``max_min`` if it does not recover within ``max_min`` minutes.
+    """
+    dt = float(t_rel_s[1] - t_rel_s[0])
+    i0 = int(np.searchsorted(t_rel_s, end_s))
+    i1 = min(len(err_kpa), i0 + int(math.ceil(max_min * 60.0 / dt)) + 1)
+    ok = np.abs(err_kpa[i0:i1]) <= band_kpa
+    need = max(1, int(math.ceil(hold_min * 60.0 / dt)))
+    run = 0
+    for k, v in enumerate(ok):
+        run = run + 1 if v else 0
+        if run >= need:
+            start = k - need + 1
+            return 0.0 if start == 0 else max(0.0, (float(t_rel_s[i0 + start]) - end_s) / 60.0)
+    return float(max_min)
+
+
+def alarm_episodes(bad: NDArray[np.bool_], *, delay_steps: int) -> int:
+    """Number of episodes where ``bad`` (samples x zones) holds ``delay_steps`` samples in a row."""
+    count = 0
+    b = np.asarray(bad, dtype=bool)
+    for z in range(b.shape[1]):
+        run = 0
+        fired = False
+        for v in b[:, z]:
+            if v:
+                run += 1
+                if run >= delay_steps and not fired:
+                    count += 1
+                    fired = True
+            else:
+                run = 0
+                fired = False
+    return count
+
+
+def _load(name: str):
+    from twin.spec import load_facility
+
+    return load_facility(_DATA / f"{FACILITIES.get(name, name)}.toml")
+
+
+def run_episode(
+    facility,
+    *,
+    controller: Controller,
+    gains: LoopGains,
+    start: datetime,
+    days: float,
+    seed: int = 0,
+    control_period_s: float = 60.0,
+    disturbances: Sequence | None = None,
+    season: str = "",
+    facility_label: str = "",
+    variant: str = "",
+    vpd_float: bool = True,
+    economiser: Literal["differential", "dry_bulb"] = "differential",
+    precool: bool = False,
+    nn_tuning: bool = False,
+    warmup_h: float = 6.0,
+) -> EpisodeResult:
+    """Run one controller on one facility episode and compute its metrics.
+
+    ``vpd_float``, ``economiser``, ``precool`` and ``nn_tuning`` configure the cascade (see
+    :class:`twin.control.policies.CascadePolicy`); they are ignored for the baseline.
+    """
+    from twin.sim import FacilityEnv
+
+    if controller not in ("baseline", "cascade"):
+        raise DomainError(f"controller: expected 'baseline' or 'cascade', found {controller!r}")
+    t0 = time.perf_counter()
+    ids = [z.id for z in facility.zones]
+    dist = default_disturbances(ids, days=days) if disturbances is None else list(disturbances)
+    env = FacilityEnv(facility, start_utc=start, days=days, seed=seed,
+                      control_period_s=control_period_s, disturbances=dist)
+    obs, _ = env.reset(seed=seed)
+    if controller == "baseline":
+        pol = BaselinePolicy(facility, gains=gains, zone_ids=env.zone_ids,
+                             control_period_s=control_period_s)
+    else:
+        pc = PreCooling(facility.tariff, time_zone=facility.location.time_zone) if precool else None
+        pol = CascadePolicy(facility, gains=gains, zone_ids=env.zone_ids,
+                            control_period_s=control_period_s, vpd_float=vpd_float,
+                            economiser=economiser, precool=pc, forecast=env.forecast,
+                            nn_tuning=nn_tuning,
+                            outer_period_s=max(900.0, 3.0 * control_period_s))
+    nc, nz = env.n_control, env.n_zones
+    tgt = np.empty((nc, nz))
+    bounds = np.empty((nc, 4, nz))
+    price = np.empty(nc)
+    for k in range(nc):
+        a = pol.act(obs)
+        tg = pol.targets
+        assert tg is not None
+        tgt[k] = tg.vpd_kpa
+        bounds[k, 0], bounds[k, 1] = tg.t_min_c, tg.t_max_c
+        bounds[k, 2], bounds[k, 3] = tg.rh_min_pct, tg.rh_max_pct
+        price[k] = obs["price_usd_kwh"]
+        env.vpd_target_kpa = tg.vpd_kpa
+        obs, _, _, _, _ = env.step(a)
+    res = env.results()
+    wall = time.perf_counter() - t0
+    # per-step energies [kWh] (cumulative outputs, one sample per control period)
+    def d(name: str) -> Array:
+        c = res[name]
+        return np.diff(np.vstack([np.zeros((1, nz)), c]), axis=0)
+
+    e_heat, e_cool, e_dh, e_hum, e_fan = (d(n) for n in ("e_heating_kwh", "e_cooling_kwh",
+                                                           "e_dehum_kwh", "e_humidifier_kwh",
+                                                           "e_fans_kwh"))
+    el = e_cool + e_dh + e_hum + e_fan
+    fuel = pol.eq.heat_fuel[None, :]
+    p = price[:, None]
+    cost = float(np.sum(el * p) + np.sum(np.where(fuel, e_heat * facility.tariff.gas_usd_kwh,
+                                                  e_heat * p)))
+    hvac_step = el + e_heat
+    on_peak = price >= 1.5 * price.min()
+    t_rel = res["time_s"] - env.start_s
+    warm = t_rel > warmup_h * 3600.0
+    vpd = res["vpd_air_kpa"]
+    err = vpd - tgt
+    sigma = float(np.std(err[warm]))
+    # recovery
+    rec = []
+    for dd in dist:
+        z = env.zone_ids.index(dd.zone)
+        rec.append(recovery_minutes(err[:, z], t_rel_s=t_rel, end_s=dd.start_s + dd.duration_s))
+    recovery = float(np.mean(rec)) if rec else math.nan
+    T, RH = res["t_air_c"], res["rh_pct"]
+    out_t = (T < bounds[:, 0]) | (T > bounds[:, 1])
+    out_rh = (RH < bounds[:, 2]) | (RH > bounds[:, 3])
+    bad = (out_t | out_rh | (np.abs(err) > 0.3)) & warm[:, None]
+    delay = max(1, int(round(600.0 / control_period_s)))
+    alarms = alarm_episodes(bad, delay_steps=delay) + int(pol.failsafe.alarms.sum())
+    A = res["actions"]
+    on = A > 0.01
+    conflict = (on[..., 0] & on[..., 2]) | (on[..., 0] & on[..., 1]) | (on[..., 3] & on[..., 2])
+    conflict_min = float(conflict.sum() * control_period_s / 60.0)
+    in_bounds = float(np.mean(~(out_t | out_rh)[warm]) * 100.0)
+    m = RunMetrics(
+        facility=facility_label or facility.id, season=season, controller=controller,
+        hvac_kwh=float(hvac_step.sum()), energy_cost=cost,
+        water_l=float(res["water_use_l"][-1].sum()), vpd_sigma_kpa=sigma,
+        recovery_min=recovery, alarms_per_month=alarms * 30.0 / days,
+        conflict_min=conflict_min, on_peak_hvac_kwh=float(hvac_step[on_peak].sum()),
+        heating_kwh=float(e_heat.sum()), cooling_kwh=float(e_cool.sum()),
+        dehum_kwh=float(e_dh.sum()), fans_kwh=float(e_fan.sum()), in_bounds_pct=in_bounds,
+        wall_s=wall, variant=variant,
+    )
+    return EpisodeResult(metrics=m, time_s=res["time_s"], vpd_kpa=vpd, vpd_target_kpa=tgt,
+                         hvac_kwh_step=hvac_step, price=price, actions=A,
+                         extra={"t_air_c": T, "rh_pct": RH, "bounds": bounds,
+                                "recoveries_min": rec})
+
+
+#: Ablation variants of the cascade: each replaces one mechanism by the baseline's version.
+ABLATIONS: dict[str, dict] = {
+    "VPD float": {"vpd_float": False},
+    "economiser": {"economiser": "dry_bulb"},
+    "pre-cooling": {"precool": False},
+    "NN tuning": {"nn_tuning": False},
+}
+
+
+def run_study(
+    *,
+    facilities: Sequence[str] = ("nevada", "illinois", "florida"),
+    seasons: Sequence[str] = ("summer", "winter"),
+    days: float = 30.0,
+    seed: int = 0,
+    control_period_s: float = 120.0,
+    ablation: tuple[str, str] | None = ("nevada", "summer"),
+    ablation_days: float | None = None,
+) -> dict:
+    """Run the whole study; returns ``{"wall_s", "rows", "ablation", "settings", "tuning"}``.
+
+    The cascade of the main rows has every mechanism on: VPD float (decomposition),
+    differential economiser, pre-cooling, and no NN tuning (the tuner is an ablation line of its
+    own: cascade + NN tuning vs cascade). Each ablation line is the cascade with one mechanism
+    replaced by the baseline's version, and its share is (cascade - variant) / baseline HVAC
+    energy (negative = the mechanism saves energy).
+    """
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    tuning: dict[str, dict] = {}
+    ablation_rows: list[dict] = []
+    for fname in facilities:
+        fac = _load(fname)
+        gains = tune_loops(fac, control_period_s=control_period_s)
+        tuning[fname] = {k: int(v.sum()) for k, v in gains.tuned.items()}
+        tuning[fname]["zones"] = len(fac.zones)
+        for season in seasons:
+            base = run_episode(fac, controller="baseline", gains=gains, start=SEASON_START[season],
+                               days=days, seed=seed, control_period_s=control_period_s,
+                               season=season, facility_label=fname)
+            casc = run_episode(fac, controller="cascade", gains=gains, start=SEASON_START[season],
+                               days=days, seed=seed, control_period_s=control_period_s,
+                               season=season, facility_label=fname, precool=True)
+            rows.append(asdict(base.metrics))
+            rows.append(asdict(casc.metrics))
+            if ablation is not None and (fname, season) == tuple(ablation):
+                ad = days if ablation_days is None else ablation_days
+                if ad != days:
+                    base = run_episode(fac, controller="baseline", gains=gains,
+                                       start=SEASON_START[season], days=ad, seed=seed,
+                                       control_period_s=control_period_s, season=season,
+                                       facility_label=fname)
+                    casc = run_episode(fac, controller="cascade", gains=gains,
+                                       start=SEASON_START[season], days=ad, seed=seed,
+                                       control_period_s=control_period_s, season=season,
+                                       facility_label=fname, precool=True)
+                full = {"vpd_float": True, "economiser": "differential", "precool": True,
+                        "nn_tuning": False}
+                for mech, change in ABLATIONS.items():
+                    cfg = dict(full)
+                    if mech == "NN tuning":
+                        cfg["nn_tuning"] = True  # the variant adds the tuner
+                    else:
+                        cfg.update(change)
+                    var = run_episode(fac, controller="cascade", gains=gains,
+                                      start=SEASON_START[season], days=ad, seed=seed,
+                                      control_period_s=control_period_s, season=season,
+                                      facility_label=fname, variant=mech, **cfg)
+                    b, c, v = base.metrics, casc.metrics, var.metrics
+                    if mech == "NN tuning":
+                        share = (v.hvac_kwh - c.hvac_kwh) / b.hvac_kwh * 100.0
+                        dcost = v.energy_cost - c.energy_cost
+                        dsig = v.vpd_sigma_kpa - c.vpd_sigma_kpa
+                    else:
+                        share = (c.hvac_kwh - v.hvac_kwh) / b.hvac_kwh * 100.0
+                        dcost = c.energy_cost - v.energy_cost
+                        dsig = c.vpd_sigma_kpa - v.vpd_sigma_kpa
+                    ablation_rows.append({
+                        "mechanism": mech, "facility": fname, "season": season, "days": ad,
+                        "hvac_share_pct": share, "cost_change_usd": dcost,
+                        "vpd_sigma_change_kpa": dsig, "on_peak_kwh_variant": v.on_peak_hvac_kwh,
+                        "on_peak_kwh_cascade": c.on_peak_hvac_kwh, "variant_hvac_kwh": v.hvac_kwh,
+                        "wall_s": v.wall_s,
+                    })
+    return {"wall_s": time.perf_counter() - t0, "rows": rows, "ablation": ablation_rows,
+            "settings": {"days": days, "seed": seed, "control_period_s": control_period_s,
+                         "facilities": {f: FACILITIES.get(f, f) for f in facilities},
+                         "seasons": {s: SEASON_START[s].date().isoformat() for s in seasons}},
+            "tuning": tuning}
+
+
+def format_table(result: dict) -> str:
+    """Plain-text table in the shape of the paper's Tables IV-VI, plus the ablation lines."""
+    rows = result["rows"]
+    lines = []
+    hdr = (f"{'facility':<9} {'season':<7} {'controller':<9} {'HVAC kWh':>10} {'HVAC %':>7} "
+           f"{'cost USD':>9} {'water L':>9} {'VPD σ':>6} {'recov min':>9} {'alarms/mo':>9} "
+           f"{'conflict min':>12}")
+    lines.append(hdr)
+    lines.append("-" * len(hdr))
+    base = {(r["facility"], r["season"]): r for r in rows if r["controller"] == "baseline"}
+    for r in rows:
+        b = base.get((r["facility"], r["season"]))
+        pct = "" if b is None or r["controller"] == "baseline" else \
+            f"{(r['hvac_kwh'] - b['hvac_kwh']) / b['hvac_kwh'] * 100:+.1f}"
+        lines.append(
+            f"{r['facility']:<9} {r['season']:<7} {r['controller']:<9} {r['hvac_kwh']:>10.0f} "
+            f"{pct:>7} {r['energy_cost']:>9.0f} {r['water_l']:>9.0f} {r['vpd_sigma_kpa']:>6.3f} "
+            f"{r['recovery_min']:>9.1f} {r['alarms_per_month']:>9.1f} {r['conflict_min']:>12.0f}"
+        )
+    if result.get("ablation"):
+        lines.append("")
+        lines.append("mechanism share of the HVAC-energy change (% of baseline HVAC energy; "
+                     "negative saves), cost change [USD], VPD σ change [kPa]:")
+        for a in result["ablation"]:
+            lines.append(
+                f"  {a['mechanism']:<12} {a['facility']}/{a['season']} ({a['days']:g} d): "
+                f"{a['hvac_share_pct']:+.2f} %, {a['cost_change_usd']:+.0f} USD, "
+                f"{a['vpd_sigma_change_kpa']:+.4f} kPa")
+    lines.append(f"wall {result['wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def _clean(x):
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def to_json(result: dict) -> str:
+    """``--json`` form: ``wall_s`` and ``rows`` (plus ``ablation``, ``settings``, ``tuning``);
+    non-finite numbers become ``null`` (strict JSON)."""
+    return json.dumps(_clean(result), allow_nan=False)
