@@ -104,11 +104,12 @@ def serve(
 @app.command()
 def demo(
     home: str = typer.Option(None, help="data folder (default: $CANOPY_HOME or ./.canopy)"),
+    fleet_hours: float = typer.Option(2.0, min=0.05, max=48, help="simulated hours of demo-fleet telemetry"),
 ) -> None:
     """Run everything that exists end to end on the embedded default, printing each step."""
     from .demo import run_demo
 
-    run_demo(home=home, console=console)
+    run_demo(home=home, console=console, fleet_hours=fleet_hours)
 
 
 app.add_typer(bench_app, name="bench")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 import time
+from datetime import timedelta
 from pathlib import Path
 
 import httpx
@@ -20,7 +21,7 @@ def _step(console: Console, title: str) -> None:
     console.rule(f"[bold]{title}")
 
 
-def _serve_once(app, console: Console) -> dict:
+def _serve_once(app, console: Console, summary: dict | None = None) -> dict:
     """Run the API on a loopback port in a thread, query /healthz, stop it."""
     import socket
 
@@ -46,6 +47,17 @@ def _serve_once(app, console: Console) -> dict:
                       f"schema {health['database'].get('revision')})")
         console.print(f"GET {base}/api/v1/facilities -> {len(facilities)} facilities")
         console.print(f"OpenAPI: {len(docs['paths'])} paths documented at {base}/docs")
+        if summary and "query_point" in summary:
+            start, end = summary["query_window"]
+            r = httpx.get(f"{base}/api/v1/telemetry", timeout=30, params={
+                "point": summary["query_point"], "start": start, "end": end, "resolution": "15m"})
+            r.raise_for_status()
+            body = r.json()
+            n = body["n"]
+            mean = [round(v, 2) for v in body["columns"].get("mean", []) if v is not None][:4]
+            console.print(f"GET {base}/api/v1/telemetry?point={summary['query_point']}&resolution=15m -> {n} buckets "
+                          f"({body['point']['unit']}; first means {mean})")
+            summary["query_buckets"] = n
         return health
     finally:
         server.should_exit = True
@@ -59,7 +71,10 @@ def shipped_facilities() -> list[Path]:
     return sorted(p for p in DATA_DIR.glob("*.toml") if p.stem not in {"equipment-templates", "recipes"})
 
 
-def run_demo(*, home: str | None = None, console: Console | None = None) -> dict:
+DEMO_FLEET = Path(__file__).resolve().parents[1] / "datasets" / "fleets" / "demo-fleet.toml"
+
+
+def run_demo(*, home: str | None = None, console: Console | None = None, fleet_hours: float = 2.0) -> dict:
     """Run the demo; return a summary dict (used by the tests)."""
     console = console or Console()
     settings = Settings(home=Path(home)) if home else Settings()
@@ -99,10 +114,47 @@ def run_demo(*, home: str | None = None, console: Console | None = None) -> dict
                   "(the paper's text says 52 %; its equations give this value)")
     summary["paper_point"] = {"vpd_kpa": vpd, "rh_at_25_5_pct": rh}
 
-    _step(console, "4. API")
+    _step(console, f"4. simulated demo fleet ({fleet_hours:g} h at 1 s, twin + controllers + sensors + faults)")
+    from twin.fleetgen.fleet import load_fleet
+    from twin.fleetgen.generate import generate_fleet
+
+    fleet_file = DEMO_FLEET
+    fleet = load_fleet(fleet_file)
+    out_dir = settings.home_dir / "fleet" / fleet.name
+    generated = generate_fleet(fleet_file, days=fleet_hours / 24.0, out_dir=out_dir, workers=2, show_progress=False)
+    files = sorted(out_dir.glob("*.mcap"))
+    console.print(f"{len(files)} MCAP files in {out_dir} ({sum(f.stat().st_size for f in files) / 1e6:.1f} MB)")
+    summary["fleet_files"] = [str(f) for f in files]
+
+    _step(console, "5. ingest (archive + index + rollups in PostgreSQL)")
+    import hashlib
+
+    from .catalog import register_facility
+    from .ingest.pipeline import ingest_file
+    from backend.archive.store import LocalStore
+
+    with Session(engine) as session:
+        for entry in fleet.entries:
+            register_facility(session, entry.facility, spec_sha256=hashlib.sha256(entry.spec_toml).hexdigest(),
+                              replace=True)
+        session.commit()
+    store = LocalStore(settings.archive_path)
+    results = [ingest_file(f, engine=engine, store=store, source="cli") for f in files]
+    for f, r in zip(files, results):
+        console.print(f"{f.name}: {r.summary()}")
+    again = ingest_file(files[0], engine=engine, store=store, source="cli")
+    console.print(f"{files[0].name} again: {again.summary()}")
+    summary["ingest"] = [{"status": r.status, "values": r.values_rolled_up} for r in results]
+    summary["ingest_again"] = again.status
+    first = fleet.entries[0]
+    zone = first.facility.zones[0]
+    summary["query_point"] = f"{first.id}/{zone.id}/{zone.sensor_points()[0].point}"
+    summary["query_window"] = (first.start_utc.isoformat(), (first.start_utc + timedelta(hours=fleet_hours)).isoformat())
+
+    _step(console, "6. API")
     from .api.app import create_app
 
-    summary["health"] = _serve_once(create_app(engine), console)
+    summary["health"] = _serve_once(create_app(engine), console, summary)
 
     engine.dispose()
     console.rule("[green]demo finished")

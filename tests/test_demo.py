@@ -19,13 +19,18 @@ CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
 def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "DATABASE_URL"}
     env["CANOPY_HOME"] = str(tmp_path / "home")
-    r = subprocess.run([CANOPY, "demo"], capture_output=True, text=True, env=env, timeout=600, cwd=tmp_path)
+    r = subprocess.run([CANOPY, "demo", "--fleet-hours", "0.5"], capture_output=True, text=True, env=env,
+                       timeout=900, cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     out = r.stdout
     assert "embedded PostgreSQL under" in out
     assert f"schema (empty) -> {migrate.head_revision()}" in out
     assert "/healthz -> ok" in out
-    assert "nevada-desert-40k (16 zones" in out and "-> 5 facilities" in out
+    assert "nevada-desert-40k (16 zones" in out and "-> 9 facilities" in out  # 5 shipped + 4 of the demo fleet
+    assert "4 MCAP files in" in out
+    assert out.count(" ingested: canopy demo-") == 4
+    assert "again: " in out and "already ingested" in out
+    assert "resolution=15m -> 2 buckets (degC" in out
     assert "demo finished" in out
     assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()
     # the embedded server was stopped when the demo exited
