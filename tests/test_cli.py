@@ -141,3 +141,26 @@ def test_plugins_are_imported_only_when_used():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["baseline", "cascade"])
+def test_twin_simulate_writes_parquet_with_units(tmp_path, controller):
+    from twin.sim.runner import read_parquet
+
+    out = tmp_path / "run.parquet"
+    r = run("twin", "simulate", "--facility", "datasets/facilities/small-indoor-farm.toml", "--days", "0.1",
+            "--controller", controller, "--out", str(out), timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"wrote {out}" in r.stdout.replace("\n", "")
+    cols, md = read_parquet(out)
+    assert md["canopy.controller"] == controller and md["canopy.facility_id"] == "small-indoor-farm"
+    assert cols["t_air_c"].size == 144 * 3  # 0.1 day at 60 s x 3 zones
+    assert 10.0 < cols["t_air_c"].mean() < 35.0  # controlled, not a runaway room
+
+
+def test_twin_simulate_bad_controller_is_a_clear_error(tmp_path):
+    r = run("twin", "simulate", "--facility", "datasets/facilities/small-indoor-farm.toml", "--days", "0.01",
+            "--controller", "cascde", "--out", str(tmp_path / "x.parquet"))
+    assert r.returncode == 2
+    assert "did you mean 'cascade'" in r.stderr and "Traceback" not in r.stderr
