@@ -10,8 +10,11 @@
    through the HTTP API (in-process client): p99.
 
 Printed figures: ``ingest_points_per_s``, ``raw_read_points_per_s``, ``ratio`` (ingest/raw),
-``peak_rss_mib`` (the process's peak resident set), ``query_p99_ms``. Live Zenoh ingest is not
-implemented, so ``live_lost`` and ``live_p99_s`` are ``null``.
+``peak_rss_mib`` (the process's peak resident set), ``query_p99_ms``; and, unless ``--quick``
+(which skips the 10-minute live run and says so in ``live_note``), ``live_lost`` and
+``live_p99_s`` from :func:`backend.ingest.live.run_live_bench` (30 facilities × 1,800 points at
+1 Hz over Zenoh on loopback for 600 s; ``--live-seconds S`` runs a shorter live run, labelled by
+``live_seconds``).
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ def _raw_read(path: Path) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
-def run_bench(*, quick: bool) -> dict:
+def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
     """Run the benchmark; return the figures (see the module docstring)."""
     from fastapi.testclient import TestClient
     from sqlalchemy.engine import make_url
@@ -121,7 +124,7 @@ def run_bench(*, quick: bool) -> dict:
                 "query_p99_ms": float(np.percentile(np.array(lat) * 1e3, 99)),
                 "live_lost": None,
                 "live_p99_s": None,
-                "live_note": "live ingest not implemented",
+                "live_note": "--quick: the 10-minute live run was skipped",
                 "values": values,
                 "file_mib": f.stat().st_size / 2**20,
                 "ingest_s": t_ing,
@@ -133,15 +136,24 @@ def run_bench(*, quick: bool) -> dict:
         with admin.connect() as c:
             c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
         admin.dispose()
+    if not quick or live_seconds is not None:
+        from .live import run_live_bench
+
+        live = run_live_bench(facilities=30, points=1800, seconds=600, quick_seconds=live_seconds)
+        out.update(live)
+        out["live_note"] = (f"{live['live_seconds']:g} s live run"
+                            + (" (shorter than the 600 s of issue #6)" if live["live_seconds"] < 600 else ""))
     return out
 
 
 def bench(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
-    quick: bool = typer.Option(False, "--quick", help="10 minutes of data instead of 1 hour"),
+    quick: bool = typer.Option(False, "--quick", help="10 minutes of data instead of 1 hour; no live run"),
+    live_seconds: float = typer.Option(None, "--live-seconds", help="run the live benchmark for this many seconds "
+                                                                      "instead of 600 (also with --quick)"),
 ) -> None:
-    """Ingest throughput vs. raw mcap read, peak memory, 1-week query p99 (live ingest: not implemented)."""
-    figures = run_bench(quick=quick)
+    """Ingest throughput vs. raw mcap read, peak memory, 1-week query p99, live Zenoh loss and p99 latency."""
+    figures = run_bench(quick=quick, live_seconds=live_seconds)
     if json_out:
         typer.echo(json.dumps(figures))
         return

@@ -216,6 +216,32 @@ class RollupStage:
         self.rows += staged
         return staged
 
+    def add_many(self, batches: list[tuple[NDArray[np.int64], NDArray[np.floating], int]]) -> int:
+        """:meth:`add` for many ``(t_ns, values, channel_id)`` batches in one COPY (the live
+        ingest's many small per-zone batches); returns the number of staged rows."""
+        payload = b"".join(_copy_rows(r, res=RES_CODES[name], channel_id=ch)
+                           for t, v, ch in batches for name, r in rollups(t, v).items())
+        if not payload:
+            return 0
+        raw = self.conn.connection.driver_connection
+        with raw.cursor() as cur:
+            with cur.copy(f"COPY {_STAGE} FROM STDIN (FORMAT BINARY)") as cp:
+                cp.write(_HEADER)
+                cp.write(payload)
+                cp.write(_TRAILER)
+            staged = cur.rowcount
+        self.rows += staged
+        return staged
+
+    def map_points_many(self, mapping: dict[int, list[int]]) -> None:
+        """:meth:`map_points` for many channels in one COPY."""
+        raw = self.conn.connection.driver_connection
+        with raw.cursor() as cur:
+            with cur.copy(f"COPY {_MAP} (chan, col, point_id) FROM STDIN") as cp:
+                for ch, ids in mapping.items():
+                    for i, pid in enumerate(ids):
+                        cp.write_row((ch, i, pid))
+
     def map_points(self, channel_id: int, point_ids: list[int]) -> None:
         """Declare that column ``i`` of ``channel_id`` is point ``point_ids[i]``."""
         raw = self.conn.connection.driver_connection
@@ -224,17 +250,26 @@ class RollupStage:
                 for i, pid in enumerate(point_ids):
                     cp.write_row((channel_id, i, pid))
 
-    def merge(self) -> dict[str, int]:
-        """Upsert the staged rollups into ``rollup_1m/15m/1h``; returns rows upserted per table."""
+    def merge(self, *, unique: bool = False) -> dict[str, int]:
+        """Upsert the staged rollups into ``rollup_1m/15m/1h``; returns rows upserted per table.
+
+        ``unique=True`` promises that no two staged rows share (point, bucket, resolution) (each
+        channel staged by one :meth:`add` / :meth:`add_many` batch and no two channels mapped to
+        the same point, as in the live ingest's flushes): the grouping step is skipped.
+        """
         out: dict[str, int] = {}
         if self.rows == 0:
             return {f"rollup_{name}": 0 for name in RESOLUTIONS}
         self.conn.execute(sa.text("SET LOCAL work_mem = '64MB'"))
         self.conn.execute(sa.text(f"ANALYZE {_STAGE}"))
-        select = (f"SELECT m.point_id, s.bucket, sum(s.n), min(s.vmin), max(s.vmax), sum(s.vsum), sum(s.vsumsq), "
-                  f"(array_agg(s.last_value ORDER BY s.last_t_ns DESC))[1], max(s.last_t_ns) "
-                  f"FROM {_STAGE} s JOIN {_MAP} m ON m.chan = s.chan AND m.col = s.col WHERE s.res = :res "
-                  "GROUP BY m.point_id, s.bucket")
+        if unique:
+            select = (f"SELECT m.point_id, s.bucket, s.n, s.vmin, s.vmax, s.vsum, s.vsumsq, s.last_value, s.last_t_ns "
+                      f"FROM {_STAGE} s JOIN {_MAP} m ON m.chan = s.chan AND m.col = s.col WHERE s.res = :res")
+        else:
+                select = (f"SELECT m.point_id, s.bucket, sum(s.n), min(s.vmin), max(s.vmax), sum(s.vsum), "
+                      f"sum(s.vsumsq), (array_agg(s.last_value ORDER BY s.last_t_ns DESC))[1], max(s.last_t_ns) "
+                      f"FROM {_STAGE} s JOIN {_MAP} m ON m.chan = s.chan AND m.col = s.col WHERE s.res = :res "
+                      "GROUP BY m.point_id, s.bucket")
         for name in RESOLUTIONS:
             table = f"rollup_{name}"
             created = ensure_partitions(self.conn, table=table, res_code=RES_CODES[name])

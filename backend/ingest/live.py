@@ -1,0 +1,932 @@
+"""Live ingest of ``canopy/<facility>/<zone>/telemetry`` over Zenoh (and MQTT, :mod:`.mqtt_bridge`).
+
+Data path
+---------
+1. The Zenoh subscriber callback (and the MQTT bridge's ``on_message``) only appends
+   ``(key, payload bytes, receive time)`` to a queue: no decoding, no I/O, nothing that can raise
+   into the transport's thread.
+2. A worker thread wakes every ``flush_interval_s``, drains the queue, groups the messages per
+   zone by key, checks facility and zone against the catalogue (unknown: counted and logged as
+   rejected with the reason), decodes each zone's messages at once
+   (:func:`twin.telemetry.schema.decode_batch`), drops duplicates (a sample time not after the
+   zone's last one: the same sample over Zenoh and MQTT, or a replay), filters out the samples
+   inside stored coverage (the file pipeline's overlap rule) and, in **one transaction per
+   flush**, stages the rollups (:class:`backend.ingest.rollup.RollupStage`: COPY + one merge),
+   extends the zone's live coverage rows and commits. Then the samples are appended to the
+   facility's open MCAP segment (:class:`twin.telemetry.writer.TelemetryWriter`).
+3. Every ``segment_seconds`` (and at :meth:`LiveIngest.stop`) a segment is closed, hashed, put
+   into the archive and its index row finalised (``source = 'live'``).
+
+No double counting between live data and files
+----------------------------------------------
+The rule is the file pipeline's: *a zone's time line belongs to whoever covered it first*, and
+coverage is committed in the same transaction as the rollups it stands for. A segment's archive
+row is therefore created (provisionally) by the first flush that rolls up one of its samples:
+``archive_objects`` row with ``source='live'``, ``original_name='live-open/<facility>/<uuid>.mcap'``,
+``size_bytes=1`` and a placeholder sha256 (the SHA-256 of the text ``canopy-live-open:<uuid>``,
+which no file content will produce in practice). Each flush inserts or extends that object's
+``zone_coverage`` rows; rows span runs of consecutive sequence numbers of the samples rolled up
+(consecutive numbers mean no sample is missing between them). A later upload of the same
+samples finds them covered and skips them; a live sample inside an interval a file already
+covers is skipped likewise. When the segment closes, the row gets the file's real sha256, size,
+time range, counts and channel index. Both the live flush and the file pipeline take the
+transaction-scoped advisory lock ``canopy.zone:<facility>/<zone>`` before reading coverage.
+
+Gaps and backfill
+-----------------
+Per zone the worker keeps the last sequence number and sample time. A jump in sequence numbers
+is a gap ``(t_last, t_next)``; at the first sample of a zone after start-up the gap starts after
+the zone's last stored coverage (a zone with no coverage at all asks for everything the edge
+still buffers before that sample). Each gap is queried from the edge's history queryable
+(``canopy/<f>/history?zone=..;start=..;end=..``, ``ConsolidationMode.NONE``) by a backfill
+thread; the replies are written into a small MCAP file and ingested with
+:func:`backend.ingest.pipeline.ingest_file` (``source='live'``), so backfill obeys exactly the
+same checks and overlap rule as an upload.
+
+Latency
+-------
+For every sample rolled up live: ``latency`` = commit time − receive time, and ``age`` = commit
+time − sample time ``t_ns`` (publish → commit when the edge stamps samples with the wall clock
+of the same host, as the benchmark's publisher does). Both are kept in
+:class:`LatencyHistogram` (log-spaced bins, 1 µs .. 1000 s).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import socket
+import tempfile
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import sqlalchemy as sa
+from numpy.typing import NDArray
+from sqlalchemy.engine import Connection, Engine
+
+from twin.telemetry.errors import TelemetryError
+from twin.telemetry.schema import PointInfo, decode_batch
+from twin.telemetry.writer import TelemetryWriter, telemetry_topic
+
+from ..archive.store import ObjectStore, sha256_file
+from ..db.models import Facility, Point, Zone
+from ..db.models_ingest import ArchiveChannel, ArchiveObject, ZoneCoverage
+from ..errors import BackendError
+from .errors import IngestError
+from .pipeline import IngestPolicy, _merge_intervals, covered, ingest_file
+from .rollup import RollupStage
+
+log = logging.getLogger(__name__)
+
+KEY_EXPR = "canopy/*/*/telemetry"
+Transport = Literal["zenoh", "mqtt"]
+NS = 1_000_000_000
+_U32 = 0xFFFFFFFF
+_NEG_CACHE_S = 5.0
+
+
+class LiveIngestError(BackendError, RuntimeError):
+    """The live ingest could not start or was used in a wrong state."""
+
+
+class LatencyHistogram:
+    """Histogram of durations on log-spaced bins (thread-safe).
+
+    Parameters
+    ----------
+    lo_s, hi_s : float
+        Range of the bins [s]; values outside land in the first / last bin.
+    bins_per_decade : int
+        Resolution: a percentile is exact to within a factor ``10 ** (1 / bins_per_decade)``.
+    """
+
+    def __init__(self, *, lo_s: float = 1e-6, hi_s: float = 1e3, bins_per_decade: int = 50) -> None:
+        self.lo = float(lo_s)
+        self.k = int(bins_per_decade)
+        self.n_bins = int(np.ceil(np.log10(hi_s / lo_s) * self.k))
+        self.counts = np.zeros(self.n_bins, dtype=np.int64)
+        self.max_s = 0.0
+        self._lock = threading.Lock()
+
+    def add(self, seconds: NDArray[np.floating]) -> None:
+        """Count durations [s]."""
+        s = np.asarray(seconds, dtype=np.float64).ravel()
+        if s.size == 0:
+            return
+        i = np.floor(np.log10(np.maximum(s, self.lo) / self.lo) * self.k).astype(np.int64)
+        np.clip(i, 0, self.n_bins - 1, out=i)
+        with self._lock:
+            np.add.at(self.counts, i, 1)
+            self.max_s = max(self.max_s, float(s.max()))
+
+    @property
+    def count(self) -> int:
+        return int(self.counts.sum())
+
+    def percentile(self, q: float) -> float | None:
+        """Upper edge of the bin holding the ``q``-th percentile [s] (None when empty)."""
+        with self._lock:
+            c = np.cumsum(self.counts)
+        if c.size == 0 or c[-1] == 0:
+            return None
+        i = int(np.searchsorted(c, q / 100.0 * c[-1], side="left"))
+        return min(self.lo * 10 ** ((i + 1) / self.k), self.max_s)
+
+
+@dataclass
+class _ZoneInfo:
+    zone_id: int
+    point_ids: list[int]
+    points: list[PointInfo]
+
+
+@dataclass
+class _ZoneState:
+    last_seq: int | None = None
+    last_t: int | None = None
+    cov_row: int | None = None
+    cov_object: int | None = None
+    cov_end_seq: int | None = None
+
+
+@dataclass
+class _Segment:
+    facility: str
+    path: Path
+    writer: TelemetryWriter
+    opened: float
+    token: str
+    object_id: int | None = None
+    channels: dict[str, int] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    t_range: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+
+@dataclass
+class LiveStats:
+    """Counters of a :class:`LiveIngest` (samples are zone samples: one message each)."""
+
+    received: int = 0
+    committed: int = 0
+    duplicates: int = 0
+    already_covered: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    gaps: int = 0
+    backfill_requests: int = 0
+    backfilled: int = 0
+    flushes: int = 0
+    flush_errors: int = 0
+    segments_closed: int = 0
+    by_transport: dict[str, int] = field(default_factory=dict)
+
+
+def _parse_key(key: str) -> tuple[str, str] | None:
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != "canopy" or parts[3] != "telemetry" or not parts[1] or not parts[2]:
+        return None
+    return parts[1], parts[2]
+
+
+def port_open(host: str, port: int, *, timeout_s: float = 0.5) -> bool:
+    """True when something accepts TCP connections on ``host:port``."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+class LiveIngest:
+    """Continuous ingest of Canopy telemetry from Zenoh into rollups, coverage and MCAP segments.
+
+    Parameters
+    ----------
+    engine : Engine
+        Database migrated to ``0002_ingest`` or later.
+    store : ObjectStore
+        Archive for the closed segments and backfill files.
+    session_config : zenoh.Config, optional
+        Config of the Zenoh session the ingest opens (e.g. ``twin.edge.zenoh_config(listen=[...])``).
+        ``None`` with ``zenoh_enabled=False`` runs without Zenoh (MQTT only; no backfill).
+    flush_interval_s : float
+        Period of the worker's flush [s]; bounds the commit latency from below.
+    segment_seconds : float
+        Wall time after which a facility's open MCAP segment is closed and archived [s].
+    spool_dir : path, optional
+        Folder of open segments and backfill files (default: a temporary folder).
+    history_timeout_s : float
+        Timeout of one history query [s].
+    backfill : bool
+        Query the edge's history for gaps (needs Zenoh).
+    policy : IngestPolicy, optional
+        ``future_tolerance_s`` bounds sample times ahead of the server clock.
+    """
+
+    def __init__(
+        self,
+        engine: Engine,
+        store: ObjectStore,
+        *,
+        session_config: Any = None,
+        flush_interval_s: float = 0.5,
+        segment_seconds: float = 600,
+        spool_dir: str | os.PathLike[str] | None = None,
+        history_timeout_s: float = 30.0,
+        backfill: bool = True,
+        zenoh_enabled: bool = True,
+        policy: IngestPolicy | None = None,
+    ) -> None:
+        if not flush_interval_s > 0 or not segment_seconds > 0:
+            raise LiveIngestError(f"expected flush_interval_s > 0 and segment_seconds > 0, found "
+                                  f"{flush_interval_s}, {segment_seconds}")
+        self.engine = engine
+        self.store = store
+        self.session_config = session_config
+        self.flush_interval_s = float(flush_interval_s)
+        self.segment_seconds = float(segment_seconds)
+        self.history_timeout_s = float(history_timeout_s)
+        self.backfill_enabled = bool(backfill) and zenoh_enabled
+        self.zenoh_enabled = bool(zenoh_enabled)
+        self.policy = policy or IngestPolicy()
+        self._tmp = None
+        if spool_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="canopy-live-")
+            spool_dir = self._tmp.name
+        self.spool = Path(spool_dir)
+        self.spool.mkdir(parents=True, exist_ok=True)
+        self.stats = LiveStats()
+        self.n_callbacks = 0
+        self.latency = LatencyHistogram()
+        self.age = LatencyHistogram()
+        self._queue: deque[tuple[str, bytes, int, str]] = deque()
+        self._retry: list[tuple[str, bytes, int, str]] = []
+        self._zones: dict[tuple[str, str], _ZoneInfo] = {}
+        self._neg: dict[tuple[str, str], tuple[float, str, str]] = {}
+        self._state: dict[tuple[str, str], _ZoneState] = {}
+        self._segments: dict[str, _Segment] = {}
+        self._warned: set[tuple[str, str, str]] = set()
+        self._backfill_q: deque[tuple[str, str, int, int]] = deque()
+        self._backfill_busy = threading.Event()
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._session: Any = None
+        self._sub: Any = None
+        self._started = False
+
+    # ------------------------------------------------------------------ life cycle
+
+    def start(self) -> None:
+        """Open the Zenoh session, declare the subscriber and start the worker threads."""
+        if self._started:
+            return
+        if self.zenoh_enabled:
+            import zenoh
+
+            from twin.edge import zenoh_config
+
+            self._session = zenoh.open(self.session_config if self.session_config is not None else zenoh_config())
+            self._sub = self._session.declare_subscriber(KEY_EXPR, self._on_sample)
+        self._started = True
+        self._threads = [threading.Thread(target=self._worker, name="canopy-live-flush", daemon=True)]
+        if self.backfill_enabled:
+            self._threads.append(threading.Thread(target=self._backfiller, name="canopy-live-backfill", daemon=True))
+        for t in self._threads:
+            t.start()
+
+    def stop(self, *, timeout_s: float = 60.0) -> None:
+        """Stop receiving, flush what is queued, close and archive the open segments [timeout_s: s]."""
+        if not self._started:
+            return
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        self._stop.set()
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout_s)
+        self._threads = []
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        self._started = False
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def __enter__(self) -> "LiveIngest":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ input
+
+    def _on_sample(self, sample: Any) -> None:
+        # Transport thread: copy out the bytes and return (no decoding here).
+        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(), "zenoh"))
+        self.n_callbacks += 1
+
+    def enqueue(self, key: str, payload: bytes, *, recv_ns: int | None = None, transport: Transport = "mqtt") -> None:
+        """Queue one message for the worker (thread-safe; used by the MQTT bridge)."""
+        self._queue.append((key, bytes(payload), time.time_ns() if recv_ns is None else int(recv_ns), transport))
+
+    def wait_idle(self, *, timeout_s: float = 30.0) -> bool:
+        """Wait until the queue is empty, a flush has passed and no backfill is pending [s]."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            f0 = self.stats.flushes
+            if not self._queue and not self._backfill_q and not self._backfill_busy.is_set():
+                while time.monotonic() < end and self.stats.flushes < f0 + 2:
+                    time.sleep(0.02)
+                if not self._queue and not self._backfill_q and not self._backfill_busy.is_set():
+                    return True
+            time.sleep(0.02)
+        return False
+
+    def summary(self) -> dict[str, Any]:
+        """Counters and latency percentiles as plain data."""
+        s = self.stats
+        return {
+            "received": s.received, "committed": s.committed, "duplicates": s.duplicates,
+            "already_covered": s.already_covered, "rejected": dict(s.rejected), "gaps": s.gaps,
+            "backfill_requests": s.backfill_requests, "backfilled": s.backfilled, "flushes": s.flushes,
+            "flush_errors": s.flush_errors, "segments_closed": s.segments_closed,
+            "by_transport": dict(s.by_transport), "zenoh_callbacks": self.n_callbacks,
+            "last_seq": {f"{f}/{z}": st.last_seq for (f, z), st in sorted(self._state.items())},
+            "latency_p50_s": self.latency.percentile(50), "latency_p99_s": self.latency.percentile(99),
+            "latency_max_s": self.latency.max_s if self.latency.count else None,
+            "age_p50_s": self.age.percentile(50), "age_p99_s": self.age.percentile(99),
+            "age_max_s": self.age.max_s if self.age.count else None,
+        }
+
+    # ------------------------------------------------------------------ worker
+
+    def _worker(self) -> None:
+        while True:
+            stopping = self._stop.is_set()
+            self._wake.wait(self.flush_interval_s)
+            self._wake.clear()
+            try:
+                self.flush()
+            except Exception:  # never let the worker die; the batch was put back or counted
+                log.exception("live ingest: flush failed")
+            try:
+                self._close_due_segments(force=stopping)
+            except Exception:
+                log.exception("live ingest: closing segments failed")
+            if stopping and not self._queue and not self._retry:
+                break
+
+    def _reject(self, n: int, fac: str, zone: str, kind: str, reason: str) -> None:
+        self.stats.rejected[kind] = self.stats.rejected.get(kind, 0) + n
+        if (fac, zone, kind) not in self._warned:
+            self._warned.add((fac, zone, kind))
+            log.warning("live ingest: rejected %d sample(s) of %s/%s: %s", n, fac, zone, reason)
+
+    def _zone_info(self, conn: Connection, fac: str, zone: str) -> tuple[_ZoneInfo | None, str, str]:
+        key = (fac, zone)
+        if key in self._zones:
+            return self._zones[key], "", ""
+        neg = self._neg.get(key)
+        if neg is not None and time.monotonic() - neg[0] < _NEG_CACHE_S:
+            return None, neg[1], neg[2]
+        if conn.execute(sa.select(Facility.id).where(Facility.id == fac)).scalar() is None:
+            kind, why = "unknown_facility", (f"facility {fac!r} is not in the catalogue; expected a registered "
+                                             "facility (register it first)")
+        else:
+            zid = conn.execute(sa.select(Zone.id).where(Zone.facility_id == fac, Zone.key == zone)).scalar()
+            if zid is None:
+                kind, why = "unknown_zone", f"zone {zone!r} of facility {fac!r} is not registered"
+            else:
+                rows = conn.execute(sa.select(Point.id, Point.index, Point.name, Point.quantity, Point.unit,
+                                              Point.sensor).where(Point.zone_id == zid).order_by(Point.index)).all()
+                if not rows or [r.index for r in rows] != list(range(len(rows))):
+                    kind, why = "catalogue", (f"zone {fac}/{zone}: expected registered points with indices "
+                                              f"0..n-1, found indices {[r.index for r in rows][:10]}")
+                else:
+                    info = _ZoneInfo(zid, [r.id for r in rows], [
+                        PointInfo(index=r.index, name=r.name, quantity=r.quantity, unit=r.unit, sensor=r.sensor)
+                        for r in rows])
+                    self._zones[key] = info
+                    self._neg.pop(key, None)
+                    return info, "", ""
+        self._neg[key] = (time.monotonic(), kind, why)
+        return None, kind, why
+
+    def flush(self) -> int:
+        """Ingest everything queued now, in one transaction; returns the samples committed."""
+        retry, self._retry = self._retry, []
+        items = list(retry)
+        while self._queue:
+            items.append(self._queue.popleft())
+        if not items:
+            self.stats.flushes += 1
+            return 0
+        self.stats.received += len(items) - len(retry)
+        try:
+            return self._flush_items(items)
+        except Exception:
+            if retry:  # second failure of the same messages: give up on them, counted
+                self._reject(len(items), "*", "*", "db_error", "the flush transaction failed twice")
+            else:  # put the batch back once; the zones' state is unchanged, so a retry is exact
+                self._retry = items
+            raise
+
+    def _flush_items(self, items: list[tuple[str, bytes, int, str]]) -> int:
+        groups: dict[tuple[str, str], list[tuple[bytes, int]]] = {}
+        for key, payload, recv, transport in items:
+            self.stats.by_transport[transport] = self.stats.by_transport.get(transport, 0) + 1
+            fz = _parse_key(key)
+            if fz is None:
+                self._reject(1, "?", "?", "key", f"key {key!r}: expected canopy/<facility>/<zone>/telemetry")
+                continue
+            groups.setdefault(fz, []).append((payload, recv))
+        now_ns = time.time_ns()
+        limit = now_ns + int(self.policy.future_tolerance_s * NS)
+        todo = []  # (fac, zone, info, t, seq, values, quality, recv)
+        with self.engine.connect() as conn:
+            for (fac, zone), msgs in sorted(groups.items()):
+                info, kind, why = self._zone_info(conn, fac, zone)
+                if info is None:
+                    self._reject(len(msgs), fac, zone, kind, why)
+                    continue
+                try:
+                    b = decode_batch([m for m, _ in msgs])
+                except TelemetryError as exc:
+                    self._reject(len(msgs), fac, zone, "decode", f"expected canopy.ZoneTelemetry messages: {exc}")
+                    continue
+                if (b.facility_id, b.zone_id) != (fac, zone):
+                    self._reject(len(msgs), fac, zone, "key_mismatch", f"expected facility/zone {fac}/{zone} "
+                                 f"in the messages (the key), found {b.facility_id}/{b.zone_id}")
+                    continue
+                if b.values.shape[1] != len(info.points):
+                    self._reject(len(msgs), fac, zone, "catalogue", f"expected {len(info.points)} values per "
+                                 f"message (the registered catalogue), found {b.values.shape[1]}")
+                    continue
+                recv = np.array([r for _, r in msgs], dtype=np.int64)
+                t, seq, v, q = b.t_ns, b.sequence, b.values, b.quality
+                future = t > limit
+                if future.any():
+                    self._reject(int(future.sum()), fac, zone, "clock_skew",
+                                 f"sample time up to {(int(t.max()) - now_ns) / 1e9:.1f} s after the server "
+                                 f"clock; expected at most {self.policy.future_tolerance_s:g} s")
+                    keep = ~future
+                    t, seq, v, q, recv = t[keep], seq[keep], v[keep], q[keep], recv[keep]
+                o = np.argsort(t, kind="stable")
+                t, seq, v, q, recv = t[o], seq[o], v[o], q[o], recv[o]
+                st = self._state.setdefault((fac, zone), _ZoneState())
+                new = np.ones(t.size, dtype=bool)
+                if t.size > 1:
+                    new[1:] = np.diff(t) > 0
+                if st.last_t is not None:
+                    new &= t > st.last_t
+                self.stats.duplicates += int((~new).sum())
+                t, seq, v, q, recv = t[new], seq[new], v[new], q[new], recv[new]
+                if t.size:
+                    todo.append((fac, zone, info, st, t, seq, v, q, recv))
+            if not todo:
+                self.stats.flushes += 1
+                return 0
+            committed = self._commit(conn, todo)
+        return committed
+
+    def _commit(self, conn: Connection, todo: list) -> int:
+        """One transaction for the whole flush, with a fixed number of statements (not per zone)."""
+        # the catalogue look-ups of this flush already began the transaction
+        trans = conn.get_transaction() if conn.in_transaction() else conn.begin()
+        new_objects: dict[str, int] = {}
+        cov_updates: list[tuple[_ZoneState, int, int, int]] = []
+        gaps: list[tuple[str, str, int, int]] = []
+        kept_all = []
+        try:
+            keys = sorted(f"canopy.zone:{fac}/{zone}" for fac, zone, *_ in todo)
+            conn.execute(sa.text("SELECT count(pg_advisory_xact_lock(hashtext(k))) FROM "
+                                 "(SELECT k FROM unnest(CAST(:keys AS text[])) AS k ORDER BY k) AS s"), {"keys": keys})
+            zids = [info.zone_id for _, _, info, *_ in todo]
+            first = [(info.zone_id, int(t[0])) for _, _, info, st, t, *_ in todo if st.last_seq is None]
+            last_end: dict[int, int | None] = {}
+            if first:
+                last_end = dict(conn.execute(sa.text(
+                    "SELECT u.zid, (SELECT max(c.end_ns) FROM zone_coverage c WHERE c.zone_id = u.zid "
+                    "AND c.end_ns < u.t0) FROM unnest(CAST(:z AS int[]), CAST(:t AS bigint[])) AS u(zid, t0)"),
+                    {"z": [a for a, _ in first], "t": [b for _, b in first]}).all())
+            t_lo = min(int(t[0]) for *_, t, _s, _v, _q, _r in todo)
+            t_hi = max(int(t[-1]) for *_, t, _s, _v, _q, _r in todo)
+            cov: dict[int, list[tuple[int, int]]] = {}
+            for zid, s0, e0 in conn.execute(sa.text(
+                    "SELECT zone_id, start_ns, end_ns FROM zone_coverage WHERE zone_id = ANY(CAST(:z AS int[])) "
+                    "AND end_ns >= :lo AND start_ns <= :hi"), {"z": zids, "lo": t_lo, "hi": t_hi}):
+                cov.setdefault(zid, []).append((s0, e0))
+            batches, mapping, upd, ins, ins_state, obj_range = [], {}, [], [], [], {}
+            for ch, (fac, zone, info, st, t, seq, v, q, recv) in enumerate(todo):
+                # gaps: a jump in sequence numbers, or the first sample after start-up
+                if st.last_seq is not None:
+                    prev_seq = np.concatenate(([st.last_seq], seq[:-1]))
+                    prev_t = np.concatenate(([st.last_t], t[:-1]))
+                    for i in np.flatnonzero(((seq - prev_seq) & _U32) > 1).tolist():
+                        gaps.append((fac, zone, int(prev_t[i]) + 1, int(t[i])))
+                else:
+                    # after the zone's stored coverage; with none, everything the edge still buffers
+                    le = last_end.get(info.zone_id)
+                    gaps.append((fac, zone, 0 if le is None else int(le) + 1, int(t[0])))
+                rows = cov.get(info.zone_id, [])
+                if rows:
+                    cs, ce = _merge_intervals(np.array([r[0] for r in rows], np.int64),
+                                              np.array([r[1] for r in rows], np.int64))
+                    keep = ~covered(t, cs, ce)
+                else:
+                    keep = np.ones(t.size, dtype=bool)
+                n_cov = int((~keep).sum())
+                if n_cov:
+                    kt, ks, kv, kq, kr = t[keep], seq[keep], v[keep], q[keep], recv[keep]
+                else:
+                    kt, ks, kv, kq, kr = t, seq, v, q, recv
+                kept_all.append((fac, zone, info, st, t, seq, kt, ks, kv, kq, kr, n_cov))
+                if kt.size == 0:
+                    continue
+                batches.append((kt, kv, ch))
+                mapping[ch] = info.point_ids
+                seg = self._segment(fac)
+                oid = seg.object_id or new_objects.get(fac)
+                if oid is None:
+                    oid = conn.execute(sa.insert(ArchiveObject).values(
+                        sha256=hashlib.sha256(f"canopy-live-open:{seg.token}".encode()).hexdigest(),
+                        facility_id=fac, kind="canopy", source="live",
+                        original_name=f"live-open/{fac}/{seg.token}.mcap", size_bytes=1, start_ns=int(kt[0]),
+                        end_ns=int(kt[-1]), message_count=0, channel_count=0).returning(ArchiveObject.id)).scalar_one()
+                    new_objects[fac] = oid
+                lo, hi = obj_range.get(oid, (int(kt[0]), int(kt[-1])))
+                obj_range[oid] = (min(lo, int(kt[0])), max(hi, int(kt[-1])))
+                # coverage runs: consecutive sequence numbers of the kept samples
+                if kt.size > 1:
+                    cut = np.flatnonzero(((ks[1:] - ks[:-1]) & _U32) != 1) + 1
+                    bounds = [0, *cut.tolist(), int(kt.size)]
+                else:
+                    bounds = [0, 1]
+                row, end_seq = st.cov_row, st.cov_end_seq
+                last_new = None
+                for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+                    n = b - a
+                    per = int(np.median(np.diff(kt[a:b]))) if n > 1 else 0
+                    if (j == 0 and row is not None and st.cov_object == oid and end_seq is not None
+                            and ((int(ks[a]) - end_seq) & _U32) == 1):
+                        upd.append({"id": row, "e": int(kt[b - 1]), "n": n, "p": per})
+                    else:
+                        ins.append(dict(zone_id=info.zone_id, object_id=oid, start_ns=int(kt[a]),
+                                        end_ns=int(kt[b - 1]), n_samples=n, period_ns=per))
+                        last_new = len(ins) - 1
+                    end_seq = int(ks[b - 1])
+                ins_state.append((st, row, last_new, oid, end_seq))
+            if upd:
+                conn.execute(sa.text("UPDATE zone_coverage SET end_ns = :e, n_samples = n_samples + :n, "
+                                     "period_ns = greatest(period_ns, :p) WHERE id = :id"), upd)
+            new_ids: list[int] = []
+            if ins:
+                new_ids = list(conn.execute(sa.insert(ZoneCoverage).returning(
+                    ZoneCoverage.id, sort_by_parameter_order=True), ins).scalars())
+            for st, row, last_new, oid, end_seq in ins_state:
+                cov_updates.append((st, new_ids[last_new] if last_new is not None else row, oid, end_seq))
+            if obj_range:
+                conn.execute(sa.text("UPDATE archive_objects SET start_ns = least(start_ns, :lo), "
+                                     "end_ns = greatest(end_ns, :hi) WHERE id = :id"),
+                             [{"id": k, "lo": a, "hi": b} for k, (a, b) in obj_range.items()])
+            if batches:
+                stage = RollupStage(conn)
+                stage.add_many(batches)
+                stage.map_points_many(mapping)
+                stage.merge(unique=True)
+            trans.commit()
+        except BaseException:
+            if trans.is_active:
+                trans.rollback()
+            self.stats.flush_errors += 1
+            raise
+        commit_ns = time.time_ns()
+        self.stats.flushes += 1
+        committed = 0
+        for fac, oid in new_objects.items():
+            self._segments[fac].object_id = oid
+        for st, row, oid, end_seq in cov_updates:
+            st.cov_row, st.cov_object, st.cov_end_seq = row, oid, end_seq
+        for fac, zone, info, st, t, seq, kt, ks, kv, kq, kr, n_cov in kept_all:
+            st.last_t, st.last_seq = int(t[-1]), int(seq[-1])
+            self.stats.already_covered += n_cov
+            if kt.size == 0:
+                continue
+            committed += int(kt.size)
+            self.latency.add((commit_ns - kr) / 1e9)
+            self.age.add((commit_ns - kt) / 1e9)
+            self._append_segment(fac, zone, info, kt, ks, kv, kq)
+        self.stats.committed += committed
+        for g in gaps:
+            self.stats.gaps += 1
+            if self.backfill_enabled:
+                self.stats.backfill_requests += 1
+                self._backfill_q.append(g)
+        return committed
+
+    # ------------------------------------------------------------------ segments
+
+    def _segment(self, fac: str) -> _Segment:
+        seg = self._segments.get(fac)
+        if seg is None:
+            token = uuid.uuid4().hex
+            path = self.spool / f"{fac}_{token}.mcap.part"
+            w = TelemetryWriter(path, facility_id=fac, fleet="", seed=0, generator_version="live")
+            seg = self._segments[fac] = _Segment(facility=fac, path=path, writer=w, opened=time.monotonic(),
+                                                 token=token)
+        return seg
+
+    def _append_segment(self, fac: str, zone: str, info: _ZoneInfo, t, seq, v, q) -> None:
+        seg = self._segment(fac)
+        if zone not in seg.channels:
+            seg.channels[zone] = seg.writer.add_zone(zone, info.points, first_sequence=int(seq[0]))
+            seg.counts[zone] = 0
+        seg.writer.write_block(zone, t, v, quality=q)
+        seg.counts[zone] += int(t.size)
+        lo, hi = seg.t_range.get(zone, (int(t[0]), int(t[-1])))
+        seg.t_range[zone] = (min(lo, int(t[0])), max(hi, int(t[-1])))
+
+    def _close_due_segments(self, *, force: bool) -> None:
+        now = time.monotonic()
+        for fac in list(self._segments):
+            seg = self._segments[fac]
+            if force or now - seg.opened >= self.segment_seconds:
+                del self._segments[fac]
+                self._close_segment(seg)
+
+    def _close_segment(self, seg: _Segment) -> None:
+        seg.writer.close()
+        if seg.object_id is None:  # nothing of it was committed
+            seg.path.unlink(missing_ok=True)
+            return
+        digest, size = sha256_file(seg.path)
+        starts = [a for a, _ in seg.t_range.values()]
+        ends = [b for _, b in seg.t_range.values()]
+        with self.engine.begin() as conn:
+            dup = conn.execute(sa.select(ArchiveObject.id).where(ArchiveObject.sha256 == digest)).scalar()
+            if dup is not None:  # identical bytes already archived: point the coverage there
+                conn.execute(sa.update(ZoneCoverage).where(ZoneCoverage.object_id == seg.object_id)
+                             .values(object_id=dup))
+                conn.execute(sa.delete(ArchiveObject).where(ArchiveObject.id == seg.object_id))
+                seg.path.unlink(missing_ok=True)
+            else:
+                conn.execute(sa.update(ArchiveObject).where(ArchiveObject.id == seg.object_id).values(
+                    sha256=digest, size_bytes=size, start_ns=min(starts), end_ns=max(ends),
+                    message_count=sum(seg.counts.values()), channel_count=len(seg.channels),
+                    original_name=f"live/{seg.facility}/{min(starts)}_{seg.token[:8]}.mcap"))
+                zone_ids = {z: self._zones[(seg.facility, z)].zone_id for z in seg.channels}
+                conn.execute(sa.insert(ArchiveChannel), [
+                    dict(object_id=seg.object_id, channel_id=ch, topic=telemetry_topic(seg.facility, z),
+                         message_encoding="protobuf", schema_name="canopy.ZoneTelemetry", schema_encoding="protobuf",
+                         message_count=seg.counts[z], start_ns=seg.t_range[z][0], end_ns=seg.t_range[z][1],
+                         zone_id=zone_ids[z]) for z, ch in seg.channels.items()])
+                self.store.put_file(seg.path, sha256=digest, move=False)
+        seg.path.unlink(missing_ok=True)
+        for st in self._state.values():
+            if st.cov_object == seg.object_id:
+                st.cov_row = st.cov_object = st.cov_end_seq = None
+        self.stats.segments_closed += 1
+        log.info("live ingest: archived segment of %s (%d samples, %d bytes, %s)", seg.facility,
+                 sum(seg.counts.values()), size, digest[:12])
+
+    # ------------------------------------------------------------------ backfill
+
+    def _backfiller(self) -> None:
+        while not self._stop.is_set() or self._backfill_q:
+            if not self._backfill_q:
+                self._stop.wait(0.05)
+                continue
+            self._backfill_busy.set()
+            try:
+                fac, zone, start, end = self._backfill_q.popleft()
+                self.backfill(fac, zone, start_ns=start, end_ns=end)
+            except Exception:
+                log.exception("live ingest: backfill failed")
+            finally:
+                self._backfill_busy.clear()
+
+    def backfill(self, facility_id: str, zone_id: str, *, start_ns: int, end_ns: int) -> int:
+        """Query the edge's history for ``start_ns <= t < end_ns`` and ingest it; returns samples rolled up."""
+        import zenoh
+
+        if self._session is None or end_ns <= start_ns:
+            return 0
+        sel = f"canopy/{facility_id}/history?zone={zone_id};start={int(start_ns)};end={int(end_ns)}"
+        msgs: list[bytes] = []
+        for r in self._session.get(sel, consolidation=zenoh.ConsolidationMode.NONE, timeout=self.history_timeout_s):
+            if r.ok is not None:
+                msgs.append(r.ok.payload.to_bytes())
+            else:
+                log.warning("live ingest: history %s: %s", sel, r.err.payload.to_string())
+        if not msgs:
+            log.info("live ingest: history %s returned nothing", sel)
+            return 0
+        info = self._zones.get((facility_id, zone_id))
+        if info is None:
+            return 0
+        b = decode_batch(msgs)
+        o = np.argsort(b.t_ns, kind="stable")
+        t = b.t_ns[o]
+        keep = np.concatenate(([True], np.diff(t) > 0)) & (t >= start_ns) & (t < end_ns)
+        t, v, q = t[keep], b.values[o][keep], b.quality[o][keep]
+        if t.size == 0 or v.shape[1] != len(info.points):
+            return 0
+        path = self.spool / f"backfill_{facility_id}_{zone_id}_{int(t[0])}_{uuid.uuid4().hex[:8]}.mcap"
+        with TelemetryWriter(path, facility_id=facility_id, fleet="", seed=0, generator_version="live-backfill") as w:
+            w.add_zone(zone_id, info.points, first_sequence=int(b.sequence[o][keep][0]))
+            w.write_block(zone_id, t, v, quality=q)
+        try:
+            res = ingest_file(path, engine=self.engine, store=self.store, source="live",
+                              original_name=f"backfill/{facility_id}/{zone_id}/{int(t[0])}.mcap", policy=self.policy)
+        except IngestError:
+            log.exception("live ingest: backfill file of %s/%s rejected", facility_id, zone_id)
+            return 0
+        finally:
+            path.unlink(missing_ok=True)
+        n = int(t.size) - res.overlap_samples_skipped
+        self.stats.backfilled += n
+        log.info("live ingest: backfilled %d samples of %s/%s (%s)", n, facility_id, zone_id, sel)
+        return n
+
+
+# ---------------------------------------------------------------------- benchmark
+
+
+class _BenchSource:
+    """Synthetic true values: point j of a zone is 20 + j/100 + sin(2π t / 1 day) (no physics)."""
+
+    def __init__(self, zones: dict[str, int]) -> None:
+        self.base = {z: 20.0 + np.arange(n) / 100 for z, n in zones.items()}
+
+    def next_sample(self, t_ns: int) -> dict[str, NDArray[np.float64]]:
+        s = np.sin(2 * np.pi * (t_ns % (86_400 * NS)) / (86_400 * NS))
+        return {z: b + s for z, b in self.base.items()}
+
+    def apply_recipe(self, recipe: object) -> None:
+        """Recipes are not part of the benchmark."""
+
+
+def _bench_layout(points: int) -> dict[str, int]:
+    """Zones of a benchmark facility: 60-point zones (the demo fleet's), the rest in one more zone."""
+    zones = {f"room-{i:02d}": 60 for i in range(points // 60)}
+    if points % 60:
+        zones[f"room-{len(zones):02d}"] = points % 60
+    return zones
+
+
+def _bench_publisher(port: int, facilities: int, points: int, seconds: float, buffer_root: str) -> None:
+    """Child process of :func:`run_live_bench`: ``facilities`` edge agents on one session, 1 Hz, real time."""
+    import json
+
+    from twin.edge import EdgeAgent, MultiAgentLauncher, zenoh_config
+
+    zones = _bench_layout(points)
+    cat = {z: [PointInfo(index=i, name=f"p_{i}", quantity="x", unit="1") for i in range(n)] for z, n in zones.items()}
+    t0 = time.time_ns()
+    agents = [EdgeAgent(f"bench-live-{i:02d}", cat, _BenchSource(zones), buffer_dir=Path(buffer_root) / f"f{i:02d}",
+                        buffer_max_bytes=256 * 2**20, speed=1.0, t0_ns=t0) for i in range(facilities)]
+    launcher = MultiAgentLauncher(agents, session_config=zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    launcher.start()
+    print("READY", flush=True)
+    launcher.run(duration_s=seconds)
+    time.sleep(5.0)  # keep serving history for the last gaps
+    launcher.close()
+    print(json.dumps({"samples": {a.facility_id: a.samples_taken for a in agents}, "t0_ns": t0}), flush=True)
+
+
+def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float = 600,
+                   quick_seconds: float | None = None) -> dict[str, Any]:
+    """Live benchmark: ``facilities`` edge agents × ``points`` points at 1 Hz over Zenoh on loopback.
+
+    The agents run in a child process (real time, sample times from the wall clock of this host)
+    and publish to a :class:`LiveIngest` in this process, which writes into a fresh temporary
+    database on the configured server. Afterwards the rolled-up samples are counted in the
+    database.
+
+    Parameters
+    ----------
+    facilities : int
+    points : int
+        Points per facility (60-point zones).
+    seconds : float
+        Duration of the publishing run [s] (issue #6: 600).
+    quick_seconds : float, optional
+        A shorter run instead [s] (reported as such: ``live_seconds``).
+
+    Returns
+    -------
+    dict
+        ``live_lost`` (zone samples published but not in the rollups), ``live_p99_s`` (p99 of sample
+        time → commit of its rollup input [s]; an upper bound of publish → commit, since a sample is
+        published at or after its time), ``live_latency_p99_s`` (receive → commit), counters.
+    """
+    import json
+    import subprocess
+    import sys
+    import uuid as _uuid
+
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.orm import Session
+
+    from ..archive.store import LocalStore
+    from ..config import get_settings
+    from ..db import migrate
+    from ..db.engine import database_url, make_engine
+    from twin.edge import zenoh_config
+
+    run_s = float(quick_seconds if quick_seconds is not None else seconds)
+    zones = _bench_layout(points)
+    url = make_url(database_url(get_settings()))
+    name = f"canopy_livebench_{_uuid.uuid4().hex[:10]}"
+    admin = sa.create_engine(url.set(database="postgres"), isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    engine = make_engine(url.set(database=name).render_as_string(hide_password=False))
+    try:
+        migrate.upgrade(engine)
+        with Session(engine) as s:
+            for i in range(facilities):
+                fid = f"bench-live-{i:02d}"
+                s.add(Facility(id=fid, name=fid, kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
+                               elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
+                s.flush()
+                for z, n in zones.items():
+                    zone = Zone(facility_id=fid, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
+                    s.add(zone)
+                    s.flush()
+                    s.add_all([Point(zone_id=zone.id, name=f"p_{j}", quantity="x", unit="1", sensor="", index=j)
+                               for j in range(n)])
+            s.commit()
+        with tempfile.TemporaryDirectory(prefix="canopy-livebench-") as tmp:
+            with socket.socket() as sock:
+                sock.bind(("127.0.0.1", 0))
+                port = int(sock.getsockname()[1])
+            ing = LiveIngest(engine, LocalStore(Path(tmp) / "archive"),
+                             session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
+                             flush_interval_s=0.5, segment_seconds=600, spool_dir=Path(tmp) / "spool")
+            ing.start()
+            t_start = time.perf_counter()
+            child = subprocess.Popen(
+                [sys.executable, "-m", "backend.ingest.live", "bench-publisher", str(port), str(facilities),
+                 str(points), str(run_s), str(Path(tmp) / "edge")],
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                cwd=str(Path(__file__).resolve().parents[2]))
+            try:
+                assert child.stdout is not None
+                line = child.stdout.readline()
+                if line.strip() != "READY":
+                    raise LiveIngestError(f"bench publisher: expected READY, found {line!r}")
+                out, _ = child.communicate(timeout=run_s + 120)
+            finally:
+                if child.poll() is None:
+                    child.kill()
+                    child.wait(10)
+            pub = json.loads(out.strip().splitlines()[-1])
+            ing.wait_idle(timeout_s=120)
+            ing.stop()
+            elapsed = time.perf_counter() - t_start
+        published = sum(pub["samples"].values()) * len(zones)
+        with engine.connect() as conn:
+            rolled = int(conn.execute(sa.text(
+                "SELECT coalesce(sum(r.n), 0) FROM rollup_1h r JOIN points p ON p.id = r.point_id "
+                "WHERE p.index = 0")).scalar())
+            values = int(conn.execute(sa.text("SELECT coalesce(sum(n), 0) FROM rollup_1h")).scalar())
+        s = ing.summary()
+        return {
+            "live_lost": published - rolled,
+            "live_p99_s": s["age_p99_s"],
+            "live_latency_p99_s": s["latency_p99_s"],
+            "live_age_max_s": s["age_max_s"],
+            "live_published_samples": published,
+            "live_rolled_up_samples": rolled,
+            "live_values": values,
+            "live_backfilled": s["backfilled"],
+            "live_seconds": run_s,
+            "live_facilities": facilities,
+            "live_points": points,
+            "live_elapsed_s": elapsed,
+        }
+    finally:
+        engine.dispose()
+        with admin.connect() as c:
+            c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) == 7 and sys.argv[1] == "bench-publisher":
+        _bench_publisher(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), sys.argv[6])
+    else:
+        raise SystemExit("usage: python -m backend.ingest.live bench-publisher PORT FACILITIES POINTS SECONDS DIR")
