@@ -8,6 +8,10 @@ generator version and seed. The file is chunked, zstd-compressed, indexed, with 
 section (statistics, repeated schemas and channels, chunk/attachment/metadata indexes, summary
 offsets) and a data-section CRC. Layout details: ``docs/telemetry.md``.
 
+Records are written by :class:`twin.telemetry._chunk.McapBlockWriter`, which builds each block of
+a zone's messages as one numpy array of MCAP Message records (the mcap library's per-message
+``Writer.add_message`` was ~90 % of a fleet-day's generation time).
+
 The bytes of each telemetry message are exactly what a Zenoh sample on
 ``canopy/<facility>/<zone>/telemetry`` carries.
 """
@@ -21,9 +25,9 @@ from pathlib import Path
 from typing import IO, Sequence
 
 import numpy as np
-from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import NDArray
 
+from twin.telemetry._chunk import McapBlockWriter
 from twin.telemetry.errors import TelemetryError, TelemetryFormatError
 from twin.telemetry.schema import (
     FAULT_JSON_SCHEMA,
@@ -108,7 +112,7 @@ class TelemetryWriter:
         compression: str = "zstd",
     ) -> None:
         self.facility_id = check_id(facility_id, what="facility_id")
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        comp = {"zstd": "zstd", "lz4": "lz4", "none": ""}
         if compression not in comp:
             raise TelemetryFormatError(
                 f"compression: expected one of {sorted(comp)}, found {compression!r}"
@@ -125,19 +129,7 @@ class TelemetryWriter:
         else:
             self._file = path
             self._owns_file = False
-        self._mcap = Writer(
-            self._file,
-            chunk_size=chunk_size,
-            compression=comp[compression],
-            index_types=IndexType.ALL,
-            repeat_channels=True,
-            repeat_schemas=True,
-            use_chunking=True,
-            use_statistics=True,
-            use_summary_offsets=True,
-            enable_crcs=True,
-            enable_data_crcs=True,
-        )
+        self._mcap = McapBlockWriter(self._file, chunk_size=chunk_size, compression=comp[compression])  # type: ignore[arg-type]
         self._mcap.start(profile="", library=f"canopy-telemetry/{generator_version}")
         self._schema_id = self._mcap.register_schema(
             name=SCHEMA_NAME, encoding="protobuf", data=file_descriptor_set()
@@ -270,10 +262,7 @@ class TelemetryWriter:
         seq0 = self._next_seq[zone_id]
         seq = (np.arange(seq0, seq0 + n, dtype=np.int64)) & 0xFFFFFFFF
         rows = encode_block(zone.layout, t_ns=t, sequence=seq, values=values, quality=quality)
-        add = self._mcap.add_message
-        ch = zone.channel_id
-        for tt, ss, row in zip(t.tolist(), seq.tolist(), rows):
-            add(ch, tt, row.tobytes(), tt, ss)
+        self._mcap.add_messages(zone.channel_id, log_time=t, sequence=seq, data=rows)
         self._last_t[zone_id] = int(t[-1])
         self._next_seq[zone_id] = seq0 + n
 
@@ -305,7 +294,7 @@ class TelemetryWriter:
         if self._closed:
             return
         for i, f in enumerate(sorted(self._faults, key=lambda f: (f.start_ns, f.fault_id))):
-            self._mcap.add_message(self._fault_channel, f.start_ns, f.to_json(), f.start_ns, i)
+            self._mcap.add_message(self._fault_channel, log_time=f.start_ns, sequence=i, data=f.to_json())
         self._mcap.finish()
         self._closed = True
         if self._owns_file:
