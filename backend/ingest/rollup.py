@@ -200,21 +200,7 @@ class RollupStage:
 
         Returns the number of staged rows.
         """
-        parts = [_copy_rows(r, res=RES_CODES[name], channel_id=channel_id)
-                 for name, r in rollups(t_ns, values).items()]
-        payload = b"".join(parts)
-        n = len(payload)
-        if not n:
-            return 0
-        raw = self.conn.connection.driver_connection
-        with raw.cursor() as cur:
-            with cur.copy(f"COPY {_STAGE} FROM STDIN (FORMAT BINARY)") as cp:
-                cp.write(_HEADER)
-                cp.write(payload)
-                cp.write(_TRAILER)
-            staged = cur.rowcount
-        self.rows += staged
-        return staged
+        return self.add_many([(t_ns, values, channel_id)])
 
     def add_many(self, batches: list[tuple[NDArray[np.int64], NDArray[np.floating], int]]) -> int:
         """:meth:`add` for many ``(t_ns, values, channel_id)`` batches in one COPY (the live
