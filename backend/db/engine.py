@@ -65,3 +65,34 @@ def ping(engine: Engine) -> dict:
         return {"ok": True, "server_version": version}
     except Exception as exc:  # noqa: BLE001 - a health check reports every failure
         return {"ok": False, "error": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+
+
+def scratch_database(prefix: str, settings: Settings | None = None):
+    """A new, migrated database on the configured server (benchmarks, experiments).
+
+    Returns ``(engine, drop)``; call ``drop()`` when done: it disposes the engine and drops the
+    database.
+    """
+    import uuid
+
+    from . import migrate
+
+    url = make_url(database_url(settings))
+    name = f"{prefix}_{uuid.uuid4().hex[:10]}"
+    admin = sa.create_engine(url.set(database="postgres"), isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    engine = make_engine(url.set(database=name).render_as_string(hide_password=False))
+
+    def drop() -> None:
+        engine.dispose()
+        with admin.connect() as c:
+            c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+
+    try:
+        migrate.upgrade(engine)
+    except Exception:
+        drop()
+        raise
+    return engine, drop

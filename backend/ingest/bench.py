@@ -23,12 +23,10 @@ import json
 import resource
 import tempfile
 import time
-import uuid
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-import sqlalchemy as sa
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -59,28 +57,20 @@ def _raw_read(path: Path) -> tuple[int, float]:
 def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
     """Run the benchmark; return the figures (see the module docstring)."""
     from fastapi.testclient import TestClient
-    from sqlalchemy.engine import make_url
     from sqlalchemy.orm import Session
 
     from ..api.app import create_app
     from ..archive.store import LocalStore
     from ..config import get_settings
-    from ..db import migrate
-    from ..db.engine import database_url, make_engine
+    from ..db.engine import scratch_database
     from ..db.models import Facility
     from .pipeline import ingest_file
 
     n_samples = 600 if quick else 3600
     zones = {f"room-{i}": 300 for i in range(6)}
-    url = make_url(database_url(get_settings()))
-    name = f"canopy_bench_{uuid.uuid4().hex[:10]}"
-    admin = sa.create_engine(url.set(database="postgres"), isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
-    engine = make_engine(url.set(database=name).render_as_string(hide_password=False))
+    engine, drop_database = scratch_database("canopy_bench", get_settings())
     out: dict = {}
     try:
-        migrate.upgrade(engine)
         with Session(engine) as s:
             s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
                            elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
@@ -132,10 +122,7 @@ def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
                 "quick": quick,
             }
     finally:
-        engine.dispose()
-        with admin.connect() as c:
-            c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
+        drop_database()
     if not quick or live_seconds is not None:
         from .live import run_live_bench
 

@@ -833,27 +833,18 @@ def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float =
     import json
     import subprocess
     import sys
-    import uuid as _uuid
 
-    from sqlalchemy.engine import make_url
     from sqlalchemy.orm import Session
 
     from ..archive.store import LocalStore
     from ..config import get_settings
-    from ..db import migrate
-    from ..db.engine import database_url, make_engine
+    from ..db.engine import scratch_database
     from twin.edge import zenoh_config
 
     run_s = float(quick_seconds if quick_seconds is not None else seconds)
     zones = _bench_layout(points)
-    url = make_url(database_url(get_settings()))
-    name = f"canopy_livebench_{_uuid.uuid4().hex[:10]}"
-    admin = sa.create_engine(url.set(database="postgres"), isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
-    engine = make_engine(url.set(database=name).render_as_string(hide_password=False))
+    engine, drop_database = scratch_database("canopy_livebench", get_settings())
     try:
-        migrate.upgrade(engine)
         with Session(engine) as s:
             for i in range(facilities):
                 fid = f"bench-live-{i:02d}"
@@ -917,10 +908,7 @@ def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float =
             "live_elapsed_s": elapsed,
         }
     finally:
-        engine.dispose()
-        with admin.connect() as c:
-            c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
+        drop_database()
 
 
 if __name__ == "__main__":
