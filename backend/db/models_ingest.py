@@ -41,9 +41,13 @@ class ArchiveObject(Base):
     message_count: Mapped[int] = mapped_column(sa.BigInteger)
     channel_count: Mapped[int] = mapped_column(sa.Integer)
     created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+    state: Mapped[str] = mapped_column(
+        sa.String(8), server_default="closed",
+        comment="open: a live segment still being written (bytes in live_samples); closed: archived")
 
     __table_args__ = (
         sa.CheckConstraint("kind IN ('canopy', 'foreign')", name="kind"),
+        sa.CheckConstraint("state IN ('open', 'closed')", name="state"),
         sa.CheckConstraint("source IN ('upload', 'cli', 'live')", name="source"),
         sa.CheckConstraint("size_bytes > 0", name="size"),
         sa.CheckConstraint("message_count >= 0", name="message_count"),
@@ -87,6 +91,36 @@ class ZoneCoverage(Base):
     __table_args__ = (
         sa.CheckConstraint("end_ns >= start_ns", name="order"),
         sa.Index("ix_zone_coverage_zone_start", "zone_id", "start_ns"),
+    )
+
+
+class LiveSample(Base):
+    """One live flush's samples of one zone (migration ``0003_live``): the committed rollup input.
+
+    Arrays are packed little-endian: ``t_ns`` int64 [ns], ``seq`` uint32, ``vals`` float32 and
+    ``quality`` uint8, both ``n_samples`` × ``n_points`` row-major.
+    """
+
+    __tablename__ = "live_samples"
+
+    id: Mapped[int] = mapped_column(sa.BigInteger, primary_key=True)
+    object_id: Mapped[int] = mapped_column(sa.ForeignKey("archive_objects.id", ondelete="CASCADE"), index=True,
+                                           comment="the open live segment")
+    zone_id: Mapped[int] = mapped_column(sa.ForeignKey("zones.id", ondelete="CASCADE"))
+    start_ns: Mapped[int] = mapped_column(sa.BigInteger, comment="first sample time [ns]")
+    end_ns: Mapped[int] = mapped_column(sa.BigInteger, comment="last sample time [ns]")
+    n_samples: Mapped[int] = mapped_column(sa.Integer)
+    n_points: Mapped[int] = mapped_column(sa.Integer)
+    t_ns: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="int64 LE sample times [ns], sorted")
+    seq: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="uint32 LE sequence numbers")
+    vals: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="float32 LE values, n_samples x n_points")
+    quality: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="uint8 quality flags, n_samples x n_points")
+    folded: Mapped[bool] = mapped_column(sa.Boolean, server_default=sa.false(), comment="true once rolled up")
+
+    __table_args__ = (
+        sa.CheckConstraint("end_ns >= start_ns AND n_samples > 0 AND n_points > 0", name="shape"),
+        sa.Index("ix_live_samples_zone_start", "zone_id", "start_ns"),
+        sa.Index("ix_live_samples_unfolded", "id", postgresql_where=sa.text("NOT folded")),
     )
 
 
@@ -147,4 +181,4 @@ class Rollup1h(_RollupColumns, Base):
 
 ROLLUP_TABLES = {"1m": Rollup1m.__table__, "15m": Rollup15m.__table__, "1h": Rollup1h.__table__}
 INGEST_TABLES = ("archive_objects", "archive_channels", "zone_coverage", "ingest_events",
-                 "rollup_1m", "rollup_15m", "rollup_1h")
+                 "rollup_1m", "rollup_15m", "rollup_1h", "live_samples")

@@ -37,7 +37,7 @@ def test_ingest_migration_downgrades_to_catalogue(new_database):
     eng = make_engine(new_database())
     try:
         migrate.upgrade(eng)
-        assert migrate.current_revision(eng) == "0002_ingest"
+        assert migrate.current_revision(eng) == migrate.head_revision()
         cfg = migrate.alembic_config(eng)
         with eng.begin() as conn:
             cfg.attributes["connection"] = conn
