@@ -1,20 +1,27 @@
 """One streaming, CRC-checked pass over any MCAP file, with byte offsets in every error.
 
-:func:`scan_mcap` drives :class:`mcap.stream_reader.StreamReader` (``validate_crcs=True``,
-``emit_chunks=True``) over a counting file wrapper, so the byte offset of every top-level record
-is known; chunks are opened with :func:`mcap.stream_reader.breakup_chunk` (CRC checked). Every
-failure of the library (``McapError`` and subclasses, ``CRCValidationError``, ``zstandard``/``lz4``
+:func:`scan_mcap` reads the file record by record with its own framing loop (each record's
+9-byte header, then its body in one read, so every top-level record's byte offset is known),
+keeps the running CRC of the data section for the DataEnd check, and parses record bodies with
+the mcap library's record readers (``mcap.records.*.read``) on a bounded stream, so a field that
+runs past its record's length is an error, not a silent short read. Chunks are decompressed and
+CRC-checked, and the records inside are walked with ``struct.unpack_from`` on the decompressed
+bytes (Message records without per-field stream reads: this walk is most of an ingest's
+parsing time). MessageIndex records are not needed for a sequential pass; their framing
+(``records_length`` a multiple of 16 within the record) is checked without decoding every
+entry. Every failure (``McapError`` and subclasses, ``CRCValidationError``, ``zstandard``/``lz4``
 errors, ``struct.error``, ``UnicodeDecodeError``, ...) becomes a :class:`CorruptFile` or
 :class:`TruncatedFile` naming the record kind, its index and byte offset, and the failed check.
 
 Checks beyond the library's: leading and trailing magic, nothing after the trailing magic,
-chunk compression known, Attachment CRCs, the summary CRC of the Footer, Statistics counts and
-time range equal to what the data section holds, ChunkIndex records pointing at Chunk records
-with matching lengths and time ranges, Message records referring to known channels, channels
-referring to known schemas, repeated schema/channel records identical to the first.
+chunk compression known, uncompressed size of each chunk, Attachment CRCs, the summary CRC of
+the Footer, Statistics counts and time range equal to what the data section holds, ChunkIndex
+records pointing at Chunk records with matching lengths and time ranges, Message records
+referring to known channels, channels referring to known schemas, repeated schema/channel
+records identical to the first.
 
 The caller sees records through a :class:`ScanHandler`; the pass keeps only per-channel counts
-and time ranges, so memory does not grow with the file.
+and time ranges, so memory does not grow with the file (at most one chunk is held at a time).
 """
 
 from __future__ import annotations
@@ -24,12 +31,24 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Iterator
+from io import BytesIO
 from typing import Any, BinaryIO, Protocol
 
 from mcap import records as MR
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.opcode import Opcode
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.data_stream import ReadDataStream
+from mcap.stream_reader import CRCValidationError
+
+try:
+    import zstandard
+except ImportError:  # pragma: no cover - a dependency of mcap here
+    zstandard = None
+try:
+    import lz4.frame as lz4_frame
+except ImportError:  # pragma: no cover
+    lz4_frame = None
 
 from .errors import CorruptFile, EmptyFile, IngestError, TruncatedFile
 
@@ -50,16 +69,134 @@ def opcode_name(op: int | None) -> str:
 
 
 class _CountingFile:
-    """Read-only wrapper that counts the bytes handed to the reader."""
+    """Read-only wrapper that counts the bytes read and keeps their running CRC-32."""
 
     def __init__(self, f: BinaryIO) -> None:
         self._f = f
         self.pos = 0
+        self.crc = 0
 
     def read(self, n: int = -1) -> bytes:
         data = self._f.read(n)
         self.pos += len(data)
+        self.crc = zlib.crc32(data, self.crc)
         return data
+
+    def read_exact(self, n: int) -> bytes:
+        data = self.read(n)
+        if len(data) != n:
+            raise EndOfFile()
+        return data
+
+
+class _Bounded(ReadDataStream):
+    """A record body as a stream whose short reads raise (fields past the record's length)."""
+
+    def __init__(self, body: bytes) -> None:
+        super().__init__(BytesIO(body))
+
+    def read(self, length: int) -> bytes:
+        data = super().read(length)
+        if len(data) != length:
+            raise EndOfFile()
+        return data
+
+
+_READERS: dict[int, Any] = {
+    Opcode.HEADER: MR.Header, Opcode.FOOTER: MR.Footer, Opcode.SCHEMA: MR.Schema, Opcode.CHANNEL: MR.Channel,
+    Opcode.ATTACHMENT: MR.Attachment, Opcode.ATTACHMENT_INDEX: MR.AttachmentIndex,
+    Opcode.CHUNK_INDEX: MR.ChunkIndex, Opcode.DATA_END: MR.DataEnd, Opcode.METADATA: MR.Metadata,
+    Opcode.METADATA_INDEX: MR.MetadataIndex, Opcode.STATISTICS: MR.Statistics,
+    Opcode.SUMMARY_OFFSET: MR.SummaryOffset,
+}
+_MSG = struct.Struct("<HIQQ")
+_HDR = struct.Struct("<BQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")
+
+
+def _parse_chunk(body: bytes) -> MR.Chunk:
+    start, end, usize, ucrc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+    p = _CHUNK_HEAD.size
+    if p + clen + 8 > len(body):
+        raise EndOfFile()
+    compression = str(body[p:p + clen], "utf-8")
+    p += clen
+    (dlen,) = struct.unpack_from("<Q", body, p)
+    p += 8
+    if p + dlen > len(body):
+        raise EndOfFile()
+    return MR.Chunk(message_start_time=start, message_end_time=end, uncompressed_size=usize,
+                    uncompressed_crc=ucrc, compression=compression, data=body[p:p + dlen])
+
+
+def _parse(opcode: int, body: bytes) -> Any:
+    """The record of ``opcode`` in ``body``; None for records a sequential pass skips."""
+    if opcode == Opcode.MESSAGE:
+        if len(body) < _MSG.size:
+            raise EndOfFile()
+        ch, seq, log_t, pub_t = _MSG.unpack_from(body, 0)
+        return MR.Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t, data=body[_MSG.size:])
+    if opcode == Opcode.CHUNK:
+        return _parse_chunk(body)
+    if opcode == Opcode.MESSAGE_INDEX:
+        if len(body) < 6:
+            raise EndOfFile()
+        (n,) = struct.unpack_from("<I", body, 2)
+        if n > len(body) - 6 or n % 16:
+            raise McapError(f"MessageIndex records_length {n}: expected a multiple of 16 of at most "
+                            f"{len(body) - 6} (the record's length minus 6)")
+        return None
+    cls = _READERS.get(opcode)
+    if cls is None:
+        return None  # unknown opcode: skipped, as the format asks
+    return cls.read(_Bounded(body))
+
+
+def _chunk_data(chunk: MR.Chunk) -> bytes:
+    """Decompressed, CRC-checked records of a chunk."""
+    if chunk.compression == "zstd":
+        if zstandard is None:  # pragma: no cover
+            raise McapError("zstd compression needs the zstandard package")
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        if lz4_frame is None:  # pragma: no cover
+            raise McapError("lz4 compression needs the lz4 package")
+        data = lz4_frame.decompress(chunk.data)
+    else:
+        data = chunk.data
+    if len(data) != chunk.uncompressed_size:
+        raise McapError(f"uncompressed_size: expected {len(data)} (the decompressed records), "
+                        f"found {chunk.uncompressed_size}")
+    if chunk.uncompressed_crc != 0:
+        got = zlib.crc32(data)
+        if got != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=got, record=chunk)
+    return data
+
+
+def _chunk_records(data: bytes) -> Iterator[Any]:
+    """Schema, Channel and Message records inside decompressed chunk ``data`` (others skipped)."""
+    n = len(data)
+    pos = 0
+    hdr = _HDR.unpack_from
+    msg = _MSG.unpack_from
+    Message = MR.Message
+    while pos < n:
+        if pos + 9 > n:
+            raise EndOfFile()
+        op, length = hdr(data, pos)
+        b = pos + 9
+        e = b + length
+        if e > n:
+            raise EndOfFile()
+        if op == 0x05:
+            if length < 22:
+                raise EndOfFile()
+            ch, seq, log_t, pub_t = msg(data, b)
+            yield Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t, data=data[b + 22:e])
+        elif op == 0x03 or op == 0x04:
+            yield _parse(op, data[b:e])
+        pos = e
 
 
 @dataclass
@@ -251,9 +388,36 @@ def _attachment_crc(side: BinaryIO, offset: int, a: MR.Attachment) -> tuple[int,
     return stored, zlib.crc32(a.data, zlib.crc32(body))
 
 
+def _top_records(cf: _CountingFile, size: int, where: _Where) -> Iterator[tuple[int, Any, int]]:
+    """``(byte offset, record or None, CRC of the bytes before it)`` of each top-level record,
+    leading magic to trailing magic."""
+    where.index = -1
+    magic = cf.read(len(MAGIC))
+    if magic != MAGIC:
+        raise InvalidMagic(magic)
+    where.index = 0
+    while True:
+        off = cf.pos
+        crc = cf.crc
+        if off + 9 > size:
+            raise EndOfFile()
+        op, length = _HDR.unpack(cf.read_exact(9))
+        if length > RECORD_LIMIT:
+            raise RecordLengthLimitExceeded(op, length, RECORD_LIMIT)
+        if off + 9 + length > size:
+            raise EndOfFile()
+        rec = _parse(op, cf.read_exact(length))
+        yield off, rec, crc
+        if op == Opcode.FOOTER:
+            tail = cf.read(len(MAGIC))
+            if len(tail) < len(MAGIC):
+                raise EndOfFile()
+            if tail != MAGIC:
+                raise InvalidMagic(tail)
+            return
+
+
 def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResult, where: _Where) -> None:
-    reader = StreamReader(cf, skip_magic=False, emit_chunks=True, validate_crcs=True,
-                          record_size_limit=RECORD_LIMIT)
     channels = res.channels
     schemas = res.schemas
     chunks: dict[int, tuple[int, int, int]] = {}  # offset -> (record length, start, end)
@@ -319,11 +483,13 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
         handler.on_message(ch, rec, index=res.message_count, offset=off)
         res.message_count += 1
 
-    for rec in reader.records:
+    for off, rec, crc_before in _top_records(cf, res.size, where):
         top += 1
-        off = last_end
         last_end = cf.pos
         where.index, where.offset, where.inner = top, off, ""
+        if rec is None:
+            where.index, where.offset = top + 1, last_end
+            continue
         if isinstance(rec, MR.Chunk):
             if in_summary:
                 raise CorruptFile(f"Chunk record #{top} at byte offset {off}: expected no Chunk after DataEnd")
@@ -332,7 +498,7 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
                     f"Chunk record #{top} at byte offset {off}: compression {rec.compression!r}: expected one "
                     f"of {list(KNOWN_COMPRESSION)} ('' = none)"
                 )
-            inner = breakup_chunk(rec, validate_crc=True)
+            inner = list(_chunk_records(_chunk_data(rec)))
             res.chunk_count += 1
             chunks[off] = (last_end - off - 9, rec.message_start_time, rec.message_end_time)
             lo = hi = None
@@ -372,6 +538,8 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
                 res.metadata_count += 1
                 res.metadata.append((rec.name, dict(rec.metadata)))
         elif isinstance(rec, MR.DataEnd):
+            if rec.data_section_crc != 0 and rec.data_section_crc != crc_before:
+                raise CRCValidationError(expected=rec.data_section_crc, actual=crc_before, record=rec)
             data_end_seen = True
             in_summary = True
         elif isinstance(rec, MR.Statistics):
@@ -391,7 +559,7 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
             f"byte offset {cf.pos}: expected the end of the file after the trailing magic, found "
             f"{trailing} more bytes"
         )
-    if footer is None:  # pragma: no cover - StreamReader stops only at a Footer
+    if footer is None:  # pragma: no cover - _top_records stops only at a Footer
         raise TruncatedFile(f"file ends at byte {res.size} before a Footer record")
     _check_summary(side, res, footer, stats, chunks, chunk_indexes, data_end_seen)
 
