@@ -63,7 +63,7 @@ def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
     from ..archive.store import LocalStore
     from ..config import get_settings
     from ..db.engine import scratch_database
-    from ..db.models import Facility
+    from ..db.models import Facility, Point, Zone
     from .pipeline import ingest_file
 
     n_samples = 600 if quick else 3600
@@ -74,6 +74,15 @@ def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
         with Session(engine) as s:
             s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
                            elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
+            s.flush()
+            # Registered like `canopy facility register` does for a fleet's facilities: the
+            # steady state of the system of record (files of unregistered zones register them
+            # from the file's facility.toml and take the staged path).
+            for key, n in zones.items():
+                zone = Zone(facility_id="bench-fac", key=key, name=key, floor_area_m2=200.0, volume_m3=800.0)
+                zone.points = [Point(name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor, index=p.index)
+                               for p in synth.catalogue(n)]
+                s.add(zone)
             s.commit()
         with tempfile.TemporaryDirectory(prefix="canopy-bench-") as tmp:
             tmpd = Path(tmp)

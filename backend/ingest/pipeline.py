@@ -28,6 +28,7 @@ Foreign files (no Canopy telemetry channel) are archived and indexed, with no ro
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 import tomllib
@@ -69,11 +70,12 @@ from .errors import (
     UnknownZone,
     WrongSchema,
 )
-from .rollup import RollupStage
+from .rollup import DirectConflict, RollupStage
 from .scan import ChannelStats, ScanResult, scan_mcap
 
 log = logging.getLogger(__name__)
 
+NS = 1_000_000_000
 Source = Literal["upload", "cli", "live"]
 Status = Literal["ingested", "already_ingested"]
 QUALITY_FLAGS = {"stale": QUALITY_STALE, "out_of_range": QUALITY_OUT_OF_RANGE, "device_fault": QUALITY_DEVICE_FAULT}
@@ -97,12 +99,17 @@ class IngestPolicy:
         median sample spacing apart [-].
     batch_values : int
         Values decoded and rolled up per batch [-]; bounds memory (about 40 bytes per value).
+    direct_copy : bool
+        Stream the 1-minute rows of buckets outside stored coverage straight into ``rollup_1m``
+        for zones whose points are all registered (:mod:`backend.ingest.rollup`); ``False``
+        stages and upserts every row.
     """
 
     future_tolerance_s: float = 300.0
     backstep_tolerance_s: float = 1.0
     gap_factor: float = 3.0
     batch_values: int = 2_000_000
+    direct_copy: bool = True
 
 
 @dataclass
@@ -121,6 +128,8 @@ class IngestResult:
     values_rolled_up: int = 0
     overlap_samples_skipped: int = 0
     rollup_rows: dict[str, int] = field(default_factory=dict)
+    direct_rows: int = 0
+    alarms_changed: int = 0
     events: int = 0
     registered_zones: list[str] = field(default_factory=list)
     registered_points: int = 0
@@ -153,6 +162,10 @@ class _Zone:
     q_count: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     q_first: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     q_last: dict[str, NDArray[np.int64]] = field(default_factory=dict)
+    point_ids: NDArray[np.int64] | None = None
+    tail_t: NDArray[np.int64] | None = None
+    tail_v: NDArray[np.floating] | None = None
+    unique: bool = True
 
 
 def _merge_intervals(starts: NDArray[np.int64], ends: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -258,6 +271,7 @@ class _Handler:
         if zone in self.zone_keys:
             raise bad("zone", f"one channel per zone ({zone!r} is already channel {self.zone_keys[zone]})", "a second")
         self.zone_keys[zone] = ch.id
+        self.stage.pause()
         # Serialise ingests of the same zone, so coverage read here stays true until commit.
         self.conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"canopy.zone:{fac}/{zone}"})
         zid = self.conn.execute(sa.select(Zone.id).where(Zone.facility_id == fac, Zone.key == zone)).scalar()
@@ -267,9 +281,29 @@ class _Handler:
             rows = self.conn.execute(sa.select(ZoneCoverage.start_ns, ZoneCoverage.end_ns)
                                      .where(ZoneCoverage.zone_id == zid)).all()
             cs, ce = _merge_intervals(np.array([r[0] for r in rows], np.int64), np.array([r[1] for r in rows], np.int64))
-        self.zones[ch.id] = _Zone(ch=ch, offset=offset, key=zone, points=points, zone_id=zid, cov_start=cs, cov_end=ce)
+        z = self.zones[ch.id] = _Zone(ch=ch, offset=offset, key=zone, points=points, zone_id=zid, cov_start=cs,
+                                      cov_end=ce)
+        if zid is not None and self.policy.direct_copy:
+            ids = self._registered_ids(zid, points)
+            if ids is not None:
+                z.point_ids = ids
+                self.stage.map_points(ch.id, ids.tolist())
+
+    def _registered_ids(self, zone_id: int, points: list[PointInfo]) -> NDArray[np.int64] | None:
+        """Point ids of the catalogue's columns when every point is registered exactly as the file
+        describes it (else None: :func:`_register` checks and registers after the scan)."""
+        rows = {r.name: r for r in self.conn.execute(
+            sa.select(Point.id, Point.name, Point.index, Point.unit, Point.quantity).where(Point.zone_id == zone_id))}
+        ids = []
+        for p in points:
+            r = rows.get(p.name)
+            if r is None or (r.index, r.unit, r.quantity) != (p.index, p.unit, p.quantity):
+                return None
+            ids.append(r.id)
+        return np.array(ids, dtype=np.int64)
 
     def _check_facility(self, fac: str, where: str) -> None:
+        self.stage.pause()
         if self.conn.execute(sa.select(Facility.id).where(Facility.id == fac)).scalar() is None:
             known = self.conn.execute(sa.select(Facility.id).order_by(Facility.id).limit(10)).scalars().all()
             raise UnknownFacility(
@@ -287,7 +321,7 @@ class _Handler:
             z.msgs.append(msg.data)
             z.logt.append(msg.log_time)
             if len(z.msgs) * len(z.points) >= self.policy.batch_values:
-                self._flush(z)
+                self._flush(z, final=False)
         elif ch.id in self.fault_channels:
             try:
                 self.faults.append(FaultLabel.from_json(msg.data))
@@ -296,11 +330,21 @@ class _Handler:
 
     def on_end(self, result: ScanResult) -> None:
         for z in self.zones.values():
-            self._flush(z)
+            self._flush(z, final=True)
 
-    def _flush(self, z: _Zone) -> None:
-        """Decode, check, filter and stage the buffered messages of a zone."""
+    def _flush(self, z: _Zone, *, final: bool) -> None:
+        """Decode, check, filter and stage the buffered messages of a zone.
+
+        Unless ``final``, the samples of the last (still open) 1-hour bucket are carried over to
+        the next batch, so no two batches of a zone share a bucket at any resolution (the merge
+        then needs no grouping, and direct rows no upsert). A carried tail larger than
+        ``batch_values`` (very fast sampling) is staged anyway and the zone's rows are merged
+        with grouping.
+        """
         if not z.msgs:
+            if final and z.tail_t is not None:
+                self._stage(z, z.tail_t, z.tail_v)
+                z.tail_t = z.tail_v = None
             return
         logt = np.array(z.logt, dtype=np.int64)
         msgs = z.msgs
@@ -359,15 +403,32 @@ class _Handler:
         if not keep.all():
             self.skipped += int((~keep).sum())
             t, v = t[keep], v[keep]
+        if z.tail_t is not None:
+            t, v = np.concatenate([z.tail_t, t]), np.concatenate([z.tail_v, v])
+            z.tail_t = z.tail_v = None
         if t.size:
             if np.any(np.diff(t) < 0):
                 o = np.argsort(t, kind="stable")
                 t, v = t[o], v[o]
-            self.stage.add(t, v, channel_id=z.ch.id)
-            self.values_rolled_up += int(np.count_nonzero(~np.isnan(v)))
+            if not final:
+                hour = t // (3600 * NS)
+                cut = int(np.searchsorted(hour, hour[-1], side="left"))
+                if (t.size - cut) * v.shape[1] <= self.policy.batch_values:
+                    z.tail_t, z.tail_v = t[cut:], v[cut:]
+                    t, v = t[:cut], v[:cut]
+                else:
+                    z.unique = False
+            if t.size:
+                self._stage(z, t, v)
         z.first_index += len(msgs)
         z.msgs = []
         z.logt = []
+
+    def _stage(self, z: _Zone, t: NDArray[np.int64], v: NDArray[np.floating]) -> None:
+        direct = z.point_ids is not None and z.unique
+        self.stage.add(t, v, channel_id=z.ch.id, point_ids=z.point_ids if direct else None,
+                       coverage=(z.cov_start, z.cov_end) if direct else None)
+        self.values_rolled_up += int(np.count_nonzero(~np.isnan(v)))
 
 
 def _zone_from_spec(spec: bytes | None, facility: str, key: str) -> dict[str, Any]:
@@ -419,10 +480,15 @@ def _register(conn: Connection, facility: str, z: _Zone, spec: bytes | None) -> 
                 f"(registered), found {p.name!r}")
         missing.append(dict(zone_id=z.zone_id, name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor,
                             index=p.index))
-    if missing:
-        table = Point.__table__
-        for row in conn.execute(table.insert().returning(table.c.id, table.c.index), missing):
-            ids[row.index] = row.id
+    if missing:  # one statement over arrays (an executemany of many rows costs seconds here)
+        cols = ("zone_id", "name", "quantity", "unit", "sensor", "index")
+        types = ("int[]", "text[]", "text[]", "text[]", "text[]", "int[]")
+        sel = ", ".join(f"CAST(:{c} AS {t})" for c, t in zip(cols, types))
+        rows = conn.execute(sa.text(
+            f'INSERT INTO points (zone_id, name, quantity, unit, sensor, "index") SELECT * FROM unnest({sel}) '
+            'RETURNING id, "index"'), {c: [m[c] for m in missing] for c in cols})
+        for pid, idx in rows:
+            ids[idx] = pid
     new = len(missing)
     return [ids[p.index] for p in z.points], created_zone, new
 
@@ -497,12 +563,32 @@ def ingest_file(
                         channel_count=row.channel_count, elapsed_s=time.perf_counter() - t0)
                 stage = RollupStage(conn)
                 handler = _Handler(conn, stage, policy, now_ns)
-                scan = scan_mcap(p, handler)
+                try:
+                    scan = scan_mcap(p, handler)
+                    stage.pause()
+                except DirectConflict:
+                    if not policy.direct_copy:  # pragma: no cover - the staged path never raises it
+                        raise
+                    log.warning("ingest %s: a direct rollup row met an existing key; retrying with every row "
+                                "staged and upserted", original_name or p.name)
+                    trans.rollback()
+                    retry = True
+                else:
+                    retry = False
+                if retry:
+                    trans = conn.begin()
+                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"),
+                                 {"k": f"canopy.object:{digest}"})
+                    policy = dataclasses.replace(policy, direct_copy=False)
+                    stage = RollupStage(conn)
+                    handler = _Handler(conn, stage, policy, now_ns)
+                    scan = scan_mcap(p, handler)
                 hook("staged")
                 result = _index(conn, scan, handler, digest=digest, size=size, source=source,
                                 original_name=original_name or p.name, policy=policy)
                 hook("indexed")
-                result.rollup_rows = stage.merge()
+                result.rollup_rows = stage.merge(unique=all(z.unique for z in handler.zones.values()))
+                result.direct_rows = stage.direct_rows
                 hook("merged")
                 put = store.put_file(p, sha256=digest, move=move)
                 hook("stored")
@@ -517,8 +603,27 @@ def ingest_file(
         if move:
             p.unlink(missing_ok=True)
         raise
+    zone_ids = [z.zone_id for z in handler.zones.values() if z.zone_id is not None]
+    if zone_ids and result.values_rolled_up and scan.start_ns is not None:
+        result.alarms_changed = _evaluate_alarms(engine, zone_ids, scan.start_ns, scan.end_ns)
     result.elapsed_s = time.perf_counter() - t0
     return result
+
+
+def _evaluate_alarms(engine: Engine, zone_ids: list[int], start_ns: int, end_ns: int) -> int:
+    """Alarm rules on the rollups just committed (:func:`backend.alarms.evaluate_alarms`).
+
+    After the ingest's commit: the data is stored whatever happens here; a failure is logged
+    and ``canopy alarm evaluate`` catches up.
+    """
+    from ..alarms import evaluate_alarms
+
+    try:
+        with engine.begin() as conn:
+            return evaluate_alarms(conn, zone_ids=zone_ids, start_ns=start_ns, end_ns=end_ns)
+    except Exception:
+        log.exception("alarm evaluation after ingest failed (zones %s); run `canopy alarm evaluate`", zone_ids)
+        return 0
 
 
 def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size: int, source: Source,
@@ -534,6 +639,8 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
     registered_zones: list[str] = []
     registered_points = 0
     for z in h.zones.values():
+        if z.point_ids is not None:
+            continue  # registered and mapped when its channel was read
         ids, created, new = _register(conn, facility, z, spec)
         h.stage.map_points(z.ch.id, ids)
         registered_points += new
@@ -583,8 +690,9 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
         registered_points=registered_points)
 
 
-def default_store() -> LocalStore:
-    """The archive of the environment's settings (``CANOPY_ARCHIVE_DIR`` or ``$CANOPY_HOME/archive``)."""
-    from ..config import get_settings
+def default_store() -> ObjectStore:
+    """The archive of the environment's settings (``CANOPY_ARCHIVE_URL`` for S3, else
+    ``CANOPY_ARCHIVE_DIR`` or ``$CANOPY_HOME/archive``)."""
+    from ..archive import open_store
 
-    return LocalStore(get_settings().archive_path)
+    return open_store()

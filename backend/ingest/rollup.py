@@ -16,6 +16,15 @@ binary COPY format with numpy (no per-value or per-row Python) and streams it in
 staging table keyed by (MCAP channel, column); :meth:`RollupStage.merge` maps columns to point
 ids, groups the staged rows and upserts them with ``INSERT ... ON CONFLICT DO UPDATE``, creating
 missing monthly partitions first. Everything runs in the caller's transaction.
+
+Direct path (files of registered zones): the 1-minute rows of buckets that no stored coverage
+interval of the zone touches cannot exist yet (rollups are only ever written for samples
+inside committed coverage, in the same transaction), so they are streamed straight into
+``rollup_1m`` by one binary COPY that stays open while the scan goes on: PostgreSQL inserts
+them while Python parses the next chunk. Only the rows of buckets at the edges of stored
+coverage, and the few 15-minute and 1-hour rows, go through the staging table and the upsert.
+Should a direct row meet an existing key anyway, the COPY fails with a unique violation,
+:class:`DirectConflict` is raised and the caller retries the file with the direct path off.
 """
 
 from __future__ import annotations
@@ -141,10 +150,62 @@ def rollups(t_ns: NDArray[np.int64], values: NDArray[np.floating]) -> dict[str, 
     return out
 
 
-def _copy_rows(r: Rollup, *, res: int, channel_id: int) -> bytes:
+def fresh_buckets(bucket_ns: NDArray[np.int64], width_s: int, starts: NDArray[np.int64],
+                  ends: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Mask of the buckets ``[b, b + W)`` that meet none of the sorted disjoint closed intervals
+    ``[starts, ends]`` (stored coverage)."""
+    if starts.size == 0:
+        return np.ones(bucket_ns.shape, dtype=bool)
+    w = int(width_s) * NS
+    i = np.searchsorted(starts, bucket_ns + w, side="left") - 1  # last interval starting before b + W
+    ok = i >= 0
+    return ~(ok & (ends[np.where(ok, i, 0)] >= bucket_ns))
+
+
+_DIRECT_DT = np.dtype([
+    ("nf", ">i2"),
+    ("l0", ">i4"), ("point", ">i4"),
+    ("l1", ">i4"), ("bucket", ">i8"),
+    ("l2", ">i4"), ("n", ">i8"),
+    ("l3", ">i4"), ("vmin", ">f8"),
+    ("l4", ">i4"), ("vmax", ">f8"),
+    ("l5", ">i4"), ("vsum", ">f8"),
+    ("l6", ">i4"), ("vsumsq", ">f8"),
+    ("l7", ">i4"), ("last_value", ">f8"),
+    ("l8", ">i4"), ("last_t_ns", ">i8"),
+])
+
+
+def _direct_rows(r: Rollup, point_ids: NDArray[np.int64], bucket_mask: NDArray[np.bool_]) -> bytes:
+    """Binary COPY rows of ``rollup_<res>`` for the non-empty cells of the masked buckets, in
+    (point, bucket) order (the primary key's, so index inserts stay local)."""
+    cell = (r.n > 0) & bucket_mask[:, None]
+    cc, kk = np.nonzero(cell.T)
+    a = np.empty(cc.size, dtype=_DIRECT_DT)
+    a["nf"] = 9
+    for name, size in (("l0", 4), ("l1", 8), ("l2", 8), ("l3", 8), ("l4", 8), ("l5", 8), ("l6", 8), ("l7", 8),
+                       ("l8", 8)):
+        a[name] = size
+    a["point"] = point_ids[cc]
+    a["bucket"] = r.bucket_ns[kk] // 1000 - _PG_EPOCH_US
+    a["n"] = r.n[kk, cc]
+    a["vmin"] = r.vmin[kk, cc]
+    a["vmax"] = r.vmax[kk, cc]
+    a["vsum"] = r.vsum[kk, cc]
+    a["vsumsq"] = r.vsumsq[kk, cc]
+    a["last_value"] = r.last_value[kk, cc]
+    a["last_t_ns"] = r.last_t_ns[kk, cc]
+    return a.tobytes()
+
+
+class DirectConflict(RuntimeError):
+    """A directly COPYed rollup row met an existing key (retry the file without the direct path)."""
+
+
+def _copy_rows(r: Rollup, *, res: int, channel_id: int, bucket_mask: NDArray[np.bool_] | None = None) -> bytes:
     """PostgreSQL binary COPY rows (no header/trailer) of the non-empty cells of ``r``."""
-    k, p = r.n.shape
-    kk, cc = np.nonzero(r.n > 0)
+    cell = r.n > 0 if bucket_mask is None else (r.n > 0) & bucket_mask[:, None]
+    kk, cc = np.nonzero(cell)
     m = kk.size
     dt = np.dtype([
         ("nf", ">i2"),
@@ -194,21 +255,121 @@ class RollupStage:
             "vmin float8, vmax float8, vsum float8, vsumsq float8, last_value float8, last_t_ns bigint) "
             "ON COMMIT DROP"))
         conn.execute(sa.text(f"CREATE TEMP TABLE {_MAP} (chan int, col int, point_id int) ON COMMIT DROP"))
+        self.direct_rows = 0
+        self._copy_cm = None
+        self._copy = None
+        self._cursor = None
+        self._months: set[str] | None = None
+        self._created: list[str] = []
 
-    def add(self, t_ns: NDArray[np.int64], values: NDArray[np.floating], *, channel_id: int) -> int:
+    def add(self, t_ns: NDArray[np.int64], values: NDArray[np.floating], *, channel_id: int,
+            point_ids: NDArray[np.int64] | None = None, coverage: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+            ) -> int:
         """Roll up one time-sorted batch of a channel at every resolution and COPY it in.
 
-        Returns the number of staged rows.
+        With ``point_ids`` (the channel's columns are registered points, mapped already with
+        :meth:`map_points`) and ``coverage`` (the zone's stored coverage as sorted disjoint
+        ``(starts, ends)``), the 1-minute rows of buckets outside that coverage take the direct
+        path (module docstring). The caller guarantees that no two batches of a channel share a
+        bucket. Returns the number of rows written (staged or direct).
         """
-        return self.add_many([(t_ns, values, channel_id)])
+        if point_ids is None or coverage is None:
+            return self.add_many([(t_ns, values, channel_id)])
+        rolls = rollups(t_ns, values)
+        parts = []
+        written = 0
+        for name, r in rolls.items():
+            if name == "1m":
+                fresh = fresh_buckets(r.bucket_ns, RESOLUTIONS[name], *coverage)
+                if fresh.any():
+                    written += self._write_direct(r, np.asarray(point_ids, np.int64), fresh)
+                parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id, bucket_mask=~fresh))
+            else:
+                parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id))
+        return written + self._stage_payload(b"".join(parts))
+
+    # ---------------------------------------------------------------- direct COPY
+
+    def _write_direct(self, r: Rollup, point_ids: NDArray[np.int64], mask: NDArray[np.bool_]) -> int:
+        ym = np.unique(r.bucket_ns[mask].astype("datetime64[ns]").astype("datetime64[M]").astype(np.int64))
+        months = {f"rollup_1m_p{1970 + int(m) // 12:04d}_{int(m) % 12 + 1:02d}" for m in ym}
+        if self._months is None or not months <= self._months:
+            self.pause()
+            self._ensure_months(months)
+        payload = _direct_rows(r, point_ids, mask)
+        if not payload:
+            return 0
+        if self._copy is None:
+            raw = self.conn.connection.driver_connection
+            self._cursor = raw.cursor()
+            self._copy_cm = self._cursor.copy(
+                "COPY rollup_1m (point_id, bucket, n, vmin, vmax, vsum, vsumsq, last_value, last_t_ns) "
+                "FROM STDIN (FORMAT BINARY)")
+            self._copy = self._copy_cm.__enter__()
+            self._copy.write(_HEADER)
+        self._copy.write(payload)
+        m = len(payload) // _DIRECT_DT.itemsize
+        self.direct_rows += m
+        return m
+
+    def _ensure_months(self, months: set[str]) -> None:
+        if not is_partitioned(self.conn, "rollup_1m"):
+            self._months = months | (self._months or set())
+            return
+        existing = set(self.conn.execute(sa.text(
+            "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid "
+            "JOIN pg_class p ON p.oid = i.inhparent WHERE p.relname = 'rollup_1m'")).scalars())
+        missing = sorted(months - existing)
+        if missing:
+            self.conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('canopy.rollup_partitions'))"))
+            existing = set(self.conn.execute(sa.text(
+                "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid "
+                "JOIN pg_class p ON p.oid = i.inhparent WHERE p.relname = 'rollup_1m'")).scalars())
+            for name in missing:
+                if name in existing:
+                    continue
+                y, m = int(name[-7:-3]), int(name[-2:])
+                lo, hi = month_bounds(datetime(y, m, 1, tzinfo=timezone.utc))
+                self.conn.execute(sa.text(
+                    f'CREATE TABLE {PARTITION_SCHEMA}."{name}" PARTITION OF public.rollup_1m '
+                    f"FOR VALUES FROM ('{lo.isoformat()}') TO ('{hi.isoformat()}')"))
+                self._created.append(name)
+                existing.add(name)
+        self._months = existing
+
+    def pause(self) -> None:
+        """End the open direct COPY, if any (before any other statement on the connection).
+
+        Raises
+        ------
+        DirectConflict
+            A direct row met an existing key; the transaction is aborted.
+        """
+        if self._copy is None:
+            return
+        import psycopg
+
+        cp, cm, cur = self._copy, self._copy_cm, self._cursor
+        self._copy = self._copy_cm = self._cursor = None
+        try:
+            cp.write(_TRAILER)
+            cm.__exit__(None, None, None)
+        except psycopg.errors.UniqueViolation as exc:
+            raise DirectConflict(f"direct rollup COPY: {exc}") from exc
+        finally:
+            cur.close()
 
     def add_many(self, batches: list[tuple[NDArray[np.int64], NDArray[np.floating], int]]) -> int:
         """:meth:`add` for many ``(t_ns, values, channel_id)`` batches in one COPY (the live
         ingest's many small per-zone batches); returns the number of staged rows."""
         payload = b"".join(_copy_rows(r, res=RES_CODES[name], channel_id=ch)
                            for t, v, ch in batches for name, r in rollups(t, v).items())
+        return self._stage_payload(payload)
+
+    def _stage_payload(self, payload: bytes) -> int:
         if not payload:
             return 0
+        self.pause()
         raw = self.conn.connection.driver_connection
         with raw.cursor() as cur:
             with cur.copy(f"COPY {_STAGE} FROM STDIN (FORMAT BINARY)") as cp:
@@ -221,6 +382,7 @@ class RollupStage:
 
     def map_points_many(self, mapping: dict[int, list[int]]) -> None:
         """:meth:`map_points` for many channels in one COPY."""
+        self.pause()
         raw = self.conn.connection.driver_connection
         with raw.cursor() as cur:
             with cur.copy(f"COPY {_MAP} (chan, col, point_id) FROM STDIN") as cp:
@@ -230,6 +392,7 @@ class RollupStage:
 
     def map_points(self, channel_id: int, point_ids: list[int]) -> None:
         """Declare that column ``i`` of ``channel_id`` is point ``point_ids[i]``."""
+        self.pause()
         raw = self.conn.connection.driver_connection
         with raw.cursor() as cur:
             with cur.copy(f"COPY {_MAP} (chan, col, point_id) FROM STDIN") as cp:
@@ -243,9 +406,12 @@ class RollupStage:
         channel staged by one :meth:`add` / :meth:`add_many` batch and no two channels mapped to
         the same point, as in the live ingest's flushes): the grouping step is skipped.
         """
+        self.pause()
         out: dict[str, int] = {}
+        for part in self._created:
+            self.conn.execute(sa.text(f'ANALYZE {PARTITION_SCHEMA}."{part}"'))
         if self.rows == 0:
-            return {f"rollup_{name}": 0 for name in RESOLUTIONS}
+            return {f"rollup_{name}": self.direct_rows if name == "1m" else 0 for name in RESOLUTIONS}
         self.conn.execute(sa.text("SET LOCAL work_mem = '64MB'"))
         self.conn.execute(sa.text(f"ANALYZE {_STAGE}"))
         if unique:
@@ -272,7 +438,7 @@ class RollupStage:
                                       ELSE r.last_value END,
                     last_t_ns = GREATEST(r.last_t_ns, EXCLUDED.last_t_ns)
             """), {"res": RES_CODES[name]})
-            out[table] = r.rowcount
+            out[table] = r.rowcount + (self.direct_rows if name == "1m" else 0)
             for part in created:  # planner statistics for a new partition (autovacuum takes over later)
                 self.conn.execute(sa.text(f'ANALYZE {PARTITION_SCHEMA}."{part}"'))
         return out

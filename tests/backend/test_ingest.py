@@ -444,3 +444,62 @@ def test_rollups_are_exact_across_batches(committed_engine, store, facility, tmp
     d = data["bay-1"]
     for table, width in (("rollup_1m", 60), ("rollup_15m", 900), ("rollup_1h", 3600)):
         assert_rollups_equal(rollups(committed_engine, "bay-1", "co2_2", table), reference(d.t_ns, d.values[:, 2], width))
+
+
+# ------------------------------------------------------------------------------ direct COPY path
+
+
+@pytest.mark.parametrize("direct", [True, False])
+def test_registered_zone_files_roll_up_exactly_on_both_paths(committed_engine, store, facility, tmp_path, direct):
+    """Three files of one registered zone: disjoint, touching a bucket at the edge, overlapping."""
+    t = T0 + np.arange(9000, dtype=np.int64) * 10**9
+    v = synth.signals(n_points=4, t_ns=t, seed=11, nan_fraction=0.03)
+    spec = synth.spec_toml(ZONES)
+    cuts = [(0, 2000), (2030, 5000), (4500, 9000)]  # 2030: same minute as sample 1999; 4500..4999 overlap
+    policy = IngestPolicy(direct_copy=direct, batch_values=4 * 1500)  # several batches per file
+    results = []
+    for i, (a, b) in enumerate(cuts):
+        p = tmp_path / f"f{i}.mcap"
+        synth.write_arrays(p, facility_id=FAC, data={"bay-1": (t[a:b], v[a:b])}, spec=spec)
+        results.append(ingest_file(p, engine=committed_engine, store=store, policy=policy))
+    assert [r.overlap_samples_skipped for r in results] == [0, 0, 500]
+    # the first file registers the zone (staged path); the later ones stream 1-minute rows directly
+    assert results[0].direct_rows == 0
+    assert all((r.direct_rows > 0) == direct for r in results[1:])
+    keep = np.ones(t.size, dtype=bool)
+    keep[2000:2030] = False
+    for col in range(4):
+        name = synth.catalogue(4)[col].name
+        for table, width in (("rollup_1m", 60), ("rollup_15m", 900), ("rollup_1h", 3600)):
+            assert_rollups_equal(rollups(committed_engine, "bay-1", name, table),
+                                 reference(t[keep], v[keep, col], width))
+
+
+def test_a_direct_row_meeting_an_existing_key_falls_back_to_the_upsert(committed_engine, store, facility, tmp_path,
+                                                                       caplog):
+    """A rollup row without coverage (written outside the ingest's rules) is merged, not lost."""
+    t = T0 + np.arange(3600, dtype=np.int64) * 10**9
+    v = synth.signals(n_points=4, t_ns=t, seed=12)
+    spec = synth.spec_toml(ZONES)
+    first = tmp_path / "first.mcap"
+    synth.write_arrays(first, facility_id=FAC, data={"bay-1": (t[:600] - 86_400 * 10**9, v[:600])}, spec=spec)
+    ingest_file(first, engine=committed_engine, store=store)  # registers the zone and its points
+    bucket = (int(t[1200]) // 60_000_000_000) * 60
+    with committed_engine.begin() as conn:
+        pid = conn.execute(sa.text("SELECT p.id FROM points p JOIN zones z ON z.id = p.zone_id "
+                                   "WHERE z.key = 'bay-1' AND p.name = :n"), {"n": synth.catalogue(4)[0].name}).scalar()
+        conn.execute(sa.text("INSERT INTO rollup_1m VALUES (:p, to_timestamp(:b), 1, -100, -100, -100, 10000, "
+                             "-100, 0)"), {"p": pid, "b": bucket})
+    p = tmp_path / "second.mcap"
+    synth.write_arrays(p, facility_id=FAC, data={"bay-1": (t, v)}, spec=spec)
+    res = ingest_file(p, engine=committed_engine, store=store)
+    assert res.status == "ingested" and res.direct_rows == 0
+    assert "retrying with every row staged" in caplog.text
+    got = {row[0]: row for row in rollups(committed_engine, "bay-1", synth.catalogue(4)[0].name)}
+    sel = (t // 10**9 // 60 * 60) == bucket
+    assert got[bucket][1] == 1 + int(sel.sum())
+    assert got[bucket][2] == -100.0
+    assert got[bucket][4] == pytest.approx(-100.0 + float(v[sel, 0].astype(np.float64).sum()))
+    # every other bucket is exactly the file's
+    ref = {r[0]: r for r in reference(t, v[:, 0], 60)}
+    assert_rollups_equal([got[k] for k in sorted(ref) if k != bucket], [ref[k] for k in sorted(ref) if k != bucket])
