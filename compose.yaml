@@ -11,6 +11,12 @@ x-canopy-env: &canopy-env
   CANOPY_HOME: /data
   CANOPY_ZENOH_MODE: client
   CANOPY_ZENOH_CONNECT: '["tcp/zenoh:7447"]'
+  # MCAP archive in the objectstore service's bucket (docs/ingest.md, "Object store"); the
+  # credentials are MinIO's root user below: give a deployment its own access key instead.
+  CANOPY_ARCHIVE_URL: s3://canopy-archive
+  CANOPY_S3_ENDPOINT_URL: http://objectstore:9000
+  AWS_ACCESS_KEY_ID: canopy
+  AWS_SECRET_ACCESS_KEY: canopy-secret
 
 services:
   db:
@@ -47,6 +53,13 @@ services:
     depends_on:
       db: {condition: service_healthy}
 
+  archive-init:
+    build: .
+    command: ["canopy", "archive", "check", "--create-bucket", "--wait", "60"]
+    environment: *canopy-env
+    depends_on:
+      objectstore: {condition: service_started}
+
   api:
     build: .
     command: ["canopy", "serve", "--host", "0.0.0.0", "--port", "8000"]
@@ -56,7 +69,7 @@ services:
     depends_on:
       migrate: {condition: service_completed_successfully}
       zenoh: {condition: service_started}
-      objectstore: {condition: service_started}
+      archive-init: {condition: service_completed_successfully}
 
 volumes:
   pgdata: {}

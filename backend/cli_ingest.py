@@ -41,11 +41,13 @@ def collect(paths: list[Path]) -> list[Path]:
 @app.callback(invoke_without_command=True)
 def ingest(
     paths: list[Path] = typer.Argument(..., help="MCAP files or folders (searched for *.mcap)"),
-    archive: Path = typer.Option(None, help="archive folder (default: $CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
+    archive: Path = typer.Option(None, help="local archive folder (default: $CANOPY_ARCHIVE_URL, else "
+                                 "$CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
 ) -> None:
     """Verify, archive, index and roll up each file; print one line per file."""
-    from .archive.store import LocalStore
-    from .config import get_settings
+    from rich.markup import escape
+
+    from .archive.store import ArchiveError, open_store
     from .db import migrate
     from .db.engine import get_engine
     from .errors import BackendError
@@ -56,11 +58,12 @@ def ingest(
     try:
         engine = get_engine()
         migrate.check_migrated(engine)
+        store = open_store(archive_dir=archive)
     except BackendError as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        console.print(f"[red]error:[/red] {escape(str(exc))}")
         raise typer.Exit(2) from exc
-    store = LocalStore(archive if archive is not None else get_settings().archive_path)
     failed = 0
+    done = 0
     total_bytes = sum(p.stat().st_size for p in files)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=False) as progress:
@@ -73,6 +76,11 @@ def ingest(
             except IngestError as exc:
                 failed += 1
                 progress.console.print(f"[red]rejected[/red] {p}: {type(exc).__name__}: {exc}")
+            except ArchiveError as exc:  # the store, not the file: the next files would fail alike
+                console.print(f"[red]error:[/red] {p}: {type(exc).__name__}: {escape(str(exc))}")
+                console.print(f"stopped after {done} of {len(files)} files; nothing of {p.name} was stored")
+                raise typer.Exit(2) from None
+            done += 1
             progress.advance(task)
     console.print(f"{len(files) - failed} of {len(files)} files ingested or already present, {failed} rejected")
     if failed:

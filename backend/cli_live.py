@@ -38,14 +38,14 @@ def run(
     duration: float = typer.Option(None, "--duration", help="stop after this many seconds (default: run until Ctrl-C)"),
     flush_interval: float = typer.Option(0.5, help="flush period, seconds"),
     segment_seconds: float = typer.Option(600.0, help="MCAP segment length, seconds of wall time"),
-    archive: Path = typer.Option(None, help="archive folder (default: $CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
+    archive: Path = typer.Option(None, help="local archive folder (default: $CANOPY_ARCHIVE_URL, else "
+                                 "$CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
     json_out: bool = typer.Option(False, "--json", help="print the final counters as one JSON object"),
 ) -> None:
     """Run the live ingest until --duration or Ctrl-C; print the counters."""
     from twin.edge import zenoh_config
 
-    from .archive.store import LocalStore
-    from .config import get_settings
+    from .archive.store import open_store
     from .db import migrate
     from .db.engine import get_engine
     from .errors import BackendError
@@ -64,10 +64,10 @@ def run(
         host_port = parse_hostport(mqtt) if mqtt else None
         engine = get_engine()
         migrate.check_migrated(engine)
+        store = open_store(archive_dir=archive)
     except BackendError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
-    store = LocalStore(archive if archive is not None else get_settings().archive_path)
     ing = LiveIngest(engine, store, session_config=zenoh_config(mode=mode, connect=connect, listen=listen),
                      flush_interval_s=flush_interval, segment_seconds=segment_seconds)
     stop = threading.Event()

@@ -131,14 +131,14 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
 
     from .catalog import register_facility
     from .ingest.pipeline import ingest_file
-    from backend.archive.store import LocalStore
+    from backend.archive.store import open_store
 
     with Session(engine) as session:
         for entry in fleet.entries:
             register_facility(session, entry.facility, spec_sha256=hashlib.sha256(entry.spec_toml).hexdigest(),
                               replace=True)
         session.commit()
-    store = LocalStore(settings.archive_path)
+    store = open_store(settings)
     results = [ingest_file(f, engine=engine, store=store, source="cli") for f in files]
     for f, r in zip(files, results):
         console.print(f"{f.name}: {r.summary()}")

@@ -92,6 +92,21 @@ def test_zenoh_endpoint_matches_router_port():
     assert any(str(p).endswith(":7447") for p in SERVICES["zenoh"]["ports"])
 
 
+def test_archive_is_the_objectstore_bucket():
+    from backend.archive import parse_archive_url
+
+    env = SERVICES["api"]["environment"]
+    minio = SERVICES["objectstore"]["environment"]
+    bucket, _ = parse_archive_url(env["CANOPY_ARCHIVE_URL"])
+    assert env["CANOPY_S3_ENDPOINT_URL"] == "http://objectstore:9000"
+    assert any(str(p).endswith(":9000") for p in SERVICES["objectstore"]["ports"])
+    assert (env["AWS_ACCESS_KEY_ID"], env["AWS_SECRET_ACCESS_KEY"]) == (minio["MINIO_ROOT_USER"],
+                                                                          minio["MINIO_ROOT_PASSWORD"])
+    init = SERVICES["archive-init"]
+    assert init["environment"] == env and "--create-bucket" in init["command"]
+    assert SERVICES["api"]["depends_on"]["archive-init"] == {"condition": "service_completed_successfully"}
+
+
 @pytest.mark.parametrize("path", ["pyproject.toml", "requirements.lock", "migrations", "datasets"])
 def test_dockerfile_copies_what_exists(path):
     text = (ROOT / "Dockerfile").read_text()

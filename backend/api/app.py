@@ -11,6 +11,7 @@ from sqlalchemy.engine import Engine
 from .. import __version__
 from ..db import migrate
 from ..db.engine import ping
+from .alarms import router as alarms_router
 from .catalog import router as catalog_router
 from .deps import EngineDep
 from .ingest import router as ingest_router
@@ -57,4 +58,5 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
     app.include_router(catalog_router)
     app.include_router(ingest_router)
     app.include_router(telemetry_router)
+    app.include_router(alarms_router)
     return app

@@ -1,7 +1,9 @@
 """Upload route: ``POST /api/v1/ingest/mcap`` and the archive index of a stored object.
 
-The body is streamed to a temporary file inside the archive while it is hashed (never held in
-memory as a whole), then :func:`backend.ingest.ingest_file` runs in a worker thread. Status codes:
+The body is streamed to a temporary file in the archive's temporary folder while it is hashed
+(never held in memory as a whole: ``<archive>/tmp/`` of a :class:`LocalStore`, ``<cache>/tmp/``
+of an :class:`~backend.archive.s3.S3Store`), then :func:`backend.ingest.ingest_file` runs in a
+worker thread and the store takes the file (``move=True``). Status codes:
 
 =====  ======================================================================================
 201    the file was new: archived, indexed, rolled up
@@ -11,6 +13,8 @@ memory as a whole), then :func:`backend.ingest.ingest_file` runs in a worker thr
 422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``: a well-formed MCAP
        file whose content the catalogue cannot accept (422, not 404: the URL exists, the
        facility named *inside the body* does not)
+503    ``ArchiveError``: the archive could not store the file (e.g. the S3 endpoint is
+       unreachable); nothing was committed
 =====  ======================================================================================
 
 Error bodies are ``{"detail": <message naming the record and check>, "error": <class name>}``.
@@ -28,7 +32,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
-from ..archive.store import LocalStore, ObjectStore
+from ..archive.store import ArchiveError, LocalStore, ObjectStore, open_store
 from ..config import get_settings
 from ..db.models_ingest import ArchiveChannel, ArchiveObject
 from ..ingest.errors import IngestError, http_status
@@ -39,10 +43,13 @@ router = APIRouter(prefix="/api/v1", tags=["ingest"])
 
 
 def get_store(request: Request) -> ObjectStore:
-    """The app's archive: ``app.state.archive`` if set, else a :class:`LocalStore` at ``Settings.archive_path``."""
+    """The app's archive: ``app.state.archive`` if set, else :func:`open_store` of the settings."""
     store = getattr(request.app.state, "archive", None)
     if store is None:
-        store = LocalStore(get_settings().archive_path)
+        try:
+            store = open_store(get_settings())
+        except ArchiveError as exc:
+            raise HTTPException(503, detail=str(exc)) from exc
         request.app.state.archive = store
     return store
 
@@ -106,6 +113,7 @@ _ERRORS = {
     400: {"model": ErrorResponse, "description": "empty, truncated or corrupt MCAP (framing, CRC, summary)"},
     409: {"model": ErrorResponse, "description": "point catalogue contradicts registered points"},
     422: {"model": ErrorResponse, "description": "wrong schema, unknown facility or zone, clock skew"},
+    503: {"model": ErrorResponse, "description": "the archive (e.g. the S3 endpoint) could not store the file"},
 }
 _BODY = {"requestBody": {"required": True, "description": "the MCAP file, as raw bytes",
                          "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}}
@@ -125,8 +133,11 @@ async def upload_mcap(
 ):
     """Stream the body into the archive's temporary folder while hashing it, then verify, archive,
     index and roll it up in one transaction (see ``docs/ingest.md``)."""
-    local = isinstance(store, LocalStore)
-    tmp = store.temp_path() if local else LocalStore(get_settings().archive_path).temp_path()
+    # Stores with a temporary folder (LocalStore, S3Store) take the streamed file itself; any other
+    # ObjectStore gets a copy of a file streamed into the local archive's temporary folder.
+    make_temp = getattr(store, "temp_path", None)
+    move = callable(make_temp)
+    tmp = make_temp() if move else LocalStore(get_settings().archive_path).temp_path()
     h = hashlib.sha256()
     try:
         with open(tmp, "wb") as f:
@@ -137,9 +148,11 @@ async def upload_mcap(
         try:
             result = await run_in_threadpool(
                 ingest_file, tmp, engine=engine, store=store, source="upload", original_name=name or "upload.mcap",
-                sha256=h.hexdigest(), move=local)
+                sha256=h.hexdigest(), move=move)
         except IngestError as exc:
             return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=http_status(exc))
+        except ArchiveError as exc:
+            return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=503)
     finally:
         if tmp.exists():
             os.unlink(tmp)

@@ -10,10 +10,11 @@ fails instead of overwriting when the key already exists, atomically), removes t
 name and ``fsync``s the parent folder. A crash leaves at most a stray file in ``tmp/``, never a
 half-written object under its key.
 
-An S3-compatible store plugs in by implementing the same protocol (see ``docs/ingest.md``):
+:class:`backend.archive.s3.S3Store` implements the same protocol on an S3-compatible server:
 ``put_file`` as a (multipart) upload with ``If-None-Match: *`` so an existing key is never
-replaced, ``local_path`` as a download into a local cache folder (the raw-read path memory-maps
-files and seeks through their chunk index), ``delete`` as ``DeleteObject``.
+replaced, ``local_path`` as a verified download into a local cache folder (the raw-read path
+memory-maps files and seeks through their chunk index), ``delete`` as ``DeleteObject``.
+:func:`open_store` picks one of the two from the settings (``CANOPY_ARCHIVE_URL``).
 """
 
 from __future__ import annotations
@@ -26,9 +27,13 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, BinaryIO, Protocol, runtime_checkable
+from urllib.parse import urlsplit
 
 from ..errors import BackendError
+
+if TYPE_CHECKING:
+    from ..config import Settings
 
 _HEX64 = re.compile(r"^[0-9a-f]{64}$")
 COPY_BLOCK = 1 << 20
@@ -230,6 +235,82 @@ class LocalStore:
         dest.parent.mkdir(parents=True, exist_ok=True)
         created = _publish(tmp, dest)
         return PutResult(key=object_key(sha256), created=created, size=size)
+
+
+_BUCKET = re.compile(r"^[a-z0-9][a-z0-9.-]{1,61}[a-z0-9]$")
+
+
+def parse_archive_url(url: str) -> tuple[str, str]:
+    """Split ``CANOPY_ARCHIVE_URL`` (``s3://<bucket>`` or ``s3://<bucket>/<prefix>``) into ``(bucket, prefix)``.
+
+    Raises
+    ------
+    ArchiveError
+        Another scheme, no bucket, an invalid bucket name, or a query/fragment/credentials part;
+        the message names the variable and the value found.
+    """
+    what = f"CANOPY_ARCHIVE_URL: expected s3://<bucket> or s3://<bucket>/<prefix>, found {url!r}"
+    parts = urlsplit(url.strip())
+    if parts.scheme.lower() != "s3":
+        scheme = f"scheme {parts.scheme + '://'!r}" if parts.scheme else "no scheme"
+        raise ArchiveError(f"{what} ({scheme}; unset it for the local folder archive)")
+    bucket = parts.netloc
+    if not bucket:
+        raise ArchiveError(f"{what} (no bucket name)")
+    if "@" in bucket or ":" in bucket:
+        raise ArchiveError(f"{what} (credentials or a port do not belong in the URL: use AWS_ACCESS_KEY_ID/"
+                           "AWS_SECRET_ACCESS_KEY and CANOPY_S3_ENDPOINT_URL)")
+    if not _BUCKET.match(bucket) or ".." in bucket:
+        raise ArchiveError(f"{what} (bucket {bucket!r}: expected 3-63 lowercase letters, digits, '.' or '-', "
+                           "starting and ending with a letter or digit)")
+    if parts.query or parts.fragment:
+        raise ArchiveError(f"{what} (no '?' or '#' part expected)")
+    return bucket, parts.path.strip("/")
+
+
+def open_store(settings: Settings | None = None, *, archive_dir: str | os.PathLike[str] | None = None) -> ObjectStore:
+    """The archive the settings describe.
+
+    Parameters
+    ----------
+    settings : Settings, optional
+        Default: :func:`backend.config.get_settings`.
+    archive_dir : path-like, optional
+        An explicit local folder (the CLI's ``--archive DIR``): a :class:`LocalStore` there,
+        whatever ``CANOPY_ARCHIVE_URL`` says.
+
+    Returns
+    -------
+    ObjectStore
+        :class:`LocalStore` at ``Settings.archive_path`` when ``CANOPY_ARCHIVE_URL`` is unset
+        (the default); otherwise a :class:`backend.archive.s3.S3Store` for the URL's bucket and
+        prefix, with ``CANOPY_S3_ENDPOINT_URL``, ``CANOPY_S3_REGION``, the cache folder
+        ``Settings.s3_cache_path`` and boto3's credential chain (``AWS_ACCESS_KEY_ID``, ...).
+        Nothing is sent to the server here.
+
+    Raises
+    ------
+    ArchiveError
+        ``CANOPY_ARCHIVE_URL`` or ``CANOPY_S3_ENDPOINT_URL`` is malformed.
+    """
+    if settings is None:
+        from ..config import get_settings
+
+        settings = get_settings()
+    if archive_dir is not None:
+        return LocalStore(archive_dir)
+    if settings.archive_url is None:
+        return LocalStore(settings.archive_path)
+    bucket, prefix = parse_archive_url(settings.archive_url)
+    endpoint = settings.s3_endpoint_url
+    if endpoint is not None:
+        ep = urlsplit(endpoint)
+        if ep.scheme not in ("http", "https") or not ep.netloc:
+            raise ArchiveError(f"CANOPY_S3_ENDPOINT_URL: expected http(s)://host[:port], found {endpoint!r}")
+    from .s3 import S3Store
+
+    return S3Store(bucket, prefix=prefix, endpoint_url=endpoint, region=settings.s3_region,
+                   cache_dir=settings.s3_cache_path)
 
 
 def _publish(tmp: Path, dest: Path) -> bool:

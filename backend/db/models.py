@@ -89,3 +89,4 @@ class Point(Base):
         sa.CheckConstraint('"index" >= 0', name="index"),
     )
 from . import models_ingest  # noqa: E402,F401
+from . import models_alarms  # noqa: E402,F401

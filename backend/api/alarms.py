@@ -1,0 +1,185 @@
+"""Alarm routes: threshold rules and the alarm episodes found on ingested telemetry.
+
+=================================  =====================================================================
+``GET /api/v1/alarms``             alarms, newest first; filters ``facility``, ``zone`` (id), ``state``,
+                                   ``start``/``end`` (alarms overlapping the window), ``limit``
+``POST /api/v1/alarms/{id}/ack``   acknowledge (body ``{"by": "<name>"}``); 404 unknown, 409 acknowledged
+``GET /api/v1/alarm-rules``        every rule
+``POST /api/v1/alarm-rules``       create a rule (201); 422 invalid fields or unknown facility, 409 name taken
+``DELETE /api/v1/alarm-rules/{id}`` delete a rule and its alarms (204); 404 unknown
+=================================  =====================================================================
+
+Error bodies of the alarm checks are ``{"detail": "<field>: expected ..., found ...", "error": <class>}``.
+An unknown facility is 404 as a query filter (the collection asked for does not exist) and 422
+inside a rule body (the URL exists; the facility the body names does not), as for ingest. A
+rejected request changes nothing. Evaluation itself runs after ingest (``backend.alarms``).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Path, Query
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, Field
+
+from .. import alarms as al
+from ..db.models_alarms import SEVERITIES
+from ..errors import NotFound
+from .deps import EngineDep
+
+router = APIRouter(prefix="/api/v1", tags=["alarms"])
+
+
+class ErrorResponse(BaseModel):
+    detail: str = Field(description="what was expected and what was found")
+    error: str = Field(description="error class, e.g. BadRule, DuplicateRule, NotFound")
+
+
+class AlarmRuleCreate(BaseModel):
+    """A new threshold rule. A 1-minute mean above ``high`` or below ``low`` for ``delay_s`` raises an alarm."""
+
+    name: str = Field(description="unique name", examples=["bay VPD high"])
+    quantity: str = Field(description="points.quantity the rule selects, e.g. air_t, air_rh, air_temperature")
+    unit: str = Field(description="unit of the limits; must equal the unit of the selected points", examples=["degC"])
+    low: float | None = Field(None, description="lower limit [unit]; at least one of low and high")
+    high: float | None = Field(None, description="upper limit [unit]; low < high when both are set")
+    delay_s: int = Field(600, description="how long the condition must hold before an alarm starts [s], "
+                                          f"0 to {al.MAX_DELAY_S}")
+    severity: str = Field("warning", description="warning | critical",
+                          json_schema_extra={"enum": list(SEVERITIES)})
+    facility_id: str | None = Field(None, description="only this facility (default: every facility)")
+    zone_key: str | None = Field(None, description="only zones with this key (default: every zone)")
+    point_name: str | None = Field(None, description="only points with this name (default: all of the quantity)")
+    enabled: bool = Field(True, description="disabled rules are not evaluated")
+
+
+class AlarmRulePublic(BaseModel):
+    id: int
+    name: str
+    facility_id: str | None
+    zone_key: str | None
+    quantity: str
+    point_name: str | None
+    low: float | None = Field(description="[unit]")
+    high: float | None = Field(description="[unit]")
+    unit: str
+    delay_s: int = Field(description="[s]")
+    severity: str
+    enabled: bool
+    created_at: datetime
+
+
+class AlarmRuleCreated(AlarmRulePublic):
+    matched_points: int = Field(description="registered points the rule selects now")
+
+
+class AlarmPublic(BaseModel):
+    id: int
+    rule_id: int
+    rule_name: str
+    severity: str = Field(description="warning | critical (the rule's)")
+    point_id: int
+    point: str = Field(description="facility/zone/point name")
+    facility_id: str
+    zone_id: int
+    zone_key: str
+    point_name: str
+    quantity: str
+    unit: str
+    start_ns: int = Field(description="start of the first minute beyond the limit [ns since the Unix epoch]")
+    end_ns: int | None = Field(description="start of the first minute back within the limit [ns]; null while active")
+    start: str = Field(description="start_ns as ISO 8601 (UTC)")
+    end: str | None = Field(description="end_ns as ISO 8601 (UTC); null while active")
+    peak: float = Field(description="most extreme 1-minute mean of the episode [unit]")
+    limit_crossed: Literal["low", "high"]
+    limit_value: float | None = Field(description="the rule's limit that was crossed [unit]")
+    state: Literal["active", "cleared"]
+    acknowledged_at: datetime | None
+    ack_by: str | None
+
+
+class AckRequest(BaseModel):
+    by: str = Field(description="who acknowledges (1 to 128 characters)", examples=["operator@site"])
+
+
+def _ns(dt: datetime) -> int:
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    delta = dt - datetime(1970, 1, 1, tzinfo=timezone.utc)
+    return (delta.days * 86_400 + delta.seconds) * 10**9 + delta.microseconds * 1000
+
+
+def _error(exc: Exception, status: int) -> JSONResponse:
+    return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=status)
+
+
+_E404 = {"model": ErrorResponse, "description": "unknown id"}
+
+
+@router.get("/alarms", response_model=list[AlarmPublic], summary="Alarms, newest first",
+            responses={404: {"model": ErrorResponse, "description": "unknown facility or zone"},
+                       422: {"description": "malformed parameter"}})
+def get_alarms(
+    engine: EngineDep,
+    facility: Annotated[str | None, Query(description="facility id")] = None,
+    zone: Annotated[int | None, Query(description="zone id")] = None,
+    state: Annotated[Literal["active", "cleared"] | None, Query()] = None,
+    start: Annotated[datetime | None, Query(description="alarms going on at or after this time (ISO 8601)")] = None,
+    end: Annotated[datetime | None, Query(description="alarms starting before this time (ISO 8601)")] = None,
+    limit: Annotated[int, Query(ge=1, le=10_000, description="at most this many alarms")] = 1000,
+):
+    try:
+        with engine.connect() as conn:
+            return al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state,
+                                  start_ns=None if start is None else _ns(start),
+                                  end_ns=None if end is None else _ns(end), limit=limit)
+    except NotFound as exc:
+        return _error(exc, 404)
+
+
+@router.post("/alarms/{alarm_id}/ack", response_model=AlarmPublic, summary="Acknowledge an alarm",
+             responses={404: _E404, 409: {"model": ErrorResponse, "description": "already acknowledged"},
+                        422: {"model": ErrorResponse, "description": "empty or too long 'by'"}})
+def ack_alarm(alarm_id: Annotated[int, Path(description="alarm id")], body: AckRequest, engine: EngineDep):
+    try:
+        with engine.begin() as conn:
+            return al.acknowledge(conn, alarm_id, by=body.by)
+    except NotFound as exc:
+        return _error(exc, 404)
+    except al.AlreadyAcknowledged as exc:
+        return _error(exc, 409)
+    except al.BadRule as exc:
+        return _error(exc, 422)
+
+
+@router.get("/alarm-rules", response_model=list[AlarmRulePublic], summary="Alarm rules, by name")
+def get_rules(engine: EngineDep):
+    with engine.connect() as conn:
+        return al.list_rules(conn)
+
+
+@router.post("/alarm-rules", status_code=201, response_model=AlarmRuleCreated, summary="Create an alarm rule",
+             responses={409: {"model": ErrorResponse, "description": "a rule of that name exists"},
+                        422: {"model": ErrorResponse,
+                              "description": "invalid field (limits, delay, severity, unit) or unknown facility"}})
+def post_rule(body: AlarmRuleCreate, engine: EngineDep):
+    try:
+        with engine.begin() as conn:
+            return al.create_rule(conn, al.RuleSpec(**body.model_dump()))
+    except (al.BadRule, al.UnknownFacility) as exc:
+        return _error(exc, 422)
+    except al.DuplicateRule as exc:
+        return _error(exc, 409)
+
+
+@router.delete("/alarm-rules/{rule_id}", status_code=204, summary="Delete an alarm rule and its alarms",
+               responses={404: _E404})
+def delete_rule(rule_id: Annotated[int, Path(description="rule id")], engine: EngineDep):
+    try:
+        with engine.begin() as conn:
+            al.delete_rule(conn, rule_id)
+    except NotFound as exc:
+        return _error(exc, 404)
+    return Response(status_code=204)

@@ -1,0 +1,201 @@
+"""``canopy alarm ...``: threshold alarm rules, the alarms they found, acknowledgement, evaluation.
+
+Alarms are evaluated on the 1-minute rollups after each ingest; ``canopy alarm evaluate``
+evaluates stored telemetry again (e.g. history ingested before a rule existed). Errors a user
+can cause (invalid rule, unknown id) print one red line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from datetime import datetime, timezone
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+app = typer.Typer(help="Threshold alarms: rules, alarms, acknowledgement, evaluation.", no_args_is_help=True)
+console = Console(soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
+
+
+@contextmanager
+def _engine():
+    """The migrated engine; backend errors inside the block become one red line and exit status 2."""
+    from .db import migrate
+    from .db.engine import get_engine
+    from .errors import BackendError
+
+    try:
+        engine = get_engine()
+        migrate.check_migrated(engine)
+        yield engine
+    except BackendError as exc:
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
+        raise typer.Exit(2) from exc
+
+
+def _ns(text: str | None, name: str) -> int | None:
+    if text is None:
+        return None
+    try:
+        dt = datetime.fromisoformat(text)
+    except ValueError as exc:
+        raise typer.BadParameter(f"expected an ISO 8601 time such as 2026-05-28T20:00:00Z, found {text!r}",
+                                 param_hint=name) from exc
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    delta = dt - datetime(1970, 1, 1, tzinfo=timezone.utc)
+    return (delta.days * 86_400 + delta.seconds) * 10**9 + delta.microseconds * 1000
+
+
+def _num(v: float | None) -> str:
+    return "" if v is None else f"{v:g}"
+
+
+@app.command("rule-add")
+def rule_add(
+    name: str = typer.Argument(..., help="unique rule name"),
+    quantity: str = typer.Option(..., help="points.quantity to watch, e.g. air_t, air_rh, air_temperature"),
+    unit: str = typer.Option(..., help="unit of the limits; must equal the points' unit, e.g. degC"),
+    low: float = typer.Option(None, help="alarm when the 1-minute mean is below this [unit]"),
+    high: float = typer.Option(None, help="alarm when the 1-minute mean is above this [unit]"),
+    delay: int = typer.Option(600, help="seconds the condition must hold before an alarm starts"),
+    severity: str = typer.Option("warning", help="warning | critical"),
+    facility: str = typer.Option(None, help="only this facility (default: every facility)"),
+    zone: str = typer.Option(None, help="only zones with this key (default: every zone)"),
+    point: str = typer.Option(None, help="only points with this name (default: every point of the quantity)"),
+    disabled: bool = typer.Option(False, "--disabled", help="store the rule without evaluating it"),
+) -> None:
+    """Add a threshold rule (checked against the catalogue: facility, unit of the selected points)."""
+    from . import alarms as al
+
+    spec = al.RuleSpec(name=name, quantity=quantity, unit=unit, low=low, high=high, delay_s=delay,
+                       severity=severity, facility_id=facility, zone_key=zone, point_name=point, enabled=not disabled)
+    with _engine() as engine, engine.begin() as conn:
+        r = al.create_rule(conn, spec)
+    console.print(f"rule {r['id']} [bold]{escape(r['name'])}[/bold]: {escape(r['quantity'])} outside "
+                  f"[{_num(r['low']) or '-inf'}, {_num(r['high']) or '+inf'}] {r['unit']} for {r['delay_s']} s "
+                  f"({r['severity']}); selects {r['matched_points']} registered points")
+
+
+@app.command("rule-list")
+def rule_list(as_json: bool = typer.Option(False, "--json", help="print a JSON list")) -> None:
+    """List alarm rules."""
+    from . import alarms as al
+
+    with _engine() as engine, engine.connect() as conn:
+        rules = al.list_rules(conn)
+    if as_json:
+        print(json.dumps(rules, default=str))
+        return
+    table = Table("id", "name", "facility", "zone", "quantity", "point", "low", "high", "unit", "delay s",
+                  "severity", "enabled")
+    for r in rules:
+        table.add_row(str(r["id"]), r["name"], r["facility_id"] or "*", r["zone_key"] or "*", r["quantity"],
+                      r["point_name"] or "*", _num(r["low"]), _num(r["high"]), r["unit"], str(r["delay_s"]),
+                      r["severity"], "yes" if r["enabled"] else "no")
+    console.print(table)
+
+
+@app.command("rule-delete")
+def rule_delete(rule_id: int = typer.Argument(..., help="rule id (see rule-list)")) -> None:
+    """Delete a rule and the alarms it found."""
+    from . import alarms as al
+
+    with _engine() as engine, engine.begin() as conn:
+        al.delete_rule(conn, rule_id)
+    console.print(f"rule {rule_id} deleted")
+
+
+@app.command("list")
+def list_(
+    facility: str = typer.Option(None, help="facility id"),
+    zone: int = typer.Option(None, help="zone id"),
+    state: str = typer.Option(None, help="active | cleared"),
+    start: str = typer.Option(None, help="alarms going on at or after this ISO 8601 time"),
+    end: str = typer.Option(None, help="alarms starting before this ISO 8601 time"),
+    limit: int = typer.Option(1000, min=1, max=10_000, help="at most this many"),
+    as_json: bool = typer.Option(False, "--json", help="print a JSON list"),
+) -> None:
+    """List alarms, newest first."""
+    from . import alarms as al
+
+    if state not in (None, "active", "cleared"):
+        raise typer.BadParameter(f"expected 'active' or 'cleared', found {state!r}", param_hint="--state")
+    s_ns, e_ns = _ns(start, "--start"), _ns(end, "--end")
+    with _engine() as engine, engine.connect() as conn:
+        rows = al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state, start_ns=s_ns, end_ns=e_ns,
+                              limit=limit)
+    if as_json:
+        print(json.dumps(rows, default=str))
+        return
+    colour = {"critical": "red", "warning": "yellow"}
+    for a in rows:
+        ack = f", acknowledged by {a['ack_by']}" if a["ack_by"] else ""
+        sev = f"[{colour.get(a['severity'], 'white')}]{a['severity']}[/]"
+        console.print(f"{a['id']} {sev} {escape(repr(a['rule_name']))} {escape(a['point'])}: "
+                      f"{a['limit_crossed']} {_num(a['limit_value'])} {a['unit']}, peak "
+                      f"{a['peak']:.4g} {a['unit']}, {a['start']} .. {a['end'] or 'now'} ({a['state']}{ack})",
+                      highlight=False)
+    console.print(f"{len(rows)} alarms")
+
+
+@app.command()
+def ack(
+    alarm_id: int = typer.Argument(..., help="alarm id (see list)"),
+    by: str = typer.Option(..., help="who acknowledges"),
+) -> None:
+    """Acknowledge an alarm."""
+    from . import alarms as al
+
+    with _engine() as engine, engine.begin() as conn:
+        a = al.acknowledge(conn, alarm_id, by=by)
+    console.print(escape(f"alarm {a['id']} ({a['rule_name']}, {a['point']}) acknowledged by {a['ack_by']}"))
+
+
+@app.command()
+def evaluate(
+    facility: str = typer.Option(None, help="only zones of this facility (default: every zone)"),
+    rule: list[str] = typer.Option(None, help="only this rule (name); repeatable"),
+    start: str = typer.Option(None, help="window start, ISO 8601 (default: first covered sample)"),
+    end: str = typer.Option(None, help="window end, ISO 8601 (default: last covered sample)"),
+) -> None:
+    """Evaluate the enabled rules on stored 1-minute rollups (idempotent: a repeat writes nothing)."""
+    import sqlalchemy as sa
+
+    from . import alarms as al
+    from .db.models import Facility, Zone
+    from .db.models_alarms import AlarmRule
+    from .db.models_ingest import ZoneCoverage
+    from .errors import NotFound
+
+    s_ns, e_ns = _ns(start, "--start"), _ns(end, "--end")
+    with _engine() as engine, engine.begin() as conn:
+        zones = None
+        if facility is not None:
+            if conn.execute(sa.select(Facility.id).where(Facility.id == facility)).scalar() is None:
+                raise NotFound(f"unknown facility {facility!r}")
+            zones = conn.execute(sa.select(Zone.id).where(Zone.facility_id == facility)).scalars().all()
+        rule_ids = None
+        if rule:
+            found = dict(conn.execute(sa.select(AlarmRule.name, AlarmRule.id).where(AlarmRule.name.in_(rule))).all())
+            missing = [r for r in rule if r not in found]
+            if missing:
+                raise NotFound(f"--rule: expected names of stored rules, found unknown {', '.join(map(repr, missing))}")
+            rule_ids = list(found.values())
+        q = sa.select(sa.func.min(ZoneCoverage.start_ns), sa.func.max(ZoneCoverage.end_ns))
+        if zones is not None:
+            q = q.where(ZoneCoverage.zone_id.in_(zones))
+        lo, hi = conn.execute(q).one()
+        s_ns = lo if s_ns is None else s_ns
+        e_ns = hi if e_ns is None else e_ns
+        if s_ns is None or e_ns is None or e_ns < s_ns:
+            console.print("nothing to evaluate: no covered telemetry in the window")
+            return
+        n = al.evaluate_range(conn, zone_ids=zones, start_ns=s_ns, end_ns=e_ns, rule_ids=rule_ids)
+        active = conn.execute(sa.select(sa.func.count()).select_from(al.Alarm)
+                              .where(al.Alarm.state == "active")).scalar()
+    console.print(f"evaluated {al.iso_utc(s_ns)} .. {al.iso_utc(e_ns)}: {n} alarm rows written; {active} alarms active")
