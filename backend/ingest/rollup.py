@@ -240,6 +240,10 @@ def _copy_rows(r: Rollup, *, res: int, channel_id: int, bucket_mask: NDArray[np.
     return a.tobytes()
 
 
+_STAGE_ROW_BYTES = 2 + 11 * 4 + 2 + 4 + 4 + 8 * 8
+"""Size of one binary COPY row of the staging table [bytes]."""
+_PENDING_LIMIT = 32 * 2**20
+"""Staged rows held in memory before they are COPYed into the staging table [bytes]."""
 _HEADER = b"PGCOPY\n\xff\r\n\x00" + (0).to_bytes(4, "big") + (0).to_bytes(4, "big")
 _TRAILER = (-1).to_bytes(2, "big", signed=True)
 
@@ -261,6 +265,8 @@ class RollupStage:
         self._cursor = None
         self._months: set[str] | None = None
         self._created: list[str] = []
+        self._pending: list[bytes] = []
+        self._pending_bytes = 0
 
     def add(self, t_ns: NDArray[np.int64], values: NDArray[np.floating], *, channel_id: int,
             point_ids: NDArray[np.int64] | None = None, coverage: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
@@ -286,7 +292,21 @@ class RollupStage:
                 parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id, bucket_mask=~fresh))
             else:
                 parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id))
-        return written + self._stage_payload(b"".join(parts))
+        # Staged rows wait in memory (they are ~7 % of the 1-minute rows) so the direct COPY
+        # stays open and PostgreSQL keeps inserting while the scan goes on.
+        payload = b"".join(parts)
+        self._pending.append(payload)
+        self._pending_bytes += len(payload)
+        n = len(payload) // _STAGE_ROW_BYTES
+        if self._pending_bytes >= _PENDING_LIMIT:
+            self._stage_pending()
+        return written + n
+
+    def _stage_pending(self) -> None:
+        if self._pending:
+            payload = b"".join(self._pending)
+            self._pending, self._pending_bytes = [], 0
+            self._stage_payload(payload)
 
     # ---------------------------------------------------------------- direct COPY
 
@@ -407,6 +427,7 @@ class RollupStage:
         the same point, as in the live ingest's flushes): the grouping step is skipped.
         """
         self.pause()
+        self._stage_pending()
         out: dict[str, int] = {}
         for part in self._created:
             self.conn.execute(sa.text(f'ANALYZE {PARTITION_SCHEMA}."{part}"'))
