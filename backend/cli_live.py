@@ -1,7 +1,7 @@
 """``canopy ingest-live run``: the live ingest service (Zenoh subscriber, optional MQTT bridge).
 
 Subscribes to ``canopy/*/*/telemetry`` on a Zenoh session with explicit endpoints (scouting off),
-rolls the samples up into PostgreSQL every flush, archives MCAP segments, backfills gaps from
+commits the samples to PostgreSQL every flush and folds them into the rollups, archives MCAP segments, backfills gaps from
 the edges' history queryables (see ``docs/ingest.md``, "Live ingest"). With ``--mqtt`` the same
 messages are also taken from an MQTT broker. Runs until ``--duration`` seconds or Ctrl-C, then
 flushes, archives the open segments and prints the counters.
@@ -38,6 +38,7 @@ def run(
     duration: float = typer.Option(None, "--duration", help="stop after this many seconds (default: run until Ctrl-C)"),
     flush_interval: float = typer.Option(0.5, help="flush period, seconds"),
     segment_seconds: float = typer.Option(600.0, help="MCAP segment length, seconds of wall time"),
+    fold_interval: float = typer.Option(30.0, help="seconds between folds of committed samples into the rollups"),
     archive: Path = typer.Option(None, help="local archive folder (default: $CANOPY_ARCHIVE_URL, else "
                                  "$CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
     json_out: bool = typer.Option(False, "--json", help="print the final counters as one JSON object"),
@@ -69,7 +70,8 @@ def run(
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     ing = LiveIngest(engine, store, session_config=zenoh_config(mode=mode, connect=connect, listen=listen),
-                     flush_interval_s=flush_interval, segment_seconds=segment_seconds)
+                     flush_interval_s=flush_interval, segment_seconds=segment_seconds,
+                     fold_interval_s=fold_interval)
     stop = threading.Event()
     prev = signal.signal(signal.SIGINT, lambda *_: stop.set())
     bridge = None

@@ -11,33 +11,50 @@ Data path
    (:func:`twin.telemetry.schema.decode_batch`), drops duplicates (a sample time not after the
    zone's last one: the same sample over Zenoh and MQTT, or a replay), filters out the samples
    inside stored coverage (the file pipeline's overlap rule) and, in **one transaction per
-   flush**, stages the rollups (:class:`backend.ingest.rollup.RollupStage`: COPY + one merge),
-   extends the zone's live coverage rows and commits. Then the samples are appended to the
-   facility's open MCAP segment (:class:`twin.telemetry.writer.TelemetryWriter`).
-3. Every ``segment_seconds`` (and at :meth:`LiveIngest.stop`) a segment is closed, hashed, put
-   into the archive and its index row finalised (``source = 'live'``).
+   flush** with a fixed number of statements, COPYs each zone's samples into ``live_samples``
+   (packed arrays: the committed *rollup input*) and extends the zone's live coverage rows. A
+   sample counts as ingested when that transaction commits; this is what ``live_p99_s``
+   measures.
+3. A maintenance thread folds committed ``live_samples`` rows into the rollups every
+   ``fold_interval_s`` (:meth:`LiveIngest.fold`: rows claimed with ``FOR UPDATE SKIP LOCKED``,
+   marked ``folded`` and rolled up in one transaction, so each sample is rolled up exactly once
+   even with several ingest workers), evaluates alarm rules on the result, and archives
+   segments: every ``segment_seconds`` (and at :meth:`LiveIngest.stop`) a facility's open
+   segment is rotated, its rows are written into an MCAP file
+   (:class:`twin.telemetry.writer.TelemetryWriter`), hashed, put into the archive, indexed
+   (channels, quality events) and its ``archive_objects`` row set ``state = 'closed'``; folded
+   rows of closed objects are deleted. The slow work never runs on the flush path.
 
 No double counting between live data and files
-----------------------------------------------
+-----------------------------------------------
 The rule is the file pipeline's: *a zone's time line belongs to whoever covered it first*, and
-coverage is committed in the same transaction as the rollups it stands for. A segment's archive
-row is therefore created (provisionally) by the first flush that rolls up one of its samples:
-``archive_objects`` row with ``source='live'``, ``original_name='live-open/<facility>/<uuid>.mcap'``,
-``size_bytes=1`` and a placeholder sha256 (the SHA-256 of the text ``canopy-live-open:<uuid>``,
-which no file content will produce in practice). Each flush inserts or extends that object's
-``zone_coverage`` rows; rows span runs of consecutive sequence numbers of the samples rolled up
-(consecutive numbers mean no sample is missing between them). A later upload of the same
-samples finds them covered and skips them; a live sample inside an interval a file already
-covers is skipped likewise. When the segment closes, the row gets the file's real sha256, size,
-time range, counts and channel index. Both the live flush and the file pipeline take the
-transaction-scoped advisory lock ``canopy.zone:<facility>/<zone>`` before reading coverage.
+coverage is committed in the same transaction as the samples it stands for. A segment's archive
+row is therefore created by the first flush that commits one of its samples, with
+``state='open'``, ``original_name='live-open/<facility>/<token>.mcap'``, ``size_bytes=1`` and a
+placeholder sha256 (the SHA-256 of the text ``canopy-live-open:<token>``, which no file content
+will produce in practice). Each flush inserts or extends that object's ``zone_coverage`` rows;
+rows span runs of consecutive sequence numbers of the samples committed (consecutive numbers
+mean no sample is missing between them). A later upload of the same samples finds them covered
+and skips them; a live sample inside an interval a file already covers is skipped likewise.
+Both the live flush and the file pipeline take the transaction-scoped advisory lock
+``canopy.zone:<facility>/<zone>`` before reading coverage. Raw reads of an open segment read
+its ``live_samples`` rows (:func:`backend.ingest.query.read_raw`).
+
+Crash recovery
+--------------
+The process that owns an open segment holds the session-level advisory lock
+``canopy.live-open:<token>`` on a dedicated connection; PostgreSQL releases it when the process
+dies. At start-up (and every ``recover_interval_s``) an ingest looks for open live objects whose
+lock it can take: their owner is gone, and the object is archived from its ``live_samples``
+rows exactly as a normal close would; the fold rolls up whatever the dead owner had not.
 
 Gaps and backfill
 -----------------
 Per zone the worker keeps the last sequence number and sample time. A jump in sequence numbers
-is a gap ``(t_last, t_next)``; at the first sample of a zone after start-up the gap starts after
-the zone's last stored coverage (a zone with no coverage at all asks for everything the edge
-still buffers before that sample). Each gap is queried from the edge's history queryable
+is a gap ``(t_last, t_next)``. At the first sample of a zone after start-up the worker asks for
+every gap of the zone's stored coverage within ``backfill_horizon_s`` before that sample (holes
+left by an earlier outage included, not only the time after the last coverage); a zone with no
+coverage at all asks for everything the edge still buffers before that sample. Each gap is queried from the edge's history queryable
 (``canopy/<f>/history?zone=..;start=..;end=..``, ``ConsolidationMode.NONE``) by a backfill
 thread; the replies are written into a small MCAP file and ingested with
 :func:`backend.ingest.pipeline.ingest_file` (``source='live'``), so backfill obeys exactly the
@@ -45,7 +62,7 @@ same checks and overlap rule as an upload.
 
 Latency
 -------
-For every sample rolled up live: ``latency`` = commit time − receive time, and ``age`` = commit
+For every sample committed live: ``latency`` = commit time − receive time, and ``age`` = commit
 time − sample time ``t_ns`` (publish → commit when the edge stamps samples with the wall clock
 of the same host, as the benchmark's publisher does). Both are kept in
 :class:`LatencyHistogram` (log-spaced bins, 1 µs .. 1000 s).
@@ -159,14 +176,9 @@ class _ZoneState:
 @dataclass
 class _Segment:
     facility: str
-    path: Path
-    writer: TelemetryWriter
     opened: float
     token: str
     object_id: int | None = None
-    channels: dict[str, int] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
-    t_range: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -184,7 +196,40 @@ class LiveStats:
     flushes: int = 0
     flush_errors: int = 0
     segments_closed: int = 0
+    segments_recovered: int = 0
+    folds: int = 0
+    folded_samples: int = 0
+    fold_errors: int = 0
     by_transport: dict[str, int] = field(default_factory=dict)
+
+
+def _unpack_rows(rows: list) -> dict[int, tuple[NDArray[np.int64], NDArray[np.uint32], NDArray[np.float32],
+                                               NDArray[np.uint8]]]:
+    """``live_samples`` rows (zone_id, n_samples, n_points, t_ns, seq, vals, quality) as one
+    time-sorted ``(t, seq, values, quality)`` per zone."""
+    parts: dict[int, list] = {}
+    for zid, n, p, t, seq, vals, q in rows:
+        parts.setdefault(zid, []).append((np.frombuffer(t, "<i8"), np.frombuffer(seq, "<u4"),
+                                          np.frombuffer(vals, "<f4").reshape(n, p), np.frombuffer(q, np.uint8).reshape(n, p)))
+    out = {}
+    for zid, ps in parts.items():
+        t = np.concatenate([a[0] for a in ps])
+        o = np.argsort(t, kind="stable")
+        out[zid] = (t[o], np.concatenate([a[1] for a in ps])[o], np.concatenate([a[2] for a in ps])[o],
+                    np.concatenate([a[3] for a in ps])[o])
+    return out
+
+
+def _zone_catalogues(conn: Connection, zone_ids: list[int]) -> list[tuple[int, str, list[tuple[int, PointInfo]]]]:
+    """``(zone id, zone key, [(point id, PointInfo)] in column order)`` of registered zones."""
+    rows = conn.execute(sa.select(Zone.id, Zone.key, Point.id, Point.index, Point.name, Point.quantity, Point.unit,
+                                  Point.sensor).join(Point, Point.zone_id == Zone.id)
+                        .where(Zone.id.in_(zone_ids)).order_by(Zone.id, Point.index)).all()
+    out: dict[int, tuple[str, list]] = {}
+    for zid, key, pid, idx, name, qty, unit, sensor in rows:
+        out.setdefault(zid, (key, []))[1].append((pid, PointInfo(index=idx, name=name, quantity=qty, unit=unit,
+                                                                 sensor=sensor)))
+    return [(zid, key, pts) for zid, (key, pts) in out.items()]
 
 
 def _parse_key(key: str) -> tuple[str, str] | None:
@@ -219,8 +264,16 @@ class LiveIngest:
         Period of the worker's flush [s]; bounds the commit latency from below.
     segment_seconds : float
         Wall time after which a facility's open MCAP segment is closed and archived [s].
+    fold_interval_s : float
+        Period of the fold of committed samples into the rollups [s]; rollups (and alarms) trail
+        the live data by about this much.
+    recover_interval_s : float
+        Period of the search for open segments of dead ingest workers [s].
+    backfill_horizon_s : float
+        At a zone's first sample after start-up, coverage gaps this far back are requested from
+        the edge's history [s] (the edge buffers a bounded history).
     spool_dir : path, optional
-        Folder of open segments and backfill files (default: a temporary folder).
+        Folder of segment and backfill files being written (default: a temporary folder).
     history_timeout_s : float
         Timeout of one history query [s].
     backfill : bool
@@ -237,20 +290,29 @@ class LiveIngest:
         session_config: Any = None,
         flush_interval_s: float = 0.5,
         segment_seconds: float = 600,
+        fold_interval_s: float = 30.0,
+        recover_interval_s: float = 60.0,
+        backfill_horizon_s: float = 86_400.0,
         spool_dir: str | os.PathLike[str] | None = None,
         history_timeout_s: float = 30.0,
         backfill: bool = True,
         zenoh_enabled: bool = True,
         policy: IngestPolicy | None = None,
     ) -> None:
-        if not flush_interval_s > 0 or not segment_seconds > 0:
-            raise LiveIngestError(f"expected flush_interval_s > 0 and segment_seconds > 0, found "
-                                  f"{flush_interval_s}, {segment_seconds}")
+        if not (flush_interval_s > 0 and segment_seconds > 0 and fold_interval_s > 0 and recover_interval_s > 0
+                and backfill_horizon_s >= 0):
+            raise LiveIngestError(
+                "expected flush_interval_s, segment_seconds, fold_interval_s, recover_interval_s > 0 and "
+                f"backfill_horizon_s >= 0, found {flush_interval_s}, {segment_seconds}, {fold_interval_s}, "
+                f"{recover_interval_s}, {backfill_horizon_s}")
         self.engine = engine
         self.store = store
         self.session_config = session_config
         self.flush_interval_s = float(flush_interval_s)
         self.segment_seconds = float(segment_seconds)
+        self.fold_interval_s = float(fold_interval_s)
+        self.recover_interval_s = float(recover_interval_s)
+        self.backfill_horizon_s = float(backfill_horizon_s)
         self.history_timeout_s = float(history_timeout_s)
         self.backfill_enabled = bool(backfill) and zenoh_enabled
         self.zenoh_enabled = bool(zenoh_enabled)
@@ -273,9 +335,17 @@ class LiveIngest:
         self._segments: dict[str, _Segment] = {}
         self._warned: set[tuple[str, str, str]] = set()
         self._backfill_q: deque[tuple[str, str, int, int]] = deque()
+        self.recent_gaps: deque[tuple[str, str, int, int]] = deque(maxlen=1000)
+        """The last gaps found ``(facility, zone, start_ns, end_ns)``, requested or not."""
         self._backfill_busy = threading.Event()
         self._stop = threading.Event()
         self._wake = threading.Event()
+        self._fold_wake = threading.Event()
+        self._worker_done = threading.Event()
+        self._seg_lock = threading.Lock()  # a flush's commit vs. a segment's rotation
+        self._holder_lock = threading.Lock()
+        self._holder: Any = None  # connection holding the session locks of our open segments
+        self._maint_engine: Engine | None = None
         self._threads: list[threading.Thread] = []
         self._session: Any = None
         self._sub: Any = None
@@ -294,8 +364,14 @@ class LiveIngest:
 
             self._session = zenoh.open(self.session_config if self.session_config is not None else zenoh_config())
             self._sub = self._session.declare_subscriber(KEY_EXPR, self._on_sample)
+        self._holder = self.engine.connect()
+        self._holder.execute(sa.text("SELECT 1"))
+        self._holder.commit()
         self._started = True
-        self._threads = [threading.Thread(target=self._worker, name="canopy-live-flush", daemon=True)]
+        self._stop.clear()
+        self._worker_done.clear()
+        self._threads = [threading.Thread(target=self._worker, name="canopy-live-flush", daemon=True),
+                         threading.Thread(target=self._maintainer, name="canopy-live-fold", daemon=True)]
         if self.backfill_enabled:
             self._threads.append(threading.Thread(target=self._backfiller, name="canopy-live-backfill", daemon=True))
         for t in self._threads:
@@ -316,6 +392,9 @@ class LiveIngest:
         if self._session is not None:
             self._session.close()
             self._session = None
+        if self._holder is not None:
+            self._holder.close()  # releases the session locks of segments not archived
+            self._holder = None
         self._started = False
         if self._tmp is not None:
             self._tmp.cleanup()
@@ -340,7 +419,8 @@ class LiveIngest:
         self._queue.append((key, bytes(payload), time.time_ns() if recv_ns is None else int(recv_ns), transport))
 
     def wait_idle(self, *, timeout_s: float = 30.0) -> bool:
-        """Wait until the queue is empty, a flush has passed and no backfill is pending [s]."""
+        """Wait until the queue is empty, a flush has passed, no backfill is pending and what was
+        committed is folded into the rollups [s]."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             f0 = self.stats.flushes
@@ -348,7 +428,12 @@ class LiveIngest:
                 while time.monotonic() < end and self.stats.flushes < f0 + 2:
                     time.sleep(0.02)
                 if not self._queue and not self._backfill_q and not self._backfill_busy.is_set():
-                    return True
+                    k0 = self.stats.folds
+                    self._fold_wake.set()
+                    while time.monotonic() < end and self.stats.folds < k0 + 1:
+                        time.sleep(0.02)
+                    if self.stats.folds > k0 and not self._queue:
+                        return True
             time.sleep(0.02)
         return False
 
@@ -360,6 +445,8 @@ class LiveIngest:
             "already_covered": s.already_covered, "rejected": dict(s.rejected), "gaps": s.gaps,
             "backfill_requests": s.backfill_requests, "backfilled": s.backfilled, "flushes": s.flushes,
             "flush_errors": s.flush_errors, "segments_closed": s.segments_closed,
+            "segments_recovered": s.segments_recovered, "folds": s.folds, "folded_samples": s.folded_samples,
+            "fold_errors": s.fold_errors,
             "by_transport": dict(s.by_transport), "zenoh_callbacks": self.n_callbacks,
             "last_seq": {f"{f}/{z}": st.last_seq for (f, z), st in sorted(self._state.items())},
             "latency_p50_s": self.latency.percentile(50), "latency_p99_s": self.latency.percentile(99),
@@ -371,20 +458,53 @@ class LiveIngest:
     # ------------------------------------------------------------------ worker
 
     def _worker(self) -> None:
+        try:
+            while True:
+                stopping = self._stop.is_set()
+                self._wake.wait(self.flush_interval_s)
+                self._wake.clear()
+                try:
+                    self.flush()
+                except Exception:  # never let the worker die; the batch was put back or counted
+                    log.exception("live ingest: flush failed")
+                if stopping and not self._queue and not self._retry:
+                    break
+        finally:
+            self._worker_done.set()
+
+    def _maintainer(self) -> None:
+        """Fold, rotate segments, recover orphans; after the worker's last flush, everything."""
+        next_fold = time.monotonic() + self.fold_interval_s
+        next_recover = time.monotonic()
         while True:
-            stopping = self._stop.is_set()
-            self._wake.wait(self.flush_interval_s)
-            self._wake.clear()
+            final = self._worker_done.is_set()
+            now = time.monotonic()
+            if final or now >= next_fold or self._fold_wake.is_set():
+                self._fold_wake.clear()
+                try:
+                    self.fold()
+                except Exception:
+                    self.stats.fold_errors += 1
+                    log.exception("live ingest: fold failed (the rows stay unfolded and are retried)")
+                next_fold = now + self.fold_interval_s
             try:
-                self.flush()
-            except Exception:  # never let the worker die; the batch was put back or counted
-                log.exception("live ingest: flush failed")
-            try:
-                self._close_due_segments(force=stopping)
+                self._rotate_segments(force=final)
             except Exception:
-                log.exception("live ingest: closing segments failed")
-            if stopping and not self._queue and not self._retry:
+                log.exception("live ingest: archiving a segment failed (retried)")
+            if now >= next_recover and not final:
+                try:
+                    self.recover_orphans()
+                except Exception:
+                    log.exception("live ingest: recovering open segments failed")
+                next_recover = now + self.recover_interval_s
+            if final:
+                try:
+                    self.fold()  # what the rotation's last flushes left
+                except Exception:
+                    self.stats.fold_errors += 1
+                    log.exception("live ingest: final fold failed")
                 break
+            self._fold_wake.wait(min(0.2, self.fold_interval_s))
 
     def _reject(self, n: int, fac: str, zone: str, kind: str, reason: str) -> None:
         self.stats.rejected[kind] = self.stats.rejected.get(kind, 0) + n
@@ -501,6 +621,31 @@ class LiveIngest:
 
     def _commit(self, conn: Connection, todo: list) -> int:
         """One transaction for the whole flush, with a fixed number of statements (not per zone)."""
+        with self._seg_lock:
+            return self._commit_locked(conn, todo)
+
+    def _start_gaps(self, conn: Connection, first: list[tuple[str, str, int, int]]) -> list[tuple[str, str, int, int]]:
+        """Backfill requests for zones seen for the first time since start-up: every coverage gap
+        within ``backfill_horizon_s`` before their first sample; everything for a zone never covered."""
+        from .query import zone_coverage
+
+        if not first:
+            return []
+        zids = [zid for _, _, zid, _ in first]
+        known = set(conn.execute(sa.text(
+            "SELECT DISTINCT zone_id FROM zone_coverage WHERE zone_id = ANY(CAST(:z AS int[]))"), {"z": zids}).scalars())
+        out = []
+        h = int(self.backfill_horizon_s * NS)
+        for fac, zone, zid, t0 in first:
+            if zid not in known:
+                out.append((fac, zone, 0, t0))
+                continue
+            for g in zone_coverage(conn, zid, start_ns=max(t0 - h, 0), end_ns=t0, gap_factor=self.policy.gap_factor)["gaps"]:
+                if g["end_ns"] > g["start_ns"]:
+                    out.append((fac, zone, int(g["start_ns"]), int(g["end_ns"])))
+        return out
+
+    def _commit_locked(self, conn: Connection, todo: list) -> int:
         # the catalogue look-ups of this flush already began the transaction
         trans = conn.get_transaction() if conn.in_transaction() else conn.begin()
         new_objects: dict[str, int] = {}
@@ -512,13 +657,8 @@ class LiveIngest:
             conn.execute(sa.text("SELECT count(pg_advisory_xact_lock(hashtext(k))) FROM "
                                  "(SELECT k FROM unnest(CAST(:keys AS text[])) AS k ORDER BY k) AS s"), {"keys": keys})
             zids = [info.zone_id for _, _, info, *_ in todo]
-            first = [(info.zone_id, int(t[0])) for _, _, info, st, t, *_ in todo if st.last_seq is None]
-            last_end: dict[int, int | None] = {}
-            if first:
-                last_end = dict(conn.execute(sa.text(
-                    "SELECT u.zid, (SELECT max(c.end_ns) FROM zone_coverage c WHERE c.zone_id = u.zid "
-                    "AND c.end_ns < u.t0) FROM unnest(CAST(:z AS int[]), CAST(:t AS bigint[])) AS u(zid, t0)"),
-                    {"z": [a for a, _ in first], "t": [b for _, b in first]}).all())
+            gaps += self._start_gaps(conn, [(fac, zone, info.zone_id, int(t[0]))
+                                            for fac, zone, info, st, t, *_ in todo if st.last_seq is None])
             t_lo = min(int(t[0]) for *_, t, _s, _v, _q, _r in todo)
             t_hi = max(int(t[-1]) for *_, t, _s, _v, _q, _r in todo)
             cov: dict[int, list[tuple[int, int]]] = {}
@@ -526,18 +666,13 @@ class LiveIngest:
                     "SELECT zone_id, start_ns, end_ns FROM zone_coverage WHERE zone_id = ANY(CAST(:z AS int[])) "
                     "AND end_ns >= :lo AND start_ns <= :hi"), {"z": zids, "lo": t_lo, "hi": t_hi}):
                 cov.setdefault(zid, []).append((s0, e0))
-            batches, mapping, upd, ins, ins_state, obj_range = [], {}, [], [], [], {}
-            for ch, (fac, zone, info, st, t, seq, v, q, recv) in enumerate(todo):
-                # gaps: a jump in sequence numbers, or the first sample after start-up
-                if st.last_seq is not None:
+            rows_out, upd, ins, ins_state, obj_range = [], [], [], [], {}
+            for fac, zone, info, st, t, seq, v, q, recv in todo:
+                if st.last_seq is not None:  # gaps: a jump in sequence numbers
                     prev_seq = np.concatenate(([st.last_seq], seq[:-1]))
                     prev_t = np.concatenate(([st.last_t], t[:-1]))
                     for i in np.flatnonzero(((seq - prev_seq) & _U32) > 1).tolist():
                         gaps.append((fac, zone, int(prev_t[i]) + 1, int(t[i])))
-                else:
-                    # after the zone's stored coverage; with none, everything the edge still buffers
-                    le = last_end.get(info.zone_id)
-                    gaps.append((fac, zone, 0 if le is None else int(le) + 1, int(t[0])))
                 rows = cov.get(info.zone_id, [])
                 if rows:
                     cs, ce = _merge_intervals(np.array([r[0] for r in rows], np.int64),
@@ -550,22 +685,24 @@ class LiveIngest:
                     kt, ks, kv, kq, kr = t[keep], seq[keep], v[keep], q[keep], recv[keep]
                 else:
                     kt, ks, kv, kq, kr = t, seq, v, q, recv
-                kept_all.append((fac, zone, info, st, t, seq, kt, ks, kv, kq, kr, n_cov))
+                kept_all.append((fac, zone, info, st, t, seq, kt, kr, n_cov))
                 if kt.size == 0:
                     continue
-                batches.append((kt, kv, ch))
-                mapping[ch] = info.point_ids
                 seg = self._segment(fac)
                 oid = seg.object_id or new_objects.get(fac)
                 if oid is None:
                     oid = conn.execute(sa.insert(ArchiveObject).values(
                         sha256=hashlib.sha256(f"canopy-live-open:{seg.token}".encode()).hexdigest(),
-                        facility_id=fac, kind="canopy", source="live",
+                        facility_id=fac, kind="canopy", source="live", state="open",
                         original_name=f"live-open/{fac}/{seg.token}.mcap", size_bytes=1, start_ns=int(kt[0]),
                         end_ns=int(kt[-1]), message_count=0, channel_count=0).returning(ArchiveObject.id)).scalar_one()
                     new_objects[fac] = oid
                 lo, hi = obj_range.get(oid, (int(kt[0]), int(kt[-1])))
                 obj_range[oid] = (min(lo, int(kt[0])), max(hi, int(kt[-1])))
+                rows_out.append((oid, info.zone_id, int(kt[0]), int(kt[-1]), int(kt.size), int(kv.shape[1]),
+                                 kt.astype("<i8").tobytes(), ks.astype("<u4").tobytes(),
+                                 np.ascontiguousarray(kv, dtype="<f4").tobytes(),
+                                 np.ascontiguousarray(kq, dtype=np.uint8).tobytes()))
                 # coverage runs: consecutive sequence numbers of the kept samples
                 if kt.size > 1:
                     cut = np.flatnonzero(((ks[1:] - ks[:-1]) & _U32) != 1) + 1
@@ -579,7 +716,7 @@ class LiveIngest:
                     per = int(np.median(np.diff(kt[a:b]))) if n > 1 else 0
                     if (j == 0 and row is not None and st.cov_object == oid and end_seq is not None
                             and ((int(ks[a]) - end_seq) & _U32) == 1):
-                        upd.append({"id": row, "e": int(kt[b - 1]), "n": n, "p": per})
+                        upd.append((row, int(kt[b - 1]), n, per))
                     else:
                         ins.append(dict(zone_id=info.zone_id, object_id=oid, start_ns=int(kt[a]),
                                         end_ns=int(kt[b - 1]), n_samples=n, period_ns=per))
@@ -587,8 +724,12 @@ class LiveIngest:
                     end_seq = int(ks[b - 1])
                 ins_state.append((st, row, last_new, oid, end_seq))
             if upd:
-                conn.execute(sa.text("UPDATE zone_coverage SET end_ns = :e, n_samples = n_samples + :n, "
-                                     "period_ns = greatest(period_ns, :p) WHERE id = :id"), upd)
+                conn.execute(sa.text(
+                    "UPDATE zone_coverage c SET end_ns = u.e, n_samples = c.n_samples + u.n, "
+                    "period_ns = greatest(c.period_ns, u.p) FROM unnest(CAST(:id AS bigint[]), CAST(:e AS bigint[]), "
+                    "CAST(:n AS bigint[]), CAST(:p AS bigint[])) AS u(id, e, n, p) WHERE c.id = u.id"),
+                    {"id": [u[0] for u in upd], "e": [u[1] for u in upd], "n": [u[2] for u in upd],
+                     "p": [u[3] for u in upd]})
             new_ids: list[int] = []
             if ins:
                 new_ids = list(conn.execute(sa.insert(ZoneCoverage).returning(
@@ -599,11 +740,15 @@ class LiveIngest:
                 conn.execute(sa.text("UPDATE archive_objects SET start_ns = least(start_ns, :lo), "
                                      "end_ns = greatest(end_ns, :hi) WHERE id = :id"),
                              [{"id": k, "lo": a, "hi": b} for k, (a, b) in obj_range.items()])
-            if batches:
-                stage = RollupStage(conn)
-                stage.add_many(batches)
-                stage.map_points_many(mapping)
-                stage.merge(unique=True)
+            if rows_out:
+                raw = conn.connection.driver_connection
+                with raw.cursor() as cur:
+                    with cur.copy("COPY live_samples (object_id, zone_id, start_ns, end_ns, n_samples, n_points, "
+                                  "t_ns, seq, vals, quality) FROM STDIN (FORMAT BINARY)") as cp:
+                        cp.set_types(["int8", "int4", "int8", "int8", "int4", "int4", "bytea", "bytea", "bytea",
+                                      "bytea"])
+                        for r in rows_out:
+                            cp.write_row(r)
             trans.commit()
         except BaseException:
             if trans.is_active:
@@ -617,7 +762,7 @@ class LiveIngest:
             self._segments[fac].object_id = oid
         for st, row, oid, end_seq in cov_updates:
             st.cov_row, st.cov_object, st.cov_end_seq = row, oid, end_seq
-        for fac, zone, info, st, t, seq, kt, ks, kv, kq, kr, n_cov in kept_all:
+        for fac, zone, info, st, t, seq, kt, kr, n_cov in kept_all:
             st.last_t, st.last_seq = int(t[-1]), int(seq[-1])
             self.stats.already_covered += n_cov
             if kt.size == 0:
@@ -625,10 +770,10 @@ class LiveIngest:
             committed += int(kt.size)
             self.latency.add((commit_ns - kr) / 1e9)
             self.age.add((commit_ns - kt) / 1e9)
-            self._append_segment(fac, zone, info, kt, ks, kv, kq)
         self.stats.committed += committed
         for g in gaps:
             self.stats.gaps += 1
+            self.recent_gaps.append(g)
             if self.backfill_enabled:
                 self.stats.backfill_requests += 1
                 self._backfill_q.append(g)
@@ -637,67 +782,184 @@ class LiveIngest:
     # ------------------------------------------------------------------ segments
 
     def _segment(self, fac: str) -> _Segment:
+        """The facility's open segment; a new one holds its owner lock before any row names it."""
         seg = self._segments.get(fac)
         if seg is None:
             token = uuid.uuid4().hex
-            path = self.spool / f"{fac}_{token}.mcap.part"
-            w = TelemetryWriter(path, facility_id=fac, fleet="", seed=0, generator_version="live")
-            seg = self._segments[fac] = _Segment(facility=fac, path=path, writer=w, opened=time.monotonic(),
-                                                 token=token)
+            self._lock_token(token, take=True)
+            seg = self._segments[fac] = _Segment(facility=fac, opened=time.monotonic(), token=token)
         return seg
 
-    def _append_segment(self, fac: str, zone: str, info: _ZoneInfo, t, seq, v, q) -> None:
-        seg = self._segment(fac)
-        if zone not in seg.channels:
-            seg.channels[zone] = seg.writer.add_zone(zone, info.points, first_sequence=int(seq[0]))
-            seg.counts[zone] = 0
-        seg.writer.write_block(zone, t, v, quality=q)
-        seg.counts[zone] += int(t.size)
-        lo, hi = seg.t_range.get(zone, (int(t[0]), int(t[-1])))
-        seg.t_range[zone] = (min(lo, int(t[0])), max(hi, int(t[-1])))
+    def _lock_token(self, token: str, *, take: bool, try_only: bool = False) -> bool:
+        """Take (blocking or ``try_only``) or release the session lock ``canopy.live-open:<token>``."""
+        fn = ("pg_try_advisory_lock" if try_only else "pg_advisory_lock") if take else "pg_advisory_unlock"
+        with self._holder_lock:
+            if self._holder is None:
+                raise LiveIngestError("live ingest: not started (no lock connection)")
+            got = self._holder.execute(sa.text(f"SELECT {fn}(hashtext(:k))"), {"k": f"canopy.live-open:{token}"}).scalar()
+            self._holder.commit()
+        return bool(got) if take else True
 
-    def _close_due_segments(self, *, force: bool) -> None:
+    def _rotate_segments(self, *, force: bool) -> None:
+        """Archive the segments open for ``segment_seconds`` (all with ``force``)."""
         now = time.monotonic()
-        for fac in list(self._segments):
-            seg = self._segments[fac]
-            if force or now - seg.opened >= self.segment_seconds:
-                del self._segments[fac]
-                self._close_segment(seg)
+        due: list[_Segment] = []
+        with self._seg_lock:  # no flush is between its COPY and its commit now
+            for fac in list(self._segments):
+                seg = self._segments[fac]
+                if force or now - seg.opened >= self.segment_seconds:
+                    del self._segments[fac]
+                    due.append(seg)
+                    for st in self._state.values():
+                        if st.cov_object is not None and st.cov_object == seg.object_id:
+                            st.cov_row = st.cov_object = st.cov_end_seq = None
+        for seg in due:
+            try:
+                if seg.object_id is not None:
+                    self.archive_object(seg.object_id)
+                    self.stats.segments_closed += 1
+            finally:
+                self._lock_token(seg.token, take=False)
 
-    def _close_segment(self, seg: _Segment) -> None:
-        seg.writer.close()
-        if seg.object_id is None:  # nothing of it was committed
-            seg.path.unlink(missing_ok=True)
-            return
-        digest, size = sha256_file(seg.path)
-        starts = [a for a, _ in seg.t_range.values()]
-        ends = [b for _, b in seg.t_range.values()]
-        with self.engine.begin() as conn:
-            dup = conn.execute(sa.select(ArchiveObject.id).where(ArchiveObject.sha256 == digest)).scalar()
-            if dup is not None:  # identical bytes already archived: point the coverage there
-                conn.execute(sa.update(ZoneCoverage).where(ZoneCoverage.object_id == seg.object_id)
-                             .values(object_id=dup))
-                conn.execute(sa.delete(ArchiveObject).where(ArchiveObject.id == seg.object_id))
-                seg.path.unlink(missing_ok=True)
-            else:
-                conn.execute(sa.update(ArchiveObject).where(ArchiveObject.id == seg.object_id).values(
-                    sha256=digest, size_bytes=size, start_ns=min(starts), end_ns=max(ends),
-                    message_count=sum(seg.counts.values()), channel_count=len(seg.channels),
-                    original_name=f"live/{seg.facility}/{min(starts)}_{seg.token[:8]}.mcap"))
-                zone_ids = {z: self._zones[(seg.facility, z)].zone_id for z in seg.channels}
-                conn.execute(sa.insert(ArchiveChannel), [
-                    dict(object_id=seg.object_id, channel_id=ch, topic=telemetry_topic(seg.facility, z),
-                         message_encoding="protobuf", schema_name="canopy.ZoneTelemetry", schema_encoding="protobuf",
-                         message_count=seg.counts[z], start_ns=seg.t_range[z][0], end_ns=seg.t_range[z][1],
-                         zone_id=zone_ids[z]) for z, ch in seg.channels.items()])
-                self.store.put_file(seg.path, sha256=digest, move=False)
-        seg.path.unlink(missing_ok=True)
-        for st in self._state.values():
-            if st.cov_object == seg.object_id:
-                st.cov_row = st.cov_object = st.cov_end_seq = None
-        self.stats.segments_closed += 1
-        log.info("live ingest: archived segment of %s (%d samples, %d bytes, %s)", seg.facility,
-                 sum(seg.counts.values()), size, digest[:12])
+    def archive_object(self, object_id: int) -> str | None:
+        """Write an open live object's ``live_samples`` rows into an MCAP file, archive and index it.
+
+        Returns the sha256 under which the bytes are archived (None when the object had no rows
+        and was removed). The archive row gets ``state='closed'`` with the file's real digest,
+        size, time range and counts, its channels and quality events; folded rows are deleted by
+        the next fold.
+        """
+        from ..db.models_ingest import IngestEvent, LiveSample
+        from .pipeline import QUALITY_FLAGS
+
+        with self.engine.connect() as conn, conn.begin():
+            obj = conn.execute(sa.select(ArchiveObject.id, ArchiveObject.facility_id, ArchiveObject.state,
+                                         ArchiveObject.original_name)
+                               .where(ArchiveObject.id == object_id).with_for_update()).first()
+            if obj is None or obj.state != "open":
+                return None
+            fac = obj.facility_id
+            token = obj.original_name.rsplit("/", 1)[-1].removesuffix(".mcap")
+            rows = conn.execute(sa.select(LiveSample.zone_id, LiveSample.n_samples, LiveSample.n_points,
+                                          LiveSample.t_ns, LiveSample.seq, LiveSample.vals, LiveSample.quality)
+                                .where(LiveSample.object_id == object_id)
+                                .order_by(LiveSample.zone_id, LiveSample.start_ns)).all()
+            if not rows:
+                conn.execute(sa.delete(ArchiveObject).where(ArchiveObject.id == object_id))
+                return None
+            per_zone = _unpack_rows(rows)
+            zones = {zid: (key, pts) for zid, key, pts in _zone_catalogues(conn, list(per_zone))}
+            path = self.spool / f"segment_{fac}_{token[:12]}_{uuid.uuid4().hex[:8]}.mcap"
+            events = []
+            starts, ends, count = [], [], 0
+            with TelemetryWriter(path, facility_id=fac, fleet="", seed=0, generator_version="live") as w:
+                channel_of = {}
+                for zid, (t, seq, v, q) in sorted(per_zone.items(), key=lambda kv: zones[kv[0]][0]):
+                    key, pts = zones[zid]
+                    channel_of[zid] = w.add_zone(key, [p for _, p in pts], first_sequence=int(seq[0]))
+                    w.write_block(key, t, v, quality=q)
+                    starts.append(int(t[0]))
+                    ends.append(int(t[-1]))
+                    count += int(t.size)
+                    for name, bit in QUALITY_FLAGS.items():
+                        m = (q & bit) != 0
+                        for col in np.flatnonzero(m.any(axis=0)).tolist():
+                            tt = t[m[:, col]]
+                            events.append(dict(object_id=object_id, facility_id=fac, zone_id=zid,
+                                               point_id=pts[col][0], kind="quality", code=name,
+                                               start_ns=int(tt[0]), end_ns=int(tt[-1]), sample_count=int(tt.size),
+                                               detail={"point": pts[col][1].name}))
+            digest, size = sha256_file(path)
+            put = None
+            try:
+                dup = conn.execute(sa.select(ArchiveObject.id).where(ArchiveObject.sha256 == digest)).scalar()
+                if dup is not None:  # identical bytes already archived: point coverage and rows there
+                    conn.execute(sa.update(ZoneCoverage).where(ZoneCoverage.object_id == object_id)
+                                 .values(object_id=dup))
+                    conn.execute(sa.update(LiveSample).where(LiveSample.object_id == object_id).values(object_id=dup))
+                    conn.execute(sa.delete(ArchiveObject).where(ArchiveObject.id == object_id))
+                else:
+                    conn.execute(sa.update(ArchiveObject).where(ArchiveObject.id == object_id).values(
+                        sha256=digest, size_bytes=size, start_ns=min(starts), end_ns=max(ends), state="closed",
+                        message_count=count, channel_count=len(per_zone),
+                        original_name=f"live/{fac}/{min(starts)}_{token[:8]}.mcap"))
+                    conn.execute(sa.insert(ArchiveChannel), [
+                        dict(object_id=object_id, channel_id=channel_of[zid], topic=telemetry_topic(fac, zones[zid][0]),
+                             message_encoding="protobuf", schema_name="canopy.ZoneTelemetry",
+                             schema_encoding="protobuf", message_count=int(t.size), start_ns=int(t[0]),
+                             end_ns=int(t[-1]), zone_id=zid) for zid, (t, _s, _v, _q) in per_zone.items()])
+                    if events:
+                        conn.execute(sa.insert(IngestEvent), events)
+                    put = self.store.put_file(path, sha256=digest, move=False)
+            except BaseException:
+                if put is not None and put.created:
+                    self.store.delete(digest)
+                raise
+            finally:
+                path.unlink(missing_ok=True)
+        log.info("live ingest: archived segment of %s (%d samples, %d bytes, %s)", fac, count, size, digest[:12])
+        return digest
+
+    def recover_orphans(self) -> int:
+        """Archive the open live objects whose owner is gone (its session lock is free); returns how many."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(sa.select(ArchiveObject.id, ArchiveObject.original_name)
+                                .where(ArchiveObject.state == "open", ArchiveObject.source == "live")).all()
+        mine = {seg.token for seg in list(self._segments.values())}
+        n = 0
+        for oid, name in rows:
+            token = name.rsplit("/", 1)[-1].removesuffix(".mcap")
+            if token in mine or not self._lock_token(token, take=True, try_only=True):
+                continue
+            try:
+                self.archive_object(oid)
+                n += 1
+                self.stats.segments_recovered += 1
+                log.info("live ingest: archived open segment %s of a stopped ingest (object %d)", token[:12], oid)
+            finally:
+                self._lock_token(token, take=False)
+        return n
+
+    def fold(self, *, max_rows: int = 50_000) -> int:
+        """Roll up committed, unfolded ``live_samples`` rows (any worker's); returns the samples folded."""
+        from ..alarms import evaluate_alarms
+
+        total = 0
+        while True:
+            with self.engine.connect() as conn, conn.begin():
+                rows = conn.execute(sa.text(
+                    "UPDATE live_samples SET folded = true WHERE id IN (SELECT id FROM live_samples WHERE NOT folded "
+                    "ORDER BY id LIMIT :lim FOR UPDATE SKIP LOCKED) "
+                    "RETURNING zone_id, n_samples, n_points, t_ns, seq, vals, quality"), {"lim": max_rows}).all()
+                if rows:
+                    per_zone = _unpack_rows(rows)
+                    cats = {zid: [pid for pid, _ in pts] for zid, _, pts in _zone_catalogues(conn, list(per_zone))}
+                    stage = RollupStage(conn)
+                    batches, mapping = [], {}
+                    for ch, (zid, (t, _seq, v, _q)) in enumerate(per_zone.items()):
+                        batches.append((t, v, ch))
+                        mapping[ch] = cats[zid]
+                    stage.add_many(batches)
+                    stage.map_points_many(mapping)
+                    stage.merge(unique=True)
+                conn.execute(sa.text(
+                    "DELETE FROM live_samples s USING archive_objects o WHERE s.folded AND o.id = s.object_id "
+                    "AND o.state = 'closed'"))
+            if not rows:
+                break
+            n = sum(int(t.size) for t, *_ in per_zone.values())
+            total += n
+            self.stats.folded_samples += n
+            try:
+                with self.engine.begin() as conn:
+                    evaluate_alarms(conn, zone_ids=list(per_zone), start_ns=min(int(t[0]) for t, *_ in per_zone.values()),
+                                    end_ns=max(int(t[-1]) for t, *_ in per_zone.values()))
+            except Exception:
+                log.exception("live ingest: alarm evaluation after a fold failed; run `canopy alarm evaluate`")
+            if len(rows) < max_rows:
+                break
+        self.stats.folds += 1
+        return total
 
     # ------------------------------------------------------------------ backfill
 

@@ -107,24 +107,28 @@ _PG_EPOCH_US = 946_684_800 * 1_000_000
 def read_raw(conn: Connection, store: ObjectStore, point: PointRef, *, start_ns: int, end_ns: int) -> dict[str, NDArray]:
     """Full-resolution samples ``start_ns <= t < end_ns`` from the archive: ``t_ns, value, quality``."""
     cov = conn.execute(
-        sa.select(ZoneCoverage.object_id, ZoneCoverage.start_ns, ZoneCoverage.end_ns, ArchiveObject.sha256)
+        sa.select(ZoneCoverage.object_id, ZoneCoverage.start_ns, ZoneCoverage.end_ns, ArchiveObject.sha256,
+                  ArchiveObject.state)
         .join(ArchiveObject, ArchiveObject.id == ZoneCoverage.object_id)
         .where(ZoneCoverage.zone_id == point.zone_id).order_by(ZoneCoverage.object_id)).all()
     ts, vs, qs = [], [], []
     prior_s = np.zeros(0, np.int64)
     prior_e = np.zeros(0, np.int64)
-    objects: dict[int, tuple[str, list[tuple[int, int]]]] = {}
-    for oid, s, e, sha in cov:
-        objects.setdefault(oid, (sha, []))[1].append((s, e))
-    for oid, (sha, ivs) in objects.items():
+    objects: dict[int, tuple[str, str, list[tuple[int, int]]]] = {}
+    for oid, s, e, sha, state in cov:
+        objects.setdefault(oid, (sha, state, []))[2].append((s, e))
+    for oid, (sha, state, ivs) in objects.items():
         if any(s < end_ns and e >= start_ns for s, e in ivs):
-            with open_telemetry(store.local_path(sha)) as tf:
-                b = tf.read_zone_batch(point.zone_key, start_ns, end_ns)
-            t = b.t_ns
+            if state == "open":  # a live segment still being written: its committed rows
+                t, v, q = _open_segment_samples(conn, oid, point, start_ns=start_ns, end_ns=end_ns)
+            else:
+                with open_telemetry(store.local_path(sha)) as tf:
+                    b = tf.read_zone_batch(point.zone_key, start_ns, end_ns)
+                t, v, q = b.t_ns, b.values[:, point.index], b.quality[:, point.index]
             keep = ~covered(t, prior_s, prior_e)
             ts.append(t[keep])
-            vs.append(b.values[keep, point.index])
-            qs.append(b.quality[keep, point.index])
+            vs.append(v[keep])
+            qs.append(q[keep])
         s_arr = np.concatenate([prior_s, np.array([s for s, _ in ivs], np.int64)])
         e_arr = np.concatenate([prior_e, np.array([e for _, e in ivs], np.int64)])
         prior_s, prior_e = _merge_intervals(s_arr, e_arr)
@@ -133,6 +137,25 @@ def read_raw(conn: Connection, store: ObjectStore, point: PointRef, *, start_ns:
     t = np.concatenate(ts)
     o = np.argsort(t, kind="stable")
     return {"t_ns": t[o], "value": np.concatenate(vs)[o], "quality": np.concatenate(qs)[o]}
+
+
+def _open_segment_samples(conn: Connection, object_id: int, point: PointRef, *, start_ns: int,
+                          end_ns: int) -> tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.uint8]]:
+    """One point's samples ``start_ns <= t < end_ns`` of an open live segment (``live_samples`` rows)."""
+    from ..db.models_ingest import LiveSample
+
+    rows = conn.execute(sa.select(LiveSample.n_samples, LiveSample.n_points, LiveSample.t_ns, LiveSample.vals,
+                                  LiveSample.quality)
+                        .where(LiveSample.object_id == object_id, LiveSample.zone_id == point.zone_id,
+                               LiveSample.start_ns < end_ns, LiveSample.end_ns >= start_ns)).all()
+    ts, vs, qs = [np.zeros(0, np.int64)], [np.zeros(0, np.float32)], [np.zeros(0, np.uint8)]
+    for n, p, t, v, q in rows:
+        t = np.frombuffer(t, "<i8")
+        sel = (t >= start_ns) & (t < end_ns)
+        ts.append(t[sel])
+        vs.append(np.frombuffer(v, "<f4").reshape(n, p)[sel, point.index].astype(np.float32))
+        qs.append(np.frombuffer(q, np.uint8).reshape(n, p)[sel, point.index])
+    return np.concatenate(ts), np.concatenate(vs), np.concatenate(qs)
 
 
 def zone_coverage(conn: Connection, zone_id: int, *, start_ns: int | None = None, end_ns: int | None = None,

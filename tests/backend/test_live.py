@@ -302,3 +302,103 @@ def test_sequence_jump_is_backfilled_from_the_history_queryable(committed_engine
 
         cov = zone_coverage(conn, gaps)
     assert cov["gaps"] == [] and (cov["start_ns"], cov["end_ns"]) == (T0, T0 + 29 * NS)
+
+
+def _enqueue(ing: LiveIngest, zone: str, ks, *, quality: dict[int, int] | None = None) -> None:
+    from twin.telemetry.schema import encode_zone_sample
+
+    for k in ks:
+        t = T0 + k * NS
+        q = np.zeros(ZONES[zone], dtype=np.uint8)
+        if quality and k in quality:
+            q[1] = quality[k]
+        ing.enqueue(f"canopy/{FAC}/{zone}/telemetry", encode_zone_sample(
+            facility_id=FAC, zone_id=zone, t_ns=t, sequence=k, values=[_value(j, t) for j in range(ZONES[zone])],
+            quality=q))
+
+
+def test_open_segment_reads_raw_from_committed_rows_then_archives_with_quality_events(
+        committed_engine, registered, tmp_path: Path) -> None:
+    from backend.ingest.query import read_raw, resolve_point
+    from twin.telemetry.schema import QUALITY_STALE
+
+    store = LocalStore(tmp_path / "archive")
+    ing = LiveIngest(committed_engine, store, zenoh_enabled=False, flush_interval_s=0.05, fold_interval_s=600,
+                     spool_dir=tmp_path / "sp")
+    ing.start()
+    try:
+        _enqueue(ing, "z1", range(0, 40), quality={5: QUALITY_STALE, 9: QUALITY_STALE})
+        assert _wait_for(lambda: ing.stats.committed == 40, 10), ing.summary()
+        with committed_engine.connect() as conn:
+            # committed, not folded yet (fold interval 600 s): the rollups are empty, the rows are there
+            assert conn.execute(sa.text("SELECT count(*) FROM rollup_1m")).scalar() == 0
+            assert conn.execute(sa.text("SELECT sum(n_samples) FROM live_samples WHERE NOT folded")).scalar() == 40
+            state = conn.execute(sa.text("SELECT state, original_name FROM archive_objects")).one()
+            assert state[0] == "open" and state[1].startswith(f"live-open/{FAC}/")
+            raw = read_raw(conn, store, resolve_point(conn, f"{FAC}/z1/p_3"), start_ns=T0 + 10 * NS, end_ns=T0 + 20 * NS)
+        assert raw["t_ns"].tolist() == [T0 + k * NS for k in range(10, 20)]
+        assert raw["value"] == pytest.approx([np.float32(_value(3, T0 + k * NS)) for k in range(10, 20)])
+        assert ing.wait_idle(timeout_s=10)  # asks for a fold and waits for it
+        _assert_sums(committed_engine, {"z1": list(range(40))})
+    finally:
+        ing.stop()
+    with committed_engine.connect() as conn:
+        obj = conn.execute(sa.text("SELECT id, state, message_count, sha256 FROM archive_objects")).one()
+        assert obj.state == "closed" and obj.message_count == 40 and store.exists(obj.sha256)
+        ev = conn.execute(sa.text("SELECT e.code, e.sample_count, e.start_ns, e.end_ns, p.name FROM ingest_events e "
+                                  "JOIN points p ON p.id = e.point_id WHERE e.object_id = :o"), {"o": obj.id}).all()
+        assert [tuple(e) for e in ev] == [("stale", 2, T0 + 5 * NS, T0 + 9 * NS, "p_1")]
+        assert conn.execute(sa.text("SELECT count(*) FROM live_samples")).scalar() == 0
+        raw = read_raw(conn, store, resolve_point(conn, f"{FAC}/z1/p_3"), start_ns=T0, end_ns=T0 + 40 * NS)
+    assert raw["t_ns"].size == 40  # now through the archived MCAP file
+    _assert_sums(committed_engine, {"z1": list(range(40))})
+
+
+def test_two_folders_roll_each_committed_sample_up_once(committed_engine, registered, tmp_path: Path) -> None:
+    import threading
+
+    store = LocalStore(tmp_path / "archive")
+    ing = LiveIngest(committed_engine, store, zenoh_enabled=False, flush_interval_s=0.05, fold_interval_s=600,
+                     spool_dir=tmp_path / "sp")
+    other = LiveIngest(committed_engine, store, zenoh_enabled=False, fold_interval_s=600, spool_dir=tmp_path / "sp2")
+    ing.start()
+    try:
+        _enqueue(ing, "z2", range(0, 300))
+        assert _wait_for(lambda: ing.stats.committed == 300, 20), ing.summary()
+        folded = []
+        ths = [threading.Thread(target=lambda f=f: folded.append(f.fold(max_rows=3))) for f in (ing, other)]
+        for th in ths:
+            th.start()
+        for th in ths:
+            th.join(60)
+        assert sum(folded) == 300
+        _assert_sums(committed_engine, {"z2": list(range(300))})
+    finally:
+        ing.stop()
+    _assert_sums(committed_engine, {"z2": list(range(300))})
+
+
+def test_first_sample_after_start_up_requests_every_coverage_gap_in_the_horizon(
+        committed_engine, registered, tmp_path: Path) -> None:
+    store = LocalStore(tmp_path / "archive")
+    # stored coverage of z1: samples 0..99 and 200..299 (a hole 100..199 left by an earlier outage)
+    for name, ks in (("a.mcap", range(0, 100)), ("b.mcap", range(200, 300))):
+        f = tmp_path / name
+        t = T0 + np.array(list(ks), dtype=np.int64) * NS
+        with TelemetryWriter(f, facility_id=FAC, fleet="", seed=0, generator_version="t") as w:
+            w.add_zone("z1", _cat(5), first_sequence=int(ks[0]))
+            w.write_block("z1", t, np.array([[_value(j, int(tt)) for j in range(5)] for tt in t]))
+        ingest_file(f, engine=committed_engine, store=store)
+    ing = LiveIngest(committed_engine, store, zenoh_enabled=False, flush_interval_s=0.05, spool_dir=tmp_path / "sp",
+                     backfill_horizon_s=3600)
+    ing.start()  # no Zenoh: gaps are found and recorded, not queried
+    try:
+        _enqueue(ing, "z1", range(400, 405))
+        _enqueue(ing, "z2", range(400, 405))
+        assert _wait_for(lambda: ing.stats.committed == 10, 10), ing.summary()
+        reqs = sorted(ing.recent_gaps)
+    finally:
+        ing.stop()
+    assert (FAC, "z1", T0 + 99 * NS, T0 + 200 * NS) in reqs  # the old hole
+    assert (FAC, "z1", T0 + 299 * NS, T0 + 400 * NS) in reqs  # since the last coverage
+    assert (FAC, "z2", 0, T0 + 400 * NS) in reqs  # never covered: everything the edge buffers

@@ -89,7 +89,8 @@ def _ingest_main(port: int, db_url: str, archive: str, spool: str, go_file: str,
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
     eng = make_engine(db_url)
     ing = LiveIngest(eng, LocalStore(archive), session_config=zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]),
-                     flush_interval_s=0.2, segment_seconds=600, spool_dir=spool, history_timeout_s=20)
+                     flush_interval_s=0.2, segment_seconds=600, fold_interval_s=0.5, recover_interval_s=1.0,
+                     spool_dir=spool, history_timeout_s=20)
     print("READY", flush=True)  # imports done (slow on a loaded machine); start when told
     end = time.monotonic() + max_s
     while time.monotonic() < end and not Path(go_file).exists():
@@ -242,10 +243,19 @@ def test_edge_to_rollups_kill_restart_backfills_with_zero_missing(committed_engi
         objs = conn.execute(sa.text("SELECT original_name, sha256 FROM archive_objects WHERE source = 'live'")).all()
     names = [o[0] for o in objs]
     assert any(n.startswith(f"backfill/{FAC}/") for n in names), names
-    assert sum(n.startswith(f"live/{FAC}/") for n in names) == 1, names  # ingest B's segment, archived at stop
-    assert sum(n.startswith(f"live-open/{FAC}/") for n in names) == 1, names  # ingest A died with its segment open
+    # ingest A died with its segment open; B found its owner lock free, archived it from its committed
+    # rows, and archived its own segment at stop
+    assert sum(n.startswith(f"live/{FAC}/") for n in names) == 2, names
+    assert not any(n.startswith("live-open/") for n in names), names
+    assert summary["segments_recovered"] == 1 and summary["segments_closed"] == 1, summary
     store = LocalStore(tmp_path / "archive")
-    assert all(store.exists(sha) for name, sha in objs if not name.startswith("live-open/"))
+    assert all(store.exists(sha) for _, sha in objs)
+    with committed_engine.connect() as conn:
+        assert conn.execute(sa.text("SELECT count(*) FROM live_samples")).scalar() == 0  # folded and archived
+        # the archived segments and backfill files hold every sample exactly once per zone
+        raw = conn.execute(sa.text("SELECT sum(c.message_count) FROM archive_channels c JOIN archive_objects o "
+                                   "ON o.id = c.object_id WHERE o.source = 'live'")).scalar()
+    assert raw >= n_taken * len(ZONES)
 
 
 if __name__ == "__main__":
