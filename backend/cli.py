@@ -105,11 +105,12 @@ def serve(
 def demo(
     home: str = typer.Option(None, help="data folder (default: $CANOPY_HOME or ./.canopy)"),
     fleet_hours: float = typer.Option(2.0, min=0.05, max=48, help="simulated hours of demo-fleet telemetry"),
+    live_seconds: float = typer.Option(10.0, min=2, max=3600, help="wall seconds of the live ingest step"),
 ) -> None:
     """Run everything that exists end to end on the embedded default, printing each step."""
     from .demo import run_demo
 
-    run_demo(home=home, console=console, fleet_hours=fleet_hours)
+    run_demo(home=home, console=console, fleet_hours=fleet_hours, live_seconds=live_seconds)
 
 
 app.add_typer(bench_app, name="bench")

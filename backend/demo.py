@@ -41,6 +41,17 @@ def _serve_once(app, console: Console, summary: dict | None = None) -> dict:
             time.sleep(0.05)
         base = f"http://127.0.0.1:{port}"
         health = httpx.get(f"{base}/healthz", timeout=10).json()
+        for upload in (summary or {}).get("upload", []):
+            for attempt in ("upload", "upload again"):
+                with open(upload, "rb") as fh:  # streamed, not read into memory
+                    r = httpx.post(f"{base}/api/v1/ingest/mcap", params={"name": Path(upload).name}, content=fh,
+                                   headers={"content-type": "application/octet-stream"}, timeout=120)
+                body = r.json()
+                if r.status_code not in (200, 201):
+                    raise RuntimeError(f"POST /api/v1/ingest/mcap {Path(upload).name}: {r.status_code} {body}")
+                console.print(f"POST {base}/api/v1/ingest/mcap ({Path(upload).name}, {attempt}) -> {r.status_code} "
+                              f"{body['message']}")
+                summary.setdefault("upload_status", []).append(body["status"])
         facilities = httpx.get(f"{base}/api/v1/facilities", timeout=10).json()
         docs = httpx.get(f"{base}/openapi.json", timeout=10).json()
         console.print(f"GET {base}/healthz -> {health['status']} (PostgreSQL {health['database'].get('server_version')}, "
@@ -74,7 +85,79 @@ def shipped_facilities() -> list[Path]:
 DEMO_FLEET = Path(__file__).resolve().parents[1] / "datasets" / "fleets" / "demo-fleet.toml"
 
 
-def run_demo(*, home: str | None = None, console: Console | None = None, fleet_hours: float = 2.0) -> dict:
+def _live(engine, store, fleet, settings: Settings, console: Console, *, seconds: float) -> dict:
+    """Edge agent of the fleet's first facility publishing over Zenoh to a live ingest on loopback;
+    a second facility's zone published over MQTT when a broker listens on 127.0.0.1:1883."""
+    import socket
+
+    import sqlalchemy as sa
+
+    from twin.edge import zenoh_config
+    from twin.edge.cli import build_agent
+    from twin.telemetry.schema import encode_zone_sample
+
+    from .ingest.live import LiveIngest, port_open
+    from .ingest.mqtt_bridge import MqttBridge
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ing = LiveIngest(engine, store, session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
+                     flush_interval_s=0.5, fold_interval_s=2.0, spool_dir=settings.home_dir / "live-spool")
+    ing.start()
+    first = fleet.entries[0]
+    agent = build_agent(first.facility, buffer_dir=settings.home_dir / "edge" / first.id, source="diurnal",
+                        connect=[f"tcp/127.0.0.1:{port}"])
+    mqtt_note = "no MQTT broker on 127.0.0.1:1883: MQTT step skipped"
+    bridge = client = None
+    if len(fleet.entries) > 1 and port_open("127.0.0.1", 1883):
+        import paho.mqtt.client as mqtt
+
+        bridge = MqttBridge("127.0.0.1", 1883, sink=ing)
+        bridge.start()
+        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"canopy-demo-{port}")
+        client.connect("127.0.0.1", 1883)
+        client.loop_start()
+    try:
+        runner = threading.Thread(target=agent.run, kwargs={"duration_s": seconds}, daemon=True)
+        runner.start()
+        if client is not None:
+            other = fleet.entries[1]
+            zone = other.facility.zones[0]
+            n = len(zone.sensor_points())
+            t0 = time.time_ns() // 10**9 * 10**9
+            for k in range(int(seconds)):
+                payload = encode_zone_sample(facility_id=other.id, zone_id=zone.id, t_ns=t0 + k * 10**9, sequence=k,
+                                             values=[20.0 + 0.01 * j for j in range(n)])
+                client.publish(f"canopy/{other.id}/{zone.id}/telemetry", payload, qos=1).wait_for_publish(5)
+                time.sleep(1.0)
+            mqtt_note = f"MQTT: {int(seconds)} samples of {other.id}/{zone.id} published to 127.0.0.1:1883"
+        runner.join(seconds + 60)
+        ing.wait_idle(timeout_s=60)
+    finally:
+        if client is not None:
+            client.loop_stop()
+            client.disconnect()
+        if bridge is not None:
+            bridge.stop()
+        ing.stop()
+        agent.close()
+    s = ing.summary()
+    with engine.connect() as conn:
+        rolled = int(conn.execute(sa.text(
+            "SELECT coalesce(sum(r.n), 0) FROM rollup_1h r JOIN points p ON p.id = r.point_id "
+            "JOIN zones z ON z.id = p.zone_id WHERE z.facility_id = :f AND p.index = 0"), {"f": first.id}).scalar())
+    p99 = s["age_p99_s"]
+    console.print(f"Zenoh: {s['by_transport'].get('zenoh', 0)} zone samples received, {s['committed']} committed "
+                  f"(p99 sample time -> commit {p99 if p99 is None else round(p99, 3)} s), {rolled} rolled up for "
+                  f"{first.id}, {s['segments_closed']} MCAP segment(s) archived")
+    console.print(mqtt_note + (f" -> {s['by_transport'].get('mqtt', 0)} received" if client is not None else ""))
+    return {"received": s["received"], "committed": s["committed"], "rolled_up": rolled,
+            "by_transport": s["by_transport"], "segments_closed": s["segments_closed"], "age_p99_s": p99}
+
+
+def run_demo(*, home: str | None = None, console: Console | None = None, fleet_hours: float = 2.0,
+             live_seconds: float = 10.0) -> dict:
     """Run the demo; return a summary dict (used by the tests)."""
     console = console or Console()
     settings = Settings(home=Path(home)) if home else Settings()
@@ -139,8 +222,9 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
                               replace=True)
         session.commit()
     store = open_store(settings)
-    results = [ingest_file(f, engine=engine, store=store, source="cli") for f in files]
-    for f, r in zip(files, results):
+    cli_files, summary["upload"] = files[:-1], [str(f) for f in files[-1:]]  # the last one goes over HTTP in step 6
+    results = [ingest_file(f, engine=engine, store=store, source="cli") for f in cli_files]
+    for f, r in zip(cli_files, results):
         console.print(f"{f.name}: {r.summary()}")
     again = ingest_file(files[0], engine=engine, store=store, source="cli")
     console.print(f"{files[0].name} again: {again.summary()}")
@@ -154,7 +238,12 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
     _step(console, "6. API")
     from .api.app import create_app
 
-    summary["health"] = _serve_once(create_app(engine), console, summary)
+    app = create_app(engine)
+    app.state.archive = store
+    summary["health"] = _serve_once(app, console, summary)
+
+    _step(console, f"7. live ingest ({live_seconds:g} s: edge agent -> Zenoh on loopback -> PostgreSQL; MQTT bridge)")
+    summary["live"] = _live(engine, store, fleet, settings, console, seconds=live_seconds)
 
     engine.dispose()
     console.rule("[green]demo finished")

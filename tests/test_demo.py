@@ -28,8 +28,15 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     assert "/healthz -> ok" in out
     assert "nevada-desert-40k (16 zones" in out and "-> 9 facilities" in out  # 5 shipped + 4 of the demo fleet
     assert "4 MCAP files in" in out
-    assert out.count(" ingested: canopy demo-") == 4
+    assert out.count(" ingested: canopy demo-") == 4  # 3 through the CLI path, 1 uploaded over HTTP
     assert "again: " in out and "already ingested" in out
+    assert "(demo-" in out and "upload) -> 201" in out and "upload again) -> 200" in out
+    live = [line for line in out.splitlines() if line.startswith("Zenoh: ")]
+    assert live, out[-3000:]
+    received = int(live[0].split()[1])
+    committed = int(live[0].split(" committed")[0].rsplit(" ", 1)[1])
+    assert received > 0 and committed >= received, live[0]
+    assert "MCAP segment(s) archived" in live[0] and not live[0].endswith(" 0 MCAP segment(s) archived")
     assert "resolution=15m -> 2 buckets (degC" in out
     assert "demo finished" in out
     assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()

@@ -512,6 +512,26 @@ class LiveIngest:
             self._warned.add((fac, zone, kind))
             log.warning("live ingest: rejected %d sample(s) of %s/%s: %s", n, fac, zone, reason)
 
+    def _prefetch_zones(self, conn: Connection, keys: list[tuple[str, str]]) -> None:
+        """Catalogue look-up of the zones a flush sees for the first time, in two queries (the first
+        flush after start-up sees every zone of the fleet at once)."""
+        todo = [k for k in keys if k not in self._zones and k not in self._neg]
+        if len(todo) < 2:
+            return
+        rows = conn.execute(sa.text(
+            "SELECT z.facility_id, z.key, z.id, array_agg(p.id ORDER BY p.index), array_agg(p.index ORDER BY p.index), "
+            "array_agg(p.name ORDER BY p.index), array_agg(p.quantity ORDER BY p.index), "
+            "array_agg(p.unit ORDER BY p.index), array_agg(p.sensor ORDER BY p.index) "
+            "FROM zones z JOIN points p ON p.zone_id = z.id "
+            "JOIN unnest(CAST(:f AS text[]), CAST(:k AS text[])) AS u(f, k) ON u.f = z.facility_id AND u.k = z.key "
+            "GROUP BY z.facility_id, z.key, z.id"), {"f": [f for f, _ in todo], "k": [z for _, z in todo]}).all()
+        for fac, key, zid, ids, idx, names, qty, units, sensors in rows:
+            if list(idx) != list(range(len(idx))):
+                continue  # _zone_info reports it
+            self._zones[(fac, key)] = _ZoneInfo(zid, list(ids), [
+                PointInfo(index=i, name=n, quantity=q, unit=u, sensor=sn)
+                for i, n, q, u, sn in zip(idx, names, qty, units, sensors)])
+
     def _zone_info(self, conn: Connection, fac: str, zone: str) -> tuple[_ZoneInfo | None, str, str]:
         key = (fac, zone)
         if key in self._zones:
@@ -574,6 +594,7 @@ class LiveIngest:
         limit = now_ns + int(self.policy.future_tolerance_s * NS)
         todo = []  # (fac, zone, info, t, seq, values, quality, recv)
         with self.engine.connect() as conn:
+            self._prefetch_zones(conn, list(groups))
             for (fac, zone), msgs in sorted(groups.items()):
                 info, kind, why = self._zone_info(conn, fac, zone)
                 if info is None:
@@ -762,14 +783,18 @@ class LiveIngest:
             self._segments[fac].object_id = oid
         for st, row, oid, end_seq in cov_updates:
             st.cov_row, st.cov_object, st.cov_end_seq = row, oid, end_seq
+        recv_all, t_all = [], []
         for fac, zone, info, st, t, seq, kt, kr, n_cov in kept_all:
             st.last_t, st.last_seq = int(t[-1]), int(seq[-1])
             self.stats.already_covered += n_cov
             if kt.size == 0:
                 continue
             committed += int(kt.size)
-            self.latency.add((commit_ns - kr) / 1e9)
-            self.age.add((commit_ns - kt) / 1e9)
+            recv_all.append(kr)
+            t_all.append(kt)
+        if recv_all:
+            self.latency.add((commit_ns - np.concatenate(recv_all)) / 1e9)
+            self.age.add((commit_ns - np.concatenate(t_all)) / 1e9)
         self.stats.committed += committed
         for g in gaps:
             self.stats.gaps += 1
@@ -920,6 +945,17 @@ class LiveIngest:
                 self._lock_token(token, take=False)
         return n
 
+    def _point_ids(self, conn: Connection, zone_ids: list[int]) -> dict[int, list[int]]:
+        """Point ids in column order of each zone (the flush's catalogue, else one query)."""
+        known = {info.zone_id: info.point_ids for info in list(self._zones.values())}
+        out = {z: known[z] for z in zone_ids if z in known}
+        missing = [z for z in zone_ids if z not in out]
+        if missing:
+            out.update(conn.execute(sa.text(
+                "SELECT zone_id, array_agg(id ORDER BY index) FROM points WHERE zone_id = ANY(CAST(:z AS int[])) "
+                "GROUP BY zone_id"), {"z": missing}).all())
+        return out
+
     def fold(self, *, max_rows: int = 50_000) -> int:
         """Roll up committed, unfolded ``live_samples`` rows (any worker's); returns the samples folded."""
         from ..alarms import evaluate_alarms
@@ -933,7 +969,7 @@ class LiveIngest:
                     "RETURNING zone_id, n_samples, n_points, t_ns, seq, vals, quality"), {"lim": max_rows}).all()
                 if rows:
                     per_zone = _unpack_rows(rows)
-                    cats = {zid: [pid for pid, _ in pts] for zid, _, pts in _zone_catalogues(conn, list(per_zone))}
+                    cats = self._point_ids(conn, list(per_zone))
                     stage = RollupStage(conn)
                     batches, mapping = [], {}
                     for ch, (zid, (t, _seq, v, _q)) in enumerate(per_zone.items()):
