@@ -54,6 +54,70 @@ def _raw_read(path: Path) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
+def _memory_child(db_url: str, path: str, archive: str) -> None:
+    """Child process of :func:`run_memory_bench`: ingest one file, print its peak RSS [MiB]."""
+    from ..archive.store import LocalStore
+    from ..db.engine import make_engine
+    from .pipeline import ingest_file
+
+    engine = make_engine(db_url)
+    t0 = time.perf_counter()
+    res = ingest_file(path, engine=engine, store=LocalStore(archive), source="cli")
+    dt = time.perf_counter() - t0
+    print(json.dumps({"values": res.values_rolled_up, "ingest_s": dt,
+                      "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}), flush=True)
+    engine.dispose()
+
+
+def run_memory_bench(*, gigabytes: float) -> dict:
+    """Peak resident memory of ingesting one ``gigabytes`` GB file (written block by block first),
+    measured in a fresh child process so that nothing else of the benchmark counts."""
+    import subprocess
+    import sys
+
+    from sqlalchemy.orm import Session
+
+    from ..config import get_settings
+    from ..db.engine import scratch_database
+    from ..db.models import Facility, Point, Zone
+
+    zones = {f"room-{i}": 300 for i in range(6)}
+    engine, drop_database = scratch_database("canopy_membench", get_settings())
+    try:
+        with Session(engine) as s:
+            s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
+                           elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
+            s.flush()
+            for key, n in zones.items():
+                zone = Zone(facility_id="bench-fac", key=key, name=key, floor_area_m2=200.0, volume_m3=800.0)
+                zone.points = [Point(name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor, index=p.index)
+                               for p in synth.catalogue(n)]
+                s.add(zone)
+            s.commit()
+        url = engine.url.render_as_string(hide_password=False)
+        with tempfile.TemporaryDirectory(prefix="canopy-membench-") as tmp:
+            f = Path(tmp) / "large.mcap"
+            w0 = time.perf_counter()
+            n = synth.write_large(f, facility_id="bench-fac", zones=zones, t0_ns=T0, target_bytes=int(gigabytes * 1e9),
+                                  spec=synth.spec_toml({z: (200.0, 800.0) for z in zones}))
+            write_s = time.perf_counter() - w0
+            size = f.stat().st_size
+            r = subprocess.run([sys.executable, "-m", "backend.ingest.bench", "memory-child", url, str(f),
+                                str(Path(tmp) / "archive")], capture_output=True, text=True,
+                               cwd=str(Path(__file__).resolve().parents[2]))
+            if r.returncode != 0:
+                raise RuntimeError(f"memory bench child failed: {r.stderr[-2000:]}")
+            child = json.loads(r.stdout.strip().splitlines()[-1])
+        if child["values"] != n * sum(zones.values()):
+            raise RuntimeError(f"memory bench: expected {n * sum(zones.values())} values rolled up, found "
+                               f"{child['values']}")
+        return {"memory_file_gb": size / 1e9, "memory_values": child["values"],
+                "memory_peak_rss_mib": child["peak_rss_mib"], "memory_ingest_s": child["ingest_s"],
+                "memory_ingest_points_per_s": child["values"] / child["ingest_s"], "memory_write_s": write_s}
+    finally:
+        drop_database()
+
+
 def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
     """Run the benchmark; return the figures (see the module docstring)."""
     from fastapi.testclient import TestClient
@@ -147,9 +211,14 @@ def bench(
     quick: bool = typer.Option(False, "--quick", help="10 minutes of data instead of 1 hour; no live run"),
     live_seconds: float = typer.Option(None, "--live-seconds", help="run the live benchmark for this many seconds "
                                                                       "instead of 600 (also with --quick)"),
+    memory_gb: float = typer.Option(None, "--memory-gb", min=0.01, max=100.0,
+                                    help="also write a file of this many GB and report the peak memory of "
+                                         "ingesting it (issue #6: 5)"),
 ) -> None:
     """Ingest throughput vs. raw mcap read, peak memory, 1-week query p99, live Zenoh loss and p99 latency."""
     figures = run_bench(quick=quick, live_seconds=live_seconds)
+    if memory_gb is not None:
+        figures.update(run_memory_bench(gigabytes=memory_gb))
     if json_out:
         typer.echo(json.dumps(figures))
         return
@@ -159,3 +228,12 @@ def bench(
     for k, v in figures.items():
         t.add_row(k, "null" if v is None else (f"{v:,.3f}" if isinstance(v, float) else str(v)))
     Console().print(t)
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) == 5 and sys.argv[1] == "memory-child":
+        _memory_child(sys.argv[2], sys.argv[3], sys.argv[4])
+    else:
+        raise SystemExit("usage: python -m backend.ingest.bench memory-child DATABASE_URL FILE ARCHIVE_DIR")

@@ -76,6 +76,8 @@ from .scan import ChannelStats, ScanResult, scan_mcap
 log = logging.getLogger(__name__)
 
 NS = 1_000_000_000
+_MAX_TAIL_VALUES = 4_000_000
+"""Largest open hour carried between batches [values] (1 h of 1 Hz samples of 1,100 points)."""
 Source = Literal["upload", "cli", "live"]
 Status = Literal["ingested", "already_ingested"]
 QUALITY_FLAGS = {"stale": QUALITY_STALE, "out_of_range": QUALITY_OUT_OF_RANGE, "device_fault": QUALITY_DEVICE_FAULT}
@@ -328,6 +330,25 @@ class _Handler:
             except TelemetryFormatError as exc:
                 raise WrongSchema(f"Message #{index} on {FAULTS_TOPIC!r} at byte offset {offset}: fault label: {exc}") from exc
 
+    def on_messages(self, ch: ChannelStats, log_times: list[int], datas: list[bytes], *, first_index: int,
+                    offset: int) -> None:
+        """The messages of one channel in one chunk (see :class:`backend.ingest.scan.ScanHandler`)."""
+        z = self.zones.get(ch.id)
+        if z is not None:
+            if not z.msgs:
+                z.first_index = first_index
+            z.msgs.extend(datas)
+            z.logt.extend(log_times)
+            if len(z.msgs) * len(z.points) >= self.policy.batch_values:
+                self._flush(z, final=False)
+        elif ch.id in self.fault_channels:
+            for i, d in enumerate(datas):
+                try:
+                    self.faults.append(FaultLabel.from_json(d))
+                except TelemetryFormatError as exc:
+                    raise WrongSchema(f"Message #{first_index + i} on {FAULTS_TOPIC!r} in the chunk at byte offset "
+                                      f"{offset}: fault label: {exc}") from exc
+
     def on_end(self, result: ScanResult) -> None:
         for z in self.zones.values():
             self._flush(z, final=True)
@@ -338,7 +359,7 @@ class _Handler:
         Unless ``final``, the samples of the last (still open) 1-hour bucket are carried over to
         the next batch, so no two batches of a zone share a bucket at any resolution (the merge
         then needs no grouping, and direct rows no upsert). A carried tail larger than
-        ``batch_values`` (very fast sampling) is staged anyway and the zone's rows are merged
+        ``batch_values`` and :data:`_MAX_TAIL_VALUES` (very fast sampling) is staged anyway and the zone's rows are merged
         with grouping.
         """
         if not z.msgs:
@@ -413,7 +434,7 @@ class _Handler:
             if not final:
                 hour = t // (3600 * NS)
                 cut = int(np.searchsorted(hour, hour[-1], side="left"))
-                if (t.size - cut) * v.shape[1] <= self.policy.batch_values:
+                if (t.size - cut) * v.shape[1] <= max(self.policy.batch_values, _MAX_TAIL_VALUES):
                     z.tail_t, z.tail_v = t[cut:], v[cut:]
                     t, v = t[:cut], v[:cut]
                 else:

@@ -174,8 +174,9 @@ def _chunk_data(chunk: MR.Chunk) -> bytes:
     return data
 
 
-def _chunk_records(data: bytes) -> Iterator[Any]:
-    """Schema, Channel and Message records inside decompressed chunk ``data`` (others skipped)."""
+def _chunk_records(data: bytes, *, as_tuples: bool = False) -> Iterator[Any]:
+    """Schema, Channel and Message records inside decompressed chunk ``data`` (others skipped);
+    with ``as_tuples`` messages come as ``(channel_id, sequence, log_time, publish_time, data)``."""
     n = len(data)
     pos = 0
     hdr = _HDR.unpack_from
@@ -193,7 +194,10 @@ def _chunk_records(data: bytes) -> Iterator[Any]:
             if length < 22:
                 raise EndOfFile()
             ch, seq, log_t, pub_t = msg(data, b)
-            yield Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t, data=data[b + 22:e])
+            if as_tuples:
+                yield ch, seq, log_t, pub_t, data[b + 22:e]
+            else:
+                yield Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t, data=data[b + 22:e])
         elif op == 0x03 or op == 0x04:
             yield _parse(op, data[b:e])
         pos = e
@@ -257,6 +261,10 @@ class ScanHandler(Protocol):
 
     def on_message(self, ch: ChannelStats, msg: MR.Message, *, index: int, offset: int) -> None:
         """A message (``index``: 0-based over the file, ``offset``: its record or its chunk)."""
+
+    # Optional: ``on_messages(ch, log_times, datas, *, first_index, offset)``. A handler that has it
+    # gets the messages of each channel in a chunk in one call (faster; order across channels
+    # within a chunk is not kept); top-level Message records still go to ``on_message``.
 
     def on_end(self, result: ScanResult) -> None:
         """The pass finished and every check passed."""
@@ -483,6 +491,40 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
         handler.on_message(ch, rec, index=res.message_count, offset=off)
         res.message_count += 1
 
+    batched = callable(getattr(handler, "on_messages", None))
+
+    def chunk_batched(inner: list, off: int) -> tuple[int | None, int | None]:
+        """A chunk's records with one ``on_messages`` call per channel (the handler sees each
+        channel's messages in file order; the order across channels is not kept)."""
+        groups: dict[int, tuple[list[int], list[bytes], int]] = {}
+        for j, r in enumerate(inner):
+            if isinstance(r, tuple):
+                g = groups.get(r[0])
+                if g is None:
+                    if r[0] not in channels:
+                        where.inner = f" (record {j} inside the chunk)"
+                        raise CorruptFile(
+                            f"Message #{res.message_count} at byte offset {off}{where.inner}: refers to channel id "
+                            f"{r[0]}, expected a Channel record before it, found none")
+                    g = groups[r[0]] = ([], [], res.message_count)
+                g[0].append(r[2])
+                g[1].append(r[4])
+                res.message_count += 1
+            else:
+                where.inner = f" (record {j} inside the chunk)"
+                define(r, off)
+        lo = hi = None
+        for cid, (times, datas, idx) in groups.items():
+            ch = channels[cid]
+            a, b = min(times), max(times)
+            ch.count += len(times)
+            ch.start_ns = a if ch.start_ns is None else min(ch.start_ns, a)
+            ch.end_ns = b if ch.end_ns is None else max(ch.end_ns, b)
+            lo = a if lo is None else min(lo, a)
+            hi = b if hi is None else max(hi, b)
+            handler.on_messages(ch, times, datas, first_index=idx, offset=off)
+        return lo, hi
+
     for off, rec, crc_before in _top_records(cf, res.size, where):
         top += 1
         last_end = cf.pos
@@ -498,18 +540,21 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
                     f"Chunk record #{top} at byte offset {off}: compression {rec.compression!r}: expected one "
                     f"of {list(KNOWN_COMPRESSION)} ('' = none)"
                 )
-            inner = list(_chunk_records(_chunk_data(rec)))
+            inner = list(_chunk_records(_chunk_data(rec), as_tuples=batched))
             res.chunk_count += 1
             chunks[off] = (last_end - off - 9, rec.message_start_time, rec.message_end_time)
             lo = hi = None
-            for j, r in enumerate(inner):
-                where.inner = f" (record {j} inside the chunk)"
-                if isinstance(r, (MR.Schema, MR.Channel)):
-                    define(r, off)
-                elif isinstance(r, MR.Message):
-                    lo = r.log_time if lo is None else min(lo, r.log_time)
-                    hi = r.log_time if hi is None else max(hi, r.log_time)
-                    message(r, off)
+            if batched:
+                lo, hi = chunk_batched(inner, off)
+            else:
+                for j, r in enumerate(inner):
+                    where.inner = f" (record {j} inside the chunk)"
+                    if isinstance(r, (MR.Schema, MR.Channel)):
+                        define(r, off)
+                    elif isinstance(r, MR.Message):
+                        lo = r.log_time if lo is None else min(lo, r.log_time)
+                        hi = r.log_time if hi is None else max(hi, r.log_time)
+                        message(r, off)
             if lo is not None and (lo, hi) != (rec.message_start_time, rec.message_end_time):
                 raise CorruptFile(
                     f"Chunk record #{top} at byte offset {off}: expected message_start_time/end_time "

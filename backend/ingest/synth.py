@@ -121,3 +121,24 @@ def write_arrays(
             w.add_zone(zone, catalogue(v.shape[1]))
             if len(t):
                 w.write_block(zone, np.asarray(t, np.int64), np.asarray(v, np.float32))
+
+
+def write_large(path: str | Path, *, facility_id: str, zones: dict[str, int], t0_ns: int, target_bytes: int,
+                block_samples: int = 600, seed: int = 0, spec: bytes | None = None,
+                chunk_size: int = 4 << 20) -> int:
+    """Write a file of at least ``target_bytes`` [bytes] block by block (memory does not grow with
+    the file: each block is ``block_samples`` samples of every zone); returns the samples per zone."""
+    n = 0
+    with TelemetryWriter(path, facility_id=facility_id, fleet="synthetic", seed=seed, generator_version="bench",
+                         spec_toml=spec, chunk_size=chunk_size) as w:
+        for zone, n_points in zones.items():
+            w.add_zone(zone, catalogue(n_points))
+        p = Path(path)
+        while True:
+            t = t0_ns + (n + np.arange(block_samples, dtype=np.int64)) * 1_000_000_000
+            for k, (zone, n_points) in enumerate(zones.items()):
+                w.write_block(zone, t, signals(n_points=n_points, t_ns=t, seed=seed * 1000 + k + n))
+            n += block_samples
+            if p.stat().st_size >= target_bytes:
+                break
+    return n

@@ -434,13 +434,24 @@ def test_concurrent_ingests_of_the_same_file_store_it_once(committed_engine, sto
         assert conn.execute(sa.text("SELECT sum(n) FROM rollup_1h")).scalar() == 600 * 8
 
 
-@pytest.mark.parametrize("messages_per_batch", [500, 4000])
-def test_rollups_are_exact_across_batches(committed_engine, store, facility, tmp_path, messages_per_batch):
-    """Batches smaller than an hour (merged with GROUP BY) and larger (cut at hour boundaries)."""
-    path, data = canopy_file(tmp_path, zones={"bay-1": 5}, nan_fraction=0.1)
+@pytest.mark.parametrize(("messages_per_batch", "max_tail"), [(500, 0), (500, None), (4000, None)])
+def test_rollups_are_exact_across_batches(committed_engine, store, facility, tmp_path, messages_per_batch, max_tail,
+                                          monkeypatch):
+    """Batches smaller than an hour with no carried tail (rows merged with GROUP BY), with the open
+    hour carried over, and larger than an hour (cut at hour boundaries)."""
+    from backend.ingest import pipeline
+
+    if max_tail is not None:
+        monkeypatch.setattr(pipeline, "_MAX_TAIL_VALUES", max_tail)
+    calls = []
+    real = pipeline.RollupStage.merge
+    monkeypatch.setattr(pipeline.RollupStage, "merge", lambda self, unique=False: calls.append(unique) or real(self, unique=unique))
+    # small chunks: the scan hands the messages over chunk by chunk, so batches really are small
+    path, data = canopy_file(tmp_path, zones={"bay-1": 5}, nan_fraction=0.1, chunk_size=8192)
     res = ingest_file(path, engine=committed_engine, store=store,
                       policy=IngestPolicy(batch_values=5 * messages_per_batch))
     assert res.values_rolled_up == int(np.count_nonzero(~np.isnan(data["bay-1"].values)))
+    assert calls == [max_tail != 0]  # grouping merge only when the open hour could not be carried
     d = data["bay-1"]
     for table, width in (("rollup_1m", 60), ("rollup_15m", 900), ("rollup_1h", 3600)):
         assert_rollups_equal(rollups(committed_engine, "bay-1", "co2_2", table), reference(d.t_ns, d.values[:, 2], width))
