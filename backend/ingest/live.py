@@ -1162,7 +1162,7 @@ def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float =
                 port = int(sock.getsockname()[1])
             ing = LiveIngest(engine, LocalStore(Path(tmp) / "archive"),
                              session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
-                             flush_interval_s=0.5, segment_seconds=600, spool_dir=Path(tmp) / "spool")
+                             flush_interval_s=0.25, segment_seconds=600, spool_dir=Path(tmp) / "spool")
             ing.start()
             t_start = time.perf_counter()
             child = subprocess.Popen(
