@@ -826,12 +826,16 @@ class LiveIngest:
         return bool(got) if take else True
 
     def _rotate_segments(self, *, force: bool) -> None:
-        """Archive the segments open for ``segment_seconds`` (all with ``force``)."""
+        """Archive the segments open for ``segment_seconds`` (all with ``force``; else at most one
+        per call, so that segments opened together are archived one after the other between
+        flushes instead of in one burst that holds the interpreter)."""
         now = time.monotonic()
         due: list[_Segment] = []
         with self._seg_lock:  # no flush is between its COPY and its commit now
             for fac in list(self._segments):
                 seg = self._segments[fac]
+                if not force and due:
+                    break
                 if force or now - seg.opened >= self.segment_seconds:
                     del self._segments[fac]
                     due.append(seg)

@@ -402,3 +402,29 @@ def test_first_sample_after_start_up_requests_every_coverage_gap_in_the_horizon(
     assert (FAC, "z1", T0 + 99 * NS, T0 + 200 * NS) in reqs  # the old hole
     assert (FAC, "z1", T0 + 299 * NS, T0 + 400 * NS) in reqs  # since the last coverage
     assert (FAC, "z2", 0, T0 + 400 * NS) in reqs  # never covered: everything the edge buffers
+
+
+def test_segments_rotate_by_wall_time_and_raw_reads_span_them(committed_engine, registered, tmp_path: Path) -> None:
+    from backend.ingest.query import read_raw, resolve_point
+
+    store = LocalStore(tmp_path / "archive")
+    ing = LiveIngest(committed_engine, store, zenoh_enabled=False, flush_interval_s=0.05, segment_seconds=0.5,
+                     fold_interval_s=0.2, spool_dir=tmp_path / "sp")
+    ing.start()
+    try:
+        _enqueue(ing, "z1", range(0, 20))
+        _enqueue(ing, "z2", range(0, 20))
+        assert _wait_for(lambda: ing.stats.segments_closed >= 1, 10), ing.summary()
+        _enqueue(ing, "z1", range(20, 40))
+        assert _wait_for(lambda: ing.stats.committed == 60, 10), ing.summary()
+        assert ing.wait_idle(timeout_s=10)
+    finally:
+        ing.stop()
+    with committed_engine.connect() as conn:
+        objs = conn.execute(sa.text("SELECT state, message_count FROM archive_objects WHERE source = 'live' "
+                                    "ORDER BY id")).all()
+        raw = read_raw(conn, store, resolve_point(conn, f"{FAC}/z1/p_2"), start_ns=T0, end_ns=T0 + 40 * NS)
+        left = conn.execute(sa.text("SELECT count(*) FROM live_samples")).scalar()
+    assert len(objs) >= 2 and all(o.state == "closed" for o in objs) and sum(o.message_count for o in objs) == 60
+    assert raw["t_ns"].tolist() == [T0 + k * NS for k in range(40)] and left == 0
+    _assert_sums(committed_engine, {"z1": list(range(40)), "z2": list(range(20))})
