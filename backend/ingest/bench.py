@@ -54,6 +54,26 @@ def _raw_read(path: Path) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
+def _register_bench_facility(engine, zones: dict[str, int]) -> None:
+    """The benchmark facility with its zones and points registered, as `canopy facility register`
+    does for a fleet's facilities: the steady state of the system of record (files of unregistered
+    zones register them from the file's facility.toml and take the staged path)."""
+    from sqlalchemy.orm import Session
+
+    from ..db.models import Facility, Point, Zone
+
+    with Session(engine) as s:
+        s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
+                       elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
+        s.flush()
+        for key, n in zones.items():
+            zone = Zone(facility_id="bench-fac", key=key, name=key, floor_area_m2=200.0, volume_m3=800.0)
+            zone.points = [Point(name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor, index=p.index)
+                           for p in synth.catalogue(n)]
+            s.add(zone)
+        s.commit()
+
+
 def _memory_child(db_url: str, path: str, archive: str) -> None:
     """Child process of :func:`run_memory_bench`: ingest one file, print its peak RSS [MiB]."""
     from ..archive.store import LocalStore
@@ -75,25 +95,14 @@ def run_memory_bench(*, gigabytes: float) -> dict:
     import subprocess
     import sys
 
-    from sqlalchemy.orm import Session
 
     from ..config import get_settings
     from ..db.engine import scratch_database
-    from ..db.models import Facility, Point, Zone
 
     zones = {f"room-{i}": 300 for i in range(6)}
     engine, drop_database = scratch_database("canopy_membench", get_settings())
     try:
-        with Session(engine) as s:
-            s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
-                           elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
-            s.flush()
-            for key, n in zones.items():
-                zone = Zone(facility_id="bench-fac", key=key, name=key, floor_area_m2=200.0, volume_m3=800.0)
-                zone.points = [Point(name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor, index=p.index)
-                               for p in synth.catalogue(n)]
-                s.add(zone)
-            s.commit()
+        _register_bench_facility(engine, zones)
         url = engine.url.render_as_string(hide_password=False)
         with tempfile.TemporaryDirectory(prefix="canopy-membench-") as tmp:
             f = Path(tmp) / "large.mcap"
@@ -121,13 +130,11 @@ def run_memory_bench(*, gigabytes: float) -> dict:
 def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
     """Run the benchmark; return the figures (see the module docstring)."""
     from fastapi.testclient import TestClient
-    from sqlalchemy.orm import Session
 
     from ..api.app import create_app
     from ..archive.store import LocalStore
     from ..config import get_settings
     from ..db.engine import scratch_database
-    from ..db.models import Facility, Point, Zone
     from .pipeline import ingest_file
 
     n_samples = 600 if quick else 3600
@@ -135,19 +142,7 @@ def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
     engine, drop_database = scratch_database("canopy_bench", get_settings())
     out: dict = {}
     try:
-        with Session(engine) as s:
-            s.add(Facility(id="bench-fac", name="Bench", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
-                           elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
-            s.flush()
-            # Registered like `canopy facility register` does for a fleet's facilities: the
-            # steady state of the system of record (files of unregistered zones register them
-            # from the file's facility.toml and take the staged path).
-            for key, n in zones.items():
-                zone = Zone(facility_id="bench-fac", key=key, name=key, floor_area_m2=200.0, volume_m3=800.0)
-                zone.points = [Point(name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor, index=p.index)
-                               for p in synth.catalogue(n)]
-                s.add(zone)
-            s.commit()
+        _register_bench_facility(engine, zones)
         with tempfile.TemporaryDirectory(prefix="canopy-bench-") as tmp:
             tmpd = Path(tmp)
             f = tmpd / "fleet.mcap"

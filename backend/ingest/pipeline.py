@@ -59,7 +59,7 @@ from twin.telemetry.schema import (
 )
 from twin.telemetry.writer import FAULTS_TOPIC, METADATA_NAME, SPEC_ATTACHMENT_NAME, telemetry_topic
 
-from ..archive.store import LocalStore, ObjectStore, sha256_file
+from ..archive.store import ObjectStore, sha256_file
 from ..db.models import Facility, Point, Zone
 from ..db.models_ingest import ArchiveChannel, ArchiveObject, IngestEvent, ZoneCoverage
 from .errors import (

@@ -162,40 +162,37 @@ def fresh_buckets(bucket_ns: NDArray[np.int64], width_s: int, starts: NDArray[np
     return ~(ok & (ends[np.where(ok, i, 0)] >= bucket_ns))
 
 
-_DIRECT_DT = np.dtype([
-    ("nf", ">i2"),
-    ("l0", ">i4"), ("point", ">i4"),
-    ("l1", ">i4"), ("bucket", ">i8"),
-    ("l2", ">i4"), ("n", ">i8"),
-    ("l3", ">i4"), ("vmin", ">f8"),
-    ("l4", ">i4"), ("vmax", ">f8"),
-    ("l5", ">i4"), ("vsum", ">f8"),
-    ("l6", ">i4"), ("vsumsq", ">f8"),
-    ("l7", ">i4"), ("last_value", ">f8"),
-    ("l8", ">i4"), ("last_t_ns", ">i8"),
-])
+_STATS = (("n", ">i8"), ("vmin", ">f8"), ("vmax", ">f8"), ("vsum", ">f8"), ("vsumsq", ">f8"),
+          ("last_value", ">f8"), ("last_t_ns", ">i8"))
+
+
+def _binary_rows(keys: list[tuple[str, str, object]], r: Rollup, kk: NDArray[np.intp], cc: NDArray[np.intp]) -> bytes:
+    """PostgreSQL binary COPY rows (no header/trailer): the ``keys`` columns ``(name, big-endian
+    dtype, values)`` followed by the statistics of cells ``(kk, cc)`` of ``r``; built as one numpy
+    structured array (no per-row Python)."""
+    cols = [(name, typ) for name, typ, _ in keys] + [("bucket", ">i8"), *_STATS]
+    dt = np.dtype([("nf", ">i2")] + [f for name, typ in cols for f in ((f"len_{name}", ">i4"), (name, typ))])
+    a = np.empty(kk.size, dtype=dt)
+    a["nf"] = len(cols)
+    for name, typ in cols:
+        a[f"len_{name}"] = np.dtype(typ).itemsize
+    for name, _, values in keys:
+        a[name] = values
+    a["bucket"] = r.bucket_ns[kk] // 1000 - _PG_EPOCH_US
+    for name, _ in _STATS:
+        a[name] = getattr(r, name)[kk, cc]
+    return a.tobytes()
 
 
 def _direct_rows(r: Rollup, point_ids: NDArray[np.int64], bucket_mask: NDArray[np.bool_]) -> bytes:
     """Binary COPY rows of ``rollup_<res>`` for the non-empty cells of the masked buckets, in
     (point, bucket) order (the primary key's, so index inserts stay local)."""
-    cell = (r.n > 0) & bucket_mask[:, None]
-    cc, kk = np.nonzero(cell.T)
-    a = np.empty(cc.size, dtype=_DIRECT_DT)
-    a["nf"] = 9
-    for name, size in (("l0", 4), ("l1", 8), ("l2", 8), ("l3", 8), ("l4", 8), ("l5", 8), ("l6", 8), ("l7", 8),
-                       ("l8", 8)):
-        a[name] = size
-    a["point"] = point_ids[cc]
-    a["bucket"] = r.bucket_ns[kk] // 1000 - _PG_EPOCH_US
-    a["n"] = r.n[kk, cc]
-    a["vmin"] = r.vmin[kk, cc]
-    a["vmax"] = r.vmax[kk, cc]
-    a["vsum"] = r.vsum[kk, cc]
-    a["vsumsq"] = r.vsumsq[kk, cc]
-    a["last_value"] = r.last_value[kk, cc]
-    a["last_t_ns"] = r.last_t_ns[kk, cc]
-    return a.tobytes()
+    cc, kk = np.nonzero(((r.n > 0) & bucket_mask[:, None]).T)
+    return _binary_rows([("point", ">i4", point_ids[cc])], r, kk, cc)
+
+
+_DIRECT_ROW_BYTES = 2 + 9 * 4 + 4 + 8 * 8
+"""Size of one binary COPY row of ``rollup_1m`` [bytes]."""
 
 
 class DirectConflict(RuntimeError):
@@ -203,41 +200,10 @@ class DirectConflict(RuntimeError):
 
 
 def _copy_rows(r: Rollup, *, res: int, channel_id: int, bucket_mask: NDArray[np.bool_] | None = None) -> bytes:
-    """PostgreSQL binary COPY rows (no header/trailer) of the non-empty cells of ``r``."""
+    """Binary COPY rows of the staging table for the non-empty cells of ``r`` (of the masked buckets)."""
     cell = r.n > 0 if bucket_mask is None else (r.n > 0) & bucket_mask[:, None]
     kk, cc = np.nonzero(cell)
-    m = kk.size
-    dt = np.dtype([
-        ("nf", ">i2"),
-        ("l0", ">i4"), ("res", ">i2"),
-        ("l1", ">i4"), ("chan", ">i4"),
-        ("l2", ">i4"), ("col", ">i4"),
-        ("l3", ">i4"), ("bucket", ">i8"),
-        ("l4", ">i4"), ("n", ">i8"),
-        ("l5", ">i4"), ("vmin", ">f8"),
-        ("l6", ">i4"), ("vmax", ">f8"),
-        ("l7", ">i4"), ("vsum", ">f8"),
-        ("l8", ">i4"), ("vsumsq", ">f8"),
-        ("l9", ">i4"), ("last_value", ">f8"),
-        ("l10", ">i4"), ("last_t_ns", ">i8"),
-    ])
-    a = np.empty(m, dtype=dt)
-    a["nf"] = 11
-    for name, size in (("l0", 2), ("l1", 4), ("l2", 4), ("l3", 8), ("l4", 8), ("l5", 8), ("l6", 8),
-                       ("l7", 8), ("l8", 8), ("l9", 8), ("l10", 8)):
-        a[name] = size
-    a["res"] = res
-    a["chan"] = channel_id
-    a["col"] = cc
-    a["bucket"] = r.bucket_ns[kk] // 1000 - _PG_EPOCH_US
-    a["n"] = r.n[kk, cc]
-    a["vmin"] = r.vmin[kk, cc]
-    a["vmax"] = r.vmax[kk, cc]
-    a["vsum"] = r.vsum[kk, cc]
-    a["vsumsq"] = r.vsumsq[kk, cc]
-    a["last_value"] = r.last_value[kk, cc]
-    a["last_t_ns"] = r.last_t_ns[kk, cc]
-    return a.tobytes()
+    return _binary_rows([("res", ">i2", res), ("chan", ">i4", channel_id), ("col", ">i4", cc)], r, kk, cc)
 
 
 _STAGE_ROW_BYTES = 2 + 11 * 4 + 2 + 4 + 4 + 8 * 8
@@ -328,7 +294,7 @@ class RollupStage:
             self._copy = self._copy_cm.__enter__()
             self._copy.write(_HEADER)
         self._copy.write(payload)
-        m = len(payload) // _DIRECT_DT.itemsize
+        m = len(payload) // _DIRECT_ROW_BYTES
         self.direct_rows += m
         return m
 

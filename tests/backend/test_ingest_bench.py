@@ -1,0 +1,27 @@
+"""`canopy bench ingest --memory-gb`: the large-file writer and the child-process memory figure."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from backend.ingest import synth
+from backend.ingest.bench import T0, run_memory_bench
+from twin.telemetry.reader import open_telemetry
+
+
+def test_write_large_reaches_the_size_block_by_block(tmp_path):
+    f = tmp_path / "big.mcap"
+    n = synth.write_large(f, facility_id="fac", zones={"a": 3, "b": 2}, t0_ns=T0, target_bytes=200_000,
+                          block_samples=100)
+    assert f.stat().st_size >= 200_000 and n % 100 == 0
+    with open_telemetry(f) as tf:
+        b = tf.read_zone_batch("b", T0, T0 + n * 10**9)
+    assert b.t_ns.tolist() == (T0 + np.arange(n, dtype=np.int64) * 10**9).tolist()
+
+
+def test_memory_bench_ingests_every_value_in_a_child_process():
+    out = run_memory_bench(gigabytes=0.003)
+    assert out["memory_file_gb"] >= 0.003
+    assert out["memory_values"] % 1800 == 0 and out["memory_values"] > 0  # 6 zones x 300 points per sample
+    assert 50 < out["memory_peak_rss_mib"] < 4096  # the child's own peak, not this process's
+    assert out["memory_ingest_points_per_s"] == out["memory_values"] / out["memory_ingest_s"]
