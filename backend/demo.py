@@ -105,6 +105,7 @@ def _live(engine, store, fleet, settings: Settings, console: Console, *, seconds
     ing = LiveIngest(engine, store, session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
                      flush_interval_s=0.5, fold_interval_s=2.0, spool_dir=settings.home_dir / "live-spool")
     ing.start()
+    live_t0 = time.time_ns() // 60_000_000_000 * 60  # minute of the start [s since the epoch]
     first = fleet.entries[0]
     agent = build_agent(first.facility, buffer_dir=settings.home_dir / "edge" / first.id, source="diurnal",
                         connect=[f"tcp/127.0.0.1:{port}"])
@@ -145,12 +146,13 @@ def _live(engine, store, fleet, settings: Settings, console: Console, *, seconds
     s = ing.summary()
     with engine.connect() as conn:
         rolled = int(conn.execute(sa.text(
-            "SELECT coalesce(sum(r.n), 0) FROM rollup_1h r JOIN points p ON p.id = r.point_id "
-            "JOIN zones z ON z.id = p.zone_id WHERE z.facility_id = :f AND p.index = 0"), {"f": first.id}).scalar())
+            "SELECT coalesce(sum(r.n), 0) FROM rollup_1m r JOIN points p ON p.id = r.point_id "
+            "JOIN zones z ON z.id = p.zone_id WHERE z.facility_id = :f AND p.index = 0 "
+            "AND r.bucket >= to_timestamp(:t0)"), {"f": first.id, "t0": live_t0}).scalar())
     p99 = s["age_p99_s"]
     console.print(f"Zenoh: {s['by_transport'].get('zenoh', 0)} zone samples received, {s['committed']} committed "
-                  f"(p99 sample time -> commit {p99 if p99 is None else round(p99, 3)} s), {rolled} rolled up for "
-                  f"{first.id}, {s['segments_closed']} MCAP segment(s) archived")
+                  f"(p99 sample time -> commit {p99 if p99 is None else round(p99, 3)} s), {rolled} zone samples of "
+                  f"{first.id} in the rollups, {s['segments_closed']} MCAP segment(s) archived")
     console.print(mqtt_note + (f" -> {s['by_transport'].get('mqtt', 0)} received" if client is not None else ""))
     return {"received": s["received"], "committed": s["committed"], "rolled_up": rolled,
             "by_transport": s["by_transport"], "segments_closed": s["segments_closed"], "age_p99_s": p99}

@@ -36,6 +36,7 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     received = int(live[0].split()[1])
     committed = int(live[0].split(" committed")[0].rsplit(" ", 1)[1])
     assert received > 0 and committed >= received, live[0]
+    assert f" {received} zone samples of " in live[0], live[0]  # every Zenoh sample folded into the rollups
     assert "MCAP segment(s) archived" in live[0] and not live[0].endswith(" 0 MCAP segment(s) archived")
     assert "resolution=15m -> 2 buckets (degC" in out
     assert "demo finished" in out
