@@ -127,7 +127,7 @@ def run_memory_bench(*, gigabytes: float) -> dict:
         drop_database()
 
 
-def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
+def run_bench(*, quick: bool, live_seconds: float | None = None, skip_live: bool = False) -> dict:
     """Run the benchmark; return the figures (see the module docstring)."""
     from fastapi.testclient import TestClient
 
@@ -191,7 +191,9 @@ def run_bench(*, quick: bool, live_seconds: float | None = None) -> dict:
             }
     finally:
         drop_database()
-    if not quick or live_seconds is not None:
+    if skip_live:
+        out["live_note"] = "--skip-live: the live run was skipped"
+    elif not quick or live_seconds is not None:
         from .live import run_live_bench
 
         live = run_live_bench(facilities=30, points=1800, seconds=600, quick_seconds=live_seconds)
@@ -206,12 +208,13 @@ def bench(
     quick: bool = typer.Option(False, "--quick", help="10 minutes of data instead of 1 hour; no live run"),
     live_seconds: float = typer.Option(None, "--live-seconds", help="run the live benchmark for this many seconds "
                                                                       "instead of 600 (also with --quick)"),
+    skip_live: bool = typer.Option(False, "--skip-live", help="no live run (file and query figures only)"),
     memory_gb: float = typer.Option(None, "--memory-gb", min=0.01, max=100.0,
                                     help="also write a file of this many GB and report the peak memory of "
                                          "ingesting it (issue #6: 5)"),
 ) -> None:
     """Ingest throughput vs. raw mcap read, peak memory, 1-week query p99, live Zenoh loss and p99 latency."""
-    figures = run_bench(quick=quick, live_seconds=live_seconds)
+    figures = run_bench(quick=quick, live_seconds=live_seconds, skip_live=skip_live)
     if memory_gb is not None:
         figures.update(run_memory_bench(gigabytes=memory_gb))
     if json_out:

@@ -395,12 +395,9 @@ class RollupStage:
         self.pause()
         self._stage_pending()
         out: dict[str, int] = {}
-        for part in self._created:
-            self.conn.execute(sa.text(f'ANALYZE {PARTITION_SCHEMA}."{part}"'))
         if self.rows == 0:
             return {f"rollup_{name}": self.direct_rows if name == "1m" else 0 for name in RESOLUTIONS}
         self.conn.execute(sa.text("SET LOCAL work_mem = '64MB'"))
-        self.conn.execute(sa.text(f"ANALYZE {_STAGE}"))
         if unique:
             select = (f"SELECT m.point_id, s.bucket, s.n, s.vmin, s.vmax, s.vsum, s.vsumsq, s.last_value, s.last_t_ns "
                       f"FROM {_STAGE} s JOIN {_MAP} m ON m.chan = s.chan AND m.col = s.col WHERE s.res = :res")
@@ -411,7 +408,7 @@ class RollupStage:
                       "GROUP BY m.point_id, s.bucket")
         for name in RESOLUTIONS:
             table = f"rollup_{name}"
-            created = ensure_partitions(self.conn, table=table, res_code=RES_CODES[name])
+            ensure_partitions(self.conn, table=table, res_code=RES_CODES[name])
             r = self.conn.execute(sa.text(f"""
                 INSERT INTO {table} AS r (point_id, bucket, n, vmin, vmax, vsum, vsumsq, last_value, last_t_ns)
                 {select}
@@ -426,8 +423,10 @@ class RollupStage:
                     last_t_ns = GREATEST(r.last_t_ns, EXCLUDED.last_t_ns)
             """), {"res": RES_CODES[name]})
             out[table] = r.rowcount + (self.direct_rows if name == "1m" else 0)
-            for part in created:  # planner statistics for a new partition (autovacuum takes over later)
-                self.conn.execute(sa.text(f'ANALYZE {PARTITION_SCHEMA}."{part}"'))
+        # No ANALYZE of the staging table or of new partitions in the ingest transaction (it cost
+        # 15 % of a file's ingest): the statements on them are primary-key probes and hash joins
+        # whose sizes the planner takes from the relations' physical size; autovacuum analyzes
+        # new partitions after the commit.
         return out
 
 
