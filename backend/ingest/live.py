@@ -222,14 +222,22 @@ def _unpack_rows(rows: list) -> dict[int, tuple[NDArray[np.int64], NDArray[np.ui
 
 def _zone_catalogues(conn: Connection, zone_ids: list[int]) -> list[tuple[int, str, list[tuple[int, PointInfo]]]]:
     """``(zone id, zone key, [(point id, PointInfo)] in column order)`` of registered zones."""
-    rows = conn.execute(sa.select(Zone.id, Zone.key, Point.id, Point.index, Point.name, Point.quantity, Point.unit,
-                                  Point.sensor).join(Point, Point.zone_id == Zone.id)
-                        .where(Zone.id.in_(zone_ids)).order_by(Zone.id, Point.index)).all()
-    out: dict[int, tuple[str, list]] = {}
-    for zid, key, pid, idx, name, qty, unit, sensor in rows:
-        out.setdefault(zid, (key, []))[1].append((pid, PointInfo(index=idx, name=name, quantity=qty, unit=unit,
-                                                                 sensor=sensor)))
-    return [(zid, key, pts) for zid, (key, pts) in out.items()]
+    rows = conn.execute(sa.text(  # one row of arrays per zone, not one row object per point
+        "SELECT z.id, z.key, array_agg(p.id ORDER BY p.index), array_agg(p.index ORDER BY p.index), "
+        "array_agg(p.name ORDER BY p.index), array_agg(p.quantity ORDER BY p.index), "
+        "array_agg(p.unit ORDER BY p.index), array_agg(p.sensor ORDER BY p.index) "
+        "FROM zones z JOIN points p ON p.zone_id = z.id WHERE z.id = ANY(CAST(:z AS int[])) GROUP BY z.id, z.key"),
+        {"z": list(zone_ids)}).all()
+    return [(zid, key, [(pid, PointInfo(index=i, name=n, quantity=q, unit=u, sensor=sn))
+                        for pid, i, n, q, u, sn in zip(ids, idx, names, qty, units, sensors)])
+            for zid, key, ids, idx, names, qty, units, sensors in rows]
+
+
+def _zone_info_of(zone_id: int, pts: list[tuple[int, PointInfo]]) -> _ZoneInfo | None:
+    """The flush's view of a zone's catalogue; None unless its points have the indices 0..n-1."""
+    if not pts or [p.index for _, p in pts] != list(range(len(pts))):
+        return None
+    return _ZoneInfo(zone_id, [pid for pid, _ in pts], [p for _, p in pts])
 
 
 def _parse_key(key: str) -> tuple[str, str] | None:
@@ -518,19 +526,14 @@ class LiveIngest:
         todo = [k for k in keys if k not in self._zones and k not in self._neg]
         if len(todo) < 2:
             return
-        rows = conn.execute(sa.text(
-            "SELECT z.facility_id, z.key, z.id, array_agg(p.id ORDER BY p.index), array_agg(p.index ORDER BY p.index), "
-            "array_agg(p.name ORDER BY p.index), array_agg(p.quantity ORDER BY p.index), "
-            "array_agg(p.unit ORDER BY p.index), array_agg(p.sensor ORDER BY p.index) "
-            "FROM zones z JOIN points p ON p.zone_id = z.id "
-            "JOIN unnest(CAST(:f AS text[]), CAST(:k AS text[])) AS u(f, k) ON u.f = z.facility_id AND u.k = z.key "
-            "GROUP BY z.facility_id, z.key, z.id"), {"f": [f for f, _ in todo], "k": [z for _, z in todo]}).all()
-        for fac, key, zid, ids, idx, names, qty, units, sensors in rows:
-            if list(idx) != list(range(len(idx))):
-                continue  # _zone_info reports it
-            self._zones[(fac, key)] = _ZoneInfo(zid, list(ids), [
-                PointInfo(index=i, name=n, quantity=q, unit=u, sensor=sn)
-                for i, n, q, u, sn in zip(idx, names, qty, units, sensors)])
+        keys = {zid: (fac, key) for fac, key, zid in conn.execute(sa.text(
+            "SELECT z.facility_id, z.key, z.id FROM zones z "
+            "JOIN unnest(CAST(:f AS text[]), CAST(:k AS text[])) AS u(f, k) ON u.f = z.facility_id AND u.k = z.key"),
+            {"f": [f for f, _ in todo], "k": [z for _, z in todo]})}
+        for zid, _, pts in _zone_catalogues(conn, list(keys)):
+            info = _zone_info_of(zid, pts)
+            if info is not None:  # else _zone_info reports the catalogue
+                self._zones[keys[zid]] = info
 
     def _zone_info(self, conn: Connection, fac: str, zone: str) -> tuple[_ZoneInfo | None, str, str]:
         key = (fac, zone)
@@ -547,15 +550,13 @@ class LiveIngest:
             if zid is None:
                 kind, why = "unknown_zone", f"zone {zone!r} of facility {fac!r} is not registered"
             else:
-                rows = conn.execute(sa.select(Point.id, Point.index, Point.name, Point.quantity, Point.unit,
-                                              Point.sensor).where(Point.zone_id == zid).order_by(Point.index)).all()
-                if not rows or [r.index for r in rows] != list(range(len(rows))):
+                cat = _zone_catalogues(conn, [zid])
+                info = _zone_info_of(zid, cat[0][2]) if cat else None
+                if info is None:
+                    idx = [p.index for _, p in cat[0][2]] if cat else []
                     kind, why = "catalogue", (f"zone {fac}/{zone}: expected registered points with indices "
-                                              f"0..n-1, found indices {[r.index for r in rows][:10]}")
+                                              f"0..n-1, found indices {idx[:10]}")
                 else:
-                    info = _ZoneInfo(zid, [r.id for r in rows], [
-                        PointInfo(index=r.index, name=r.name, quantity=r.quantity, unit=r.unit, sensor=r.sensor)
-                        for r in rows])
                     self._zones[key] = info
                     self._neg.pop(key, None)
                     return info, "", ""

@@ -316,19 +316,8 @@ class _Handler:
     # -------------------------------------------------------------- messages
 
     def on_message(self, ch: ChannelStats, msg: MR.Message, *, index: int, offset: int) -> None:
-        z = self.zones.get(ch.id)
-        if z is not None:
-            if not z.msgs:
-                z.first_index = index
-            z.msgs.append(msg.data)
-            z.logt.append(msg.log_time)
-            if len(z.msgs) * len(z.points) >= self.policy.batch_values:
-                self._flush(z, final=False)
-        elif ch.id in self.fault_channels:
-            try:
-                self.faults.append(FaultLabel.from_json(msg.data))
-            except TelemetryFormatError as exc:
-                raise WrongSchema(f"Message #{index} on {FAULTS_TOPIC!r} at byte offset {offset}: fault label: {exc}") from exc
+        """A top-level Message record (outside chunks)."""
+        self.on_messages(ch, [msg.log_time], [msg.data], first_index=index, offset=offset)
 
     def on_messages(self, ch: ChannelStats, log_times: list[int], datas: list[bytes], *, first_index: int,
                     offset: int) -> None:
@@ -346,8 +335,8 @@ class _Handler:
                 try:
                     self.faults.append(FaultLabel.from_json(d))
                 except TelemetryFormatError as exc:
-                    raise WrongSchema(f"Message #{first_index + i} on {FAULTS_TOPIC!r} in the chunk at byte offset "
-                                      f"{offset}: fault label: {exc}") from exc
+                    raise WrongSchema(f"Message #{first_index + i} on {FAULTS_TOPIC!r} (record or chunk at byte "
+                                      f"offset {offset}): fault label: {exc}") from exc
 
     def on_end(self, result: ScanResult) -> None:
         for z in self.zones.values():
@@ -582,28 +571,25 @@ def ingest_file(
                         sha256=digest, status="already_ingested", object_id=row.id, kind=row.kind,
                         facility_id=row.facility_id, size_bytes=row.size_bytes, message_count=row.message_count,
                         channel_count=row.channel_count, elapsed_s=time.perf_counter() - t0)
-                stage = RollupStage(conn)
-                handler = _Handler(conn, stage, policy, now_ns)
-                try:
-                    scan = scan_mcap(p, handler)
-                    stage.pause()
-                except DirectConflict:
-                    if not policy.direct_copy:  # pragma: no cover - the staged path never raises it
-                        raise
-                    log.warning("ingest %s: a direct rollup row met an existing key; retrying with every row "
-                                "staged and upserted", original_name or p.name)
-                    trans.rollback()
-                    retry = True
-                else:
-                    retry = False
-                if retry:
-                    trans = conn.begin()
-                    conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"),
-                                 {"k": f"canopy.object:{digest}"})
-                    policy = dataclasses.replace(policy, direct_copy=False)
+                # The direct COPY path first; should a direct row meet an existing key, the whole
+                # file once more with every row staged and upserted.
+                attempts = [policy] + ([dataclasses.replace(policy, direct_copy=False)] if policy.direct_copy else [])
+                for i, attempt in enumerate(attempts):
                     stage = RollupStage(conn)
-                    handler = _Handler(conn, stage, policy, now_ns)
-                    scan = scan_mcap(p, handler)
+                    handler = _Handler(conn, stage, attempt, now_ns)
+                    try:
+                        scan = scan_mcap(p, handler)
+                        stage.pause()
+                        break
+                    except DirectConflict:
+                        if i == len(attempts) - 1:  # pragma: no cover - the staged path never raises it
+                            raise
+                        log.warning("ingest %s: a direct rollup row met an existing key; retrying with every row "
+                                    "staged and upserted", original_name or p.name)
+                        trans.rollback()
+                        trans = conn.begin()
+                        conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"),
+                                     {"k": f"canopy.object:{digest}"})
                 hook("staged")
                 result = _index(conn, scan, handler, digest=digest, size=size, source=source,
                                 original_name=original_name or p.name, policy=policy)

@@ -230,7 +230,6 @@ class RollupStage:
         self._copy = None
         self._cursor = None
         self._months: set[str] | None = None
-        self._created: list[str] = []
         self._pending: list[bytes] = []
         self._pending_bytes = 0
 
@@ -278,10 +277,11 @@ class RollupStage:
 
     def _write_direct(self, r: Rollup, point_ids: NDArray[np.int64], mask: NDArray[np.bool_]) -> int:
         ym = np.unique(r.bucket_ns[mask].astype("datetime64[ns]").astype("datetime64[M]").astype(np.int64))
-        months = {f"rollup_1m_p{1970 + int(m) // 12:04d}_{int(m) % 12 + 1:02d}" for m in ym}
-        if self._months is None or not months <= self._months:
+        months = {datetime(1970 + int(m) // 12, int(m) % 12 + 1, 1, tzinfo=timezone.utc) for m in ym}
+        names = {partition_name("rollup_1m", m) for m in months}
+        if self._months is None or not names <= self._months:
             self.pause()
-            self._ensure_months(months)
+            self._ensure_months(months, names)
         payload = _direct_rows(r, point_ids, mask)
         if not payload:
             return 0
@@ -298,30 +298,16 @@ class RollupStage:
         self.direct_rows += m
         return m
 
-    def _ensure_months(self, months: set[str]) -> None:
+    def _ensure_months(self, months: set[datetime], names: set[str]) -> None:
+        """Make sure ``rollup_1m`` has the partitions ``names`` of the month starts ``months``."""
         if not is_partitioned(self.conn, "rollup_1m"):
-            self._months = months | (self._months or set())
+            self._months = names | (self._months or set())
             return
-        existing = set(self.conn.execute(sa.text(
-            "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid "
-            "JOIN pg_class p ON p.oid = i.inhparent WHERE p.relname = 'rollup_1m'")).scalars())
-        missing = sorted(months - existing)
-        if missing:
-            self.conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('canopy.rollup_partitions'))"))
-            existing = set(self.conn.execute(sa.text(
-                "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid "
-                "JOIN pg_class p ON p.oid = i.inhparent WHERE p.relname = 'rollup_1m'")).scalars())
-            for name in missing:
-                if name in existing:
-                    continue
-                y, m = int(name[-7:-3]), int(name[-2:])
-                lo, hi = month_bounds(datetime(y, m, 1, tzinfo=timezone.utc))
-                self.conn.execute(sa.text(
-                    f'CREATE TABLE {PARTITION_SCHEMA}."{name}" PARTITION OF public.rollup_1m '
-                    f"FOR VALUES FROM ('{lo.isoformat()}') TO ('{hi.isoformat()}')"))
-                self._created.append(name)
-                existing.add(name)
-        self._months = existing
+        if self._months is None:
+            self._months = existing_partitions(self.conn, "rollup_1m")
+        if not names <= self._months:
+            create_partitions(self.conn, table="rollup_1m", months=months)
+            self._months |= names
 
     def pause(self) -> None:
         """End the open direct COPY, if any (before any other statement on the connection).
@@ -378,12 +364,7 @@ class RollupStage:
 
     def map_points(self, channel_id: int, point_ids: list[int]) -> None:
         """Declare that column ``i`` of ``channel_id`` is point ``point_ids[i]``."""
-        self.pause()
-        raw = self.conn.connection.driver_connection
-        with raw.cursor() as cur:
-            with cur.copy(f"COPY {_MAP} (chan, col, point_id) FROM STDIN") as cp:
-                for i, pid in enumerate(point_ids):
-                    cp.write_row((channel_id, i, pid))
+        self.map_points_many({channel_id: point_ids})
 
     def merge(self, *, unique: bool = False) -> dict[str, int]:
         """Upsert the staged rollups into ``rollup_1m/15m/1h``; returns rows upserted per table.
@@ -451,31 +432,41 @@ def partition_name(table: str, lo: datetime) -> str:
     return f"{table}_p{lo.year:04d}_{lo.month:02d}"
 
 
-def ensure_partitions(conn: Connection, *, table: str, res_code: int) -> list[str]:
-    """Create the monthly partitions of ``table`` that the staged rows need; return the created names.
-
-    A transaction-scoped advisory lock serialises concurrent creators; the DDL is part of the
-    ingest transaction, so a failed ingest leaves no new partition either.
-    """
-    if not is_partitioned(conn, table):
-        return []
-    months = conn.execute(sa.text(
-        f"SELECT DISTINCT date_trunc('month', bucket AT TIME ZONE 'UTC') FROM {_STAGE} WHERE res = :res"),
-        {"res": res_code}).scalars().all()
-    if not months:
-        return []
-    conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('canopy.rollup_partitions'))"))
-    existing = set(conn.execute(sa.text(
+def existing_partitions(conn: Connection, table: str) -> set[str]:
+    """Names of ``table``'s partitions."""
+    return set(conn.execute(sa.text(
         "SELECT c.relname FROM pg_inherits i JOIN pg_class c ON c.oid = i.inhrelid "
         "JOIN pg_class p ON p.oid = i.inhparent WHERE p.relname = :t"), {"t": table}).scalars())
+
+
+def create_partitions(conn: Connection, *, table: str, months) -> list[str]:
+    """Create ``table``'s monthly partitions for the UTC month starts ``months`` that do not exist;
+    return the created names.
+
+    A transaction-scoped advisory lock serialises concurrent creators; the DDL is part of the
+    caller's (ingest) transaction, so a failed ingest leaves no new partition either.
+    """
+    conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext('canopy.rollup_partitions'))"))
+    existing = existing_partitions(conn, table)
     created = []
     for m in sorted(months):
-        lo, hi = month_bounds(m.replace(tzinfo=timezone.utc))
+        lo, hi = month_bounds(m)
         name = partition_name(table, lo)
         if name in existing:
             continue
         conn.execute(sa.text(
             f'CREATE TABLE {PARTITION_SCHEMA}."{name}" PARTITION OF public.{table} '
             f"FOR VALUES FROM ('{lo.isoformat()}') TO ('{hi.isoformat()}')"))
+        existing.add(name)
         created.append(name)
     return created
+
+
+def ensure_partitions(conn: Connection, *, table: str, res_code: int) -> list[str]:
+    """Create the monthly partitions of ``table`` that the staged rows need; return the created names."""
+    if not is_partitioned(conn, table):
+        return []
+    months = conn.execute(sa.text(
+        f"SELECT DISTINCT date_trunc('month', bucket AT TIME ZONE 'UTC') FROM {_STAGE} WHERE res = :res"),
+        {"res": res_code}).scalars().all()
+    return create_partitions(conn, table=table, months=[m.replace(tzinfo=timezone.utc) for m in months])
