@@ -62,6 +62,7 @@ MAX_POINTS_PER_ZONE = 65_536
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 AccuracyKind = Literal["absolute", "relative"]
+_ACCURACY_KINDS = get_args(AccuracyKind)
 
 
 def check_id(value: str, *, what: str) -> str:
@@ -130,9 +131,9 @@ class PointInfo:
                 )
         if not self.name:
             raise TelemetryFormatError("PointInfo.name: expected a non-empty name, found ''")
-        if self.accuracy_kind not in get_args(AccuracyKind):
+        if self.accuracy_kind not in _ACCURACY_KINDS:
             raise TelemetryFormatError(
-                f"PointInfo.accuracy_kind: expected one of {get_args(AccuracyKind)}, "
+                f"PointInfo.accuracy_kind: expected one of {_ACCURACY_KINDS}, "
                 f"found {self.accuracy_kind!r}"
             )
         if not isinstance(self.accuracy, (int, float)) or isinstance(self.accuracy, bool):
