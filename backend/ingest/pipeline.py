@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 import tomllib
 from collections.abc import Callable
@@ -59,7 +60,8 @@ from twin.telemetry.schema import (
 )
 from twin.telemetry.writer import FAULTS_TOPIC, METADATA_NAME, SPEC_ATTACHMENT_NAME, telemetry_topic
 
-from ..archive.store import ObjectStore, sha256_file
+from ..alarms import evaluate_alarms
+from ..archive.store import ObjectStore, PutResult, sha256_file
 from ..db.models import Facility, Point, Zone
 from ..db.models_ingest import ArchiveChannel, ArchiveObject, IngestEvent, ZoneCoverage
 from .errors import (
@@ -70,14 +72,15 @@ from .errors import (
     UnknownZone,
     WrongSchema,
 )
-from .rollup import DirectConflict, RollupStage
-from .scan import ChannelStats, ScanResult, scan_mcap
+from .rollup import DirectConflict, IncrementalRollups, RollupStage
+from .scan import ChannelStats, ScanResult, scan_mcap, summary_channels
 
 log = logging.getLogger(__name__)
 
 NS = 1_000_000_000
 _MAX_TAIL_VALUES = 4_000_000
-"""Largest open hour carried between batches [values] (1 h of 1 Hz samples of 1,100 points)."""
+"""Largest open minute carried between batches [values] (a minute of 1 kHz samples of 66 points);
+a larger one is rolled up at once and the zone's rows merged with grouping."""
 Source = Literal["upload", "cli", "live"]
 Status = Literal["ingested", "already_ingested"]
 QUALITY_FLAGS = {"stale": QUALITY_STALE, "out_of_range": QUALITY_OUT_OF_RANGE, "device_fault": QUALITY_DEVICE_FAULT}
@@ -101,6 +104,8 @@ class IngestPolicy:
         median sample spacing apart [-].
     batch_values : int
         Values decoded and rolled up per batch [-]; bounds memory (about 40 bytes per value).
+        Batches much smaller than a file let the rows of one batch be inserted by the server
+        while the next is parsed.
     direct_copy : bool
         Stream the 1-minute rows of buckets outside stored coverage straight into ``rollup_1m``
         for zones whose points are all registered (:mod:`backend.ingest.rollup`); ``False``
@@ -110,7 +115,7 @@ class IngestPolicy:
     future_tolerance_s: float = 300.0
     backstep_tolerance_s: float = 1.0
     gap_factor: float = 3.0
-    batch_values: int = 2_000_000
+    batch_values: int = 262_144
     direct_copy: bool = True
 
 
@@ -165,9 +170,7 @@ class _Zone:
     q_first: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     q_last: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     point_ids: NDArray[np.int64] | None = None
-    tail_t: NDArray[np.int64] | None = None
-    tail_v: NDArray[np.floating] | None = None
-    unique: bool = True
+    acc: IncrementalRollups = field(default_factory=lambda: IncrementalRollups(max_tail_values=_MAX_TAIL_VALUES))
 
 
 def _merge_intervals(starts: NDArray[np.int64], ends: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -226,6 +229,56 @@ class _Handler:
         self.faults: list[FaultLabel] = []
         self.values_rolled_up = 0
         self.skipped = 0
+        self._known_facility: str | None = None
+        self._pre: dict[str, tuple[int | None, NDArray[np.int64], NDArray[np.int64], dict[str, tuple]]] = {}
+
+    def prefetch(self, channels: list[MR.Channel]) -> None:
+        """Before the scan, read in one round what :meth:`on_channel` needs of the Canopy zones
+        the file's summary names (facility, zone locks in key order, zone ids, coverage,
+        registered points): the scan then runs no query when it meets their channels, so the
+        direct COPY is not paused per channel. A hint only: the channels are checked when the
+        scan reaches them, and a zone not prefetched is read then."""
+        zones: set[str] = set()
+        facs: set[str] = set()
+        for c in channels:
+            md = c.metadata
+            try:
+                fac = check_id(md.get("canopy.facility_id"), what="canopy.facility_id")
+                zone = check_id(md.get("canopy.zone_id"), what="canopy.zone_id")
+            except TelemetryFormatError:
+                continue
+            if c.topic == telemetry_topic(fac, zone):
+                facs.add(fac)
+                zones.add(zone)
+        if len(facs) != 1:
+            return
+        self.stage.load_partitions()
+        fac = facs.pop()
+        if self.conn.execute(sa.select(Facility.id).where(Facility.id == fac)).scalar() is None:
+            return  # on_channel reports it, naming the channel
+        self._known_facility = fac
+        keys = sorted(zones)
+        # In key order (unnest keeps the array's): concurrent ingests of overlapping zone sets cannot deadlock.
+        self.conn.execute(sa.text("SELECT count(pg_advisory_xact_lock(hashtext(k))) FROM unnest(CAST(:k AS text[])) k"),
+                          {"k": [f"canopy.zone:{fac}/{k}" for k in keys]})
+        ids = dict(self.conn.execute(sa.select(Zone.key, Zone.id).where(Zone.facility_id == fac,
+                                                                          Zone.key.in_(keys))).all())
+        cov: dict[int, list[tuple[int, int]]] = {}
+        pts: dict[int, dict[str, Any]] = {}
+        if ids:
+            for zid, a, b in self.conn.execute(sa.select(ZoneCoverage.zone_id, ZoneCoverage.start_ns, ZoneCoverage.end_ns)
+                                               .where(ZoneCoverage.zone_id.in_(list(ids.values())))):
+                cov.setdefault(zid, []).append((a, b))
+            for zid, *cols in self.conn.execute(sa.text(  # arrays per zone: 6 rows, not 1,800
+                    'SELECT zone_id, array_agg(name), array_agg(id), array_agg("index"), array_agg(unit), '
+                    "array_agg(quantity) FROM points WHERE zone_id = ANY(:z) GROUP BY zone_id"),
+                    {"z": list(ids.values())}):
+                pts[zid] = _registered_rows(*cols)
+        for k in keys:
+            zid = ids.get(k)
+            c = cov.get(zid, []) if zid is not None else []
+            cs, ce = _merge_intervals(np.array([a for a, _ in c], np.int64), np.array([b for _, b in c], np.int64))
+            self._pre[k] = (zid, cs, ce, pts.get(zid, {}))
 
     # -------------------------------------------------------------- channels
 
@@ -266,43 +319,41 @@ class _Handler:
                 if len(getattr(p, attr)) > lim:
                     raise bad(f"point {p.name!r} {attr}", f"at most {lim} characters", len(getattr(p, attr)))
         if self.facility is None:
-            self._check_facility(fac, where)
+            if fac != self._known_facility:
+                self._check_facility(fac, where)
             self.facility = fac
         elif fac != self.facility:
             raise bad("facility", f"{self.facility!r} (one facility per file)", repr(fac))
         if zone in self.zone_keys:
             raise bad("zone", f"one channel per zone ({zone!r} is already channel {self.zone_keys[zone]})", "a second")
         self.zone_keys[zone] = ch.id
-        self.stage.pause()
-        # Serialise ingests of the same zone, so coverage read here stays true until commit.
-        self.conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"canopy.zone:{fac}/{zone}"})
-        zid = self.conn.execute(sa.select(Zone.id).where(Zone.facility_id == fac, Zone.key == zone)).scalar()
-        if zid is None:
-            cs = ce = np.zeros(0, np.int64)
+        pre = self._pre.get(zone) if fac == self._known_facility else None
+        if pre is not None:
+            zid, cs, ce, registered = pre
         else:
-            rows = self.conn.execute(sa.select(ZoneCoverage.start_ns, ZoneCoverage.end_ns)
-                                     .where(ZoneCoverage.zone_id == zid)).all()
-            cs, ce = _merge_intervals(np.array([r[0] for r in rows], np.int64), np.array([r[1] for r in rows], np.int64))
+            self.stage.pause()
+            # Serialise ingests of the same zone, so coverage read here stays true until commit.
+            self.conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"canopy.zone:{fac}/{zone}"})
+            zid = self.conn.execute(sa.select(Zone.id).where(Zone.facility_id == fac, Zone.key == zone)).scalar()
+            registered = {}
+            if zid is None:
+                cs = ce = np.zeros(0, np.int64)
+            else:
+                rows = self.conn.execute(sa.select(ZoneCoverage.start_ns, ZoneCoverage.end_ns)
+                                         .where(ZoneCoverage.zone_id == zid)).all()
+                cs, ce = _merge_intervals(np.array([r[0] for r in rows], np.int64),
+                                          np.array([r[1] for r in rows], np.int64))
+                if self.policy.direct_copy:
+                    rows = self.conn.execute(sa.select(Point.name, Point.id, Point.index, Point.unit, Point.quantity)
+                                             .where(Point.zone_id == zid)).all()
+                    registered = _registered_rows(*zip(*rows)) if rows else {}
         z = self.zones[ch.id] = _Zone(ch=ch, offset=offset, key=zone, points=points, zone_id=zid, cov_start=cs,
                                       cov_end=ce)
         if zid is not None and self.policy.direct_copy:
-            ids = self._registered_ids(zid, points)
+            ids = _registered_ids(registered, points)
             if ids is not None:
                 z.point_ids = ids
                 self.stage.map_points(ch.id, ids.tolist())
-
-    def _registered_ids(self, zone_id: int, points: list[PointInfo]) -> NDArray[np.int64] | None:
-        """Point ids of the catalogue's columns when every point is registered exactly as the file
-        describes it (else None: :func:`_register` checks and registers after the scan)."""
-        rows = {r.name: r for r in self.conn.execute(
-            sa.select(Point.id, Point.name, Point.index, Point.unit, Point.quantity).where(Point.zone_id == zone_id))}
-        ids = []
-        for p in points:
-            r = rows.get(p.name)
-            if r is None or (r.index, r.unit, r.quantity) != (p.index, p.unit, p.quantity):
-                return None
-            ids.append(r.id)
-        return np.array(ids, dtype=np.int64)
 
     def _check_facility(self, fac: str, where: str) -> None:
         self.stage.pause()
@@ -343,18 +394,12 @@ class _Handler:
             self._flush(z, final=True)
 
     def _flush(self, z: _Zone, *, final: bool) -> None:
-        """Decode, check, filter and stage the buffered messages of a zone.
-
-        Unless ``final``, the samples of the last (still open) 1-hour bucket are carried over to
-        the next batch, so no two batches of a zone share a bucket at any resolution (the merge
-        then needs no grouping, and direct rows no upsert). A carried tail larger than
-        ``batch_values`` and :data:`_MAX_TAIL_VALUES` (very fast sampling) is staged anyway and the zone's rows are merged
-        with grouping.
-        """
+        """Decode, check, filter and roll up the buffered messages of a zone
+        (:class:`backend.ingest.rollup.IncrementalRollups`: rows are written as their buckets
+        close; ``final`` closes them all)."""
         if not z.msgs:
-            if final and z.tail_t is not None:
-                self._stage(z, z.tail_t, z.tail_v)
-                z.tail_t = z.tail_v = None
+            if final:
+                self._write(z, z.acc.push(np.zeros(0, np.int64), np.zeros((0, len(z.points))), final=True))
             return
         logt = np.array(z.logt, dtype=np.int64)
         msgs = z.msgs
@@ -413,32 +458,35 @@ class _Handler:
         if not keep.all():
             self.skipped += int((~keep).sum())
             t, v = t[keep], v[keep]
-        if z.tail_t is not None:
-            t, v = np.concatenate([z.tail_t, t]), np.concatenate([z.tail_v, v])
-            z.tail_t = z.tail_v = None
-        if t.size:
-            if np.any(np.diff(t) < 0):
-                o = np.argsort(t, kind="stable")
-                t, v = t[o], v[o]
-            if not final:
-                hour = t // (3600 * NS)
-                cut = int(np.searchsorted(hour, hour[-1], side="left"))
-                if (t.size - cut) * v.shape[1] <= max(self.policy.batch_values, _MAX_TAIL_VALUES):
-                    z.tail_t, z.tail_v = t[cut:], v[cut:]
-                    t, v = t[:cut], v[:cut]
-                else:
-                    z.unique = False
-            if t.size:
-                self._stage(z, t, v)
+        self.values_rolled_up += int(v.size - np.count_nonzero(np.isnan(v)))
+        self._write(z, z.acc.push(t, v, final=final))
         z.first_index += len(msgs)
         z.msgs = []
         z.logt = []
 
-    def _stage(self, z: _Zone, t: NDArray[np.int64], v: NDArray[np.floating]) -> None:
-        direct = z.point_ids is not None and z.unique
-        self.stage.add(t, v, channel_id=z.ch.id, point_ids=z.point_ids if direct else None,
-                       coverage=(z.cov_start, z.cov_end) if direct else None)
-        self.values_rolled_up += int(np.count_nonzero(~np.isnan(v)))
+    def _write(self, z: _Zone, rolls) -> None:
+        direct = z.point_ids is not None and z.acc.unique
+        self.stage.write(rolls, channel_id=z.ch.id, point_ids=z.point_ids if direct else None,
+                         coverage=(z.cov_start, z.cov_end) if direct else None)
+
+
+def _registered_rows(names, ids, indexes, units, quantities) -> dict[str, tuple[int, int, str, str]]:
+    """Registered points by name: ``(id, index, unit, quantity)``."""
+    return {n: (i, x, u, q) for n, i, x, u, q in zip(names, ids, indexes, units, quantities)}
+
+
+def _registered_ids(registered: dict[str, tuple[int, int, str, str]], points: list[PointInfo]
+                    ) -> NDArray[np.int64] | None:
+    """Point ids of the catalogue's columns when every point is registered (``registered``, from
+    :func:`_registered_rows`) exactly as the file describes it; else None (:func:`_register`
+    checks and registers after the scan)."""
+    ids = []
+    for p in points:
+        r = registered.get(p.name)
+        if r is None or r[1:] != (p.index, p.unit, p.quantity):
+            return None
+        ids.append(r[0])
+    return np.array(ids, dtype=np.int64)
 
 
 def _zone_from_spec(spec: bytes | None, facility: str, key: str) -> dict[str, Any]:
@@ -559,7 +607,9 @@ def ingest_file(
         digest = sha256 or sha256_file(p)[0]
         with engine.connect() as conn:
             trans = conn.begin()
-            put = None
+            put: PutResult | None = None
+            background: _Background | None = None
+            stage = None
             try:
                 conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"canopy.object:{digest}"})
                 row = conn.execute(sa.select(ArchiveObject).where(ArchiveObject.sha256 == digest)).first()
@@ -571,12 +621,15 @@ def ingest_file(
                         sha256=digest, status="already_ingested", object_id=row.id, kind=row.kind,
                         facility_id=row.facility_id, size_bytes=row.size_bytes, message_count=row.message_count,
                         channel_count=row.channel_count, elapsed_s=time.perf_counter() - t0)
+                if not move:  # copy (re-hashed) and fsync into the archive while the scan runs
+                    background = _Background(store.put_file, p, sha256=digest)
                 # The direct COPY path first; should a direct row meet an existing key, the whole
                 # file once more with every row staged and upserted.
                 attempts = [policy] + ([dataclasses.replace(policy, direct_copy=False)] if policy.direct_copy else [])
                 for i, attempt in enumerate(attempts):
                     stage = RollupStage(conn)
                     handler = _Handler(conn, stage, attempt, now_ns)
+                    handler.prefetch(summary_channels(p))
                     try:
                         scan = scan_mcap(p, handler)
                         stage.pause()
@@ -594,15 +647,19 @@ def ingest_file(
                 result = _index(conn, scan, handler, digest=digest, size=size, source=source,
                                 original_name=original_name or p.name, policy=policy)
                 hook("indexed")
-                result.rollup_rows = stage.merge(unique=all(z.unique for z in handler.zones.values()))
-                result.direct_rows = stage.direct_rows
+                result.rollup_rows = stage.merge(unique=all(z.acc.unique for z in handler.zones.values()))
+                result.direct_rows = sum(stage.direct_rows.values())
                 hook("merged")
-                put = store.put_file(p, sha256=digest, move=move)
+                put = background.result() if background is not None else store.put_file(p, sha256=digest, move=True)
                 hook("stored")
                 trans.commit()
-            except BaseException:
+            except BaseException as exc:
+                if stage is not None:
+                    stage.abort(exc)
                 if trans.is_active:
                     trans.rollback()
+                if put is None and background is not None:
+                    put = background.outcome()
                 if put is not None and put.created:
                     store.delete(digest)
                 raise
@@ -617,14 +674,41 @@ def ingest_file(
     return result
 
 
+class _Background:
+    """``fn(*args, **kwargs)`` in a thread (archive copies: hashing and file I/O release the GIL)."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        self._value: Any = None
+        self._error: BaseException | None = None
+
+        def run() -> None:
+            try:
+                self._value = fn(*args, **kwargs)
+            except BaseException as exc:  # handed over by result()
+                self._error = exc
+
+        self._thread = threading.Thread(target=run, name="canopy-ingest-put", daemon=True)
+        self._thread.start()
+
+    def result(self) -> Any:
+        """The return value (waits); re-raises the call's exception."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+    def outcome(self) -> Any:
+        """The return value, or None if the call failed (waits)."""
+        self._thread.join()
+        return self._value
+
+
 def _evaluate_alarms(engine: Engine, zone_ids: list[int], start_ns: int, end_ns: int) -> int:
     """Alarm rules on the rollups just committed (:func:`backend.alarms.evaluate_alarms`).
 
     After the ingest's commit: the data is stored whatever happens here; a failure is logged
     and ``canopy alarm evaluate`` catches up.
     """
-    from ..alarms import evaluate_alarms
-
     try:
         with engine.begin() as conn:
             return evaluate_alarms(conn, zone_ids=zone_ids, start_ns=start_ns, end_ns=end_ns)
@@ -671,8 +755,9 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
             t = np.sort(np.concatenate(z.times), kind="stable")
             for s, e, n, per in coverage_intervals(t, gap_factor=policy.gap_factor):
                 cov_rows.append(dict(zone_id=z.zone_id, object_id=obj_id, start_ns=s, end_ns=e, n_samples=n, period_ns=per))
-        ids = conn.execute(sa.select(Point.index, Point.id).where(Point.zone_id == z.zone_id)).all()
-        pid = dict(ids)
+        if not z.q_count:
+            continue
+        pid = dict(conn.execute(sa.select(Point.index, Point.id).where(Point.zone_id == z.zone_id)).all())
         for name, cnt in z.q_count.items():
             for col in np.flatnonzero(cnt).tolist():
                 events.append(dict(object_id=obj_id, facility_id=facility, zone_id=z.zone_id, point_id=pid[col],

@@ -11,24 +11,30 @@ any window follow from them:
 
 Buckets are aligned to the Unix epoch (``b = floor(t / W) W``).
 
-The write path per file: :meth:`RollupStage.add` turns each batch's rollups into PostgreSQL's
-binary COPY format with numpy (no per-value or per-row Python) and streams it into a temporary
-staging table keyed by (MCAP channel, column); :meth:`RollupStage.merge` maps columns to point
-ids, groups the staged rows and upserts them with ``INSERT ... ON CONFLICT DO UPDATE``, creating
-missing monthly partitions first. Everything runs in the caller's transaction.
+The write path per file: :class:`IncrementalRollups` rolls each channel's batches up as their
+buckets close (every bucket produced once); :meth:`RollupStage.write` turns the rollups into
+PostgreSQL's binary COPY format with numpy (no per-value or per-row Python) and streams them
+into a temporary staging table keyed by (MCAP channel, column); :meth:`RollupStage.merge` maps
+columns to point ids, groups the staged rows when a bucket may repeat, and upserts them with
+``INSERT ... ON CONFLICT DO UPDATE``, creating missing monthly partitions first. Everything runs
+in the caller's transaction.
 
-Direct path (files of registered zones): the 1-minute rows of buckets that no stored coverage
-interval of the zone touches cannot exist yet (rollups are only ever written for samples
-inside committed coverage, in the same transaction), so they are streamed straight into
-``rollup_1m`` by one binary COPY that stays open while the scan goes on: PostgreSQL inserts
-them while Python parses the next chunk. Only the rows of buckets at the edges of stored
-coverage, and the few 15-minute and 1-hour rows, go through the staging table and the upsert.
-Should a direct row meet an existing key anyway, the COPY fails with a unique violation,
-:class:`DirectConflict` is raised and the caller retries the file with the direct path off.
+Direct path (files of registered zones): the rows of buckets that no stored coverage interval
+of the zone touches cannot exist yet (rollups are only ever written for samples inside
+committed coverage, in the same transaction), so they go straight into the rollup tables. The
+1-minute rows stream through one binary COPY that stays open while the scan goes on, fed by a
+writer thread (:class:`_CopyPipe`): PostgreSQL inserts them on another core while Python parses
+the next chunk. The 15-minute and 1-hour rows (1/15 and 1/60 as many) are held and copied in
+one COPY per table before the merge. Only the rows of buckets at the edges of stored coverage go
+through the staging table and the upsert. Should a direct row meet an existing key anyway, the
+COPY fails with a unique violation, :class:`DirectConflict` is raised and the caller retries
+the file with the direct path off.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 from dataclasses import dataclass
 from datetime import datetime, timezone
 
@@ -72,6 +78,30 @@ class Rollup:
     last_t_ns: NDArray[np.int64]
 
 
+def _segments(starts: NDArray[np.intp], n: int) -> tuple[int, int, int] | None:
+    """``(a, b, k)`` when every bucket but the first and the last holds exactly ``k > 1`` rows
+    (rows ``a:b``; regular sampling): reductions over them are a reshape and one reduce along
+    an axis, several times faster than ``reduceat``. None otherwise."""
+    if starts.size < 3:
+        return None
+    mid = np.diff(starts[1:])
+    k = int(mid[0])
+    if k < 2 or not np.all(mid == k):
+        return None
+    return int(starts[1]), int(starts[-1]), k
+
+
+def _reduce(op: np.ufunc, x: NDArray, starts: NDArray[np.intp], seg: tuple[int, int, int] | None,
+            dtype=None) -> NDArray:
+    """``op.reduceat(x, starts, axis=0)``, by reshape over the regular middle buckets ``seg``."""
+    if seg is None:
+        return op.reduceat(x, starts, axis=0, dtype=dtype)
+    a, b, k = seg
+    return np.concatenate([op.reduce(x[:a], axis=0, keepdims=True, dtype=dtype),
+                           op.reduce(x[a:b].reshape(-1, k, x.shape[1]), axis=1, dtype=dtype),
+                           op.reduce(x[b:], axis=0, keepdims=True, dtype=dtype)])
+
+
 def rollup(t_ns: NDArray[np.int64], values: NDArray[np.floating], *, width_s: int) -> Rollup:
     """Bucket reductions of time-sorted samples.
 
@@ -93,26 +123,38 @@ def rollup(t_ns: NDArray[np.int64], values: NDArray[np.floating], *, width_s: in
     w = int(width_s) * NS
     b = np.floor_divide(t, w)
     if t.size == 0:
-        starts = np.zeros(0, dtype=np.intp)
-    else:
-        starts = np.concatenate(([0], np.flatnonzero(np.diff(b)) + 1))
-    valid = ~np.isnan(v)
-    if starts.size == 0:
         z = np.zeros((0, v.shape[1]))
         return Rollup(np.zeros(0, np.int64), z.astype(np.int64), z, z, z, z, z, z.astype(np.int64))
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(b)) + 1))
+    ends = np.append(starts[1:], t.size)
+    seg = _segments(starts, t.size)
+    if not np.isnan(v).any():  # the common case: no missing sample, so no masks
+        n = np.broadcast_to((ends - starts)[:, None], (starts.size, v.shape[1])).astype(np.int64)
+        vsum = _reduce(np.add, v, starts, seg)
+        vsumsq = _reduce(np.add, v * v, starts, seg)
+        vmin = _reduce(np.minimum, v, starts, seg)
+        vmax = _reduce(np.maximum, v, starts, seg)
+        last_value = v[ends - 1]
+        last_t = np.broadcast_to(t[ends - 1][:, None], last_value.shape).copy()
+        return Rollup(b[starts] * w, n, vmin, vmax, vsum, vsumsq, last_value, last_t)
+    valid = ~np.isnan(v)
     v0 = np.where(valid, v, 0.0)
-    n = np.add.reduceat(valid, starts, axis=0, dtype=np.int64)
-    vsum = np.add.reduceat(v0, starts, axis=0)
-    vsumsq = np.add.reduceat(v0 * v0, starts, axis=0)
-    vmin = np.fmin.reduceat(v, starts, axis=0)
-    vmax = np.fmax.reduceat(v, starts, axis=0)
-    rows = np.where(valid, np.arange(t.size)[:, None], -1)
-    li = np.maximum.reduceat(rows, starts, axis=0)
-    ok = li >= 0
-    lic = np.where(ok, li, 0)
-    cols = np.broadcast_to(np.arange(v.shape[1]), li.shape)
-    last_value = np.where(ok, v[lic, cols], np.nan)
-    last_t = np.where(ok, t[lic], -1)
+    n = _reduce(np.add, valid, starts, seg, dtype=np.int64)
+    vsum = _reduce(np.add, v0, starts, seg)
+    vsumsq = _reduce(np.add, v0 * v0, starts, seg)
+    vmin = _reduce(np.fmin, v, starts, seg)
+    vmax = _reduce(np.fmax, v, starts, seg)
+    last_value = v[ends - 1]
+    last_t = np.broadcast_to(t[ends - 1][:, None], last_value.shape).copy()
+    bad = np.isnan(last_value)
+    if bad.any():  # the last sample of a bucket is missing: search back for the last valid one
+        rows = np.where(valid, np.arange(t.size)[:, None], -1)
+        li = np.maximum.reduceat(rows, starts, axis=0)
+        ok = li >= 0
+        lic = np.where(ok, li, 0)
+        cols = np.broadcast_to(np.arange(v.shape[1]), li.shape)
+        last_value = np.where(ok, v[lic, cols], np.nan)
+        last_t = np.where(ok, t[lic], -1)
     return Rollup(b[starts] * w, n, vmin, vmax, vsum, vsumsq, last_value, last_t)
 
 
@@ -148,6 +190,94 @@ def rollups(t_ns: NDArray[np.int64], values: NDArray[np.floating]) -> dict[str, 
             raise ValueError(f"rollup widths: expected multiples of {base_w} s, found {w} s")
         out[name] = coarsen(out[base_name], width_s=w)
     return out
+
+
+def _concat(parts: list[Rollup]) -> Rollup:
+    if len(parts) == 1:
+        return parts[0]
+    return Rollup(*(np.concatenate([getattr(r, f) for r in parts]) for f in Rollup.__slots__))
+
+
+def _take(r: Rollup, idx) -> Rollup:
+    return Rollup(*(getattr(r, f)[idx] for f in Rollup.__slots__))
+
+
+class IncrementalRollups:
+    """One channel's rollups at every resolution of :data:`RESOLUTIONS`, batch by batch, with each
+    bucket produced once.
+
+    :meth:`push` rolls up a batch's samples but carries those of its last (still open) minute
+    over to the next batch, and keeps the 1-minute rollups of the open hour until the hour
+    closes, then coarsens them into its 15-minute and 1-hour rollups (exact: epoch-aligned
+    buckets nest). So no two batches of a channel produce a row for the same bucket at any
+    resolution, and rows can be written as they close (the direct COPY path needs that) while
+    memory stays bounded: the carried samples are at most one minute's, the kept rows at most
+    an hour's 1-minute rows.
+
+    ``unique`` turns False when that cannot hold, and the caller must then merge the channel's
+    rows with grouping: an open minute of more than ``max_tail_values`` values (very fast
+    sampling) is rolled up at once, and a sample older than a bucket already produced (a late
+    sample within the backstep tolerance, at a batch edge) produces a second row for it.
+    """
+
+    def __init__(self, *, max_tail_values: int) -> None:
+        items = sorted(RESOLUTIONS.items(), key=lambda kv: kv[1])
+        self._base_name, self._base_w = items[0]
+        self._coarse = items[1:]
+        self._top_w = items[-1][1]
+        for _, w in items:
+            if w % self._base_w or self._top_w % w:
+                raise ValueError(f"rollup widths: expected nested multiples of {self._base_w} s, found {w} s")
+        self.max_tail_values = int(max_tail_values)
+        self.unique = True
+        self._tail_t: NDArray[np.int64] | None = None
+        self._tail_v: NDArray[np.floating] | None = None
+        self._open: list[Rollup] = []
+        self._produced_until: int | None = None
+
+    def push(self, t_ns: NDArray[np.int64], values: NDArray[np.floating], *, final: bool) -> dict[str, Rollup]:
+        """Add one batch (times need not be sorted); return the rollups of the buckets it closed
+        (all open ones when ``final``)."""
+        t, v = np.asarray(t_ns, np.int64), values
+        if self._tail_t is not None:
+            t, v = np.concatenate([self._tail_t, t]), np.concatenate([self._tail_v, v])
+            self._tail_t = self._tail_v = None
+        if t.size > 1 and np.any(np.diff(t) < 0):
+            o = np.argsort(t, kind="stable")
+            t, v = t[o], v[o]
+        if t.size and self._produced_until is not None and int(t[0]) < self._produced_until:
+            self.unique = False
+        w1 = self._base_w * NS
+        if not final and t.size:
+            minute = t // w1
+            cut = int(np.searchsorted(minute, minute[-1], side="left"))
+            if (t.size - cut) * v.shape[1] <= self.max_tail_values:
+                self._tail_t, self._tail_v = t[cut:], v[cut:]
+                t, v = t[:cut], v[:cut]
+            else:
+                self.unique = False
+        base = rollup(t, v, width_s=self._base_w)
+        out = {self._base_name: base}
+        if base.bucket_ns.size:
+            end = int(base.bucket_ns[-1]) + w1
+            self._produced_until = end if self._produced_until is None else max(self._produced_until, end)
+            self._open.append(base)
+        closed = None
+        if self._open:
+            kept = _concat(self._open)
+            if kept.bucket_ns.size > 1 and np.any(np.diff(kept.bucket_ns) < 0):
+                kept = _take(kept, np.argsort(kept.bucket_ns, kind="stable"))
+            if final or self._tail_t is None:
+                closed, self._open = kept, []
+            else:
+                wt = self._top_w * NS
+                open_from = int(self._tail_t[0]) // wt * wt
+                k = int(np.searchsorted(kept.bucket_ns, open_from, side="left"))
+                closed = _take(kept, slice(0, k))
+                self._open = [_take(kept, slice(k, None))] if k < kept.bucket_ns.size else []
+        for name, w in self._coarse:
+            out[name] = coarsen(closed, width_s=w) if closed is not None else _take(base, slice(0, 0))
+        return out
 
 
 def fresh_buckets(bucket_ns: NDArray[np.int64], width_s: int, starts: NDArray[np.int64],
@@ -214,58 +344,118 @@ _HEADER = b"PGCOPY\n\xff\r\n\x00" + (0).to_bytes(4, "big") + (0).to_bytes(4, "bi
 _TRAILER = (-1).to_bytes(2, "big", signed=True)
 
 
+class _CopyPipe:
+    """A binary COPY into one table, fed through a bounded queue by a writer thread.
+
+    The caller's thread computes the next rows while the writer thread waits on the socket
+    (libpq and psycopg's wait release the GIL) and PostgreSQL inserts on another core. At most
+    ``depth`` payloads wait in the queue, which bounds memory when the server is the slower.
+    """
+
+    def __init__(self, conn: Connection, statement: str, *, depth: int = 4) -> None:
+        raw = conn.connection.driver_connection
+        self._cursor = raw.cursor()
+        self._cm = self._cursor.copy(statement)
+        self._copy = self._cm.__enter__()
+        self._queue: queue.Queue[bytes | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="canopy-rollup-copy", daemon=True)
+        self._thread.start()
+        self.write(_HEADER)
+
+    def _run(self) -> None:
+        try:
+            while (data := self._queue.get()) is not None:
+                self._copy.write(data)
+        except BaseException as exc:  # handed to the caller's thread by close()
+            self._error = exc
+            while self._queue.get() is not None:
+                pass
+
+    def write(self, data: bytes) -> None:
+        self._queue.put(data)
+
+    def close(self, *, abort: BaseException | None = None) -> None:
+        """End the COPY (commit its rows to the transaction) or, with ``abort``, cancel it.
+
+        Raises
+        ------
+        psycopg.Error
+            The server refused a row (e.g. a unique violation) or the connection failed.
+        """
+        self._queue.put(None)
+        self._thread.join()
+        try:
+            err = abort or self._error
+            if err is None:
+                self._copy.write(_TRAILER)
+                self._cm.__exit__(None, None, None)
+            else:
+                try:
+                    self._cm.__exit__(type(err), err, err.__traceback__)
+                except Exception:  # the COPY's own failure report; ``err`` is the cause
+                    pass
+                if abort is None:
+                    raise err
+        finally:
+            self._cursor.close()
+
+
+_DIRECT_PENDING_LIMIT = 4 * 2**20
+"""Direct 15-minute and 1-hour rows held in memory before they are COPYed [bytes]."""
+_COPY_COLUMNS = "(point_id, bucket, n, vmin, vmax, vsum, vsumsq, last_value, last_t_ns)"
+
+
 class RollupStage:
     """Staging of one file's rollups inside the caller's transaction (see the module docstring)."""
 
     def __init__(self, conn: Connection) -> None:
         self.conn = conn
         self.rows = 0
-        conn.execute(sa.text(
-            f"CREATE TEMP TABLE {_STAGE} (res smallint, chan int, col int, bucket timestamptz, n bigint, "
-            "vmin float8, vmax float8, vsum float8, vsumsq float8, last_value float8, last_t_ns bigint) "
-            "ON COMMIT DROP"))
-        conn.execute(sa.text(f"CREATE TEMP TABLE {_MAP} (chan int, col int, point_id int) ON COMMIT DROP"))
-        self.direct_rows = 0
-        self._copy_cm = None
-        self._copy = None
-        self._cursor = None
-        self._months: set[str] | None = None
+        self._temp = False
+        self.direct_rows: dict[str, int] = {name: 0 for name in RESOLUTIONS}
+        self._pipe: _CopyPipe | None = None
+        self._months: dict[str, set[str]] = {}
+        self._partitioned: dict[str, bool] = {}
         self._pending: list[bytes] = []
         self._pending_bytes = 0
+        self._direct_pending: dict[str, list[bytes]] = {}
+        self._direct_pending_bytes = 0
+        self._map: dict[int, list[int]] = {}
 
-    def add(self, t_ns: NDArray[np.int64], values: NDArray[np.floating], *, channel_id: int,
-            point_ids: NDArray[np.int64] | None = None, coverage: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
-            ) -> int:
-        """Roll up one time-sorted batch of a channel at every resolution and COPY it in.
+    def write(self, rolls: dict[str, Rollup], *, channel_id: int, point_ids: NDArray[np.int64] | None = None,
+              coverage: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None) -> int:
+        """Write one channel's rollups (per resolution name); returns the rows written.
 
         With ``point_ids`` (the channel's columns are registered points, mapped already with
         :meth:`map_points`) and ``coverage`` (the zone's stored coverage as sorted disjoint
-        ``(starts, ends)``), the 1-minute rows of buckets outside that coverage take the direct
-        path (module docstring). The caller guarantees that no two batches of a channel share a
-        bucket. Returns the number of rows written (staged or direct).
+        ``(starts, ends)``), the rows of buckets outside that coverage take the direct path
+        (module docstring), and the caller guarantees that no other write produces a row of
+        the same bucket and point. The other rows are staged for :meth:`merge`.
         """
-        if point_ids is None or coverage is None:
-            return self.add_many([(t_ns, values, channel_id)])
-        rolls = rollups(t_ns, values)
+        direct = point_ids is not None and coverage is not None
         parts = []
         written = 0
         for name, r in rolls.items():
-            if name == "1m":
+            if r.bucket_ns.size == 0:
+                continue
+            if direct:
                 fresh = fresh_buckets(r.bucket_ns, RESOLUTIONS[name], *coverage)
                 if fresh.any():
-                    written += self._write_direct(r, np.asarray(point_ids, np.int64), fresh)
-                parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id, bucket_mask=~fresh))
+                    written += self._write_direct(name, r, np.asarray(point_ids, np.int64), fresh)
+                if not fresh.all():
+                    parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id, bucket_mask=~fresh))
             else:
                 parts.append(_copy_rows(r, res=RES_CODES[name], channel_id=channel_id))
-        # Staged rows wait in memory (they are ~7 % of the 1-minute rows) so the direct COPY
-        # stays open and PostgreSQL keeps inserting while the scan goes on.
+        # Staged rows wait in memory (on the direct path they are the few rows at coverage
+        # edges) so the direct COPY stays open and PostgreSQL keeps inserting.
         payload = b"".join(parts)
-        self._pending.append(payload)
-        self._pending_bytes += len(payload)
-        n = len(payload) // _STAGE_ROW_BYTES
-        if self._pending_bytes >= _PENDING_LIMIT:
-            self._stage_pending()
-        return written + n
+        if payload:
+            self._pending.append(payload)
+            self._pending_bytes += len(payload)
+            if self._pending_bytes >= _PENDING_LIMIT:
+                self._stage_pending()
+        return written + len(payload) // _STAGE_ROW_BYTES
 
     def _stage_pending(self) -> None:
         if self._pending:
@@ -275,39 +465,79 @@ class RollupStage:
 
     # ---------------------------------------------------------------- direct COPY
 
-    def _write_direct(self, r: Rollup, point_ids: NDArray[np.int64], mask: NDArray[np.bool_]) -> int:
+    def _write_direct(self, name: str, r: Rollup, point_ids: NDArray[np.int64], mask: NDArray[np.bool_]) -> int:
+        """Direct rows of ``rollup_<name>``: the 1-minute ones into the open COPY, the others
+        (1/15 and 1/60 as many) held until :data:`_DIRECT_PENDING_LIMIT` and COPYed then."""
+        table = f"rollup_{name}"
         ym = np.unique(r.bucket_ns[mask].astype("datetime64[ns]").astype("datetime64[M]").astype(np.int64))
         months = {datetime(1970 + int(m) // 12, int(m) % 12 + 1, 1, tzinfo=timezone.utc) for m in ym}
-        names = {partition_name("rollup_1m", m) for m in months}
-        if self._months is None or not names <= self._months:
+        if not {partition_name(table, m) for m in months} <= self._months.get(table, set()):
             self.pause()
-            self._ensure_months(months, names)
+            for other in RESOLUTIONS:  # all at once: the coarser rows of these months follow
+                t = f"rollup_{other}"
+                self._ensure_months(t, months, {partition_name(t, m) for m in months})
         payload = _direct_rows(r, point_ids, mask)
         if not payload:
             return 0
-        if self._copy is None:
-            raw = self.conn.connection.driver_connection
-            self._cursor = raw.cursor()
-            self._copy_cm = self._cursor.copy(
-                "COPY rollup_1m (point_id, bucket, n, vmin, vmax, vsum, vsumsq, last_value, last_t_ns) "
-                "FROM STDIN (FORMAT BINARY)")
-            self._copy = self._copy_cm.__enter__()
-            self._copy.write(_HEADER)
-        self._copy.write(payload)
         m = len(payload) // _DIRECT_ROW_BYTES
-        self.direct_rows += m
+        self.direct_rows[name] += m
+        if name != "1m":
+            self._direct_pending.setdefault(table, []).append(payload)
+            self._direct_pending_bytes += len(payload)
+            if self._direct_pending_bytes >= _DIRECT_PENDING_LIMIT:
+                self._copy_direct_pending()
+            return m
+        if self._pipe is None:
+            self._pipe = _CopyPipe(self.conn, f"COPY rollup_1m {_COPY_COLUMNS} FROM STDIN (FORMAT BINARY)")
+        self._pipe.write(payload)
         return m
 
-    def _ensure_months(self, months: set[datetime], names: set[str]) -> None:
-        """Make sure ``rollup_1m`` has the partitions ``names`` of the month starts ``months``."""
-        if not is_partitioned(self.conn, "rollup_1m"):
-            self._months = names | (self._months or set())
+    def _copy_direct_pending(self) -> None:
+        """COPY the held direct 15-minute and 1-hour rows."""
+        if not self._direct_pending:
             return
-        if self._months is None:
-            self._months = existing_partitions(self.conn, "rollup_1m")
-        if not names <= self._months:
-            create_partitions(self.conn, table="rollup_1m", months=months)
-            self._months |= names
+        self.pause()
+        pending, self._direct_pending, self._direct_pending_bytes = self._direct_pending, {}, 0
+        for table, parts in pending.items():
+            pipe = _CopyPipe(self.conn, f"COPY {table} {_COPY_COLUMNS} FROM STDIN (FORMAT BINARY)")
+            for part in parts:
+                pipe.write(part)
+            self._close_pipe(pipe)
+
+    def load_partitions(self) -> None:
+        """Read which rollup tables are partitioned and their partitions, in one query (the
+        ingest calls it before its scan, so the first direct rows need no catalogue query)."""
+        rows = self.conn.execute(sa.text(
+            "SELECT p.relname, p.relkind, c.relname FROM pg_class p "
+            "LEFT JOIN pg_inherits i ON i.inhparent = p.oid LEFT JOIN pg_class c ON c.oid = i.inhrelid "
+            "WHERE p.relnamespace = 'public'::regnamespace AND p.relname = ANY(:t)"),
+            {"t": [f"rollup_{name}" for name in RESOLUTIONS]}).all()
+        for parent, kind, child in rows:
+            self._partitioned[parent] = kind == "p"
+            self._months.setdefault(parent, set())
+            if child is not None:
+                self._months[parent].add(child)
+
+    def _ensure_months(self, table: str, months: set[datetime], names: set[str]) -> None:
+        """Make sure ``table`` has the partitions ``names`` of the month starts ``months``."""
+        if table not in self._partitioned:
+            self._partitioned[table] = is_partitioned(self.conn, table)
+            self._months[table] = existing_partitions(self.conn, table) if self._partitioned[table] else set()
+        if not self._partitioned[table]:
+            self._months[table] |= names
+            return
+        if not names <= self._months[table]:
+            create_partitions(self.conn, table=table, months=months)
+            self._months[table] |= names
+
+    @staticmethod
+    def _close_pipe(pipe: _CopyPipe) -> None:
+        import psycopg
+
+        try:
+            pipe.close()
+        except psycopg.errors.UniqueViolation as exc:
+            raise DirectConflict(f"direct rollup COPY: {exc}") from exc
 
     def pause(self) -> None:
         """End the open direct COPY, if any (before any other statement on the connection).
@@ -317,19 +547,15 @@ class RollupStage:
         DirectConflict
             A direct row met an existing key; the transaction is aborted.
         """
-        if self._copy is None:
-            return
-        import psycopg
+        pipe, self._pipe = self._pipe, None
+        if pipe is not None:
+            self._close_pipe(pipe)
 
-        cp, cm, cur = self._copy, self._copy_cm, self._cursor
-        self._copy = self._copy_cm = self._cursor = None
-        try:
-            cp.write(_TRAILER)
-            cm.__exit__(None, None, None)
-        except psycopg.errors.UniqueViolation as exc:
-            raise DirectConflict(f"direct rollup COPY: {exc}") from exc
-        finally:
-            cur.close()
+    def abort(self, exc: BaseException) -> None:
+        """Cancel the open direct COPY (the ingest failed; the caller rolls back)."""
+        pipe, self._pipe = self._pipe, None
+        if pipe is not None:
+            pipe.close(abort=exc)
 
     def add_many(self, batches: list[tuple[NDArray[np.int64], NDArray[np.floating], int]]) -> int:
         """:meth:`add` for many ``(t_ns, values, channel_id)`` batches in one COPY (the live
@@ -338,10 +564,23 @@ class RollupStage:
                            for t, v, ch in batches for name, r in rollups(t, v).items())
         return self._stage_payload(payload)
 
+    def _temp_tables(self) -> None:
+        """The staging and point-map tables, created when the first staged row needs them (a file
+        whose rows all take the direct path creates neither)."""
+        if self._temp:
+            return
+        self.conn.execute(sa.text(
+            f"CREATE TEMP TABLE {_STAGE} (res smallint, chan int, col int, bucket timestamptz, n bigint, "
+            "vmin float8, vmax float8, vsum float8, vsumsq float8, last_value float8, last_t_ns bigint) "
+            "ON COMMIT DROP"))
+        self.conn.execute(sa.text(f"CREATE TEMP TABLE {_MAP} (chan int, col int, point_id int) ON COMMIT DROP"))
+        self._temp = True
+
     def _stage_payload(self, payload: bytes) -> int:
         if not payload:
             return 0
         self.pause()
+        self._temp_tables()
         raw = self.conn.connection.driver_connection
         with raw.cursor() as cur:
             with cur.copy(f"COPY {_STAGE} FROM STDIN (FORMAT BINARY)") as cp:
@@ -353,18 +592,25 @@ class RollupStage:
         return staged
 
     def map_points_many(self, mapping: dict[int, list[int]]) -> None:
-        """:meth:`map_points` for many channels in one COPY."""
-        self.pause()
+        """:meth:`map_points` for many channels (held until :meth:`merge` needs them, so that
+        declaring a channel does not pause the direct COPY)."""
+        for ch, ids in mapping.items():
+            self._map[ch] = list(ids)
+
+    def map_points(self, channel_id: int, point_ids: list[int]) -> None:
+        """Declare that column ``i`` of ``channel_id`` is point ``point_ids[i]``."""
+        self.map_points_many({channel_id: point_ids})
+
+    def _write_map(self) -> None:
+        if not self._map:
+            return
+        mapping, self._map = self._map, {}
         raw = self.conn.connection.driver_connection
         with raw.cursor() as cur:
             with cur.copy(f"COPY {_MAP} (chan, col, point_id) FROM STDIN") as cp:
                 for ch, ids in mapping.items():
                     for i, pid in enumerate(ids):
                         cp.write_row((ch, i, pid))
-
-    def map_points(self, channel_id: int, point_ids: list[int]) -> None:
-        """Declare that column ``i`` of ``channel_id`` is point ``point_ids[i]``."""
-        self.map_points_many({channel_id: point_ids})
 
     def merge(self, *, unique: bool = False) -> dict[str, int]:
         """Upsert the staged rollups into ``rollup_1m/15m/1h``; returns rows upserted per table.
@@ -374,10 +620,12 @@ class RollupStage:
         the same point, as in the live ingest's flushes): the grouping step is skipped.
         """
         self.pause()
+        self._copy_direct_pending()  # first: an upsert then merges into a direct row of its bucket, if any
         self._stage_pending()
         out: dict[str, int] = {}
         if self.rows == 0:
-            return {f"rollup_{name}": self.direct_rows if name == "1m" else 0 for name in RESOLUTIONS}
+            return {f"rollup_{name}": self.direct_rows[name] for name in RESOLUTIONS}
+        self._write_map()
         self.conn.execute(sa.text("SET LOCAL work_mem = '64MB'"))
         if unique:
             select = (f"SELECT m.point_id, s.bucket, s.n, s.vmin, s.vmax, s.vsum, s.vsumsq, s.last_value, s.last_t_ns "
@@ -403,7 +651,7 @@ class RollupStage:
                                       ELSE r.last_value END,
                     last_t_ns = GREATEST(r.last_t_ns, EXCLUDED.last_t_ns)
             """), {"res": RES_CODES[name]})
-            out[table] = r.rowcount + (self.direct_rows if name == "1m" else 0)
+            out[table] = r.rowcount + self.direct_rows[name]
         # No ANALYZE of the staging table or of new partitions in the ingest transaction (it cost
         # 15 % of a file's ingest): the statements on them are primary-key probes and hash joins
         # whose sizes the planner takes from the relations' physical size; autovacuum analyzes

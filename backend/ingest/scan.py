@@ -336,6 +336,40 @@ def scan_mcap(path: str | os.PathLike[str], handler: ScanHandler) -> ScanResult:
     return res
 
 
+def summary_channels(path: str | os.PathLike[str]) -> list[MR.Channel]:
+    """The Channel records of the file's summary section, read from its end: a hint, before
+    the scan, of the channels the data section defines (unchecked; :func:`scan_mcap` checks
+    them). An empty list when the file has no summary or its end is not well formed."""
+    try:
+        with open(path, "rb") as f:
+            size = f.seek(0, os.SEEK_END)
+            tail = 9 + 20 + len(MAGIC)
+            if size < len(MAGIC) + tail:
+                return []
+            f.seek(size - tail)
+            end = f.read(tail)
+            if end[-8:] != MAGIC or end[0] != Opcode.FOOTER or struct.unpack_from("<Q", end, 1)[0] != 20:
+                return []
+            summary_start, offset_start, _ = struct.unpack_from("<QQI", end, 9)
+            stop = offset_start or (size - tail)
+            if not len(MAGIC) <= summary_start < stop <= size - tail or stop - summary_start > 64 * 2**20:
+                return []
+            f.seek(summary_start)
+            data = f.read(stop - summary_start)
+        out, p = [], 0
+        while p + 9 <= len(data):
+            op, n = data[p], struct.unpack_from("<Q", data, p + 1)[0]
+            body = data[p + 9:p + 9 + n]
+            if len(body) != n:
+                break
+            if op == Opcode.CHANNEL:
+                out.append(MR.Channel.read(_Bounded(body)))
+            p += 9 + n
+        return out
+    except (OSError, McapError, EndOfFile, struct.error, UnicodeDecodeError, ValueError):
+        return []
+
+
 def _peek(side: BinaryIO, offset: int, n: int) -> bytes:
     side.seek(max(offset, 0))
     return side.read(n)

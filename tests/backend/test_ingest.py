@@ -514,3 +514,77 @@ def test_a_direct_row_meeting_an_existing_key_falls_back_to_the_upsert(committed
     # every other bucket is exactly the file's
     ref = {r[0]: r for r in reference(t, v[:, 0], 60)}
     assert_rollups_equal([got[k] for k in sorted(ref) if k != bucket], [ref[k] for k in sorted(ref) if k != bucket])
+
+
+def _later_file(tmp_path, name, days, **kw):
+    return canopy_file(tmp_path, name=name, t0_ns=T0 + days * 86_400 * 10**9, **kw)
+
+
+@pytest.mark.parametrize("hint", [True, False])
+def test_summary_prefetch_lets_the_scan_run_without_queries(seeded, store, tmp_path, monkeypatch, hint):
+    """With the summary's channels read first, the scan of registered zones runs no statement
+    (the direct COPY is never paused); without a summary hint the same rollups come out."""
+    from backend.ingest import pipeline
+
+    if not hint:
+        monkeypatch.setattr(pipeline, "summary_channels", lambda path: [])
+    path, data = _later_file(tmp_path, "later.mcap", 3)
+    during = []
+    scanning = [False]
+    real_scan = pipeline.scan_mcap
+
+    def scan(*a, **k):
+        scanning[0] = True
+        try:
+            return real_scan(*a, **k)
+        finally:
+            scanning[0] = False
+
+    def count(conn, cursor, statement, *rest):
+        if scanning[0]:
+            during.append(statement)
+
+    monkeypatch.setattr(pipeline, "scan_mcap", scan)
+    sa.event.listen(seeded, "before_cursor_execute", count)
+    try:
+        res = ingest_file(path, engine=seeded, store=store)
+    finally:
+        sa.event.remove(seeded, "before_cursor_execute", count)
+    assert res.status == "ingested" and res.direct_rows > 0
+    assert (len(during) == 0) == hint, during
+    d = data["bay-2"]
+    for table, width in (("rollup_1m", 60), ("rollup_15m", 900), ("rollup_1h", 3600)):
+        got = [g for g in rollups(seeded, "bay-2", "relati_1", table) if g[0] * 10**9 >= int(d.t_ns[0]) // 10**9 // width * width * 10**9]
+        assert_rollups_equal(got, reference(d.t_ns, d.values[:, 1], width))
+
+
+def test_every_resolution_of_fresh_buckets_takes_the_direct_path(seeded, store, tmp_path):
+    path, _ = _later_file(tmp_path, "fresh.mcap", 5)
+    res = ingest_file(path, engine=seeded, store=store)
+    assert res.direct_rows == sum(res.rollup_rows.values()) > 0  # nothing staged: no stored coverage nearby
+    with seeded.connect() as conn:
+        counts = [conn.execute(sa.text(f"SELECT count(*) FROM {t} WHERE bucket >= to_timestamp(:s)"),
+                               {"s": (T0 + 5 * 86_400 * 10**9) // 10**9 // 3600 * 3600}).scalar()
+                  for t in ("rollup_1m", "rollup_15m", "rollup_1h")]
+    assert counts == [res.rollup_rows["rollup_1m"], res.rollup_rows["rollup_15m"], res.rollup_rows["rollup_1h"]]
+    assert counts[0] == 8 * 121  # 2 h from 20:26:40: 121 minutes touched, 8 points
+
+
+def test_an_error_after_direct_rows_were_streamed_leaves_nothing(seeded, store, tmp_path, monkeypatch):
+    """A corrupt byte late in the file, found after direct rows went to the server: the COPY is
+    cancelled, the error names the record, nothing stored changes, and the connection is usable."""
+    from backend.ingest import rollup as rollup_mod
+
+    path, _ = _later_file(tmp_path, "bad.mcap", 7, compression="none", chunk_size=16384)
+    raw = bytearray(path.read_bytes())
+    raw[int(len(raw) * 0.8)] ^= 0x5A
+    path.write_bytes(raw)
+    writes = []
+    real_write = rollup_mod._CopyPipe.write
+    monkeypatch.setattr(rollup_mod._CopyPipe, "write", lambda self, data: writes.append(len(data)) or real_write(self, data))
+    _assert_rejected(seeded, store, path, CorruptFile,
+                     r"(Chunk|DataEnd) record #\d+ at byte offset \d+: .*CRC.* check failed",
+                     policy=IngestPolicy(batch_values=800))
+    assert len(writes) > 2  # the header and several batches of rows were streamed before the error
+    good, _ = _later_file(tmp_path, "good.mcap", 7)
+    assert ingest_file(good, engine=seeded, store=store, policy=IngestPolicy(batch_values=800)).status == "ingested"

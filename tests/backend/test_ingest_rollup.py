@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from backend.ingest.rollup import coarsen, rollup, rollups
+from backend.ingest.rollup import IncrementalRollups, coarsen, rollup, rollups
 
 NS = 10**9
 
@@ -79,3 +79,72 @@ def test_all_missing_bucket_has_no_cells():
     r = rollup(t, v, width_s=60)
     assert r.n.tolist() == [[0, 2]]
     assert r.last_value[0, 1] == 2.0 and r.last_t_ns[0, 1] == 1 * NS and r.last_t_ns[0, 0] == -1
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 3599), st.integers(1, 4000), st.integers(1, 3), st.sampled_from([0.0, 0.05, 0.6]),
+       st.integers(0, 2**32 - 1))
+def test_regular_sampling_fast_path_equals_brute_force(offset_s, n, p, nan_fraction, seed):
+    """1 Hz samples from any second of an hour: ragged first and last buckets around regular
+    ones (the reshape path), with missing values, also as the last sample of a bucket."""
+    rng = np.random.default_rng(seed)
+    t = (1_780_000_000 + offset_s + np.arange(n, dtype=np.int64)) * NS
+    v = rng.normal(20, 5, (n, p))
+    v[rng.random((n, p)) < nan_fraction] = np.nan
+    for w in (60, 900, 3600):
+        close(as_dict(rollup(t, v, width_s=w)), brute(t, v, w))
+
+
+def pushed(t, v, cuts, *, max_tail_values=10**9):
+    """Rollups of ``IncrementalRollups`` fed the batches ``t[cuts[i]:cuts[i+1]]``, per resolution."""
+    acc = IncrementalRollups(max_tail_values=max_tail_values)
+    bounds = [0, *cuts, t.size]
+    out = {"1m": {}, "15m": {}, "1h": {}}
+    dup = False
+    for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+        for name, r in acc.push(t[a:b], v[a:b], final=k == len(bounds) - 2).items():
+            d = as_dict(r)
+            dup |= bool(d.keys() & out[name].keys())
+            out[name].update(d)
+    return out, acc.unique, dup
+
+
+@settings(max_examples=60, deadline=None)
+@given(samples(), st.lists(st.floats(0, 1), max_size=6))
+def test_incremental_rollups_produce_every_bucket_once(data, fractions):
+    """Any split into batches yields exactly the one-shot rollups, each bucket in one batch only."""
+    t, v = data
+    cuts = sorted({int(f * t.size) for f in fractions})
+    out, unique, dup = pushed(t, v, cuts)
+    assert unique and not dup
+    for name, w in (("1m", 60), ("15m", 900), ("1h", 3600)):
+        close(out[name], brute(t, v, w))
+
+
+def test_incremental_rollups_hold_buckets_until_they_close():
+    t = (3600 * 1000 + np.arange(7200, dtype=np.int64)) * NS  # two whole hours at 1 Hz
+    v = np.ones((t.size, 1))
+    acc = IncrementalRollups(max_tail_values=10**6)
+    first = acc.push(t[:5430], v[:5430], final=False)  # 1 h 30 min 30 s
+    assert first["1m"].bucket_ns.size == 90  # the open minute is carried
+    assert first["1h"].bucket_ns.tolist() == [3600 * 1000 * NS] and first["1h"].n[0, 0] == 3600
+    assert first["15m"].bucket_ns.size == 4  # the second hour's quarters wait for the hour
+    last = acc.push(t[5430:], v[5430:], final=True)
+    assert last["1m"].bucket_ns.size == 30 and last["15m"].bucket_ns.size == 4 and last["1h"].n[0, 0] == 3600
+
+
+def test_incremental_rollups_report_when_a_bucket_repeats():
+    """A late sample of a bucket already produced, and an open minute too large to carry, make
+    ``unique`` False (the caller then merges with grouping); the rows still sum exactly."""
+    t = np.arange(0, 600, dtype=np.int64) * NS
+    v = np.arange(600, dtype=np.float64)[:, None]
+    late = np.concatenate([t[:300], t[299:300] - 61 * NS, t[300:]])  # one sample back in a produced minute
+    lv = np.concatenate([v[:300], v[:1], v[300:]])
+    out, unique, dup = pushed(late, lv, [300])
+    assert not unique and dup
+    out, unique, dup = pushed(t, v, [150, 450], max_tail_values=10)
+    assert not unique and dup
+    acc = IncrementalRollups(max_tail_values=10)
+    total = sum(int(r.n.sum()) for k in range(3) for name, r in
+                acc.push(t[k * 200:(k + 1) * 200], v[k * 200:(k + 1) * 200], final=k == 2).items() if name == "1h")
+    assert total == 600
