@@ -1,11 +1,17 @@
 """``canopy bench ingest``: ingest throughput, raw-read baseline, memory, query latency.
 
-1. Writes a synthetic facility file shaped like the demo fleet's (6 zones × 300 points at
-   1 Hz; 1 h, or 10 min with ``--quick``) with :class:`twin.telemetry.writer.TelemetryWriter`.
-2. Baseline: reads and decodes the same file with the mcap library only
+1. Writes synthetic facility files shaped like the demo fleet's (6 zones × 300 points at 1 Hz;
+   1 h each, or 10 min with ``--quick``) with :class:`twin.telemetry.writer.TelemetryWriter`:
+   :data:`RUNS` consecutive files of one registered facility (3 with ``--quick``), as a
+   system of record receives them, so each file after the first meets stored coverage at
+   its first buckets.
+2. Baseline, per file: reads and decodes it with the mcap library only
    (``make_reader(...).iter_messages`` + :func:`twin.telemetry.schema.decode_many` per channel).
 3. Ingests it (verify, archive, index, roll up, COPY, merge, commit) into a fresh temporary
-   database on the configured server (embedded PostgreSQL by default), on one core.
+   database on the configured server (embedded PostgreSQL by default).
+   ``ingest_points_per_s``, ``raw_read_points_per_s`` and ``ratio`` are the medians over the
+   files (one run is at the mercy of a noisy neighbour on a shared 2-core machine);
+   ``ratio_runs`` lists each file's ratio.
 4. Ingests one week of one zone at 0.1 Hz and times 100 one-week, one-point, 1-minute queries
    through the HTTP API (in-process client): p99.
 
@@ -34,6 +40,8 @@ from rich.table import Table
 from . import synth
 
 T0 = 1_780_000_000 * 10**9
+RUNS = 5
+"""Files ingested (and read raw) per benchmark; the figures are the medians over them."""
 
 
 def _raw_read(path: Path) -> tuple[int, float]:
@@ -138,6 +146,7 @@ def run_bench(*, quick: bool, live_seconds: float | None = None, skip_live: bool
     from .pipeline import ingest_file
 
     n_samples = 600 if quick else 3600
+    reps = 3 if quick else RUNS
     zones = {f"room-{i}": 300 for i in range(6)}
     engine, drop_database = scratch_database("canopy_bench", get_settings())
     out: dict = {}
@@ -145,17 +154,24 @@ def run_bench(*, quick: bool, live_seconds: float | None = None, skip_live: bool
         _register_bench_facility(engine, zones)
         with tempfile.TemporaryDirectory(prefix="canopy-bench-") as tmp:
             tmpd = Path(tmp)
-            f = tmpd / "fleet.mcap"
             spec = synth.spec_toml({z: (200.0, 800.0) for z in zones} | {"week": (100.0, 400.0)})
-            synth.write_file(f, facility_id="bench-fac", zones=zones, t0_ns=T0, n_samples=n_samples, seed=3,
-                             spec=spec, chunk_size=4 << 20)
-            values = sum(zones.values()) * n_samples
-            n_raw, t_raw = _raw_read(f)
             store = LocalStore(tmpd / "archive")
-            t0 = time.perf_counter()
-            res = ingest_file(f, engine=engine, store=store, source="cli")
-            t_ing = time.perf_counter() - t0
-            assert n_raw == values == res.values_rolled_up, (n_raw, values, res.values_rolled_up)
+            values = sum(zones.values()) * n_samples
+            runs = []
+            for i in range(reps):  # consecutive files of the facility: the system of record's steady state
+                f = tmpd / f"fleet-{i}.mcap"
+                synth.write_file(f, facility_id="bench-fac", zones=zones, t0_ns=T0 + i * n_samples * 10**9,
+                                 n_samples=n_samples, seed=3 + i, spec=spec, chunk_size=4 << 20)
+                file_mib = f.stat().st_size / 2**20
+                n_raw, t_raw = _raw_read(f)
+                t0 = time.perf_counter()
+                res = ingest_file(f, engine=engine, store=store, source="cli")
+                t_ing = time.perf_counter() - t0
+                assert n_raw == values == res.values_rolled_up, (n_raw, values, res.values_rolled_up)
+                runs.append((t_raw, t_ing))
+                f.unlink()
+            t_raw = float(np.median([r for r, _ in runs]))
+            t_ing = float(np.median([w for _, w in runs]))
             week = tmpd / "week.mcap"
             synth.write_file(week, facility_id="bench-fac", zones={"week": 4}, t0_ns=T0, n_samples=7 * 8640,
                              period_s=10.0, seed=4, spec=spec)
@@ -176,15 +192,17 @@ def run_bench(*, quick: bool, live_seconds: float | None = None, skip_live: bool
                         lat.append(dt)
             out = {
                 "ingest_points_per_s": values / t_ing,
-                "raw_read_points_per_s": n_raw / t_raw,
-                "ratio": (values / t_ing) / (n_raw / t_raw),
+                "raw_read_points_per_s": values / t_raw,
+                "ratio": t_raw / t_ing,
+                "ratio_runs": [r / w for r, w in runs],
+                "runs": reps,
                 "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                 "query_p99_ms": float(np.percentile(np.array(lat) * 1e3, 99)),
                 "live_lost": None,
                 "live_p99_s": None,
                 "live_note": "--quick: the 10-minute live run was skipped",
                 "values": values,
-                "file_mib": f.stat().st_size / 2**20,
+                "file_mib": file_mib,
                 "ingest_s": t_ing,
                 "raw_read_s": t_raw,
                 "quick": quick,
@@ -224,6 +242,8 @@ def bench(
     t.add_column("figure")
     t.add_column("value", justify="right")
     for k, v in figures.items():
+        if isinstance(v, list):
+            v = ", ".join(f"{x:.3f}" if isinstance(x, float) else str(x) for x in v)
         t.add_row(k, "null" if v is None else (f"{v:,.3f}" if isinstance(v, float) else str(v)))
     Console().print(t)
 

@@ -25,3 +25,15 @@ def test_memory_bench_ingests_every_value_in_a_child_process():
     assert out["memory_values"] % 1800 == 0 and out["memory_values"] > 0  # 6 zones x 300 points per sample
     assert 50 < out["memory_peak_rss_mib"] < 4096  # the child's own peak, not this process's
     assert out["memory_ingest_points_per_s"] == out["memory_values"] / out["memory_ingest_s"]
+
+
+def test_quick_bench_reports_medians_over_consecutive_files():
+    from backend.ingest.bench import run_bench
+
+    out = run_bench(quick=True, skip_live=True)
+    assert out["runs"] == 3 and len(out["ratio_runs"]) == 3
+    assert out["values"] == 6 * 300 * 600
+    assert out["ratio"] == out["raw_read_s"] / out["ingest_s"]
+    assert min(out["ratio_runs"]) <= out["ratio"] <= max(out["ratio_runs"])
+    assert out["ingest_points_per_s"] == out["values"] / out["ingest_s"]
+    assert out["query_p99_ms"] > 0 and out["live_lost"] is None and "--skip-live" in out["live_note"]
