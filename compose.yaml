@@ -71,6 +71,30 @@ services:
       zenoh: {condition: service_started}
       archive-init: {condition: service_completed_successfully}
 
+  # Live ingest scaled out: two workers behind the router, each with its share of the key space
+  # (docs/ingest.md, "How it scales"): the demo fleet's four facilities, two each.
+  ingest-live-a:
+    build: .
+    command: ["canopy", "ingest-live", "run", "--mode", "client", "--connect", "tcp/zenoh:7447",
+              "--facility", "demo-oh-vertical", "--facility", "demo-mi-greenhouse"]
+    environment: *canopy-env
+    volumes: ["canopy-home:/data"]
+    depends_on:
+      migrate: {condition: service_completed_successfully}
+      zenoh: {condition: service_started}
+      archive-init: {condition: service_completed_successfully}
+
+  ingest-live-b:
+    build: .
+    command: ["canopy", "ingest-live", "run", "--mode", "client", "--connect", "tcp/zenoh:7447",
+              "--facility", "demo-fl-lettuce", "--facility", "demo-nv-flower"]
+    environment: *canopy-env
+    volumes: ["canopy-home:/data"]
+    depends_on:
+      migrate: {condition: service_completed_successfully}
+      zenoh: {condition: service_started}
+      archive-init: {condition: service_completed_successfully}
+
 volumes:
   pgdata: {}
   objects: {}

@@ -42,6 +42,8 @@ def run(
     archive: Path = typer.Option(None, help="local archive folder (default: $CANOPY_ARCHIVE_URL, else "
                                  "$CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
     json_out: bool = typer.Option(False, "--json", help="print the final counters as one JSON object"),
+    facility: list[str] = typer.Option(None, "--facility", help="ingest only this facility (repeatable): this "
+                                       "worker's share of the key space; default every facility"),
 ) -> None:
     """Run the live ingest until --duration or Ctrl-C; print the counters."""
     from twin.edge import zenoh_config
@@ -69,18 +71,22 @@ def run(
     except BackendError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
-    ing = LiveIngest(engine, store, session_config=zenoh_config(mode=mode, connect=connect, listen=listen),
-                     flush_interval_s=flush_interval, segment_seconds=segment_seconds,
-                     fold_interval_s=fold_interval)
+    try:
+        ing = LiveIngest(engine, store, session_config=zenoh_config(mode=mode, connect=connect, listen=listen),
+                         flush_interval_s=flush_interval, segment_seconds=segment_seconds,
+                         fold_interval_s=fold_interval, facilities=facility or None)
+    except BackendError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
     stop = threading.Event()
     prev = signal.signal(signal.SIGINT, lambda *_: stop.set())
     bridge = None
     try:
         ing.start()
         if host_port is not None:
-            bridge = MqttBridge(host_port[0], host_port[1], sink=ing)
+            bridge = MqttBridge(host_port[0], host_port[1], sink=ing, topics=ing.mqtt_topics)
             bridge.start()
-        console.print(f"live ingest: zenoh connect={connect} listen={listen}"
+        console.print(f"live ingest: zenoh connect={connect} listen={listen} keys={ing.key_exprs}"
                       + (f", mqtt {host_port[0]}:{host_port[1]}" if host_port else ""), style="dim")
         stop.wait(duration)
     except BackendError as exc:
@@ -97,3 +103,36 @@ def run(
         return
     for k, v in s.items():
         console.print(f"{k}: {v}")
+
+
+@app.command()
+def router(
+    listen: list[str] = typer.Option(None, "--listen", help="endpoint to listen on (repeatable; default "
+                                     f"{DEFAULT_ROUTER.replace('127.0.0.1', '0.0.0.0')})"),
+    connect: list[str] = typer.Option(None, "--connect", help="another router to dial (repeatable)"),
+    duration: float = typer.Option(None, "--duration", help="stop after this many seconds (default: until Ctrl-C)"),
+) -> None:
+    """Run a Zenoh router (the library's router mode, for hosts without ``zenohd``): edges and
+    live-ingest workers connect to it in client mode, and workers split the key space with
+    ``run --facility``."""
+    import zenoh
+
+    from twin.edge import zenoh_config
+
+    if duration is not None and not duration > 0:
+        raise typer.BadParameter(f"--duration: expected > 0 s, found {duration}")
+    listen = list(listen or [DEFAULT_ROUTER.replace("127.0.0.1", "0.0.0.0")])
+    try:
+        session = zenoh.open(zenoh_config(mode="router", listen=listen, connect=list(connect or [])))
+    except zenoh.ZError as exc:
+        console.print(f"[red]error:[/red] Zenoh router on {listen}: {exc}")
+        raise typer.Exit(2) from None
+    stop = threading.Event()
+    prev = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        console.print(f"zenoh router: listening on {listen}" + (f", connected to {list(connect)}" if connect else ""),
+                      style="dim")
+        stop.wait(duration)
+    finally:
+        signal.signal(signal.SIGINT, prev)
+        session.close()

@@ -111,3 +111,18 @@ def test_archive_is_the_objectstore_bucket():
 def test_dockerfile_copies_what_exists(path):
     text = (ROOT / "Dockerfile").read_text()
     assert path in text and (ROOT / path).exists()
+
+
+def test_live_workers_split_the_demo_fleet_into_disjoint_shares():
+    import tomllib
+
+    fleet = {f["id"] for f in tomllib.loads((ROOT / "datasets/fleets/demo-fleet.toml").read_text())["facilities"]}
+    shares = []
+    for name, svc in COMPOSE["services"].items():
+        cmd = svc.get("command") or []
+        if cmd[:3] == ["canopy", "ingest-live", "run"]:
+            assert cmd[cmd.index("--connect") + 1] == "tcp/zenoh:7447", name
+            shares.append({cmd[i + 1] for i, w in enumerate(cmd) if w == "--facility"})
+    assert len(shares) >= 2
+    assert all(s for s in shares) and sum(len(s) for s in shares) == len(set().union(*shares))  # disjoint
+    assert set().union(*shares) == fleet  # every demo facility has a worker

@@ -81,6 +81,7 @@ import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -89,7 +90,7 @@ from numpy.typing import NDArray
 from sqlalchemy.engine import Connection, Engine
 
 from twin.telemetry.errors import TelemetryError
-from twin.telemetry.schema import PointInfo, decode_batch
+from twin.telemetry.schema import PointInfo, check_id, decode_batch
 from twin.telemetry.writer import TelemetryWriter, telemetry_topic
 
 from ..archive.store import ObjectStore, sha256_file
@@ -288,6 +289,12 @@ class LiveIngest:
         Query the edge's history for gaps (needs Zenoh).
     policy : IngestPolicy, optional
         ``future_tolerance_s`` bounds sample times ahead of the server clock.
+    facilities : sequence of str, optional
+        This worker's share of the key space: it subscribes to ``canopy/<f>/*/telemetry`` for
+        each (default: every facility, ``canopy/*/*/telemetry``) and rejects messages of other
+        facilities that reach it by another path (``enqueue``), counted as ``not_in_share``.
+        Several workers with disjoint shares scale the live ingest out behind Zenoh routers
+        (see ``docs/ingest.md``, "How it scales").
     """
 
     def __init__(
@@ -306,6 +313,7 @@ class LiveIngest:
         backfill: bool = True,
         zenoh_enabled: bool = True,
         policy: IngestPolicy | None = None,
+        facilities: Sequence[str] | None = None,
     ) -> None:
         if not (flush_interval_s > 0 and segment_seconds > 0 and fold_interval_s > 0 and recover_interval_s > 0
                 and backfill_horizon_s >= 0):
@@ -313,6 +321,14 @@ class LiveIngest:
                 "expected flush_interval_s, segment_seconds, fold_interval_s, recover_interval_s > 0 and "
                 f"backfill_horizon_s >= 0, found {flush_interval_s}, {segment_seconds}, {fold_interval_s}, "
                 f"{recover_interval_s}, {backfill_horizon_s}")
+        self.facilities: frozenset[str] | None = None
+        if facilities is not None:
+            try:
+                self.facilities = frozenset(check_id(f, what="facility") for f in facilities)
+            except TelemetryError as exc:
+                raise LiveIngestError(f"facilities: {exc}") from None
+            if not self.facilities:
+                raise LiveIngestError("facilities: expected at least one facility id (or None for all), found none")
         self.engine = engine
         self.store = store
         self.session_config = session_config
@@ -356,8 +372,22 @@ class LiveIngest:
         self._maint_engine: Engine | None = None
         self._threads: list[threading.Thread] = []
         self._session: Any = None
-        self._sub: Any = None
+        self._subs: list[Any] = []
         self._started = False
+
+    @property
+    def key_exprs(self) -> list[str]:
+        """The Zenoh key expressions this worker subscribes to."""
+        if self.facilities is None:
+            return [KEY_EXPR]
+        return [f"canopy/{f}/*/telemetry" for f in sorted(self.facilities)]
+
+    @property
+    def mqtt_topics(self) -> list[str]:
+        """The MQTT topic filters of this worker's share (for :class:`backend.ingest.mqtt_bridge.MqttBridge`)."""
+        if self.facilities is None:
+            return ["canopy/+/+/telemetry"]
+        return [f"canopy/{f}/+/telemetry" for f in sorted(self.facilities)]
 
     # ------------------------------------------------------------------ life cycle
 
@@ -371,7 +401,7 @@ class LiveIngest:
             from twin.edge import zenoh_config
 
             self._session = zenoh.open(self.session_config if self.session_config is not None else zenoh_config())
-            self._sub = self._session.declare_subscriber(KEY_EXPR, self._on_sample)
+            self._subs = [self._session.declare_subscriber(k, self._on_sample) for k in self.key_exprs]
         self._holder = self.engine.connect()
         self._holder.execute(sa.text("SELECT 1"))
         self._holder.commit()
@@ -389,9 +419,9 @@ class LiveIngest:
         """Stop receiving, flush what is queued, close and archive the open segments [timeout_s: s]."""
         if not self._started:
             return
-        if self._sub is not None:
-            self._sub.undeclare()
-            self._sub = None
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
         self._stop.set()
         self._wake.set()
         for t in self._threads:
@@ -589,6 +619,10 @@ class LiveIngest:
             fz = _parse_key(key)
             if fz is None:
                 self._reject(1, "?", "?", "key", f"key {key!r}: expected canopy/<facility>/<zone>/telemetry")
+                continue
+            if self.facilities is not None and fz[0] not in self.facilities:
+                self._reject(1, fz[0], fz[1], "not_in_share",
+                             f"facility {fz[0]!r} is not in this worker's share {sorted(self.facilities)}")
                 continue
             groups.setdefault(fz, []).append((payload, recv))
         now_ns = time.time_ns()
@@ -962,7 +996,12 @@ class LiveIngest:
         return out
 
     def fold(self, *, max_rows: int = 50_000) -> int:
-        """Roll up committed, unfolded ``live_samples`` rows (any worker's); returns the samples folded."""
+        """Roll up committed, unfolded ``live_samples`` rows (any worker's); returns the samples folded.
+
+        Rows are claimed ``max_rows`` at a time in (zone, id) order, so one transaction takes all
+        of a zone's pending rows and writes each of its points' open buckets once: claimed in id
+        (time) order, every slice would span every zone and upsert every point's 1-minute,
+        15-minute and 1-hour rows again (3× the rows of a 30 s fold of 900 zones)."""
         from ..alarms import evaluate_alarms
 
         total = 0
@@ -970,7 +1009,7 @@ class LiveIngest:
             with self.engine.connect() as conn, conn.begin():
                 rows = conn.execute(sa.text(
                     "UPDATE live_samples SET folded = true WHERE id IN (SELECT id FROM live_samples WHERE NOT folded "
-                    "ORDER BY id LIMIT :lim FOR UPDATE SKIP LOCKED) "
+                    "ORDER BY zone_id, id LIMIT :lim FOR UPDATE SKIP LOCKED) "
                     "RETURNING zone_id, n_samples, n_points, t_ns, seq, vals, quality"), {"lim": max_rows}).all()
                 if rows:
                     per_zone = _unpack_rows(rows)

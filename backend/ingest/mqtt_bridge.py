@@ -15,6 +15,7 @@ import logging
 import threading
 import time
 import uuid
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 from ..errors import BackendError
@@ -50,6 +51,9 @@ class MqttBridge:
         MQTT keep-alive [s].
     connect_timeout_s : float
         How long :meth:`start` waits for the subscription to be acknowledged [s].
+    topics : sequence of str, optional
+        Topic filters (default ``canopy/+/+/telemetry``; a live worker's share:
+        :attr:`backend.ingest.live.LiveIngest.mqtt_topics`).
     """
 
     def __init__(
@@ -62,9 +66,13 @@ class MqttBridge:
         client_id: str | None = None,
         keepalive_s: int = 30,
         connect_timeout_s: float = 10.0,
+        topics: Sequence[str] | None = None,
     ) -> None:
         if qos not in (0, 1, 2):
             raise MqttBridgeError(f"qos: expected 0, 1 or 2, found {qos!r}")
+        self.topics = list(topics) if topics is not None else [TOPIC]
+        if not self.topics:
+            raise MqttBridgeError("topics: expected at least one topic filter, found none")
         self.host = broker_host
         self.port = int(port)
         self.sink = sink
@@ -80,13 +88,13 @@ class MqttBridge:
         if reason_code.is_failure:
             log.warning("mqtt bridge: connection to %s:%d refused: %s", self.host, self.port, reason_code)
             return
-        client.subscribe(TOPIC, qos=self.qos)
+        client.subscribe([(t, self.qos) for t in self.topics])
 
     def _on_subscribe(self, client: Any, userdata: Any, mid: int, reason_codes: Any, properties: Any) -> None:
         if all(not rc.is_failure for rc in reason_codes):
             self._subscribed.set()
         else:
-            log.warning("mqtt bridge: subscription to %s refused: %s", TOPIC, reason_codes)
+            log.warning("mqtt bridge: subscription to %s refused: %s", self.topics, reason_codes)
 
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         # paho's network thread: hand over the bytes, nothing else
@@ -109,9 +117,9 @@ class MqttBridge:
         self._client = c
         if not self._subscribed.wait(self.connect_timeout_s):
             self.stop()
-            raise MqttBridgeError(f"MQTT broker {self.host}:{self.port}: expected a subscription ack for {TOPIC!r} "
+            raise MqttBridgeError(f"MQTT broker {self.host}:{self.port}: expected a subscription ack for {self.topics} "
                                   f"within {self.connect_timeout_s:g} s, found none")
-        log.info("mqtt bridge: subscribed to %s on %s:%d", TOPIC, self.host, self.port)
+        log.info("mqtt bridge: subscribed to %s on %s:%d", self.topics, self.host, self.port)
 
     def stop(self) -> None:
         """Disconnect and stop the network loop."""
