@@ -13,6 +13,7 @@ variable               default                     meaning
 ``CANOPY_S3_ENDPOINT_URL`` unset                   S3-compatible server (MinIO...); unset = AWS
 ``CANOPY_S3_REGION``   unset                       signing region; unset = boto3's, else us-east-1
 ``CANOPY_S3_CACHE_DIR`` ``$CANOPY_HOME/s3-cache``  local copies of S3 objects read, temp files
+``CANOPY_S3_CACHE_MAX_GB`` unset                   cap of that cache (least recently read out)
 ``CANOPY_ZENOH_LISTEN`` ``[]``                     Zenoh endpoints to listen on (JSON list)
 ``CANOPY_ZENOH_CONNECT`` ``[]``                    Zenoh endpoints to connect to (JSON list)
 ``CANOPY_ZENOH_MODE``  ``peer``                    ``peer`` or ``client``
@@ -49,6 +50,7 @@ class Settings(BaseSettings):
     s3_endpoint_url: str | None = Field(default=None, description="S3-compatible server URL; None = AWS S3")
     s3_region: str | None = Field(default=None, description="S3 signing region")
     s3_cache_dir: Path | None = Field(default=None, description="local read cache of the S3 archive")
+    s3_cache_max_gb: float | None = Field(default=None, gt=0, description="cap of the S3 read cache [GB]; None = none")
     zenoh_mode: Literal["peer", "client"] = "peer"
     zenoh_listen: list[str] = Field(default_factory=list)
     zenoh_connect: list[str] = Field(default_factory=list)

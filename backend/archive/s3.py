@@ -40,6 +40,7 @@ import base64
 import os
 import re
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -119,6 +120,11 @@ class S3Store:
         Parallel part transfers of one upload or download.
     page_size : int
         Keys asked for per ``ListObjectsV2`` page (at most 1000, the S3 maximum).
+    cache_max_bytes : int, optional
+        Largest total size of the cached copies [bytes]; None = unbounded. After each download
+        the least recently read copies are removed until the cache fits (never the copy being
+        returned, so one object larger than the limit is still served). Reads mark a copy used
+        by its access time, which this store sets itself (``relatime`` mounts do not keep it).
     """
 
     def __init__(
@@ -138,12 +144,15 @@ class S3Store:
         multipart_chunksize: int = 16 * MIB,
         max_concurrency: int = 4,
         page_size: int = 1000,
+        cache_max_bytes: int | None = None,
     ) -> None:
         if not isinstance(bucket, str) or not bucket:
             raise ArchiveError(f"S3 bucket: expected a bucket name, found {bucket!r}")
         if (access_key is None) != (secret_key is None):
             raise ArchiveError("S3 credentials: expected both access_key and secret_key or neither, found only "
                                + ("access_key" if access_key is not None else "secret_key"))
+        if cache_max_bytes is not None and not cache_max_bytes > 0:
+            raise ArchiveError(f"S3 cache_max_bytes: expected a positive size or None, found {cache_max_bytes}")
         if not 1 <= page_size <= 1000:
             raise ArchiveError(f"S3 page_size: expected 1 to 1000 keys, found {page_size}")
         if max_attempts < 1:
@@ -158,6 +167,9 @@ class S3Store:
         self.tmp_dir = self.cache_dir / "tmp"
         self.tmp_dir.mkdir(parents=True, exist_ok=True)
         self.page_size = page_size
+        self.cache_max_bytes = cache_max_bytes
+        self.evicted = 0
+        """Cached copies this store removed to keep the cache within ``cache_max_bytes``."""
         session = boto3.session.Session(aws_access_key_id=access_key, aws_secret_access_key=secret_key,
                                         region_name=region)
         self.region = region or session.region_name or "us-east-1"
@@ -367,6 +379,7 @@ class S3Store:
         check_sha256(sha256)
         dest = self.cache_path(sha256)
         if dest.is_file() and self._cached_ok(sha256, dest):
+            self._mark_used(dest)
             return dest
         key = self.s3_key(sha256)
         tmp = self.temp_path(".download")
@@ -393,7 +406,41 @@ class S3Store:
         st = dest.stat()
         with self._lock:
             self._verified[sha256] = (st.st_size, st.st_mtime_ns)
+        self._mark_used(dest)
+        self._evict(keep=dest)
         return dest
+
+    @staticmethod
+    def _mark_used(path: Path) -> None:
+        """Set the copy's access time to now (its modification time, part of the verified stamp, stays)."""
+        try:
+            st = path.stat()
+            os.utime(path, ns=(time.time_ns(), st.st_mtime_ns))
+        except FileNotFoundError:
+            pass
+
+    def _evict(self, *, keep: Path) -> None:
+        """Remove the least recently read cached copies until they fit ``cache_max_bytes``."""
+        if self.cache_max_bytes is None:
+            return
+        copies = []
+        for p in (self.cache_dir / "sha256").glob("*/*.mcap"):
+            try:
+                st = p.stat()
+            except FileNotFoundError:  # removed by another process sharing the cache
+                continue
+            copies.append((st.st_atime_ns, st.st_size, p))
+        total = sum(size for _, size, _ in copies)
+        for _, size, p in sorted(copies):
+            if total <= self.cache_max_bytes:
+                break
+            if p == keep:
+                continue
+            p.unlink(missing_ok=True)  # a reader that has it open keeps reading it (POSIX)
+            total -= size
+            self.evicted += 1
+            with self._lock:
+                self._verified.pop(p.parent.name + p.stem, None)
 
     def _cached_ok(self, sha256: str, path: Path) -> bool:
         """Whether a cached copy may be used: verified in this process and unchanged, or re-hashed now."""

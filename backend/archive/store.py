@@ -285,7 +285,8 @@ def open_store(settings: Settings | None = None, *, archive_dir: str | os.PathLi
         :class:`LocalStore` at ``Settings.archive_path`` when ``CANOPY_ARCHIVE_URL`` is unset
         (the default); otherwise a :class:`backend.archive.s3.S3Store` for the URL's bucket and
         prefix, with ``CANOPY_S3_ENDPOINT_URL``, ``CANOPY_S3_REGION``, the cache folder
-        ``Settings.s3_cache_path`` and boto3's credential chain (``AWS_ACCESS_KEY_ID``, ...).
+        ``Settings.s3_cache_path`` (capped at ``CANOPY_S3_CACHE_MAX_GB``) and boto3's credential
+        chain (``AWS_ACCESS_KEY_ID``, ...).
         Nothing is sent to the server here.
 
     Raises
@@ -309,8 +310,9 @@ def open_store(settings: Settings | None = None, *, archive_dir: str | os.PathLi
             raise ArchiveError(f"CANOPY_S3_ENDPOINT_URL: expected http(s)://host[:port], found {endpoint!r}")
     from .s3 import S3Store
 
+    cap = settings.s3_cache_max_gb
     return S3Store(bucket, prefix=prefix, endpoint_url=endpoint, region=settings.s3_region,
-                   cache_dir=settings.s3_cache_path)
+                   cache_dir=settings.s3_cache_path, cache_max_bytes=None if cap is None else int(cap * 1e9))
 
 
 def _publish(tmp: Path, dest: Path) -> bool:

@@ -231,6 +231,37 @@ def test_corrupt_cached_copy_is_replaced_by_a_fresh_download(store, tmp_path):
     assert fresh.local_path(digest).read_bytes() == data
 
 
+def test_cache_keeps_within_its_cap_by_evicting_the_least_recently_read(s3_endpoint, bucket, tmp_path):
+    store = make_store(s3_endpoint, bucket, tmp_path / "cache", cache_max_bytes=250_000)
+    blobs = {}
+    for i in range(3):
+        src, digest = _file(tmp_path, f"f{i}.mcap", os.urandom(100_000))
+        store.put_file(src, sha256=digest)
+        blobs[i] = (digest, src.read_bytes())
+    a, b, c = (blobs[i][0] for i in range(3))
+    store.local_path(a)
+    store.local_path(b)
+    time.sleep(0.01)
+    store.local_path(a)  # read again: b is now the least recently read
+    assert store.local_path(c).read_bytes() == blobs[2][1]  # 300 kB > 250 kB: one copy must go
+    cached = {p.parent.name + p.stem for p in (store.cache_dir / "sha256").glob("*/*.mcap")}
+    assert cached == {a, c} and store.evicted == 1
+    assert store.local_path(b).read_bytes() == blobs[1][1]  # evicted: downloaded and verified again
+    assert store.evicted == 2
+    tiny = make_store(s3_endpoint, bucket, tmp_path / "tiny", cache_max_bytes=1_000)
+    assert tiny.local_path(a).read_bytes() == blobs[0][1]  # larger than the cap: still served
+    assert [p.stem for p in (tiny.cache_dir / "sha256").glob("*/*.mcap")] == [a[2:]]
+    with pytest.raises(ArchiveError, match="cache_max_bytes: expected a positive size"):
+        make_store(s3_endpoint, bucket, tmp_path / "bad", cache_max_bytes=0)
+
+
+def test_cache_cap_comes_from_the_settings(tmp_path):
+    s = open_store(Settings(archive_url="s3://b/p", s3_endpoint_url="http://127.0.0.1:9", s3_cache_dir=tmp_path,
+                            s3_cache_max_gb=2.5))
+    assert isinstance(s, S3Store) and s.cache_max_bytes == 2_500_000_000
+    assert open_store(Settings(archive_url="s3://b", s3_cache_dir=tmp_path)).cache_max_bytes is None
+
+
 def test_missing_object_and_idempotent_delete(store, tmp_path):
     src, digest = _file(tmp_path, "f.mcap", b"data")
     with pytest.raises(ArchiveError, match=f"expected object {object_key(digest)}, found none"):
