@@ -90,7 +90,7 @@ from numpy.typing import NDArray
 from sqlalchemy.engine import Connection, Engine
 
 from twin.telemetry.errors import TelemetryError
-from twin.telemetry.schema import PointInfo, check_id, decode_batch
+from twin.telemetry.schema import Layout, PointInfo, check_id, decode_batch, decode_known, make_layout
 from twin.telemetry.writer import TelemetryWriter, telemetry_topic
 
 from ..archive.store import ObjectStore, sha256_file
@@ -104,6 +104,7 @@ from .rollup import RollupStage
 log = logging.getLogger(__name__)
 
 KEY_EXPR = "canopy/*/*/telemetry"
+_FOLD_ORDER = "zone_id, id"  # the order a fold claims live_samples rows in (see LiveIngest.fold)
 Transport = Literal["zenoh", "mqtt"]
 NS = 1_000_000_000
 _U32 = 0xFFFFFFFF
@@ -163,6 +164,7 @@ class _ZoneInfo:
     zone_id: int
     point_ids: list[int]
     points: list[PointInfo]
+    layout: Layout | None = None  # of the zone's messages, once one has decoded
 
 
 @dataclass
@@ -350,9 +352,12 @@ class LiveIngest:
         self.stats = LiveStats()
         self.n_callbacks = 0
         self.latency = LatencyHistogram()
+        self.publish_latency = LatencyHistogram()
+        """Publish → commit of Zenoh samples whose attachment carries the publish time."""
         self.age = LatencyHistogram()
-        self._queue: deque[tuple[str, bytes, int, str]] = deque()
-        self._retry: list[tuple[str, bytes, int, str]] = []
+        # (key, payload, (receive ns, publish ns or -1), transport)
+        self._queue: deque[tuple[str, bytes, tuple[int, int], str]] = deque()
+        self._retry: list[tuple[str, bytes, tuple[int, int], str]] = []
         self._zones: dict[tuple[str, str], _ZoneInfo] = {}
         self._neg: dict[tuple[str, str], tuple[float, str, str]] = {}
         self._state: dict[tuple[str, str], _ZoneState] = {}
@@ -449,12 +454,19 @@ class LiveIngest:
 
     def _on_sample(self, sample: Any) -> None:
         # Transport thread: copy out the bytes and return (no decoding here).
-        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(), "zenoh"))
+        recv = time.time_ns()
+        att = sample.attachment
+        pub = -1
+        if att is not None:
+            a = att.to_bytes()
+            if len(a) == 12:  # sequence number + publish time (twin.edge.config)
+                pub = int.from_bytes(a[4:], "little", signed=True)
+        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), (recv, pub), "zenoh"))
         self.n_callbacks += 1
 
     def enqueue(self, key: str, payload: bytes, *, recv_ns: int | None = None, transport: Transport = "mqtt") -> None:
         """Queue one message for the worker (thread-safe; used by the MQTT bridge)."""
-        self._queue.append((key, bytes(payload), time.time_ns() if recv_ns is None else int(recv_ns), transport))
+        self._queue.append((key, bytes(payload), (time.time_ns() if recv_ns is None else int(recv_ns), -1), transport))
 
     def wait_idle(self, *, timeout_s: float = 30.0) -> bool:
         """Wait until the queue is empty, a flush has passed, no backfill is pending and what was
@@ -489,6 +501,9 @@ class LiveIngest:
             "last_seq": {f"{f}/{z}": st.last_seq for (f, z), st in sorted(self._state.items())},
             "latency_p50_s": self.latency.percentile(50), "latency_p99_s": self.latency.percentile(99),
             "latency_max_s": self.latency.max_s if self.latency.count else None,
+            "publish_latency_p50_s": self.publish_latency.percentile(50),
+            "publish_latency_p99_s": self.publish_latency.percentile(99),
+            "publish_latency_count": self.publish_latency.count,
             "age_p50_s": self.age.percentile(50), "age_p99_s": self.age.percentile(99),
             "age_max_s": self.age.max_s if self.age.count else None,
         }
@@ -636,7 +651,12 @@ class LiveIngest:
                     self._reject(len(msgs), fac, zone, kind, why)
                     continue
                 try:
-                    b = decode_batch([m for m, _ in msgs])
+                    payloads = [m for m, _ in msgs]
+                    b = decode_known(payloads, info.layout) if info.layout is not None else None
+                    if b is None:
+                        b = decode_batch(payloads)
+                        if (b.facility_id, b.zone_id, b.values.shape[1]) == (fac, zone, len(info.points)):
+                            info.layout = make_layout(facility_id=fac, zone_id=zone, n_points=len(info.points))
                 except TelemetryError as exc:
                     self._reject(len(msgs), fac, zone, "decode", f"expected canopy.ZoneTelemetry messages: {exc}")
                     continue
@@ -648,7 +668,7 @@ class LiveIngest:
                     self._reject(len(msgs), fac, zone, "catalogue", f"expected {len(info.points)} values per "
                                  f"message (the registered catalogue), found {b.values.shape[1]}")
                     continue
-                recv = np.array([r for _, r in msgs], dtype=np.int64)
+                recv = np.array([r for _, r in msgs], dtype=np.int64).reshape(-1, 2)  # receive, publish (-1: none)
                 t, seq, v, q = b.t_ns, b.sequence, b.values, b.quality
                 future = t > limit
                 if future.any():
@@ -657,16 +677,18 @@ class LiveIngest:
                                  f"clock; expected at most {self.policy.future_tolerance_s:g} s")
                     keep = ~future
                     t, seq, v, q, recv = t[keep], seq[keep], v[keep], q[keep], recv[keep]
-                o = np.argsort(t, kind="stable")
-                t, seq, v, q, recv = t[o], seq[o], v[o], q[o], recv[o]
+                if t.size > 1:
+                    o = np.argsort(t, kind="stable")
+                    t, seq, v, q, recv = t[o], seq[o], v[o], q[o], recv[o]
                 st = self._state.setdefault((fac, zone), _ZoneState())
                 new = np.ones(t.size, dtype=bool)
                 if t.size > 1:
                     new[1:] = np.diff(t) > 0
                 if st.last_t is not None:
                     new &= t > st.last_t
-                self.stats.duplicates += int((~new).sum())
-                t, seq, v, q, recv = t[new], seq[new], v[new], q[new], recv[new]
+                if not new.all():  # (most flushes bring one new message per zone: no copies then)
+                    self.stats.duplicates += int((~new).sum())
+                    t, seq, v, q, recv = t[new], seq[new], v[new], q[new], recv[new]
                 if t.size:
                     todo.append((fac, zone, info, st, t, seq, v, q, recv))
             if not todo:
@@ -828,7 +850,11 @@ class LiveIngest:
             recv_all.append(kr)
             t_all.append(kt)
         if recv_all:
-            self.latency.add((commit_ns - np.concatenate(recv_all)) / 1e9)
+            rp = np.concatenate(recv_all)
+            self.latency.add((commit_ns - rp[:, 0]) / 1e9)
+            pub = rp[:, 1]
+            if (pub >= 0).any():
+                self.publish_latency.add((commit_ns - pub[pub >= 0]) / 1e9)
             self.age.add((commit_ns - np.concatenate(t_all)) / 1e9)
         self.stats.committed += committed
         for g in gaps:
@@ -1009,7 +1035,7 @@ class LiveIngest:
             with self.engine.connect() as conn, conn.begin():
                 rows = conn.execute(sa.text(
                     "UPDATE live_samples SET folded = true WHERE id IN (SELECT id FROM live_samples WHERE NOT folded "
-                    "ORDER BY zone_id, id LIMIT :lim FOR UPDATE SKIP LOCKED) "
+                    f"ORDER BY {_FOLD_ORDER} LIMIT :lim FOR UPDATE SKIP LOCKED) "
                     "RETURNING zone_id, n_samples, n_points, t_ns, seq, vals, quality"), {"lim": max_rows}).all()
                 if rows:
                     per_zone = _unpack_rows(rows)
@@ -1168,9 +1194,11 @@ def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float =
     Returns
     -------
     dict
-        ``live_lost`` (zone samples published but not in the rollups), ``live_p99_s`` (p99 of sample
-        time → commit of its rollup input [s]; an upper bound of publish → commit, since a sample is
-        published at or after its time), ``live_latency_p99_s`` (receive → commit), counters.
+        ``live_lost`` (zone samples published but not in the rollups), ``live_p99_s`` (p99 of
+        publish → commit of the sample's rollup input [s]: the edge puts its wall time in the
+        attachment of every put, on the same host's clock), ``live_age_p99_s`` (p99 of sample
+        time → commit: also the edge's lag between taking a sample and publishing it, an upper
+        bound), ``live_latency_p99_s`` (receive → commit), counters.
     """
     import json
     import subprocess
@@ -1237,7 +1265,9 @@ def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float =
         s = ing.summary()
         return {
             "live_lost": published - rolled,
-            "live_p99_s": s["age_p99_s"],
+            "live_p99_s": s["publish_latency_p99_s"],
+            "live_publish_timed_samples": s["publish_latency_count"],
+            "live_age_p99_s": s["age_p99_s"],
             "live_latency_p99_s": s["latency_p99_s"],
             "live_age_max_s": s["age_max_s"],
             "live_published_samples": published,

@@ -223,6 +223,9 @@ def test_edge_to_rollups_kill_restart_backfills_with_zero_missing(committed_engi
             _stop(p, timeout_s=10)
     assert all(at_kill[z] < n_taken - 20 for z in ZONES)  # the restart had a real gap to fill
     assert summary["backfilled"] >= 2 * 40 and summary["gaps"] >= 2, summary
+    # live puts carry the publish time: every live sample the restarted worker committed is timed
+    assert summary["publish_latency_count"] > 0 and 0 < summary["publish_latency_p99_s"] < 60, summary
+    assert summary["publish_latency_p99_s"] <= summary["age_p99_s"], summary  # published after sampling
     # every sample once: counts and sums per point against the source's closed form
     ts = T0 + np.arange(n_taken, dtype=np.int64) * NS
     s = np.sin(2 * np.pi * (ts % (60 * NS)) / (60 * NS))

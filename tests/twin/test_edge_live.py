@@ -78,8 +78,10 @@ def _sub_main(port: int, out: str, duration_s: float) -> None:
 
     def on(sample: zenoh.Sample) -> None:
         s = decode_zone_sample(sample.payload.to_bytes())
-        att = int.from_bytes(sample.attachment.to_bytes(), "little") if sample.attachment else -1
-        f.write(f"{s.zone_id} {s.sequence} {s.t_ns} {att}\n")
+        a = sample.attachment.to_bytes() if sample.attachment else b""
+        att = int.from_bytes(a[:4], "little") if len(a) == 12 else -1  # sequence number, publish time
+        age = (time.time_ns() - int.from_bytes(a[4:], "little", signed=True)) / 1e9 if len(a) == 12 else -1.0
+        f.write(f"{s.zone_id} {s.sequence} {s.t_ns} {att} {age}\n")
 
     sess = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
     sub = sess.declare_subscriber(f"canopy/{FAC}/*/telemetry", on)
@@ -128,8 +130,9 @@ def _read(path: Path) -> dict[str, list[tuple[int, int, int]]]:
         return got
     for line in path.read_text().splitlines():
         parts = line.split()
-        if len(parts) == 4:  # a line cut by SIGKILL is ignored
+        if len(parts) == 5:  # a line cut by SIGKILL is ignored
             got.setdefault(parts[0], []).append((int(parts[1]), int(parts[2]), int(parts[3])))
+            assert 0 <= float(parts[4]) < 30, line  # the publish time in the attachment: a moment ago
     return got
 
 
@@ -160,7 +163,7 @@ def test_subscriber_process_receives_consecutive_sequences_and_buffer_rolls(tmp_
             seqs = [r[0] for r in rows]
             assert len(seqs) >= 20, (z, len(seqs))
             assert np.all(np.diff(seqs) == 1), f"{z}: gaps or reordering in {seqs}"
-            assert all(att == seq for seq, _, att in rows)  # attachment carries the sequence number
+            assert all(att == seq for seq, _, att in rows)  # attachment: the sequence number, then the publish time
             assert all(t == T0 + seq * NS for seq, t, _ in rows)
         assert _wait_for(lambda: agent.poll() is not None, 20)
         out = _stop(agent)

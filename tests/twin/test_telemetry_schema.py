@@ -23,6 +23,7 @@ from twin.telemetry.schema import (
     catalogue_from_json,
     catalogue_to_json,
     decode_batch,
+    decode_known,
     decode_many,
     decode_zone_sample,
     encode_zone_sample,
@@ -228,3 +229,22 @@ def test_fault_label_json_round_trip() -> None:
 def test_ids_are_restricted_to_key_safe_characters(bad: str) -> None:
     with pytest.raises(TelemetryFormatError, match="zone_id: expected 1..64 characters"):
         encode_zone_sample(facility_id="f", zone_id=bad, t_ns=0, sequence=0, values=[1.0])
+
+
+def test_decode_known_equals_decode_batch_and_refuses_other_layouts():
+    from twin.telemetry.schema import make_layout
+
+    lay = make_layout(facility_id="gh-1", zone_id="bay-2", n_points=7)
+    rng = np.random.default_rng(5)
+    v = rng.normal(20, 3, (4, 7)).astype(np.float32)
+    v[1, 3] = np.nan
+    msgs = [encode_zone_sample(facility_id="gh-1", zone_id="bay-2", t_ns=10**18 + k, sequence=k, values=v[k],
+                               quality=np.full(7, 2 * k, np.uint8)) for k in range(4)]
+    a, b = decode_batch(msgs), decode_known(msgs, lay)
+    for f in ("t_ns", "sequence", "values", "quality"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=f == "values"), f
+    assert (b.facility_id, b.zone_id) == ("gh-1", "bay-2")
+    other = encode_zone_sample(facility_id="gh-1", zone_id="bay-3", t_ns=1, sequence=0, values=v[0])
+    assert decode_known([msgs[0], other], lay) is None  # another zone's ids: same length, other bytes
+    assert decode_known([msgs[0][:-1]], lay) is None and decode_known([], lay) is None

@@ -6,7 +6,8 @@ optional :class:`twin.sensors.SensorSimulator` s, encodes each zone sample with
 :func:`twin.telemetry.schema.encode_block` and
 
 - publishes it on ``canopy/<facility>/<zone>/telemetry`` (congestion control BLOCK, attachment =
-  sequence number, uint32 little-endian; the payload carries it too, bytes 10..13);
+  sequence number, uint32 little-endian, then the publish wall time in ns, int64 little-endian;
+  the payload carries the sequence number too, bytes 10..13);
 - writes the same message into its :class:`twin.edge.buffer.RollingBuffer`;
 - serves ``canopy/<facility>/history`` (selector parameters ``zone``, ``start``, ``end`` in ns,
   ``start <= t < end``, each optional): one reply per buffered sample, in time order per zone,
@@ -66,8 +67,13 @@ class SampleSource(Protocol):
         ...
 
 
-def _seq_attachment(seq: int) -> bytes:
-    return struct.pack("<I", seq & 0xFFFFFFFF)
+def _seq_attachment(seq: int, publish_ns: int | None = None) -> bytes:
+    """The attachment of a telemetry put: sequence number (uint32 LE), then, on live puts, the
+    publish wall time [ns since the Unix epoch] (int64 LE), from which the cloud measures
+    publish → commit latency exactly (``twin.edge.config``)."""
+    if publish_ns is None:
+        return struct.pack("<I", seq & 0xFFFFFFFF)
+    return struct.pack("<Iq", seq & 0xFFFFFFFF, int(publish_ns))
 
 
 class EdgeAgent:
@@ -302,7 +308,7 @@ class EdgeAgent:
                 ).tobytes()
                 pub = self._pubs.get(z)
                 if pub is not None:
-                    pub.put(msg, attachment=_seq_attachment(seq))
+                    pub.put(msg, attachment=_seq_attachment(seq, time.time_ns()))
                     self.published += 1
                 self.buffer.append(z, t_ns=t, sequence=seq, values=values, quality=quality, message=msg)
                 self.sequence[z] = seq + 1

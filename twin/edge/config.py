@@ -4,7 +4,8 @@ Key space (``<facility>`` and ``<zone>`` are ``[A-Za-z0-9_-]{1,64}``):
 
 - ``canopy/<facility>/<zone>/telemetry`` (edge -> cloud): one ``canopy.ZoneTelemetry``
   message, the bytes of :mod:`twin.telemetry.schema`; attachment: the sequence number,
-  uint32 little-endian.
+  uint32 little-endian, then the publish wall time [ns since the Unix epoch], int64
+  little-endian (12 bytes; a 4-byte attachment carries the sequence number only).
 - ``canopy/<facility>/history`` (queryable on the edge): selector parameters ``zone``,
   ``start``, ``end`` [ns]; one reply per buffered sample with the same bytes.
 - ``canopy/<facility>/recipe`` (cloud -> edge): Recipe JSON (:class:`twin.spec.Recipe`).

@@ -773,6 +773,33 @@ def decode_rows(rows: NDArray[np.uint8], layout: Layout) -> ZoneBatch | None:
     )
 
 
+def decode_known(messages: Sequence[bytes], layout: Layout) -> ZoneBatch | None:
+    """:func:`decode_batch` for a caller that knows the zone's layout (the live ingest, many
+    small batches): no layout inference, and the constant bytes of each message (tags, ids,
+    lengths) compared as bytes, which is cheaper than numpy's row checks for a few messages.
+
+    Returns None when any message deviates from ``layout`` (call :func:`decode_batch`, which
+    names the deviation) or there are none.
+    """
+    n = len(messages)
+    if n == 0:
+        return None
+    vo, qo, length = layout.values_offset, layout.quality_offset, layout.length
+    vend = vo + 4 * layout.n_points
+    prefix, qhdr = layout.prefix, _quality_hdr(layout)
+    for m in messages:
+        if len(m) != length or m[0] != 0x09 or m[9] != 0x15 or m[14:vo] != prefix or m[vend:qo] != qhdr:
+            return None
+    rows = np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(n, length)
+    return ZoneBatch(
+        facility_id=layout.facility_id, zone_id=layout.zone_id,
+        t_ns=rows[:, 1:9].copy().view("<u8").reshape(n).astype(np.int64),
+        sequence=rows[:, 10:14].copy().view("<u4").reshape(n).astype(np.int64),
+        values=rows[:, vo:vend].copy().view("<f4").reshape(n, layout.n_points),
+        quality=rows[:, qo:].copy(),
+    )
+
+
 def decode_batch(messages: Sequence[bytes]) -> ZoneBatch:
     """Decode many messages of one zone into arrays, vectorised.
 
