@@ -18,9 +18,9 @@
 Printed figures: ``ingest_points_per_s``, ``raw_read_points_per_s``, ``ratio`` (ingest/raw),
 ``peak_rss_mib`` (the process's peak resident set), ``query_p99_ms``; and, unless ``--quick``
 (which skips the 10-minute live run and says so in ``live_note``), ``live_lost`` and
-``live_p99_s`` from :func:`backend.ingest.live.run_live_bench` (30 facilities × 1,800 points at
-1 Hz over Zenoh on loopback for 600 s; ``--live-seconds S`` runs a shorter live run, labelled by
-``live_seconds``).
+``live_p99_s`` (publish → commit, from the publish time each edge put carries) from
+:func:`backend.ingest.live.run_live_bench` (30 facilities × 1,800 points at 1 Hz over Zenoh on
+loopback for 600 s; ``--live-seconds S`` runs a shorter live run, labelled by ``live_seconds``).
 """
 
 from __future__ import annotations

@@ -256,10 +256,10 @@ def test_cache_keeps_within_its_cap_by_evicting_the_least_recently_read(s3_endpo
 
 
 def test_cache_cap_comes_from_the_settings(tmp_path):
-    s = open_store(Settings(archive_url="s3://b/p", s3_endpoint_url="http://127.0.0.1:9", s3_cache_dir=tmp_path,
+    s = open_store(Settings(archive_url="s3://canopy-cap/p", s3_endpoint_url="http://127.0.0.1:9", s3_cache_dir=tmp_path,
                             s3_cache_max_gb=2.5))
     assert isinstance(s, S3Store) and s.cache_max_bytes == 2_500_000_000
-    assert open_store(Settings(archive_url="s3://b", s3_cache_dir=tmp_path)).cache_max_bytes is None
+    assert open_store(Settings(archive_url="s3://canopy-cap", s3_cache_dir=tmp_path)).cache_max_bytes is None
 
 
 def test_missing_object_and_idempotent_delete(store, tmp_path):
