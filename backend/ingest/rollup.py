@@ -128,26 +128,23 @@ def rollup(t_ns: NDArray[np.int64], values: NDArray[np.floating], *, width_s: in
     starts = np.concatenate(([0], np.flatnonzero(np.diff(b)) + 1))
     ends = np.append(starts[1:], t.size)
     seg = _segments(starts, t.size)
-    if not np.isnan(v).any():  # the common case: no missing sample, so no masks
+    missing = bool(np.isnan(v).any())
+    if missing:
+        valid = ~np.isnan(v)
+        x = np.where(valid, v, 0.0)
+        n = _reduce(np.add, valid, starts, seg, dtype=np.int64)
+        lo, hi = np.fmin, np.fmax
+    else:  # the common case: no missing sample, so no masks
+        x = v
         n = np.broadcast_to((ends - starts)[:, None], (starts.size, v.shape[1])).astype(np.int64)
-        vsum = _reduce(np.add, v, starts, seg)
-        vsumsq = _reduce(np.add, v * v, starts, seg)
-        vmin = _reduce(np.minimum, v, starts, seg)
-        vmax = _reduce(np.maximum, v, starts, seg)
-        last_value = v[ends - 1]
-        last_t = np.broadcast_to(t[ends - 1][:, None], last_value.shape).copy()
-        return Rollup(b[starts] * w, n, vmin, vmax, vsum, vsumsq, last_value, last_t)
-    valid = ~np.isnan(v)
-    v0 = np.where(valid, v, 0.0)
-    n = _reduce(np.add, valid, starts, seg, dtype=np.int64)
-    vsum = _reduce(np.add, v0, starts, seg)
-    vsumsq = _reduce(np.add, v0 * v0, starts, seg)
-    vmin = _reduce(np.fmin, v, starts, seg)
-    vmax = _reduce(np.fmax, v, starts, seg)
+        lo, hi = np.minimum, np.maximum
+    vsum = _reduce(np.add, x, starts, seg)
+    vsumsq = _reduce(np.add, x * x, starts, seg)
+    vmin = _reduce(lo, v, starts, seg)
+    vmax = _reduce(hi, v, starts, seg)
     last_value = v[ends - 1]
     last_t = np.broadcast_to(t[ends - 1][:, None], last_value.shape).copy()
-    bad = np.isnan(last_value)
-    if bad.any():  # the last sample of a bucket is missing: search back for the last valid one
+    if missing and np.isnan(last_value).any():  # a bucket's last sample is missing: search back
         rows = np.where(valid, np.arange(t.size)[:, None], -1)
         li = np.maximum.reduceat(rows, starts, axis=0)
         ok = li >= 0
