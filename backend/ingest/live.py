@@ -104,7 +104,6 @@ from .rollup import RollupStage
 log = logging.getLogger(__name__)
 
 KEY_EXPR = "canopy/*/*/telemetry"
-_FOLD_ORDER = "zone_id, id"  # the order a fold claims live_samples rows in (see LiveIngest.fold)
 Transport = Literal["zenoh", "mqtt"]
 NS = 1_000_000_000
 _U32 = 0xFFFFFFFF
@@ -1035,7 +1034,7 @@ class LiveIngest:
             with self.engine.connect() as conn, conn.begin():
                 rows = conn.execute(sa.text(
                     "UPDATE live_samples SET folded = true WHERE id IN (SELECT id FROM live_samples WHERE NOT folded "
-                    f"ORDER BY {_FOLD_ORDER} LIMIT :lim FOR UPDATE SKIP LOCKED) "
+                    "ORDER BY zone_id, id LIMIT :lim FOR UPDATE SKIP LOCKED) "
                     "RETURNING zone_id, n_samples, n_points, t_ns, seq, vals, quality"), {"lim": max_rows}).all()
                 if rows:
                     per_zone = _unpack_rows(rows)

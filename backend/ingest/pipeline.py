@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -257,14 +257,24 @@ class _Handler:
         if self.conn.execute(sa.select(Facility.id).where(Facility.id == fac)).scalar() is None:
             return  # on_channel reports it, naming the channel
         self._known_facility = fac
-        keys = sorted(zones)
-        # In key order (unnest keeps the array's): concurrent ingests of overlapping zone sets cannot deadlock.
+        self._pre.update(self._read_zones(fac, sorted(zones)))
+
+    def _read_zones(self, fac: str, keys: list[str]) -> dict[str, tuple[int | None, NDArray[np.int64],
+                                                                         NDArray[np.int64], dict[str, tuple]]]:
+        """Lock the zones ``keys`` of ``fac`` and read what the scan needs of them: ``key ->
+        (zone id or None, stored coverage as sorted disjoint (starts, ends), registered points
+        from :func:`_registered_rows`)``, in four statements whatever the number of zones.
+
+        The transaction-scoped advisory locks serialise ingests of the same zone, so the coverage
+        read here stays true until the commit; taken in key order (unnest keeps the array's), so
+        concurrent ingests of overlapping zone sets cannot deadlock.
+        """
         self.conn.execute(sa.text("SELECT count(pg_advisory_xact_lock(hashtext(k))) FROM unnest(CAST(:k AS text[])) k"),
                           {"k": [f"canopy.zone:{fac}/{k}" for k in keys]})
         ids = dict(self.conn.execute(sa.select(Zone.key, Zone.id).where(Zone.facility_id == fac,
                                                                           Zone.key.in_(keys))).all())
         cov: dict[int, list[tuple[int, int]]] = {}
-        pts: dict[int, dict[str, Any]] = {}
+        pts: dict[int, dict[str, tuple]] = {}
         if ids:
             for zid, a, b in self.conn.execute(sa.select(ZoneCoverage.zone_id, ZoneCoverage.start_ns, ZoneCoverage.end_ns)
                                                .where(ZoneCoverage.zone_id.in_(list(ids.values())))):
@@ -274,11 +284,13 @@ class _Handler:
                     "array_agg(quantity) FROM points WHERE zone_id = ANY(:z) GROUP BY zone_id"),
                     {"z": list(ids.values())}):
                 pts[zid] = _registered_rows(*cols)
+        out = {}
         for k in keys:
             zid = ids.get(k)
-            c = cov.get(zid, []) if zid is not None else []
+            c = cov.get(zid, [])
             cs, ce = _merge_intervals(np.array([a for a, _ in c], np.int64), np.array([b for _, b in c], np.int64))
-            self._pre[k] = (zid, cs, ce, pts.get(zid, {}))
+            out[k] = (zid, cs, ce, pts.get(zid, {}))
+        return out
 
     # -------------------------------------------------------------- channels
 
@@ -328,25 +340,10 @@ class _Handler:
             raise bad("zone", f"one channel per zone ({zone!r} is already channel {self.zone_keys[zone]})", "a second")
         self.zone_keys[zone] = ch.id
         pre = self._pre.get(zone) if fac == self._known_facility else None
-        if pre is not None:
-            zid, cs, ce, registered = pre
-        else:
+        if pre is None:  # a channel the summary did not name
             self.stage.pause()
-            # Serialise ingests of the same zone, so coverage read here stays true until commit.
-            self.conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"canopy.zone:{fac}/{zone}"})
-            zid = self.conn.execute(sa.select(Zone.id).where(Zone.facility_id == fac, Zone.key == zone)).scalar()
-            registered = {}
-            if zid is None:
-                cs = ce = np.zeros(0, np.int64)
-            else:
-                rows = self.conn.execute(sa.select(ZoneCoverage.start_ns, ZoneCoverage.end_ns)
-                                         .where(ZoneCoverage.zone_id == zid)).all()
-                cs, ce = _merge_intervals(np.array([r[0] for r in rows], np.int64),
-                                          np.array([r[1] for r in rows], np.int64))
-                if self.policy.direct_copy:
-                    rows = self.conn.execute(sa.select(Point.name, Point.id, Point.index, Point.unit, Point.quantity)
-                                             .where(Point.zone_id == zid)).all()
-                    registered = _registered_rows(*zip(*rows)) if rows else {}
+            pre = self._read_zones(fac, [zone])[zone]
+        zid, cs, ce, registered = pre
         z = self.zones[ch.id] = _Zone(ch=ch, offset=offset, key=zone, points=points, zone_id=zid, cov_start=cs,
                                       cov_end=ce)
         if zid is not None and self.policy.direct_copy:
@@ -608,7 +605,7 @@ def ingest_file(
         with engine.connect() as conn:
             trans = conn.begin()
             put: PutResult | None = None
-            background: _Background | None = None
+            background: Future[PutResult] | None = None
             stage = None
             try:
                 conn.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"canopy.object:{digest}"})
@@ -622,14 +619,17 @@ def ingest_file(
                         facility_id=row.facility_id, size_bytes=row.size_bytes, message_count=row.message_count,
                         channel_count=row.channel_count, elapsed_s=time.perf_counter() - t0)
                 if not move:  # copy (re-hashed) and fsync into the archive while the scan runs
-                    background = _Background(store.put_file, p, sha256=digest)
+                    pool = ThreadPoolExecutor(1, thread_name_prefix="canopy-ingest-put")
+                    background = pool.submit(store.put_file, p, sha256=digest)
+                    pool.shutdown(wait=False)  # the copy runs on; its thread ends with it
                 # The direct COPY path first; should a direct row meet an existing key, the whole
                 # file once more with every row staged and upserted.
                 attempts = [policy] + ([dataclasses.replace(policy, direct_copy=False)] if policy.direct_copy else [])
+                hint = summary_channels(p)
                 for i, attempt in enumerate(attempts):
                     stage = RollupStage(conn)
                     handler = _Handler(conn, stage, attempt, now_ns)
-                    handler.prefetch(summary_channels(p))
+                    handler.prefetch(hint)
                     try:
                         scan = scan_mcap(p, handler)
                         stage.pause()
@@ -658,8 +658,8 @@ def ingest_file(
                     stage.abort(exc)
                 if trans.is_active:
                     trans.rollback()
-                if put is None and background is not None:
-                    put = background.outcome()
+                if put is None and background is not None and background.exception() is None:
+                    put = background.result()
                 if put is not None and put.created:
                     store.delete(digest)
                 raise
@@ -672,35 +672,6 @@ def ingest_file(
         result.alarms_changed = _evaluate_alarms(engine, zone_ids, scan.start_ns, scan.end_ns)
     result.elapsed_s = time.perf_counter() - t0
     return result
-
-
-class _Background:
-    """``fn(*args, **kwargs)`` in a thread (archive copies: hashing and file I/O release the GIL)."""
-
-    def __init__(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        self._value: Any = None
-        self._error: BaseException | None = None
-
-        def run() -> None:
-            try:
-                self._value = fn(*args, **kwargs)
-            except BaseException as exc:  # handed over by result()
-                self._error = exc
-
-        self._thread = threading.Thread(target=run, name="canopy-ingest-put", daemon=True)
-        self._thread.start()
-
-    def result(self) -> Any:
-        """The return value (waits); re-raises the call's exception."""
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
-
-    def outcome(self) -> Any:
-        """The return value, or None if the call failed (waits)."""
-        self._thread.join()
-        return self._value
 
 
 def _evaluate_alarms(engine: Engine, zone_ids: list[int], start_ns: int, end_ns: int) -> int:

@@ -518,10 +518,9 @@ class RollupStage:
     def _ensure_months(self, table: str, months: set[datetime], names: set[str]) -> None:
         """Make sure ``table`` has the partitions ``names`` of the month starts ``months``."""
         if table not in self._partitioned:
-            self._partitioned[table] = is_partitioned(self.conn, table)
-            self._months[table] = existing_partitions(self.conn, table) if self._partitioned[table] else set()
-        if not self._partitioned[table]:
-            self._months[table] |= names
+            self.load_partitions()
+        if not self._partitioned.get(table, False):
+            self._months[table] = self._months.get(table, set()) | names
             return
         if not names <= self._months[table]:
             create_partitions(self.conn, table=table, months=months)
@@ -555,8 +554,9 @@ class RollupStage:
             pipe.close(abort=exc)
 
     def add_many(self, batches: list[tuple[NDArray[np.int64], NDArray[np.floating], int]]) -> int:
-        """:meth:`add` for many ``(t_ns, values, channel_id)`` batches in one COPY (the live
-        ingest's many small per-zone batches); returns the number of staged rows."""
+        """Roll up many time-sorted ``(t_ns, values, channel_id)`` batches at every resolution and
+        stage them in one COPY (the live fold's per-zone batches); returns the number of staged
+        rows. No two batches may share a channel when :meth:`merge` is called with ``unique``."""
         payload = b"".join(_copy_rows(r, res=RES_CODES[name], channel_id=ch)
                            for t, v, ch in batches for name, r in rollups(t, v).items())
         return self._stage_payload(payload)

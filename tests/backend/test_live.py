@@ -3,6 +3,7 @@ session talk over an explicit loopback endpoint, scouting off) and over a real M
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import time
@@ -60,19 +61,41 @@ def _wait_for(pred, timeout_s: float, step_s: float = 0.05) -> bool:
     return pred()
 
 
-@pytest.fixture
-def registered(committed_engine) -> None:
-    with Session(committed_engine) as s:
-        s.add(Facility(id=FAC, name="Live", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1, elevation_m=610.0,
+def register(engine, fac: str = FAC) -> None:
+    """Register facility ``fac`` with the zones of :data:`ZONES` and their points."""
+    with Session(engine) as s:
+        s.add(Facility(id=fac, name=fac, kind="indoor", latitude_deg=36.2, longitude_deg=-115.1, elevation_m=610.0,
                        timezone="UTC", climate_zone="hot-dry"))
         s.flush()
         for z, n in ZONES.items():
-            zone = Zone(facility_id=FAC, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
+            zone = Zone(facility_id=fac, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
             s.add(zone)
             s.flush()
             s.add_all([Point(zone_id=zone.id, name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor,
                              index=p.index) for p in _cat(n)])
         s.commit()
+
+
+@pytest.fixture
+def registered(committed_engine) -> None:
+    register(committed_engine)
+
+
+@contextlib.contextmanager
+def mqtt_publisher(client_id: str):
+    """A connected paho client on the local broker (the test is skipped when none listens)."""
+    if not port_open("127.0.0.1", 1883):
+        pytest.skip("no MQTT broker listens on 127.0.0.1:1883 (start Mosquitto to run this test)")
+    import paho.mqtt.client as mqtt
+
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id)
+    c.connect("127.0.0.1", 1883)
+    c.loop_start()
+    try:
+        yield c
+    finally:
+        c.loop_stop()
+        c.disconnect()
 
 
 def _snapshot(engine, store: LocalStore) -> dict:
@@ -225,29 +248,21 @@ def test_unknown_facility_zone_and_bad_payload_are_rejected_and_change_nothing(l
 
 @pytest.mark.network
 def test_mqtt_publish_of_the_same_bytes_is_ingested(committed_engine, registered, tmp_path: Path) -> None:
-    if not port_open("127.0.0.1", 1883):
-        pytest.skip("no MQTT broker listens on 127.0.0.1:1883 (start Mosquitto to run this test)")
-    import paho.mqtt.client as mqtt
-
     store = LocalStore(tmp_path / "archive")
     ing = LiveIngest(committed_engine, store, zenoh_enabled=False, flush_interval_s=0.1, spool_dir=tmp_path / "sp")
-    ing.start()
-    bridge = MqttBridge("127.0.0.1", 1883, sink=ing)
-    bridge.start()
-    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="canopy-test-pub")
-    try:
-        c.connect("127.0.0.1", 1883)
-        c.loop_start()
-        for i in range(30):
-            c.publish(f"canopy/{FAC}/z2/telemetry", _msg("z2", i), qos=1).wait_for_publish(5)
-        c.publish("canopy/nobody/z2/telemetry", _msg("z2", 0, fac="nobody"), qos=1).wait_for_publish(5)
-        assert _wait_for(lambda: ing.stats.received >= 31, 10), ing.summary()
-        assert ing.wait_idle(timeout_s=10)
-    finally:
-        c.loop_stop()
-        c.disconnect()
-        bridge.stop()
-        ing.stop()
+    with mqtt_publisher("canopy-test-pub") as c:
+        ing.start()
+        bridge = MqttBridge("127.0.0.1", 1883, sink=ing)
+        bridge.start()
+        try:
+            for i in range(30):
+                c.publish(f"canopy/{FAC}/z2/telemetry", _msg("z2", i), qos=1).wait_for_publish(5)
+            c.publish("canopy/nobody/z2/telemetry", _msg("z2", 0, fac="nobody"), qos=1).wait_for_publish(5)
+            assert _wait_for(lambda: ing.stats.received >= 31, 10), ing.summary()
+            assert ing.wait_idle(timeout_s=10)
+        finally:
+            bridge.stop()
+            ing.stop()
     assert ing.stats.committed == 30 and ing.stats.by_transport == {"mqtt": 31}
     assert ing.stats.rejected == {"unknown_facility": 1}
     got = _point_sums(committed_engine)

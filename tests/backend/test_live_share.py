@@ -10,32 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sqlalchemy as sa
-from sqlalchemy.orm import Session
 
 from backend.archive import LocalStore
-from backend.db.models import Facility, Point, Zone
-from backend.ingest.live import LiveIngest, LiveIngestError, port_open
+from backend.ingest.live import LiveIngest, LiveIngestError
 from backend.ingest.mqtt_bridge import MqttBridge
 
-from .test_live import FAC, NS, T0, ZONES, _cat, _free_port, _msg, _value, _wait_for
+from .test_live import FAC, NS, T0, _free_port, _msg, _value, _wait_for, mqtt_publisher, register
 
 FAC2 = "live-fac2"
 
 
 @pytest.fixture
 def two_facilities(committed_engine) -> None:
-    with Session(committed_engine) as s:
-        for fac in (FAC, FAC2):
-            s.add(Facility(id=fac, name=fac, kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
-                           elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
-            s.flush()
-            for z, n in ZONES.items():
-                zone = Zone(facility_id=fac, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
-                s.add(zone)
-                s.flush()
-                s.add_all([Point(zone_id=zone.id, name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor, index=p.index)
-                           for p in _cat(n)])
-        s.commit()
+    register(committed_engine, FAC)
+    register(committed_engine, FAC2)
 
 
 def _counts(engine) -> dict[tuple[str, str], int]:
@@ -126,29 +114,21 @@ def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_f
 @pytest.mark.network
 def test_mqtt_bridge_of_a_share_subscribes_to_its_facilities_only(committed_engine, two_facilities,
                                                                     tmp_path: Path) -> None:
-    if not port_open("127.0.0.1", 1883):
-        pytest.skip("no MQTT broker listens on 127.0.0.1:1883 (start Mosquitto to run this test)")
-    import paho.mqtt.client as mqtt
-
     ing = LiveIngest(committed_engine, LocalStore(tmp_path / "a"), zenoh_enabled=False, facilities=[FAC2],
                      flush_interval_s=0.1, spool_dir=tmp_path / "sp")
-    ing.start()
-    bridge = MqttBridge("127.0.0.1", 1883, sink=ing, topics=ing.mqtt_topics, client_id="canopy-test-share")
-    bridge.start()
-    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="canopy-test-share-pub")
-    try:
-        c.connect("127.0.0.1", 1883)
-        c.loop_start()
-        for i in range(10):
-            c.publish(f"canopy/{FAC}/z1/telemetry", _msg("z1", i), qos=1).wait_for_publish(5)
-            c.publish(f"canopy/{FAC2}/z1/telemetry", _msg("z1", i, fac=FAC2), qos=1).wait_for_publish(5)
-        assert _wait_for(lambda: ing.stats.received >= 10, 10), ing.summary()
-        assert ing.wait_idle(timeout_s=10)
-    finally:
-        c.loop_stop()
-        c.disconnect()
-        bridge.stop()
-        ing.stop()
+    with mqtt_publisher("canopy-test-share-pub") as c:
+        ing.start()
+        bridge = MqttBridge("127.0.0.1", 1883, sink=ing, topics=ing.mqtt_topics, client_id="canopy-test-share")
+        bridge.start()
+        try:
+            for i in range(10):
+                c.publish(f"canopy/{FAC}/z1/telemetry", _msg("z1", i), qos=1).wait_for_publish(5)
+                c.publish(f"canopy/{FAC2}/z1/telemetry", _msg("z1", i, fac=FAC2), qos=1).wait_for_publish(5)
+            assert _wait_for(lambda: ing.stats.received >= 10, 10), ing.summary()
+            assert ing.wait_idle(timeout_s=10)
+        finally:
+            bridge.stop()
+            ing.stop()
     assert bridge.received == 10 and ing.stats.rejected == {}  # the broker sent only the share's topic
     assert _counts(committed_engine) == {(FAC2, "z1"): 10}
 

@@ -759,17 +759,19 @@ def decode_rows(rows: NDArray[np.uint8], layout: Layout) -> ZoneBatch | None:
         and np.array_equal(rows[:, vend : layout.quality_offset], np.broadcast_to(qhdr, (n, qhdr.size)))
     ):
         return None
-    t = np.ascontiguousarray(rows[:, 1:9]).view("<u8").reshape(n).astype(np.int64)
-    s = np.ascontiguousarray(rows[:, 10:14]).view("<u4").reshape(n).astype(np.int64)
-    v = (
-        np.ascontiguousarray(rows[:, layout.values_offset : vend])
-        .view("<f4")
-        .reshape(n, layout.n_points)
-        .astype(np.float32, copy=False)
-    )
-    q = np.array(rows[:, layout.quality_offset :])
+    return _rows_batch(rows, layout)
+
+
+def _rows_batch(rows: NDArray[np.uint8], layout: Layout) -> ZoneBatch:
+    """The arrays of ``(n, layout.length)`` canonical messages whose constant bytes are checked."""
+    n = rows.shape[0]
+    vend = layout.values_offset + 4 * layout.n_points
     return ZoneBatch(
-        facility_id=layout.facility_id, zone_id=layout.zone_id, t_ns=t, sequence=s, values=v, quality=q
+        facility_id=layout.facility_id, zone_id=layout.zone_id,
+        t_ns=np.ascontiguousarray(rows[:, 1:9]).view("<u8").reshape(n).astype(np.int64),
+        sequence=np.ascontiguousarray(rows[:, 10:14]).view("<u4").reshape(n).astype(np.int64),
+        values=np.ascontiguousarray(rows[:, layout.values_offset : vend]).view("<f4").reshape(n, layout.n_points),
+        quality=np.array(rows[:, layout.quality_offset :]),
     )
 
 
@@ -790,14 +792,7 @@ def decode_known(messages: Sequence[bytes], layout: Layout) -> ZoneBatch | None:
     for m in messages:
         if len(m) != length or m[0] != 0x09 or m[9] != 0x15 or m[14:vo] != prefix or m[vend:qo] != qhdr:
             return None
-    rows = np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(n, length)
-    return ZoneBatch(
-        facility_id=layout.facility_id, zone_id=layout.zone_id,
-        t_ns=rows[:, 1:9].copy().view("<u8").reshape(n).astype(np.int64),
-        sequence=rows[:, 10:14].copy().view("<u4").reshape(n).astype(np.int64),
-        values=rows[:, vo:vend].copy().view("<f4").reshape(n, layout.n_points),
-        quality=rows[:, qo:].copy(),
-    )
+    return _rows_batch(np.frombuffer(b"".join(messages), dtype=np.uint8).reshape(n, length), layout)
 
 
 def decode_batch(messages: Sequence[bytes]) -> ZoneBatch:
