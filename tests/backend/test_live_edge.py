@@ -68,7 +68,8 @@ def _agent_main(port: int, buffer_dir: str, stop_file: str, max_s: float, speed:
 
     agent = EdgeAgent(FAC, {z: _cat(n) for z, n in ZONES.items()}, SineSource(ZONES),
                       session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
-                      buffer_dir=buffer_dir, buffer_max_bytes=64 * 2**20, speed=speed, t0_ns=T0)
+                      buffer_dir=buffer_dir, buffer_max_bytes=64 * 2**20, speed=speed, t0_ns=T0,
+                      simulated=False)  # a fast replay of past times, stored as the facility's data
     agent.start()
     print("READY", flush=True)
     stop = threading.Event()

@@ -72,6 +72,7 @@ def _sub_main(port: int, out: str, duration_s: float) -> None:
     import zenoh
 
     from twin.edge import zenoh_config
+    from twin.edge.timebase import parse_attachment
     from twin.telemetry.schema import decode_zone_sample
 
     f = open(out, "a", buffering=1)
@@ -79,9 +80,11 @@ def _sub_main(port: int, out: str, duration_s: float) -> None:
     def on(sample: zenoh.Sample) -> None:
         s = decode_zone_sample(sample.payload.to_bytes())
         a = sample.attachment.to_bytes() if sample.attachment else b""
-        att = int.from_bytes(a[:4], "little") if len(a) == 12 else -1  # sequence number, publish time
-        age = (time.time_ns() - int.from_bytes(a[4:], "little", signed=True)) / 1e9 if len(a) == 12 else -1.0
-        f.write(f"{s.zone_id} {s.sequence} {s.t_ns} {att} {age}\n")
+        # sequence number, publish time, then (a simulated run: speed != 1) the timebase declaration
+        att = int.from_bytes(a[:4], "little") if len(a) in (12, 56) else -1
+        pub, tb = parse_attachment(a)
+        age = (time.time_ns() - pub) / 1e9 if pub >= 0 else -1.0
+        f.write(f"{s.zone_id} {s.sequence} {s.t_ns} {att} {age} {tb.speed if tb else 0}\n")
 
     sess = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
     sub = sess.declare_subscriber(f"canopy/{FAC}/*/telemetry", on)
@@ -130,9 +133,10 @@ def _read(path: Path) -> dict[str, list[tuple[int, int, int]]]:
         return got
     for line in path.read_text().splitlines():
         parts = line.split()
-        if len(parts) == 5:  # a line cut by SIGKILL is ignored
+        if len(parts) == 6:  # a line cut by SIGKILL is ignored
             got.setdefault(parts[0], []).append((int(parts[1]), int(parts[2]), int(parts[3])))
             assert 0 <= float(parts[4]) < 30, line  # the publish time in the attachment: a moment ago
+            assert float(parts[5]) > 1, line  # every agent here runs faster than real time: a declared run
     return got
 
 

@@ -6,8 +6,9 @@ optional :class:`twin.sensors.SensorSimulator` s, encodes each zone sample with
 :func:`twin.telemetry.schema.encode_block` and
 
 - publishes it on ``canopy/<facility>/<zone>/telemetry`` (congestion control BLOCK, attachment =
-  sequence number, uint32 little-endian, then the publish wall time in ns, int64 little-endian;
-  the payload carries the sequence number too, bytes 10..13);
+  sequence number, uint32 little-endian, then the publish wall time in ns, int64 little-endian,
+  then, for a simulated run, the timebase declaration of :mod:`twin.edge.timebase`; the payload
+  carries the sequence number too, bytes 10..13);
 - writes the same message into its :class:`twin.edge.buffer.RollingBuffer`;
 - serves ``canopy/<facility>/history`` (selector parameters ``zone``, ``start``, ``end`` in ns,
   ``start <= t < end``, each optional): one reply per buffered sample, in time order per zone,
@@ -17,7 +18,11 @@ optional :class:`twin.sensors.SensorSimulator` s, encodes each zone sample with
   ``<buffer_dir>/recipe.json`` (an agent that restarts resumes from it) and answered on
   ``canopy/<facility>/ack``.
 
-Simulated time runs ``speed`` times faster than wall time. Nothing depends on a subscriber or a
+Simulated time runs ``speed`` times faster than wall time. An agent whose speed is not 1 is a
+*simulated run*: it declares its timebase (run id, speed, anchor of simulated to wall time) in
+every telemetry attachment and in the ``canopy.timebase`` metadata record of its buffer
+segments, so the cloud files its samples under the run, apart from the facility's real-time
+data (``docs/edge.md``, "Timebase"). Nothing depends on a subscriber or a
 router being present: with no network the agent keeps sampling and buffering (edge-first).
 
 :class:`MultiAgentLauncher` runs many agents in one process on one Zenoh session with one timer
@@ -29,9 +34,9 @@ from __future__ import annotations
 import json
 import logging
 import os
-import struct
 import threading
 import time
+import uuid
 from pathlib import Path
 from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
 
@@ -42,6 +47,7 @@ from numpy.typing import NDArray
 from twin.edge.buffer import RollingBuffer
 from twin.edge.config import ack_key, history_key, recipe_key, telemetry_key, zenoh_config
 from twin.edge.guardrails import Guardrails, RecipeDecision, check_recipe
+from twin.edge.timebase import Timebase, TimebaseError, check_speed, pack_attachment
 from twin.errors import SimulationError, TwinError
 from twin.sensors.simulate import SensorSimulator
 from twin.spec.recipe import Recipe
@@ -67,13 +73,12 @@ class SampleSource(Protocol):
         ...
 
 
-def _seq_attachment(seq: int, publish_ns: int | None = None) -> bytes:
+def _seq_attachment(seq: int, publish_ns: int | None = None, timebase: Timebase | None = None) -> bytes:
     """The attachment of a telemetry put: sequence number (uint32 LE), then, on live puts, the
     publish wall time [ns since the Unix epoch] (int64 LE), from which the cloud measures
-    publish → commit latency exactly (``twin.edge.config``)."""
-    if publish_ns is None:
-        return struct.pack("<I", seq & 0xFFFFFFFF)
-    return struct.pack("<Iq", seq & 0xFFFFFFFF, int(publish_ns))
+    publish → commit latency exactly (``twin.edge.config``), then a simulated run's timebase
+    declaration (:func:`twin.edge.timebase.pack_attachment`)."""
+    return pack_attachment(seq, publish_ns, timebase)
 
 
 class EdgeAgent:
@@ -109,6 +114,10 @@ class EdgeAgent:
         See :class:`RollingBuffer`.
     fleet : str
     seed : int
+    simulated : bool, optional
+        Declare a simulated timebase (see the module docstring). Default: ``speed != 1``.
+        ``simulated=False`` at another speed replays times as the facility's real data (the
+        cloud then checks them against its own clock, as any real-time sample).
     """
 
     def __init__(
@@ -130,6 +139,7 @@ class EdgeAgent:
         segment_bytes: int | None = None,
         fleet: str = "",
         seed: int = 0,
+        simulated: bool | None = None,
     ) -> None:
         self.facility_id = check_id(facility_id, what="facility_id")
         if not zones:
@@ -148,6 +158,16 @@ class EdgeAgent:
         self.speed = float(speed)
         self.period_ns = int(round(sample_period_s * NS_PER_S))
         self.t0_ns = time.time_ns() // self.period_ns * self.period_ns if t0_ns is None else int(t0_ns)
+        self.simulated = self.speed != 1.0 if simulated is None else bool(simulated)
+        if self.simulated:
+            try:
+                check_speed(self.speed)
+            except TimebaseError as exc:
+                raise SimulationError(f"EdgeAgent: {exc}") from None
+        self.run_id = uuid.uuid4().hex if self.simulated else None
+        """The simulated run's id (32 hex digits; None for real time): one per agent start."""
+        self.timebase: Timebase | None = None
+        """The declared timebase of a simulated run, once its clock is anchored (:meth:`begin_clock`)."""
         self.sensors = dict(sensors or {})
         unknown = set(self.sensors) - set(self.zones)
         if unknown:
@@ -286,6 +306,9 @@ class EdgeAgent:
     def step(self) -> int:
         """Take, publish and buffer one sample of every zone; returns its simulated time [ns]."""
         t = self.sim_time_ns
+        if self.simulated and self.timebase is None:  # stepped by hand: anchor at the first sample
+            self._anchor(t, time.time_ns())
+        tb = self.timebase
         with self._lock:
             true = self.source.next_sample(t)
             for z, pts in self.zones.items():
@@ -308,7 +331,7 @@ class EdgeAgent:
                 ).tobytes()
                 pub = self._pubs.get(z)
                 if pub is not None:
-                    pub.put(msg, attachment=_seq_attachment(seq, time.time_ns()))
+                    pub.put(msg, attachment=_seq_attachment(seq, time.time_ns(), tb))
                     self.published += 1
                 self.buffer.append(z, t_ns=t, sequence=seq, values=values, quality=quality, message=msg)
                 self.sequence[z] = seq + 1
@@ -323,8 +346,19 @@ class EdgeAgent:
 
     def begin_clock(self, wall0: float | None = None) -> None:
         """Pin simulated ``t0_ns`` (sample 0) to monotonic wall time ``wall0`` [s] (default now)."""
-        w = time.monotonic() if wall0 is None else float(wall0)
+        mono = time.monotonic()
+        w = mono if wall0 is None else float(wall0)
         self._wall0 = w - self.samples_taken * self.period_ns / NS_PER_S / self.speed
+        if self.simulated:  # sample k is due at wall0 + k * period / speed
+            self._anchor(self.t0_ns, time.time_ns() + int(round((self._wall0 - mono) * NS_PER_S)))
+
+    def _anchor(self, sim_ns: int, wall_ns: int) -> None:
+        """Declare the simulated run's clock: simulated time ``sim_ns`` at wall time ``wall_ns`` [ns]."""
+        assert self.run_id is not None
+        self.timebase = Timebase(self.run_id, self.speed, int(sim_ns), int(wall_ns))
+        self.buffer.timebase = self.timebase.metadata()
+        log.info("%s: simulated run %s at %gx, simulated %d ns at wall %d ns", self.facility_id, self.run_id,
+                 self.speed, sim_ns, wall_ns)
 
     def catch_up(self, now: float) -> int:
         """Take every sample due at monotonic wall time ``now`` [s]; returns how many."""

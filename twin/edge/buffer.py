@@ -126,6 +126,9 @@ class RollingBuffer:
         self.fleet = fleet
         self.seed = seed
         self.faults = tuple(faults)
+        self.timebase: dict[str, str] | None = None
+        """A simulated run's timebase declaration (:meth:`twin.edge.timebase.Timebase.metadata`),
+        written as the ``canopy.timebase`` metadata record of every segment opened after it is set."""
         self._lock = threading.RLock()
         self._closed: list[tuple[int, Path, int]] = []  # (index, path, size)
         self._open: _Open | None = None
@@ -192,7 +195,7 @@ class RollingBuffer:
         f = open(path, "wb")
         w = TelemetryWriter(
             f, facility_id=self.facility_id, fleet=self.fleet, seed=self.seed,
-            generator_version=GENERATOR_VERSION, chunk_size=self.chunk_bytes,
+            generator_version=GENERATOR_VERSION, chunk_size=self.chunk_bytes, timebase=self.timebase,
         )
         for z, pts in self.zones.items():
             # the agent's numbers continue across segments

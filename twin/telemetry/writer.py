@@ -4,7 +4,8 @@ One file holds one facility. Per zone, one channel ``/<facility>/<zone>/telemetr
 protobuf schema ``canopy.ZoneTelemetry`` and the point catalogue in its metadata; one
 ``/faults`` channel (JSON) with ground-truth fault labels; the facility spec as an attachment
 ``facility.toml`` (``application/toml``); a metadata record ``canopy`` with facility id, fleet,
-generator version and seed. The file is chunked, zstd-compressed, indexed, with a summary
+generator version and seed; for a simulated run's edge buffer, a record ``canopy.timebase``
+(its declared clock, ``twin.edge.timebase``). The file is chunked, zstd-compressed, indexed, with a summary
 section (statistics, repeated schemas and channels, chunk/attachment/metadata indexes, summary
 offsets) and a data-section CRC. Layout details: ``docs/telemetry.md``.
 
@@ -22,7 +23,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Sequence
+from typing import IO, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +49,9 @@ FAULTS_TOPIC = "/faults"
 SPEC_ATTACHMENT_NAME = "facility.toml"
 SPEC_MEDIA_TYPE = "application/toml"
 METADATA_NAME = "canopy"
+TIMEBASE_METADATA_NAME = "canopy.timebase"
+"""Metadata record of a simulated run's declared clock (``twin.edge.timebase``): run_id, speed,
+sim_epoch_ns, wall_epoch_ns."""
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 """Uncompressed chunk size target [bytes]: large enough for zstd to find the repetition between
 consecutive samples, small enough that a time seek decompresses little it does not need."""
@@ -91,6 +95,9 @@ class TelemetryWriter:
         Target uncompressed chunk size [bytes].
     compression : {"zstd", "lz4", "none"}
         Chunk compression; zstd unless there is a reason.
+    timebase : mapping of str to str, optional
+        A simulated run's declared clock, written as the metadata record ``canopy.timebase``
+        (:meth:`twin.edge.timebase.Timebase.metadata`); absent for real-time data.
 
     Notes
     -----
@@ -110,6 +117,7 @@ class TelemetryWriter:
         spec_toml: bytes | None = None,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
+        timebase: Mapping[str, str] | None = None,
     ) -> None:
         self.facility_id = check_id(facility_id, what="facility_id")
         comp = {"zstd": "zstd", "lz4": "lz4", "none": ""}
@@ -155,6 +163,8 @@ class TelemetryWriter:
                 "schema_version": str(SCHEMA_VERSION),
             },
         )
+        if timebase is not None:  # a simulated run's declared clock (twin.edge.timebase)
+            self._mcap.add_metadata(TIMEBASE_METADATA_NAME, {str(k): str(v) for k, v in timebase.items()})
         if spec_toml is not None:
             self._mcap.add_attachment(
                 create_time=0, log_time=0, name=SPEC_ATTACHMENT_NAME,
