@@ -124,6 +124,58 @@ class LiveSample(Base):
     )
 
 
+class SimRun(Base):
+    """One declared simulated run of an edge (migration ``0005_sim_runs``, ``twin.edge.timebase``).
+
+    Accelerated telemetry (``canopy edge run --speed 60``) is filed here and in
+    :class:`SimSample`, never in the facility's coverage, rollups, alarms or archive.
+    """
+
+    __tablename__ = "sim_runs"
+
+    id: Mapped[int] = mapped_column(sa.BigInteger, primary_key=True)
+    facility_id: Mapped[str] = mapped_column(sa.ForeignKey("facilities.id", ondelete="CASCADE"))
+    run_key: Mapped[str] = mapped_column(sa.String(32), comment="the edge's run id, 32 hex digits")
+    speed: Mapped[float] = mapped_column(sa.Float, comment="declared simulated seconds per wall second")
+    sim_epoch_ns: Mapped[int] = mapped_column(sa.BigInteger,
+                                              comment="declared anchor: simulated time [ns] reached at wall_epoch_ns")
+    wall_epoch_ns: Mapped[int] = mapped_column(
+        sa.BigInteger, comment="declared anchor: wall time [ns since the Unix epoch, the edge's clock]")
+    start_ns: Mapped[int | None] = mapped_column(sa.BigInteger, comment="first committed simulated sample time [ns]")
+    end_ns: Mapped[int | None] = mapped_column(sa.BigInteger, comment="last committed simulated sample time [ns]")
+    n_samples: Mapped[int] = mapped_column(sa.BigInteger, server_default="0", comment="zone samples committed")
+    first_seen_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+    last_seen_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
+
+    __table_args__ = (
+        sa.CheckConstraint("speed > 0", name="speed"),
+        sa.UniqueConstraint("facility_id", "run_key", name="uq_sim_runs_facility_run"),
+    )
+
+
+class SimSample(Base):
+    """One live flush's samples of one zone of a simulated run (the layout of :class:`LiveSample`)."""
+
+    __tablename__ = "sim_samples"
+
+    id: Mapped[int] = mapped_column(sa.BigInteger, primary_key=True)
+    run_id: Mapped[int] = mapped_column(sa.ForeignKey("sim_runs.id", ondelete="CASCADE"))
+    zone_id: Mapped[int] = mapped_column(sa.ForeignKey("zones.id", ondelete="CASCADE"))
+    start_ns: Mapped[int] = mapped_column(sa.BigInteger, comment="first simulated sample time [ns]")
+    end_ns: Mapped[int] = mapped_column(sa.BigInteger, comment="last simulated sample time [ns]")
+    n_samples: Mapped[int] = mapped_column(sa.Integer)
+    n_points: Mapped[int] = mapped_column(sa.Integer)
+    t_ns: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="int64 LE simulated sample times [ns], sorted")
+    seq: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="uint32 LE sequence numbers")
+    vals: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="float32 LE values, n_samples x n_points")
+    quality: Mapped[bytes] = mapped_column(sa.LargeBinary, comment="uint8 quality flags, n_samples x n_points")
+
+    __table_args__ = (
+        sa.CheckConstraint("end_ns >= start_ns AND n_samples > 0 AND n_points > 0", name="shape"),
+        sa.Index("ix_sim_samples_run_zone_start", "run_id", "zone_id", "start_ns"),
+    )
+
+
 class IngestEvent(Base):
     """A fault label or data-quality finding read from a stored object."""
 
@@ -181,4 +233,4 @@ class Rollup1h(_RollupColumns, Base):
 
 ROLLUP_TABLES = {"1m": Rollup1m.__table__, "15m": Rollup15m.__table__, "1h": Rollup1h.__table__}
 INGEST_TABLES = ("archive_objects", "archive_channels", "zone_coverage", "ingest_events",
-                 "rollup_1m", "rollup_15m", "rollup_1h", "live_samples")
+                 "rollup_1m", "rollup_15m", "rollup_1h", "live_samples", "sim_runs", "sim_samples")

@@ -90,7 +90,9 @@ from numpy.typing import NDArray
 from sqlalchemy.engine import Connection, Engine
 
 from twin.telemetry.errors import TelemetryError
-from twin.telemetry.schema import Layout, PointInfo, check_id, decode_batch, decode_known, make_layout
+from twin.edge.timebase import Timebase, TimebaseError, parse_attachment
+from twin.telemetry.schema import (Layout, PointInfo, check_id, decode_batch, decode_known, decode_zone_sample,
+                                   make_layout)
 from twin.telemetry.writer import TelemetryWriter, telemetry_topic
 
 from ..archive.store import ObjectStore, sha256_file
@@ -176,6 +178,14 @@ class _ZoneState:
 
 
 @dataclass
+class _RunState:
+    row_id: int
+    speed: float
+    sim_epoch_ns: int
+    wall_epoch_ns: int
+
+
+@dataclass
 class _Segment:
     facility: str
     opened: float
@@ -192,6 +202,11 @@ class LiveStats:
     duplicates: int = 0
     already_covered: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    reasons: dict[str, str] = field(default_factory=dict)
+    """The last reason given per rejection kind (``facility/zone: reason``)."""
+    simulated_committed: int = 0
+    simulated: dict[str, int] = field(default_factory=dict)
+    """Zone samples committed per simulated run (``facility/run id``), also counted in ``committed``."""
     gaps: int = 0
     backfill_requests: int = 0
     backfilled: int = 0
@@ -354,9 +369,12 @@ class LiveIngest:
         self.publish_latency = LatencyHistogram()
         """Publish → commit of Zenoh samples whose attachment carries the publish time."""
         self.age = LatencyHistogram()
-        # (key, payload, (receive ns, publish ns or -1), transport)
-        self._queue: deque[tuple[str, bytes, tuple[int, int], str]] = deque()
-        self._retry: list[tuple[str, bytes, tuple[int, int], str]] = []
+        # (key, payload, (receive ns, publish ns or -1), transport, attachment bytes or None)
+        self._queue: deque[tuple[str, bytes, tuple[int, int], str, bytes | None]] = deque()
+        self._retry: list[tuple[str, bytes, tuple[int, int], str, bytes | None]] = []
+        self._runs: dict[tuple[str, str], _RunState] = {}
+        self._sim_state: dict[tuple[str, str, str], _ZoneState] = {}
+        self._declared: dict[tuple[str, str], Timebase] = {}
         self._zones: dict[tuple[str, str], _ZoneInfo] = {}
         self._neg: dict[tuple[str, str], tuple[float, str, str]] = {}
         self._state: dict[tuple[str, str], _ZoneState] = {}
@@ -456,16 +474,18 @@ class LiveIngest:
         recv = time.time_ns()
         att = sample.attachment
         pub = -1
+        a = None
         if att is not None:
             a = att.to_bytes()
-            if len(a) == 12:  # sequence number + publish time (twin.edge.config)
-                pub = int.from_bytes(a[4:], "little", signed=True)
-        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), (recv, pub), "zenoh"))
+            if len(a) in (12, 56):  # sequence number + publish time (+ timebase: twin.edge.timebase)
+                pub = int.from_bytes(a[4:12], "little", signed=True)
+        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), (recv, pub), "zenoh", a))
         self.n_callbacks += 1
 
     def enqueue(self, key: str, payload: bytes, *, recv_ns: int | None = None, transport: Transport = "mqtt") -> None:
         """Queue one message for the worker (thread-safe; used by the MQTT bridge)."""
-        self._queue.append((key, bytes(payload), (time.time_ns() if recv_ns is None else int(recv_ns), -1), transport))
+        self._queue.append((key, bytes(payload), (time.time_ns() if recv_ns is None else int(recv_ns), -1), transport,
+                            None))
 
     def wait_idle(self, *, timeout_s: float = 30.0) -> bool:
         """Wait until the queue is empty, a flush has passed, no backfill is pending and what was
@@ -491,7 +511,9 @@ class LiveIngest:
         s = self.stats
         return {
             "received": s.received, "committed": s.committed, "duplicates": s.duplicates,
-            "already_covered": s.already_covered, "rejected": dict(s.rejected), "gaps": s.gaps,
+            "already_covered": s.already_covered, "rejected": dict(s.rejected),
+            "rejected_reasons": dict(s.reasons), "simulated_committed": s.simulated_committed,
+            "simulated_runs": dict(s.simulated), "gaps": s.gaps,
             "backfill_requests": s.backfill_requests, "backfilled": s.backfilled, "flushes": s.flushes,
             "flush_errors": s.flush_errors, "segments_closed": s.segments_closed,
             "segments_recovered": s.segments_recovered, "folds": s.folds, "folded_samples": s.folded_samples,
@@ -560,6 +582,7 @@ class LiveIngest:
 
     def _reject(self, n: int, fac: str, zone: str, kind: str, reason: str) -> None:
         self.stats.rejected[kind] = self.stats.rejected.get(kind, 0) + n
+        self.stats.reasons[kind] = f"{fac}/{zone}: {reason}"
         if (fac, zone, kind) not in self._warned:
             self._warned.add((fac, zone, kind))
             log.warning("live ingest: rejected %d sample(s) of %s/%s: %s", n, fac, zone, reason)
@@ -626,9 +649,11 @@ class LiveIngest:
                 self._retry = items
             raise
 
-    def _flush_items(self, items: list[tuple[str, bytes, int, str]]) -> int:
-        groups: dict[tuple[str, str], list[tuple[bytes, int]]] = {}
-        for key, payload, recv, transport in items:
+    def _flush_items(self, items: list[tuple[str, bytes, tuple[int, int], str, bytes | None]]) -> int:
+        # (facility, zone, run id or None) -> [(payload, (receive ns, publish ns))]
+        groups: dict[tuple[str, str, str | None], list[tuple[bytes, tuple[int, int]]]] = {}
+        timebases: dict[bytes, Timebase | str] = {}  # a flush's puts of one run share one declaration
+        for key, payload, recv, transport, att in items:
             self.stats.by_transport[transport] = self.stats.by_transport.get(transport, 0) + 1
             fz = _parse_key(key)
             if fz is None:
@@ -638,48 +663,73 @@ class LiveIngest:
                 self._reject(1, fz[0], fz[1], "not_in_share",
                              f"facility {fz[0]!r} is not in this worker's share {sorted(self.facilities)}")
                 continue
-            groups.setdefault(fz, []).append((payload, recv))
+            run = None
+            if att is not None and len(att) not in (4, 12):
+                tail = att[12:]
+                tb = timebases.get(tail)
+                if tb is None:
+                    try:
+                        tb = parse_attachment(att)[1]
+                        if tb is None:
+                            raise TimebaseError("expected a timebase declaration, found none")
+                    except TimebaseError as exc:
+                        tb = str(exc)
+                    timebases[tail] = tb
+                if isinstance(tb, str):
+                    self._reject(1, fz[0], fz[1], "timebase", f"{tb}; the message was not ingested")
+                    continue
+                run = tb.run_id
+                self._declared[(fz[0], run)] = tb
+            groups.setdefault((fz[0], fz[1], run), []).append((payload, recv))
         now_ns = time.time_ns()
         limit = now_ns + int(self.policy.future_tolerance_s * NS)
-        todo = []  # (fac, zone, info, t, seq, values, quality, recv)
+        todo = []  # (fac, zone, info, st, t, seq, values, quality, recv)
+        sim_todo = []  # (fac, zone, run id, info, st, t, seq, values, quality, recv)
         with self.engine.connect() as conn:
-            self._prefetch_zones(conn, list(groups))
-            for (fac, zone), msgs in sorted(groups.items()):
+            self._prefetch_zones(conn, list({(f, z) for f, z, _ in groups}))
+            for (fac, zone, run), msgs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2] or "")):
                 info, kind, why = self._zone_info(conn, fac, zone)
                 if info is None:
                     self._reject(len(msgs), fac, zone, kind, why)
                     continue
-                try:
-                    payloads = [m for m, _ in msgs]
-                    b = decode_known(payloads, info.layout) if info.layout is not None else None
-                    if b is None:
-                        b = decode_batch(payloads)
-                        if (b.facility_id, b.zone_id, b.values.shape[1]) == (fac, zone, len(info.points)):
-                            info.layout = make_layout(facility_id=fac, zone_id=zone, n_points=len(info.points))
-                except TelemetryError as exc:
-                    self._reject(len(msgs), fac, zone, "decode", f"expected canopy.ZoneTelemetry messages: {exc}")
+                decoded = self._decode(fac, zone, info, msgs)
+                if decoded is None:
                     continue
-                if (b.facility_id, b.zone_id) != (fac, zone):
-                    self._reject(len(msgs), fac, zone, "key_mismatch", f"expected facility/zone {fac}/{zone} "
-                                 f"in the messages (the key), found {b.facility_id}/{b.zone_id}")
-                    continue
-                if b.values.shape[1] != len(info.points):
-                    self._reject(len(msgs), fac, zone, "catalogue", f"expected {len(info.points)} values per "
-                                 f"message (the registered catalogue), found {b.values.shape[1]}")
-                    continue
-                recv = np.array([r for _, r in msgs], dtype=np.int64).reshape(-1, 2)  # receive, publish (-1: none)
+                b, recv = decoded
                 t, seq, v, q = b.t_ns, b.sequence, b.values, b.quality
-                future = t > limit
-                if future.any():
-                    self._reject(int(future.sum()), fac, zone, "clock_skew",
-                                 f"sample time up to {(int(t.max()) - now_ns) / 1e9:.1f} s after the server "
-                                 f"clock; expected at most {self.policy.future_tolerance_s:g} s")
-                    keep = ~future
-                    t, seq, v, q, recv = t[keep], seq[keep], v[keep], q[keep], recv[keep]
+                if run is None:
+                    future = t > limit
+                    if future.any():
+                        self._reject(int(future.sum()), fac, zone, "clock_skew",
+                                     f"sample time up to {(int(t.max()) - now_ns) / 1e9:.1f} s after the server "
+                                     f"clock; expected at most {self.policy.future_tolerance_s:g} s for real-time "
+                                     "data. An accelerated or simulated edge must declare its timebase in the "
+                                     "telemetry attachment (`canopy edge run --speed N` does; docs/edge.md, "
+                                     "\"Timebase\"), and its samples are then stored as a simulated run")
+                        keep = ~future
+                        t, seq, v, q, recv = t[keep], seq[keep], v[keep], q[keep], recv[keep]
+                else:
+                    tb = self._declared[(fac, run)]
+                    # the declared clock at receive time; an edge-cloud clock offset of d wall seconds
+                    # shifts it by speed * d simulated seconds
+                    ahead = (t - tb.sim_epoch_ns) - tb.speed * (recv[:, 0] - tb.wall_epoch_ns)  # [ns], float
+                    future = ahead > self.policy.future_tolerance_s * tb.speed * NS
+                    if future.any():
+                        self._reject(int(future.sum()), fac, zone, "clock_skew",
+                                     f"simulated run {run}: sample time up to {float(ahead.max()) / 1e9:.1f} s "
+                                     f"after its declared clock (speed {tb.speed:g}, simulated "
+                                     f"{tb.sim_epoch_ns} ns at wall {tb.wall_epoch_ns} ns); expected at most "
+                                     f"{self.policy.future_tolerance_s * tb.speed:g} s (the clock tolerance "
+                                     f"{self.policy.future_tolerance_s:g} s times the speed)")
+                        keep = ~future
+                        t, seq, v, q, recv = t[keep], seq[keep], v[keep], q[keep], recv[keep]
                 if t.size > 1:
                     o = np.argsort(t, kind="stable")
                     t, seq, v, q, recv = t[o], seq[o], v[o], q[o], recv[o]
-                st = self._state.setdefault((fac, zone), _ZoneState())
+                if run is None:
+                    st = self._state.setdefault((fac, zone), _ZoneState())
+                else:
+                    st = self._sim_state.setdefault((fac, zone, run), _ZoneState())
                 new = np.ones(t.size, dtype=bool)
                 if t.size > 1:
                     new[1:] = np.diff(t) > 0
@@ -688,13 +738,131 @@ class LiveIngest:
                 if not new.all():  # (most flushes bring one new message per zone: no copies then)
                     self.stats.duplicates += int((~new).sum())
                     t, seq, v, q, recv = t[new], seq[new], v[new], q[new], recv[new]
-                if t.size:
+                if not t.size:
+                    continue
+                if run is None:
                     todo.append((fac, zone, info, st, t, seq, v, q, recv))
+                else:
+                    sim_todo.append((fac, zone, run, info, st, t, seq, v, q, recv))
+            committed = self._commit_sim(conn, sim_todo) if sim_todo else 0
             if not todo:
                 self.stats.flushes += 1
-                return 0
-            committed = self._commit(conn, todo)
+                return committed
+            committed += self._commit(conn, todo)
         return committed
+
+    def _decode(self, fac: str, zone: str, info: _ZoneInfo, msgs: list[tuple[bytes, tuple[int, int]]]
+                ) -> tuple[Any, NDArray[np.int64]] | None:
+        """One zone's messages as one batch and their ``(receive, publish)`` times; a message that
+        does not decode, names another zone or has another point count is rejected alone, with
+        its reason, and the others go on (None when none is left)."""
+        payloads = [m for m, _ in msgs]
+        recv = np.array([r for _, r in msgs], dtype=np.int64).reshape(-1, 2)  # receive, publish (-1: none)
+        b = None
+        try:
+            b = decode_known(payloads, info.layout) if info.layout is not None else None
+            if b is None:
+                b = decode_batch(payloads)
+        except TelemetryError:
+            b = None
+        if b is not None and (b.facility_id, b.zone_id, b.values.shape[1]) == (fac, zone, len(info.points)):
+            if info.layout is None:
+                info.layout = make_layout(facility_id=fac, zone_id=zone, n_points=len(info.points))
+            return b, recv
+        good = []  # the batch failed: judge message by message
+        for i, m in enumerate(payloads):
+            try:
+                smp = decode_zone_sample(m)
+            except TelemetryError as exc:
+                self._reject(1, fac, zone, "decode", f"expected a canopy.ZoneTelemetry message ({len(m)} bytes): {exc}")
+                continue
+            if (smp.facility_id, smp.zone_id) != (fac, zone):
+                self._reject(1, fac, zone, "key_mismatch", f"expected facility/zone {fac}/{zone} in the message "
+                             f"(the key), found {smp.facility_id}/{smp.zone_id}")
+                continue
+            if smp.values.size != len(info.points):
+                self._reject(1, fac, zone, "catalogue", f"expected {len(info.points)} values per message (the "
+                             f"registered catalogue), found {smp.values.size}")
+                continue
+            good.append(i)
+        if not good:
+            return None
+        return decode_batch([payloads[i] for i in good]), recv[good]
+
+    def _run_ids(self, conn: Connection, runs: set[tuple[str, str]]) -> dict[tuple[str, str], int]:
+        """Row ids of the simulated runs of a flush; a run seen for the first time is registered
+        with its declaration, one whose declaration changed gets the new anchor."""
+        out = {}
+        for fac, run in sorted(runs):
+            tb = self._declared[(fac, run)]
+            known = self._runs.get((fac, run))
+            if known is not None and (known.speed, known.sim_epoch_ns, known.wall_epoch_ns) == (
+                    tb.speed, tb.sim_epoch_ns, tb.wall_epoch_ns):
+                out[(fac, run)] = known.row_id
+                continue
+            row = conn.execute(sa.text(
+                "INSERT INTO sim_runs (facility_id, run_key, speed, sim_epoch_ns, wall_epoch_ns) "
+                "VALUES (:f, :r, :s, :se, :we) ON CONFLICT (facility_id, run_key) DO UPDATE SET "
+                "sim_epoch_ns = excluded.sim_epoch_ns, wall_epoch_ns = excluded.wall_epoch_ns, "
+                "speed = excluded.speed, last_seen_at = now() RETURNING id"),
+                {"f": fac, "r": run, "s": tb.speed, "se": tb.sim_epoch_ns, "we": tb.wall_epoch_ns}).scalar_one()
+            if known is None:
+                log.info("live ingest: simulated run %s of %s at %gx (declared timebase): stored apart from real "
+                         "time", run, fac, tb.speed)
+            self._runs[(fac, run)] = _RunState(row, tb.speed, tb.sim_epoch_ns, tb.wall_epoch_ns)
+            out[(fac, run)] = row
+        return out
+
+    def _commit_sim(self, conn: Connection, todo: list) -> int:
+        """Commit a flush's samples of simulated runs (one transaction): ``sim_samples`` rows and
+        the runs' time ranges. No coverage, rollups, alarms or archive: the facility's real time
+        line is untouched."""
+        trans = conn.get_transaction() if conn.in_transaction() else conn.begin()
+        try:
+            ids = self._run_ids(conn, {(fac, run) for fac, _z, run, *_ in todo})
+            rows_out, per_run = [], {}
+            for fac, zone, run, info, st, t, seq, v, q, recv in todo:
+                rid = ids[(fac, run)]
+                rows_out.append((rid, info.zone_id, int(t[0]), int(t[-1]), int(t.size), int(v.shape[1]),
+                                 t.astype("<i8").tobytes(), (seq & _U32).astype("<u4").tobytes(),
+                                 np.ascontiguousarray(v, dtype="<f4").tobytes(),
+                                 np.ascontiguousarray(q, dtype=np.uint8).tobytes()))
+                lo, hi, n = per_run.get(rid, (int(t[0]), int(t[-1]), 0))
+                per_run[rid] = (min(lo, int(t[0])), max(hi, int(t[-1])), n + int(t.size))
+            raw = conn.connection.driver_connection
+            with raw.cursor() as cur:
+                with cur.copy("COPY sim_samples (run_id, zone_id, start_ns, end_ns, n_samples, n_points, t_ns, seq, "
+                              "vals, quality) FROM STDIN (FORMAT BINARY)") as cp:
+                    cp.set_types(["int8", "int4", "int8", "int8", "int4", "int4", "bytea", "bytea", "bytea", "bytea"])
+                    for r in rows_out:
+                        cp.write_row(r)
+            conn.execute(sa.text(
+                "UPDATE sim_runs SET start_ns = least(coalesce(start_ns, :lo), :lo), "
+                "end_ns = greatest(coalesce(end_ns, :hi), :hi), n_samples = n_samples + :n, last_seen_at = now() "
+                "WHERE id = :id"), [{"id": k, "lo": a, "hi": b, "n": n} for k, (a, b, n) in per_run.items()])
+            trans.commit()
+        except BaseException:
+            if trans.is_active:
+                trans.rollback()
+            self.stats.flush_errors += 1
+            raise
+        commit_ns = time.time_ns()
+        n_all = 0
+        recv_all = []
+        for fac, zone, run, info, st, t, seq, v, q, recv in todo:
+            st.last_t, st.last_seq = int(t[-1]), int(seq[-1])
+            n_all += int(t.size)
+            key = f"{fac}/{run}"
+            self.stats.simulated[key] = self.stats.simulated.get(key, 0) + int(t.size)
+            recv_all.append(recv)
+        rp = np.concatenate(recv_all)
+        self.latency.add((commit_ns - rp[:, 0]) / 1e9)
+        pub = rp[:, 1]
+        if (pub >= 0).any():
+            self.publish_latency.add((commit_ns - pub[pub >= 0]) / 1e9)
+        self.stats.committed += n_all
+        self.stats.simulated_committed += n_all
+        return n_all
 
     def _commit(self, conn: Connection, todo: list) -> int:
         """One transaction for the whole flush, with a fixed number of statements (not per zone)."""
