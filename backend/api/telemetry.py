@@ -8,7 +8,11 @@
   rollup tables. Rollup columns: ``t`` (bucket start), ``t_ns``, ``count``, ``mean``, ``std``
   (population), ``min``, ``max``, ``last``, ``last_t_ns``. Raw columns: ``t``, ``t_ns``,
   ``value``, ``quality`` (flag bits, ``docs/telemetry.md``).
-* ``format=json`` answers ``{"point": {...}, "resolution", "start", "end", "n", "columns": {name:
+* ``run``: a simulated run's id (``GET /api/v1/facilities/{id}/runs``): read the samples an
+  accelerated edge declared as that run (``docs/ingest.md``, "Simulated runs") instead of the
+  facility's real-time data; ``start``/``end`` are then simulated times, and rollups are computed
+  from the run's samples.
+* ``format=json`` answers ``{"point": {...}, "resolution", "run", "start", "end", "n", "columns": {name:
   [values]}}`` (NaN as ``null``); ``csv`` one header line then one row per sample or bucket;
   ``parquet`` an Apache Parquet file of the same columns.
 """
@@ -39,6 +43,7 @@ except ImportError:  # pragma: no cover - fallback keeps the route working witho
     def _encode_json(obj: object) -> bytes:
         return _json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 from ..ingest.query import BadQuery, read_raw, read_rollups, resolve_point, zone_coverage
+from ..ingest.sim_runs import list_runs, read_run_raw, read_run_rollups, resolve_run
 from .deps import EngineDep
 from .ingest import StoreDep
 
@@ -93,6 +98,8 @@ def get_telemetry(
     end: Annotated[datetime, Query(description="window end (exclusive), ISO 8601")],
     resolution: Annotated[Literal["raw", "1m", "15m", "1h"], Query()] = "1m",
     format: Annotated[Literal["json", "csv", "parquet"], Query()] = "json",
+    run: Annotated[str | None, Query(description="a simulated run's id (GET /api/v1/facilities/{id}/runs); "
+                                     "default: the facility's real-time data")] = None,
 ) -> Response:
     s_ns, e_ns = _ns(start), _ns(end)
     if e_ns <= s_ns:
@@ -103,7 +110,13 @@ def get_telemetry(
     try:
         with engine.connect() as conn:
             p = resolve_point(conn, point)
-            if resolution == "raw":
+            if run is not None:
+                rid = resolve_run(conn, p.facility_id, run)
+                if resolution == "raw":
+                    cols = read_run_raw(conn, rid, p, start_ns=s_ns, end_ns=e_ns)
+                else:
+                    cols = read_run_rollups(conn, rid, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
+            elif resolution == "raw":
                 cols = read_raw(conn, store, p, start_ns=s_ns, end_ns=e_ns)
             else:
                 cols = read_rollups(conn, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
@@ -133,7 +146,7 @@ def get_telemetry(
     body = {
         "point": {"id": p.point_id, "facility_id": p.facility_id, "zone": p.zone_key, "zone_id": p.zone_id,
                   "name": p.name, "quantity": p.quantity, "unit": p.unit},
-        "resolution": resolution, "start": start.isoformat(), "end": end.isoformat(), "n": n,
+        "resolution": resolution, "run": run, "start": start.isoformat(), "end": end.isoformat(), "n": n,
         "columns": {"t": iso, **{k: _json_col(v) for k, v in cols.items()}},
     }
     return Response(_encode_json(body), media_type="application/json")
@@ -184,6 +197,29 @@ def get_facility_coverage(
         zones = conn.execute(sa.select(Zone.id).where(Zone.facility_id == facility_id).order_by(Zone.key)).scalars().all()
         return [zone_coverage(conn, z, start_ns=None if start is None else _ns(start),
                               end_ns=None if end is None else _ns(end)) for z in zones]
+
+
+class SimRunPublic(BaseModel):
+    run: str
+    facility_id: str
+    speed: float
+    sim_epoch_ns: int
+    wall_epoch_ns: int
+    start_ns: int | None
+    end_ns: int | None
+    n_samples: int
+    first_seen_at: datetime
+    last_seen_at: datetime
+
+
+@router.get("/facilities/{facility_id}/runs", response_model=list[SimRunPublic],
+            summary="Simulated runs of a facility (accelerated edges, stored apart from real time)")
+def get_facility_runs(facility_id: str, engine: EngineDep) -> list[dict]:
+    try:
+        with engine.connect() as conn:
+            return list_runs(conn, facility_id)
+    except NotFound as exc:
+        raise HTTPException(404, detail=str(exc)) from exc
 
 
 class EventPublic(BaseModel):

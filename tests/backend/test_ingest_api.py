@@ -135,12 +135,12 @@ def test_openapi_documents_the_routes(client):
     paths = spec["paths"]
     assert {"/api/v1/ingest/mcap", "/api/v1/telemetry", "/api/v1/zones/{zone_id}/coverage",
             "/api/v1/archive/objects/{sha256}", "/api/v1/facilities/{facility_id}/coverage",
-            "/api/v1/zones/{zone_id}/events"} <= set(paths)
+            "/api/v1/zones/{zone_id}/events", "/api/v1/facilities/{facility_id}/runs"} <= set(paths)
     post = paths["/api/v1/ingest/mcap"]["post"]
     assert "application/octet-stream" in post["requestBody"]["content"]
     assert {"200", "201", "400", "409", "422"} <= set(post["responses"])
     params = {p["name"] for p in paths["/api/v1/telemetry"]["get"]["parameters"]}
-    assert params == {"point", "start", "end", "resolution", "format"}
+    assert params == {"point", "start", "end", "resolution", "format", "run"}
 
 
 def test_cli_ingests_a_folder_with_one_line_per_file(committed_engine, db_url, tmp_path, monkeypatch):

@@ -6,6 +6,11 @@ runs one facility's agent; ``canopy edge launch --fleet FILE [--facility ID ...]
 ``--spec FILE ...``) runs many agents in one process on one Zenoh session
 (:class:`twin.edge.agent.MultiAgentLauncher`). Agents are driven by the facility's twin
 (:class:`twin.edge.sources.TwinSource`) unless ``--source diurnal``.
+
+At a speed other than 1 an agent is a *simulated run*: it declares its timebase to the cloud
+(:mod:`twin.edge.timebase`) and buffers under ``<buffer dir>/simulated``, so that the real edge's
+buffer, history and recipe cache in ``<buffer dir>`` never hold simulated samples (a later
+real-time run would otherwise serve them as history for backfill).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import typer
 from twin.edge.agent import DEFAULT_BUFFER_BYTES, NS_PER_S, EdgeAgent, MultiAgentLauncher
 from twin.edge.config import zenoh_config
 from twin.edge.sources import DiurnalSource, TwinSource
+from twin.edge.timebase import MAX_SPEED, TimebaseError, check_speed
 from twin.sensors.faults import draw_fault_schedule
 from twin.sensors.measurement import point_infos
 from twin.sensors.simulate import SensorSimulator
@@ -29,6 +35,14 @@ from twin.errors import SpecError
 from twin.spec.load import load_facility
 
 log = logging.getLogger("twin.edge.cli")
+SIMULATED_SUBDIR = "simulated"
+"""Sub-folder of the buffer folder that holds a simulated run's buffer and recipe cache."""
+
+
+def run_buffer_dir(buffer_dir: str | os.PathLike[str], speed: float) -> Path:
+    """The buffer folder of an agent at ``speed``: ``buffer_dir`` in real time, else its
+    ``simulated`` sub-folder."""
+    return Path(buffer_dir) if speed == 1.0 else Path(buffer_dir) / SIMULATED_SUBDIR
 
 
 def build_agent(
@@ -97,7 +111,8 @@ def run_agent_cli(
     [--connect EP] [--mode peer|client] [--buffer-dir DIR] [--buffer-max-bytes N] [--seed N]
     [--source twin|diurnal]``.
     The default connects to a Zenoh router on ``tcp/127.0.0.1:7447``; with none there the agent
-    runs and buffers all the same. ``buffer_dir`` defaults to ``./edge-buffer/<facility id>``.
+    runs and buffers all the same. ``buffer_dir`` defaults to ``./edge-buffer/<facility id>``;
+    at a speed other than 1 the agent buffers in its ``simulated`` sub-folder.
 
     Returns
     -------
@@ -107,13 +122,15 @@ def run_agent_cli(
     if buffer_dir is None:
         fac_id = load_facility(Path(facility)).id
         buffer_dir = Path("edge-buffer") / fac_id
+    buffer_dir = run_buffer_dir(buffer_dir, speed)
     agent = build_agent(
         facility, buffer_dir=buffer_dir, speed=speed, listen=listen, connect=connect, mode=mode,
         buffer_max_bytes=buffer_max_bytes, seed=seed, source=source,
     )
-    log.info("edge agent %s: %d zones, %d points, speed %gx, buffer %s",
+    log.info("edge agent %s: %d zones, %d points, speed %gx, buffer %s%s",
              agent.facility_id, len(agent.zones), sum(len(p) for p in agent.zones.values()),
-             speed, buffer_dir)
+             speed, buffer_dir, f", simulated run {agent.run_id} (declared to the cloud)" if agent.simulated else
+             ", real time")
     try:
         agent.run(duration_s=duration_s, stop_event=stop_event)
     except KeyboardInterrupt:
@@ -157,7 +174,8 @@ def launch_agents_cli(
     if not todo:
         raise SpecError("expected --fleet FILE or --spec FILE, found neither")
     t0 = time.time_ns() // NS_PER_S * NS_PER_S
-    agents = [build_agent(fac, buffer_dir=Path(buffer_root) / fac.id, speed=speed, buffer_max_bytes=buffer_max_bytes,
+    agents = [build_agent(fac, buffer_dir=run_buffer_dir(Path(buffer_root) / fac.id, speed), speed=speed,
+                          buffer_max_bytes=buffer_max_bytes,
                           seed=seed, t0_ns=t0, source=source, fleet=name)  # type: ignore[arg-type]
               for fac, seed, name in todo]
     launcher = MultiAgentLauncher(agents, session_config=zenoh_config(mode=mode, listen=listen, connect=connect))
@@ -177,6 +195,14 @@ def launch_agents_cli(
 
 app = typer.Typer(help="Live edge agents: the twin, sensors, Zenoh telemetry, local buffer, recipes.",
                   no_args_is_help=True)
+
+
+def _check_speed(speed: float) -> None:
+    try:
+        check_speed(speed)
+    except TimebaseError:
+        raise SpecError(f"--speed: expected a number in (0, {MAX_SPEED:g}] simulated seconds per wall second "
+                        f"(1 = real time), found {speed:g}") from None
 
 
 def _logging(verbose: bool) -> None:
@@ -203,6 +229,7 @@ def run(
     if mode not in ("peer", "client") or source not in ("twin", "diurnal"):
         raise SpecError(f"--mode: expected peer or client, found {mode!r}; --source: expected twin or diurnal, "
                         f"found {source!r}")
+    _check_speed(speed)
     run_agent_cli(facility, speed=speed, duration_s=duration, listen=listen, connect=connect,
                   mode=mode, buffer_dir=buffer_dir, buffer_max_bytes=buffer_max_bytes, seed=seed,  # type: ignore[arg-type]
                   source=source)  # type: ignore[arg-type]
@@ -228,6 +255,7 @@ def launch(
     if mode not in ("peer", "client") or source not in ("twin", "diurnal"):
         raise SpecError(f"--mode: expected peer or client, found {mode!r}; --source: expected twin or diurnal, "
                         f"found {source!r}")
+    _check_speed(speed)
     launch_agents_cli(fleet=fleet, facilities=facility, specs=spec, speed=speed, duration_s=duration,
                       listen=listen, connect=connect, mode=mode, buffer_root=buffer_root,  # type: ignore[arg-type]
                       buffer_max_bytes=buffer_max_bytes, source=source)  # type: ignore[arg-type]
