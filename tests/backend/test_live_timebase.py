@@ -148,7 +148,8 @@ def test_accelerated_edge_is_stored_as_a_simulated_run_and_a_real_time_run_after
         assert raw["run"] == run and abs(raw["n"] - per_zone) <= 5, (raw["n"], per_zone)
         t = np.array(raw["columns"]["t_ns"])
         assert (np.diff(t) == NS).all()  # consecutive 1 s simulated samples
-        m1 = c.get("/api/v1/telemetry", params={**q, "resolution": "1m", "run": run}).json()
+        whole = {**q, "start": iso(row.start_ns // (60 * NS) * 60 * NS), "end": iso(row.end_ns + 60 * NS)}
+        m1 = c.get("/api/v1/telemetry", params={**whole, "resolution": "1m", "run": run}).json()  # whole minutes
         assert sum(m1["columns"]["count"]) == raw["n"] and 4 <= m1["n"] <= 7, m1["n"]
         v = np.array([x for x in raw["columns"]["value"] if x is not None])
         assert sum(m1["columns"]["mean"][i] * m1["columns"]["count"][i] for i in range(m1["n"])) == \
