@@ -292,3 +292,19 @@ def test_benchmark_reports_cpu_per_wall_second() -> None:
     assert r["cpu_s"] >= 0.0 and r["live_agents_cpu_cores"] == pytest.approx(r["cpu_s"] / r["wall_s"])
     assert r["wall_s"] == pytest.approx(1.0, abs=0.5)
     assert r["buffer_bytes"] > 0
+
+
+def test_twin_driven_benchmark_runs_the_fleets_twins_and_times_their_physics() -> None:
+    from twin.edge.bench import run_twin_benchmark
+    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.load import DATA_DIR
+
+    fl = load_fleet(DATA_DIR.parent / "fleets" / "demo-fleet.toml")
+    r = run_twin_benchmark(seconds=1.0)
+    assert r["twin_n_agents"] == len(fl.entries) and r["twin_fleet"] == "demo-fleet.toml"
+    assert r["twin_points"] == sum(len(z.sensor_points()) for e in fl.entries for z in e.facility.zones)
+    assert r["twin_physics_cpu_s_per_block"] > 0  # the twins' next 600 s block was computed and timed
+    assert r["twin_physics_cpu_cores"] == pytest.approx(r["twin_physics_cpu_s_per_block"] / 600.0)
+    assert r["twin_agents_cpu_cores"] == pytest.approx(r["twin_run_cpu_cores"] + r["twin_physics_cpu_cores"])
+    assert r["twin_run_cpu_cores"] == pytest.approx(r["twin_cpu_s"] / r["twin_wall_s"])
+    assert 1 <= r["twin_points_per_s"] * r["twin_wall_s"] / r["twin_points"] <= 2  # 1 Hz for ~1 s
