@@ -3,12 +3,13 @@
 Data path
 ---------
 1. The Zenoh subscriber callback (and the MQTT bridge's ``on_message``) only appends
-   ``(key, payload bytes, receive time)`` to a queue: no decoding, no I/O, nothing that can raise
-   into the transport's thread.
+   ``(key, payload bytes, receive time, attachment)`` to a queue: no decoding, no I/O, nothing
+   that can raise into the transport's thread.
 2. A worker thread wakes every ``flush_interval_s``, drains the queue, groups the messages per
    zone by key, checks facility and zone against the catalogue (unknown: counted and logged as
    rejected with the reason), decodes each zone's messages at once
-   (:func:`twin.telemetry.schema.decode_batch`), drops duplicates (a sample time not after the
+   (:func:`twin.telemetry.schema.decode_batch`; when the batch fails, message by message, so a
+   malformed message is rejected alone with its reason and the others go on), drops duplicates (a sample time not after the
    zone's last one: the same sample over Zenoh and MQTT, or a replay), filters out the samples
    inside stored coverage (the file pipeline's overlap rule) and, in **one transaction per
    flush** with a fixed number of statements, COPYs each zone's samples into ``live_samples``
@@ -24,6 +25,18 @@ Data path
    (:class:`twin.telemetry.writer.TelemetryWriter`), hashed, put into the archive, indexed
    (channels, quality events) and its ``archive_objects`` row set ``state = 'closed'``; folded
    rows of closed objects are deleted. The slow work never runs on the flush path.
+
+Simulated runs
+--------------
+A put whose attachment declares a simulated timebase (:mod:`twin.edge.timebase`: an
+accelerated edge, ``canopy edge run --speed 60``) belongs to that run, not to the facility's
+real time line: its samples are checked against the declared clock (at most
+``future_tolerance_s × speed`` ahead of ``sim_epoch + speed × (receive − wall_epoch)``) and
+committed into ``sim_samples`` under the run's ``sim_runs`` row (migration ``0005_sim_runs``),
+never into coverage, ``live_samples``, rollups, alarms or the archive; no backfill is asked for
+them. An undeclared sample more than ``future_tolerance_s`` ahead of the server clock is refused
+as ``clock_skew`` with a reason that says how to declare. :mod:`backend.ingest.sim_runs` reads
+the runs back.
 
 No double counting between live data and files
 -----------------------------------------------
@@ -664,7 +677,7 @@ class LiveIngest:
                              f"facility {fz[0]!r} is not in this worker's share {sorted(self.facilities)}")
                 continue
             run = None
-            if att is not None and len(att) not in (4, 12):
+            if att and len(att) not in (4, 12):
                 tail = att[12:]
                 tb = timebases.get(tail)
                 if tb is None:
