@@ -74,6 +74,7 @@ class IngestCli:
             self.p.kill()
             out, err = self.p.communicate(timeout=10)
         assert self.p.returncode == 0, err[-3000:]
+        self.stderr = err
         return json.loads(out.strip().splitlines()[-1])
 
     def kill(self) -> None:
@@ -182,30 +183,47 @@ def test_undeclared_future_samples_are_refused_with_how_to_declare(committed_eng
     import zenoh
 
     from twin.edge import zenoh_config
+    from twin.edge.timebase import Timebase, pack_attachment
 
-    fac = "tb-undeclared"
-    _register(committed_engine, fac, 3)
+    facs = ("tb-undeclared", "tb-badtb", "tb-ahead")
+    for f in facs:
+        _register(committed_engine, f, 3)
     port = _free_port()
     ing = IngestCli(_env(db_url, tmp_path), port)
-    lay = make_layout(facility_id=fac, zone_id="z1", n_points=3)
-    t0 = time.time_ns() + 3600 * NS  # an hour ahead, no timebase declared (12-byte attachment)
+    now = time.time_ns()
+    t0 = now + 3600 * NS  # an hour ahead
+    # a declared run at 60x anchored now: an hour ahead is 60 simulated minutes; its tolerance is
+    # 300 s x 60 = 5 h, so 10 h ahead of its declared clock is skew
+    run = Timebase.new(speed=60.0, sim_epoch_ns=now, wall_epoch_ns=now)
+    bad = bytearray(pack_attachment(0, now, run))
+    bad[12:16] = b"XXXX"
+    atts = {"tb-undeclared": lambda k: int(k).to_bytes(4, "little") + time.time_ns().to_bytes(8, "little"),
+            "tb-badtb": lambda k: bytes(bad), "tb-ahead": lambda k: pack_attachment(k, time.time_ns(), run)}
     sess = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
     try:
-        pub = sess.declare_publisher(f"canopy/{fac}/z1/telemetry", congestion_control=zenoh.CongestionControl.BLOCK)
-        for k in range(40):
-            m = encode_block(lay, t_ns=np.array([t0 + k * NS]), sequence=np.array([k]), values=np.ones((1, 3)))
-            pub.put(m.tobytes(), attachment=int(k).to_bytes(4, "little") + time.time_ns().to_bytes(8, "little"))
-            time.sleep(0.02)
+        pubs = {f: sess.declare_publisher(f"canopy/{f}/z1/telemetry", congestion_control=zenoh.CongestionControl.BLOCK)
+                for f in facs}
+        time.sleep(1.0)  # the subscription reaches the publisher
+        for k in range(20):
+            for f in facs:
+                lay = make_layout(facility_id=f, zone_id="z1", n_points=3)
+                t = t0 + k * NS if f != "tb-ahead" else now + 36_000 * NS + k * NS
+                m = encode_block(lay, t_ns=np.array([t]), sequence=np.array([k]), values=np.ones((1, 3)))
+                pubs[f].put(m.tobytes(), attachment=atts[f](k))
         time.sleep(1.0)
         s = ing.stop()
     finally:
         ing.kill()
         sess.close()
-    assert s["committed"] == 0 and s["rejected"].get("clock_skew", 0) >= 20, s
-    why = s["rejected_reasons"]["clock_skew"]
-    assert "after the server clock" in why and "must declare its timebase" in why and "--speed" in why, why
+    assert s["committed"] == 0 and s["rejected"] == {"clock_skew": 40, "timebase": 20}, s
+    assert "expected magic b'CTB1'" in s["rejected_reasons"]["timebase"], s
+    err = ing.stderr
+    why = next(line for line in err.splitlines() if "tb-undeclared/z1" in line)
+    assert "after the server clock" in why and "must declare its timebase" in why and "--speed N" in why, why
+    why = next(line for line in err.splitlines() if "tb-ahead/z1" in line)
+    assert f"simulated run {run.run_id}" in why and "after its declared clock (speed 60" in why, why
     with committed_engine.connect() as conn:
-        assert conn.execute(sa.text("SELECT count(*) FROM sim_runs")).scalar() == 0
+        assert conn.execute(sa.text("SELECT count(*) FROM sim_samples")).scalar() == 0
     assert _real_time_rows(committed_engine)["zone_coverage"] == 0
 
 
