@@ -300,7 +300,7 @@ def test_twin_driven_benchmark_runs_the_fleets_twins_and_times_their_physics() -
     from twin.spec.load import DATA_DIR
 
     fl = load_fleet(DATA_DIR.parent / "fleets" / "demo-fleet.toml")
-    r = run_twin_benchmark(seconds=1.0)
+    r = run_twin_benchmark(seconds=1.0, fleet=DATA_DIR.parent / "fleets" / "demo-fleet.toml")  # small: fast
     assert r["twin_n_agents"] == len(fl.entries) and r["twin_fleet"] == "demo-fleet.toml"
     assert r["twin_points"] == sum(len(z.sensor_points()) for e in fl.entries for z in e.facility.zones)
     assert r["twin_physics_cpu_s_per_block"] > 0  # the twins' next 600 s block was computed and timed

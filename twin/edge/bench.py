@@ -10,7 +10,8 @@ runs during the measurement as it would in steady state). CPU time is the proces
 (``psutil.Process().cpu_times()``, all threads, Zenoh's included) divided by wall time.
 
 The twin-driven figure (:func:`run_twin_benchmark`, ``twin_*`` keys) runs the agents of a fleet
-file's facilities (default ``datasets/fleets/demo-fleet.toml``) as ``canopy edge launch`` builds
+file's facilities (default ``datasets/fleets/paper-fleet.toml``: the paper's 32 facilities, 10-30
+zones and 300-1,800 Table I points each, 18,090 points in all) as ``canopy edge launch`` builds
 them: each driven by its facility's twin under its controller
 (:class:`twin.edge.sources.TwinSource`), with the facility's Table I points, seeded sensors and
 faults, at 1 Hz real time on one isolated Zenoh session. The twin computes its physics in blocks
@@ -131,7 +132,7 @@ def run_twin_benchmark(*, seconds: float = 20.0, fleet: str | Path | None = None
     from twin.fleetgen.fleet import load_fleet
     from twin.spec.load import DATA_DIR
 
-    path = Path(fleet) if fleet is not None else DATA_DIR.parent / "fleets" / "demo-fleet.toml"
+    path = Path(fleet) if fleet is not None else DATA_DIR.parent / "fleets" / "paper-fleet.toml"
     fl = load_fleet(path)
     proc = psutil.Process()
     t0 = time.time_ns() // 1_000_000_000 * 1_000_000_000
@@ -182,7 +183,7 @@ def bench(
     agents: int = typer.Option(30, "--agents", help="number of agents"),
     zones: int = typer.Option(30, "--zones", help="zones per agent (60 points each)"),
     twin_fleet: Path = typer.Option(None, "--twin-fleet", help="fleet file of the twin-driven figure "
-                                    "(default datasets/fleets/demo-fleet.toml)"),
+                                    "(default datasets/fleets/paper-fleet.toml: 32 facilities, 18,090 points)"),
     twin: bool = typer.Option(True, "--twin/--no-twin", help="also measure the twin-driven figure"),
 ) -> None:
     """Live agents: CPU cores used by AGENTS agents at 1 Hz with ZONES x 60 points each in one
