@@ -74,13 +74,21 @@ def test_edge_run_and_launch_buffer_telemetry(tmp_path):
     r = runner.invoke(edge_app, ["run", "--facility", str(SPEC), "--speed", "50", "--duration", "1.0",
                                  "--connect", "tcp/127.0.0.1:9", "--buffer-dir", str(tmp_path / "one"), "--quiet"])
     assert r.exit_code == 0, r.output
-    segs = sorted((tmp_path / "one").glob("*.mcap"))
+    # at 50x the agent is a simulated run: it buffers apart from the real edge's buffer and declares
+    # its timebase in each segment's metadata
+    assert not list((tmp_path / "one").glob("*.mcap"))
+    segs = sorted((tmp_path / "one" / "simulated").glob("*.mcap"))
     assert segs and all(not [p for p in check_file(s) if p.severity == "error"] for s in segs)
     with open_telemetry(segs[0]) as t:
         assert t.facility_id == "small-indoor-farm" and t.read_zone_batch("grow-a").t_ns.size >= 10
+    from mcap.reader import make_reader
+
+    with open(segs[0], "rb") as f:
+        md = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert md["canopy.timebase"]["speed"] == "50.0" and len(md["canopy.timebase"]["run_id"]) == 32
     r = runner.invoke(edge_app, ["launch", "--fleet", str(DEMO), "--facility", "demo-oh-vertical",
                                  "--facility", "demo-nv-flower", "--speed", "20", "--duration", "1.0",
                                  "--connect", "tcp/127.0.0.1:9", "--buffer-root", str(tmp_path / "many"), "--quiet"])
     assert r.exit_code == 0, r.output
     for fid in ("demo-oh-vertical", "demo-nv-flower"):
-        assert list((tmp_path / "many" / fid).glob("*.mcap")), fid
+        assert list((tmp_path / "many" / fid / "simulated").glob("*.mcap")), fid
