@@ -7,6 +7,12 @@ the sequence number is read from the payload). The bridge subscribes to
 :meth:`backend.ingest.live.LiveIngest.enqueue`, so both transports share one queue, one worker,
 one catalogue check and one duplicate filter: a sample that arrives over both is counted once.
 The subscription is renewed in ``on_connect``, so it survives broker reconnects.
+
+Each message is judged alone by the ingest: a malformed one is rejected with its reason and the
+others of the same flush are committed. MQTT 3.1.1 carries no attachment, so an MQTT publisher
+cannot declare a simulated timebase (``twin.edge.timebase``): MQTT carries real-time data, whose
+sample times must be within ``IngestPolicy.future_tolerance_s`` of the server clock; an
+accelerated edge publishes over Zenoh, where it declares its run.
 """
 
 from __future__ import annotations
