@@ -269,7 +269,7 @@ def test_one_malformed_mqtt_message_is_rejected_alone_and_the_rest_commit(commit
     _register(committed_engine, fac, 3)
     t0 = (time.time_ns() // NS - 600) * NS
     ing = IngestCli(_env(db_url, tmp_path), _free_port(), "--mqtt", "127.0.0.1:1883", "--facility", fac,
-                    "--flush-interval", "5")  # one flush takes all 101 messages
+                    "--flush-interval", "2")  # one flush (mostly) takes all 101 messages
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"canopy-tb-{uuid.uuid4().hex[:8]}")
     c.connect("127.0.0.1", 1883)
     c.loop_start()
@@ -279,7 +279,7 @@ def test_one_malformed_mqtt_message_is_rejected_alone_and_the_rest_commit(commit
             c.publish(f"canopy/{fac}/z1/telemetry", _good(fac, k, t0), qos=1).wait_for_publish(5)
             if k == 50:
                 c.publish(f"canopy/{fac}/z1/telemetry", b"\x0a\x05garbage", qos=1).wait_for_publish(5)
-        time.sleep(6.0)  # the next flush
+        time.sleep(3.0)  # the next flush
         s = ing.stop()
     finally:
         ing.kill()
@@ -299,7 +299,7 @@ def test_one_malformed_zenoh_message_is_rejected_alone_and_the_rest_commit(commi
     _register(committed_engine, fac, 3)
     t0 = (time.time_ns() // NS - 600) * NS
     port = _free_port()
-    ing = IngestCli(_env(db_url, tmp_path), port, "--flush-interval", "5")
+    ing = IngestCli(_env(db_url, tmp_path), port, "--flush-interval", "2")
     sess = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
     try:
         pub = sess.declare_publisher(f"canopy/{fac}/z1/telemetry", congestion_control=zenoh.CongestionControl.BLOCK)
@@ -308,7 +308,7 @@ def test_one_malformed_zenoh_message_is_rejected_alone_and_the_rest_commit(commi
             pub.put(_good(fac, k, t0))
             if k == 50:
                 pub.put(b"\x0a\x05garbage")
-        time.sleep(6.0)
+        time.sleep(3.0)
         s = ing.stop()
     finally:
         ing.kill()
