@@ -710,6 +710,13 @@ class _ZonePolicy:
         self.t_sp = np.full(self.n, np.nan)
         self.rh_sp = np.full(self.n, np.nan)
         self.targets: ZoneTargets | None = None
+        # zones without a recipe (spec ``setpoints``): the four loops hold the band's edges
+        rt = self.runtime
+        self._band4 = np.tile(rt.band, 4) if rt.band.any() else None
+        self._band_sp = np.concatenate([rt.band_t_min_c, rt.band_t_max_c, rt.band_rh_max_pct,
+                                        rt.band_rh_min_pct])
+        # zones with ``conditioned = false`` get no actions
+        self._off = ~rt.conditioned if not rt.conditioned.all() else None
 
     # hooks ----------------------------------------------------------------------------------
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
@@ -745,6 +752,8 @@ class _ZonePolicy:
         eq = self.eq
         n = self.n
         sp = self.loop_setpoints(t_sp, rh_sp, t_ok, rh_ok)
+        if self._band4 is not None:
+            sp = np.where(self._band4, self._band_sp, sp)
         pv = np.concatenate([t_ok, t_ok, rh_ok, rh_ok])
         u = self.pid.step(sp, pv).copy()
         if self._nn is not None:
@@ -782,6 +791,8 @@ class _ZonePolicy:
         screen = np.where(np.isnan(tg.screen_close), night_cold.astype(float), tg.screen_close)
         a[:, SCREEN] = np.where(eq.has_screen, screen, 0.0)
         a[:, IRR] = tg.irrigation_frac
+        if self._off is not None:
+            a[self._off] = 0.0
         a = self.failsafe.step(obs, np.clip(a, 0.0, 1.0))
         return a
 

@@ -264,7 +264,7 @@ class ZoneTargets:
     is_day : ndarray of bool
         Lights-on period.
     stage : ndarray of int
-        Index of the stage in force in the zone's recipe.
+        Index of the stage in force in the zone's recipe (-1: a zone without a recipe).
     day_of_stage : ndarray
         Days since the stage began [day].
     vpd_kpa : ndarray
@@ -313,7 +313,12 @@ class RecipeRuntime:
     Parameters
     ----------
     facility : twin.spec.Facility
-        Zones with recipes; zones without a recipe get the ``default_recipe`` (or raise).
+        Zones with recipes follow them. A zone without a recipe is held in its own
+        ``setpoints`` band (:class:`twin.spec.ZoneSetpoints`: fixed T and RH bounds, no lights,
+        CO2, irrigation or feed; :attr:`band` marks these zones) or, with
+        ``conditioned = false``, left alone (:attr:`conditioned` is False; its targets are the
+        ones of an empty band and the controllers send it no actions). A zone that says neither
+        is a :class:`SpecError` naming the fields to add.
     lights_on_local_h : float
         Local clock hour at which the light period starts [h] (module notes: default 19).
     control_period_s : float
@@ -348,7 +353,8 @@ class RecipeRuntime:
         self.lights_on_local_h = float(lights_on_local_h)
         self.control_period_s = float(control_period_s)
         zones = [facility.zone(i) for i in ids]
-        self.recipes: list[Recipe] = []
+        #: the zone's recipe; None for a zone held in its setpoints band or left unconditioned
+        self.recipes: list[Recipe | None] = []
         self.rules: list[list[CompiledRule]] = []
         compiled: dict[str, list[CompiledRule]] = {}
         n = len(zones)
@@ -356,10 +362,35 @@ class RecipeRuntime:
         self.canopy_m2 = np.zeros(n)
         self.ppfd_installed = np.zeros(n)
         self.irr_flow_l_s = np.zeros(n)
+        #: zones the controllers act on (False: ``conditioned = false``)
+        self.conditioned = np.ones(n, dtype=bool)
+        #: zones held in their own setpoints band (no recipe)
+        self.band = np.zeros(n, dtype=bool)
+        # band bounds; an RH bound not given is out of reach (the loop never acts)
+        self.band_t_min_c = np.full(n, np.nan)
+        self.band_t_max_c = np.full(n, np.nan)
+        self.band_rh_min_pct = np.full(n, np.nan)
+        self.band_rh_max_pct = np.full(n, np.nan)
         for i, z in enumerate(zones):
             if z.recipe is None:
-                raise SpecError(
-                    f"zone {z.id!r}: expected a recipe for the recipe runtime, found none")
+                self.recipes.append(None)
+                self.rules.append([])
+                sp = z.setpoints
+                if sp is None and z.conditioned:
+                    raise SpecError(
+                        f"zone {z.id!r}: expected a recipe, a [setpoints] table (t_min_c, t_max_c, "
+                        f"optional rh_min_pct, rh_max_pct) or conditioned = false for a zone "
+                        f"without a crop; found none of them (docs/facility-spec.md)")
+                self.conditioned[i] = z.conditioned
+                self.band[i] = sp is not None
+                # an unconditioned zone gets a harmless 15-30 degC band (its actions are zeroed)
+                self.band_t_min_c[i] = sp.t_min_c if sp is not None else 15.0
+                self.band_t_max_c[i] = sp.t_max_c if sp is not None else 30.0
+                self.band_rh_min_pct[i] = (sp.rh_min_pct if sp is not None and sp.rh_min_pct
+                                           is not None else -100.0)
+                self.band_rh_max_pct[i] = (sp.rh_max_pct if sp is not None and sp.rh_max_pct
+                                           is not None else 200.0)
+                continue
             rec = facility.recipes[z.recipe]
             self.recipes.append(rec)
             if rec.id not in compiled:
@@ -376,6 +407,8 @@ class RecipeRuntime:
         # group zones by recipe for vectorised rule evaluation
         self._groups: dict[str, NDArray[np.int64]] = {}
         for i, rec in enumerate(self.recipes):
+            if rec is None:
+                continue
             self._groups.setdefault(rec.id, np.empty(0, dtype=np.int64))
             self._groups[rec.id] = np.append(self._groups[rec.id], i)
         self._start_s: float | None = None
@@ -402,10 +435,14 @@ class RecipeRuntime:
         out: dict[str, Array] = {f: np.zeros(n) for f in self._FIELDS}
         out["stage"] = np.zeros(n)
         out["dos"] = np.zeros(n)
-        n_ev = max((s.irrigation.events_per_day for r in self.recipes for s in r.stages), default=0)
+        n_ev = max((s.irrigation.events_per_day for r in self.recipes if r is not None
+                    for s in r.stages), default=0)
         ev = np.full((n, max(n_ev, 1)), np.nan)
         dur = np.zeros(n)
         for i, rec in enumerate(self.recipes):
+            if rec is None:
+                self._band_stage(out, i)
+                continue
             d = float(day_cycle[i])
             acc = 0.0
             k = len(rec.stages) - 1
@@ -427,6 +464,23 @@ class RecipeRuntime:
         out["events_h"] = ev  # type: ignore[assignment]
         out["event_dur_h"] = dur
         return out
+
+    def _band_stage(self, out: dict[str, Array], i: int) -> None:
+        """Stage fields of a zone without a recipe: its band, never a light period, no CO2 or
+        feed; the VPD target is the one at the middle of the band (it only keeps the
+        decomposition finite: the controllers hold such a zone at the band's edges)."""
+        t_mid = 0.5 * (self.band_t_min_c[i] + self.band_t_max_c[i])
+        rh_lo = max(self.band_rh_min_pct[i], 0.0)
+        rh_hi = min(self.band_rh_max_pct[i], 100.0)
+        vpd = float(psychro.vpd_air_kpa(t_mid, 0.5 * (rh_lo + rh_hi), check=False))
+        vals = {"vpd_day_kpa": vpd, "vpd_night_kpa": vpd, "t_min_c": self.band_t_min_c[i],
+                "t_max_c": self.band_t_max_c[i], "rh_min_pct": rh_lo, "rh_max_pct": rh_hi,
+                "photoperiod_h": 0.0, "ppfd_umol_m2_s": 0.0, "co2_ppm": math.nan,
+                "ec_ms_cm": math.nan}
+        for f in self._FIELDS:
+            out[f][i] = vals[f]
+        out["stage"][i] = -1
+        out["dos"][i] = 0.0
 
     #: Rules are evaluated every this many seconds (the edge rule engine's period) and their
     #: actions held in between [s].
@@ -487,6 +541,7 @@ class RecipeRuntime:
         key = int((t - self._start_s) // 3600.0)
         if key != self._stage_key:
             day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
+                                  if rec is not None else 0.0
                                   for i, rec in enumerate(self.recipes)])
             self._v = self._stage_arrays(day_cycle)
             self._stage_key = key

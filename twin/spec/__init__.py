@@ -34,7 +34,7 @@ from twin.spec.load import (
 )
 from twin.spec.recipe import IrrigationSchedule, Recipe, Rule, Stage
 from twin.spec.sensors import TABLE_I, Interface, SensorCounts, SensorPoint, sensor_points
-from twin.spec.zone import Envelope, Geometry, Infiltration, ThermalMass, Zone
+from twin.spec.zone import Envelope, Geometry, Infiltration, ThermalMass, Zone, ZoneSetpoints
 
 __all__ = [
     "EQUIPMENT_TYPES", "HVAC_TYPES", "TABLE_I", "Adjacency", "Biquadratic", "BoilerPipeHeating",
@@ -42,6 +42,6 @@ __all__ = [
     "Equipment", "Facility", "Fan", "Geometry", "HeatPump", "Humidifier", "Infiltration",
     "Interface", "Irrigation", "IrrigationSchedule", "LEDFixture", "Location", "Recipe", "RoofVent",
     "RooftopUnit", "Rule", "Screen", "SensorCounts", "SensorPoint", "Split", "Stage", "Tariff",
-    "ThermalMass", "TouPeriod", "Zone", "facility_from_dict", "load_facility", "load_recipes",
+    "ThermalMass", "TouPeriod", "Zone", "ZoneSetpoints", "facility_from_dict", "load_facility", "load_recipes",
     "load_templates", "sensor_points",
 ]

@@ -17,7 +17,7 @@ from twin.spec.crop import CropSpec
 from twin.spec.equipment import HVAC_TYPES, Equipment
 from twin.spec.sensors import SensorCounts, SensorPoint, sensor_points
 
-__all__ = ["CropSpec", "Envelope", "Geometry", "Infiltration", "ThermalMass", "Zone"]
+__all__ = ["CropSpec", "Envelope", "Geometry", "Infiltration", "ThermalMass", "Zone", "ZoneSetpoints"]
 
 
 class Geometry(SpecModel):
@@ -80,8 +80,48 @@ class Infiltration(SpecModel):
     )
 
 
+class ZoneSetpoints(SpecModel):
+    """The climate band of a zone without a crop (headhouse, corridor, processing room).
+
+    The controllers hold the air inside the band with the zone's own equipment: heating holds
+    it at or above ``t_min_c``, cooling (or outdoor air) at or below ``t_max_c``, a humidifier
+    at or above ``rh_min_pct`` and a dehumidifier at or below ``rh_max_pct``; inside the band
+    nothing runs (a thermostat deadband: ASHRAE 90.1-2019 section 6.4.3.1.2 asks for at least
+    5 degF = 2.8 K between heating and cooling setpoints). An RH bound that is not given is not
+    controlled.
+    """
+
+    t_min_c: float = Field(ge=-30, le=45, description="heating setpoint: lowest air temperature [°C]")
+    t_max_c: float = Field(ge=-30, le=45, description="cooling setpoint: highest air temperature [°C]")
+    rh_min_pct: float | None = Field(None, ge=0, le=100, description="humidify below [%]; none: not controlled")
+    rh_max_pct: float | None = Field(None, ge=0, le=100, description="dehumidify above [%]; none: not controlled")
+    source: str = Field("", description="where the band comes from (standard, design brief)")
+
+    @model_validator(mode="after")
+    def _band(self) -> "ZoneSetpoints":
+        if self.t_max_c < self.t_min_c + 1.0:
+            raise ValueError(
+                f"setpoints: expected t_max_c >= t_min_c + 1 K (heating and cooling would fight "
+                f"inside a narrower band); found t_min_c={self.t_min_c}, t_max_c={self.t_max_c}"
+            )
+        if (self.rh_min_pct is not None and self.rh_max_pct is not None
+                and self.rh_max_pct < self.rh_min_pct + 5.0):
+            raise ValueError(
+                f"setpoints: expected rh_max_pct >= rh_min_pct + 5 % (humidifying and "
+                f"dehumidifying would fight inside a narrower band); found "
+                f"rh_min_pct={self.rh_min_pct}, rh_max_pct={self.rh_max_pct}"
+            )
+        return self
+
+
 class Zone(SpecModel):
-    """One control zone."""
+    """One control zone.
+
+    What the controllers do with it: a zone with a ``recipe`` follows the recipe's stages; a
+    zone without one (no crop: headhouse, corridor, processing room) is held in its own
+    ``setpoints`` band, or left unconditioned (``conditioned = false``: no equipment runs, the
+    air floats with the weather and the neighbouring zones).
+    """
 
     id: str = Field(pattern=r"^[a-z0-9][a-z0-9_-]*$", description="zone id, unique in facility")
     name: str = ""
@@ -94,6 +134,10 @@ class Zone(SpecModel):
     infiltration: Infiltration
     crop: CropSpec | None = Field(None, description="crop grown; None for non-growing zones")
     recipe: str | None = Field(None, description="id of the recipe the zone follows")
+    setpoints: ZoneSetpoints | None = Field(
+        None, description="climate band of a zone without a recipe (see ZoneSetpoints)")
+    conditioned: bool = Field(
+        True, description="false: no equipment is run (the zone floats); only without recipe/setpoints")
     equipment: list[Equipment] = Field(default_factory=list)
     sensors: SensorCounts = Field(default_factory=SensorCounts)
 
@@ -118,6 +162,15 @@ class Zone(SpecModel):
             )
         if self.recipe is not None and self.crop is None:
             raise ValueError(f"zone {self.id!r}: expected a crop when a recipe is set; found none")
+        if self.recipe is not None and self.setpoints is not None:
+            raise ValueError(
+                f"zone {self.id!r}: expected either recipe or setpoints (the recipe's stages give "
+                f"the targets of a growing zone); found both")
+        if not self.conditioned and (self.recipe is not None or self.setpoints is not None):
+            given = [k for k in ("recipe", "setpoints") if getattr(self, k) is not None]
+            raise ValueError(
+                f"zone {self.id!r}: conditioned = false leaves the zone uncontrolled; expected no "
+                f"recipe and no setpoints, found {' and '.join(given)}")
         ids = [e.id for e in self.equipment]
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:
