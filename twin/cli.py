@@ -54,15 +54,21 @@ def vpd(
 def simulate(
     facility: Path = typer.Option(..., "--facility", exists=True, dir_okay=False, help="facility spec TOML"),
     days: float = typer.Option(1.0, min=0.001, max=366, help="simulated days"),
-    out: Path = typer.Option(Path("run.parquet"), help="output Parquet file (one row per sample and zone)"),
+    out: Path = typer.Option(Path("run.parquet"), help="output Parquet file (one row per sample and zone: zone state, "
+                             "actuator fractions, outdoor weather; replayable with --controller open-loop --actions)"),
     controller: str = typer.Option("baseline", help="baseline | cascade | open-loop"),
     actions: Path = typer.Option(None, exists=True, dir_okay=False,
                                  help="recorded actuator signals (CSV/Parquet) for --controller open-loop"),
     start: str = typer.Option("2025-07-01T00:00:00Z", help="start time (ISO 8601, UTC)"),
     seed: int = typer.Option(0, help="seed of weather and forecast errors"),
     control_period_s: float = typer.Option(60.0, help="control period [s] (physics step is 10 s)"),
+    weather: Path = typer.Option(None, "--weather", dir_okay=False,
+                                 help="weather file: .epw (EnergyPlus), .csv (TMY3, or the Canopy weather CSV: "
+                                      "time,t_air_c,rh_pct,ghi_w_m2,wind_m_s[,t_sky_c,co2_ppm]; docs/weather.md); "
+                                      "default: generated from the facility's climate normals with --seed"),
 ) -> None:
     """Simulate a facility under a controller and write columnar results with units."""
+    import math
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .sim import FacilityEnv
@@ -70,15 +76,35 @@ def simulate(
     from .sim.runner import run_episode, write_parquet
     from .spec import load_facility
 
+    from .errors import DomainError
+    from .weather.series import to_epoch_s
+
+    try:
+        start_s = to_epoch_s(start)
+    except ValueError:
+        raise DomainError(f"--start: expected an ISO 8601 time such as 2025-07-01T00:00:00Z, found {start!r}") from None
     spec = load_facility(facility)
-    env = FacilityEnv(spec, start_utc=start, days=days, seed=seed, control_period_s=control_period_s)
+    series = None
+    if weather is not None:
+        from .weather.files import load_weather
+
+        end_s = start_s + math.ceil(days * 86400.0 / control_period_s) * control_period_s  # as FacilityEnv
+        loc = spec.location
+        series = load_weather(weather, start_s=start_s, end_s=end_s, latitude_deg=loc.latitude_deg,
+                              longitude_deg=loc.longitude_deg, elevation_m=loc.elevation_m)
+        if series.t_sky_c is not None:
+            console.print(f"note: {weather}: column t_sky_c is checked but not used (the zone physics has no "
+                          "long-wave exchange with the sky)")
+    env = FacilityEnv(spec, start_utc=start_s, days=days, seed=seed, control_period_s=control_period_s,
+                      weather=series)
     policy = make_policy(controller, env, actions_path=actions)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
                   TimeRemainingColumn(), console=console) as bar:
         task = bar.add_task(f"{spec.id} ({env.n_zones} zones, {days:g} d, {controller})", total=env.n_control)
         res = run_episode(env, policy, seed=seed, progress=lambda k, n: bar.update(task, completed=k))
     write_parquet(res, out, facility_id=spec.id, meta={"canopy.controller": controller, "canopy.seed": seed,
-                                                       "canopy.start": start, "canopy.days": days})
+                                                       "canopy.start": start, "canopy.days": days,
+                                                       "canopy.weather": str(weather) if weather else "normals"})
     e = {k: float(res[k][-1].sum()) for k in ("e_hvac_kwh", "e_lights_kwh", "water_use_l")}
     console.print(f"wrote {out}: {res['time_s'].size} samples x {env.n_zones} zones in {res['wall_s']:.1f} s; "
                   f"HVAC {e['e_hvac_kwh']:.0f} kWh, lights {e['e_lights_kwh']:.0f} kWh, water {e['water_use_l']:.0f} L, "

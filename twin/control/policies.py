@@ -710,11 +710,15 @@ class _ZonePolicy:
         self.t_sp = np.full(self.n, np.nan)
         self.rh_sp = np.full(self.n, np.nan)
         self.targets: ZoneTargets | None = None
-        # zones without a recipe (spec ``setpoints``): the four loops hold the band's edges
+        # zones without a recipe (spec ``setpoints``): the four loops hold the band's edges,
+        # a margin inside (1 K / 2 %RH, the inner loops' swing, as the cascade keeps from recipe
+        # bounds; at most a quarter of the band)
         rt = self.runtime
         self._band4 = np.tile(rt.band, 4) if rt.band.any() else None
-        self._band_sp = np.concatenate([rt.band_t_min_c, rt.band_t_max_c, rt.band_rh_max_pct,
-                                        rt.band_rh_min_pct])
+        m_t = np.minimum(1.0, 0.25 * (rt.band_t_max_c - rt.band_t_min_c))
+        m_rh = np.minimum(2.0, 0.25 * (rt.band_rh_max_pct - rt.band_rh_min_pct))
+        self._band_sp = np.concatenate([rt.band_t_min_c + m_t, rt.band_t_max_c - m_t,
+                                        rt.band_rh_max_pct - m_rh, rt.band_rh_min_pct + m_rh])
         # zones with ``conditioned = false`` get no actions
         self._off = ~rt.conditioned if not rt.conditioned.all() else None
 

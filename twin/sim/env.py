@@ -219,8 +219,10 @@ class FacilityEnv:
             self.weather = self._weather_in
         w = self.weather
         if w.time_s[0] > self.start_s or w.time_s[-1] < end_s:
+            iso = lambda t: datetime.fromtimestamp(t, tz=timezone.utc).isoformat()  # noqa: E731
             raise SimulationError(
-                f"weather: expected coverage of [{self.start_s}, {end_s}] s, found [{w.time_s[0]}, {w.time_s[-1]}]"
+                f"weather: expected coverage of the run, {iso(self.start_s)} to {iso(end_s)}; "
+                f"found {iso(w.time_s[0])} to {iso(w.time_s[-1])}"
             )
         # physics-step grid (mid-step values)
         t_steps = self.start_s + (np.arange(self.n_control * self.steps_per_control) + 0.5) * self.dt_s
@@ -230,6 +232,12 @@ class FacilityEnv:
         self._wind = np.ascontiguousarray(on.wind_m_s)
         self._ghi = on.ghi_w_m2
         self._step_times = t_steps
+        # outdoor CO2 from the weather, where it has it: the co2_outdoor_ppm parameter of every
+        # zone, set each control period to the mid-period value [umol/mol]
+        self._co2_out = None
+        if w.co2_ppm is not None:
+            t_ctl = self.start_s + (np.arange(self.n_control) + 0.5) * self.control_period_s
+            self._co2_out = np.interp(t_ctl, w.time_s, w.co2_ppm)
 
     def _build_scene(self) -> None:
         from twin.scene.facility import layout_from_facility
@@ -332,8 +340,10 @@ class FacilityEnv:
         from twin.weather.forecast import make_forecast
 
         horizon = min(horizon_s, self.weather.time_s[-1] - self.time_s)
-        fc = make_forecast(self.weather, issued_s=self.time_s, horizon_s=max(horizon, step_s), seed=self.seed,
-                           step_s=step_s)
+        # a weather file may end with the run: then the last forecasts reach only its end
+        step = min(step_s, horizon) if horizon > 0 else step_s
+        fc = make_forecast(self.weather, issued_s=self.time_s, horizon_s=max(horizon, step), seed=self.seed,
+                           step_s=step)
         s = fc.series
         return {"time_s": s.time_s, "t_out_c": s.t_air_c, "rh_out_pct": s.rh_pct, "ghi_w_m2": s.ghi_w_m2}
 
@@ -403,6 +413,8 @@ class FacilityEnv:
             )
         t_rel = self._k * self.control_period_s
         self._apply_disturbances(a, t_rel)
+        if self._co2_out is not None:
+            self._model._P[:, :, _P["co2_outdoor_ppm"]] = self._co2_out[self._k]
         solar = self._solar_for_period(a)
         i0 = self._k * self.steps_per_control
         i1 = i0 + self.steps_per_control
@@ -444,7 +456,8 @@ class FacilityEnv:
 
     def results(self) -> dict[str, NDArray]:
         """Columnar results so far: ``time_s`` (n_samples,), each output (n_samples, n_zones), actions
-        (n_control, n_zones, 10) under ``actions``, and ``zone_ids``."""
+        (n_control, n_zones, 10) under ``actions`` with the time each took effect under
+        ``action_time_s`` (n_control,), and ``zone_ids``."""
         if not self._rec.outputs:
             raise SimulationError("results(): no step taken yet")
         out = np.concatenate(self._rec.outputs, axis=0)
@@ -452,6 +465,7 @@ class FacilityEnv:
         for name, i in _O.items():
             res[name] = np.ascontiguousarray(out[:, :, i])
         res["actions"] = np.stack(self._rec.actions)
+        res["action_time_s"] = self.start_s + np.arange(len(self._rec.actions)) * self.control_period_s
         res["cost_usd"] = self._totals["cost_usd"]
         return res
 

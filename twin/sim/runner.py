@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twin.errors import SimulationError, SpecError
-from twin.physics import ACTION_NAMES, OUTPUTS, ZoneModel, ZoneParams, ZoneWeather
+from twin.physics import ACTION_NAMES, ACTIONS, OUTPUTS, ZoneModel, ZoneParams, ZoneWeather
 from twin.physics.facility import params_from_facility
 from twin.sim.env import N_ACTIONS, FacilityEnv
 
@@ -20,6 +20,11 @@ __all__ = ["Policy", "ConstantPolicy", "ActionSeries", "OpenLoopPolicy", "run_ep
            "read_parquet", "run_variants", "BatchResult"]
 
 UNITS = {c.name: c.unit for c in OUTPUTS}
+#: Outdoor conditions written with each sample (site-wide, repeated per zone), at the sample time.
+WEATHER_UNITS = {"t_out_c": "degC", "rh_out_pct": "%", "ghi_w_m2": "W/m2", "wind_m_s": "m/s",
+                 "co2_out_ppm": "umol/mol"}
+#: Actuator columns (fractions, :data:`twin.physics.ACTION_NAMES`) and the time each took effect.
+ACTION_UNITS = {"action_time_s": "s", **{c.name: c.unit for c in ACTIONS}}
 
 
 class Policy(Protocol):
@@ -49,7 +54,12 @@ class ActionSeries:
     @classmethod
     def from_file(cls, path: str | Path, *, zone_ids: list[str]) -> "ActionSeries":
         """Read a long table (CSV or Parquet) with columns ``time_s``, ``zone`` and one column per
-        action channel (``heat_frac`` ...); missing channels are 0. Rows are sorted by time."""
+        action channel (``heat_frac`` ...); missing channels are 0. A row's actions are in force
+        from its ``action_time_s`` when the file has that column, else from its ``time_s``.
+
+        The output of ``canopy twin simulate`` is such a file: its rows are samples at the end
+        of an interval, carrying the actions in force during it and ``action_time_s`` (when they
+        took effect); its output and weather columns are ignored here."""
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
 
@@ -64,10 +74,16 @@ class ActionSeries:
         for need in ("time_s", "zone"):
             if need not in cols:
                 raise SpecError(f"actions file {path}: expected a column {need!r}; found {sorted(cols)}")
-        unknown = cols - {"time_s", "zone"} - set(ACTION_NAMES)
+        unknown = cols - {"time_s", "zone", "action_time_s"} - set(ACTION_NAMES) - set(UNITS) - set(WEATHER_UNITS)
         if unknown:
             raise SpecError(f"actions file {path}: unknown columns {sorted(unknown)}; expected among {list(ACTION_NAMES)}")
-        t = np.asarray(table.column("time_s").to_numpy(), dtype=float)
+        if not cols & set(ACTION_NAMES):
+            raise SpecError(f"actions file {path}: expected at least one actuator column among {list(ACTION_NAMES)}; "
+                            f"found none (a run written before actuator columns were added cannot be replayed)")
+        tcol = "action_time_s" if "action_time_s" in cols else "time_s"
+        t = np.asarray(table.column(tcol).to_numpy(), dtype=float)
+        if not np.all(np.isfinite(t)):
+            raise SpecError(f"actions file {path}: column {tcol!r} expected finite times [s since epoch], found a missing value")
         z = [str(v) for v in table.column("zone").to_pylist()]
         bad = sorted(set(z) - set(zone_ids))
         if bad:
@@ -87,8 +103,9 @@ class ActionSeries:
         return cls(times, list(zone_ids), acts)
 
     def at(self, t_s: float) -> NDArray:
-        """Actions in force at ``t_s`` (the last row at or before it; the first row before the start)."""
-        i = int(np.searchsorted(self.time_s, t_s, side="right")) - 1
+        """Actions in force at ``t_s`` (the last row at or before it, within 1 ms of rounding in a
+        text file; the first row before the start)."""
+        i = int(np.searchsorted(self.time_s, t_s + 1e-3, side="right")) - 1
         return self.actions[max(i, 0)]
 
 
@@ -123,12 +140,23 @@ def run_episode(env: FacilityEnv, policy: Policy, *, seed: int | None = None,
     res = env.results()
     res["wall_s"] = time.perf_counter() - t0
     res["total_reward"] = total
+    w = env.weather.at(res["time_s"])
+    res["weather"] = {"t_out_c": w.t_air_c, "rh_out_pct": w.rh_pct, "ghi_w_m2": w.ghi_w_m2, "wind_m_s": w.wind_m_s}
+    if w.co2_ppm is not None:
+        res["weather"]["co2_out_ppm"] = w.co2_ppm
     return res
 
 
 def write_parquet(res: dict, path: str | Path, *, facility_id: str, meta: dict | None = None) -> Path:
     """Write results as a long table: one row per (sample, zone), one column per output (unit in the
-    name), with the units and run metadata in the Parquet key-value metadata."""
+    name), with the units and run metadata in the Parquet key-value metadata.
+
+    With ``res["actions"]`` (as :meth:`FacilityEnv.results` gives) each row also carries the
+    actuator fractions in force during the sample's interval (one column per channel of
+    :data:`twin.physics.ACTION_NAMES`) and ``action_time_s``, when they took effect: the file is
+    an ``--actions`` file for ``--controller open-loop`` (:meth:`ActionSeries.from_file`). With
+    ``res["weather"]`` (:func:`run_episode`) the outdoor conditions at the sample time follow
+    (:data:`WEATHER_UNITS`)."""
     import json
 
     import pyarrow as pa
@@ -140,8 +168,26 @@ def write_parquet(res: dict, path: str | Path, *, facility_id: str, meta: dict |
             "zone": np.tile(np.asarray(zones, dtype=object), n)}
     for name in UNITS:
         cols[name] = res[name].reshape(-1)
+    units = dict(UNITS)
+    for name, v in (res.get("weather") or {}).items():
+        cols[name] = np.repeat(np.asarray(v, dtype=float), len(zones))
+        units[name] = WEATHER_UNITS[name]
+    if "actions" in res:
+        acts = np.asarray(res["actions"])
+        n_ctl = acts.shape[0]
+        if n_ctl == 0 or n % n_ctl:
+            raise SimulationError(f"results: expected samples ({n}) to be a multiple of the control periods ({n_ctl})")
+        per = n // n_ctl  # samples per control period
+        a_t = res.get("action_time_s")
+        if a_t is None:
+            raise SimulationError("results: expected 'action_time_s' with 'actions' (FacilityEnv.results gives both)")
+        cols["action_time_s"] = np.repeat(np.asarray(a_t, dtype=float), per * len(zones))
+        flat = np.repeat(acts, per, axis=0).reshape(-1, acts.shape[-1])
+        for c, name in enumerate(ACTION_NAMES):
+            cols[name] = flat[:, c]
+        units.update(ACTION_UNITS)
     table = pa.table(cols)
-    md = {"canopy.facility_id": facility_id, "canopy.units": json.dumps(UNITS), **(meta or {})}
+    md = {"canopy.facility_id": facility_id, "canopy.units": json.dumps(units), **(meta or {})}
     table = table.replace_schema_metadata({k: str(v) for k, v in md.items()})
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -101,13 +101,13 @@ class ZoneSetpoints(SpecModel):
     def _band(self) -> "ZoneSetpoints":
         if self.t_max_c < self.t_min_c + 1.0:
             raise ValueError(
-                f"setpoints: expected t_max_c >= t_min_c + 1 K (heating and cooling would fight "
+                f"expected t_max_c >= t_min_c + 1 K (heating and cooling would fight "
                 f"inside a narrower band); found t_min_c={self.t_min_c}, t_max_c={self.t_max_c}"
             )
         if (self.rh_min_pct is not None and self.rh_max_pct is not None
                 and self.rh_max_pct < self.rh_min_pct + 5.0):
             raise ValueError(
-                f"setpoints: expected rh_max_pct >= rh_min_pct + 5 % (humidifying and "
+                f"expected rh_max_pct >= rh_min_pct + 5 % (humidifying and "
                 f"dehumidifying would fight inside a narrower band); found "
                 f"rh_min_pct={self.rh_min_pct}, rh_max_pct={self.rh_max_pct}"
             )

@@ -23,7 +23,7 @@ from twin.errors import DomainError
 from twin.weather.solar import clear_sky_ghi, sun_position
 
 _ARRAYS = ("t_air_c", "rh_pct", "ghi_w_m2", "wind_m_s", "pressure_kpa")
-_OPTIONAL = ("dni_w_m2", "dhi_w_m2", "dewpoint_c")
+_OPTIONAL = ("dni_w_m2", "dhi_w_m2", "dewpoint_c", "t_sky_c", "co2_ppm")
 #: clear-sky GHI [W/m²] below which the clear-sky index is not used (twilight)
 _K_MIN_CS = 20.0
 #: largest clear-sky index kept (cloud enhancement can exceed 1 briefly; Haurwitz is low at high
@@ -53,6 +53,10 @@ class WeatherSeries:
         Direct normal and diffuse horizontal irradiance [W/m²] where the source has them.
     dewpoint_c : ndarray or None
         Dew-point temperature [°C] where the source has it.
+    t_sky_c : ndarray or None
+        Effective sky temperature [°C] where the source has it (Canopy weather CSV).
+    co2_ppm : ndarray or None
+        Outdoor CO2 mole fraction [µmol/mol] where the source has it (Canopy weather CSV).
     latitude_deg, longitude_deg, elevation_m : float
         Site [°, °, m].
     irradiance_label : {"instant", "hour_ending"}
@@ -71,6 +75,8 @@ class WeatherSeries:
     dni_w_m2: NDArray[np.float64] | None = None
     dhi_w_m2: NDArray[np.float64] | None = None
     dewpoint_c: NDArray[np.float64] | None = None
+    t_sky_c: NDArray[np.float64] | None = None
+    co2_ppm: NDArray[np.float64] | None = None
     irradiance_label: Literal["instant", "hour_ending"] = "instant"
     name: str = ""
     source: str = ""
@@ -128,7 +134,8 @@ class WeatherSeries:
     def at(self, times_s: ArrayLike, *, extrapolate: bool = False) -> "WeatherSeries":
         """The series on another time grid ``times_s`` [s since epoch, UTC].
 
-        Linear interpolation for temperature, humidity, wind and pressure; clear-sky-index
+        Linear interpolation for temperature, humidity, wind, pressure, sky temperature and
+        CO2; clear-sky-index
         interpolation for irradiance (see the module docstring). Times outside the series raise
         :class:`~twin.errors.DomainError` unless ``extrapolate`` (then end values are held).
         """
@@ -141,9 +148,9 @@ class WeatherSeries:
         kw: dict = {}
         for name in ("t_air_c", "rh_pct", "wind_m_s", "pressure_kpa"):
             kw[name] = np.interp(tt, self.time_s, getattr(self, name))
-        kw["dewpoint_c"] = (
-            None if self.dewpoint_c is None else np.interp(tt, self.time_s, self.dewpoint_c)
-        )
+        for name in ("dewpoint_c", "t_sky_c", "co2_ppm"):
+            v = getattr(self, name)
+            kw[name] = None if v is None else np.interp(tt, self.time_s, v)
         kw["ghi_w_m2"] = self._interp_irr(self.ghi_w_m2, tt)
         kw["dhi_w_m2"] = None if self.dhi_w_m2 is None else self._interp_irr(self.dhi_w_m2, tt)
         kw["dni_w_m2"] = None
