@@ -125,5 +125,9 @@ def main() -> None:
     try:
         app()
     except (BackendError, TwinError) as exc:
-        err_console.print(f"[red]error:[/red] {exc}")
+        from rich.markup import escape
+
+        # soft_wrap: one line whatever the terminal width (a message keeps its own newlines);
+        # escape: a message's own brackets ("[0, 80] m/s") are text, not markup
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
         sys.exit(2)
