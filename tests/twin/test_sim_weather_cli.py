@@ -202,3 +202,22 @@ def test_weather_error_through_the_console_script(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "row 2" in r.stderr and "wind_m_s" in r.stderr and "[0, 80] m/s" in r.stderr and "found -3" in r.stderr
     assert not (tmp_path / "x.parquet").exists()
+
+
+def test_forecast_near_the_end_of_a_weather_file_stops_at_its_end(tmp_path):
+    """The cascade's pre-cooling asks for hours of forecast; a file may end with the run."""
+    from twin.sim import FacilityEnv
+    from twin.spec import load_facility
+    from twin.weather.files import load_weather
+
+    fac = load_facility(FARM)
+    end = T0 + 6 * 3600
+    csv = _write_csv(tmp_path / "w.csv", rows=10)  # 21:00 .. 06:00 UTC: ends with the run
+    w = load_weather(csv, start_s=T0, end_s=end, latitude_deg=40.0, longitude_deg=-83.0)
+    assert w.time_s[-1] == end
+    env = FacilityEnv(fac, start_utc=T0, days=0.25, weather=w)
+    obs, _ = env.reset(seed=0)
+    while env.time_s < end - 600:
+        obs, *_ = env.step(np.zeros((env.n_zones, 10)))
+    fc = env.forecast(horizon_s=3 * 3600.0)
+    assert fc["time_s"][-1] == pytest.approx(end) and np.all(np.isfinite(fc["t_out_c"]))
