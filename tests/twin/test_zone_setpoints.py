@@ -110,3 +110,30 @@ def test_setpoints_spec_errors_name_the_field(tmp_path):
                         "--out", str(tmp_path / "x.parquet")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "zones[1].setpoints" in r.stderr and "t_max_c" in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["baseline", "cascade"])
+def test_band_zone_in_winter_is_heated_only_to_the_bottom_of_its_band(tmp_path, controller):
+    """A 16-26 degC packing shed in an Ohio January: heating holds it just above 16 degC (the band's
+    edge plus the 1 K loop margin), not at a crop's day/night setpoint; nothing cools it."""
+    band = {"t_min_c": 16.0, "t_max_c": 26.0}
+    data = _farm(grow_a={**NO_CROP, "setpoints": band})
+    shed = next(z for z in data["zones"] if z["id"] == "grow-a")
+    # a draughty, uninsulated shed (single-skin metal walls and roof, a door often open), so the
+    # 22 degC start cools to the band's edge within hours
+    shed["envelope"].update(wall_u_w_m2k=5.0, roof_u_w_m2k=5.0)
+    shed["infiltration"]["ach_per_h"] = 3.0
+    spec = _write(tmp_path, data)
+    out = tmp_path / "run.parquet"
+    res = CliRunner().invoke(app, ["twin", "simulate", "--facility", str(spec), "--days", "0.5",
+                                   "--start", "2025-01-15T00:00:00Z", "--controller", controller,
+                                   "--out", str(out)])
+    assert res.exit_code == 0, (res.output[-1500:], res.exception)
+    cols, _ = read_parquet(out)
+    m = cols["zone"] == "grow-a"
+    later = m & (cols["time_s"] >= cols["time_s"].min() + 4 * 3600)  # after the drift down from 22 degC
+    t = cols["t_air_c"][later]
+    assert cols["t_out_c"][later].max() < 10.0  # it is winter outside
+    assert 15.5 <= t.min() and t.max() <= 18.5 and 16.5 <= t.mean() <= 17.8, (t.min(), t.max(), t.mean())
+    assert cols["heat_frac"][later].max() > 0.0 and cols["e_cooling_kwh"][m].max() == 0.0
