@@ -4,11 +4,11 @@ unconditioned, as their spec says (``[zones.setpoints]`` / ``conditioned = false
 from __future__ import annotations
 
 import copy
+import shutil
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
-import shutil
 
 import numpy as np
 import pytest

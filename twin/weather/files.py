@@ -34,7 +34,6 @@ the modern record, NOAA Mauna Loa > 315 ppm since 1958; pressure: 50 kPa is abou
 
 from __future__ import annotations
 
-import calendar
 import csv
 import difflib
 import math
@@ -214,18 +213,17 @@ def weather_format(path: str | Path) -> str:
     return "csv"
 
 
-def _file_years(path: Path, fmt: str) -> set[int]:
-    """Years of the records (EPW field 1; TMY3 the date's year)."""
+def _epw_years(path: Path) -> set[int]:
+    """Years of an EPW's records (field 1 of each data line)."""
     years: set[int] = set()
     with open(path, encoding="latin-1") as fh:
         lines = fh.read().splitlines()
-    if fmt == "epw":
-        for ln in lines[8:]:
-            if ln.strip():
-                try:
-                    years.add(int(ln.split(",", 1)[0]))
-                except ValueError:
-                    pass
+    for ln in lines[8:]:
+        if ln.strip():
+            try:
+                years.add(int(ln.split(",", 1)[0]))
+            except ValueError:
+                pass  # the reader names malformed rows
     return years
 
 
@@ -278,13 +276,14 @@ def load_weather(path: str | Path, *, start_s: float, end_s: float, latitude_deg
         def read(year: int | None) -> tuple[WeatherSeries, NDArray[np.int64]]:
             try:
                 s = read_epw(path, coerce_year=year) if fmt == "epw" else read_tmy3(path, coerce_year=year)
-            except DomainError as exc:
-                raise DomainError(f"{where}: {exc}") from None
+            except DomainError as exc:  # the readers' messages start with the path
+                raise DomainError(f"weather file {exc}" if str(exc).startswith(str(path))
+                                  else f"{where}: {exc}") from None
             except (ValueError, IndexError) as exc:  # malformed rows the readers do not name
                 raise DomainError(f"{where}: not a readable {fmt.upper()} file ({exc})") from None
             return s, first + np.arange(len(s), dtype=np.int64)
 
-        typical = fmt == "tmy3" or len(_file_years(path, fmt)) > 1
+        typical = fmt == "tmy3" or len(_epw_years(path)) > 1
         if typical:
             w, rows = _typical_years(read, range(y0 - 1, y1 + 2))
         else:
@@ -294,9 +293,8 @@ def load_weather(path: str | Path, *, start_s: float, end_s: float, latitude_deg
         raise DomainError(
             f"{where} covers {_iso(t[0])} to {_iso(t[-1])}; the run needs {_iso(start_s)} to "
             f"{_iso(end_s)} (set --start and --days inside the file's period)")
-    # the records a run interpolates between: the last at or before the start to the first at
-    # or after the end
-    # (and one more each side, for the irradiance of hour-ending records)
+    # the records a run interpolates between (the last at or before the start to the first at
+    # or after the end), and one more each side for the irradiance of hour-ending records
     i0 = max(int(np.searchsorted(t, start_s, side="right")) - 2, 0)
     i1 = min(int(np.searchsorted(t, end_s, side="left")) + 1, t.size - 1)
     w = w.slice(t[i0], t[i1])
