@@ -126,8 +126,9 @@ class FacilityEnv:
     record_every_s : float, optional
         Sample spacing of :meth:`results` [s] (default ``control_period_s``); divides it.
     weather : WeatherSeries, optional
-        Outdoor weather covering the episode; default generated from the facility's climate
-        normals station with ``seed``.
+        Outdoor weather covering the episode (e.g. :func:`twin.weather.files.load_weather`; its
+        ``co2_ppm``, where given, sets the zones' outdoor CO2 each control period); default
+        generated from the facility's climate normals station with ``seed``.
     disturbances : sequence of Disturbance
     light_period_s : float
         How often transmitted solar is ray-cast for greenhouse zones [s].
@@ -219,11 +220,9 @@ class FacilityEnv:
             self.weather = self._weather_in
         w = self.weather
         if w.time_s[0] > self.start_s or w.time_s[-1] < end_s:
-            iso = lambda t: datetime.fromtimestamp(t, tz=timezone.utc).isoformat()  # noqa: E731
-            raise SimulationError(
-                f"weather: expected coverage of the run, {iso(self.start_s)} to {iso(end_s)}; "
-                f"found {iso(w.time_s[0])} to {iso(w.time_s[-1])}"
-            )
+            a, b, c, d = (datetime.fromtimestamp(t, tz=timezone.utc).isoformat()
+                          for t in (self.start_s, end_s, w.time_s[0], w.time_s[-1]))
+            raise SimulationError(f"weather: expected coverage of the run, {a} to {b}; found {c} to {d}")
         # physics-step grid (mid-step values)
         t_steps = self.start_s + (np.arange(self.n_control * self.steps_per_control) + 0.5) * self.dt_s
         on = w.at(t_steps)
