@@ -8,6 +8,7 @@ files agree by construction.
 from __future__ import annotations
 
 import hashlib
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,7 +16,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from twin.spec import Facility as FacilitySpec
+from twin.errors import SpecError
 from twin.spec import load_facility
+from twin.spec.load import facility_from_dict
 
 from .db.models import Facility, Point, Zone
 from .errors import Conflict
@@ -73,6 +76,56 @@ def register_file(session: Session, path: Path, *, replace: bool = False) -> Reg
     """Load a facility TOML (validated by :func:`twin.spec.load_facility`) and register it."""
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     return register_facility(session, load_facility(path), spec_sha256=digest, replace=replace)
+
+
+#: Top-level tables of the shipped library files next to the facility specs, and what they are.
+LIBRARY_KINDS = {"templates": "equipment template library", "recipes": "recipe library"}
+
+
+def library_kind(path: Path) -> str | None:
+    """What a TOML file in ``datasets/facilities/`` is when it is a library, not a facility spec.
+
+    A file with no ``id`` and no ``zones`` whose top-level tables are only ``templates`` or
+    ``recipes`` is the equipment-template or recipe library that facility specs refer to; returns
+    its description, or ``None`` for anything else (which is then validated as a facility spec).
+    """
+    try:
+        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None  # load_facility reports it with its own message
+    keys = set(doc)
+    if "id" in keys or "zones" in keys or not keys or not keys <= set(LIBRARY_KINDS):
+        return None
+    return " and ".join(LIBRARY_KINDS[k] for k in sorted(keys))
+
+
+def register_spec_toml(session: Session, spec_toml: bytes, *, source: str, expected_id: str | None = None,
+                       replace: bool = False) -> Registration:
+    """Register a facility given as TOML bytes (a fleet entry's spec, a telemetry file's
+    ``facility.toml`` attachment); the spec hash is the sha256 of those bytes.
+
+    ``expected_id``, when given, must be the spec's id (the facility the telemetry file names).
+    """
+    try:
+        data = tomllib.loads(spec_toml.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SpecError(f"{source}: expected a facility spec in TOML, found undecodable text ({exc})") from None
+    spec = facility_from_dict(data, source=source)
+    if expected_id is not None and spec.id != expected_id:
+        raise SpecError(f"{source}: id: expected {expected_id!r} (the facility the file's channels name), "
+                        f"found {spec.id!r}")
+    return register_facility(session, spec, spec_sha256=hashlib.sha256(spec_toml).hexdigest(), replace=replace)
+
+
+def register_fleet(session: Session, fleet_path: Path, *, replace: bool = False) -> list[Registration]:
+    """Register every facility a fleet file defines (:func:`twin.fleetgen.fleet.load_fleet`), each
+    with the spec its telemetry files carry, so registering again, or from a file's attachment,
+    is a no-op."""
+    from twin.fleetgen.fleet import load_fleet
+
+    fleet = load_fleet(fleet_path)
+    return [register_facility(session, e.facility, spec_sha256=hashlib.sha256(e.spec_toml).hexdigest(),
+                              replace=replace) for e in fleet.entries]
 
 
 def facility_ids(session: Session) -> list[str]:

@@ -8,6 +8,7 @@ groups declared in ``pyproject.toml``, so this module does not import ``twin``, 
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib.metadata import EntryPoint, entry_points
 
@@ -18,7 +19,7 @@ from typer.core import TyperGroup
 from . import __version__
 
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)
 
 class _LazyGroup(TyperGroup):
     """A command group whose plugin sub-commands are imported only when used.
@@ -81,24 +82,66 @@ def version() -> None:
     console.print(f"canopy {__version__}")
 
 
+class _Stopped(Exception):
+    """A stop signal (SIGINT, SIGTERM, SIGHUP) reached ``canopy serve``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_stopped(signum: int, frame) -> None:
+    raise _Stopped(signum)
+
+
 @app.command()
 def serve(
     host: str = typer.Option("127.0.0.1", help="address to bind"),
     port: int = typer.Option(8000, min=1, max=65535, help="TCP port"),
 ) -> None:
-    """Run the HTTP API (OpenAPI docs at /docs). Refuses to start on an unmigrated database."""
+    """Run the HTTP API (OpenAPI docs at /docs). Refuses to start on an unmigrated database.
+
+    On the embedded default, Ctrl-C, SIGTERM and SIGHUP stop the embedded PostgreSQL server too,
+    unless other Canopy processes still use it, or it was already running (held by no Canopy
+    process) before ``serve`` started: then it is left running and ``serve`` says so.
+    """
+    import signal
+
     import uvicorn
 
     from .api.app import create_app
+    from .config import get_settings
+    from .db import embedded
     from .db.engine import get_engine
     from .errors import BackendError
 
+    settings = get_settings()
+    pg_dir = None if settings.database_url else settings.pg_dir
+    ours = True
+    if pg_dir is not None:
+        running, holders = embedded.server_state(pg_dir)
+        ours = running is None or bool([p for p in holders if p != os.getpid()])
+    # uvicorn handles SIGINT/SIGTERM itself while it serves, then restores these handlers and
+    # raises the signal again: it arrives here as _Stopped, so the finally below always runs.
+    previous = {sig: signal.signal(sig, _raise_stopped) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    code = 0
     try:
         application = create_app(get_engine())
+        uvicorn.run(application, host=host, port=port, log_level="info")
     except BackendError as exc:
         err_console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from exc
-    uvicorn.run(application, host=host, port=port, log_level="info")
+        code = 2
+    except _Stopped as exc:
+        err_console.print(f"canopy serve: stopped by {signal.Signals(exc.signum).name}")
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if pg_dir is not None:
+            note = embedded.release(pg_dir, stop=ours)
+            if note:
+                err_console.print(note)
+    if code:
+        raise typer.Exit(code)
 
 
 @app.command()
@@ -120,10 +163,16 @@ def main() -> None:
     """Console-script entry point: domain errors become one red line and exit code 2."""
     from twin.errors import TwinError
 
-    from .errors import BackendError
+    from rich.markup import escape
+
+    from .errors import BackendError, ConfigError
 
     try:
         app()
+    except ConfigError as exc:
+        for line in str(exc).splitlines():
+            err_console.print(f"[red]configuration error:[/red] {escape(line)}")
+        sys.exit(2)
     except (BackendError, TwinError) as exc:
-        err_console.print(f"[red]error:[/red] {exc}")
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
         sys.exit(2)

@@ -14,25 +14,56 @@ console = Console(soft_wrap=True)
 
 @app.command()
 def register(
-    paths: list[Path] = typer.Argument(..., exists=True, dir_okay=False, readable=True,
-                                       help="facility spec TOML files (datasets/facilities/*.toml)"),
+    paths: list[Path] = typer.Argument(None, exists=True, dir_okay=False, readable=True, show_default=False,
+                                       help="facility spec TOML files (datasets/facilities/*.toml; the equipment "
+                                            "template and recipe libraries among them are skipped)"),
+    fleet: list[Path] = typer.Option(None, "--fleet", exists=True, dir_okay=False, readable=True, show_default=False,
+                                     help="fleet file (datasets/fleets/*.toml): register every facility it defines; "
+                                          "repeatable"),
     replace: bool = typer.Option(False, "--replace", help="overwrite a facility registered from another spec"),
 ) -> None:
-    """Validate facility specs and add them (zones and points) to the catalogue."""
+    """Validate facility specs and add them (zones and points) to the catalogue.
+
+    Registering the same spec again is a no-op. Either every facility named is registered, or,
+    on an invalid spec or a conflict, none is (exit status 2). Exit status 1 when the files named
+    hold no facility at all.
+    """
+    from rich.markup import escape
     from sqlalchemy.orm import Session
 
-    from .catalog import register_file
+    from .catalog import library_kind, register_file, register_fleet
     from .db import migrate
     from .db.engine import get_engine
 
+    paths, fleet = list(paths or []), list(fleet or [])
+    if not paths and not fleet:
+        console.print("[red]error:[/red] expected facility spec files (datasets/facilities/*.toml) or "
+                      "--fleet FILE (datasets/fleets/*.toml), found neither")
+        raise typer.Exit(2)
     engine = get_engine()
     migrate.check_migrated(engine)
+    done = 0
+
+    def show(where: str, reg) -> None:
+        state = "registered" if reg.created else "already registered"
+        console.print(f"{escape(where)}: {state} [bold]{reg.facility_id}[/bold] ({reg.zones} zones, {reg.points} points)")
+
     with Session(engine) as session:
         for path in paths:
-            reg = register_file(session, path, replace=replace)
-            state = "registered" if reg.created else "already registered"
-            console.print(f"{path}: {state} [bold]{reg.facility_id}[/bold] ({reg.zones} zones, {reg.points} points)")
+            kind = library_kind(path)
+            if kind is not None:
+                console.print(f"{escape(str(path))}: skipped: the {kind}, not a facility spec")
+                continue
+            show(str(path), register_file(session, path, replace=replace))
+            done += 1
+        for f in fleet:
+            for reg in register_fleet(session, f, replace=replace):
+                show(f"{f} (fleet)", reg)
+                done += 1
         session.commit()
+    if not done:
+        console.print("[red]error:[/red] no facility spec among the files named; nothing registered")
+        raise typer.Exit(1)
 
 
 @app.command("list")

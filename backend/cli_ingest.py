@@ -2,7 +2,11 @@
 
 A folder is searched recursively for ``*.mcap``. Each file gets one result line; a bad file is
 reported with its precise message and the others still run. Exit status: 0 when every file was
-ingested or already ingested, 2 when any was rejected.
+ingested or already ingested, 2 when any was rejected or when no MCAP file was found.
+
+A file whose facility is not in the catalogue is rejected unless ``--register`` is given: then the
+facility is registered from the spec the file carries (its ``facility.toml`` attachment, written
+by ``canopy fleet generate`` and the edge gateway) and the file ingested.
 """
 
 from __future__ import annotations
@@ -19,11 +23,18 @@ console = Console(soft_wrap=True)
 
 
 def collect(paths: list[Path]) -> list[Path]:
-    """Files named, plus ``*.mcap`` under folders named (sorted), without duplicates."""
+    """Files named, plus ``*.mcap`` under folders named (sorted), without duplicates.
+
+    A folder holding no ``*.mcap`` file is an error naming it (nothing to do is not success).
+    """
     out: list[Path] = []
     for p in paths:
         if p.is_dir():
-            out.extend(sorted(q for q in p.rglob("*.mcap") if q.is_file()))
+            found = sorted(q for q in p.rglob("*.mcap") if q.is_file())
+            if not found:
+                raise typer.BadParameter(f"{p}: expected a folder holding *.mcap files (searched recursively), "
+                                         "found none")
+            out.extend(found)
         elif p.is_file():
             out.append(p)
         else:
@@ -38,11 +49,51 @@ def collect(paths: list[Path]) -> list[Path]:
     return uniq
 
 
+class RegisterError(Exception):
+    """``--register`` could not register a file's facility from its attachment."""
+
+
+def register_from_attachment(path: Path, engine) -> str:
+    """Register the facility of the telemetry file ``path`` from its ``facility.toml`` attachment
+    (committed on its own, before the file is ingested); a one-line account.
+
+    Raises :class:`RegisterError` naming the file and what was missing or invalid.
+    """
+    from sqlalchemy.orm import Session
+
+    from twin.errors import TwinError
+    from twin.telemetry.reader import open_telemetry
+    from twin.telemetry.writer import SPEC_ATTACHMENT_NAME
+
+    from .catalog import register_spec_toml
+    from .errors import BackendError
+
+    try:
+        with open_telemetry(path) as tf:
+            facility, spec = tf.facility_id, tf.spec_toml
+    except (TwinError, OSError) as exc:
+        raise RegisterError(f"--register: cannot read the facility spec of {path}: {exc}") from None
+    if spec is None:
+        raise RegisterError(f"--register: {path} names facility {facility!r} but carries no {SPEC_ATTACHMENT_NAME} "
+                            "attachment; register the facility with `canopy facility register SPEC.toml`")
+    try:
+        with Session(engine) as session:
+            reg = register_spec_toml(session, spec, source=f"{path}: {SPEC_ATTACHMENT_NAME} attachment",
+                                     expected_id=facility)
+            session.commit()
+    except (TwinError, BackendError) as exc:
+        raise RegisterError(f"--register: {exc}") from None
+    state = "registered" if reg.created else "already registered"
+    return f"{path}: {state} {reg.facility_id} ({reg.zones} zones, {reg.points} points) from its {SPEC_ATTACHMENT_NAME}"
+
+
 @app.callback(invoke_without_command=True)
 def ingest(
     paths: list[Path] = typer.Argument(..., help="MCAP files or folders (searched for *.mcap)"),
     archive: Path = typer.Option(None, help="local archive folder (default: $CANOPY_ARCHIVE_URL, else "
                                  "$CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
+    register: bool = typer.Option(False, "--register", help="register a facility missing from the catalogue from "
+                                  "the spec attached to its file (facility.toml) instead of rejecting the file"),
 ) -> None:
     """Verify, archive, index and roll up each file; print one line per file."""
     from rich.markup import escape
@@ -50,15 +101,21 @@ def ingest(
     from .archive.store import ArchiveError, open_store
     from .db import migrate
     from .db.engine import get_engine
-    from .errors import BackendError
-    from .ingest.errors import IngestError
+    from .errors import BackendError, ConfigError
+    from .ingest.errors import IngestError, UnknownFacility
     from .ingest.pipeline import ingest_file
 
-    files = collect(paths)
+    try:
+        files = collect(paths)
+    except typer.BadParameter as exc:
+        console.print(f"[red]error:[/red] {escape(str(exc.message))}; nothing ingested")
+        raise typer.Exit(2) from None
     try:
         engine = get_engine()
         migrate.check_migrated(engine)
         store = open_store(archive_dir=archive)
+    except ConfigError:
+        raise  # the console script's handler prints it as a configuration error
     except BackendError as exc:
         console.print(f"[red]error:[/red] {escape(str(exc))}")
         raise typer.Exit(2) from exc
@@ -70,12 +127,21 @@ def ingest(
         task = progress.add_task(f"ingest {len(files)} files, {total_bytes / 1e6:.1f} MB", total=len(files))
         for p in files:
             try:
-                res = ingest_file(p, engine=engine, store=store, source="cli", original_name=p.name)
+                try:
+                    res = ingest_file(p, engine=engine, store=store, source="cli", original_name=p.name)
+                except UnknownFacility as exc:
+                    if not register:
+                        raise UnknownFacility(
+                            f"{exc}: `canopy ingest --register` registers it from the spec attached to the file, "
+                            "`canopy facility register --fleet FLEET.toml` every facility of a fleet") from None
+                    note = register_from_attachment(p, engine)
+                    progress.console.print(f"[cyan]registered[/cyan] {escape(note)}")
+                    res = ingest_file(p, engine=engine, store=store, source="cli", original_name=p.name)
                 mark = "[green]ok[/green]" if res.status == "ingested" else "[yellow]dup[/yellow]"
                 progress.console.print(f"{mark} {p}: {res.summary()}")
-            except IngestError as exc:
+            except (IngestError, RegisterError) as exc:
                 failed += 1
-                progress.console.print(f"[red]rejected[/red] {p}: {type(exc).__name__}: {exc}")
+                progress.console.print(f"[red]rejected[/red] {p}: {type(exc).__name__}: {escape(str(exc))}")
             except ArchiveError as exc:  # the store, not the file: the next files would fail alike
                 console.print(f"[red]error:[/red] {p}: {type(exc).__name__}: {escape(str(exc))}")
                 console.print(f"stopped after {done} of {len(files)} files; nothing of {p.name} was stored")

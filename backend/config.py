@@ -25,12 +25,16 @@ S3 credentials come from boto3's own chain (``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_
 
 from __future__ import annotations
 
+import os
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from pydantic import AliasChoices, Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import AliasChoices, Field, ValidationError, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict, SettingsError
+
+from .errors import ConfigError
 
 
 class Settings(BaseSettings):
@@ -62,7 +66,8 @@ class Settings(BaseSettings):
             return None
         if not v.startswith(("postgresql://", "postgresql+psycopg://", "postgres://")):
             raise ValueError(
-                f"DATABASE_URL must be a PostgreSQL URL (postgresql://...), found {v.split(':', 1)[0]}://..."
+                "DATABASE_URL must be a PostgreSQL URL (postgresql://user:password@host:port/database), "
+                "or unset for the embedded server"
             )
         return v
 
@@ -88,7 +93,63 @@ class Settings(BaseSettings):
         return (self.s3_cache_dir or self.home_dir / "s3-cache").expanduser().resolve()
 
 
+def env_name(field: str) -> str:
+    """The environment variable of a settings field (``database_url`` -> ``DATABASE_URL``)."""
+    return "DATABASE_URL" if field.lower() == "database_url" else f"CANOPY_{field.upper()}"
+
+
+def _shown(value: object) -> str:
+    """A value as the error shows it, with any URL password masked."""
+    text = value if isinstance(value, str) else repr(value)
+    text = re.sub(r"(://[^:/@\s]*:)[^@/\s]+@", r"\1***@", text)
+    return repr(text) if len(text) <= 200 else repr(text[:200] + "...")
+
+
+def _allowed(err: dict) -> str:
+    msg = str(err.get("msg", "invalid value"))
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+        # our validators name the variable themselves; the line names it already
+        for prefix in ("DATABASE_URL ",):
+            if msg.startswith(prefix):
+                msg = msg[len(prefix):]
+    elif err.get("type") in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[err["type"]]
+        bound = next(iter((err.get("ctx") or {"": "?"}).values()))
+        msg = f"expected a number {op} {bound}"
+    elif msg.startswith("Input should be "):
+        msg = "expected " + msg[len("Input should be "):]
+    return msg
+
+
+def format_settings_error(exc: ValidationError | SettingsError) -> str:
+    """One line per bad setting: ``VARIABLE='value': what is allowed``."""
+    if isinstance(exc, SettingsError):  # pydantic-settings could not decode a value (JSON lists)
+        m = re.search(r'field "(\w+)"', str(exc))
+        field = m.group(1) if m else "?"
+        var = env_name(field)
+        value = os.environ.get(var, os.environ.get(var.lower(), ""))
+        kind = "a JSON list of strings, e.g. '[\"tcp/127.0.0.1:7447\"]'" if field.startswith("zenoh_") else "valid JSON"
+        return f"{var}={_shown(value)}: expected {kind}"
+    lines = []
+    for err in exc.errors():
+        loc = err.get("loc") or ("?",)
+        field = str(loc[0])
+        where = env_name(field) + "".join(f"[{x}]" for x in loc[1:])
+        lines.append(f"{where}={_shown(err.get('input'))}: {_allowed(err)}")
+    return "\n".join(lines)
+
+
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:
-    """The process-wide settings, read once from the environment."""
-    return Settings()
+    """The process-wide settings, read once from the environment.
+
+    Raises
+    ------
+    backend.errors.ConfigError
+        One line per bad variable, naming it, the value found and what is allowed.
+    """
+    try:
+        return Settings()
+    except (ValidationError, SettingsError) as exc:
+        raise ConfigError(format_settings_error(exc)) from None

@@ -21,3 +21,8 @@ class NotFound(BackendError, LookupError):
 
 class Conflict(BackendError, ValueError):
     """The request would duplicate or contradict stored data."""
+
+
+class ConfigError(BackendError, ValueError):
+    """A setting read from the environment is invalid; the message names the variable, the value
+    found and what is allowed, one line per bad setting."""
