@@ -6,7 +6,7 @@ import typer
 from rich.console import Console
 
 app = typer.Typer(help="Database: migrations and status.", no_args_is_help=True)
-console = Console()
+console = Console(soft_wrap=True)
 
 
 @app.command()
@@ -26,17 +26,23 @@ def upgrade(revision: str = typer.Argument("head", help="target revision")) -> N
 @app.command()
 def status() -> None:
     """Show which server Canopy uses and the schema revision."""
+    import sqlalchemy as sa
+    from rich.markup import escape
+
     from .db import migrate
-    from .db.engine import get_engine, ping
+    from .db.engine import get_engine
 
     engine = get_engine()
-    info = ping(engine)
     console.print(f"url: {engine.url.render_as_string(hide_password=True)}")
-    if not info["ok"]:
-        console.print(f"[red]unreachable:[/red] {' '.join(str(info['error']).split())}")
-        raise typer.Exit(1)
+    try:
+        with engine.connect() as conn:
+            version = conn.execute(sa.text("SHOW server_version")).scalar()
+    except sa.exc.SQLAlchemyError as exc:  # the driver's own words, on one line
+        reason = " ".join(str(getattr(exc, "orig", None) or exc).split())
+        console.print(f"[red]unreachable:[/red] {type(getattr(exc, 'orig', None) or exc).__name__}: {escape(reason)}")
+        raise typer.Exit(1) from None
     current, head = migrate.current_revision(engine), migrate.head_revision()
-    console.print(f"server: PostgreSQL {info['server_version']}")
+    console.print(f"server: PostgreSQL {version}")
     console.print(f"schema: {current or '(none)'} (code expects {head})")
     if current != head:
         console.print("run [bold]canopy db upgrade[/bold]")

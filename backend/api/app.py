@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from contextlib import asynccontextmanager
+from pathlib import Path
 
-from fastapi import FastAPI
-from fastapi.responses import JSONResponse
+from fastapi import FastAPI, Request
+from fastapi.openapi.docs import get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
 from sqlalchemy.engine import Engine
+from sqlalchemy.exc import DataError
 
 from .. import __version__
 from ..db import migrate
@@ -16,6 +20,9 @@ from .catalog import router as catalog_router
 from .deps import EngineDep
 from .ingest import router as ingest_router
 from .telemetry import router as telemetry_router
+
+#: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
+STATIC_DIR = Path(__file__).resolve().parent / "static"
 
 
 def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
@@ -38,8 +45,32 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
         version=__version__,
         summary="Digital twin and fleet analytics for controlled-environment agriculture",
         lifespan=lifespan,
+        docs_url=None,  # served below from local assets instead of a CDN
+        redoc_url=None,  # ReDoc would load its script from a CDN; /docs is the documentation
     )
     app.state.engine = engine
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    @app.get("/docs", include_in_schema=False)
+    def swagger_ui() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url, title=f"{app.title} API",
+            swagger_js_url="/static/swagger-ui/swagger-ui-bundle.js",
+            swagger_css_url="/static/swagger-ui/swagger-ui.css",
+            swagger_favicon_url="/static/swagger-ui/favicon-32x32.png",
+            oauth2_redirect_url=app.swagger_ui_oauth2_redirect_url)
+
+    @app.get(app.swagger_ui_oauth2_redirect_url, include_in_schema=False)
+    def swagger_ui_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.exception_handler(DataError)
+    async def data_error(request: Request, exc: DataError) -> JSONResponse:
+        # A request value PostgreSQL cannot hold in its column (an id beyond the integer range...)
+        # is the client's error, not the server's: 422 with the database's own words.
+        reason = " ".join(str(getattr(exc, "orig", exc)).split()) or type(exc).__name__
+        return JSONResponse({"detail": f"a value in the request is out of range for the database: {reason}",
+                             "error": "DataError"}, status_code=422)
 
     @app.get("/healthz", tags=["health"], summary="Service and database status")
     def healthz(engine: EngineDep) -> JSONResponse:

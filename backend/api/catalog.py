@@ -7,7 +7,7 @@ from pydantic import BaseModel, ConfigDict
 from sqlalchemy import select
 
 from ..db.models import Facility, Point, Zone
-from .deps import SessionDep
+from .deps import SessionDep, id_in_range
 
 router = APIRouter(prefix="/api/v1", tags=["catalogue"])
 
@@ -59,6 +59,6 @@ def list_zones(facility_id: str, session: SessionDep) -> list[Zone]:
 
 @router.get("/zones/{zone_id}/points", response_model=list[PointPublic], summary="Points of a zone")
 def list_points(zone_id: int, session: SessionDep) -> list[Point]:
-    if session.get(Zone, zone_id) is None:
+    if not id_in_range(zone_id) or session.get(Zone, zone_id) is None:
         raise HTTPException(404, detail=f"unknown zone id {zone_id}")
     return list(session.scalars(select(Point).where(Point.zone_id == zone_id).order_by(Point.index)))

@@ -13,6 +13,8 @@ worker thread and the store takes the file (``move=True``). Status codes:
 422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``: a well-formed MCAP
        file whose content the catalogue cannot accept (422, not 404: the URL exists, the
        facility named *inside the body* does not)
+415    a form upload (``multipart/form-data``, ``application/x-www-form-urlencoded``): the body
+       must be the raw MCAP bytes; the message shows the ``curl --data-binary`` call
 503    ``ArchiveError``: the archive could not store the file (e.g. the S3 endpoint is
        unreachable); nothing was committed
 =====  ======================================================================================
@@ -112,6 +114,7 @@ class ObjectPublic(BaseModel):
 _ERRORS = {
     400: {"model": ErrorResponse, "description": "empty, truncated or corrupt MCAP (framing, CRC, summary)"},
     409: {"model": ErrorResponse, "description": "point catalogue contradicts registered points"},
+    415: {"model": ErrorResponse, "description": "a form upload (multipart/form-data): send the raw MCAP bytes"},
     422: {"model": ErrorResponse, "description": "wrong schema, unknown facility or zone, clock skew"},
     503: {"model": ErrorResponse, "description": "the archive (e.g. the S3 endpoint) could not store the file"},
 }
@@ -133,6 +136,14 @@ async def upload_mcap(
 ):
     """Stream the body into the archive's temporary folder while hashing it, then verify, archive,
     index and roll it up in one transaction (see ``docs/ingest.md``)."""
+    ctype = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if ctype.startswith("multipart/") or ctype == "application/x-www-form-urlencoded":
+        url = f"{str(request.base_url).rstrip('/')}{request.url.path}?name=FILE.mcap"
+        return JSONResponse({"detail": (
+            f"request body: expected the raw MCAP bytes (Content-Type: application/octet-stream), found a "
+            f"{ctype} form upload; send the file itself, e.g. curl --data-binary @FILE.mcap "
+            f"-H 'Content-Type: application/octet-stream' '{url}'"), "error": "UnsupportedMediaType"},
+            status_code=415)
     # Stores with a temporary folder (LocalStore, S3Store) take the streamed file itself; any other
     # ObjectStore gets a copy of a file streamed into the local archive's temporary folder.
     make_temp = getattr(store, "temp_path", None)

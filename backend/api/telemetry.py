@@ -39,7 +39,7 @@ except ImportError:  # pragma: no cover - fallback keeps the route working witho
     def _encode_json(obj: object) -> bytes:
         return _json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 from ..ingest.query import BadQuery, read_raw, read_rollups, resolve_point, zone_coverage
-from .deps import EngineDep
+from .deps import EngineDep, id_in_range
 from .ingest import StoreDep
 
 router = APIRouter(prefix="/api/v1", tags=["telemetry"])
@@ -94,6 +94,8 @@ def get_telemetry(
     resolution: Annotated[Literal["raw", "1m", "15m", "1h"], Query()] = "1m",
     format: Annotated[Literal["json", "csv", "parquet"], Query()] = "json",
 ) -> Response:
+    if point.isdigit() and not id_in_range(int(point)):
+        raise HTTPException(404, detail=f"unknown point {point!r}")
     s_ns, e_ns = _ns(start), _ns(end)
     if e_ns <= s_ns:
         raise HTTPException(422, detail=f"end: expected a time after start {start.isoformat()}, found {end.isoformat()}")
@@ -155,6 +157,23 @@ def _csv_col(v: np.ndarray) -> list[str]:
     return [str(x) for x in v.tolist()]
 
 
+def _check_window(start: datetime | None, end: datetime | None) -> None:
+    """A coverage window must run forwards: ``end`` after ``start`` when both are given."""
+    if start is not None and end is not None and _ns(end) <= _ns(start):
+        raise HTTPException(422, detail=f"end: expected a time after start {start.isoformat()}, found {end.isoformat()}")
+
+
+def _forwards(cov: dict) -> dict:
+    """A window whose defaulted end (the last covered sample) falls before the given start is
+    reversed too: 422, not a coverage of 100 %."""
+    if cov["end_ns"] < cov["start_ns"]:
+        raise HTTPException(422, detail=(
+            f"window of zone {cov['zone_id']}: expected end after start, found start {cov['start_ns']} ns after "
+            f"end {cov['end_ns']} ns (a bound not given defaults to the zone's first or last covered sample); "
+            "give both start and end"))
+    return cov
+
+
 @router.get("/zones/{zone_id}/coverage", response_model=CoveragePublic, summary="Coverage and gaps of a zone")
 def get_zone_coverage(
     zone_id: int,
@@ -162,10 +181,13 @@ def get_zone_coverage(
     start: Annotated[datetime | None, Query(description="window start; default: first covered sample")] = None,
     end: Annotated[datetime | None, Query(description="window end; default: last covered sample")] = None,
 ) -> dict:
+    _check_window(start, end)
+    if not id_in_range(zone_id):
+        raise HTTPException(404, detail=f"unknown zone id {zone_id}")
     try:
         with engine.connect() as conn:
-            return zone_coverage(conn, zone_id, start_ns=None if start is None else _ns(start),
-                                 end_ns=None if end is None else _ns(end))
+            return _forwards(zone_coverage(conn, zone_id, start_ns=None if start is None else _ns(start),
+                                           end_ns=None if end is None else _ns(end)))
     except NotFound as exc:
         raise HTTPException(404, detail=str(exc)) from exc
 
@@ -178,12 +200,13 @@ def get_facility_coverage(
     start: Annotated[datetime | None, Query(description="window start; default: per zone, first covered sample")] = None,
     end: Annotated[datetime | None, Query(description="window end; default: per zone, last covered sample")] = None,
 ) -> list[dict]:
+    _check_window(start, end)
     with engine.connect() as conn:
         if conn.execute(sa.select(Facility.id).where(Facility.id == facility_id)).scalar() is None:
             raise HTTPException(404, detail=f"unknown facility {facility_id!r}")
         zones = conn.execute(sa.select(Zone.id).where(Zone.facility_id == facility_id).order_by(Zone.key)).scalars().all()
-        return [zone_coverage(conn, z, start_ns=None if start is None else _ns(start),
-                              end_ns=None if end is None else _ns(end)) for z in zones]
+        return [_forwards(zone_coverage(conn, z, start_ns=None if start is None else _ns(start),
+                                        end_ns=None if end is None else _ns(end))) for z in zones]
 
 
 class EventPublic(BaseModel):
