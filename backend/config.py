@@ -140,9 +140,8 @@ def format_settings_error(exc: ValidationError | SettingsError) -> str:
     return "\n".join(lines)
 
 
-@lru_cache(maxsize=1)
-def get_settings() -> Settings:
-    """The process-wide settings, read once from the environment.
+def load_settings(**overrides) -> Settings:
+    """``Settings(**overrides)`` read from the environment, with errors made for users.
 
     Raises
     ------
@@ -150,6 +149,12 @@ def get_settings() -> Settings:
         One line per bad variable, naming it, the value found and what is allowed.
     """
     try:
-        return Settings()
+        return Settings(**overrides)
     except (ValidationError, SettingsError) as exc:
         raise ConfigError(format_settings_error(exc)) from None
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings, read once from the environment (see :func:`load_settings`)."""
+    return load_settings()

@@ -75,7 +75,7 @@ def test_db_upgrade_and_status_on_external_url(db_url):
 def test_bad_database_url_is_a_clear_error():
     r = run("db", "status", env={"DATABASE_URL": "mysql://root@localhost/x"})
     assert r.returncode != 0
-    assert "DATABASE_URL must be a PostgreSQL URL" in r.stderr + r.stdout
+    assert "configuration error: DATABASE_URL='mysql://root@localhost/x': must be a PostgreSQL URL" in r.stderr
 
 
 def test_serve_refuses_unmigrated_database(new_database):
