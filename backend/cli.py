@@ -123,11 +123,32 @@ def serve(
         ours = running is None or bool([p for p in holders if p != os.getpid()])
     # uvicorn handles SIGINT/SIGTERM itself while it serves, then restores these handlers and
     # raises the signal again: it arrives here as _Stopped, so the finally below always runs.
-    previous = {sig: signal.signal(sig, _raise_stopped) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    # SIGHUP (not uvicorn's) asks a running server for the same graceful shutdown; one that is
+    # ignored (nohup) stays ignored.
+    server = None
+    hup: list[int] = []
+
+    def on_hup(signum: int, frame) -> None:
+        if server is not None:
+            hup.append(signum)
+            server.should_exit = True
+        else:
+            raise _Stopped(signum)
+
+    stop_signals = [signal.SIGINT, signal.SIGTERM]
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        stop_signals.append(signal.SIGHUP)
+    previous = {sig: signal.signal(sig, on_hup if sig == signal.SIGHUP else _raise_stopped) for sig in stop_signals}
     code = 0
     try:
         application = create_app(get_engine())
-        uvicorn.run(application, host=host, port=port, log_level="info")
+        server = uvicorn.Server(uvicorn.Config(application, host=host, port=port, log_level="info"))
+        server.run()
+        if hup:
+            err_console.print("canopy serve: stopped by SIGHUP")
+        elif not server.started:  # uvicorn logged why (e.g. the address is in use)
+            err_console.print(f"[red]error:[/red] the HTTP server did not start on {host}:{port}")
+            code = 1
     except BackendError as exc:
         err_console.print(f"[red]error:[/red] {exc}")
         code = 2

@@ -79,7 +79,7 @@ def home(tmp_path):
         subprocess.run([CANOPY, "db", "stop"], env=_env(home), capture_output=True, timeout=120)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"])
 def test_serve_stops_the_embedded_server_on_a_signal(home, sig):
     proc, _ = _start_serve(home)
     pg = _postmaster_pid(home)
