@@ -15,8 +15,8 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from twin.spec import Facility as FacilitySpec
 from twin.errors import SpecError
+from twin.spec import Facility as FacilitySpec
 from twin.spec import load_facility
 from twin.spec.load import facility_from_dict
 

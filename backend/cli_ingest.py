@@ -59,6 +59,7 @@ def register_from_attachment(path: Path, engine) -> str:
 
     Raises :class:`RegisterError` naming the file and what was missing or invalid.
     """
+    from sqlalchemy.exc import IntegrityError
     from sqlalchemy.orm import Session
 
     from twin.errors import TwinError
@@ -81,6 +82,8 @@ def register_from_attachment(path: Path, engine) -> str:
             reg = register_spec_toml(session, spec, source=f"{path}: {SPEC_ATTACHMENT_NAME} attachment",
                                      expected_id=facility)
             session.commit()
+    except IntegrityError:  # another process registered it meanwhile: the ingest that follows checks it
+        return f"{path}: {facility} registered meanwhile by another process"
     except (TwinError, BackendError) as exc:
         raise RegisterError(f"--register: {exc}") from None
     state = "registered" if reg.created else "already registered"

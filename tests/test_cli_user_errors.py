@@ -163,3 +163,15 @@ def test_ingest_register_uses_the_attached_spec(new_database, tmp_path):
     # the attachment and the fleet file give the same spec: registering the fleet now is a no-op
     r = run("facility", "register", "--fleet", str(DEMO), env=env)
     assert r.returncode == 0 and "already registered demo-oh-vertical" in r.stdout
+
+
+def test_ingest_register_without_an_attached_spec_is_rejected_with_the_reason(db_url, tmp_path):
+    from backend.ingest import synth
+
+    f = tmp_path / "nospec.mcap"
+    synth.write_file(f, facility_id="nospec-farm", zones={"bay-1": 2}, t0_ns=1_780_000_000 * 10**9, n_samples=30,
+                     spec=None)
+    r = run("ingest", "--register", str(f), env={"DATABASE_URL": db_url, "CANOPY_ARCHIVE_DIR": str(tmp_path / "a")})
+    assert r.returncode == 2
+    assert "carries no facility.toml attachment" in r.stdout and "'nospec-farm'" in r.stdout
+    assert "0 of 1 files ingested" in r.stdout and "Traceback" not in r.stderr
