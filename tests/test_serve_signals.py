@@ -67,16 +67,23 @@ def _stop(proc: subprocess.Popen, sig: int) -> str:
     return out
 
 
-@pytest.fixture
-def home(tmp_path):
-    home = tmp_path / "home"
+@pytest.fixture(scope="module")
+def migrated_home(tmp_path_factory):
+    """One CANOPY_HOME for the module (initdb and migrations once), its server stopped."""
+    home = tmp_path_factory.mktemp("serve-signals") / "home"
     r = subprocess.run([CANOPY, "db", "upgrade"], env=_env(home), cwd=ROOT, capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr
-    assert _postmaster_pid(home) is None  # `db upgrade` stopped the server it started
-    yield home
-    pid = _postmaster_pid(home)  # never leave a server behind, whatever the test did
+    return home
+
+
+@pytest.fixture
+def home(migrated_home):
+    # `db upgrade` (or the test before) stopped its server
+    assert _postmaster_pid(migrated_home) is None, f"server running before the test: {embedded.server_state(migrated_home / 'pg')}"
+    yield migrated_home
+    pid = _postmaster_pid(migrated_home)  # never leave a server behind, whatever the test did
     if pid is not None and psutil.pid_exists(pid):
-        subprocess.run([CANOPY, "db", "stop"], env=_env(home), capture_output=True, timeout=120)
+        subprocess.run([CANOPY, "db", "stop"], env=_env(migrated_home), capture_output=True, timeout=120)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"])
