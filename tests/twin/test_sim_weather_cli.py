@@ -221,3 +221,32 @@ def test_forecast_near_the_end_of_a_weather_file_stops_at_its_end(tmp_path):
         obs, *_ = env.step(np.zeros((env.n_zones, 10)))
     fc = env.forecast(horizon_s=3 * 3600.0)
     assert fc["time_s"][-1] == pytest.approx(end) and np.all(np.isfinite(fc["t_out_c"]))
+
+
+def test_twin_weather_writes_the_generators_series_as_a_csv_simulate_reads(tmp_path):
+    """``canopy twin weather`` writes the normals generator's series (the station the spec names)
+    in the Canopy weather CSV, and ``--weather`` runs the twin on exactly those values."""
+    csv = tmp_path / "week.csv"
+    res = CliRunner().invoke(app, ["twin", "weather", "--facility", FARM, "--start", START, "--days", "1",
+                                   "--seed", "3", "--out", str(csv)])
+    assert res.exit_code == 0, res.output
+    w = generate_weather(station="OH-columbus", start=START, days=1, seed=3, step_s=3600.0)
+    rows = [line.split(",") for line in csv.read_text().splitlines() if not line.startswith("#")]
+    assert rows[0] == ["time", "t_air_c", "rh_pct", "ghi_w_m2", "wind_m_s", "pressure_kpa"]
+    t_air = np.array([float(r[1]) for r in rows[1:]])
+    assert len(rows) - 1 == len(w) == 24
+    np.testing.assert_allclose(t_air, w.t_air_c, atol=5e-4)
+    res, out = _simulate(tmp_path, "--weather", str(csv), days="0.5")
+    assert res.exit_code == 0, res.output
+    t, t_out = _one_zone(read_parquet(out)[0], "t_out_c")
+    np.testing.assert_allclose(t_out, np.interp(t, w.time_s, t_air), atol=1e-3)
+
+
+def test_twin_weather_errors_are_one_line(tmp_path):
+    both = CliRunner().invoke(app, ["twin", "weather", "--out", str(tmp_path / "w.csv")])
+    assert both.exit_code != 0 and "exactly one of --station" in str(both.exception) + both.output
+    r = subprocess.run([CANOPY, "twin", "weather", "--station", "XX-nowhere", "--out", str(tmp_path / "w.csv")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unknown climate station 'XX-nowhere'" in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "w.csv").exists()
