@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 from rich.console import Console
 
-from .config import Settings
+from .config import Settings, load_settings
 
 
 def _step(console: Console, title: str) -> None:
@@ -162,7 +162,7 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
              live_seconds: float = 10.0) -> dict:
     """Run the demo; return a summary dict (used by the tests)."""
     console = console or Console()
-    settings = Settings(home=Path(home)) if home else Settings()
+    settings = load_settings(home=Path(home)) if home else load_settings()
     summary: dict = {}
 
     from .db import migrate

@@ -52,7 +52,7 @@ def _free_port() -> int:
     ("CANOPY_ZENOH_LISTEN", "tcp/0.0.0.0:7447", "CANOPY_ZENOH_LISTEN='tcp/0.0.0.0:7447': expected a JSON list"),
     ("CANOPY_S3_CACHE_MAX_GB", "-1", "CANOPY_S3_CACHE_MAX_GB='-1': expected a number > 0"),
 ])
-@pytest.mark.parametrize("command", [["db", "status"], ["serve", "--port", "1"]], ids=["db status", "serve"])
+@pytest.mark.parametrize("command", [["db", "status"], ["serve", "--port", "1"], ["demo"]], ids=["db status", "serve", "demo"])
 def test_bad_setting_is_one_line_naming_variable_value_and_allowed(tmp_path, var, value, expected, command):
     r = run(*command, env={"CANOPY_HOME": str(tmp_path / "home"), var: value})
     assert r.returncode == 2, r.stdout + r.stderr
