@@ -72,6 +72,7 @@ from .errors import (
     UnknownZone,
     WrongSchema,
 )
+from .quality import QualityPolicy, ZoneQuality, gap_events
 from .rollup import DirectConflict, IncrementalRollups, RollupStage
 from .scan import ChannelStats, ScanResult, scan_mcap, summary_channels
 
@@ -110,6 +111,9 @@ class IngestPolicy:
         Stream the 1-minute rows of buckets outside stored coverage straight into ``rollup_1m``
         for zones whose points are all registered (:mod:`backend.ingest.rollup`); ``False``
         stages and upserts every row.
+    quality : QualityPolicy or None
+        Thresholds of the server-side data-quality checks (:mod:`backend.ingest.quality`; its
+        ``gap_factor`` is replaced by this policy's); None turns the checks off.
     """
 
     future_tolerance_s: float = 300.0
@@ -117,6 +121,7 @@ class IngestPolicy:
     gap_factor: float = 3.0
     batch_values: int = 262_144
     direct_copy: bool = True
+    quality: QualityPolicy | None = QualityPolicy()
 
 
 @dataclass
@@ -138,6 +143,7 @@ class IngestResult:
     direct_rows: int = 0
     alarms_changed: int = 0
     events: int = 0
+    quality_events: dict[str, int] = field(default_factory=dict)
     registered_zones: list[str] = field(default_factory=list)
     registered_points: int = 0
     elapsed_s: float = 0.0
@@ -149,7 +155,12 @@ class IngestResult:
         what = f"{self.kind}" + (f" {self.facility_id}" if self.facility_id else "")
         return (f"{self.sha256[:12]} ingested: {what}, {self.message_count} messages, {self.channel_count} channels, "
                 f"{self.values_rolled_up} values rolled up, {self.overlap_samples_skipped} overlapping samples "
-                f"skipped, {self.events} events, {self.elapsed_s:.2f} s")
+                f"skipped, {self.events} events{self._quality_text()}, {self.elapsed_s:.2f} s")
+
+    def _quality_text(self) -> str:
+        if not self.quality_events:
+            return ""
+        return " (server quality checks: " + ", ".join(f"{n} {c}" for c, n in sorted(self.quality_events.items())) + ")"
 
 
 @dataclass
@@ -170,6 +181,7 @@ class _Zone:
     q_first: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     q_last: dict[str, NDArray[np.int64]] = field(default_factory=dict)
     point_ids: NDArray[np.int64] | None = None
+    quality: ZoneQuality | None = None
     acc: IncrementalRollups = field(default_factory=lambda: IncrementalRollups(max_tail_values=_MAX_TAIL_VALUES))
 
 
@@ -346,6 +358,9 @@ class _Handler:
         zid, cs, ce, registered = pre
         z = self.zones[ch.id] = _Zone(ch=ch, offset=offset, key=zone, points=points, zone_id=zid, cov_start=cs,
                                       cov_end=ce)
+        if self.policy.quality is not None:
+            z.quality = ZoneQuality(points, policy=dataclasses.replace(self.policy.quality,
+                                                                       gap_factor=self.policy.gap_factor))
         if zid is not None and self.policy.direct_copy:
             ids = _registered_ids(registered, points)
             if ids is not None:
@@ -434,6 +449,12 @@ class _Handler:
                 f"behind an earlier message; expected at most {self.policy.backstep_tolerance_s:g} s "
                 "(monotonic-time check)")
         z.max_t = int(max(prev, t.max()))
+        if z.quality is not None:  # server-side checks on every sample of the file, in time order
+            if t.size > 1 and bool((t[1:] < t[:-1]).any()):
+                o = np.argsort(t, kind="stable")
+                z.quality.push(t[o], b.values[o])
+            else:
+                z.quality.push(t, b.values)
         q = b.quality
         for name, bit in QUALITY_FLAGS.items():
             m = (q & bit) != 0
@@ -721,14 +742,26 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
             for c in sorted(scan.channels.values(), key=lambda c: c.id)])
     cov_rows = []
     events: list[dict[str, Any]] = []
+    quality_counts: dict[str, int] = {}
     for z in h.zones.values():
+        intervals = []
         if z.times:
             t = np.sort(np.concatenate(z.times), kind="stable")
-            for s, e, n, per in coverage_intervals(t, gap_factor=policy.gap_factor):
+            intervals = coverage_intervals(t, gap_factor=policy.gap_factor)
+            for s, e, n, per in intervals:
                 cov_rows.append(dict(zone_id=z.zone_id, object_id=obj_id, start_ns=s, end_ns=e, n_samples=n, period_ns=per))
-        if not z.q_count:
+        found = []
+        if z.quality is not None:
+            found = _new_findings(z, z.quality.events() + gap_events(intervals, gap_factor=policy.gap_factor))
+        if not z.q_count and not found:
             continue
         pid = dict(conn.execute(sa.select(Point.index, Point.id).where(Point.zone_id == z.zone_id)).all())
+        for f in found:
+            quality_counts[f["code"]] = quality_counts.get(f["code"], 0) + 1
+            events.append(dict(object_id=obj_id, facility_id=facility, zone_id=z.zone_id,
+                               point_id=pid[f["col"]] if f["col"] >= 0 else None, kind="quality", code=f["code"],
+                               start_ns=f["start_ns"], end_ns=f["end_ns"], sample_count=f["sample_count"],
+                               detail=f["detail"]))
         for name, cnt in z.q_count.items():
             for col in np.flatnonzero(cnt).tolist():
                 events.append(dict(object_id=obj_id, facility_id=facility, zone_id=z.zone_id, point_id=pid[col],
@@ -749,8 +782,23 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
         sha256=digest, status="ingested", object_id=obj_id, kind=kind, facility_id=facility if kind == "canopy" else None,
         size_bytes=size, message_count=scan.message_count, channel_count=len(scan.channels),
         zones=sorted(z.key for z in h.zones.values()), values_rolled_up=h.values_rolled_up,
-        overlap_samples_skipped=h.skipped, events=len(events), registered_zones=registered_zones,
+        overlap_samples_skipped=h.skipped, events=len(events), quality_events=quality_counts,
+        registered_zones=registered_zones,
         registered_points=registered_points)
+
+
+def _new_findings(z: _Zone, found: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Server-side findings of a zone less those lying wholly inside one coverage interval
+    stored before this file: that stretch of the zone's time line belongs to the file that
+    covered it first, which was checked then (so a second file of the same samples, a re-export
+    or a backfill, does not repeat its events)."""
+    if not found or z.cov_start.size == 0:
+        return found
+    s = np.array([f["start_ns"] for f in found], np.int64)
+    e = np.array([f["end_ns"] for f in found], np.int64)
+    i = np.searchsorted(z.cov_start, s, side="right") - 1
+    inside = (i >= 0) & (e <= z.cov_end[np.maximum(i, 0)])
+    return [f for f, dup in zip(found, inside.tolist()) if not dup]
 
 
 def default_store() -> ObjectStore:

@@ -133,8 +133,28 @@ def test_canopy_file_is_archived_indexed_and_rolled_up_exactly(committed_engine,
         assert [tuple(c) for c in cov] == [(T0, T0 + 7199 * 10**9, 7200, 10**9)]
         ev = conn.execute(sa.text("SELECT e.code, e.sample_count, e.start_ns, p.name FROM ingest_events e "
                                   "JOIN points p ON p.id = e.point_id JOIN zones z ON z.id = e.zone_id "
-                                  "WHERE z.key = 'bay-1'")).all()
-        assert [tuple(e) for e in ev] == [("stale", 72, T0, "air_te_0")]
+                                  "WHERE z.key = 'bay-1' AND e.detail->>'source' IS NULL")).all()
+        assert [tuple(e) for e in ev] == [("stale", 72, T0, "air_te_0")]  # what the sender flagged
+        # server-side: a point missing for more than 3 intervals (>= 3 NaN in a row at 1 Hz) is stale
+        server = conn.execute(sa.text(
+            "SELECT e.code, p.name, e.start_ns, e.end_ns, e.sample_count FROM ingest_events e JOIN points p "
+            "ON p.id = e.point_id JOIN zones z ON z.id = e.zone_id WHERE z.key = 'bay-1' "
+            "AND e.detail->>'source' = 'server' ORDER BY p.name, e.start_ns")).all()
+        want = []
+        for col, name in enumerate(p.name for p in synth.catalogue(5)):
+            nan = np.isnan(d.values[:, col])
+            k = 0
+            while k < nan.size:
+                if nan[k]:
+                    j = k
+                    while j + 1 < nan.size and nan[j + 1]:
+                        j += 1
+                    if j - k + 1 >= 3:
+                        want.append(("stale", name, int(d.t_ns[k]), int(d.t_ns[j]), j - k + 1))
+                    k = j + 1
+                else:
+                    k += 1
+        assert want and [tuple(e) for e in server] == sorted(want, key=lambda w: (w[1], w[2]))
         chans = conn.execute(sa.text("SELECT topic, schema_name, message_count FROM archive_channels "
                                      "ORDER BY channel_id")).all()
         assert [tuple(c) for c in chans] == [("/faults", "canopy.FaultLabel", 0),
