@@ -22,6 +22,7 @@ from typing import Annotated, Literal
 import numpy as np
 import pyarrow as pa
 import sqlalchemy as sa
+from sqlalchemy.dialects.postgresql import JSONB
 import pyarrow.parquet as pq
 from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import Response
@@ -221,3 +222,78 @@ def get_zone_events(
         rows = conn.execute(q.order_by(IngestEvent.start_ns, IngestEvent.id)).all()
     return [dict(id=r.id, object_id=r.object_id, zone_id=r.zone_id, point_id=r.point_id, kind=r.kind, code=r.code,
                  start_ns=r.start_ns, end_ns=r.end_ns, sample_count=r.sample_count, detail=r.detail) for r in rows]
+
+
+class FacilityEventPublic(EventPublic):
+    facility_id: str | None
+    zone_key: str | None
+    point_name: str | None
+    source: Literal["sender", "server", "label"]
+    start: str
+    end: str
+
+
+@router.get("/facilities/{facility_id}/events", response_model=list[FacilityEventPublic],
+            summary="Fault labels and data-quality events of a facility",
+            responses={404: {"description": "unknown facility or zone"}, 422: {"description": "malformed parameter"}})
+def get_facility_events(
+    facility_id: str,
+    engine: EngineDep,
+    kind: Annotated[Literal["fault", "quality"] | None, Query(description="fault labels or data-quality events")] = None,
+    code: Annotated[str | None, Query(max_length=64, description="e.g. stuck, out_of_range, stale, gap, spike")] = None,
+    source: Annotated[Literal["sender", "server", "label"] | None, Query(
+        description="quality events flagged by the sender, found by the server's checks, or fault labels")] = None,
+    zone: Annotated[str | None, Query(max_length=64, description="zone key")] = None,
+    point: Annotated[str | None, Query(max_length=64, description="point name, e.g. air_t_1")] = None,
+    start: Annotated[datetime | None, Query(description="events ending at or after this time")] = None,
+    end: Annotated[datetime | None, Query(description="events starting before this time")] = None,
+    limit: Annotated[int, Query(ge=1, le=10_000)] = 1_000,
+) -> list[dict]:
+    """Events of the facility in time order: ``source`` is ``label`` for fault labels (kind
+    ``fault``), ``sender`` for quality flags the sender set, ``server`` for the ingest's own
+    checks (``docs/ingest.md``, "Data quality"), whose ``detail`` holds the thresholds used."""
+    from ..db.models import Point
+
+    if start is not None and end is not None and _ns(end) <= _ns(start):
+        raise HTTPException(422, detail=f"end: expected a time after start {start.isoformat()}, found {end.isoformat()}")
+    with engine.connect() as conn:
+        if conn.execute(sa.select(Facility.id).where(Facility.id == facility_id)).scalar() is None:
+            raise HTTPException(404, detail=f"unknown facility {facility_id!r}")
+        q = (sa.select(*IngestEvent.__table__.c, Zone.key.label("zone_key"), Point.name.label("point_name"))
+             .outerjoin(Zone, Zone.id == IngestEvent.zone_id).outerjoin(Point, Point.id == IngestEvent.point_id)
+             .where(IngestEvent.facility_id == facility_id))
+        if zone is not None:
+            if conn.execute(sa.select(Zone.id).where(Zone.facility_id == facility_id, Zone.key == zone)).scalar() is None:
+                raise HTTPException(404, detail=f"unknown zone {zone!r} of facility {facility_id!r}")
+            q = q.where(Zone.key == zone)
+        if point is not None:
+            q = q.where(Point.name == point)
+        if kind is not None:
+            q = q.where(IngestEvent.kind == kind)
+        if code is not None:
+            q = q.where(IngestEvent.code == code)
+        src = sa.cast(IngestEvent.detail, JSONB)["source"].astext
+        if source == "label":
+            q = q.where(IngestEvent.kind == "fault")
+        elif source == "server":
+            q = q.where(IngestEvent.kind == "quality", src == "server")
+        elif source == "sender":
+            q = q.where(IngestEvent.kind == "quality", src.is_(None))
+        if start is not None:
+            q = q.where(IngestEvent.end_ns >= _ns(start))
+        if end is not None:
+            q = q.where(IngestEvent.start_ns < _ns(end))
+        rows = conn.execute(q.order_by(IngestEvent.start_ns, IngestEvent.id).limit(limit)).all()
+    if not rows:
+        return []
+    iso_s = _iso(np.array([r.start_ns for r in rows], np.int64))
+    iso_e = _iso(np.array([r.end_ns for r in rows], np.int64))
+    out = []
+    for e, s_iso, e_iso in zip(rows, iso_s, iso_e):
+        det = e.detail or {}
+        out.append(dict(id=e.id, object_id=e.object_id, facility_id=e.facility_id, zone_id=e.zone_id,
+                        zone_key=e.zone_key, point_id=e.point_id, point_name=e.point_name, kind=e.kind, code=e.code,
+                        source="label" if e.kind == "fault" else ("server" if det.get("source") == "server" else "sender"),
+                        start_ns=e.start_ns, end_ns=e.end_ns, start=s_iso, end=e_iso, sample_count=e.sample_count,
+                        detail=det))
+    return out

@@ -451,8 +451,8 @@ class ZoneQuality:
             return
         v = np.asarray(v, dtype=np.float32)
         T = self._tail_t.size
-        if self.period_ns is None and n >= 2:
-            dt = np.diff(t)
+        if self.period_ns is None:
+            dt = np.diff(np.concatenate(([self._last_t], t)) if self._last_t >= 0 else t)
             pos = dt[dt > 0]
             if pos.size:
                 self.period_ns = int(np.median(pos))
