@@ -37,3 +37,29 @@ def test_quick_bench_reports_medians_over_consecutive_files():
     assert min(out["ratio_runs"]) <= out["ratio"] <= max(out["ratio_runs"])
     assert out["ingest_points_per_s"] == out["values"] / out["ingest_s"]
     assert out["query_p99_ms"] > 0 and out["live_lost"] is None and "--skip-live" in out["live_note"]
+    assert out["ingest_cpu_s"] > 0 and out["raw_read_cpu_s"] > 0 and out["quality_checks"] is True
+    # generated demo-fleet files (4 facilities, 9 zones, 1 Hz for half an hour), read raw and ingested
+    assert out["fleet_file_count"] == 4 and out["fleet_file_hours"] == 0.5
+    assert out["fleet_file_values"] == 1800 * sum(len(z.sensor_points()) for e in _demo().entries
+                                                  for z in e.facility.zones)
+    assert out["fleet_file_ratio"] == out["fleet_file_raw_read_s"] / out["fleet_file_ingest_s"]
+    assert out["fleet_file_points_per_s"] == out["fleet_file_values"] / out["fleet_file_ingest_s"]
+    assert len(out["fleet_file_ratio_runs"]) == 4 and out["fleet_file_ingest_cpu_s"] > 0
+
+
+def _demo():
+    from backend.demo import DEMO_FLEET
+    from twin.fleetgen.fleet import load_fleet
+
+    return load_fleet(DEMO_FLEET)
+
+
+def test_fleet_files_are_generated_once_and_reused(tmp_path):
+    from backend.ingest.bench import fleet_files
+
+    first = fleet_files(0.01, cache_root=tmp_path)
+    assert [f.name for f in first] == sorted(f"{e.id}.mcap" for e in _demo().entries)
+    stamp = [f.stat().st_mtime_ns for f in first]
+    again = fleet_files(0.01, cache_root=tmp_path)
+    assert again == first and [f.stat().st_mtime_ns for f in again] == stamp
+    assert len(list(tmp_path.iterdir())) == 1  # no partial folder left behind
