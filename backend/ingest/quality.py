@@ -63,6 +63,7 @@ into the last, which says how many it holds).
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Sequence
@@ -163,6 +164,7 @@ class PointLimits:
     step_source: tuple[str, ...]
 
 
+@functools.lru_cache(maxsize=None)
 def _table_i_span(quantity: str, unit: str) -> tuple[float, float] | None:
     from twin.spec.sensors import TABLE_I
 
@@ -173,8 +175,13 @@ def _table_i_span(quantity: str, unit: str) -> tuple[float, float] | None:
 
 
 def point_limits(points: Sequence[PointInfo], policy: QualityPolicy | None = None) -> PointLimits:
-    """Range, accuracy and quantisation of each point, from its catalogue entry."""
-    policy = policy or QualityPolicy()
+    """Range, accuracy and quantisation of each point, from its catalogue entry (cached per
+    catalogue: every file of a zone carries the same one)."""
+    return _point_limits(tuple(points), policy or QualityPolicy())
+
+
+@functools.lru_cache(maxsize=256)
+def _point_limits(points: tuple[PointInfo, ...], policy: QualityPolicy) -> PointLimits:
     n = len(points)
     lo, hi = np.full(n, np.nan), np.full(n, np.nan)
     acc_abs, acc_rel = np.zeros(n), np.zeros(n)
