@@ -343,6 +343,9 @@ def test_a_second_file_of_the_same_samples_repeats_no_event(fleet_files, committ
     assert "ingested" in _cli_ingest(db_url, tmp_path, monkeypatch, copy)
     assert _api_events(committed_engine, tmp_path, entry.id, kind="quality", source="server") == first
     # filters and errors of the route
+    sender = _api_events(committed_engine, tmp_path, entry.id, source="sender")
+    assert sender and {(e["source"], e["kind"]) for e in sender} == {("sender", "quality")}
+    assert all("source" not in e["detail"] for e in sender)
     z = entry.facility.zones[0].id
     some = _api_events(committed_engine, tmp_path, entry.id, zone=z, code="spike")
     assert some and {(e["zone_key"], e["code"]) for e in some} == {(z, "spike")}

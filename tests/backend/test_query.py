@@ -142,7 +142,15 @@ def test_facility_coverage_and_zone_events(world, committed_engine):
     assert r.status_code == 200 and [z["zone_id"] for z in r.json()] == [world["zone_id"]]
     assert r.json()[0]["gaps"] == c.get(f"/api/v1/zones/{world['zone_id']}/coverage").json()["gaps"]
     assert c.get("/api/v1/facilities/atlantis/coverage").status_code == 404
-    assert c.get(f"/api/v1/zones/{world['zone_id']}/events").json() == []  # no flags, no faults in these files
+    # no sender flags and no fault labels in these files; the server's checks find the runs of >= 3
+    # missing samples (3 % of the values are NaN at random) and nothing else
+    server = c.get(f"/api/v1/zones/{world['zone_id']}/events").json()
+    assert server and {(e["kind"], e["code"], e["detail"]["source"]) for e in server} == {("quality", "stale", "server")}
+    assert all(e["sample_count"] >= 3 for e in server)
+
+    def no_server(events: list[dict]) -> list[dict]:
+        return [e for e in events if e["detail"].get("source") != "server"]
+
     with committed_engine.begin() as conn:
         oid = conn.execute(sa.text("SELECT min(id) FROM archive_objects")).scalar()
         conn.execute(sa.text("INSERT INTO ingest_events (object_id, zone_id, kind, code, start_ns, end_ns, detail) "
@@ -150,5 +158,5 @@ def test_facility_coverage_and_zone_events(world, committed_engine):
                      {"o": oid, "z": world["zone_id"], "s": T0, "e": T0 + H})
     ev = c.get(f"/api/v1/zones/{world['zone_id']}/events", params={"kind": "fault", "start": iso(T0 + H // 2)}).json()
     assert [(e["code"], e["start_ns"], e["end_ns"]) for e in ev] == [("stuck", T0, T0 + H)]
-    assert c.get(f"/api/v1/zones/{world['zone_id']}/events", params={"start": iso(T0 + 2 * H)}).json() == []
-    assert c.get(f"/api/v1/zones/{world['zone_id']}/events", params={"kind": "quality"}).json() == []
+    assert no_server(c.get(f"/api/v1/zones/{world['zone_id']}/events", params={"start": iso(T0 + 2 * H)}).json()) == []
+    assert no_server(c.get(f"/api/v1/zones/{world['zone_id']}/events", params={"kind": "quality"}).json()) == []
