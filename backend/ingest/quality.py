@@ -47,7 +47,7 @@ Checks (one event per point, check and contiguous episode; ``docs/ingest.md`` "D
     threshold, and the samples before and after agree within it. Threshold
     :math:`\\theta = K\\max(u_c(x_b), \\hat\\sigma) + 2q`, :math:`K` = ``spike_k``, with the
     robust noise :math:`\\hat\\sigma = 1.4826\\,\\mathrm{median}|\\Delta x| / \\sqrt2` of the
-    point's first differences in the batch (about 262,000 values): a jump must beat both the
+    point's first differences in the batch (63 evenly spaced rows of about 262,000 values): a jump must beat both the
     sensor's stated uncertainty and its observed noise. A step (a change that stays) is never a
     spike, whatever its size.
 
@@ -82,9 +82,10 @@ SOURCE = "server"
 _MAD_TO_SIGMA = 1.4826
 """σ of a normal distribution per unit of its median absolute deviation [-]."""
 _TAIL = 4
-_NOISE_ROWS = 256
+_NOISE_ROWS = 63
 """First differences per point and batch behind the noise estimate (evenly spaced rows) [-]:
-the median of 256 has a relative standard error of about 8 %."""
+the median of 63 has a relative standard error of about 16 %, well inside the spike threshold's
+margin (8 × the noise)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -481,13 +482,12 @@ class ZoneQuality:
                 excess = np.fmax(self._lo32[cols] - vc, vc - self._hi32[cols])
                 self._oor.feed(excess > 0, t, tb, excess, cols)
         # noise and step estimates from evenly spaced rows of the first differences
-        sub = np.abs(d[:: max(1, d.shape[0] // _NOISE_ROWS)])
+        sub = np.sort(np.abs(d[:: max(1, d.shape[0] // _NOISE_ROWS)][:_NOISE_ROWS]), axis=0)  # NaN last
         if sub.shape[0]:
-            sm = np.where(np.isnan(sub), np.float32(np.inf), sub).T.copy()  # points x rows
-            self.obs_step = np.minimum(self.obs_step, np.where(sm > 0, sm, np.float32(np.inf)).min(axis=1))
-            mid = (sm.shape[1] - 1) // 2
-            med = np.partition(sm, mid, axis=1)[:, mid].astype(np.float64)
-            sigma = np.where(np.isfinite(med), _MAD_TO_SIGMA * med / math.sqrt(2.0), np.nan)
+            self.obs_step = np.minimum(self.obs_step, np.where(sub > 0, sub, np.float32(np.inf)).min(axis=0))
+            valid = sub.shape[0] - np.count_nonzero(np.isnan(sub), axis=0)
+            med = sub[np.maximum(valid - 1, 0) // 2, np.arange(sub.shape[1])].astype(np.float64)
+            sigma = np.where(valid > 0, _MAD_TO_SIGMA * med / math.sqrt(2.0), np.nan)
         elif self._sigma is not None:
             sigma = self._sigma
         else:
@@ -520,13 +520,16 @@ class ZoneQuality:
         trail = np.zeros(p, np.int64)
         if n > 1:
             s = max(1, k // 4)
-            e = (d[s - 1::s] == 0) & (self._u_abs + self._u_rel * np.abs(v[s::s]) > 0)  # eq rows s, 2s, ...
-            if e.shape[0] >= 4:
+            e = d[s - 1::s] == 0  # eq rows s, 2s, ...
+            if e.shape[0] >= 4 and e.any():
+                e &= self._u_abs + self._u_rel * np.abs(v[s::s]) > 0
                 cand |= (e[:-3] & e[1:-2] & e[2:-1] & e[3:]).any(axis=0)
             w = min(n - 1, k)
-            et = ((d[n - 1 - w:] == 0) & (self._u_abs + self._u_rel * np.abs(v[n - w:]) > 0))[::-1]
-            trail = np.where(et.all(axis=0), w, np.argmin(et, axis=0))
-            cand |= trail >= k
+            et = d[n - 1 - w:] == 0
+            if et.any():
+                et = (et & (self._u_abs + self._u_rel * np.abs(v[n - w:]) > 0))[::-1]
+                trail = np.where(et.all(axis=0), w, np.argmin(et, axis=0))
+                cand |= trail >= k
         cols = np.flatnonzero(cand)
         if cols.size:
             eq = np.empty((n, cols.size), bool)
