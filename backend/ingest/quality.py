@@ -433,7 +433,6 @@ class ZoneQuality:
         k = self.policy.coverage_factor
         self._u_abs = (self.lim.acc_abs / k).astype(np.float32)
         self._u_rel = (self.lim.acc_rel / k).astype(np.float32)
-        self._rel_cols = np.flatnonzero(self.lim.acc_rel > 0)
         self._lo32 = np.where(np.isnan(self.lim.lo), -np.inf, self.lim.lo).astype(np.float32)
         self._hi32 = np.where(np.isnan(self.lim.hi), np.inf, self.lim.hi).astype(np.float32)
         self.period_ns: int | None = None
