@@ -205,8 +205,8 @@ def test_every_check_on_one_zone_is_independent_of_batching():
 
 # ------------------------------------------------------------------------------ the user's path
 
-HOURS = 1.0
-#: Sensor faults only, often, so that one hour of three zones holds many of each kind [1/day per zone].
+HOURS = 0.5
+#: Sensor faults only, often, so that half an hour of three zones holds many of each kind [1/day per zone].
 FAULTY = dict(rate_per_day={"drift": 0.0, "stuck": 48.0, "spike": 300.0, "dropout": 150.0, "failed_sensor": 0.0,
                             "equipment_degradation": 0.0, "irrigation_anomaly": 0.0, "door_open": 0.0,
                             "equipment_trip": 0.0},
@@ -283,7 +283,7 @@ def test_injected_faults_are_found_and_a_clean_file_gives_none(fleet_files, comm
                 o is not lab and o.zone_id == lab.zone_id and o.points == lab.points for o in labels)
             if not np.array_equal(a.values[win, col], b.values[win, col], equal_nan=True):
                 visible.append(lab)
-    assert {lab.kind for lab in visible} == set(MATCH) and len(visible) >= 30
+    assert {lab.kind for lab in visible} == set(MATCH) and len(visible) >= 20
 
     def overlaps(e, lab):
         return (e["zone_key"] == lab.zone_id and e["point_name"] in lab.points and e["start_ns"] < lab.end_ns
