@@ -214,6 +214,20 @@ FAULTY = dict(rate_per_day={"drift": 0.0, "stuck": 48.0, "spike": 300.0, "dropou
 MATCH = {"stuck": "stuck", "dropout": "stale", "spike": "spike"}
 
 
+@pytest.fixture
+def own_partitions(committed_engine):
+    """Rollup partitions this test creates (the fleet files are of 2025-06) are dropped after it,
+    so that other tests see the partitions they expect."""
+    q = sa.text("SELECT c.relname FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+                "WHERE n.nspname = 'rollup_parts' AND c.relkind = 'r'")
+    with committed_engine.connect() as conn:
+        before = set(conn.execute(q).scalars())
+    yield committed_engine
+    with committed_engine.begin() as conn:
+        for name in sorted(set(conn.execute(q).scalars()) - before):
+            conn.execute(sa.text(f'DROP TABLE rollup_parts."{name}"'))
+
+
 @pytest.fixture(scope="module")
 def fleet_files(tmp_path_factory):
     from twin.fleetgen import generate_facility, load_fleet
@@ -260,8 +274,8 @@ def _api_events(engine, tmp_path, facility, **params):
     return r.json()
 
 
-def test_injected_faults_are_found_and_a_clean_file_gives_none(fleet_files, committed_engine, db_url, tmp_path,
-                                                                monkeypatch):
+def test_injected_faults_are_found_and_a_clean_file_gives_none(fleet_files, own_partitions, committed_engine, db_url,
+                                                                tmp_path, monkeypatch):
     from twin.telemetry import open_telemetry
 
     entry, faulty, clean = fleet_files
@@ -328,8 +342,8 @@ def _shifted(path: Path, tmp_path: Path, *, days: int) -> Path:
     return out
 
 
-def test_a_second_file_of_the_same_samples_repeats_no_event(fleet_files, committed_engine, db_url, tmp_path,
-                                                             monkeypatch):
+def test_a_second_file_of_the_same_samples_repeats_no_event(fleet_files, own_partitions, committed_engine, db_url,
+                                                             tmp_path, monkeypatch):
     """Another encoding of samples already stored (a re-export, a backfill) is ingested, and the
     server's findings on the time line it repeats are not recorded twice (the sender's flags are
     recorded per file, as before)."""
@@ -359,7 +373,7 @@ def test_a_second_file_of_the_same_samples_repeats_no_event(fleet_files, committ
         assert c.get(f"/api/v1/facilities/{entry.id}/events", params={"source": "nobody"}).status_code == 422
 
 
-def test_a_hole_in_a_file_is_a_zone_gap_event(committed_engine, tmp_path, monkeypatch, db_url):
+def test_a_hole_in_a_file_is_a_zone_gap_event(own_partitions, committed_engine, tmp_path, monkeypatch, db_url):
     from backend.db.models import Facility
     from backend.ingest import synth
 
