@@ -47,9 +47,11 @@ Checks (one event per point, check and contiguous episode; ``docs/ingest.md`` "D
     threshold, and the samples before and after agree within it. Threshold
     :math:`\\theta = K\\max(u_c(x_b), \\hat\\sigma) + 2q`, :math:`K` = ``spike_k``, with the
     robust noise :math:`\\hat\\sigma = 1.4826\\,\\mathrm{median}|\\Delta x| / \\sqrt2` of the
-    point's first differences in the batch (63 evenly spaced rows of about 262,000 values): a jump must beat both the
-    sensor's stated uncertainty and its observed noise. A step (a change that stays) is never a
-    spike, whatever its size.
+    point's non-zero first differences in the batch (63 evenly spaced rows of a batch of about
+    262,000 values; zeros left out so that held stretches do not pull it down, and the previous
+    batch's estimate kept where most changes are zero): a jump must beat
+    both the sensor's stated uncertainty and its observed noise. A step (a change that stays) is
+    never a spike, whatever its size.
 
 The expected interval is the median spacing of the zone's samples in the file's first batch
 (the coverage rule's period). State carried between batches per zone: the last 4 rows (spike
@@ -484,9 +486,18 @@ class ZoneQuality:
         sub = np.sort(np.abs(d[:: max(1, d.shape[0] // _NOISE_ROWS)][:_NOISE_ROWS]), axis=0)  # NaN last
         if sub.shape[0]:
             self.obs_step = np.minimum(self.obs_step, np.where(sub > 0, sub, np.float32(np.inf)).min(axis=0))
+            # median of the non-zero changes where at least half the changes are non-zero: a held
+            # stretch (a stuck sensor) would otherwise pull the estimate down and let ordinary noise
+            # pass as spikes. Where most are zero the point is mostly steady and its few changes
+            # may be the very spikes: the previous batch's estimate stands (0 at first).
             valid = sub.shape[0] - np.count_nonzero(np.isnan(sub), axis=0)
-            med = sub[np.maximum(valid - 1, 0) // 2, np.arange(sub.shape[1])].astype(np.float64)
-            sigma = np.where(valid > 0, _MAD_TO_SIGMA * med / math.sqrt(2.0), np.nan)
+            zero = np.count_nonzero(sub == 0, axis=0)
+            moved = valid - zero
+            mid = np.minimum(zero + np.maximum(moved - 1, 0) // 2, sub.shape[0] - 1)
+            med = _MAD_TO_SIGMA * sub[mid, np.arange(sub.shape[1])].astype(np.float64) / math.sqrt(2.0)
+            prev = self._sigma if self._sigma is not None else np.zeros(sub.shape[1])
+            sigma = np.where(2 * moved >= valid, med, np.where(np.isnan(prev), 0.0, prev))
+            sigma = np.where(valid > 0, sigma, prev if self._sigma is not None else np.nan)
         elif self._sigma is not None:
             sigma = self._sigma
         else:

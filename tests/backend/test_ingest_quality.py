@@ -187,6 +187,24 @@ def test_spikes_are_short_departures_and_steps_are_not():
     assert got == sorted(want)
 
 
+def test_a_held_stretch_does_not_lower_the_noise_estimate():
+    """A point of unknown accuracy (the observed noise alone sets the spike threshold) held for
+    most of a batch: the noise of the rest of the batch is no spike; a real one still is."""
+    rng = np.random.default_rng(0)
+    n = 3000
+    t = T0 + np.arange(n, dtype=np.int64) * NS
+    v = rng.normal(0, 1, (n, 1)).astype(np.float32)
+    v[100, 0] += 50.0
+    v[500:900, 0] = 3.0  # 400 equal readings: most of the batch of 700 that holds them
+    v[2000, 0] += 20.0
+    pts = [PointInfo(index=0, name="x", quantity="unknown", unit="u")]  # no accuracy, no interface, no range
+    for rows in (700, 1000, None):
+        got = _events(pts, t, v, rows)
+        assert [g for g in got if g[0] == "spike"] == [("spike", 0, int(t[100]), int(t[100]), 1),
+                                                        ("spike", 0, int(t[2000]), int(t[2000]), 1)]
+        assert not [g for g in got if g[0] == "stuck"]  # unknown accuracy: no stuck check
+
+
 def test_every_check_on_one_zone_is_independent_of_batching():
     """Noise, faults of every kind and a stretch of coarse readings, cut into batches anywhere."""
     rng = np.random.default_rng(11)
