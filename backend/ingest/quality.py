@@ -106,7 +106,8 @@ class QualityPolicy:
         slower to fire (our assumption: Table I states accuracy, not noise).
     stuck_alpha : float
         Largest probability that a working sensor repeats one reading ``N - 1`` times in a row [-]:
-        1e-9 is about one false episode per 3,000 zone-days of 1 Hz samples of 30 points.
+        1e-9: at most one run starts per sample, so at most one false episode per ~400
+        zone-days of 1 Hz samples of 30 points.
     stuck_min_samples : int
         Fewest identical readings of a stuck episode [-].
     stuck_min_s : float
