@@ -74,6 +74,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin import psychro
+from twin.control.fast import act_kernel
 from twin.control.nn_tuner import NeuralGainTuner, SelfTuningPID
 from twin.control.pid import gains_from_standard
 from twin.control.precool import PreCooling
@@ -710,6 +711,7 @@ class _ZonePolicy:
         self.t_sp = np.full(self.n, np.nan)
         self.rh_sp = np.full(self.n, np.nan)
         self.targets: ZoneTargets | None = None
+        self._no_mode = np.zeros(self.n, dtype=bool)  # mode arrays of the baseline (unused)
 
     # hooks ----------------------------------------------------------------------------------
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
@@ -733,7 +735,58 @@ class _ZonePolicy:
 
     # ----------------------------------------------------------------------------------------
     def act(self, obs: Mapping[str, object]) -> Array:
-        """Actions ``(n_zones, 10)`` in [0, 1] for the control period starting at ``obs``."""
+        """Actions ``(n_zones, 10)`` in [0, 1] for the control period starting at ``obs``.
+
+        The per-period arithmetic runs compiled (:func:`twin.control.fast.act_kernel`, one loop
+        over zones); it computes exactly what :meth:`act_reference` computes with numpy.
+        Subclasses that override a hook, and the NN-tuned cooling loop, use
+        :meth:`act_reference`.
+        """
+        if self._nn is not None or type(self) not in (BaselinePolicy, CascadePolicy):
+            return self.act_reference(obs)
+        tg = self.runtime.targets(obs)
+        self.targets = tg
+        t_air = np.asarray(obs["t_air_c"], dtype=float)
+        rh = np.asarray(obs["rh_pct"], dtype=float)
+        t_ok = np.where(np.isfinite(t_air), t_air, 24.0)
+        rh_ok = np.where(np.isfinite(rh), rh, 60.0)
+        t_sp, rh_sp = self.setpoints(obs, tg)
+        self.t_sp, self.rh_sp = t_sp, rh_sp
+        cascade = isinstance(self, CascadePolicy)
+        t_out = float(obs["t_out_c"])  # type: ignore[arg-type]
+        if cascade and self.economiser == "differential":  # type: ignore[attr-defined]
+            econ_kind = 1
+            rh_out = float(obs["rh_out_pct"])  # type: ignore[arg-type]
+            e_out = _A * math.exp(_B * t_out / (t_out + _C)) * rh_out / 100.0
+            e_in = _A * np.exp(_B * t_air / (t_air + _C)) * rh / 100.0
+        else:
+            econ_kind, e_out, e_in = 0, 0.0, t_air
+        if cascade and self._mode_cool is None:  # type: ignore[attr-defined]
+            self._mode_cool = t_ok > t_sp  # type: ignore[attr-defined]
+            self._mode_dehum = rh_ok > rh_sp  # type: ignore[attr-defined]
+        modes = (self._mode_cool, self._mode_dehum) if cascade else (  # type: ignore[attr-defined]
+            self._no_mode, self._no_mode)
+        eq, pid, gc, gd, il, fs = (self.eq, self.pid, self.guard_cool, self.guard_dehum,
+                                   self.interlock, self.failsafe)
+        out = np.empty((self.n, 10))
+        act_kernel(
+            cascade, econ_kind, t_air, rh, t_ok, rh_ok, np.asarray(obs["co2_ppm"], dtype=float),
+            t_out, float(obs["time_s"]),  # type: ignore[arg-type]
+            np.asarray(t_sp, dtype=float), np.asarray(rh_sp, dtype=float), self.db_t_k,
+            self.db_rh_pct, tg.t_min_c, tg.vent_max, tg.light_frac, tg.co2_ppm,
+            tg.irrigation_frac, tg.screen_close, tg.is_day, e_in, e_out,
+            eq.has_heat, eq.has_cool, eq.has_dehum, eq.has_hum, eq.has_econ, eq.has_vent,
+            eq.has_screen, eq.econ_high_limit_c,
+            pid.kp, pid.ki, pid.kd, pid.sign, pid.u, pid.e1, pid.e2, pid.u_min, pid.u_max,
+            modes[0], modes[1], il._last, il.conflicts,
+            gc.on, gc._t_change, gc.starts, gd.on, gd._t_change, gd.starts,
+            gc.min_run_s, gc.min_off_s, MIN_STAGE,
+            fs._safe, fs.lost, fs._lost_s, fs.alarms, out)
+        return out
+
+    def act_reference(self, obs: Mapping[str, object]) -> Array:
+        """:meth:`act` written with numpy over zones: the reference the compiled path is tested
+        against, and the path of subclasses that override a hook and of the NN-tuned loop."""
         tg = self.runtime.targets(obs)
         self.targets = tg
         t_air = np.asarray(obs["t_air_c"], dtype=float)
@@ -913,8 +966,9 @@ class CascadePolicy(_ZonePolicy):
         else:
             t_sp, rh_sp = self._held
         self._held_key = key
-        if self.precool is not None:
-            shift = self.precool.shift_k(obs, forecast=self.forecast, n=self.n)
+        shift = None if self.precool is None else self.precool.shift_k(obs, forecast=self.forecast,
+                                                                       n=self.n)
+        if shift is not None and shift.any():  # (a zero shift leaves the setpoints as they are)
             t_new = np.clip(t_sp + shift, tg.t_min_c + self.margin_t_k,
                             tg.t_max_c - self.margin_t_k)
             # keep the VPD target: RH follows T on the constraint curve (eq. 8)

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin import psychro
+from twin.control.fast import irrigation_fraction
 from twin.errors import SpecError
 from twin.spec.recipe import RULE_ACTIONS, RULE_VARIABLES, Recipe, Rule
 
@@ -494,6 +495,75 @@ class RecipeRuntime:
         if t >= self._rule_next:
             self._acts = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
             self._rule_next = t + self.rule_period_s
+            self._cache = None
+        acts = self._acts
+        since_on_h = (local_h - self.lights_on_local_h) % 24.0
+        is_day = since_on_h < v["photoperiod_h"]
+        # every target but the irrigation duty depends only on the stage, the rule actions and
+        # day/night: computed when one of them changes, held otherwise (the arrays are never
+        # written to after they are made, so sharing them between periods is safe)
+        c = self._cache
+        if c is None or c[0] is not v or not np.array_equal(c[1], is_day):
+            c = self._cache = (v, is_day, self._fixed_targets(v, acts, is_day))
+        f = c[2]
+        irr_frac = np.empty(n)
+        irrigation_fraction(since_on_h, self.control_period_s / 3600.0, v["events_h"],
+                            f["dur_h"], is_day, irr_frac)
+        return ZoneTargets(
+            is_day=is_day, stage=f["stage"], day_of_stage=v["dos"], vpd_kpa=f["vpd"],
+            t_min_c=f["t_min"], t_max_c=f["t_max"], rh_min_pct=f["rh_min"], rh_max_pct=f["rh_max"],
+            t_offset_c=acts["t_offset_c"], rh_offset_pct=acts["rh_offset_pct"],
+            light_frac=f["light"], co2_ppm=f["co2"], irrigation_frac=irr_frac, ec_ms_cm=f["ec"],
+            vent_max=f["vent_max"], screen_close=acts["screen_close_fraction"],
+        )
+
+    _cache: tuple | None = None
+
+    def _fixed_targets(self, v: dict, acts: dict, is_day: NDArray[np.bool_]) -> dict:
+        """The targets :meth:`targets_reference` computes that do not change within a stage
+        hour, a rule period and a day or night (all but the irrigation duty)."""
+        n = self.n_zones
+        t_off, rh_off = acts["t_offset_c"], acts["rh_offset_pct"]
+        frac_ppfd = np.divide(v["ppfd_umol_m2_s"], self.ppfd_installed,
+                              out=np.zeros(n), where=self.ppfd_installed > 0)
+        co2_rule = acts["co2_setpoint_ppm"]
+        co2_sp = np.where(np.isnan(co2_rule), v["co2_ppm"], co2_rule)
+        return {
+            "stage": v["stage"].astype(np.int64),
+            "vpd": np.where(is_day, v["vpd_day_kpa"], v["vpd_night_kpa"]),
+            "t_min": v["t_min_c"] + t_off, "t_max": v["t_max_c"] + t_off,
+            "rh_min": np.clip(v["rh_min_pct"] + rh_off, 0.0, 100.0),
+            "rh_max": np.clip(v["rh_max_pct"] + rh_off, 0.0, 100.0),
+            "light": np.where(is_day, np.clip(frac_ppfd, 0.0, 1.0) * acts["light_scale"], 0.0),
+            "co2": np.where(is_day, co2_sp, np.nan),
+            "dur_h": v["event_dur_h"] * acts["irrigation_scale"],
+            "ec": v["ec_ms_cm"] + acts["ec_offset_ms_cm"],
+            "vent_max": np.where(np.isnan(acts["vent_max_fraction"]), 1.0,
+                                 acts["vent_max_fraction"]),
+        }
+
+    def targets_reference(self, obs: Mapping[str, object]) -> ZoneTargets:
+        """:meth:`targets` computed afresh every call with numpy (the reference the cached,
+        compiled :meth:`targets` is tested against). Shares the stage and rule state."""
+        n = self.n_zones
+        t = float(obs["time_s"])  # type: ignore[arg-type]
+        if self._start_s is None:
+            self._start_s = t
+            self._stage_key = None
+            self._rule_next = -math.inf
+        elapsed_d = (t - self._start_s) / 86400.0
+        local_h = float(obs["local_hour"]) % 24.0  # type: ignore[arg-type]
+        key = int((t - self._start_s) // 3600.0)
+        if key != self._stage_key:
+            day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
+                                  for i, rec in enumerate(self.recipes)])
+            self._v = self._stage_arrays(day_cycle)
+            self._stage_key = key
+        v = self._v
+        if t >= self._rule_next:
+            self._acts = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
+            self._rule_next = t + self.rule_period_s
+            self._cache = None
         acts = self._acts
         since_on_h = (local_h - self.lights_on_local_h) % 24.0
         is_day = since_on_h < v["photoperiod_h"]

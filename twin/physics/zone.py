@@ -437,6 +437,30 @@ class ZoneModel:
             raise SimulationError("state: expected finite values after the step, found NaN or inf")
         return out, self.state
 
+    def advance_checked(
+        self, actions: NDArray[np.float64], t_out_c: NDArray[np.float64],
+        rh_out_pct: NDArray[np.float64], wind_m_s: NDArray[np.float64],
+        solar_w_m2: NDArray[np.float64], *, n_steps: int, record_every: int,
+    ) -> NDArray[np.float64]:
+        """:meth:`advance` for a caller that has already validated its inputs once, e.g.
+        :class:`twin.sim.FacilityEnv` stepping one control period at a time: ``actions`` of
+        shape ``(1, 1 | n_variants, n_zones, 10)`` in [0, 1] held for all ``n_steps``, weather
+        arrays of ``n_steps`` rows in the ranges :meth:`ZoneWeather.check` enforces. Skips those
+        checks (they cost more than the kernel for one control period of a few dozen zones);
+        the state is still checked to be finite afterwards. Returns the recorded samples
+        ``(n_variants, n_steps // record_every, n_zones, n_outputs)``."""
+        n, rec = int(n_steps), int(record_every)
+        out = np.zeros((self.n_variants, n // rec, self.n_zones, len(OUTPUT_NAMES)))
+        self._run(
+            self._P, self.adjacency.zone_a, self.adjacency.zone_b, self._edge_ua, self.state,
+            self.acc, actions, n, np.ascontiguousarray(t_out_c), np.ascontiguousarray(rh_out_pct),
+            np.ascontiguousarray(wind_m_s), np.ascontiguousarray(solar_w_m2), self.dt_s, n, rec, 0,
+            out,
+        )
+        if not np.all(np.isfinite(self.state)):
+            raise SimulationError("state: expected finite values after the step, found NaN or inf")
+        return out
+
     def flows(self) -> dict[str, NDArray[np.float64]]:
         """Copies of the flow accumulators by name, shape (n_variants, n_zones)."""
         return {n: self.acc[..., i].copy() for i, n in enumerate(FLOW_NAMES)}

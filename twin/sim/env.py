@@ -47,6 +47,7 @@ _O = {n: i for i, n in enumerate(OUTPUT_NAMES)}
 _P = {n: i for i, n in enumerate(PARAM_NAMES)}
 _ENERGY = ("e_heating_kwh", "e_cooling_kwh", "e_dehum_kwh", "e_humidifier_kwh", "e_lights_kwh",
            "e_fans_kwh", "e_pump_kwh")
+_ENERGY_IDX = np.array([_O[n] for n in _ENERGY])
 
 
 @dataclass(frozen=True)
@@ -230,6 +231,8 @@ class FacilityEnv:
         self._wind = np.ascontiguousarray(on.wind_m_s)
         self._ghi = on.ghi_w_m2
         self._step_times = t_steps
+        # checked once here, so that each step can hand its slice to the kernel unchecked
+        ZoneWeather(self._t_out, self._rh_out, self._wind, np.zeros((t_steps.size, 0))).check(n_zones=0)
 
     def _build_scene(self) -> None:
         from twin.scene.facility import layout_from_facility
@@ -285,6 +288,9 @@ class FacilityEnv:
         self._water_prev = np.zeros(self.n_zones)
         self._rec = _Recorder()
         self._last_out = None
+        self._clock_key = None
+        self._no_solar = np.zeros((self.steps_per_control, self.n_zones))
+        self._actions4 = np.zeros((1, 1, self.n_zones, N_ACTIONS))
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
         return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
@@ -312,18 +318,40 @@ class FacilityEnv:
         return datetime.fromtimestamp(self.time_s if t_s is None else t_s, tz=self._tz)
 
     def price_usd_kwh(self, t_s: float | None = None) -> float:
+        if t_s is None:
+            return self._clock()[2]
         lt = self.local_time(t_s)
         return self.facility.tariff.price_usd_kwh(hour=lt.hour, weekday=lt.weekday() < 5, month=lt.month)
 
+    def _clock(self) -> tuple[float, datetime, float]:
+        """(UTC offset [s], local time at the start of the current 15-min UTC block, tariff price)
+        for :attr:`time_s`. Every IANA offset is a multiple of 15 min, so local hour, weekday,
+        month and the offset itself are constant within a 900 s block of UTC time: they are
+        looked up once per block rather than once or twice per step."""
+        t = self.time_s
+        key = int(t // 900.0)
+        if key != self._clock_key:
+            lt = datetime.fromtimestamp(key * 900.0, tz=self._tz)
+            off = lt.utcoffset().total_seconds()  # type: ignore[union-attr]
+            if off % 900.0 != 0.0:  # a historical local mean time: no block is safe
+                lt = datetime.fromtimestamp(t, tz=self._tz)
+                off = lt.utcoffset().total_seconds()  # type: ignore[union-attr]
+                key = None
+            price = self.facility.tariff.price_usd_kwh(hour=lt.hour, weekday=lt.weekday() < 5, month=lt.month)
+            self._clock_key = key
+            self._clock_val = (off, lt, price)
+        return self._clock_val
+
     def _observe(self, out: NDArray) -> dict:
         i = min(self._k * self.steps_per_control, len(self._step_times) - 1)
-        lt = self.local_time()
+        off, lt, price = self._clock()
+        minute = int(((self.time_s + off) % 3600.0) // 60.0)  # lt.minute of the local time now
         obs = {name: out[:, _O[name]].copy() for name in
                ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3",
                 "ec_ds_m", "ppfd_umol_m2_s")}
-        obs.update(time_s=self.time_s, local_hour=lt.hour + lt.minute / 60.0, weekday=lt.weekday() < 5,
+        obs.update(time_s=self.time_s, local_hour=lt.hour + minute / 60.0, weekday=lt.weekday() < 5,
                    month=lt.month, t_out_c=float(self._t_out[i]), rh_out_pct=float(self._rh_out[i]),
-                   ghi_w_m2=float(self._ghi[i]), price_usd_kwh=self.price_usd_kwh(),
+                   ghi_w_m2=float(self._ghi[i]), price_usd_kwh=price,
                    elapsed_s=self._k * self.control_period_s)
         return obs
 
@@ -338,6 +366,8 @@ class FacilityEnv:
         return {"time_s": s.time_s, "t_out_c": s.t_air_c, "rh_out_pct": s.rh_pct, "ghi_w_m2": s.ghi_w_m2}
 
     def _apply_disturbances(self, a: NDArray, t_rel_s: float) -> None:
+        if not self.disturbances:
+            return
         inf = self._base_infiltration.copy()
         for d in self.disturbances:
             if not d.active(t_rel_s):
@@ -353,7 +383,7 @@ class FacilityEnv:
         """Move vents/screens toward the commanded positions (real travel times), write their actual
         positions into ``a``, and return transmitted solar per zone on this period's physics steps [W/m²]."""
         if not self.use_scene:
-            return np.zeros((self.steps_per_control, self.n_zones))
+            return self._no_solar
         mech = self._mech
         for kind, ch in (("vent", "vent_open"), ("screen", "screen_pos")):
             sel = self._mech_sel[kind]
@@ -384,7 +414,11 @@ class FacilityEnv:
                 self._light_now = res.transmitted_w_m2[self._scene_order]
             else:
                 self._light_now = np.zeros(self.n_zones)
-        return np.broadcast_to(self._light_now, (self.steps_per_control, self.n_zones)).copy()
+            self._solar_now = np.ascontiguousarray(
+                np.broadcast_to(self._light_now, (self.steps_per_control, self.n_zones)))
+            ZoneWeather(self._t_out[:1], self._rh_out[:1], self._wind[:1], self._solar_now[:1]).check(
+                n_zones=self.n_zones)
+        return self._solar_now
 
     def step(self, action: ArrayLike) -> tuple[dict, float, bool, bool, dict]:
         """Advance one control period with ``action`` held; see the module docstring."""
@@ -395,7 +429,7 @@ class FacilityEnv:
         a = np.array(action, dtype=np.float64)
         if a.shape != (self.n_zones, N_ACTIONS):
             raise SimulationError(f"action: expected shape ({self.n_zones}, {N_ACTIONS}), found {a.shape}")
-        if not np.all(np.isfinite(a)) or a.min() < 0.0 or a.max() > 1.0:
+        if not (a.min() >= 0.0 and a.max() <= 1.0):  # false for NaN too
             bad = np.argwhere(~np.isfinite(a) | (a < 0) | (a > 1))[0]
             raise SimulationError(
                 f"action: expected fractions in [0, 1], found {a[tuple(bad)]!r} for zone "
@@ -406,11 +440,14 @@ class FacilityEnv:
         solar = self._solar_for_period(a)
         i0 = self._k * self.steps_per_control
         i1 = i0 + self.steps_per_control
-        w = ZoneWeather(self._t_out[i0:i1], self._rh_out[i0:i1], self._wind[i0:i1], solar)
-        out, _ = self._model.advance(a, w, n_steps=self.steps_per_control, record_every=self.record_every)
+        # the weather was checked in reset(), the action above and the solar where it is made
+        self._actions4[0, 0] = a
+        out = self._model.advance_checked(self._actions4, self._t_out[i0:i1], self._rh_out[i0:i1],
+                                          self._wind[i0:i1], solar, n_steps=self.steps_per_control,
+                                          record_every=self.record_every)
         out = out[0]  # one variant
         last = out[-1]
-        energy = last[:, [_O[n] for n in _ENERGY]]
+        energy = last[:, _ENERGY_IDX]
         d_energy = energy - self._energy_prev
         self._energy_prev = energy
         water = last[:, _O["water_use_l"]]

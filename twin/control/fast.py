@@ -1,0 +1,265 @@
+"""Compiled per-period arithmetic of the zone policies (the fast path of ``act``).
+
+:meth:`twin.control.policies._ZonePolicy.act` runs, every control period, the four stacked PID
+loops, the economiser split, the coordination rule, the interlock, the two compressor guards,
+the mode update of the cascade, the actuator assembly and the failsafe. Written with numpy over
+zones (:meth:`~twin.control.policies._ZonePolicy.act_reference`) that is about 150 small array
+operations per period, each costing a few microseconds of interpreter and dispatch overhead
+for a handful of zones; :func:`act_kernel` does the same arithmetic in one compiled loop over
+zones and mutates the protection blocks' state arrays in place, so the objects
+(:class:`~twin.control.policies.VecVelocityPID`, ``VecCompressorGuard``, ``VecInterlock``,
+``VecFailsafe``) keep their meaning and can be inspected as before.
+
+The arithmetic is written operation for operation like the numpy version (same order of
+floating-point operations, no ``fastmath``), so both give the same actions to the last bit;
+``tests/twin/control/test_control_fast.py`` checks it against ``act_reference`` and against
+trajectories stored from the code before this module existed. Transcendental functions (the
+economiser's vapour pressures) stay in numpy, whose ``exp`` may differ from libm's in the last
+ulp.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+__all__ = ["act_kernel", "irrigation_fraction"]
+
+# action channels (twin.physics.ACTION_NAMES order)
+_HEAT, _COOL, _DEHUM, _HUMID, _CO2, _LIGHT, _VENT, _SCREEN, _FAN, _IRR = range(10)
+
+
+@nb.njit(cache=True, inline="always")
+def _clip(x, lo, hi):
+    # np.clip: minimum(maximum(x, lo), hi), NaN propagates
+    if x != x:
+        return x
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@nb.njit(cache=True)
+def act_kernel(
+    cascade, econ_kind,
+    t_air, rh, t_ok, rh_ok, co2, t_out, time_s,
+    t_sp, rh_sp, db_t, db_rh,
+    t_min, vent_max, light_frac, co2_sp, irr_frac, screen_close, is_day,
+    e_in, e_out,
+    has_heat, has_cool, has_dehum, has_hum, has_econ, has_vent, has_screen, econ_high_limit,
+    kp, ki, kd, sign, u, e1, e2, u_min, u_max,
+    mode_cool, mode_dehum,
+    il_last, il_conflicts,
+    gc_on, gc_t_change, gc_starts, gd_on, gd_t_change, gd_starts,
+    min_run_s, min_off_s, min_stage,
+    fs_safe, fs_lost, fs_lost_s, fs_alarms,
+    out,
+):
+    """One control period of :meth:`~twin.control.policies._ZonePolicy.act_reference` for all
+    zones; writes the actions into ``out (n, 10)`` and updates the state arrays in place.
+
+    ``cascade``: mode-aware loop setpoints, coordination and mode update (CascadePolicy);
+    ``econ_kind`` 0 = dry-bulb high limit (BaselinePolicy), 1 = differential (CascadePolicy's
+    default). The PID state ``u, e1, e2`` and gains are stacked (heat, cool, dehum, hum) x n.
+    ``mode_cool`` / ``mode_dehum`` must already be initialised by the caller (first call).
+    """
+    n = t_air.shape[0]
+    w_t = 2.0 * db_t
+    w_rh = 2.0 * db_rh
+    for z in range(n):
+        ts = t_sp[z]
+        rs = rh_sp[z]
+        # ---- loop setpoints and process values (heat, cool, dehum, hum)
+        if cascade:
+            mc = mode_cool[z]
+            md = mode_dehum[z]
+            sp0 = ts - w_t if mc else ts
+            sp1 = ts if mc else ts + w_t
+            sp2 = rs if md else rs - w_rh
+            sp3 = rs + w_rh if md else rs
+        else:
+            sp0 = ts - db_t
+            sp1 = ts + db_t
+            sp2 = rs + db_rh
+            sp3 = rs - db_rh
+        # ---- velocity PID (VecVelocityPID.step), element z of each of the four loops
+        uu0 = 0.0
+        uu1 = 0.0
+        uu2 = 0.0
+        uu3 = 0.0
+        for lp in range(4):
+            j = lp * n + z
+            if lp == 0:
+                sp, pv = sp0, t_ok[z]
+            elif lp == 1:
+                sp, pv = sp1, t_ok[z]
+            elif lp == 2:
+                sp, pv = sp2, rh_ok[z]
+            else:
+                sp, pv = sp3, rh_ok[z]
+            e = sign[j] * (sp - pv)
+            first = np.isnan(e1[j])
+            e1v = e if first else e1[j]
+            e2v = e1v if np.isnan(e2[j]) else e2[j]
+            u_pd = u[j] + kp[j] * (e - e1v) + kd[j] * (e - 2.0 * e1v + e2v)
+            du_i = ki[j] * e
+            block = ((u_pd >= u_max) and (du_i > 0)) or ((u_pd <= u_min) and (du_i < 0))
+            uj = _clip(u_pd if block else u_pd + du_i, u_min, u_max)
+            u[j] = uj
+            e2[j] = e if first else e1[j]
+            e1[j] = e
+            if lp == 0:
+                uu0 = uj
+            elif lp == 1:
+                uu1 = uj
+            elif lp == 2:
+                uu2 = uj
+            else:
+                uu3 = uj
+        heat = uu0 * (1.0 if has_heat[z] else 0.0)
+        u_cool = uu1 * (1.0 if (has_cool[z] or has_econ[z]) else 0.0)
+        dehum = uu2 * (1.0 if has_dehum[z] else 0.0)
+        hum = uu3 * (1.0 if has_hum[z] else 0.0)
+        # ---- economiser decision
+        if econ_kind == 0:
+            ok = (t_out < econ_high_limit[z]) and (t_out < t_air[z] - 1.0)
+        else:
+            too_dry = rh[z] < rs - db_rh
+            if too_dry:
+                moisture_ok = e_out >= e_in[z]
+            else:
+                moisture_ok = (e_out <= e_in[z]) or (rh[z] < rs)
+            ok = (t_out < t_air[z] - 1.0) and moisture_ok
+        econ = ok and has_econ[z]
+        vm = vent_max[z]
+        oa = min(1.0, 2.0 * u_cool) if econ else 0.0
+        fan = oa * min(vm, 1.0)
+        cool = (max(0.0, 2.0 * u_cool - 1.0) if econ else u_cool) * (1.0 if has_cool[z] else 0.0)
+        if cascade and dehum > 0.01 and t_ok[z] > t_min[z] + 0.5:
+            heat = 0.0
+        # ---- interlock (VecInterlock.step): heat/cool, then humidify/dehumidify
+        conf = 0
+        if heat > 0 and cool > 0:
+            conf += 1
+            a_was, b_was = il_last[0, z], il_last[1, z]
+            if b_was > 0 and a_was == 0:  # cooling was running and keeps running
+                heat = 0.0
+            elif a_was > 0 and b_was == 0:
+                cool = 0.0
+            else:
+                heat = 0.0  # fresh conflict: cooling wins
+        if hum > 0 and dehum > 0:
+            conf += 1
+            a_was, b_was = il_last[2, z], il_last[3, z]
+            if b_was > 0 and a_was == 0:
+                hum = 0.0
+            elif a_was > 0 and b_was == 0:
+                dehum = 0.0
+            else:
+                hum = 0.0  # fresh conflict: dehumidifying wins
+        il_conflicts[z] += conf
+        il_last[0, z] = heat
+        il_last[1, z] = cool
+        il_last[2, z] = hum
+        il_last[3, z] = dehum
+        # ---- compressor guards (VecCompressorGuard.step)
+        demand = cool > 0.01
+        on = gc_on[z]
+        elapsed = time_s - gc_t_change[z]
+        start = demand and (not on) and elapsed >= min_off_s
+        stop = (not demand) and on and elapsed >= min_run_s
+        on = (on or start) and not stop
+        gc_on[z] = on
+        if start or stop:
+            gc_t_change[z] = time_s
+        if start:
+            gc_starts[z] += 1
+        cool = (max(cool, min_stage) if on else 0.0) * (1.0 if has_cool[z] else 0.0)
+        demand = dehum > 0.01
+        on = gd_on[z]
+        elapsed = time_s - gd_t_change[z]
+        start = demand and (not on) and elapsed >= min_off_s
+        stop = (not demand) and on and elapsed >= min_run_s
+        on = (on or start) and not stop
+        gd_on[z] = on
+        if start or stop:
+            gd_t_change[z] = time_s
+        if start:
+            gd_starts[z] += 1
+        dehum = (max(dehum, min_stage) if on else 0.0) * (1.0 if has_dehum[z] else 0.0)
+        if cool > 0:
+            heat = 0.0
+        if dehum > 0:
+            hum = 0.0
+        # ---- mode update (CascadePolicy.after)
+        if cascade:
+            if cool > 0:
+                mode_cool[z] = True
+            elif heat > 0:
+                mode_cool[z] = False
+            if dehum > 0:
+                mode_dehum[z] = True
+            elif hum > 0:
+                mode_dehum[z] = False
+        # ---- actions
+        a0 = heat
+        a1 = cool
+        a2 = dehum
+        a3 = hum
+        a5 = light_frac[z]
+        c_sp = co2_sp[z]
+        if np.isnan(c_sp) or fan > 0.05:
+            a4 = 0.0
+        else:
+            a4 = _clip((c_sp - co2[z]) / 200.0, 0.0, 1.0)
+        a8 = 0.0 if has_vent[z] else fan
+        a6 = min(oa, vm) if has_vent[z] else 0.0
+        night_cold = (not is_day[z]) and (t_out < t_ok[z] - 5.0)
+        sc = screen_close[z]
+        scr = (1.0 if night_cold else 0.0) if np.isnan(sc) else sc
+        a7 = scr if has_screen[z] else 0.0
+        a9 = irr_frac[z]
+        row = (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9)
+        # ---- failsafe (VecFailsafe.step): sensors t_air_c, rh_pct
+        bad_t = not np.isfinite(t_air[z])
+        bad_rh = not np.isfinite(rh[z])
+        if bad_t and not fs_lost_s[0, z]:
+            fs_alarms[z] += 1
+        if bad_rh and not fs_lost_s[1, z]:
+            fs_alarms[z] += 1
+        fs_lost_s[0, z] = bad_t
+        fs_lost_s[1, z] = bad_rh
+        bad = bad_t or bad_rh
+        fs_lost[z] = bad
+        for c in range(10):
+            v = _clip(row[c], 0.0, 1.0)
+            if bad:
+                out[z, c] = fs_safe[z, c]
+            else:
+                out[z, c] = v
+                fs_safe[z, c] = v
+
+
+@nb.njit(cache=True)
+def irrigation_fraction(since_on_h, per_h, events_h, dur_h, is_day, out):
+    """Valve duty over ``[since_on_h, since_on_h + per_h)`` per zone (RecipeRuntime.targets):
+    the summed overlap with each event (NaN events skipped) over ``per_h``, capped at 1, 0 by
+    night; ``dur_h`` is the event length times the rule's irrigation scale [h]."""
+    n, m = events_h.shape
+    end = since_on_h + per_h
+    for z in range(n):
+        if not is_day[z]:
+            out[z] = 0.0
+            continue
+        d = dur_h[z]
+        s = 0.0
+        for k in range(m):
+            e0 = events_h[z, k]
+            if np.isnan(e0):
+                continue
+            ov = min(end, e0 + d) - max(since_on_h, e0)
+            if ov > 0.0:
+                s += ov
+        out[z] = min(s / per_h, 1.0)
