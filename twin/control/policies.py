@@ -326,21 +326,26 @@ def solve_decomposition_air(
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(ad > 0, ah / ad, np.inf)
     has = (p1 > p0) & (ad > 0) & (_drh_dt(p0, vpd) >= ratio) & (_drh_dt(p1, vpd) <= ratio)
-    a_, b_ = p0.copy(), np.where(has, p1, p0)
-    for _ in range(16):
-        mid = 0.5 * (a_ + b_)
-        up = _drh_dt(mid, vpd) > ratio  # root lies to the right
-        a_ = np.where(up, mid, a_)
-        b_ = np.where(up, b_, mid)
-    # Newton on g(T) = dRH*/dT - ratio, kept inside the bracket:
-    # g'(T) = -dRH*/dT (2/(T+C) + B C/(T+C)^2)
-    x = 0.5 * (a_ + b_)
-    rr = np.where(has, ratio, 0.0)
-    for _ in range(4):
-        d1 = _drh_dt(x, vpd)
-        d2 = -d1 * (2.0 / (x + _C) + _B * _C / (x + _C) ** 2)
-        x = np.clip(x - (d1 - rr) / d2, a_, b_)
-    cands.append(np.where(has, x, lo_f))
+    x_all = lo_f.copy()
+    if has.any():
+        # the root search only where the piece has a root (element-wise: the same numbers as
+        # over all zones, whose other results would be discarded)
+        sel = np.flatnonzero(has) if has.ndim else ()
+        a_, b_, rr, vs = p0[sel].copy(), p1[sel], ratio[sel], vpd[sel]
+        for _ in range(16):
+            mid = 0.5 * (a_ + b_)
+            up = _drh_dt(mid, vs) > rr  # root lies to the right
+            a_ = np.where(up, mid, a_)
+            b_ = np.where(up, b_, mid)
+        # Newton on g(T) = dRH*/dT - ratio, kept inside the bracket:
+        # g'(T) = -dRH*/dT (2/(T+C) + B C/(T+C)^2)
+        x = 0.5 * (a_ + b_)
+        for _ in range(4):
+            d1 = _drh_dt(x, vs)
+            d2 = -d1 * (2.0 / (x + _C) + _B * _C / (x + _C) ** 2)
+            x = np.clip(x - (d1 - rr) / d2, a_, b_)
+        x_all[sel] = x
+    cands.append(x_all)
     ct = np.stack(cands)
     cc = np.stack([cost(t) for t in cands])
     best = cc.min(axis=0)
@@ -914,6 +919,8 @@ class CascadePolicy(_ZonePolicy):
         self._next_outer = -math.inf
         self._held: tuple[Array, Array] | None = None
         self._held_key: Array | None = None
+        self._held_src: tuple | None = None
+        self._held_nan = False
         self.solves = 0
         self.infeasible = 0
         self._mode_cool: BoolArray | None = None
@@ -939,8 +946,17 @@ class CascadePolicy(_ZonePolicy):
 
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
         t = float(obs["time_s"])  # type: ignore[arg-type]
-        key = np.concatenate([tg.vpd_kpa, tg.t_min_c, tg.t_max_c, tg.rh_min_pct, tg.rh_max_pct])
-        changed = self._held_key is None or not np.array_equal(key, self._held_key)
+        src = (tg.vpd_kpa, tg.t_min_c, tg.t_max_c, tg.rh_min_pct, tg.rh_max_pct)
+        if self._held_src is not None and not self._held_nan and all(
+                a is b for a, b in zip(src, self._held_src, strict=True)):
+            # the runtime handed over the very arrays of the last period (it never writes to
+            # them): the key is unchanged without comparing it
+            key, changed = self._held_key, False
+        else:
+            key = np.concatenate(src)
+            changed = self._held_key is None or not np.array_equal(key, self._held_key)
+            self._held_nan = bool(np.isnan(key).any())
+        self._held_src = src
         if not self.vpd_float:
             t_sp, rh_sp = nominal_setpoints(tg)
         elif self._held is None or t >= self._next_outer or changed:

@@ -437,30 +437,66 @@ class RecipeRuntime:
         self, obs: Mapping[str, object], *, local_h: float, dos: Array
     ) -> dict[str, Array]:
         n = self.n_zones
-        variables: dict[str, Array] = {
-            "outdoor_t_c": np.full(n, float(obs["t_out_c"])),  # type: ignore[arg-type]
-            "outdoor_rh_pct": np.full(n, float(obs["rh_out_pct"])),  # type: ignore[arg-type]
-            "ghi_w_m2": np.full(n, float(obs["ghi_w_m2"])),  # type: ignore[arg-type]
-            "t_air_c": np.asarray(obs["t_air_c"], dtype=float),
-            "rh_pct": np.asarray(obs["rh_pct"], dtype=float),
-            "vpd_kpa": np.asarray(obs["vpd_air_kpa"], dtype=float),
-            "co2_ppm": np.asarray(obs["co2_ppm"], dtype=float),
-            "ppfd_umol_m2_s": np.asarray(obs["ppfd_umol_m2_s"], dtype=float),
-            "vwc_pct": 100.0 * np.asarray(obs["vwc_m3_m3"], dtype=float),
-            "hour": np.full(n, local_h),
-            "day_of_stage": dos,
-            "price_usd_kwh": np.full(n, float(obs["price_usd_kwh"])),  # type: ignore[arg-type]
-        }
+        if self._rule_plan is None:
+            # every rule once, with the mask of the zones whose recipe has it (None: all zones).
+            # Conditions are element-wise, so evaluating them over all zones and applying the
+            # actions under the mask gives each zone what evaluating its group alone gives; the
+            # groups are disjoint, so their order does not matter, and the neutral values lie
+            # inside the guardrail ranges, so clipping zones no rule touched changes nothing.
+            plan = []
+            for idx in self._groups.values():
+                mask = np.zeros(n, dtype=bool)
+                mask[idx] = True
+                for r in self.rules[int(idx[0])]:
+                    plan.append((r, None if mask.all() else mask))
+            self._rule_plan = plan
+            self._rule_names = frozenset().union(*(r.condition.names for r, _ in plan))
         acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
-        for idx in self._groups.values():
-            rules = self.rules[int(idx[0])]
-            if not rules:
-                continue
-            sub = {k: a[idx] for k, a in variables.items()}
-            res = combine_actions(rules, sub, n=idx.size)
-            for k in acts:
-                acts[k][idx] = res[k]
+        if not self._rule_plan:
+            return acts
+        makers = {
+            "outdoor_t_c": lambda: np.full(n, float(obs["t_out_c"])),  # type: ignore[arg-type]
+            "outdoor_rh_pct": lambda: np.full(n, float(obs["rh_out_pct"])),  # type: ignore[arg-type]
+            "ghi_w_m2": lambda: np.full(n, float(obs["ghi_w_m2"])),  # type: ignore[arg-type]
+            "t_air_c": lambda: np.asarray(obs["t_air_c"], dtype=float),
+            "rh_pct": lambda: np.asarray(obs["rh_pct"], dtype=float),
+            "vpd_kpa": lambda: np.asarray(obs["vpd_air_kpa"], dtype=float),
+            "co2_ppm": lambda: np.asarray(obs["co2_ppm"], dtype=float),
+            "ppfd_umol_m2_s": lambda: np.asarray(obs["ppfd_umol_m2_s"], dtype=float),
+            "vwc_pct": lambda: 100.0 * np.asarray(obs["vwc_m3_m3"], dtype=float),
+            "hour": lambda: np.full(n, local_h),
+            "day_of_stage": lambda: dos,
+            "price_usd_kwh": lambda: np.full(n, float(obs["price_usd_kwh"])),  # type: ignore[arg-type]
+        }
+        variables: dict[str, Array] = {k: makers[k]() for k in self._rule_names}
+        conds: dict[str, NDArray[np.bool_]] = {}
+        touched: set[str] = set()
+        for r, mask in self._rule_plan:
+            cond = conds.get(r.condition.text)
+            if cond is None:
+                cond = conds[r.condition.text] = np.broadcast_to(
+                    r.condition.evaluate(variables), (n,))
+            for branch, m in ((r.then, cond), (r.else_, None)):
+                if not branch:
+                    continue
+                if m is None:
+                    m = ~cond
+                if mask is not None:
+                    m = m & mask
+                for k, v in branch.items():  # as in combine_actions
+                    if k in _SCALE_KEYS:
+                        acts[k] = np.where(m, acts[k] * v, acts[k])
+                    elif k in _OFFSET_KEYS:
+                        acts[k] = np.where(m, acts[k] + v, acts[k])
+                    else:
+                        acts[k] = np.where(m, v, acts[k])
+                    touched.add(k)
+        for k in (_SCALE_KEYS | _OFFSET_KEYS) & touched:
+            lo, hi = RULE_ACTIONS[k]
+            acts[k] = np.clip(acts[k], lo, hi)
         return acts
+
+    _rule_plan: list | None = None
 
     def targets(self, obs: Mapping[str, object]) -> ZoneTargets:
         """Targets for the control period that starts at ``obs["time_s"]``.

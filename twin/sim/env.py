@@ -24,7 +24,7 @@ Gymnasium itself is not imported: the observation is a dict of variable-size arr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Literal
 from zoneinfo import ZoneInfo
@@ -48,6 +48,9 @@ _P = {n: i for i, n in enumerate(PARAM_NAMES)}
 _ENERGY = ("e_heating_kwh", "e_cooling_kwh", "e_dehum_kwh", "e_humidifier_kwh", "e_lights_kwh",
            "e_fans_kwh", "e_pump_kwh")
 _ENERGY_IDX = np.array([_O[n] for n in _ENERGY])
+_OBS = ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3", "ec_ds_m",
+        "ppfd_umol_m2_s")
+_OBS_IDX = np.array([_O[n] for n in _OBS])
 
 
 @dataclass(frozen=True)
@@ -100,11 +103,26 @@ class RewardWeights:
     w4: float = 0.1
 
 
-@dataclass
 class _Recorder:
-    time_s: list = field(default_factory=list)
-    outputs: list = field(default_factory=list)
-    actions: list = field(default_factory=list)
+    """The episode's samples, written in place into buffers sized for the whole episode (memory
+    is only committed as it is written): outputs by column, ``(n_outputs, n_samples, n_zones)``,
+    so that :meth:`FacilityEnv.results` hands out contiguous columns without a gather."""
+
+    def __init__(self, *, n_control: int, samples_per_control: int, n_zones: int) -> None:
+        n = n_control * samples_per_control
+        self.time_s = np.empty(n)
+        self.outputs = np.empty((len(OUTPUT_NAMES), n, n_zones))
+        self.actions = np.empty((n_control, n_zones, N_ACTIONS))
+        self.n = 0  # samples written
+        self.k = 0  # control periods written
+
+    def add(self, time_s: NDArray, out: NDArray, action: NDArray) -> None:
+        m = out.shape[0]
+        self.time_s[self.n:self.n + m] = time_s
+        self.outputs[:, self.n:self.n + m, :] = out.transpose(2, 0, 1)
+        self.actions[self.k] = action
+        self.n += m
+        self.k += 1
 
 
 class FacilityEnv:
@@ -286,11 +304,13 @@ class FacilityEnv:
         self._prev_action = np.zeros((self.n_zones, N_ACTIONS))
         self._energy_prev = np.zeros((self.n_zones, len(_ENERGY)))
         self._water_prev = np.zeros(self.n_zones)
-        self._rec = _Recorder()
+        self._rec = _Recorder(n_control=self.n_control, n_zones=self.n_zones,
+                              samples_per_control=self.steps_per_control // self.record_every)
         self._last_out = None
         self._clock_key = None
         self._no_solar = np.zeros((self.steps_per_control, self.n_zones))
         self._actions4 = np.zeros((1, 1, self.n_zones, N_ACTIONS))
+        self._rec_offsets = np.zeros(0)
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
         return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
@@ -346,9 +366,8 @@ class FacilityEnv:
         i = min(self._k * self.steps_per_control, len(self._step_times) - 1)
         off, lt, price = self._clock()
         minute = int(((self.time_s + off) % 3600.0) // 60.0)  # lt.minute of the local time now
-        obs = {name: out[:, _O[name]].copy() for name in
-               ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3",
-                "ec_ds_m", "ppfd_umol_m2_s")}
+        cols = np.ascontiguousarray(out[:, _OBS_IDX].T)  # one copy; each row a contiguous array
+        obs = dict(zip(_OBS, cols))
         obs.update(time_s=self.time_s, local_hour=lt.hour + minute / 60.0, weekday=lt.weekday() < 5,
                    month=lt.month, t_out_c=float(self._t_out[i]), rh_out_pct=float(self._rh_out[i]),
                    ghi_w_m2=float(self._ghi[i]), price_usd_kwh=price,
@@ -455,18 +474,19 @@ class FacilityEnv:
         self._water_prev = water
         price = self.price_usd_kwh()
         cost = float(d_energy.sum() * price)
+        e_zone_sum = d_energy.sum(axis=0)
         self._totals["cost_usd"] += cost
-        self._totals["energy_kwh"] += d_energy.sum(axis=0)
-        self._rec.time_s.append(self.time_s + (np.arange(out.shape[0]) + 1) * self.record_every * self.dt_s)
-        self._rec.outputs.append(out)
-        self._rec.actions.append(a)
+        self._totals["energy_kwh"] += e_zone_sum
+        if self._rec_offsets.shape[0] != out.shape[0]:
+            self._rec_offsets = (np.arange(out.shape[0]) + 1) * self.record_every * self.dt_s
+        self._rec.add(self.time_s + self._rec_offsets, out, a)
         switching = float(np.abs(a - self._prev_action).sum())
         self._prev_action = a
         self._k += 1
         obs = self._observe(last)
         reward = self._reward(obs, cost, switching)
         truncated = self._k >= self.n_control
-        info = {"energy_kwh": dict(zip(_ENERGY, d_energy.sum(axis=0).tolist())), "cost_usd": cost,
+        info = {"energy_kwh": dict(zip(_ENERGY, e_zone_sum.tolist())), "cost_usd": cost,
                 "water_l": float(d_water.sum()), "price_usd_kwh": price, "switching": switching}
         return obs, reward, False, truncated, info
 
@@ -474,21 +494,21 @@ class FacilityEnv:
         """Paper eq. 14 against each zone's current recipe targets when known (else VPD 1.0 kPa)."""
         w = self.reward_weights
         target = getattr(self, "vpd_target_kpa", None)
-        vpd_t = np.full(self.n_zones, 1.0) if target is None else np.asarray(target, dtype=float)
-        err = float(np.sum((vpd_t - obs["vpd_air_kpa"]) ** 2))
-        viol = float(np.sum(np.maximum(0.0, obs["rh_pct"] - 95.0) ** 2))
+        vpd_t = 1.0 if target is None else np.asarray(target, dtype=float)
+        err = float(((vpd_t - obs["vpd_air_kpa"]) ** 2).sum())
+        viol = float((np.maximum(0.0, obs["rh_pct"] - 95.0) ** 2).sum())
         return -w.w1 * err - w.w2 * cost - w.w3 * switching - w.w4 * viol
 
     def results(self) -> dict[str, NDArray]:
         """Columnar results so far: ``time_s`` (n_samples,), each output (n_samples, n_zones), actions
         (n_control, n_zones, 10) under ``actions``, and ``zone_ids``."""
-        if not self._rec.outputs:
+        rec = self._rec
+        if rec.k == 0:
             raise SimulationError("results(): no step taken yet")
-        out = np.concatenate(self._rec.outputs, axis=0)
-        res: dict = {"time_s": np.concatenate(self._rec.time_s), "zone_ids": list(self.zone_ids)}
+        res: dict = {"time_s": rec.time_s[:rec.n].copy(), "zone_ids": list(self.zone_ids)}
         for name, i in _O.items():
-            res[name] = np.ascontiguousarray(out[:, :, i])
-        res["actions"] = np.stack(self._rec.actions)
+            res[name] = rec.outputs[i, :rec.n].copy()
+        res["actions"] = rec.actions[:rec.k].copy()
         res["cost_usd"] = self._totals["cost_usd"]
         return res
 
