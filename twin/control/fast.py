@@ -14,16 +14,18 @@ The arithmetic is written operation for operation like the numpy version (same o
 floating-point operations, no ``fastmath``), so both give the same actions to the last bit;
 ``tests/twin/control/test_control_fast.py`` checks it against ``act_reference`` and against
 trajectories stored from the code before this module existed. Transcendental functions (the
-economiser's vapour pressures) stay in numpy, whose ``exp`` may differ from libm's in the last
-ulp.
+economiser's vapour pressures, the decomposition) use libm's ``exp``/``log``, which numpy's
+equal on x86-64 without AVX-512 (numpy's AVX-512 versions may differ in the last ulp).
 """
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
-__all__ = ["act_kernel", "irrigation_fraction"]
+__all__ = ["act_kernel", "decomposition_kernel", "irrigation_fraction"]
 
 # action channels (twin.physics.ACTION_NAMES order)
 _HEAT, _COOL, _DEHUM, _HUMID, _CO2, _LIGHT, _VENT, _SCREEN, _FAN, _IRR = range(10)
@@ -44,10 +46,10 @@ def _clip(x, lo, hi):
 @nb.njit(cache=True)
 def act_kernel(
     cascade, econ_kind,
-    t_air, rh, t_ok, rh_ok, co2, t_out, time_s,
+    t_air, rh, co2, t_out, time_s,
     t_sp, rh_sp, db_t, db_rh,
     t_min, vent_max, light_frac, co2_sp, irr_frac, screen_close, is_day,
-    e_in, e_out,
+    e_out, mag_a, mag_b, mag_c,
     has_heat, has_cool, has_dehum, has_hum, has_econ, has_vent, has_screen, econ_high_limit,
     kp, ki, kd, sign, u, e1, e2, u_min, u_max,
     mode_cool, mode_dehum,
@@ -64,6 +66,9 @@ def act_kernel(
     ``econ_kind`` 0 = dry-bulb high limit (BaselinePolicy), 1 = differential (CascadePolicy's
     default). The PID state ``u, e1, e2`` and gains are stacked (heat, cool, dehum, hum) x n.
     ``mode_cool`` / ``mode_dehum`` must already be initialised by the caller (first call).
+    Non-finite readings are replaced by 24 degC and 60 %RH for the loops (the failsafe holds
+    those zones' outputs anyway); ``e_out`` is the outdoor vapour pressure [kPa] and
+    ``mag_a, mag_b, mag_c`` the Magnus constants of eq. (1) for the indoor one.
     """
     n = t_air.shape[0]
     w_t = 2.0 * db_t
@@ -71,6 +76,8 @@ def act_kernel(
     for z in range(n):
         ts = t_sp[z]
         rs = rh_sp[z]
+        t_okz = t_air[z] if np.isfinite(t_air[z]) else 24.0
+        rh_okz = rh[z] if np.isfinite(rh[z]) else 60.0
         # ---- loop setpoints and process values (heat, cool, dehum, hum)
         if cascade:
             mc = mode_cool[z]
@@ -92,13 +99,13 @@ def act_kernel(
         for lp in range(4):
             j = lp * n + z
             if lp == 0:
-                sp, pv = sp0, t_ok[z]
+                sp, pv = sp0, t_okz
             elif lp == 1:
-                sp, pv = sp1, t_ok[z]
+                sp, pv = sp1, t_okz
             elif lp == 2:
-                sp, pv = sp2, rh_ok[z]
+                sp, pv = sp2, rh_okz
             else:
-                sp, pv = sp3, rh_ok[z]
+                sp, pv = sp3, rh_okz
             e = sign[j] * (sp - pv)
             first = np.isnan(e1[j])
             e1v = e if first else e1[j]
@@ -126,18 +133,19 @@ def act_kernel(
         if econ_kind == 0:
             ok = (t_out < econ_high_limit[z]) and (t_out < t_air[z] - 1.0)
         else:
+            e_in = mag_a * math.exp(mag_b * t_air[z] / (t_air[z] + mag_c)) * rh[z] / 100.0
             too_dry = rh[z] < rs - db_rh
             if too_dry:
-                moisture_ok = e_out >= e_in[z]
+                moisture_ok = e_out >= e_in
             else:
-                moisture_ok = (e_out <= e_in[z]) or (rh[z] < rs)
+                moisture_ok = (e_out <= e_in) or (rh[z] < rs)
             ok = (t_out < t_air[z] - 1.0) and moisture_ok
         econ = ok and has_econ[z]
         vm = vent_max[z]
         oa = min(1.0, 2.0 * u_cool) if econ else 0.0
         fan = oa * min(vm, 1.0)
         cool = (max(0.0, 2.0 * u_cool - 1.0) if econ else u_cool) * (1.0 if has_cool[z] else 0.0)
-        if cascade and dehum > 0.01 and t_ok[z] > t_min[z] + 0.5:
+        if cascade and dehum > 0.01 and t_okz > t_min[z] + 0.5:
             heat = 0.0
         # ---- interlock (VecInterlock.step): heat/cool, then humidify/dehumidify
         conf = 0
@@ -216,7 +224,7 @@ def act_kernel(
             a4 = _clip((c_sp - co2[z]) / 200.0, 0.0, 1.0)
         a8 = 0.0 if has_vent[z] else fan
         a6 = min(oa, vm) if has_vent[z] else 0.0
-        night_cold = (not is_day[z]) and (t_out < t_ok[z] - 5.0)
+        night_cold = (not is_day[z]) and (t_out < t_okz - 5.0)
         sc = screen_close[z]
         scr = (1.0 if night_cold else 0.0) if np.isnan(sc) else sc
         a7 = scr if has_screen[z] else 0.0
@@ -263,3 +271,96 @@ def irrigation_fraction(since_on_h, per_h, events_h, dur_h, is_day, out):
             if ov > 0.0:
                 s += ov
         out[z] = min(s / per_h, 1.0)
+
+
+# ----------------------------------------------------------------------------- decomposition
+@nb.njit(cache=True, inline="always")
+def _t_of_es(e, a, b, c):
+    x = math.log(max(e, 1e-12) / a)
+    return c * x / (b - x)
+
+
+@nb.njit(cache=True, inline="always")
+def _rh_star(t, vpd, a, b, c):
+    return 100.0 * (1.0 - vpd / (a * math.exp(b * t / (t + c))))
+
+
+@nb.njit(cache=True, inline="always")
+def _drh_dt(t, vpd, a, b, c):
+    es = a * math.exp(b * t / (t + c))
+    return 100.0 * vpd * b * c / ((t + c) * (t + c) * es)
+
+
+@nb.njit(cache=True, inline="always")
+def _cost(t, vpd, tc, rc, ah, ac, ad, am, a, b, c):
+    r = _rh_star(t, vpd, a, b, c)
+    return (ah * max(t - tc, 0.0) + ac * max(tc - t, 0.0)
+            + ad * max(rc - r, 0.0) + am * max(r - rc, 0.0))
+
+
+@nb.njit(cache=True)
+def decomposition_kernel(vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am, a, b, c,
+                         t_out, rh_out, cost_out, feasible_out):
+    """:func:`twin.control.policies.solve_decomposition_air` for 1-D arrays (one loop over
+    zones, the numpy version's operations in the same order; ``a, b, c`` are the Magnus
+    constants of eq. 1)."""
+    inf = np.inf
+    ct = np.empty(5)
+    cc = np.empty(5)
+    for z in range(vpd.shape[0]):
+        v, tcz, rcz = vpd[z], tc[z], rc[z]
+        t_a = _t_of_es(v / (1.0 - rmin[z] / 100.0), a, b, c) if rmin[z] < 100.0 else inf
+        t_b = _t_of_es(v / (1.0 - rmax[z] / 100.0), a, b, c) if rmax[z] < 100.0 else inf
+        t_rh = _t_of_es(v / max(1.0 - rcz / 100.0, 1e-12), a, b, c) if rcz < 100.0 else inf
+        lo = max(tmin[z], t_a)
+        hi = min(tmax[z], t_b)
+        feas = lo <= hi
+        lo_f = lo if feas else tmin[z]
+        hi_f = hi if feas else tmin[z]
+        ct[0] = lo_f
+        ct[1] = hi_f
+        ct[2] = tcz if (lo_f < tcz and tcz < hi_f) else lo_f
+        ct[3] = t_rh if (lo_f <= t_rh and t_rh <= hi_f) else lo_f
+        p0 = max(tcz, lo_f)
+        p1 = min(t_rh if np.isfinite(t_rh) else hi_f, hi_f)
+        ratio = ah[z] / ad[z] if ad[z] > 0 else inf
+        has = (p1 > p0) and (ad[z] > 0) and (_drh_dt(p0, v, a, b, c) >= ratio) and (
+            _drh_dt(p1, v, a, b, c) <= ratio)
+        x = lo_f
+        if has:
+            a_, b_ = p0, p1
+            for _ in range(16):
+                mid = 0.5 * (a_ + b_)
+                if _drh_dt(mid, v, a, b, c) > ratio:
+                    a_ = mid
+                else:
+                    b_ = mid
+            x = 0.5 * (a_ + b_)
+            for _ in range(4):
+                d1 = _drh_dt(x, v, a, b, c)
+                d2 = -d1 * (2.0 / (x + c) + b * c / ((x + c) * (x + c)))
+                x = min(max(x - (d1 - ratio) / d2, a_), b_)
+        ct[4] = x
+        best = inf
+        for k in range(5):
+            cc[k] = _cost(ct[k], v, tcz, rcz, ah[z], ac[z], ad[z], am[z], a, b, c)
+            if cc[k] < best:
+                best = cc[k]
+        lim = best + 1e-12 * (1.0 + abs(best))
+        kbest = 0
+        dbest = inf
+        for k in range(5):
+            dist = abs(ct[k] - tcz) if cc[k] <= lim else inf
+            if dist < dbest:
+                dbest = dist
+                kbest = k
+        t_fb = min(max(tcz, tmin[z]), tmax[z])
+        if feas:
+            t_out[z] = ct[kbest]
+            rh_out[z] = _rh_star(ct[kbest], v, a, b, c)
+            cost_out[z] = cc[kbest]
+        else:
+            t_out[z] = t_fb
+            rh_out[z] = min(max(_rh_star(t_fb, v, a, b, c), rmin[z]), rmax[z])
+            cost_out[z] = np.nan
+        feasible_out[z] = feas

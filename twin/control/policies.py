@@ -74,7 +74,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin import psychro
-from twin.control.fast import act_kernel
+from twin.control.fast import act_kernel, decomposition_kernel
 from twin.control.nn_tuner import NeuralGainTuner, SelfTuningPID
 from twin.control.pid import gains_from_standard
 from twin.control.precool import PreCooling
@@ -284,6 +284,31 @@ def solve_decomposition_air(
     alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
 ) -> AirDecomposition:
     """Exact air-mode solution of eqs. (6)-(9) for many zones at once.
+
+    Compiled (:func:`twin.control.fast.decomposition_kernel`, one loop over zones) with the
+    operations of :func:`solve_decomposition_air_reference` in the same order; its docstring
+    describes the method. (The two agree to the last bit where numpy's ``exp``/``log`` are
+    libm's, as on x86-64 without AVX-512; elsewhere to about one ulp.)
+    """
+    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
+        vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+        alpha_heat, alpha_cool, alpha_dehum, alpha_hum)))
+    shape = arrs[0].shape
+    flat = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in arrs]
+    n = flat[0].size
+    t, rh, cost = np.empty(n), np.empty(n), np.empty(n)
+    feasible = np.empty(n, dtype=bool)
+    decomposition_kernel(*flat, _A, _B, _C, t, rh, cost, feasible)
+    return AirDecomposition(t_c=t.reshape(shape), rh_pct=rh.reshape(shape),
+                            cost=cost.reshape(shape), feasible=feasible.reshape(shape))
+
+
+def solve_decomposition_air_reference(
+    *, vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+    alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
+) -> AirDecomposition:
+    """Exact air-mode solution of eqs. (6)-(9) for many zones at once, with numpy (the
+    reference of the compiled :func:`solve_decomposition_air`).
 
     Same candidates as :func:`twin.control.decomposition.solve_decomposition` (air mode): the
     feasible interval's ends (RH bounds as T bounds through the closed-form inverse of eq. 1),
@@ -753,8 +778,6 @@ class _ZonePolicy:
         self.targets = tg
         t_air = np.asarray(obs["t_air_c"], dtype=float)
         rh = np.asarray(obs["rh_pct"], dtype=float)
-        t_ok = np.where(np.isfinite(t_air), t_air, 24.0)
-        rh_ok = np.where(np.isfinite(rh), rh, 60.0)
         t_sp, rh_sp = self.setpoints(obs, tg)
         self.t_sp, self.rh_sp = t_sp, rh_sp
         cascade = isinstance(self, CascadePolicy)
@@ -763,10 +786,11 @@ class _ZonePolicy:
             econ_kind = 1
             rh_out = float(obs["rh_out_pct"])  # type: ignore[arg-type]
             e_out = _A * math.exp(_B * t_out / (t_out + _C)) * rh_out / 100.0
-            e_in = _A * np.exp(_B * t_air / (t_air + _C)) * rh / 100.0
         else:
-            econ_kind, e_out, e_in = 0, 0.0, t_air
+            econ_kind, e_out = 0, 0.0
         if cascade and self._mode_cool is None:  # type: ignore[attr-defined]
+            t_ok = np.where(np.isfinite(t_air), t_air, 24.0)
+            rh_ok = np.where(np.isfinite(rh), rh, 60.0)
             self._mode_cool = t_ok > t_sp  # type: ignore[attr-defined]
             self._mode_dehum = rh_ok > rh_sp  # type: ignore[attr-defined]
         modes = (self._mode_cool, self._mode_dehum) if cascade else (  # type: ignore[attr-defined]
@@ -775,11 +799,11 @@ class _ZonePolicy:
                                    self.interlock, self.failsafe)
         out = np.empty((self.n, 10))
         act_kernel(
-            cascade, econ_kind, t_air, rh, t_ok, rh_ok, np.asarray(obs["co2_ppm"], dtype=float),
+            cascade, econ_kind, t_air, rh, np.asarray(obs["co2_ppm"], dtype=float),
             t_out, float(obs["time_s"]),  # type: ignore[arg-type]
             np.asarray(t_sp, dtype=float), np.asarray(rh_sp, dtype=float), self.db_t_k,
             self.db_rh_pct, tg.t_min_c, tg.vent_max, tg.light_frac, tg.co2_ppm,
-            tg.irrigation_frac, tg.screen_close, tg.is_day, e_in, e_out,
+            tg.irrigation_frac, tg.screen_close, tg.is_day, e_out, _A, _B, _C,
             eq.has_heat, eq.has_cool, eq.has_dehum, eq.has_hum, eq.has_econ, eq.has_vent,
             eq.has_screen, eq.econ_high_limit_c,
             pid.kp, pid.ki, pid.kd, pid.sign, pid.u, pid.e1, pid.e2, pid.u_min, pid.u_max,
