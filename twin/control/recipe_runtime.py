@@ -454,21 +454,8 @@ class RecipeRuntime:
         acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
         if not self._rule_plan:
             return acts
-        makers = {
-            "outdoor_t_c": lambda: np.full(n, float(obs["t_out_c"])),  # type: ignore[arg-type]
-            "outdoor_rh_pct": lambda: np.full(n, float(obs["rh_out_pct"])),  # type: ignore[arg-type]
-            "ghi_w_m2": lambda: np.full(n, float(obs["ghi_w_m2"])),  # type: ignore[arg-type]
-            "t_air_c": lambda: np.asarray(obs["t_air_c"], dtype=float),
-            "rh_pct": lambda: np.asarray(obs["rh_pct"], dtype=float),
-            "vpd_kpa": lambda: np.asarray(obs["vpd_air_kpa"], dtype=float),
-            "co2_ppm": lambda: np.asarray(obs["co2_ppm"], dtype=float),
-            "ppfd_umol_m2_s": lambda: np.asarray(obs["ppfd_umol_m2_s"], dtype=float),
-            "vwc_pct": lambda: 100.0 * np.asarray(obs["vwc_m3_m3"], dtype=float),
-            "hour": lambda: np.full(n, local_h),
-            "day_of_stage": lambda: dos,
-            "price_usd_kwh": lambda: np.full(n, float(obs["price_usd_kwh"])),  # type: ignore[arg-type]
-        }
-        variables: dict[str, Array] = {k: makers[k]() for k in self._rule_names}
+        variables: dict[str, Array] = {k: self._variable(k, obs, local_h=local_h, dos=dos)
+                                       for k in self._rule_names}
         conds: dict[str, NDArray[np.bool_]] = {}
         touched: set[str] = set()
         for r, mask in self._rule_plan:
@@ -497,6 +484,25 @@ class RecipeRuntime:
         return acts
 
     _rule_plan: list | None = None
+
+    def _variable(self, name: str, obs: Mapping[str, object], *, local_h: float,
+                  dos: Array) -> Array:
+        """One rule variable of :data:`twin.spec.recipe.RULE_VARIABLES` over all zones."""
+        n = self.n_zones
+        if name in self._OBS_ZONE:
+            a = np.asarray(obs[self._OBS_ZONE[name]], dtype=float)
+            return 100.0 * a if name == "vwc_pct" else a
+        if name in self._OBS_SITE:
+            return np.full(n, float(obs[self._OBS_SITE[name]]))  # type: ignore[arg-type]
+        if name == "hour":
+            return np.full(n, local_h)
+        assert name == "day_of_stage", name
+        return dos
+
+    _OBS_ZONE = {"t_air_c": "t_air_c", "rh_pct": "rh_pct", "vpd_kpa": "vpd_air_kpa",
+                 "co2_ppm": "co2_ppm", "ppfd_umol_m2_s": "ppfd_umol_m2_s", "vwc_pct": "vwc_m3_m3"}
+    _OBS_SITE = {"outdoor_t_c": "t_out_c", "outdoor_rh_pct": "rh_out_pct", "ghi_w_m2": "ghi_w_m2",
+                 "price_usd_kwh": "price_usd_kwh"}
 
     def targets(self, obs: Mapping[str, object]) -> ZoneTargets:
         """Targets for the control period that starts at ``obs["time_s"]``.

@@ -105,13 +105,13 @@ class RewardWeights:
 
 class _Recorder:
     """The episode's samples, written in place into buffers sized for the whole episode (memory
-    is only committed as it is written): outputs by column, ``(n_outputs, n_samples, n_zones)``,
-    so that :meth:`FacilityEnv.results` hands out contiguous columns without a gather."""
+    is only committed as it is written, one contiguous block per control period);
+    :meth:`FacilityEnv.results` turns the outputs into columns in one transposing copy."""
 
     def __init__(self, *, n_control: int, samples_per_control: int, n_zones: int) -> None:
         n = n_control * samples_per_control
         self.time_s = np.empty(n)
-        self.outputs = np.empty((len(OUTPUT_NAMES), n, n_zones))
+        self.outputs = np.empty((n, n_zones, len(OUTPUT_NAMES)))
         self.actions = np.empty((n_control, n_zones, N_ACTIONS))
         self.n = 0  # samples written
         self.k = 0  # control periods written
@@ -119,7 +119,7 @@ class _Recorder:
     def add(self, time_s: NDArray, out: NDArray, action: NDArray) -> None:
         m = out.shape[0]
         self.time_s[self.n:self.n + m] = time_s
-        self.outputs[:, self.n:self.n + m, :] = out.transpose(2, 0, 1)
+        self.outputs[self.n:self.n + m] = out
         self.actions[self.k] = action
         self.n += m
         self.k += 1
@@ -506,8 +506,9 @@ class FacilityEnv:
         if rec.k == 0:
             raise SimulationError("results(): no step taken yet")
         res: dict = {"time_s": rec.time_s[:rec.n].copy(), "zone_ids": list(self.zone_ids)}
+        cols = np.ascontiguousarray(rec.outputs[:rec.n].transpose(2, 0, 1))  # this call's own copy
         for name, i in _O.items():
-            res[name] = rec.outputs[i, :rec.n].copy()
+            res[name] = cols[i]
         res["actions"] = rec.actions[:rec.k].copy()
         res["cost_usd"] = self._totals["cost_usd"]
         return res
