@@ -126,11 +126,12 @@ class Mechanisms:
         """True when every mechanism has reached its target and stopped."""
         if not self.names:
             return True
+        if not np.array_equal(self._setpoint, self._target):  # still ramping (checked first:
+            return False                                     # it is the cheap test)
         d = self.data
         err = np.abs(d.qpos[self._qadr] - self._target) / self._full
         return bool(
-            np.all(self._setpoint == self._target)
-            and np.all(err < REST_TOLERANCE)
+            np.all(err < REST_TOLERANCE)
             and np.all(np.abs(d.qvel[self._vadr]) / self._full < REST_TOLERANCE)
         )
 
