@@ -451,7 +451,9 @@ class RecipeRuntime:
                     plan.append((r, None if mask.all() else mask))
             self._rule_plan = plan
             self._rule_names = frozenset().union(*(r.condition.names for r, _ in plan))
-        acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
+            # shared by every evaluation: the actions below replace arrays, never write into them
+            self._neutral_acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
+        acts = dict(self._neutral_acts)
         if not self._rule_plan:
             return acts
         variables: dict[str, Array] = {k: self._variable(k, obs, local_h=local_h, dos=dos)
@@ -480,7 +482,7 @@ class RecipeRuntime:
                     touched.add(k)
         for k in (_SCALE_KEYS | _OFFSET_KEYS) & touched:
             lo, hi = RULE_ACTIONS[k]
-            acts[k] = np.clip(acts[k], lo, hi)
+            acts[k] = np.minimum(np.maximum(acts[k], lo), hi)  # np.clip's own definition
         return acts
 
     _rule_plan: list | None = None
