@@ -445,16 +445,16 @@ class ZoneModel:
         """:meth:`advance` for a caller that has already validated its inputs once, e.g.
         :class:`twin.sim.FacilityEnv` stepping one control period at a time: ``actions`` of
         shape ``(1, 1 | n_variants, n_zones, 10)`` in [0, 1] held for all ``n_steps``, weather
-        arrays of ``n_steps`` rows in the ranges :meth:`ZoneWeather.check` enforces. Skips those
-        checks (they cost more than the kernel for one control period of a few dozen zones);
-        the state is still checked to be finite afterwards. Returns the recorded samples
+        arrays of ``n_steps`` rows in the ranges :meth:`ZoneWeather.check` enforces, all
+        C-contiguous float64. Skips those checks (they cost more than the kernel for one control
+        period of a few dozen zones); the state is still checked to be finite afterwards.
+        Returns the recorded samples
         ``(n_variants, n_steps // record_every, n_zones, n_outputs)``."""
         n, rec = int(n_steps), int(record_every)
         out = np.zeros((self.n_variants, n // rec, self.n_zones, len(OUTPUT_NAMES)))
         self._run(
             self._P, self.adjacency.zone_a, self.adjacency.zone_b, self._edge_ua, self.state,
-            self.acc, actions, n, np.ascontiguousarray(t_out_c), np.ascontiguousarray(rh_out_pct),
-            np.ascontiguousarray(wind_m_s), np.ascontiguousarray(solar_w_m2), self.dt_s, n, rec, 0,
+            self.acc, actions, n, t_out_c, rh_out_pct, wind_m_s, solar_w_m2, self.dt_s, n, rec, 0,
             out,
         )
         if not np.all(np.isfinite(self.state)):

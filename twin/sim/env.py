@@ -47,7 +47,7 @@ _O = {n: i for i, n in enumerate(OUTPUT_NAMES)}
 _P = {n: i for i, n in enumerate(PARAM_NAMES)}
 _ENERGY = ("e_heating_kwh", "e_cooling_kwh", "e_dehum_kwh", "e_humidifier_kwh", "e_lights_kwh",
            "e_fans_kwh", "e_pump_kwh")
-_ENERGY_IDX = np.array([_O[n] for n in _ENERGY])
+_ENERGY_WATER_IDX = np.array([_O[n] for n in (*_ENERGY, "water_use_l")])
 _OBS = ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3", "ec_ds_m",
         "ppfd_umol_m2_s")
 _OBS_IDX = np.array([_O[n] for n in _OBS])
@@ -302,14 +302,12 @@ class FacilityEnv:
         self._light_now = np.zeros(self.n_zones)
         self._led_ppfd = np.zeros(self.n_zones)
         self._prev_action = np.zeros((self.n_zones, N_ACTIONS))
-        self._energy_prev = np.zeros((self.n_zones, len(_ENERGY)))
-        self._water_prev = np.zeros(self.n_zones)
+        self._energy_water_prev = np.zeros((self.n_zones, len(_ENERGY) + 1))
         self._rec = _Recorder(n_control=self.n_control, n_zones=self.n_zones,
                               samples_per_control=self.steps_per_control // self.record_every)
         self._last_out = None
         self._clock_key = None
         self._no_solar = np.zeros((self.steps_per_control, self.n_zones))
-        self._actions4 = np.zeros((1, 1, self.n_zones, N_ACTIONS))
         self._rec_offsets = np.zeros(0)
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
@@ -460,18 +458,16 @@ class FacilityEnv:
         i0 = self._k * self.steps_per_control
         i1 = i0 + self.steps_per_control
         # the weather was checked in reset(), the action above and the solar where it is made
-        self._actions4[0, 0] = a
-        out = self._model.advance_checked(self._actions4, self._t_out[i0:i1], self._rh_out[i0:i1],
+        out = self._model.advance_checked(a.reshape(1, 1, self.n_zones, N_ACTIONS), self._t_out[i0:i1], self._rh_out[i0:i1],
                                           self._wind[i0:i1], solar, n_steps=self.steps_per_control,
                                           record_every=self.record_every)
         out = out[0]  # one variant
         last = out[-1]
-        energy = last[:, _ENERGY_IDX]
-        d_energy = energy - self._energy_prev
-        self._energy_prev = energy
-        water = last[:, _O["water_use_l"]]
-        d_water = water - self._water_prev
-        self._water_prev = water
+        ew = last[:, _ENERGY_WATER_IDX]  # the energy meters and the water meter, one gather
+        d_ew = ew - self._energy_water_prev
+        self._energy_water_prev = ew
+        # contiguous, as before: numpy's summation order (and so the cost's last bit) depends on it
+        d_energy, d_water = np.ascontiguousarray(d_ew[:, :-1]), d_ew[:, -1]
         price = self.price_usd_kwh()
         cost = float(d_energy.sum() * price)
         e_zone_sum = d_energy.sum(axis=0)
