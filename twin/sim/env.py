@@ -466,8 +466,9 @@ class FacilityEnv:
         ew = last[:, _ENERGY_WATER_IDX]  # the energy meters and the water meter, one gather
         d_ew = ew - self._energy_water_prev
         self._energy_water_prev = ew
-        # contiguous, as before: numpy's summation order (and so the cost's last bit) depends on it
-        d_energy, d_water = np.ascontiguousarray(d_ew[:, :-1]), d_ew[:, -1]
+        # (a gather along axis 1 comes out column-major, and so do these views, like the separate
+        # gathers before: numpy's summation order, and so the cost's last bit, follows the layout)
+        d_energy, d_water = d_ew[:, :-1], d_ew[:, -1]
         price = self.price_usd_kwh()
         cost = float(d_energy.sum() * price)
         e_zone_sum = d_energy.sum(axis=0)

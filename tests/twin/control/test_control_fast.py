@@ -182,3 +182,20 @@ def test_bench_twin_reports_the_closed_loop_figures():
     else:
         assert fig["greenhouse_closed_loop_zones"] == 5
         assert fig["greenhouse_closed_loop_cpu_s"] > 0
+
+
+def test_episode_cost_reward_and_actions_match_the_recorded_run():
+    """The library path under ``canopy twin simulate``: every action of the run, its cost and
+    its total reward as recorded before the fast path (cost and reward to 1e-12 relative: the
+    summation order of the meters is part of what is compared)."""
+    from twin.sim.policies import make_policy
+    from twin.sim.runner import run_episode
+
+    ref = np.load(REF)
+    fac = load_facility(DATA / "nevada-desert-40k.toml")
+    env = FacilityEnv(fac, start_utc="2025-07-01T00:00:00Z", days=0.25, seed=0)
+    res = run_episode(env, make_policy("baseline", env), seed=0)
+    key = "nevada-desert-40k__baseline"
+    np.testing.assert_allclose(res["actions"], ref[f"{key}__actions"], rtol=0, atol=1e-9)
+    assert res["cost_usd"] == pytest.approx(float(ref[f"{key}__cost_usd"]), rel=1e-12)
+    assert res["total_reward"] == pytest.approx(float(ref[f"{key}__reward"]), rel=1e-12)
