@@ -971,8 +971,9 @@ class CascadePolicy(_ZonePolicy):
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
         t = float(obs["time_s"])  # type: ignore[arg-type]
         src = (tg.vpd_kpa, tg.t_min_c, tg.t_max_c, tg.rh_min_pct, tg.rh_max_pct)
-        if self._held_src is not None and not self._held_nan and all(
-                a is b for a, b in zip(src, self._held_src, strict=True)):
+        h = self._held_src
+        if h is not None and not self._held_nan and src[0] is h[0] and src[1] is h[1] \
+                and src[2] is h[2] and src[3] is h[3] and src[4] is h[4]:
             # the runtime handed over the very arrays of the last period (it never writes to
             # them): the key is unchanged without comparing it
             key, changed = self._held_key, False
@@ -1006,15 +1007,27 @@ class CascadePolicy(_ZonePolicy):
         else:
             t_sp, rh_sp = self._held
         self._held_key = key
-        shift = None if self.precool is None else self.precool.shift_k(obs, forecast=self.forecast,
-                                                                       n=self.n)
-        if shift is not None and shift.any():  # (a zero shift leaves the setpoints as they are)
+        pc = self.precool
+        # PreCooling.shift_k is np.full(n, plan(t)) (zeros when disabled); a zero shift leaves the
+        # setpoints as they are
+        off = pc.plan(t, forecast=self.forecast) if pc is not None and pc.enabled else 0.0
+        if off != 0.0:
+            # the same offset on the same (never written) arrays gives the same setpoints: reuse
+            ck = (t_sp, rh_sp, tg.t_min_c, tg.t_max_c, tg.vpd_kpa, tg.rh_min_pct, tg.rh_max_pct)
+            c = self._shift_cache
+            if type(pc) is PreCooling and c is not None and c[0] == off and all(
+                    x is y for x, y in zip(c[1], ck, strict=True)):
+                return c[2]
+            shift = pc.shift_k(obs, forecast=self.forecast, n=self.n)  # type: ignore[union-attr]
             t_new = np.clip(t_sp + shift, tg.t_min_c + self.margin_t_k,
                             tg.t_max_c - self.margin_t_k)
             # keep the VPD target: RH follows T on the constraint curve (eq. 8)
             rh_new = np.clip(_rh_star(t_new, tg.vpd_kpa), tg.rh_min_pct, tg.rh_max_pct)
             t_sp, rh_sp = np.where(shift != 0, t_new, t_sp), np.where(shift != 0, rh_new, rh_sp)
+            self._shift_cache = (off, ck, (t_sp, rh_sp))
         return t_sp, rh_sp
+
+    _shift_cache: tuple | None = None
 
     def economiser_ok(self, obs, tg: ZoneTargets) -> BoolArray:
         if self.economiser == "dry_bulb":

@@ -61,9 +61,10 @@ def _policy(kind, fac, gains, env, **kw):
     ("cascade", {"vpd_float": False, "economiser": "dry_bulb"}),
 ])
 def test_compiled_act_matches_numpy_reference(nevada, nevada_gains, kind, kw):
-    """Lock-step over 6 h of summer (with a sensor lost for 10 min in two zones, so the
-    failsafe path runs): the same actions to the last bit, the same protection counters."""
-    env = FacilityEnv(nevada, start_utc="2025-07-01T12:00:00Z", days=0.25, seed=3)
+    """Lock-step over 6 h of a summer afternoon (pre-cooling, then coasting through the
+    on-peak start; a sensor lost for 10 min in two zones, so the failsafe path runs): the same
+    actions to the last bit, the same protection counters."""
+    env = FacilityEnv(nevada, start_utc="2025-07-01T17:00:00Z", days=0.25, seed=3)
     kw = dict(kw)
     if kw.pop("precool", None):
         kw["precool"] = PreCooling(nevada.tariff, time_zone=nevada.location.time_zone)
@@ -93,6 +94,8 @@ def test_compiled_act_matches_numpy_reference(nevada, nevada_gains, kind, kw):
     np.testing.assert_array_equal(fast.failsafe.alarms, ref.failsafe.alarms)
     np.testing.assert_array_equal(fast.pid.u, ref.pid.u)
     assert fast.failsafe.alarms.sum() == 2  # one per lost sensor episode
+    if kind == "cascade" and fast.precool is not None:
+        assert fast.precool.mode == "coast" and fast._shift_cache is not None
     assert n_cool > 0  # the run exercised the loops (a summer afternoon in Nevada)
     assert fast.guard_cool.starts.sum() > 0
 
