@@ -537,9 +537,14 @@ class RecipeRuntime:
             self._stage_key = key
         v = self._v
         if t >= self._rule_next:
-            self._acts = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
+            new = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
+            old = getattr(self, "_acts", None)
+            # the same actions to the bit keep the held targets (and their identity, which the
+            # cascade's setpoint cache keys on)
+            if old is None or any(new[k].tobytes() != old[k].tobytes() for k in new):
+                self._acts = new
+                self._cache = None
             self._rule_next = t + self.rule_period_s
-            self._cache = None
         acts = self._acts
         since_on_h = (local_h - self.lights_on_local_h) % 24.0
         is_day = since_on_h < v["photoperiod_h"]
