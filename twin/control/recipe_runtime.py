@@ -552,21 +552,29 @@ class RecipeRuntime:
         # day/night: computed when one of them changes, held otherwise (the arrays are never
         # written to after they are made, so sharing them between periods is safe)
         c = self._cache
-        if c is None or c[0] is not v or not np.array_equal(c[1], is_day):
-            c = self._cache = (v, is_day, self._fixed_targets(v, acts, is_day))
+        day_key = is_day.tobytes()
+        if c is None or c[0] is not v or c[1] != day_key:
+            c = self._cache = (v, day_key, self._fixed_targets(v, acts, is_day))
+            self._last = None
         f = c[2]
         irr_frac = np.empty(n)
         irrigation_fraction(since_on_h, self.control_period_s / 3600.0, v["events_h"],
                             f["dur_h"], is_day, irr_frac)
-        return ZoneTargets(
+        last = self._last
+        if last is not None and last[0] == irr_frac.tobytes():
+            return last[1]  # nothing changed since the last period: the same (frozen) targets
+        tg = ZoneTargets(
             is_day=is_day, stage=f["stage"], day_of_stage=v["dos"], vpd_kpa=f["vpd"],
             t_min_c=f["t_min"], t_max_c=f["t_max"], rh_min_pct=f["rh_min"], rh_max_pct=f["rh_max"],
             t_offset_c=acts["t_offset_c"], rh_offset_pct=acts["rh_offset_pct"],
             light_frac=f["light"], co2_ppm=f["co2"], irrigation_frac=irr_frac, ec_ms_cm=f["ec"],
             vent_max=f["vent_max"], screen_close=acts["screen_close_fraction"],
         )
+        self._last = (irr_frac.tobytes(), tg)
+        return tg
 
     _cache: tuple | None = None
+    _last: tuple | None = None
 
     def _fixed_targets(self, v: dict, acts: dict, is_day: NDArray[np.bool_]) -> dict:
         """The targets :meth:`targets_reference` computes that do not change within a stage

@@ -457,7 +457,7 @@ class ZoneModel:
             self.acc, actions, n, t_out_c, rh_out_pct, wind_m_s, solar_w_m2, self.dt_s, n, rec, 0,
             out,
         )
-        if not np.all(np.isfinite(self.state)):
+        if not np.isfinite(self.state).all():
             raise SimulationError("state: expected finite values after the step, found NaN or inf")
         return out
 

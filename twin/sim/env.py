@@ -493,7 +493,9 @@ class FacilityEnv:
         target = getattr(self, "vpd_target_kpa", None)
         vpd_t = 1.0 if target is None else np.asarray(target, dtype=float)
         err = float(((vpd_t - obs["vpd_air_kpa"]) ** 2).sum())
-        viol = float((np.maximum(0.0, obs["rh_pct"] - 95.0) ** 2).sum())
+        rh = obs["rh_pct"]
+        # (a sum of zeros when no zone is above 95 %; NaN still propagates)
+        viol = 0.0 if rh.max() <= 95.0 else float((np.maximum(0.0, rh - 95.0) ** 2).sum())
         return -w.w1 * err - w.w2 * cost - w.w3 * switching - w.w4 * viol
 
     def results(self) -> dict[str, NDArray]:
