@@ -398,36 +398,67 @@ class RecipeRuntime:
                "rh_max_pct", "photoperiod_h", "ppfd_umol_m2_s", "co2_ppm", "ec_ms_cm")
 
     def _stage_arrays(self, day_cycle: Array) -> dict[str, Array]:
-        """Stage index, day of stage, stage fields and irrigation events per zone."""
+        """Stage index, day of stage, stage fields and irrigation events per zone.
+
+        The stage boundaries of each recipe and each zone's fields and events per stage are
+        worked out once (:meth:`_stage_row`); an hourly call only locates the stages."""
         n = self.n_zones
-        out: dict[str, Array] = {f: np.zeros(n) for f in self._FIELDS}
-        out["stage"] = np.zeros(n)
-        out["dos"] = np.zeros(n)
         n_ev = max((s.irrigation.events_per_day for r in self.recipes for s in r.stages), default=0)
-        ev = np.full((n, max(n_ev, 1)), np.nan)
-        dur = np.zeros(n)
+        m = max(n_ev, 1)
+        rows, evs, durs, stage, dos = [], [], [], [], []
         for i, rec in enumerate(self.recipes):
             d = float(day_cycle[i])
-            acc = 0.0
+            accs, ends = self._stage_bounds(rec)
             k = len(rec.stages) - 1
-            for j, st in enumerate(rec.stages):
-                if d < acc + st.duration_days:
-                    k = j
+            acc = accs[-1]  # past every stage: the last one, counted from the cycle's end
+            for j, end in enumerate(ends):
+                if d < end:
+                    k, acc = j, accs[j]
                     break
+            vals, ev, du = self._stage_row(i, k, m)
+            rows.append(vals)
+            evs.append(ev)
+            durs.append(du)
+            stage.append(float(k))
+            dos.append(d - acc)
+        cols = np.array(rows, dtype=float).reshape(n, len(self._FIELDS)).T.copy()
+        out: dict[str, Array] = dict(zip(self._FIELDS, cols))
+        out["stage"] = np.array(stage, dtype=float)
+        out["dos"] = np.array(dos, dtype=float)
+        out["events_h"] = np.array(evs, dtype=float).reshape(n, m)  # type: ignore[assignment]
+        out["event_dur_h"] = np.array(durs, dtype=float)
+        return out
+
+    def _stage_bounds(self, rec: Recipe) -> tuple[list[float], list[float]]:
+        """Cumulative start of each stage and its end [day] (summed in stage order)."""
+        memo = self.__dict__.setdefault("_bounds_memo", {})
+        if rec.id not in memo:
+            accs, ends, acc = [], [], 0.0
+            for st in rec.stages:
+                accs.append(acc)
+                ends.append(acc + st.duration_days)
                 acc += st.duration_days
-            st = rec.stages[k]
-            out["stage"][i] = k
-            out["dos"][i] = d - acc
-            for f in self._FIELDS:
-                out[f][i] = getattr(st, f)
+            accs.append(acc)
+            memo[rec.id] = (accs, ends)
+        return memo[rec.id]
+
+    def _stage_row(self, i: int, k: int, m: int) -> tuple[list[float], list[float], float]:
+        """Zone ``i`` in stage ``k``: the stage fields, ``m`` event times [h] (NaN-padded) and
+        the event duration [h]."""
+        memo = self.__dict__.setdefault("_row_memo", {})
+        key = (i, k, m)
+        if key not in memo:
+            st = self.recipes[i].stages[k]
+            vals = [float(getattr(st, f)) for f in self._FIELDS]
+            ev = np.full(m, np.nan)
+            du = 0.0
             sch = st.irrigation
             if sch.events_per_day > 0 and self.irr_flow_l_s[i] > 0:
-                ev[i, : sch.events_per_day] = sch.first_event_h + sch.interval_h * np.arange(
+                ev[: sch.events_per_day] = sch.first_event_h + sch.interval_h * np.arange(
                     sch.events_per_day)
-                dur[i] = sch.volume_l_m2 * self.canopy_m2[i] / self.irr_flow_l_s[i] / 3600.0
-        out["events_h"] = ev  # type: ignore[assignment]
-        out["event_dur_h"] = dur
-        return out
+                du = sch.volume_l_m2 * self.canopy_m2[i] / self.irr_flow_l_s[i] / 3600.0
+            memo[key] = (vals, ev.tolist(), float(du))
+        return memo[key]
 
     #: Rules are evaluated every this many seconds (the edge rule engine's period) and their
     #: actions held in between [s].
@@ -463,8 +494,10 @@ class RecipeRuntime:
         for r, mask in self._rule_plan:
             cond = conds.get(r.condition.text)
             if cond is None:
-                cond = conds[r.condition.text] = np.broadcast_to(
-                    r.condition.evaluate(variables), (n,))
+                cond = r.condition.evaluate(variables)
+                if cond.shape != (n,):
+                    cond = np.broadcast_to(cond, (n,))
+                conds[r.condition.text] = cond
             for branch, m in ((r.then, cond), (r.else_, None)):
                 if not branch:
                     continue

@@ -309,6 +309,10 @@ class FacilityEnv:
         self._clock_key = None
         self._no_solar = np.zeros((self.steps_per_control, self.n_zones))
         self._rec_offsets = np.zeros(0)
+        i_obs = np.minimum(np.arange(self.n_control + 1) * self.steps_per_control, len(self._step_times) - 1)
+        self._obs_t_out = self._t_out[i_obs].tolist()
+        self._obs_rh_out = self._rh_out[i_obs].tolist()
+        self._obs_ghi = np.asarray(self._ghi)[i_obs].tolist()
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
         return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
@@ -361,15 +365,18 @@ class FacilityEnv:
         return self._clock_val
 
     def _observe(self, out: NDArray) -> dict:
-        i = min(self._k * self.steps_per_control, len(self._step_times) - 1)
+        k = self._k
         off, lt, price = self._clock()
-        minute = int(((self.time_s + off) % 3600.0) // 60.0)  # lt.minute of the local time now
+        t = self.time_s
+        minute = int(((t + off) % 3600.0) // 60.0)  # lt.minute of the local time now
         cols = np.ascontiguousarray(out[:, _OBS_IDX].T)  # one copy; each row a contiguous array
         obs = dict(zip(_OBS, cols))
-        obs.update(time_s=self.time_s, local_hour=lt.hour + minute / 60.0, weekday=lt.weekday() < 5,
-                   month=lt.month, t_out_c=float(self._t_out[i]), rh_out_pct=float(self._rh_out[i]),
-                   ghi_w_m2=float(self._ghi[i]), price_usd_kwh=price,
-                   elapsed_s=self._k * self.control_period_s)
+        # outdoor values at the period's first physics step (the last one after the episode),
+        # as Python floats listed once in reset()
+        obs.update(time_s=t, local_hour=lt.hour + minute / 60.0, weekday=lt.weekday() < 5,
+                   month=lt.month, t_out_c=self._obs_t_out[k], rh_out_pct=self._obs_rh_out[k],
+                   ghi_w_m2=self._obs_ghi[k], price_usd_kwh=price,
+                   elapsed_s=k * self.control_period_s)
         return obs
 
     def forecast(self, *, horizon_s: float, step_s: float = 3600.0) -> dict:
@@ -469,7 +476,7 @@ class FacilityEnv:
         # (a gather along axis 1 comes out column-major, and so do these views, like the separate
         # gathers before: numpy's summation order, and so the cost's last bit, follows the layout)
         d_energy, d_water = d_ew[:, :-1], d_ew[:, -1]
-        price = self.price_usd_kwh()
+        price = self._clock()[2]
         cost = float(d_energy.sum() * price)
         e_zone_sum = d_energy.sum(axis=0)
         self._totals["cost_usd"] += cost
