@@ -553,6 +553,10 @@ class RecipeRuntime:
         Notes
         -----
         The stage is re-read every simulated hour and the rules every :attr:`rule_period_s`.
+        Targets other than the irrigation duty are held until the stage hour, the rule actions
+        or day/night change, and the whole object is returned again while nothing changed
+        (its arrays are shared between periods and must not be written to);
+        :meth:`targets_reference` recomputes everything on every call.
         """
         n = self.n_zones
         t = float(obs["time_s"])  # type: ignore[arg-type]
