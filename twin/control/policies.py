@@ -74,6 +74,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin import psychro
+from twin.control.fast import act_kernel, decomposition_kernel
 from twin.control.nn_tuner import NeuralGainTuner, SelfTuningPID
 from twin.control.pid import gains_from_standard
 from twin.control.precool import PreCooling
@@ -284,6 +285,31 @@ def solve_decomposition_air(
 ) -> AirDecomposition:
     """Exact air-mode solution of eqs. (6)-(9) for many zones at once.
 
+    Compiled (:func:`twin.control.fast.decomposition_kernel`, one loop over zones) with the
+    operations of :func:`solve_decomposition_air_reference` in the same order; its docstring
+    describes the method. (The two agree to the last bit where numpy's ``exp``/``log`` are
+    libm's, as on x86-64 without AVX-512; elsewhere to about one ulp.)
+    """
+    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
+        vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+        alpha_heat, alpha_cool, alpha_dehum, alpha_hum)))
+    shape = arrs[0].shape
+    flat = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in arrs]
+    n = flat[0].size
+    t, rh, cost = np.empty(n), np.empty(n), np.empty(n)
+    feasible = np.empty(n, dtype=bool)
+    decomposition_kernel(*flat, _A, _B, _C, t, rh, cost, feasible)
+    return AirDecomposition(t_c=t.reshape(shape), rh_pct=rh.reshape(shape),
+                            cost=cost.reshape(shape), feasible=feasible.reshape(shape))
+
+
+def solve_decomposition_air_reference(
+    *, vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+    alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
+) -> AirDecomposition:
+    """Exact air-mode solution of eqs. (6)-(9) for many zones at once, with numpy (the
+    reference of the compiled :func:`solve_decomposition_air`).
+
     Same candidates as :func:`twin.control.decomposition.solve_decomposition` (air mode): the
     feasible interval's ends (RH bounds as T bounds through the closed-form inverse of eq. 1),
     T_cur, T_rh (RH*(T_rh) = RH_cur, closed form) and the interior stationary point of the
@@ -325,21 +351,26 @@ def solve_decomposition_air(
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(ad > 0, ah / ad, np.inf)
     has = (p1 > p0) & (ad > 0) & (_drh_dt(p0, vpd) >= ratio) & (_drh_dt(p1, vpd) <= ratio)
-    a_, b_ = p0.copy(), np.where(has, p1, p0)
-    for _ in range(16):
-        mid = 0.5 * (a_ + b_)
-        up = _drh_dt(mid, vpd) > ratio  # root lies to the right
-        a_ = np.where(up, mid, a_)
-        b_ = np.where(up, b_, mid)
-    # Newton on g(T) = dRH*/dT - ratio, kept inside the bracket:
-    # g'(T) = -dRH*/dT (2/(T+C) + B C/(T+C)^2)
-    x = 0.5 * (a_ + b_)
-    rr = np.where(has, ratio, 0.0)
-    for _ in range(4):
-        d1 = _drh_dt(x, vpd)
-        d2 = -d1 * (2.0 / (x + _C) + _B * _C / (x + _C) ** 2)
-        x = np.clip(x - (d1 - rr) / d2, a_, b_)
-    cands.append(np.where(has, x, lo_f))
+    x_all = lo_f.copy()
+    if has.any():
+        # the root search only where the piece has a root (element-wise: the same numbers as
+        # over all zones, whose other results would be discarded)
+        sel = np.flatnonzero(has) if has.ndim else ()
+        a_, b_, rr, vs = p0[sel].copy(), p1[sel], ratio[sel], vpd[sel]
+        for _ in range(16):
+            mid = 0.5 * (a_ + b_)
+            up = _drh_dt(mid, vs) > rr  # root lies to the right
+            a_ = np.where(up, mid, a_)
+            b_ = np.where(up, b_, mid)
+        # Newton on g(T) = dRH*/dT - ratio, kept inside the bracket:
+        # g'(T) = -dRH*/dT (2/(T+C) + B C/(T+C)^2)
+        x = 0.5 * (a_ + b_)
+        for _ in range(4):
+            d1 = _drh_dt(x, vs)
+            d2 = -d1 * (2.0 / (x + _C) + _B * _C / (x + _C) ** 2)
+            x = np.clip(x - (d1 - rr) / d2, a_, b_)
+        x_all[sel] = x
+    cands.append(x_all)
     ct = np.stack(cands)
     cc = np.stack([cost(t) for t in cands])
     best = cc.min(axis=0)
@@ -721,6 +752,7 @@ class _ZonePolicy:
                                         rt.band_rh_max_pct - m_rh, rt.band_rh_min_pct + m_rh])
         # zones with ``conditioned = false`` get no actions
         self._off = ~rt.conditioned if not rt.conditioned.all() else None
+        self._no_mode = np.zeros(self.n, dtype=bool)  # mode arrays of the baseline (unused)
 
     # hooks ----------------------------------------------------------------------------------
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
@@ -744,7 +776,58 @@ class _ZonePolicy:
 
     # ----------------------------------------------------------------------------------------
     def act(self, obs: Mapping[str, object]) -> Array:
-        """Actions ``(n_zones, 10)`` in [0, 1] for the control period starting at ``obs``."""
+        """Actions ``(n_zones, 10)`` in [0, 1] for the control period starting at ``obs``.
+
+        The per-period arithmetic runs compiled (:func:`twin.control.fast.act_kernel`, one loop
+        over zones); it computes exactly what :meth:`act_reference` computes with numpy.
+        Subclasses that override a hook, the NN-tuned cooling loop, and facilities with zones
+        without a recipe (setpoint bands, unconditioned zones) use :meth:`act_reference`.
+        """
+        if (self._nn is not None or self._band4 is not None or self._off is not None
+                or type(self) not in (BaselinePolicy, CascadePolicy)):
+            return self.act_reference(obs)
+        tg = self.runtime.targets(obs)
+        self.targets = tg
+        t_air = np.asarray(obs["t_air_c"], dtype=float)
+        rh = np.asarray(obs["rh_pct"], dtype=float)
+        t_sp, rh_sp = self.setpoints(obs, tg)
+        self.t_sp, self.rh_sp = t_sp, rh_sp
+        cascade = isinstance(self, CascadePolicy)
+        t_out = float(obs["t_out_c"])  # type: ignore[arg-type]
+        if cascade and self.economiser == "differential":  # type: ignore[attr-defined]
+            econ_kind = 1
+            rh_out = float(obs["rh_out_pct"])  # type: ignore[arg-type]
+            e_out = _A * math.exp(_B * t_out / (t_out + _C)) * rh_out / 100.0
+        else:
+            econ_kind, e_out = 0, 0.0
+        if cascade and self._mode_cool is None:  # type: ignore[attr-defined]
+            t_ok = np.where(np.isfinite(t_air), t_air, 24.0)
+            rh_ok = np.where(np.isfinite(rh), rh, 60.0)
+            self._mode_cool = t_ok > t_sp  # type: ignore[attr-defined]
+            self._mode_dehum = rh_ok > rh_sp  # type: ignore[attr-defined]
+        modes = (self._mode_cool, self._mode_dehum) if cascade else (  # type: ignore[attr-defined]
+            self._no_mode, self._no_mode)
+        eq, pid, gc, gd, il, fs = (self.eq, self.pid, self.guard_cool, self.guard_dehum,
+                                   self.interlock, self.failsafe)
+        out = np.empty((self.n, 10))
+        act_kernel(
+            cascade, econ_kind, t_air, rh, np.asarray(obs["co2_ppm"], dtype=float),
+            t_out, float(obs["time_s"]),  # type: ignore[arg-type]
+            np.asarray(t_sp, dtype=float), np.asarray(rh_sp, dtype=float), self.db_t_k,
+            self.db_rh_pct, tg.t_min_c, tg.vent_max, tg.light_frac, tg.co2_ppm,
+            tg.irrigation_frac, tg.screen_close, tg.is_day, e_out, _A, _B, _C,
+            eq.has_heat, eq.has_cool, eq.has_dehum, eq.has_hum, eq.has_econ, eq.has_vent,
+            eq.has_screen, eq.econ_high_limit_c,
+            pid.kp, pid.ki, pid.kd, pid.sign, pid.u, pid.e1, pid.e2, pid.u_min, pid.u_max,
+            modes[0], modes[1], il._last, il.conflicts,
+            gc.on, gc._t_change, gc.starts, gd.on, gd._t_change, gd.starts,
+            gc.min_run_s, gc.min_off_s, MIN_STAGE,
+            fs._safe, fs.lost, fs._lost_s, fs.alarms, out)
+        return out
+
+    def act_reference(self, obs: Mapping[str, object]) -> Array:
+        """:meth:`act` written with numpy over zones: the reference the compiled path is tested
+        against, and the path of subclasses that override a hook and of the NN-tuned loop."""
         tg = self.runtime.targets(obs)
         self.targets = tg
         t_air = np.asarray(obs["t_air_c"], dtype=float)
@@ -876,6 +959,8 @@ class CascadePolicy(_ZonePolicy):
         self._next_outer = -math.inf
         self._held: tuple[Array, Array] | None = None
         self._held_key: Array | None = None
+        self._held_src: tuple | None = None
+        self._held_nan = False
         self.solves = 0
         self.infeasible = 0
         self._mode_cool: BoolArray | None = None
@@ -901,8 +986,18 @@ class CascadePolicy(_ZonePolicy):
 
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
         t = float(obs["time_s"])  # type: ignore[arg-type]
-        key = np.concatenate([tg.vpd_kpa, tg.t_min_c, tg.t_max_c, tg.rh_min_pct, tg.rh_max_pct])
-        changed = self._held_key is None or not np.array_equal(key, self._held_key)
+        src = (tg.vpd_kpa, tg.t_min_c, tg.t_max_c, tg.rh_min_pct, tg.rh_max_pct)
+        h = self._held_src
+        if h is not None and not self._held_nan and src[0] is h[0] and src[1] is h[1] \
+                and src[2] is h[2] and src[3] is h[3] and src[4] is h[4]:
+            # the runtime handed over the very arrays of the last period (it never writes to
+            # them): the key is unchanged without comparing it
+            key, changed = self._held_key, False
+        else:
+            key = np.concatenate(src)
+            changed = self._held_key is None or not np.array_equal(key, self._held_key)
+            self._held_nan = bool(np.isnan(key).any())
+        self._held_src = src
         if not self.vpd_float:
             t_sp, rh_sp = nominal_setpoints(tg)
         elif self._held is None or t >= self._next_outer or changed:
@@ -928,14 +1023,27 @@ class CascadePolicy(_ZonePolicy):
         else:
             t_sp, rh_sp = self._held
         self._held_key = key
-        if self.precool is not None:
-            shift = self.precool.shift_k(obs, forecast=self.forecast, n=self.n)
+        pc = self.precool
+        # PreCooling.shift_k is np.full(n, plan(t)) (zeros when disabled); a zero shift leaves the
+        # setpoints as they are
+        off = pc.plan(t, forecast=self.forecast) if pc is not None and pc.enabled else 0.0
+        if off != 0.0:
+            # the same offset on the same (never written) arrays gives the same setpoints: reuse
+            ck = (t_sp, rh_sp, tg.t_min_c, tg.t_max_c, tg.vpd_kpa, tg.rh_min_pct, tg.rh_max_pct)
+            c = self._shift_cache
+            if type(pc) is PreCooling and c is not None and c[0] == off and all(
+                    x is y for x, y in zip(c[1], ck, strict=True)):
+                return c[2]
+            shift = pc.shift_k(obs, forecast=self.forecast, n=self.n)  # type: ignore[union-attr]
             t_new = np.clip(t_sp + shift, tg.t_min_c + self.margin_t_k,
                             tg.t_max_c - self.margin_t_k)
             # keep the VPD target: RH follows T on the constraint curve (eq. 8)
             rh_new = np.clip(_rh_star(t_new, tg.vpd_kpa), tg.rh_min_pct, tg.rh_max_pct)
             t_sp, rh_sp = np.where(shift != 0, t_new, t_sp), np.where(shift != 0, rh_new, rh_sp)
+            self._shift_cache = (off, ck, (t_sp, rh_sp))
         return t_sp, rh_sp
+
+    _shift_cache: tuple | None = None
 
     def economiser_ok(self, obs, tg: ZoneTargets) -> BoolArray:
         if self.economiser == "dry_bulb":

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin import psychro
+from twin.control.fast import irrigation_fraction
 from twin.errors import SpecError
 from twin.spec.recipe import RULE_ACTIONS, RULE_VARIABLES, Recipe, Rule
 
@@ -430,42 +431,77 @@ class RecipeRuntime:
                "rh_max_pct", "photoperiod_h", "ppfd_umol_m2_s", "co2_ppm", "ec_ms_cm")
 
     def _stage_arrays(self, day_cycle: Array) -> dict[str, Array]:
-        """Stage index, day of stage, stage fields and irrigation events per zone."""
+        """Stage index, day of stage, stage fields and irrigation events per zone.
+
+        The stage boundaries of each recipe and each zone's fields and events per stage are
+        worked out once (:meth:`_stage_row`); an hourly call only locates the stages."""
         n = self.n_zones
-        out: dict[str, Array] = {f: np.zeros(n) for f in self._FIELDS}
-        out["stage"] = np.zeros(n)
-        out["dos"] = np.zeros(n)
         n_ev = max((s.irrigation.events_per_day for r in self.recipes if r is not None
                     for s in r.stages), default=0)
-        ev = np.full((n, max(n_ev, 1)), np.nan)
-        dur = np.zeros(n)
+        m = max(n_ev, 1)
+        rows, evs, durs, stage, dos = [], [], [], [], []
         for i, rec in enumerate(self.recipes):
             if rec is None:
-                self._band_stage(out, i)
+                rows.append(self._band_row(i))
+                evs.append([math.nan] * m)
+                durs.append(0.0)
+                stage.append(-1.0)
+                dos.append(0.0)
                 continue
             d = float(day_cycle[i])
-            acc = 0.0
+            accs, ends = self._stage_bounds(rec)
             k = len(rec.stages) - 1
-            for j, st in enumerate(rec.stages):
-                if d < acc + st.duration_days:
-                    k = j
+            acc = accs[-1]  # past every stage: the last one, counted from the cycle's end
+            for j, end in enumerate(ends):
+                if d < end:
+                    k, acc = j, accs[j]
                     break
-                acc += st.duration_days
-            st = rec.stages[k]
-            out["stage"][i] = k
-            out["dos"][i] = d - acc
-            for f in self._FIELDS:
-                out[f][i] = getattr(st, f)
-            sch = st.irrigation
-            if sch.events_per_day > 0 and self.irr_flow_l_s[i] > 0:
-                ev[i, : sch.events_per_day] = sch.first_event_h + sch.interval_h * np.arange(
-                    sch.events_per_day)
-                dur[i] = sch.volume_l_m2 * self.canopy_m2[i] / self.irr_flow_l_s[i] / 3600.0
-        out["events_h"] = ev  # type: ignore[assignment]
-        out["event_dur_h"] = dur
+            vals, ev, du = self._stage_row(i, k, m)
+            rows.append(vals)
+            evs.append(ev)
+            durs.append(du)
+            stage.append(float(k))
+            dos.append(d - acc)
+        cols = np.array(rows, dtype=float).reshape(n, len(self._FIELDS)).T.copy()
+        out: dict[str, Array] = dict(zip(self._FIELDS, cols))
+        out["stage"] = np.array(stage, dtype=float)
+        out["dos"] = np.array(dos, dtype=float)
+        out["events_h"] = np.array(evs, dtype=float).reshape(n, m)  # type: ignore[assignment]
+        out["event_dur_h"] = np.array(durs, dtype=float)
         return out
 
-    def _band_stage(self, out: dict[str, Array], i: int) -> None:
+    def _stage_bounds(self, rec: Recipe) -> tuple[list[float], list[float]]:
+        """Cumulative start of each stage and its end [day] (summed in stage order)."""
+        memo = self.__dict__.setdefault("_bounds_memo", {})
+        if rec.id not in memo:
+            accs, ends, acc = [], [], 0.0
+            for st in rec.stages:
+                accs.append(acc)
+                ends.append(acc + st.duration_days)
+                acc += st.duration_days
+            accs.append(acc)
+            memo[rec.id] = (accs, ends)
+        return memo[rec.id]
+
+    def _stage_row(self, i: int, k: int, m: int) -> tuple[list[float], list[float], float]:
+        """Zone ``i`` in stage ``k``: the stage fields, ``m`` event times [h] (NaN-padded) and
+        the event duration [h]."""
+        memo = self.__dict__.setdefault("_row_memo", {})
+        key = (i, k, m)
+        if key not in memo:
+            st = self.recipes[i].stages[k]
+            vals = [float(getattr(st, f)) for f in self._FIELDS]
+            ev = np.full(m, np.nan)
+            du = 0.0
+            sch = st.irrigation
+            if sch.events_per_day > 0 and self.irr_flow_l_s[i] > 0:
+                ev[: sch.events_per_day] = sch.first_event_h + sch.interval_h * np.arange(
+                    sch.events_per_day)
+                du = sch.volume_l_m2 * self.canopy_m2[i] / self.irr_flow_l_s[i] / 3600.0
+            memo[key] = (vals, ev.tolist(), float(du))
+        return memo[key]
+
+    def _band_row(self, i: int) -> list[float]:
         """Stage fields of a zone without a recipe: its band, never a light period, no CO2 or
         feed; the VPD target is the one at the middle of the band (it only keeps the
         decomposition finite: the controllers hold such a zone at the band's edges)."""
@@ -477,10 +513,7 @@ class RecipeRuntime:
                 "t_max_c": self.band_t_max_c[i], "rh_min_pct": rh_lo, "rh_max_pct": rh_hi,
                 "photoperiod_h": 0.0, "ppfd_umol_m2_s": 0.0, "co2_ppm": math.nan,
                 "ec_ms_cm": math.nan}
-        for f in self._FIELDS:
-            out[f][i] = vals[f]
-        out["stage"][i] = -1
-        out["dos"][i] = 0.0
+        return [float(vals[f]) for f in self._FIELDS]
 
     #: Rules are evaluated every this many seconds (the edge rule engine's period) and their
     #: actions held in between [s].
@@ -490,30 +523,76 @@ class RecipeRuntime:
         self, obs: Mapping[str, object], *, local_h: float, dos: Array
     ) -> dict[str, Array]:
         n = self.n_zones
-        variables: dict[str, Array] = {
-            "outdoor_t_c": np.full(n, float(obs["t_out_c"])),  # type: ignore[arg-type]
-            "outdoor_rh_pct": np.full(n, float(obs["rh_out_pct"])),  # type: ignore[arg-type]
-            "ghi_w_m2": np.full(n, float(obs["ghi_w_m2"])),  # type: ignore[arg-type]
-            "t_air_c": np.asarray(obs["t_air_c"], dtype=float),
-            "rh_pct": np.asarray(obs["rh_pct"], dtype=float),
-            "vpd_kpa": np.asarray(obs["vpd_air_kpa"], dtype=float),
-            "co2_ppm": np.asarray(obs["co2_ppm"], dtype=float),
-            "ppfd_umol_m2_s": np.asarray(obs["ppfd_umol_m2_s"], dtype=float),
-            "vwc_pct": 100.0 * np.asarray(obs["vwc_m3_m3"], dtype=float),
-            "hour": np.full(n, local_h),
-            "day_of_stage": dos,
-            "price_usd_kwh": np.full(n, float(obs["price_usd_kwh"])),  # type: ignore[arg-type]
-        }
-        acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
-        for idx in self._groups.values():
-            rules = self.rules[int(idx[0])]
-            if not rules:
-                continue
-            sub = {k: a[idx] for k, a in variables.items()}
-            res = combine_actions(rules, sub, n=idx.size)
-            for k in acts:
-                acts[k][idx] = res[k]
+        if self._rule_plan is None:
+            # every rule once, with the mask of the zones whose recipe has it (None: all zones).
+            # Conditions are element-wise, so evaluating them over all zones and applying the
+            # actions under the mask gives each zone what evaluating its group alone gives; the
+            # groups are disjoint, so their order does not matter, and the neutral values lie
+            # inside the guardrail ranges, so clipping zones no rule touched changes nothing.
+            plan = []
+            for idx in self._groups.values():
+                mask = np.zeros(n, dtype=bool)
+                mask[idx] = True
+                for r in self.rules[int(idx[0])]:
+                    plan.append((r, None if mask.all() else mask))
+            self._rule_plan = plan
+            self._rule_names = frozenset().union(*(r.condition.names for r, _ in plan))
+            # shared by every evaluation: the actions below replace arrays, never write into them
+            self._neutral_acts = {k: np.full(n, _neutral(k)) for k in RULE_ACTIONS}
+        acts = dict(self._neutral_acts)
+        if not self._rule_plan:
+            return acts
+        variables: dict[str, Array] = {k: self._variable(k, obs, local_h=local_h, dos=dos)
+                                       for k in self._rule_names}
+        conds: dict[str, NDArray[np.bool_]] = {}
+        touched: set[str] = set()
+        for r, mask in self._rule_plan:
+            cond = conds.get(r.condition.text)
+            if cond is None:
+                cond = r.condition.evaluate(variables)
+                if cond.shape != (n,):
+                    cond = np.broadcast_to(cond, (n,))
+                conds[r.condition.text] = cond
+            for branch, m in ((r.then, cond), (r.else_, None)):
+                if not branch:
+                    continue
+                if m is None:
+                    m = ~cond
+                if mask is not None:
+                    m = m & mask
+                for k, v in branch.items():  # as in combine_actions
+                    if k in _SCALE_KEYS:
+                        acts[k] = np.where(m, acts[k] * v, acts[k])
+                    elif k in _OFFSET_KEYS:
+                        acts[k] = np.where(m, acts[k] + v, acts[k])
+                    else:
+                        acts[k] = np.where(m, v, acts[k])
+                    touched.add(k)
+        for k in (_SCALE_KEYS | _OFFSET_KEYS) & touched:
+            lo, hi = RULE_ACTIONS[k]
+            acts[k] = np.minimum(np.maximum(acts[k], lo), hi)  # np.clip's own definition
         return acts
+
+    _rule_plan: list | None = None
+
+    def _variable(self, name: str, obs: Mapping[str, object], *, local_h: float,
+                  dos: Array) -> Array:
+        """One rule variable of :data:`twin.spec.recipe.RULE_VARIABLES` over all zones."""
+        n = self.n_zones
+        if name in self._OBS_ZONE:
+            a = np.asarray(obs[self._OBS_ZONE[name]], dtype=float)
+            return 100.0 * a if name == "vwc_pct" else a
+        if name in self._OBS_SITE:
+            return np.full(n, float(obs[self._OBS_SITE[name]]))  # type: ignore[arg-type]
+        if name == "hour":
+            return np.full(n, local_h)
+        assert name == "day_of_stage", name
+        return dos
+
+    _OBS_ZONE = {"t_air_c": "t_air_c", "rh_pct": "rh_pct", "vpd_kpa": "vpd_air_kpa",
+                 "co2_ppm": "co2_ppm", "ppfd_umol_m2_s": "ppfd_umol_m2_s", "vwc_pct": "vwc_m3_m3"}
+    _OBS_SITE = {"outdoor_t_c": "t_out_c", "outdoor_rh_pct": "rh_out_pct", "ghi_w_m2": "ghi_w_m2",
+                 "price_usd_kwh": "price_usd_kwh"}
 
     def targets(self, obs: Mapping[str, object]) -> ZoneTargets:
         """Targets for the control period that starts at ``obs["time_s"]``.
@@ -529,7 +608,93 @@ class RecipeRuntime:
         Notes
         -----
         The stage is re-read every simulated hour and the rules every :attr:`rule_period_s`.
+        Targets other than the irrigation duty are held until the stage hour, the rule actions
+        or day/night change, and the whole object is returned again while nothing changed
+        (its arrays are shared between periods and must not be written to);
+        :meth:`targets_reference` recomputes everything on every call.
         """
+        n = self.n_zones
+        t = float(obs["time_s"])  # type: ignore[arg-type]
+        if self._start_s is None:
+            self._start_s = t
+            self._stage_key = None
+            self._rule_next = -math.inf
+        elapsed_d = (t - self._start_s) / 86400.0
+        local_h = float(obs["local_hour"]) % 24.0  # type: ignore[arg-type]
+        key = int((t - self._start_s) // 3600.0)
+        if key != self._stage_key:
+            day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
+                                  if rec is not None else 0.0
+                                  for i, rec in enumerate(self.recipes)])
+            self._v = self._stage_arrays(day_cycle)
+            self._stage_key = key
+        v = self._v
+        if t >= self._rule_next:
+            new = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
+            old = getattr(self, "_acts", None)
+            # the same actions to the bit keep the held targets (and their identity, which the
+            # cascade's setpoint cache keys on)
+            if old is None or any(new[k].tobytes() != old[k].tobytes() for k in new):
+                self._acts = new
+                self._cache = None
+            self._rule_next = t + self.rule_period_s
+        acts = self._acts
+        since_on_h = (local_h - self.lights_on_local_h) % 24.0
+        is_day = since_on_h < v["photoperiod_h"]
+        # every target but the irrigation duty depends only on the stage, the rule actions and
+        # day/night: computed when one of them changes, held otherwise (the arrays are never
+        # written to after they are made, so sharing them between periods is safe)
+        c = self._cache
+        day_key = is_day.tobytes()
+        if c is None or c[0] is not v or c[1] != day_key:
+            c = self._cache = (v, day_key, self._fixed_targets(v, acts, is_day))
+            self._last = None
+        f = c[2]
+        irr_frac = np.empty(n)
+        irrigation_fraction(since_on_h, self.control_period_s / 3600.0, v["events_h"],
+                            f["dur_h"], is_day, irr_frac)
+        last = self._last
+        if last is not None and last[0] == irr_frac.tobytes():
+            return last[1]  # nothing changed since the last period: the same (frozen) targets
+        tg = ZoneTargets(
+            is_day=is_day, stage=f["stage"], day_of_stage=v["dos"], vpd_kpa=f["vpd"],
+            t_min_c=f["t_min"], t_max_c=f["t_max"], rh_min_pct=f["rh_min"], rh_max_pct=f["rh_max"],
+            t_offset_c=acts["t_offset_c"], rh_offset_pct=acts["rh_offset_pct"],
+            light_frac=f["light"], co2_ppm=f["co2"], irrigation_frac=irr_frac, ec_ms_cm=f["ec"],
+            vent_max=f["vent_max"], screen_close=acts["screen_close_fraction"],
+        )
+        self._last = (irr_frac.tobytes(), tg)
+        return tg
+
+    _cache: tuple | None = None
+    _last: tuple | None = None
+
+    def _fixed_targets(self, v: dict, acts: dict, is_day: NDArray[np.bool_]) -> dict:
+        """The targets :meth:`targets_reference` computes that do not change within a stage
+        hour, a rule period and a day or night (all but the irrigation duty)."""
+        n = self.n_zones
+        t_off, rh_off = acts["t_offset_c"], acts["rh_offset_pct"]
+        frac_ppfd = np.divide(v["ppfd_umol_m2_s"], self.ppfd_installed,
+                              out=np.zeros(n), where=self.ppfd_installed > 0)
+        co2_rule = acts["co2_setpoint_ppm"]
+        co2_sp = np.where(np.isnan(co2_rule), v["co2_ppm"], co2_rule)
+        return {
+            "stage": v["stage"].astype(np.int64),
+            "vpd": np.where(is_day, v["vpd_day_kpa"], v["vpd_night_kpa"]),
+            "t_min": v["t_min_c"] + t_off, "t_max": v["t_max_c"] + t_off,
+            "rh_min": np.clip(v["rh_min_pct"] + rh_off, 0.0, 100.0),
+            "rh_max": np.clip(v["rh_max_pct"] + rh_off, 0.0, 100.0),
+            "light": np.where(is_day, np.clip(frac_ppfd, 0.0, 1.0) * acts["light_scale"], 0.0),
+            "co2": np.where(is_day, co2_sp, np.nan),
+            "dur_h": v["event_dur_h"] * acts["irrigation_scale"],
+            "ec": v["ec_ms_cm"] + acts["ec_offset_ms_cm"],
+            "vent_max": np.where(np.isnan(acts["vent_max_fraction"]), 1.0,
+                                 acts["vent_max_fraction"]),
+        }
+
+    def targets_reference(self, obs: Mapping[str, object]) -> ZoneTargets:
+        """:meth:`targets` computed afresh every call with numpy (the reference the cached,
+        compiled :meth:`targets` is tested against). Shares the stage and rule state."""
         n = self.n_zones
         t = float(obs["time_s"])  # type: ignore[arg-type]
         if self._start_s is None:
@@ -549,6 +714,7 @@ class RecipeRuntime:
         if t >= self._rule_next:
             self._acts = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
             self._rule_next = t + self.rule_period_s
+            self._cache = None
         acts = self._acts
         since_on_h = (local_h - self.lights_on_local_h) % 24.0
         is_day = since_on_h < v["photoperiod_h"]

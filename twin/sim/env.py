@@ -24,7 +24,7 @@ Gymnasium itself is not imported: the observation is a dict of variable-size arr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Literal
 from zoneinfo import ZoneInfo
@@ -47,6 +47,11 @@ _O = {n: i for i, n in enumerate(OUTPUT_NAMES)}
 _P = {n: i for i, n in enumerate(PARAM_NAMES)}
 _ENERGY = ("e_heating_kwh", "e_cooling_kwh", "e_dehum_kwh", "e_humidifier_kwh", "e_lights_kwh",
            "e_fans_kwh", "e_pump_kwh")
+_ENERGY_WATER_IDX = np.array([_O[n] for n in (*_ENERGY, "water_use_l")])
+_OBS = ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3", "ec_ds_m",
+        "ppfd_umol_m2_s")
+_OBS_IDX = np.array([_O[n] for n in _OBS])
+_SUM, _MAX = np.add.reduce, np.maximum.reduce
 
 
 @dataclass(frozen=True)
@@ -99,11 +104,26 @@ class RewardWeights:
     w4: float = 0.1
 
 
-@dataclass
 class _Recorder:
-    time_s: list = field(default_factory=list)
-    outputs: list = field(default_factory=list)
-    actions: list = field(default_factory=list)
+    """The episode's samples, written in place into buffers sized for the whole episode (memory
+    is only committed as it is written, one contiguous block per control period);
+    :meth:`FacilityEnv.results` turns the outputs into columns in one transposing copy."""
+
+    def __init__(self, *, n_control: int, samples_per_control: int, n_zones: int) -> None:
+        n = n_control * samples_per_control
+        self.time_s = np.empty(n)
+        self.outputs = np.empty((n, n_zones, len(OUTPUT_NAMES)))
+        self.actions = np.empty((n_control, n_zones, N_ACTIONS))
+        self.n = 0  # samples written
+        self.k = 0  # control periods written
+
+    def add(self, time_s: NDArray, out: NDArray, action: NDArray) -> None:
+        m = out.shape[0]
+        self.time_s[self.n:self.n + m] = time_s
+        self.outputs[self.n:self.n + m] = out
+        self.actions[self.k] = action
+        self.n += m
+        self.k += 1
 
 
 class FacilityEnv:
@@ -237,6 +257,8 @@ class FacilityEnv:
         if w.co2_ppm is not None:
             t_ctl = self.start_s + (np.arange(self.n_control) + 0.5) * self.control_period_s
             self._co2_out = np.interp(t_ctl, w.time_s, w.co2_ppm)
+        # checked once here, so that each step can hand its slice to the kernel unchecked
+        ZoneWeather(self._t_out, self._rh_out, self._wind, np.zeros((t_steps.size, 0))).check(n_zones=0)
 
     def _build_scene(self) -> None:
         from twin.scene.facility import layout_from_facility
@@ -288,10 +310,17 @@ class FacilityEnv:
         self._light_now = np.zeros(self.n_zones)
         self._led_ppfd = np.zeros(self.n_zones)
         self._prev_action = np.zeros((self.n_zones, N_ACTIONS))
-        self._energy_prev = np.zeros((self.n_zones, len(_ENERGY)))
-        self._water_prev = np.zeros(self.n_zones)
-        self._rec = _Recorder()
+        self._energy_water_prev = np.zeros((self.n_zones, len(_ENERGY) + 1))
+        self._rec = _Recorder(n_control=self.n_control, n_zones=self.n_zones,
+                              samples_per_control=self.steps_per_control // self.record_every)
         self._last_out = None
+        self._clock_key = None
+        self._no_solar = np.zeros((self.steps_per_control, self.n_zones))
+        self._rec_offsets = np.zeros(0)
+        i_obs = np.minimum(np.arange(self.n_control + 1) * self.steps_per_control, len(self._step_times) - 1)
+        self._obs_t_out = self._t_out[i_obs].tolist()
+        self._obs_rh_out = self._rh_out[i_obs].tolist()
+        self._obs_ghi = np.asarray(self._ghi)[i_obs].tolist()
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
         return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
@@ -319,19 +348,43 @@ class FacilityEnv:
         return datetime.fromtimestamp(self.time_s if t_s is None else t_s, tz=self._tz)
 
     def price_usd_kwh(self, t_s: float | None = None) -> float:
+        if t_s is None:
+            return self._clock()[2]
         lt = self.local_time(t_s)
         return self.facility.tariff.price_usd_kwh(hour=lt.hour, weekday=lt.weekday() < 5, month=lt.month)
 
+    def _clock(self) -> tuple[float, datetime, float]:
+        """(UTC offset [s], local time at the start of the current 15-min UTC block, tariff price)
+        for :attr:`time_s`. Every IANA offset is a multiple of 15 min, so local hour, weekday,
+        month and the offset itself are constant within a 900 s block of UTC time: they are
+        looked up once per block rather than once or twice per step."""
+        t = self.time_s
+        key = int(t // 900.0)
+        if key != self._clock_key:
+            lt = datetime.fromtimestamp(key * 900.0, tz=self._tz)
+            off = lt.utcoffset().total_seconds()  # type: ignore[union-attr]
+            if off % 900.0 != 0.0:  # a historical local mean time: no block is safe
+                lt = datetime.fromtimestamp(t, tz=self._tz)
+                off = lt.utcoffset().total_seconds()  # type: ignore[union-attr]
+                key = None
+            price = self.facility.tariff.price_usd_kwh(hour=lt.hour, weekday=lt.weekday() < 5, month=lt.month)
+            self._clock_key = key
+            self._clock_val = (off, lt, price)
+        return self._clock_val
+
     def _observe(self, out: NDArray) -> dict:
-        i = min(self._k * self.steps_per_control, len(self._step_times) - 1)
-        lt = self.local_time()
-        obs = {name: out[:, _O[name]].copy() for name in
-               ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa", "vwc_m3_m3",
-                "ec_ds_m", "ppfd_umol_m2_s")}
-        obs.update(time_s=self.time_s, local_hour=lt.hour + lt.minute / 60.0, weekday=lt.weekday() < 5,
-                   month=lt.month, t_out_c=float(self._t_out[i]), rh_out_pct=float(self._rh_out[i]),
-                   ghi_w_m2=float(self._ghi[i]), price_usd_kwh=self.price_usd_kwh(),
-                   elapsed_s=self._k * self.control_period_s)
+        k = self._k
+        off, lt, price = self._clock()
+        t = self.time_s
+        minute = int(((t + off) % 3600.0) // 60.0)  # lt.minute of the local time now
+        cols = np.ascontiguousarray(out[:, _OBS_IDX].T)  # one copy; each row a contiguous array
+        obs = dict(zip(_OBS, cols))
+        # outdoor values at the period's first physics step (the last one after the episode),
+        # as Python floats listed once in reset()
+        obs.update(time_s=t, local_hour=lt.hour + minute / 60.0, weekday=lt.weekday() < 5,
+                   month=lt.month, t_out_c=self._obs_t_out[k], rh_out_pct=self._obs_rh_out[k],
+                   ghi_w_m2=self._obs_ghi[k], price_usd_kwh=price,
+                   elapsed_s=k * self.control_period_s)
         return obs
 
     def forecast(self, *, horizon_s: float, step_s: float = 3600.0) -> dict:
@@ -347,6 +400,8 @@ class FacilityEnv:
         return {"time_s": s.time_s, "t_out_c": s.t_air_c, "rh_out_pct": s.rh_pct, "ghi_w_m2": s.ghi_w_m2}
 
     def _apply_disturbances(self, a: NDArray, t_rel_s: float) -> None:
+        if not self.disturbances:
+            return
         inf = self._base_infiltration.copy()
         for d in self.disturbances:
             if not d.active(t_rel_s):
@@ -362,7 +417,7 @@ class FacilityEnv:
         """Move vents/screens toward the commanded positions (real travel times), write their actual
         positions into ``a``, and return transmitted solar per zone on this period's physics steps [W/m²]."""
         if not self.use_scene:
-            return np.zeros((self.steps_per_control, self.n_zones))
+            return self._no_solar
         mech = self._mech
         for kind, ch in (("vent", "vent_open"), ("screen", "screen_pos")):
             sel = self._mech_sel[kind]
@@ -393,7 +448,11 @@ class FacilityEnv:
                 self._light_now = res.transmitted_w_m2[self._scene_order]
             else:
                 self._light_now = np.zeros(self.n_zones)
-        return np.broadcast_to(self._light_now, (self.steps_per_control, self.n_zones)).copy()
+            self._solar_now = np.ascontiguousarray(
+                np.broadcast_to(self._light_now, (self.steps_per_control, self.n_zones)))
+            ZoneWeather(self._t_out[:1], self._rh_out[:1], self._wind[:1], self._solar_now[:1]).check(
+                n_zones=self.n_zones)
+        return self._solar_now
 
     def step(self, action: ArrayLike) -> tuple[dict, float, bool, bool, dict]:
         """Advance one control period with ``action`` held; see the module docstring."""
@@ -404,7 +463,7 @@ class FacilityEnv:
         a = np.array(action, dtype=np.float64)
         if a.shape != (self.n_zones, N_ACTIONS):
             raise SimulationError(f"action: expected shape ({self.n_zones}, {N_ACTIONS}), found {a.shape}")
-        if not np.all(np.isfinite(a)) or a.min() < 0.0 or a.max() > 1.0:
+        if not (a.min() >= 0.0 and a.max() <= 1.0):  # false for NaN too
             bad = np.argwhere(~np.isfinite(a) | (a < 0) | (a > 1))[0]
             raise SimulationError(
                 f"action: expected fractions in [0, 1], found {a[tuple(bad)]!r} for zone "
@@ -417,54 +476,65 @@ class FacilityEnv:
         solar = self._solar_for_period(a)
         i0 = self._k * self.steps_per_control
         i1 = i0 + self.steps_per_control
-        w = ZoneWeather(self._t_out[i0:i1], self._rh_out[i0:i1], self._wind[i0:i1], solar)
-        out, _ = self._model.advance(a, w, n_steps=self.steps_per_control, record_every=self.record_every)
+        # the weather was checked in reset(), the action above and the solar where it is made
+        out = self._model.advance_checked(a.reshape(1, 1, self.n_zones, N_ACTIONS), self._t_out[i0:i1], self._rh_out[i0:i1],
+                                          self._wind[i0:i1], solar, n_steps=self.steps_per_control,
+                                          record_every=self.record_every)
         out = out[0]  # one variant
         last = out[-1]
-        energy = last[:, [_O[n] for n in _ENERGY]]
-        d_energy = energy - self._energy_prev
-        self._energy_prev = energy
-        water = last[:, _O["water_use_l"]]
-        d_water = water - self._water_prev
-        self._water_prev = water
-        price = self.price_usd_kwh()
-        cost = float(d_energy.sum() * price)
+        ew = last[:, _ENERGY_WATER_IDX]  # the energy meters and the water meter, one gather
+        d_ew = ew - self._energy_water_prev
+        self._energy_water_prev = ew
+        # (a gather along axis 1 comes out column-major, and so do these views, like the separate
+        # gathers before: numpy's summation order, and so the cost's last bit, follows the layout)
+        d_energy, d_water = d_ew[:, :-1], d_ew[:, -1]
+        price = self._clock()[2]
+        # (np.add.reduce is what ndarray.sum calls, without its Python wrappers)
+        cost = float(_SUM(d_energy, axis=None) * price)
+        e_zone_sum = _SUM(d_energy, axis=0)
         self._totals["cost_usd"] += cost
-        self._totals["energy_kwh"] += d_energy.sum(axis=0)
-        self._rec.time_s.append(self.time_s + (np.arange(out.shape[0]) + 1) * self.record_every * self.dt_s)
-        self._rec.outputs.append(out)
-        self._rec.actions.append(a)
-        switching = float(np.abs(a - self._prev_action).sum())
+        self._totals["energy_kwh"] += e_zone_sum
+        if self._rec_offsets.shape[0] != out.shape[0]:
+            self._rec_offsets = (np.arange(out.shape[0]) + 1) * self.record_every * self.dt_s
+        self._rec.add(self.time_s + self._rec_offsets, out, a)
+        switching = float(_SUM(np.abs(a - self._prev_action), axis=None))
         self._prev_action = a
         self._k += 1
         obs = self._observe(last)
         reward = self._reward(obs, cost, switching)
         truncated = self._k >= self.n_control
-        info = {"energy_kwh": dict(zip(_ENERGY, d_energy.sum(axis=0).tolist())), "cost_usd": cost,
-                "water_l": float(d_water.sum()), "price_usd_kwh": price, "switching": switching}
+        info = {"energy_kwh": dict(zip(_ENERGY, e_zone_sum.tolist())), "cost_usd": cost,
+                "water_l": float(_SUM(d_water, axis=None)), "price_usd_kwh": price, "switching": switching}
         return obs, reward, False, truncated, info
 
     def _reward(self, obs: dict, cost: float, switching: float) -> float:
         """Paper eq. 14 against each zone's current recipe targets when known (else VPD 1.0 kPa)."""
         w = self.reward_weights
         target = getattr(self, "vpd_target_kpa", None)
-        vpd_t = np.full(self.n_zones, 1.0) if target is None else np.asarray(target, dtype=float)
-        err = float(np.sum((vpd_t - obs["vpd_air_kpa"]) ** 2))
-        viol = float(np.sum(np.maximum(0.0, obs["rh_pct"] - 95.0) ** 2))
+        vpd_t = 1.0 if target is None else np.asarray(target, dtype=float)
+        err = float(_SUM((vpd_t - obs["vpd_air_kpa"]) ** 2, axis=None))
+        rh = obs["rh_pct"]
+        # (a sum of zeros when no zone is above 95 %; NaN still propagates)
+        viol = 0.0 if _MAX(rh, axis=None) <= 95.0 else float(_SUM(np.maximum(0.0, rh - 95.0) ** 2, axis=None))
         return -w.w1 * err - w.w2 * cost - w.w3 * switching - w.w4 * viol
 
     def results(self) -> dict[str, NDArray]:
         """Columnar results so far: ``time_s`` (n_samples,), each output (n_samples, n_zones), actions
         (n_control, n_zones, 10) under ``actions`` with the time each took effect under
         ``action_time_s`` (n_control,), and ``zone_ids``."""
-        if not self._rec.outputs:
+        rec = self._rec
+        if rec.k == 0:
             raise SimulationError("results(): no step taken yet")
-        out = np.concatenate(self._rec.outputs, axis=0)
-        res: dict = {"time_s": np.concatenate(self._rec.time_s), "zone_ids": list(self.zone_ids)}
+        res: dict = {"time_s": rec.time_s[:rec.n].copy(), "zone_ids": list(self.zone_ids)}
+        # this call's own copy, by column; transposed in blocks of samples that stay in cache
+        # (about 3x faster than one strided copy of the whole episode)
+        cols = np.empty((len(OUTPUT_NAMES), rec.n, self.n_zones))
+        for s in range(0, rec.n, 1024):
+            cols[:, s:s + 1024] = rec.outputs[s:min(s + 1024, rec.n)].transpose(2, 0, 1)
         for name, i in _O.items():
-            res[name] = np.ascontiguousarray(out[:, :, i])
-        res["actions"] = np.stack(self._rec.actions)
-        res["action_time_s"] = self.start_s + np.arange(len(self._rec.actions)) * self.control_period_s
+            res[name] = cols[i]
+        res["actions"] = rec.actions[:rec.k].copy()
+        res["action_time_s"] = self.start_s + np.arange(rec.k) * self.control_period_s
         res["cost_usd"] = self._totals["cost_usd"]
         return res
 
