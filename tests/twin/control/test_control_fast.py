@@ -167,8 +167,8 @@ def test_bench_twin_rejects_an_unknown_part():
 
 def test_bench_twin_reports_the_closed_loop_figures():
     """``canopy bench twin --json`` (console-script app) carries the closed-loop figures: wall
-    and CPU time of the 30-zone cascade run, and the greenhouse's (or, where the greenhouse
-    cannot run under the recipe runtime yet, the reason, never a made-up figure)."""
+    and CPU time of the 30-zone cascade run and of the glass greenhouse (with its headhouse, a
+    zone without a crop held in its setpoint band)."""
     from backend.cli import app
 
     r = CliRunner().invoke(app, ["bench", "twin", "--json", "--part", "closed-loop",
@@ -180,11 +180,9 @@ def test_bench_twin_reports_the_closed_loop_figures():
     assert fig["closed_loop_zones"] == 30 and fig["closed_loop_days"] == 0.05
     assert fig["closed_loop_wall_s"] > 0 and fig["closed_loop_cpu_s"] > 0
     assert fig["closed_loop_steps_per_s"] == pytest.approx(72 / fig["closed_loop_wall_s"])
-    if fig["greenhouse_closed_loop_wall_s"] is None:
-        assert "expected a recipe" in fig["greenhouse_closed_loop_error"]
-    else:
-        assert fig["greenhouse_closed_loop_zones"] == 5
-        assert fig["greenhouse_closed_loop_cpu_s"] > 0
+    assert fig["greenhouse_closed_loop_facility"] == "glass-greenhouse"
+    assert fig["greenhouse_closed_loop_zones"] == 5
+    assert fig["greenhouse_closed_loop_wall_s"] > 0 and fig["greenhouse_closed_loop_cpu_s"] > 0
 
 
 def test_episode_cost_reward_and_actions_match_the_recorded_run():
