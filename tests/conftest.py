@@ -23,6 +23,26 @@ from backend.db import embedded, migrate
 from backend.db.engine import make_engine, normalise_url
 
 
+_HOME = None
+
+
+def pytest_configure(config) -> None:
+    """Give the session its own ``CANOPY_HOME`` (unless one is set): a test that reaches the
+    default settings (archive folder, embedded server) must never write to, or start a server in,
+    the checkout's ``./.canopy``. Tests of the first-run default remove it from their child's
+    environment themselves (tests/test_readme.py, tests/test_demo.py)."""
+    global _HOME
+    if not os.environ.get("CANOPY_HOME"):
+        _HOME = tempfile.mkdtemp(prefix="canopy-test-home-")
+        os.environ["CANOPY_HOME"] = _HOME
+
+
+def pytest_unconfigure(config) -> None:
+    if _HOME is not None:
+        embedded.stop_server(Path(_HOME) / "pg")
+        shutil.rmtree(_HOME, ignore_errors=True)
+
+
 def _drop_database(admin_url: str, name: str) -> None:
     eng = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT")
     with eng.connect() as conn:
