@@ -148,6 +148,14 @@ def _open_segment_samples(conn: Connection, object_id: int, point: PointRef, *, 
                                   LiveSample.quality)
                         .where(LiveSample.object_id == object_id, LiveSample.zone_id == point.zone_id,
                                LiveSample.start_ns < end_ns, LiveSample.end_ns >= start_ns)).all()
+    return packed_point_samples(rows, point, start_ns=start_ns, end_ns=end_ns)
+
+
+def packed_point_samples(rows, point: PointRef, *, start_ns: int, end_ns: int
+                         ) -> tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.uint8]]:
+    """One point's ``(t_ns, value, quality)`` with ``start_ns <= t < end_ns`` from packed sample
+    rows ``(n_samples, n_points, t_ns, vals, quality)`` (``live_samples``, ``sim_samples``), in
+    row order."""
     ts, vs, qs = [np.zeros(0, np.int64)], [np.zeros(0, np.float32)], [np.zeros(0, np.uint8)]
     for n, p, t, v, q in rows:
         t = np.frombuffer(t, "<i8")

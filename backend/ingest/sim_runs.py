@@ -21,7 +21,7 @@ from sqlalchemy.engine import Connection
 from ..db.models import Facility
 from ..db.models_ingest import RESOLUTIONS, SimRun, SimSample
 from ..errors import NotFound
-from .query import BadQuery, PointRef
+from .query import BadQuery, PointRef, packed_point_samples
 from .rollup import rollup
 
 
@@ -57,16 +57,9 @@ def read_run_raw(conn: Connection, run_id: int, point: PointRef, *, start_ns: in
                         .where(SimSample.run_id == run_id, SimSample.zone_id == point.zone_id,
                                SimSample.start_ns < end_ns, SimSample.end_ns >= start_ns)
                         .order_by(SimSample.start_ns)).all()
-    ts, vs, qs = [np.zeros(0, np.int64)], [np.zeros(0, np.float32)], [np.zeros(0, np.uint8)]
-    for n, p, t, v, q in rows:
-        t = np.frombuffer(t, "<i8")
-        sel = (t >= start_ns) & (t < end_ns)
-        ts.append(t[sel])
-        vs.append(np.frombuffer(v, "<f4").reshape(n, p)[sel, point.index].astype(np.float32))
-        qs.append(np.frombuffer(q, np.uint8).reshape(n, p)[sel, point.index])
-    t = np.concatenate(ts)
+    t, v, q = packed_point_samples(rows, point, start_ns=start_ns, end_ns=end_ns)
     o = np.argsort(t, kind="stable")
-    return {"t_ns": t[o], "value": np.concatenate(vs)[o], "quality": np.concatenate(qs)[o]}
+    return {"t_ns": t[o], "value": v[o], "quality": q[o]}
 
 
 def read_run_rollups(conn: Connection, run_id: int, point: PointRef, *, resolution: Literal["1m", "15m", "1h"],

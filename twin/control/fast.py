@@ -43,6 +43,24 @@ def _clip(x, lo, hi):
     return x
 
 
+@nb.njit(cache=True, inline="always")
+def _guard(z, u, time_s, g_on, g_t_change, g_starts, min_run_s, min_off_s, min_stage, has):
+    """One zone's compressor guard step (VecCompressorGuard.step): minimum run and off times,
+    start counting; returns the output held at ``min_stage`` while on, 0 while off."""
+    demand = u > 0.01
+    on = g_on[z]
+    elapsed = time_s - g_t_change[z]
+    start = demand and (not on) and elapsed >= min_off_s
+    stop = (not demand) and on and elapsed >= min_run_s
+    on = (on or start) and not stop
+    g_on[z] = on
+    if start or stop:
+        g_t_change[z] = time_s
+    if start:
+        g_starts[z] += 1
+    return (max(u, min_stage) if on else 0.0) * (1.0 if has else 0.0)
+
+
 @nb.njit(cache=True)
 def act_kernel(
     cascade, econ_kind,
@@ -173,30 +191,10 @@ def act_kernel(
         il_last[2, z] = hum
         il_last[3, z] = dehum
         # ---- compressor guards (VecCompressorGuard.step)
-        demand = cool > 0.01
-        on = gc_on[z]
-        elapsed = time_s - gc_t_change[z]
-        start = demand and (not on) and elapsed >= min_off_s
-        stop = (not demand) and on and elapsed >= min_run_s
-        on = (on or start) and not stop
-        gc_on[z] = on
-        if start or stop:
-            gc_t_change[z] = time_s
-        if start:
-            gc_starts[z] += 1
-        cool = (max(cool, min_stage) if on else 0.0) * (1.0 if has_cool[z] else 0.0)
-        demand = dehum > 0.01
-        on = gd_on[z]
-        elapsed = time_s - gd_t_change[z]
-        start = demand and (not on) and elapsed >= min_off_s
-        stop = (not demand) and on and elapsed >= min_run_s
-        on = (on or start) and not stop
-        gd_on[z] = on
-        if start or stop:
-            gd_t_change[z] = time_s
-        if start:
-            gd_starts[z] += 1
-        dehum = (max(dehum, min_stage) if on else 0.0) * (1.0 if has_dehum[z] else 0.0)
+        cool = _guard(z, cool, time_s, gc_on, gc_t_change, gc_starts, min_run_s, min_off_s, min_stage,
+                      has_cool[z])
+        dehum = _guard(z, dehum, time_s, gd_on, gd_t_change, gd_starts, min_run_s, min_off_s, min_stage,
+                       has_dehum[z])
         if cool > 0:
             heat = 0.0
         if dehum > 0:

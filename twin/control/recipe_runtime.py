@@ -594,6 +594,25 @@ class RecipeRuntime:
     _OBS_SITE = {"outdoor_t_c": "t_out_c", "outdoor_rh_pct": "rh_out_pct", "ghi_w_m2": "ghi_w_m2",
                  "price_usd_kwh": "price_usd_kwh"}
 
+    def _stage_now(self, obs: Mapping[str, object]) -> tuple[float, float, dict[str, Array]]:
+        """Time, local hour and the stage arrays for ``obs`` (the stage re-read every simulated
+        hour; the first call sets day 0). Shared by :meth:`targets` and :meth:`targets_reference`."""
+        t = float(obs["time_s"])  # type: ignore[arg-type]
+        if self._start_s is None:
+            self._start_s = t
+            self._stage_key = None
+            self._rule_next = -math.inf
+        local_h = float(obs["local_hour"]) % 24.0  # type: ignore[arg-type]
+        key = int((t - self._start_s) // 3600.0)
+        if key != self._stage_key:
+            elapsed_d = (t - self._start_s) / 86400.0
+            day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
+                                  if rec is not None else 0.0
+                                  for i, rec in enumerate(self.recipes)])
+            self._v = self._stage_arrays(day_cycle)
+            self._stage_key = key
+        return t, local_h, self._v
+
     def targets(self, obs: Mapping[str, object]) -> ZoneTargets:
         """Targets for the control period that starts at ``obs["time_s"]``.
 
@@ -614,21 +633,7 @@ class RecipeRuntime:
         :meth:`targets_reference` recomputes everything on every call.
         """
         n = self.n_zones
-        t = float(obs["time_s"])  # type: ignore[arg-type]
-        if self._start_s is None:
-            self._start_s = t
-            self._stage_key = None
-            self._rule_next = -math.inf
-        elapsed_d = (t - self._start_s) / 86400.0
-        local_h = float(obs["local_hour"]) % 24.0  # type: ignore[arg-type]
-        key = int((t - self._start_s) // 3600.0)
-        if key != self._stage_key:
-            day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
-                                  if rec is not None else 0.0
-                                  for i, rec in enumerate(self.recipes)])
-            self._v = self._stage_arrays(day_cycle)
-            self._stage_key = key
-        v = self._v
+        t, local_h, v = self._stage_now(obs)
         if t >= self._rule_next:
             new = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
             old = getattr(self, "_acts", None)
@@ -696,21 +701,7 @@ class RecipeRuntime:
         """:meth:`targets` computed afresh every call with numpy (the reference the cached,
         compiled :meth:`targets` is tested against). Shares the stage and rule state."""
         n = self.n_zones
-        t = float(obs["time_s"])  # type: ignore[arg-type]
-        if self._start_s is None:
-            self._start_s = t
-            self._stage_key = None
-            self._rule_next = -math.inf
-        elapsed_d = (t - self._start_s) / 86400.0
-        local_h = float(obs["local_hour"]) % 24.0  # type: ignore[arg-type]
-        key = int((t - self._start_s) // 3600.0)
-        if key != self._stage_key:
-            day_cycle = np.array([(self.day_at_start[i] + elapsed_d) % rec.cycle_days
-                                  if rec is not None else 0.0
-                                  for i, rec in enumerate(self.recipes)])
-            self._v = self._stage_arrays(day_cycle)
-            self._stage_key = key
-        v = self._v
+        t, local_h, v = self._stage_now(obs)
         if t >= self._rule_next:
             self._acts = self._rule_actions(obs, local_h=local_h, dos=v["dos"])
             self._rule_next = t + self.rule_period_s
