@@ -43,6 +43,13 @@ checked to be increasing on the bounds (it is for leaf offsets of a few kelvin);
 points are bracketed on a 256-interval grid of each piece and refined by Brent (in air mode
 g is monotone, so the piece's ends bracket its only root). dRH*/dT is analytic.
 
+Many zones at once (the zone policies): :func:`solve_decomposition_air` solves air mode
+element-wise over arrays in closed form (same candidates; the RH bounds and T_rh through the
+inverse of eq. 1, the stationary point by bisection and Newton steps), compiled
+(:func:`twin.control.fast.decomposition_kernel`) with :func:`solve_decomposition_air_reference`
+as its numpy twin. :func:`energy_coefficients` gives the α of eq. (6) per zone from the
+equipment (:class:`twin.control.equipment.ZoneEquipment`) and the tariff.
+
 Units: T in degC, RH in %, VPD in kPa; :math:`\\alpha_h, \\alpha_c` in cost per K and
 :math:`\\alpha_d, \\alpha_m` in cost per %RH (any consistent cost unit, e.g. kWh).
 
@@ -60,25 +67,38 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.optimize import brentq
 
+from twin.control.equipment import ZoneEquipment
+from twin.control.fast import decomposition_kernel
 from twin.errors import DomainError, TwinError
 from twin.psychro import (
+    MAGNUS_A_KPA,
+    MAGNUS_B,
+    MAGNUS_C_C,
     d_saturation_vapour_pressure_kpa_per_k,
     rh_for_vpd,
     saturation_vapour_pressure_kpa,
 )
 
 __all__ = [
+    "AirDecomposition",
     "CascadeVPD",
     "DecompositionResult",
     "EnergyCoefficients",
     "InfeasibleVPDError",
+    "energy_coefficients",
     "energy_cost",
     "rh_star_pct",
     "solve_decomposition",
+    "solve_decomposition_air",
+    "solve_decomposition_air_reference",
     "t_for_rh_star",
 ]
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 VPDMode = Literal["air", "leaf", "canopy"]
 _XTOL = 1e-12
@@ -507,3 +527,165 @@ class CascadeVPD:
         self.setpoints = (res.t_c, res.rh_pct)
         self._next_solve_s = time_s + self.outer_period_s
         return self.setpoints
+
+
+# ----------------------------------------------------------------------------- many zones
+def _t_of_es(e_kpa: Array) -> Array:
+    """Inverse of eq. (1): the temperature whose e_s is ``e_kpa`` [degC]."""
+    x = np.log(np.maximum(e_kpa, 1e-12) / MAGNUS_A_KPA)
+    return MAGNUS_C_C * x / (MAGNUS_B - x)
+
+
+def _drh_dt_air(t_c: Array, vpd: Array) -> Array:
+    """dRH*/dT of air mode [%/K], element-wise: 100·VPD·B·C/((T + C)² e_s(T))."""
+    es = saturation_vapour_pressure_kpa(t_c, check=False)
+    return 100.0 * vpd * MAGNUS_B * MAGNUS_C_C / ((t_c + MAGNUS_C_C) ** 2 * es)
+
+
+@dataclass(frozen=True)
+class AirDecomposition:
+    """Result of :func:`solve_decomposition_air` (arrays over zones)."""
+
+    t_c: Array
+    rh_pct: Array
+    cost: Array
+    feasible: BoolArray
+
+
+def solve_decomposition_air(
+    *, vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+    alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
+) -> AirDecomposition:
+    """Exact air-mode solution of eqs. (6)-(9) for many zones at once.
+
+    Compiled (:func:`twin.control.fast.decomposition_kernel`, one loop over zones) with the
+    operations of :func:`solve_decomposition_air_reference` in the same order; its docstring
+    describes the method. (The two agree to the last bit where numpy's ``exp``/``log`` are
+    libm's, as on x86-64 without AVX-512; elsewhere to about one ulp.)
+    """
+    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
+        vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+        alpha_heat, alpha_cool, alpha_dehum, alpha_hum)))
+    shape = arrs[0].shape
+    flat = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in arrs]
+    n = flat[0].size
+    t, rh, cost = np.empty(n), np.empty(n), np.empty(n)
+    feasible = np.empty(n, dtype=bool)
+    decomposition_kernel(*flat, t, rh, cost, feasible)
+    return AirDecomposition(t_c=t.reshape(shape), rh_pct=rh.reshape(shape),
+                            cost=cost.reshape(shape), feasible=feasible.reshape(shape))
+
+
+def solve_decomposition_air_reference(
+    *, vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+    alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
+) -> AirDecomposition:
+    """Exact air-mode solution of eqs. (6)-(9) for many zones at once, with numpy (the
+    reference of the compiled :func:`solve_decomposition_air`).
+
+    Same candidates as :func:`solve_decomposition` (air mode): the
+    feasible interval's ends (RH bounds as T bounds through the closed-form inverse of eq. 1),
+    T_cur, T_rh (RH*(T_rh) = RH_cur, closed form) and the interior stationary point of the
+    heating-and-dehumidifying piece, dRH*/dT = α_h/α_d (dRH*/dT = 100·VPD·B·C/((T+C)²e_s(T))
+    is strictly decreasing: 16 bisections, then 4 Newton steps inside the bracket; the other
+    pieces are monotone or concave).
+    Ties prefer the candidate nearest T_cur. Where no T meets the target within the bounds
+    (``feasible`` False) the result is T = clip(T_cur) and RH = RH*(T) clipped to its bounds.
+
+    All arguments are arrays (broadcast to one shape) in degC, %, kPa and cost per K or %RH.
+    """
+    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
+        vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
+        alpha_heat, alpha_cool, alpha_dehum, alpha_hum)))
+    vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am = (a.astype(float) for a in arrs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_a = np.where(rmin < 100.0, _t_of_es(vpd / (1.0 - rmin / 100.0)), np.inf)
+        t_b = np.where(rmax < 100.0, _t_of_es(vpd / (1.0 - rmax / 100.0)), np.inf)
+        t_rh = np.where(rc < 100.0, _t_of_es(vpd / np.maximum(1.0 - rc / 100.0, 1e-12)), np.inf)
+    lo = np.maximum(tmin, t_a)
+    hi = np.minimum(tmax, t_b)
+    feasible = lo <= hi
+    lo_f = np.where(feasible, lo, tmin)
+    hi_f = np.where(feasible, hi, tmin)
+
+    def cost(t: Array) -> Array:
+        r = rh_for_vpd(t, vpd, check=False)
+        return (ah * np.maximum(t - tc, 0.0) + ac * np.maximum(tc - t, 0.0)
+                + ad * np.maximum(rc - r, 0.0) + am * np.maximum(r - rc, 0.0))
+
+    cands = [lo_f, hi_f]
+    inside_cur = (lo_f < tc) & (tc < hi_f)
+    cands.append(np.where(inside_cur, tc, lo_f))
+    inside_rh = (lo_f <= t_rh) & (t_rh <= hi_f)
+    cands.append(np.where(inside_rh, t_rh, lo_f))
+    # heating + dehumidifying piece: (max(T_cur, lo), min(T_rh, hi))
+    p0 = np.maximum(tc, lo_f)
+    p1 = np.minimum(np.where(np.isfinite(t_rh), t_rh, hi_f), hi_f)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(ad > 0, ah / ad, np.inf)
+    has = (p1 > p0) & (ad > 0) & (_drh_dt_air(p0, vpd) >= ratio) & (
+        _drh_dt_air(p1, vpd) <= ratio)
+    x_all = lo_f.copy()
+    if has.any():
+        # the root search only where the piece has a root (element-wise: the same numbers as
+        # over all zones, whose other results would be discarded)
+        sel = np.flatnonzero(has) if has.ndim else ()
+        a_, b_, rr, vs = p0[sel].copy(), p1[sel], ratio[sel], vpd[sel]
+        for _ in range(16):
+            mid = 0.5 * (a_ + b_)
+            up = _drh_dt_air(mid, vs) > rr  # root lies to the right
+            a_ = np.where(up, mid, a_)
+            b_ = np.where(up, b_, mid)
+        # Newton on g(T) = dRH*/dT - ratio, kept inside the bracket:
+        # g'(T) = -dRH*/dT (2/(T+C) + B C/(T+C)^2)
+        x = 0.5 * (a_ + b_)
+        for _ in range(4):
+            d1 = _drh_dt_air(x, vs)
+            d2 = -d1 * (2.0 / (x + MAGNUS_C_C) + MAGNUS_B * MAGNUS_C_C / (x + MAGNUS_C_C) ** 2)
+            x = np.clip(x - (d1 - rr) / d2, a_, b_)
+        x_all[sel] = x
+    cands.append(x_all)
+    ct = np.stack(cands)
+    cc = np.stack([cost(t) for t in cands])
+    best = cc.min(axis=0)
+    tie = cc <= best + 1e-12 * (1.0 + np.abs(best))
+    dist = np.where(tie, np.abs(ct - tc), np.inf)
+    k = np.argmin(dist, axis=0)
+    idx = np.arange(ct.shape[1]) if ct.ndim == 2 else ()
+    t_best = ct[k, idx] if ct.ndim == 2 else ct[k]
+    c_best = cc[k, idx] if ct.ndim == 2 else cc[k]
+    t_fb = np.clip(tc, tmin, tmax)
+    t_out = np.where(feasible, t_best, t_fb)
+    rh_out = np.where(feasible, rh_for_vpd(t_out, vpd, check=False),
+                      np.clip(rh_for_vpd(t_fb, vpd, check=False), rmin, rmax))
+    return AirDecomposition(t_c=t_out, rh_pct=rh_out, cost=np.where(feasible, c_best, np.nan),
+                            feasible=feasible)
+
+
+
+def energy_coefficients(eq: ZoneEquipment, *, price_usd_kwh: float, gas_usd_kwh: float):
+    """α coefficients of eq. (6) per zone [USD per K·h and USD per %RH·h].
+
+    * α_h = G·p_h, α_c = G·p_el/COP_c, with G [kW/K] the zone's conductance to outdoors
+      (envelope UA + ground UA + infiltration ρ c_p V ACH/3600): the heating or cooling power
+      needed to hold T one kelvin away, per hour; p_h = gas price / efficiency for fuel-fired
+      heat, electricity price / COP_h otherwise (rated COP from the equipment spec).
+    * α_d = M·3600·p_el·w_d, α_m = M·3600·p_el·w_m, with M [kg/s per %RH] the extra vapour to
+      remove (add) to hold RH one % lower (higher): infiltration exchange plus the change of
+      transpiration (Penman-Monteith, ρc_p/(λγ(r_s+r_b)) per m² leaf, times LAI x canopy area)
+      at 25 °C, and w_d, w_m [kWh/kg] the dehumidifier's (humidifier's) rated power / capacity;
+      without a dehumidifier the cooling coil removes it at λ/COP_c.
+
+    Returns ``(alpha_heat, alpha_cool, alpha_dehum, alpha_hum)`` arrays.
+    """
+    g_kw = eq.g_thermal_w_k / 1000.0
+    p_heat = np.where(eq.heat_fuel, gas_usd_kwh / eq.eff_heat, price_usd_kwh / eq.eff_heat)
+    a_h = g_kw * p_heat
+    a_c = g_kw * price_usd_kwh / eq.cop_cool
+    kwh_per_kg_d = np.where(np.isfinite(eq.dehum_j_per_kg), eq.dehum_j_per_kg,
+                            2.45e6 / eq.cop_cool) / 3.6e6
+    kwh_per_kg_m = np.where(np.isfinite(eq.hum_j_per_kg), eq.hum_j_per_kg, 0.0) / 3.6e6
+    a_d = eq.m_rh_kg_s_per_pct * 3600.0 * price_usd_kwh * kwh_per_kg_d
+    a_m = eq.m_rh_kg_s_per_pct * 3600.0 * price_usd_kwh * kwh_per_kg_m
+    return a_h, a_c, a_d, a_m
+

@@ -7,8 +7,9 @@ zones (:meth:`~twin.control.policies._ZonePolicy.act_reference`) that is about 1
 operations per period, each costing a few microseconds of interpreter and dispatch overhead
 for a handful of zones; :func:`act_kernel` does the same arithmetic in one compiled loop over
 zones and mutates the protection blocks' state arrays in place, so the objects
-(:class:`~twin.control.policies.VecVelocityPID`, ``VecCompressorGuard``, ``VecInterlock``,
-``VecFailsafe``) keep their meaning and can be inspected as before.
+(:class:`~twin.control.pid.VecVelocityPID` and :mod:`twin.control.protection`'s
+``VecCompressorGuard``, ``VecInterlock``, ``VecFailsafe``) keep their meaning and can be
+inspected as before.
 
 The arithmetic is written operation for operation like the numpy version (same order of
 floating-point operations, no ``fastmath``), so both give the same actions to the last bit;
@@ -16,6 +17,10 @@ floating-point operations, no ``fastmath``), so both give the same actions to th
 trajectories stored from the code before this module existed. Transcendental functions (the
 economiser's vapour pressures, the decomposition) use libm's ``exp``/``log``, which numpy's
 equal on x86-64 without AVX-512 (numpy's AVX-512 versions may differ in the last ulp).
+
+Eq. (1) is :func:`es_kpa`, the compiled copy of :func:`twin.psychro.saturation_vapour_pressure_kpa`
+(the same constants and operations; ``tests/twin/control/test_control_fast.py`` checks that the
+two agree over 0-50 degC).
 """
 
 from __future__ import annotations
@@ -25,10 +30,31 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["act_kernel", "decomposition_kernel", "irrigation_fraction"]
+from twin.physics.layout import (
+    A_CO2,
+    A_COOL,
+    A_DEHUM,
+    A_FAN,
+    A_HEAT,
+    A_HUM,
+    A_IRR,
+    A_LIGHT,
+    A_SCREEN,
+    A_VENT,
+    ACTION_NAMES,
+)
+from twin.psychro import MAGNUS_A_KPA, MAGNUS_B, MAGNUS_C_C
 
-# action channels (twin.physics.ACTION_NAMES order)
-_HEAT, _COOL, _DEHUM, _HUMID, _CO2, _LIGHT, _VENT, _SCREEN, _FAN, _IRR = range(10)
+__all__ = ["act_kernel", "decomposition_kernel", "es_kpa", "irrigation_fraction"]
+
+_N_ACTIONS = len(ACTION_NAMES)
+
+
+@nb.njit(cache=True, inline="always")
+def es_kpa(t_c):
+    """Saturation vapour pressure [kPa] at ``t_c`` [degC], paper eq. (1): the compiled copy of
+    :func:`twin.psychro.saturation_vapour_pressure_kpa` (no domain check)."""
+    return MAGNUS_A_KPA * math.exp(MAGNUS_B * t_c / (t_c + MAGNUS_C_C))
 
 
 @nb.njit(cache=True, inline="always")
@@ -67,7 +93,7 @@ def act_kernel(
     t_air, rh, co2, t_out, time_s,
     t_sp, rh_sp, db_t, db_rh,
     t_min, vent_max, light_frac, co2_sp, irr_frac, screen_close, is_day,
-    e_out, mag_a, mag_b, mag_c,
+    rh_out,
     has_heat, has_cool, has_dehum, has_hum, has_econ, has_vent, has_screen, econ_high_limit,
     kp, ki, kd, sign, u, e1, e2, u_min, u_max,
     mode_cool, mode_dehum,
@@ -85,10 +111,12 @@ def act_kernel(
     default). The PID state ``u, e1, e2`` and gains are stacked (heat, cool, dehum, hum) x n.
     ``mode_cool`` / ``mode_dehum`` must already be initialised by the caller (first call).
     Non-finite readings are replaced by 24 degC and 60 %RH for the loops (the failsafe holds
-    those zones' outputs anyway); ``e_out`` is the outdoor vapour pressure [kPa] and
-    ``mag_a, mag_b, mag_c`` the Magnus constants of eq. (1) for the indoor one.
+    those zones' outputs anyway); ``rh_out`` [%] with ``t_out`` gives the outdoor vapour
+    pressure of the differential economiser (unused for ``econ_kind`` 0).
     """
     n = t_air.shape[0]
+    e_out = es_kpa(t_out) * rh_out / 100.0 if econ_kind == 1 else 0.0
+    row = np.empty(_N_ACTIONS)
     w_t = 2.0 * db_t
     w_rh = 2.0 * db_rh
     for z in range(n):
@@ -151,7 +179,7 @@ def act_kernel(
         if econ_kind == 0:
             ok = (t_out < econ_high_limit[z]) and (t_out < t_air[z] - 1.0)
         else:
-            e_in = mag_a * math.exp(mag_b * t_air[z] / (t_air[z] + mag_c)) * rh[z] / 100.0
+            e_in = es_kpa(t_air[z]) * rh[z] / 100.0
             too_dry = rh[z] < rs - db_rh
             if too_dry:
                 moisture_ok = e_out >= e_in
@@ -210,24 +238,23 @@ def act_kernel(
             elif hum > 0:
                 mode_dehum[z] = False
         # ---- actions
-        a0 = heat
-        a1 = cool
-        a2 = dehum
-        a3 = hum
-        a5 = light_frac[z]
+        row[A_HEAT] = heat
+        row[A_COOL] = cool
+        row[A_DEHUM] = dehum
+        row[A_HUM] = hum
+        row[A_LIGHT] = light_frac[z]
         c_sp = co2_sp[z]
         if np.isnan(c_sp) or fan > 0.05:
-            a4 = 0.0
+            row[A_CO2] = 0.0
         else:
-            a4 = _clip((c_sp - co2[z]) / 200.0, 0.0, 1.0)
-        a8 = 0.0 if has_vent[z] else fan
-        a6 = min(oa, vm) if has_vent[z] else 0.0
+            row[A_CO2] = _clip((c_sp - co2[z]) / 200.0, 0.0, 1.0)
+        row[A_FAN] = 0.0 if has_vent[z] else fan
+        row[A_VENT] = min(oa, vm) if has_vent[z] else 0.0
         night_cold = (not is_day[z]) and (t_out < t_okz - 5.0)
         sc = screen_close[z]
         scr = (1.0 if night_cold else 0.0) if np.isnan(sc) else sc
-        a7 = scr if has_screen[z] else 0.0
-        a9 = irr_frac[z]
-        row = (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9)
+        row[A_SCREEN] = scr if has_screen[z] else 0.0
+        row[A_IRR] = irr_frac[z]
         # ---- failsafe (VecFailsafe.step): sensors t_air_c, rh_pct
         bad_t = not np.isfinite(t_air[z])
         bad_rh = not np.isfinite(rh[z])
@@ -239,7 +266,7 @@ def act_kernel(
         fs_lost_s[1, z] = bad_rh
         bad = bad_t or bad_rh
         fs_lost[z] = bad
-        for c in range(10):
+        for c in range(_N_ACTIONS):
             v = _clip(row[c], 0.0, 1.0)
             if bad:
                 out[z, c] = fs_safe[z, c]
@@ -273,43 +300,42 @@ def irrigation_fraction(since_on_h, per_h, events_h, dur_h, is_day, out):
 
 # ----------------------------------------------------------------------------- decomposition
 @nb.njit(cache=True, inline="always")
-def _t_of_es(e, a, b, c):
-    x = math.log(max(e, 1e-12) / a)
-    return c * x / (b - x)
+def _t_of_es(e):
+    x = math.log(max(e, 1e-12) / MAGNUS_A_KPA)
+    return MAGNUS_C_C * x / (MAGNUS_B - x)
 
 
 @nb.njit(cache=True, inline="always")
-def _rh_star(t, vpd, a, b, c):
-    return 100.0 * (1.0 - vpd / (a * math.exp(b * t / (t + c))))
+def _rh_star(t, vpd):
+    return 100.0 * (1.0 - vpd / es_kpa(t))
 
 
 @nb.njit(cache=True, inline="always")
-def _drh_dt(t, vpd, a, b, c):
-    es = a * math.exp(b * t / (t + c))
-    return 100.0 * vpd * b * c / ((t + c) * (t + c) * es)
+def _drh_dt(t, vpd):
+    es = es_kpa(t)
+    return 100.0 * vpd * MAGNUS_B * MAGNUS_C_C / ((t + MAGNUS_C_C) * (t + MAGNUS_C_C) * es)
 
 
 @nb.njit(cache=True, inline="always")
-def _cost(t, vpd, tc, rc, ah, ac, ad, am, a, b, c):
-    r = _rh_star(t, vpd, a, b, c)
+def _cost(t, vpd, tc, rc, ah, ac, ad, am):
+    r = _rh_star(t, vpd)
     return (ah * max(t - tc, 0.0) + ac * max(tc - t, 0.0)
             + ad * max(rc - r, 0.0) + am * max(r - rc, 0.0))
 
 
 @nb.njit(cache=True)
-def decomposition_kernel(vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am, a, b, c,
+def decomposition_kernel(vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am,
                          t_out, rh_out, cost_out, feasible_out):
-    """:func:`twin.control.policies.solve_decomposition_air` for 1-D arrays (one loop over
-    zones, the numpy version's operations in the same order; ``a, b, c`` are the Magnus
-    constants of eq. 1)."""
+    """:func:`twin.control.decomposition.solve_decomposition_air` for 1-D arrays (one loop over
+    zones, the numpy version's operations in the same order)."""
     inf = np.inf
     ct = np.empty(5)
     cc = np.empty(5)
     for z in range(vpd.shape[0]):
         v, tcz, rcz = vpd[z], tc[z], rc[z]
-        t_a = _t_of_es(v / (1.0 - rmin[z] / 100.0), a, b, c) if rmin[z] < 100.0 else inf
-        t_b = _t_of_es(v / (1.0 - rmax[z] / 100.0), a, b, c) if rmax[z] < 100.0 else inf
-        t_rh = _t_of_es(v / max(1.0 - rcz / 100.0, 1e-12), a, b, c) if rcz < 100.0 else inf
+        t_a = _t_of_es(v / (1.0 - rmin[z] / 100.0)) if rmin[z] < 100.0 else inf
+        t_b = _t_of_es(v / (1.0 - rmax[z] / 100.0)) if rmax[z] < 100.0 else inf
+        t_rh = _t_of_es(v / max(1.0 - rcz / 100.0, 1e-12)) if rcz < 100.0 else inf
         lo = max(tmin[z], t_a)
         hi = min(tmax[z], t_b)
         feas = lo <= hi
@@ -322,26 +348,27 @@ def decomposition_kernel(vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am, a,
         p0 = max(tcz, lo_f)
         p1 = min(t_rh if np.isfinite(t_rh) else hi_f, hi_f)
         ratio = ah[z] / ad[z] if ad[z] > 0 else inf
-        has = (p1 > p0) and (ad[z] > 0) and (_drh_dt(p0, v, a, b, c) >= ratio) and (
-            _drh_dt(p1, v, a, b, c) <= ratio)
+        has = (p1 > p0) and (ad[z] > 0) and (_drh_dt(p0, v) >= ratio) and (
+            _drh_dt(p1, v) <= ratio)
         x = lo_f
         if has:
             a_, b_ = p0, p1
             for _ in range(16):
                 mid = 0.5 * (a_ + b_)
-                if _drh_dt(mid, v, a, b, c) > ratio:
+                if _drh_dt(mid, v) > ratio:
                     a_ = mid
                 else:
                     b_ = mid
             x = 0.5 * (a_ + b_)
             for _ in range(4):
-                d1 = _drh_dt(x, v, a, b, c)
-                d2 = -d1 * (2.0 / (x + c) + b * c / ((x + c) * (x + c)))
+                d1 = _drh_dt(x, v)
+                d2 = -d1 * (2.0 / (x + MAGNUS_C_C)
+                            + MAGNUS_B * MAGNUS_C_C / ((x + MAGNUS_C_C) * (x + MAGNUS_C_C)))
                 x = min(max(x - (d1 - ratio) / d2, a_), b_)
         ct[4] = x
         best = inf
         for k in range(5):
-            cc[k] = _cost(ct[k], v, tcz, rcz, ah[z], ac[z], ad[z], am[z], a, b, c)
+            cc[k] = _cost(ct[k], v, tcz, rcz, ah[z], ac[z], ad[z], am[z])
             if cc[k] < best:
                 best = cc[k]
         lim = best + 1e-12 * (1.0 + abs(best))
@@ -355,10 +382,10 @@ def decomposition_kernel(vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am, a,
         t_fb = min(max(tcz, tmin[z]), tmax[z])
         if feas:
             t_out[z] = ct[kbest]
-            rh_out[z] = _rh_star(ct[kbest], v, a, b, c)
+            rh_out[z] = _rh_star(ct[kbest], v)
             cost_out[z] = cc[kbest]
         else:
             t_out[z] = t_fb
-            rh_out[z] = min(max(_rh_star(t_fb, v, a, b, c), rmin[z]), rmax[z])
+            rh_out[z] = min(max(_rh_star(t_fb, v), rmin[z]), rmax[z])
             cost_out[z] = np.nan
         feasible_out[z] = feas

@@ -26,6 +26,10 @@ history, so the output after a gain change differs from the one before only by a
 increment; in manual mode the controller tracks the manual output and the error history, so
 the first automatic output starts from the manual value.
 
+:class:`VecVelocityPID` is the same controller on arrays (one element per loop and zone; the
+zone policies stack their four loops of all zones into one), tested sample-for-sample against
+:class:`VelocityPID`.
+
 References
 ----------
 .. [1] K. J. Åström and T. Hägglund, *PID Controllers: Theory, Design, and Tuning*, 2nd ed.
@@ -37,12 +41,16 @@ from __future__ import annotations
 import math
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from twin.errors import DomainError
 
-__all__ = ["VelocityPID", "gains_from_standard", "gains_to_standard"]
+__all__ = ["VecVelocityPID", "VelocityPID", "gains_from_standard", "gains_to_standard"]
 
 Direction = Literal["direct", "reverse"]
 Mode = Literal["auto", "manual"]
+Array = NDArray[np.float64]
 
 
 def _finite(name: str, value: float) -> float:
@@ -254,3 +262,67 @@ class VelocityPID:
         self._e2 = self._e1 if self._e1 is not None else e
         self._e1 = e
         return self._u
+
+
+class VecVelocityPID:
+    """Velocity-form PID (paper eqs. 10-11) on arrays of zones.
+
+    The same equations, limits, conditional integration and first-sample rule (no derivative
+    kick) as :class:`VelocityPID`, element-wise over zones.
+
+    Parameters
+    ----------
+    kp, ki, kd : array_like, shape (n,)
+        Per-sample gains [output unit / error unit], >= 0.
+    dt_s : float
+        Control period [s].
+    n : int
+        Number of zones.
+    u_min, u_max : float
+        Output limits.
+    direction : {"direct", "reverse"} or sequence of them
+        ``"direct"``: e = SP - PV; ``"reverse"``: e = PV - SP; one per element allowed (the
+        policies stack their four loops into one array).
+    """
+
+    def __init__(self, kp, ki, kd, *, dt_s: float, n: int, u_min: float = 0.0, u_max: float = 1.0,
+                 direction="direct") -> None:
+        dirs = [direction] * int(n) if isinstance(direction, str) else list(direction)
+        if len(dirs) != int(n) or any(d not in ("direct", "reverse") for d in dirs):
+            raise DomainError(
+                "direction: expected 'direct'/'reverse' (one, or one per element), found "
+                f"{direction!r}"
+            )
+        if not u_min < u_max:
+            raise DomainError(f"limits: expected u_min < u_max, found {u_min!r} >= {u_max!r}")
+        self.n = int(n)
+        self.dt_s = float(dt_s)
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self.sign = np.array([1.0 if d == "direct" else -1.0 for d in dirs])
+        self.set_gains(kp, ki, kd)
+        self.u = np.full(self.n, self.u_min)
+        self.e1 = np.full(self.n, np.nan)
+        self.e2 = np.full(self.n, np.nan)
+
+    def set_gains(self, kp, ki, kd) -> None:
+        """Replace the gains (bumpless: the state is kept)."""
+        g = [np.broadcast_to(np.asarray(x, dtype=float), (self.n,)).copy() for x in (kp, ki, kd)]
+        for name, a in zip(("kp", "ki", "kd"), g, strict=True):
+            if not np.all(np.isfinite(a)) or np.any(a < 0):
+                raise DomainError(f"{name}: expected finite gains >= 0, found {a.tolist()!r}")
+        self.kp, self.ki, self.kd = g
+
+    def step(self, sp: Array, pv: Array) -> Array:
+        """One control period; returns u(k), shape (n,)."""
+        e = self.sign * (np.asarray(sp, dtype=float) - np.asarray(pv, dtype=float))
+        first = np.isnan(self.e1)
+        e1 = np.where(first, e, self.e1)
+        e2 = np.where(np.isnan(self.e2), e1, self.e2)
+        u_pd = self.u + self.kp * (e - e1) + self.kd * (e - 2.0 * e1 + e2)
+        du_i = self.ki * e
+        block = ((u_pd >= self.u_max) & (du_i > 0)) | ((u_pd <= self.u_min) & (du_i < 0))
+        self.u = np.clip(np.where(block, u_pd, u_pd + du_i), self.u_min, self.u_max)
+        self.e2 = np.where(first, e, self.e1)
+        self.e1 = e
+        return self.u
+

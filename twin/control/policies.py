@@ -7,13 +7,15 @@ irrigation). Both policies run the same machinery, vectorised over zones (one nu
 per quantity and control period instead of one Python object per zone and loop; the study needs
 about 45 000 control periods per facility-month):
 
-* four velocity-form PID loops per zone (eqs. 10-11), :class:`VecVelocityPID` - the equations of
-  :class:`twin.control.pid.VelocityPID` on arrays (tested sample-for-sample against it);
-* gains from the relay procedure run on the twin itself (:func:`tune_loops`,
+* four velocity-form PID loops per zone (eqs. 10-11), :class:`twin.control.pid.VecVelocityPID`
+  - the equations of :class:`twin.control.pid.VelocityPID` on arrays (tested sample-for-sample
+  against it);
+* gains from the relay procedure run on the twin itself (:func:`twin.control.relay.tune_loops`,
   :func:`twin.control.relay.autotune` semantics, one :class:`~twin.control.relay.RelayTuner`
   per zone and loop);
-* equipment protection: :class:`VecCompressorGuard`, :class:`VecInterlock`, :class:`VecFailsafe`
-  - the semantics of :mod:`twin.control.protection` on arrays (tested against those classes);
+* equipment protection: ``VecCompressorGuard``, ``VecInterlock``, ``VecFailsafe`` of
+  :mod:`twin.control.protection` - the semantics of its scalar blocks on arrays (tested
+  against them);
 * the recipe runtime (:class:`twin.control.recipe_runtime.RecipeRuntime`) for every target.
 
 The two differ only where the issue says they differ:
@@ -47,14 +49,15 @@ Cascade choices:
 * outer loop every ``outer_period_s`` (default 900 s): it must be slow against the inner loops
   (paper: 3-10x bandwidth separation). The relay-tuned inner loops of the shipped rooms are a
   static gain behind one sample of delay with (nearly) pure integral action Ki = 1/(2K) per
-  sample (:func:`tune_loops`): a closed-loop pole at 0.5 per sample, time constant about
+  sample (:func:`twin.control.relay.tune_loops`): a closed-loop pole at 0.5 per sample, time constant about
   1.4 control periods (170 s at 120 s, 90 s at 60 s), so 900 s is 5-10x slower; the
   constructor refuses outer < 3 x control period, like
   :class:`twin.control.decomposition.CascadeVPD`;
-* α coefficients from the equipment and the tariff (:func:`energy_coefficients`);
+* α coefficients from the equipment and the tariff
+  (:func:`twin.control.decomposition.energy_coefficients`);
 * the decomposition is the exact air-mode solver of eqs. (6)-(9) on arrays
-  (:func:`solve_decomposition_air`), tested against the library's scalar exact solver and a
-  brute-force grid.
+  (:func:`twin.control.decomposition.solve_decomposition_air`), tested against the library's
+  scalar exact solver and a brute-force grid.
 
 Actuator mapping (both): compressors (cooling coil, dehumidifier) get the guard; a running
 compressor runs at least its lowest stage (``MIN_STAGE = 0.25``, one of the four stages of a
@@ -67,35 +70,41 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from twin import psychro
-from twin.control.fast import act_kernel, decomposition_kernel
+from twin.control.decomposition import energy_coefficients, solve_decomposition_air
+from twin.control.equipment import ZoneEquipment
+from twin.control.fast import act_kernel
 from twin.control.nn_tuner import NeuralGainTuner, SelfTuningPID
-from twin.control.pid import gains_from_standard
+from twin.control.pid import VecVelocityPID
 from twin.control.precool import PreCooling
+from twin.control.protection import VecCompressorGuard, VecFailsafe, VecInterlock
 from twin.control.recipe_runtime import RecipeRuntime, ZoneTargets, nominal_setpoints
-from twin.control.relay import RelayTuner, TuningError
+from twin.control.relay import LoopGains, tune_loops
 from twin.errors import DomainError
+from twin.physics.layout import (
+    A_CO2,
+    A_COOL,
+    A_DEHUM,
+    A_FAN,
+    A_HEAT,
+    A_HUM,
+    A_IRR,
+    A_LIGHT,
+    A_SCREEN,
+    A_VENT,
+    ACTION_NAMES,
+)
+from twin.psychro import rh_for_vpd, saturation_vapour_pressure_kpa
 
 __all__ = [
     "BaselinePolicy",
     "CascadePolicy",
-    "LoopGains",
     "MIN_STAGE",
-    "VecCompressorGuard",
-    "VecFailsafe",
-    "VecInterlock",
-    "VecVelocityPID",
-    "ZoneEquipment",
-    "energy_coefficients",
     "make_policy",
-    "solve_decomposition_air",
-    "tune_loops",
 ]
 
 Array = NDArray[np.float64]
@@ -103,601 +112,7 @@ BoolArray = NDArray[np.bool_]
 #: Lowest stage of a running compressor [fraction of capacity]: one compressor of about six
 #: (three packaged units with two stages each, as in the shipped flower rooms).
 MIN_STAGE = 0.15
-_A, _B, _C = psychro.MAGNUS_A_KPA, psychro.MAGNUS_B, psychro.MAGNUS_C_C
-# action channel indices (twin.physics.ACTION_NAMES order)
-HEAT, COOL, DEHUM, HUMID, CO2, LIGHT, VENT, SCREEN, FAN, IRR = range(10)
 LOOPS = ("heat", "cool", "dehum", "hum")
-
-
-# ----------------------------------------------------------------------------- PID on arrays
-class VecVelocityPID:
-    """Velocity-form PID (paper eqs. 10-11) on arrays of zones.
-
-    The same equations, limits, conditional integration and first-sample rule (no derivative
-    kick) as :class:`twin.control.pid.VelocityPID`, element-wise over zones.
-
-    Parameters
-    ----------
-    kp, ki, kd : array_like, shape (n,)
-        Per-sample gains [output unit / error unit], >= 0.
-    dt_s : float
-        Control period [s].
-    n : int
-        Number of zones.
-    u_min, u_max : float
-        Output limits.
-    direction : {"direct", "reverse"} or sequence of them
-        ``"direct"``: e = SP - PV; ``"reverse"``: e = PV - SP; one per element allowed (the
-        policies stack their four loops into one array).
-    """
-
-    def __init__(self, kp, ki, kd, *, dt_s: float, n: int, u_min: float = 0.0, u_max: float = 1.0,
-                 direction="direct") -> None:
-        dirs = [direction] * int(n) if isinstance(direction, str) else list(direction)
-        if len(dirs) != int(n) or any(d not in ("direct", "reverse") for d in dirs):
-            raise DomainError(
-                "direction: expected 'direct'/'reverse' (one, or one per element), found "
-                f"{direction!r}"
-            )
-        if not u_min < u_max:
-            raise DomainError(f"limits: expected u_min < u_max, found {u_min!r} >= {u_max!r}")
-        self.n = int(n)
-        self.dt_s = float(dt_s)
-        self.u_min, self.u_max = float(u_min), float(u_max)
-        self.sign = np.array([1.0 if d == "direct" else -1.0 for d in dirs])
-        self.set_gains(kp, ki, kd)
-        self.u = np.full(self.n, self.u_min)
-        self.e1 = np.full(self.n, np.nan)
-        self.e2 = np.full(self.n, np.nan)
-
-    def set_gains(self, kp, ki, kd) -> None:
-        """Replace the gains (bumpless: the state is kept)."""
-        g = [np.broadcast_to(np.asarray(x, dtype=float), (self.n,)).copy() for x in (kp, ki, kd)]
-        for name, a in zip(("kp", "ki", "kd"), g, strict=True):
-            if not np.all(np.isfinite(a)) or np.any(a < 0):
-                raise DomainError(f"{name}: expected finite gains >= 0, found {a.tolist()!r}")
-        self.kp, self.ki, self.kd = g
-
-    def step(self, sp: Array, pv: Array) -> Array:
-        """One control period; returns u(k), shape (n,)."""
-        e = self.sign * (np.asarray(sp, dtype=float) - np.asarray(pv, dtype=float))
-        first = np.isnan(self.e1)
-        e1 = np.where(first, e, self.e1)
-        e2 = np.where(np.isnan(self.e2), e1, self.e2)
-        u_pd = self.u + self.kp * (e - e1) + self.kd * (e - 2.0 * e1 + e2)
-        du_i = self.ki * e
-        block = ((u_pd >= self.u_max) & (du_i > 0)) | ((u_pd <= self.u_min) & (du_i < 0))
-        self.u = np.clip(np.where(block, u_pd, u_pd + du_i), self.u_min, self.u_max)
-        self.e2 = np.where(first, e, self.e1)
-        self.e1 = e
-        return self.u
-
-
-# ----------------------------------------------------------------------------- protection
-class VecCompressorGuard:
-    """:class:`twin.control.protection.CompressorGuard` on arrays (min run / min off times)."""
-
-    def __init__(self, n: int, *, min_run_s: float = 300.0, min_off_s: float = 180.0) -> None:
-        self.min_run_s, self.min_off_s = float(min_run_s), float(min_off_s)
-        self.on = np.zeros(n, dtype=bool)
-        self._t_change = np.full(n, -np.inf)
-        self.starts = np.zeros(n, dtype=np.int64)
-
-    def step(self, demand: BoolArray, *, time_s: float) -> BoolArray:
-        """Permitted compressor state at ``time_s`` [s] for each zone."""
-        elapsed = time_s - self._t_change
-        start = demand & ~self.on & (elapsed >= self.min_off_s)
-        stop = ~demand & self.on & (elapsed >= self.min_run_s)
-        self.on = (self.on | start) & ~stop
-        self._t_change = np.where(start | stop, time_s, self._t_change)
-        self.starts += start
-        return self.on.copy()
-
-
-class VecInterlock:
-    """:class:`twin.control.protection.Interlock` on arrays: no heat+cool, no humidify+dehumidify.
-
-    Same priority: the actuator already running keeps running; on a fresh conflict cooling
-    beats heating and dehumidifying beats humidifying (the protection module's defaults).
-    """
-
-    def __init__(self, n: int) -> None:
-        self._last = np.zeros((4, n))  # heat, cool, hum, dehum after the interlock
-        self.conflicts = np.zeros(n, dtype=np.int64)
-
-    @staticmethod
-    def _pair(a, b, a_was, b_was, a_wins: bool):
-        both = (a > 0) & (b > 0)
-        keep_a = both & (a_was > 0) & (b_was == 0)
-        keep_b = both & (b_was > 0) & (a_was == 0)
-        fresh = both & ~keep_a & ~keep_b
-        win_a = keep_a | (fresh & a_wins)
-        win_b = keep_b | (fresh & (not a_wins))
-        return np.where(win_b, 0.0, a), np.where(win_a, 0.0, b), both
-
-    def step(self, *, heat: Array, cool: Array, humidify: Array, dehumidify: Array):
-        """Resolve demands in [0, 1]; returns ``(heat, cool, humidify, dehumidify)`` arrays."""
-        h, c, b1 = self._pair(heat, cool, self._last[0], self._last[1], a_wins=False)
-        m, d, b2 = self._pair(humidify, dehumidify, self._last[2], self._last[3], a_wins=False)
-        self.conflicts += b1.astype(np.int64) + b2.astype(np.int64)
-        self._last = np.stack([h, c, m, d])
-        return h, c, m, d
-
-
-class VecFailsafe:
-    """:class:`twin.control.protection.Failsafe` per zone on arrays (non-finite readings).
-
-    A zone whose required readings (``t_air_c``, ``rh_pct``) are not finite holds the last
-    outputs computed while they were healthy (or ``safe_default``); one alarm per sensor per
-    loss episode (:attr:`alarms` counts them per zone). (Sample age is not checked: the
-    simulated edge reads every sensor every period.)
-    """
-
-    sensors = ("t_air_c", "rh_pct")
-
-    def __init__(self, n: int, *, safe_default: Array) -> None:
-        self._safe = np.broadcast_to(np.asarray(safe_default, dtype=float), (n, 10)).copy()
-        self.lost = np.zeros(n, dtype=bool)
-        self._lost_s = np.zeros((len(self.sensors), n), dtype=bool)
-        self.alarms = np.zeros(n, dtype=np.int64)
-
-    def step(self, obs: Mapping[str, object], outputs: Array) -> Array:
-        """Outputs to apply: ``outputs`` for healthy zones, the held ones for lost zones."""
-        bad_s = np.stack([~np.isfinite(np.asarray(obs[s], dtype=float)) for s in self.sensors])
-        self.alarms += (bad_s & ~self._lost_s).sum(axis=0)
-        self._lost_s = bad_s
-        bad = bad_s.any(axis=0)
-        self.lost = bad
-        out = np.where(bad[:, None], self._safe, outputs)
-        self._safe = np.where(bad[:, None], self._safe, outputs)
-        return out
-
-
-# ----------------------------------------------------------------------------- decomposition
-def _t_of_es(e_kpa: Array) -> Array:
-    """Inverse of eq. (1): the temperature whose e_s is ``e_kpa`` [degC]."""
-    x = np.log(np.maximum(e_kpa, 1e-12) / _A)
-    return _C * x / (_B - x)
-
-
-def _rh_star(t_c: Array, vpd: Array) -> Array:
-    return 100.0 * (1.0 - vpd / (_A * np.exp(_B * t_c / (t_c + _C))))
-
-
-def _drh_dt(t_c: Array, vpd: Array) -> Array:
-    es = _A * np.exp(_B * t_c / (t_c + _C))
-    return 100.0 * vpd * _B * _C / ((t_c + _C) ** 2 * es)
-
-
-@dataclass(frozen=True)
-class AirDecomposition:
-    """Result of :func:`solve_decomposition_air` (arrays over zones)."""
-
-    t_c: Array
-    rh_pct: Array
-    cost: Array
-    feasible: BoolArray
-
-
-def solve_decomposition_air(
-    *, vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
-    alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
-) -> AirDecomposition:
-    """Exact air-mode solution of eqs. (6)-(9) for many zones at once.
-
-    Compiled (:func:`twin.control.fast.decomposition_kernel`, one loop over zones) with the
-    operations of :func:`solve_decomposition_air_reference` in the same order; its docstring
-    describes the method. (The two agree to the last bit where numpy's ``exp``/``log`` are
-    libm's, as on x86-64 without AVX-512; elsewhere to about one ulp.)
-    """
-    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
-        vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
-        alpha_heat, alpha_cool, alpha_dehum, alpha_hum)))
-    shape = arrs[0].shape
-    flat = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in arrs]
-    n = flat[0].size
-    t, rh, cost = np.empty(n), np.empty(n), np.empty(n)
-    feasible = np.empty(n, dtype=bool)
-    decomposition_kernel(*flat, _A, _B, _C, t, rh, cost, feasible)
-    return AirDecomposition(t_c=t.reshape(shape), rh_pct=rh.reshape(shape),
-                            cost=cost.reshape(shape), feasible=feasible.reshape(shape))
-
-
-def solve_decomposition_air_reference(
-    *, vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
-    alpha_heat, alpha_cool, alpha_dehum, alpha_hum,
-) -> AirDecomposition:
-    """Exact air-mode solution of eqs. (6)-(9) for many zones at once, with numpy (the
-    reference of the compiled :func:`solve_decomposition_air`).
-
-    Same candidates as :func:`twin.control.decomposition.solve_decomposition` (air mode): the
-    feasible interval's ends (RH bounds as T bounds through the closed-form inverse of eq. 1),
-    T_cur, T_rh (RH*(T_rh) = RH_cur, closed form) and the interior stationary point of the
-    heating-and-dehumidifying piece, dRH*/dT = α_h/α_d (dRH*/dT = 100·VPD·B·C/((T+C)²e_s(T))
-    is strictly decreasing: 16 bisections, then 4 Newton steps inside the bracket; the other
-    pieces are monotone or concave).
-    Ties prefer the candidate nearest T_cur. Where no T meets the target within the bounds
-    (``feasible`` False) the result is T = clip(T_cur) and RH = RH*(T) clipped to its bounds.
-
-    All arguments are arrays (broadcast to one shape) in degC, %, kPa and cost per K or %RH.
-    """
-    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (
-        vpd_target_kpa, t_cur_c, rh_cur_pct, t_min_c, t_max_c, rh_min_pct, rh_max_pct,
-        alpha_heat, alpha_cool, alpha_dehum, alpha_hum)))
-    vpd, tc, rc, tmin, tmax, rmin, rmax, ah, ac, ad, am = (a.astype(float) for a in arrs)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_a = np.where(rmin < 100.0, _t_of_es(vpd / (1.0 - rmin / 100.0)), np.inf)
-        t_b = np.where(rmax < 100.0, _t_of_es(vpd / (1.0 - rmax / 100.0)), np.inf)
-        t_rh = np.where(rc < 100.0, _t_of_es(vpd / np.maximum(1.0 - rc / 100.0, 1e-12)), np.inf)
-    lo = np.maximum(tmin, t_a)
-    hi = np.minimum(tmax, t_b)
-    feasible = lo <= hi
-    lo_f = np.where(feasible, lo, tmin)
-    hi_f = np.where(feasible, hi, tmin)
-
-    def cost(t: Array) -> Array:
-        r = _rh_star(t, vpd)
-        return (ah * np.maximum(t - tc, 0.0) + ac * np.maximum(tc - t, 0.0)
-                + ad * np.maximum(rc - r, 0.0) + am * np.maximum(r - rc, 0.0))
-
-    cands = [lo_f, hi_f]
-    inside_cur = (lo_f < tc) & (tc < hi_f)
-    cands.append(np.where(inside_cur, tc, lo_f))
-    inside_rh = (lo_f <= t_rh) & (t_rh <= hi_f)
-    cands.append(np.where(inside_rh, t_rh, lo_f))
-    # heating + dehumidifying piece: (max(T_cur, lo), min(T_rh, hi))
-    p0 = np.maximum(tc, lo_f)
-    p1 = np.minimum(np.where(np.isfinite(t_rh), t_rh, hi_f), hi_f)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(ad > 0, ah / ad, np.inf)
-    has = (p1 > p0) & (ad > 0) & (_drh_dt(p0, vpd) >= ratio) & (_drh_dt(p1, vpd) <= ratio)
-    x_all = lo_f.copy()
-    if has.any():
-        # the root search only where the piece has a root (element-wise: the same numbers as
-        # over all zones, whose other results would be discarded)
-        sel = np.flatnonzero(has) if has.ndim else ()
-        a_, b_, rr, vs = p0[sel].copy(), p1[sel], ratio[sel], vpd[sel]
-        for _ in range(16):
-            mid = 0.5 * (a_ + b_)
-            up = _drh_dt(mid, vs) > rr  # root lies to the right
-            a_ = np.where(up, mid, a_)
-            b_ = np.where(up, b_, mid)
-        # Newton on g(T) = dRH*/dT - ratio, kept inside the bracket:
-        # g'(T) = -dRH*/dT (2/(T+C) + B C/(T+C)^2)
-        x = 0.5 * (a_ + b_)
-        for _ in range(4):
-            d1 = _drh_dt(x, vs)
-            d2 = -d1 * (2.0 / (x + _C) + _B * _C / (x + _C) ** 2)
-            x = np.clip(x - (d1 - rr) / d2, a_, b_)
-        x_all[sel] = x
-    cands.append(x_all)
-    ct = np.stack(cands)
-    cc = np.stack([cost(t) for t in cands])
-    best = cc.min(axis=0)
-    tie = cc <= best + 1e-12 * (1.0 + np.abs(best))
-    dist = np.where(tie, np.abs(ct - tc), np.inf)
-    k = np.argmin(dist, axis=0)
-    idx = np.arange(ct.shape[1]) if ct.ndim == 2 else ()
-    t_best = ct[k, idx] if ct.ndim == 2 else ct[k]
-    c_best = cc[k, idx] if ct.ndim == 2 else cc[k]
-    t_fb = np.clip(tc, tmin, tmax)
-    t_out = np.where(feasible, t_best, t_fb)
-    rh_out = np.where(feasible, _rh_star(t_out, vpd), np.clip(_rh_star(t_fb, vpd), rmin, rmax))
-    return AirDecomposition(t_c=t_out, rh_pct=rh_out, cost=np.where(feasible, c_best, np.nan),
-                            feasible=feasible)
-
-
-# ----------------------------------------------------------------------------- equipment facts
-@dataclass(frozen=True)
-class ZoneEquipment:
-    """Per-zone equipment facts the policies need (arrays over zones), from the facility spec."""
-
-    has_heat: BoolArray
-    has_cool: BoolArray
-    has_dehum: BoolArray
-    has_hum: BoolArray
-    has_econ: BoolArray
-    has_vent: BoolArray
-    has_screen: BoolArray
-    econ_high_limit_c: Array
-    cop_cool: Array
-    heat_fuel: BoolArray
-    eff_heat: Array
-    dehum_j_per_kg: Array
-    hum_j_per_kg: Array
-    g_thermal_w_k: Array
-    m_rh_kg_s_per_pct: Array
-
-    @classmethod
-    def from_facility(cls, facility, zone_ids: list[str]) -> "ZoneEquipment":
-        """Read capacities, COPs and conductances (see :func:`energy_coefficients`)."""
-        from twin.physics.facility import params_from_facility
-
-        fp = params_from_facility(facility)
-        order = [fp.zone_ids.index(z) for z in zone_ids]
-        p = fp.params
-        n = len(zone_ids)
-        vals: dict[str, list] = {k: [] for k in cls.__dataclass_fields__}
-        for j, zid in enumerate(zone_ids):
-            z = facility.zone(zid)
-            i = order[j]
-            qc = qh = cop_c = eff_h = 0.0
-            fuel = False
-            dh_kg = dh_w = hm_kg = hm_w = 0.0
-            econ = vent = screen = False
-            hl = math.inf
-            for e in z.equipment:
-                if e.type in ("heat_pump", "rooftop_unit", "split", "chilled_water"):
-                    c = e.count * e.rated_cooling_capacity_w
-                    qc += c
-                    cop_c += c * e.rated_cooling_cop
-                    h = e.count * e.rated_heating_capacity_w
-                    if h > 0:
-                        qh += h
-                        eff_h += h * e.rated_heating_cop
-                        fuel = fuel or e.heating_source in ("gas_furnace", "hot_water")
-                elif e.type == "boiler_pipe_heating":
-                    qh += e.count * e.capacity_w
-                    eff_h += e.count * e.capacity_w * e.efficiency
-                    fuel = True
-                elif e.type == "dehumidifier":
-                    dh_kg += e.count * e.capacity_l_day / 86400.0
-                    dh_w += e.count * e.power_w
-                elif e.type == "humidifier":
-                    hm_kg += e.count * e.capacity_kg_h / 3600.0
-                    hm_w += e.count * e.power_w
-                elif e.type == "economiser":
-                    econ = True
-                    hl = min(hl, e.high_limit_c)
-                elif e.type == "fan" and e.kind != "circulation":
-                    econ = True
-                elif e.type == "roof_vent":
-                    vent = True
-                elif e.type == "screen":
-                    screen = True
-            vals["has_heat"].append(qh > 0)
-            vals["has_cool"].append(qc > 0)
-            vals["has_dehum"].append(dh_kg > 0)
-            vals["has_hum"].append(hm_kg > 0)
-            vals["has_econ"].append(econ)
-            vals["has_vent"].append(vent)
-            vals["has_screen"].append(screen)
-            vals["econ_high_limit_c"].append(hl if math.isfinite(hl) else 24.0)
-            vals["cop_cool"].append(cop_c / qc if qc > 0 else 3.0)
-            vals["heat_fuel"].append(fuel)
-            vals["eff_heat"].append(eff_h / qh if qh > 0 else 1.0)
-            vals["dehum_j_per_kg"].append(dh_w / dh_kg if dh_kg > 0 else math.nan)
-            vals["hum_j_per_kg"].append(hm_w / hm_kg if hm_kg > 0 else math.nan)
-            rho = float(p.p_atm_pa[i]) / (287.05 * 298.15)
-            vol, ach = float(p.volume_m3[i]), float(p.ach_infiltration_per_h[i])
-            inf_w_k = rho * 1006.0 * vol * ach / 3600.0
-            vals["g_thermal_w_k"].append(float(p.ua_envelope_w_k[i]) + float(p.ua_ground_w_k[i])
-                                         + inf_w_k)
-            # vapour removal needed per %RH held lower [kg/s per %RH] at 25 degC: infiltration
-            # exchange + the transpiration increase, Penman-Monteith without radiation term:
-            # dE/dVPD = rho c_p / (lambda gamma (r_s + r_b)) per m2 leaf (Stanghellini 1987)
-            es25 = _A * math.exp(_B * 25.0 / (25.0 + _C))
-            w_per_kpa = 0.622 / (float(p.p_atm_pa[i]) / 1000.0)
-            m_inf = rho * float(p.volume_m3[i]) * float(p.ach_infiltration_per_h[i]) / 3600.0 \
-                * w_per_kpa * es25 / 100.0
-            leaf = float(p.lai[i]) * float(p.crop_area_m2[i])
-            r_sum = float(p.r_s_min_s_m[i]) + float(p.r_b_s_m[i])
-            de_dvpd = 1.2 * 1006.0 / (2.45e6 * 0.066 * r_sum)
-            vals["m_rh_kg_s_per_pct"].append(m_inf + leaf * de_dvpd * es25 / 100.0)
-        conv = {k: np.array(v, dtype=bool if k.startswith("has_") or k == "heat_fuel" else float)
-                for k, v in vals.items()}
-        assert all(a.shape == (n,) for a in conv.values())
-        return cls(**conv)
-
-
-def energy_coefficients(eq: ZoneEquipment, *, price_usd_kwh: float, gas_usd_kwh: float):
-    """α coefficients of eq. (6) per zone [USD per K·h and USD per %RH·h].
-
-    * α_h = G·p_h, α_c = G·p_el/COP_c, with G [kW/K] the zone's conductance to outdoors
-      (envelope UA + ground UA + infiltration ρ c_p V ACH/3600): the heating or cooling power
-      needed to hold T one kelvin away, per hour; p_h = gas price / efficiency for fuel-fired
-      heat, electricity price / COP_h otherwise (rated COP from the equipment spec).
-    * α_d = M·3600·p_el·w_d, α_m = M·3600·p_el·w_m, with M [kg/s per %RH] the extra vapour to
-      remove (add) to hold RH one % lower (higher): infiltration exchange plus the change of
-      transpiration (Penman-Monteith, ρc_p/(λγ(r_s+r_b)) per m² leaf, times LAI x canopy area)
-      at 25 °C, and w_d, w_m [kWh/kg] the dehumidifier's (humidifier's) rated power / capacity;
-      without a dehumidifier the cooling coil removes it at λ/COP_c.
-
-    Returns ``(alpha_heat, alpha_cool, alpha_dehum, alpha_hum)`` arrays.
-    """
-    g_kw = eq.g_thermal_w_k / 1000.0
-    p_heat = np.where(eq.heat_fuel, gas_usd_kwh / eq.eff_heat, price_usd_kwh / eq.eff_heat)
-    a_h = g_kw * p_heat
-    a_c = g_kw * price_usd_kwh / eq.cop_cool
-    kwh_per_kg_d = np.where(np.isfinite(eq.dehum_j_per_kg), eq.dehum_j_per_kg,
-                            2.45e6 / eq.cop_cool) / 3.6e6
-    kwh_per_kg_m = np.where(np.isfinite(eq.hum_j_per_kg), eq.hum_j_per_kg, 0.0) / 3.6e6
-    a_d = eq.m_rh_kg_s_per_pct * 3600.0 * price_usd_kwh * kwh_per_kg_d
-    a_m = eq.m_rh_kg_s_per_pct * 3600.0 * price_usd_kwh * kwh_per_kg_m
-    return a_h, a_c, a_d, a_m
-
-
-# ----------------------------------------------------------------------------- tuning
-@dataclass(frozen=True)
-class LoopGains:
-    """Standard-form PID parameters per loop and zone, from the relay procedure.
-
-    Attributes
-    ----------
-    kp, ti_s, td_s : dict of str to ndarray
-        Per loop (``heat``, ``cool``, ``dehum``, ``hum``): Kp [fraction/K or fraction/%RH],
-        Ti [s], Td [s] per zone.
-    tu_s : dict of str to ndarray
-        Relay period per loop and zone [s] (NaN where the fallback was used).
-    tuned : dict of str to ndarray of bool
-        Whether the relay experiment was accepted (False: the documented fallback gains).
-    tuning_time_s : dict of str to ndarray
-        Simulated tuning time [s].
-    """
-
-    kp: dict[str, Array]
-    ti_s: dict[str, Array]
-    td_s: dict[str, Array]
-    tu_s: dict[str, Array] = field(default_factory=dict)
-    tuned: dict[str, BoolArray] = field(default_factory=dict)
-    tuning_time_s: dict[str, Array] = field(default_factory=dict)
-
-    def per_sample(self, loop: str, *, dt_s: float) -> tuple[Array, Array, Array]:
-        """Per-sample (Kp, Ki, Kd) of eq. (10) for a loop run every ``dt_s``."""
-        out = [gains_from_standard(kp=float(k), ti_s=float(ti), td_s=float(td), dt_s=dt_s)
-               for k, ti, td in zip(self.kp[loop], self.ti_s[loop], self.td_s[loop], strict=True)]
-        a = np.array(out)
-        return a[:, 0], a[:, 1], a[:, 2]
-
-
-#: Fallback standard-form gains where a relay experiment does not converge (a zone without the
-#: actuator, or a loop that cannot cross its setpoint in the test condition): a slow PI, about
-#: full output per 4 K (T loops) or 20 %RH (RH loops), Ti = 15 min.
-FALLBACK = {"heat": (0.25, 900.0), "cool": (0.25, 900.0), "dehum": (0.05, 900.0),
-            "hum": (0.05, 900.0)}
-
-
-def tune_loops(
-    facility,
-    *,
-    control_period_s: float = 60.0,
-    zone_ids: list[str] | None = None,
-    max_time_s: float = 4.0 * 3600.0,
-    tolerance: float = 0.05,
-) -> LoopGains:
-    """Relay auto-tuning of the four loops of every zone, on the twin's own zone physics.
-
-    Each loop is tuned in a test condition where its actuator can move the process both ways:
-    cooling with the lights on at 32 °C outdoors, heating with the lights off at 0 °C,
-    dehumidifying and humidifying with the lights off (with the lights on the flower rooms'
-    transpiration exceeds the dehumidifiers' capacity, so the dehumidifier alone cannot
-    cross its setpoint),
-    around 24 °C / 60 %RH (50 %RH for humidifying). Procedure per loop, all zones at once:
-
-    1. 60 min under a PI loop to find the bias (the mean output over the last 10 min holds
-       the process at the setpoint);
-    2. a relay experiment, one :class:`~twin.control.relay.RelayTuner` per zone, sampled at the
-       control period (so the sample-and-hold delay of the real loop is in the experiment),
-       rule ``"auto"`` (ZN, or SIMC when the fitted L/T is large). The rooms' air responds
-       within one 60 s sample, so a full on/off relay oscillates at the Nyquist period and
-       cannot be fitted; a small relay (h <= 0.1) with hysteresis (0.1 K / 0.3 %RH) gives a
-       regular cycle of several samples. Zones not accepted get up to two more tries with a
-       smaller relay and a wider hysteresis ((0.05, 3x), (0.03, 6x)), which lengthen the
-       cycle.
-
-    Zones without the actuator, whose bias saturates (the actuator cannot hold the setpoint in
-    the test condition), or whose experiments are not accepted within ``max_time_s`` get
-    :data:`FALLBACK` and ``tuned = False``.
-    """
-    from twin.physics import ZoneModel, ZoneWeather, initial_state
-    from twin.physics.facility import params_from_facility
-    from twin.physics.layout import OUTPUT_NAMES
-
-    fp = params_from_facility(facility)
-    ids = fp.zone_ids if zone_ids is None else list(zone_ids)
-    order = np.array([fp.zone_ids.index(z) for z in ids])
-    n_all = len(fp.zone_ids)
-    eq = ZoneEquipment.from_facility(facility, list(fp.zone_ids))
-    dt = 10.0
-    hold = int(round(control_period_s / dt))
-    i_t, i_rh = OUTPUT_NAMES.index("t_air_c"), OUTPUT_NAMES.index("rh_pct")
-    setups = {
-        "cool": dict(ch=COOL, light=1.0, t_out=32.0, rh_out=30.0, pv=i_t, sp=24.0, rh0=60.0,
-                     sign=-1.0, kp=0.3, eps=0.1, has=eq.has_cool),
-        "heat": dict(ch=HEAT, light=0.0, t_out=0.0, rh_out=60.0, pv=i_t, sp=24.0, rh0=60.0,
-                     sign=1.0, kp=0.3, eps=0.1, has=eq.has_heat),
-        "dehum": dict(ch=DEHUM, light=0.0, t_out=24.0, rh_out=60.0, pv=i_rh, sp=60.0, rh0=60.0,
-                      sign=-1.0, kp=0.05, eps=0.3, has=eq.has_dehum),
-        "hum": dict(ch=HUMID, light=0.0, t_out=10.0, rh_out=20.0, pv=i_rh, sp=50.0, rh0=50.0,
-                    sign=1.0, kp=0.05, eps=0.3, has=eq.has_hum),
-    }
-    gains: dict[str, dict[str, Array]] = {k: {} for k in ("kp", "ti", "td", "tu", "ok", "tt")}
-    for loop, s in setups.items():
-        ch, sp, sign = s["ch"], s["sp"], s["sign"]
-        res: list = [None] * n_all
-        static: dict[int, float] = {}
-        bias = np.zeros(n_all)
-        for h_max, eps_mult in ((0.1, 1.0), (0.05, 3.0), (0.03, 6.0)):
-            todo = [j for j in range(n_all) if s["has"][j] and res[j] is None]
-            if not todo:
-                break
-            st = initial_state(fp.params, t_air_c=24.0, rh_pct=s["rh0"])
-            model = ZoneModel(fp.params, adjacency=fp.adjacency, dt_s=dt, state=st)
-            w = ZoneWeather.constant(n_steps=hold, n_zones=n_all, t_out_c=s["t_out"],
-                                     rh_out_pct=s["rh_out"])
-            a = np.zeros((n_all, 10))
-            a[:, LIGHT] = s["light"]
-            pv = np.full(n_all, sp)
-            t_air = np.full(n_all, 24.0)
-
-            def helper(a: Array, t_air: Array, loop: str = loop) -> None:
-                # during the RH experiments a proportional T loop holds the air near 24 degC
-                if loop == "dehum":
-                    a[:, COOL] = np.clip((t_air - 24.0) * 0.5 + 0.5, 0.0, 1.0) * eq.has_cool
-                elif loop == "hum":
-                    a[:, HEAT] = np.clip((24.0 - t_air) * 0.5 + 0.3, 0.0, 1.0) * eq.has_heat
-
-            us = []
-            u_i = np.full(n_all, 0.5)
-            for _ in range(60):
-                err = sign * (sp - pv)
-                u_i = np.clip(u_i + 0.3 * s["kp"] * err, 0.0, 1.0)
-                u = np.clip(u_i + s["kp"] * err, 0.0, 1.0)
-                us.append(u)
-                a[:, ch] = u * s["has"]
-                helper(a, t_air)
-                out, _ = model.advance(a, w, n_steps=hold, record_every=hold)
-                pv, t_air = out[0, -1, :, s["pv"]], out[0, -1, :, i_t]
-            bias = np.mean(us[-10:], axis=0)
-            tuners: dict[int, RelayTuner] = {}
-            for j in todo:
-                h = min(h_max, bias[j], 1.0 - bias[j])
-                if h < 0.03:
-                    continue
-                tuners[j] = RelayTuner(setpoint=sp, bias=float(bias[j]), amplitude=h,
-                                       hysteresis=s["eps"] * eps_mult, dt_s=control_period_s,
-                                       direction="direct" if sign > 0 else "reverse",
-                                       tolerance=tolerance, max_time_s=max_time_s)
-            live = set(tuners)
-            hist: dict[int, list[float]] = {j: [] for j in tuners}
-            while live:
-                for j in list(live):
-                    hist[j].append(float(pv[j]))
-                    try:
-                        a[j, ch] = tuners[j].step(float(pv[j]))
-                    except TuningError:
-                        live.discard(j)
-                        a[j, ch] = bias[j]
-                        # static-gain estimate from the last cycles: |dPV| per unit output
-                        tail = np.asarray(hist[j][-20:])
-                        static[j] = 0.5 * float(tail.max() - tail.min()) / tuners[j].amplitude
-                        continue
-                    if tuners[j].done:
-                        res[j] = tuners[j].result
-                        live.discard(j)
-                helper(a, t_air)
-                out, _ = model.advance(a, w, n_steps=hold, record_every=hold)
-                pv, t_air = out[0, -1, :, s["pv"]], out[0, -1, :, i_t]
-        vals = np.zeros((6, n_all))
-        for j in range(n_all):
-            r = res[j]
-            if r is not None:
-                vals[:, j] = (r.kp, r.ti_s, r.td_s, r.tu_s, 1.0, r.tuning_time_s)
-            elif j in static and static[j] > 0:
-                # the relay cycled at the Nyquist period: at this sampling the loop is a
-                # static gain K with one sample of delay; SIMC with T -> 0, L = dt gives pure
-                # integral action Ki = 1/(2K) per sample; a small Kp = 0.1/K is kept
-                k_st = static[j]
-                kp_f = 0.1 / k_st
-                vals[:, j] = (kp_f, kp_f * control_period_s * 2.0 * k_st, 0.0, math.nan, 0.0,
-                              math.nan)
-            else:
-                vals[:, j] = (*FALLBACK[loop], 0.0, math.nan, 0.0, math.nan)
-        for key, row in zip(("kp", "ti", "td", "tu", "ok", "tt"), vals, strict=True):
-            gains[key][loop] = row[order]
-    return LoopGains(kp=gains["kp"], ti_s=gains["ti"], td_s=gains["td"], tu_s=gains["tu"],
-                     tuned={k: v.astype(bool) for k, v in gains["ok"].items()},
-                     tuning_time_s=gains["tt"])
 
 
 # ----------------------------------------------------------------------------- policies
@@ -736,7 +151,7 @@ class _ZonePolicy:
         self.guard_cool = VecCompressorGuard(self.n)
         self.guard_dehum = VecCompressorGuard(self.n)
         self.interlock = VecInterlock(self.n)
-        self.failsafe = VecFailsafe(self.n, safe_default=np.zeros(10))
+        self.failsafe = VecFailsafe(self.n, safe_default=np.zeros(len(ACTION_NAMES)))
         self.gas_usd_kwh = float(facility.tariff.gas_usd_kwh)
         self.t_sp = np.full(self.n, np.nan)
         self.rh_sp = np.full(self.n, np.nan)
@@ -797,9 +212,8 @@ class _ZonePolicy:
         if cascade and self.economiser == "differential":  # type: ignore[attr-defined]
             econ_kind = 1
             rh_out = float(obs["rh_out_pct"])  # type: ignore[arg-type]
-            e_out = _A * math.exp(_B * t_out / (t_out + _C)) * rh_out / 100.0
         else:
-            econ_kind, e_out = 0, 0.0
+            econ_kind, rh_out = 0, 0.0
         if cascade and self._mode_cool is None:  # type: ignore[attr-defined]
             t_ok = np.where(np.isfinite(t_air), t_air, 24.0)
             rh_ok = np.where(np.isfinite(rh), rh, 60.0)
@@ -809,13 +223,13 @@ class _ZonePolicy:
             self._no_mode, self._no_mode)
         eq, pid, gc, gd, il, fs = (self.eq, self.pid, self.guard_cool, self.guard_dehum,
                                    self.interlock, self.failsafe)
-        out = np.empty((self.n, 10))
+        out = np.empty((self.n, len(ACTION_NAMES)))
         act_kernel(
             cascade, econ_kind, t_air, rh, np.asarray(obs["co2_ppm"], dtype=float),
             t_out, float(obs["time_s"]),  # type: ignore[arg-type]
             np.asarray(t_sp, dtype=float), np.asarray(rh_sp, dtype=float), self.db_t_k,
             self.db_rh_pct, tg.t_min_c, tg.vent_max, tg.light_frac, tg.co2_ppm,
-            tg.irrigation_frac, tg.screen_close, tg.is_day, e_out, _A, _B, _C,
+            tg.irrigation_frac, tg.screen_close, tg.is_day, rh_out,
             eq.has_heat, eq.has_cool, eq.has_dehum, eq.has_hum, eq.has_econ, eq.has_vent,
             eq.has_screen, eq.econ_high_limit_c,
             pid.kp, pid.ki, pid.kd, pid.sign, pid.u, pid.e1, pid.e2, pid.u_min, pid.u_max,
@@ -864,20 +278,20 @@ class _ZonePolicy:
         heat = np.where(cool > 0, 0.0, heat)
         hum = np.where(dehum > 0, 0.0, hum)
         self.after(heat, cool, hum, dehum)
-        a = np.zeros((self.n, 10))
-        a[:, HEAT], a[:, COOL], a[:, DEHUM], a[:, HUMID] = heat, cool, dehum, hum
-        a[:, LIGHT] = tg.light_frac
+        a = np.zeros((self.n, len(ACTION_NAMES)))
+        a[:, A_HEAT], a[:, A_COOL], a[:, A_DEHUM], a[:, A_HUM] = heat, cool, dehum, hum
+        a[:, A_LIGHT] = tg.light_frac
         co2 = np.asarray(obs["co2_ppm"], dtype=float)
         outdoor_air = fan > 0.05
-        a[:, CO2] = np.where(np.isnan(tg.co2_ppm) | outdoor_air, 0.0,
+        a[:, A_CO2] = np.where(np.isnan(tg.co2_ppm) | outdoor_air, 0.0,
                              np.clip((np.nan_to_num(tg.co2_ppm) - co2) / 200.0, 0.0, 1.0))
-        a[:, FAN] = np.where(eq.has_vent, 0.0, fan)
-        a[:, VENT] = np.where(eq.has_vent, np.minimum(np.where(econ, np.minimum(1.0, 2.0 * u_cool),
-                                                               0.0), tg.vent_max), 0.0)
+        a[:, A_FAN] = np.where(eq.has_vent, 0.0, fan)
+        a[:, A_VENT] = np.where(eq.has_vent, np.minimum(
+            np.where(econ, np.minimum(1.0, 2.0 * u_cool), 0.0), tg.vent_max), 0.0)
         night_cold = (~tg.is_day) & (float(obs["t_out_c"]) < t_ok - 5.0)  # type: ignore[arg-type]
         screen = np.where(np.isnan(tg.screen_close), night_cold.astype(float), tg.screen_close)
-        a[:, SCREEN] = np.where(eq.has_screen, screen, 0.0)
-        a[:, IRR] = tg.irrigation_frac
+        a[:, A_SCREEN] = np.where(eq.has_screen, screen, 0.0)
+        a[:, A_IRR] = tg.irrigation_frac
         if self._off is not None:
             a[self._off] = 0.0
         a = self.failsafe.step(obs, np.clip(a, 0.0, 1.0))
@@ -1038,7 +452,8 @@ class CascadePolicy(_ZonePolicy):
             t_new = np.clip(t_sp + shift, tg.t_min_c + self.margin_t_k,
                             tg.t_max_c - self.margin_t_k)
             # keep the VPD target: RH follows T on the constraint curve (eq. 8)
-            rh_new = np.clip(_rh_star(t_new, tg.vpd_kpa), tg.rh_min_pct, tg.rh_max_pct)
+            rh_new = np.clip(rh_for_vpd(t_new, tg.vpd_kpa, check=False), tg.rh_min_pct,
+                             tg.rh_max_pct)
             t_sp, rh_sp = np.where(shift != 0, t_new, t_sp), np.where(shift != 0, rh_new, rh_sp)
             self._shift_cache = (off, ck, (t_sp, rh_sp))
         return t_sp, rh_sp
@@ -1052,8 +467,8 @@ class CascadePolicy(_ZonePolicy):
         rh_out = float(obs["rh_out_pct"])  # type: ignore[arg-type]
         t_air = np.asarray(obs["t_air_c"], dtype=float)
         rh = np.asarray(obs["rh_pct"], dtype=float)
-        e_out = _A * math.exp(_B * t_out / (t_out + _C)) * rh_out / 100.0
-        e_in = _A * np.exp(_B * t_air / (t_air + _C)) * rh / 100.0
+        e_out = saturation_vapour_pressure_kpa(t_out, check=False) * rh_out / 100.0
+        e_in = saturation_vapour_pressure_kpa(t_air, check=False) * rh / 100.0
         # refuse outdoor air only where it would push the moisture the wrong way: wetter air
         # into a zone above its RH setpoint, or drier air into a zone already below its band
         too_dry = rh < self.rh_sp - self.db_rh_pct
@@ -1111,7 +526,8 @@ def make_policy(
     control_period_s : float
         The environment's control period [s].
     gains : LoopGains, optional
-        Relay-tuned gains; default :func:`tune_loops` at ``control_period_s``.
+        Relay-tuned gains; default :func:`twin.control.relay.tune_loops` at
+        ``control_period_s``.
     forecast : callable, optional
         ``FacilityEnv.forecast`` (pre-cooling of the cascade).
     precool : bool

@@ -4,6 +4,10 @@ Paper Sec. II (edge safety systems: "hardware watchdog timers, failsafe modes, a
 interlock logic") and Sec. III-E (minimum compressor run time 5 min, minimum off time 3 min,
 against short-cycling). These blocks sit between the controllers and the actuators; they never
 compute a demand themselves.
+
+Each block has an array twin for the zone policies, element-wise over zones with the same
+semantics (tested step-for-step against the scalar block): :class:`VecCompressorGuard`,
+:class:`VecInterlock`, :class:`VecFailsafe`.
 """
 
 from __future__ import annotations
@@ -13,7 +17,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
+
 from twin.errors import DomainError
+from twin.physics.layout import ACTION_NAMES
 
 __all__ = [
     "AlarmRecord",
@@ -21,7 +29,13 @@ __all__ = [
     "Failsafe",
     "Interlock",
     "InterlockOutput",
+    "VecCompressorGuard",
+    "VecFailsafe",
+    "VecInterlock",
 ]
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 
 class CompressorGuard:
@@ -286,3 +300,84 @@ class Failsafe:
             return dict(self._safe), new
         self._safe = dict(outputs)
         return dict(outputs), new
+
+
+class VecCompressorGuard:
+    """:class:`CompressorGuard` on arrays (min run / min off times)."""
+
+    def __init__(self, n: int, *, min_run_s: float = 300.0, min_off_s: float = 180.0) -> None:
+        self.min_run_s, self.min_off_s = float(min_run_s), float(min_off_s)
+        self.on = np.zeros(n, dtype=bool)
+        self._t_change = np.full(n, -np.inf)
+        self.starts = np.zeros(n, dtype=np.int64)
+
+    def step(self, demand: BoolArray, *, time_s: float) -> BoolArray:
+        """Permitted compressor state at ``time_s`` [s] for each zone."""
+        elapsed = time_s - self._t_change
+        start = demand & ~self.on & (elapsed >= self.min_off_s)
+        stop = ~demand & self.on & (elapsed >= self.min_run_s)
+        self.on = (self.on | start) & ~stop
+        self._t_change = np.where(start | stop, time_s, self._t_change)
+        self.starts += start
+        return self.on.copy()
+
+
+class VecInterlock:
+    """:class:`Interlock` on arrays: no heat+cool, no humidify+dehumidify.
+
+    Same priority: the actuator already running keeps running; on a fresh conflict cooling
+    beats heating and dehumidifying beats humidifying (the defaults of :class:`Interlock`).
+    """
+
+    def __init__(self, n: int) -> None:
+        self._last = np.zeros((4, n))  # heat, cool, hum, dehum after the interlock
+        self.conflicts = np.zeros(n, dtype=np.int64)
+
+    @staticmethod
+    def _pair(a, b, a_was, b_was, a_wins: bool):
+        both = (a > 0) & (b > 0)
+        keep_a = both & (a_was > 0) & (b_was == 0)
+        keep_b = both & (b_was > 0) & (a_was == 0)
+        fresh = both & ~keep_a & ~keep_b
+        win_a = keep_a | (fresh & a_wins)
+        win_b = keep_b | (fresh & (not a_wins))
+        return np.where(win_b, 0.0, a), np.where(win_a, 0.0, b), both
+
+    def step(self, *, heat: Array, cool: Array, humidify: Array, dehumidify: Array):
+        """Resolve demands in [0, 1]; returns ``(heat, cool, humidify, dehumidify)`` arrays."""
+        h, c, b1 = self._pair(heat, cool, self._last[0], self._last[1], a_wins=False)
+        m, d, b2 = self._pair(humidify, dehumidify, self._last[2], self._last[3], a_wins=False)
+        self.conflicts += b1.astype(np.int64) + b2.astype(np.int64)
+        self._last = np.stack([h, c, m, d])
+        return h, c, m, d
+
+
+class VecFailsafe:
+    """:class:`Failsafe` per zone on arrays (non-finite readings).
+
+    A zone whose required readings (``t_air_c``, ``rh_pct``) are not finite holds the last
+    outputs computed while they were healthy (or ``safe_default``); one alarm per sensor per
+    loss episode (:attr:`alarms` counts them per zone). (Sample age is not checked: the
+    simulated edge reads every sensor every period.)
+    """
+
+    sensors = ("t_air_c", "rh_pct")
+
+    def __init__(self, n: int, *, safe_default: Array) -> None:
+        shape = (n, len(ACTION_NAMES))  # one row of action channels per zone
+        self._safe = np.broadcast_to(np.asarray(safe_default, dtype=float), shape).copy()
+        self.lost = np.zeros(n, dtype=bool)
+        self._lost_s = np.zeros((len(self.sensors), n), dtype=bool)
+        self.alarms = np.zeros(n, dtype=np.int64)
+
+    def step(self, obs: Mapping[str, object], outputs: Array) -> Array:
+        """Outputs to apply: ``outputs`` for healthy zones, the held ones for lost zones."""
+        bad_s = np.stack([~np.isfinite(np.asarray(obs[s], dtype=float)) for s in self.sensors])
+        self.alarms += (bad_s & ~self._lost_s).sum(axis=0)
+        self._lost_s = bad_s
+        bad = bad_s.any(axis=0)
+        self.lost = bad
+        out = np.where(bad[:, None], self._safe, outputs)
+        self._safe = np.where(bad[:, None], self._safe, outputs)
+        return out
+

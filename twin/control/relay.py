@@ -41,6 +41,10 @@ Procedure (paper Sec. III-C, ref. [28] there; [1]):
    at 5); [1, Sec. 4.3] likewise places the limit of ZN-type rules near a normalised dead time
    :math:`L/(L+T) \\approx 0.5`-0.6.
 
+On the twin, :func:`tune_loops` runs this procedure for the four loops (heating, cooling,
+dehumidifying, humidifying) of every zone of a facility on the zone physics itself and returns
+:class:`LoopGains`, the gains both zone policies (:mod:`twin.control.policies`) run with.
+
 References
 ----------
 .. [1] K. J. Åström and T. Hägglund, *PID Controllers: Theory, Design, and Tuning*, 2nd ed.
@@ -58,17 +62,23 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+from numpy.typing import NDArray
 from scipy.optimize import brentq
 
+from twin.control.equipment import ZoneEquipment
 from twin.control.fopdt import fopdt_ultimate
 from twin.control.pid import gains_from_standard
 from twin.errors import DomainError, TwinError
+from twin.physics.layout import A_COOL, A_DEHUM, A_HEAT, A_HUM, A_LIGHT, ACTION_NAMES
 
 __all__ = [
+    "FALLBACK",
     "FopdtFit",
+    "LoopGains",
     "RelayTuneResult",
     "RelayTuner",
     "TuningError",
@@ -76,11 +86,14 @@ __all__ = [
     "cohen_coon_pid",
     "fit_fopdt_from_limit_cycle",
     "simc_pi",
+    "tune_loops",
     "ziegler_nichols_pid",
 ]
 
 Rule = Literal["auto", "ziegler_nichols", "simc", "cohen_coon"]
 Direction = Literal["direct", "reverse"]
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 
 class TuningError(TwinError, RuntimeError):
@@ -510,3 +523,187 @@ def autotune(
         pv = plant_step_fn(tuner.step(pv))
     assert tuner.result is not None
     return tuner.result
+
+
+# ----------------------------------------------------------------------------- the twin's loops
+@dataclass(frozen=True)
+class LoopGains:
+    """Standard-form PID parameters per loop and zone, from the relay procedure.
+
+    Attributes
+    ----------
+    kp, ti_s, td_s : dict of str to ndarray
+        Per loop (``heat``, ``cool``, ``dehum``, ``hum``): Kp [fraction/K or fraction/%RH],
+        Ti [s], Td [s] per zone.
+    tu_s : dict of str to ndarray
+        Relay period per loop and zone [s] (NaN where the fallback was used).
+    tuned : dict of str to ndarray of bool
+        Whether the relay experiment was accepted (False: the documented fallback gains).
+    tuning_time_s : dict of str to ndarray
+        Simulated tuning time [s].
+    """
+
+    kp: dict[str, Array]
+    ti_s: dict[str, Array]
+    td_s: dict[str, Array]
+    tu_s: dict[str, Array] = field(default_factory=dict)
+    tuned: dict[str, BoolArray] = field(default_factory=dict)
+    tuning_time_s: dict[str, Array] = field(default_factory=dict)
+
+    def per_sample(self, loop: str, *, dt_s: float) -> tuple[Array, Array, Array]:
+        """Per-sample (Kp, Ki, Kd) of eq. (10) for a loop run every ``dt_s``."""
+        out = [gains_from_standard(kp=float(k), ti_s=float(ti), td_s=float(td), dt_s=dt_s)
+               for k, ti, td in zip(self.kp[loop], self.ti_s[loop], self.td_s[loop], strict=True)]
+        a = np.array(out)
+        return a[:, 0], a[:, 1], a[:, 2]
+
+
+#: Fallback standard-form gains where a relay experiment does not converge (a zone without the
+#: actuator, or a loop that cannot cross its setpoint in the test condition): a slow PI, about
+#: full output per 4 K (T loops) or 20 %RH (RH loops), Ti = 15 min.
+FALLBACK = {"heat": (0.25, 900.0), "cool": (0.25, 900.0), "dehum": (0.05, 900.0),
+            "hum": (0.05, 900.0)}
+
+
+def tune_loops(
+    facility,
+    *,
+    control_period_s: float = 60.0,
+    zone_ids: list[str] | None = None,
+    max_time_s: float = 4.0 * 3600.0,
+    tolerance: float = 0.05,
+) -> LoopGains:
+    """Relay auto-tuning of the four loops of every zone, on the twin's own zone physics.
+
+    Each loop is tuned in a test condition where its actuator can move the process both ways:
+    cooling with the lights on at 32 °C outdoors, heating with the lights off at 0 °C,
+    dehumidifying and humidifying with the lights off (with the lights on the flower rooms'
+    transpiration exceeds the dehumidifiers' capacity, so the dehumidifier alone cannot
+    cross its setpoint),
+    around 24 °C / 60 %RH (50 %RH for humidifying). Procedure per loop, all zones at once:
+
+    1. 60 min under a PI loop to find the bias (the mean output over the last 10 min holds
+       the process at the setpoint);
+    2. a relay experiment, one :class:`RelayTuner` per zone, sampled at the
+       control period (so the sample-and-hold delay of the real loop is in the experiment),
+       rule ``"auto"`` (ZN, or SIMC when the fitted L/T is large). The rooms' air responds
+       within one 60 s sample, so a full on/off relay oscillates at the Nyquist period and
+       cannot be fitted; a small relay (h <= 0.1) with hysteresis (0.1 K / 0.3 %RH) gives a
+       regular cycle of several samples. Zones not accepted get up to two more tries with a
+       smaller relay and a wider hysteresis ((0.05, 3x), (0.03, 6x)), which lengthen the
+       cycle.
+
+    Zones without the actuator, whose bias saturates (the actuator cannot hold the setpoint in
+    the test condition), or whose experiments are not accepted within ``max_time_s`` get
+    :data:`FALLBACK` and ``tuned = False``.
+    """
+    from twin.physics import ZoneModel, ZoneWeather, initial_state
+    from twin.physics.facility import params_from_facility
+    from twin.physics.layout import OUTPUT_NAMES
+
+    fp = params_from_facility(facility)
+    ids = fp.zone_ids if zone_ids is None else list(zone_ids)
+    order = np.array([fp.zone_ids.index(z) for z in ids])
+    n_all = len(fp.zone_ids)
+    eq = ZoneEquipment.from_facility(facility, list(fp.zone_ids))
+    dt = 10.0
+    hold = int(round(control_period_s / dt))
+    i_t, i_rh = OUTPUT_NAMES.index("t_air_c"), OUTPUT_NAMES.index("rh_pct")
+    setups = {
+        "cool": dict(ch=A_COOL, light=1.0, t_out=32.0, rh_out=30.0, pv=i_t, sp=24.0, rh0=60.0,
+                     sign=-1.0, kp=0.3, eps=0.1, has=eq.has_cool),
+        "heat": dict(ch=A_HEAT, light=0.0, t_out=0.0, rh_out=60.0, pv=i_t, sp=24.0, rh0=60.0,
+                     sign=1.0, kp=0.3, eps=0.1, has=eq.has_heat),
+        "dehum": dict(ch=A_DEHUM, light=0.0, t_out=24.0, rh_out=60.0, pv=i_rh, sp=60.0, rh0=60.0,
+                      sign=-1.0, kp=0.05, eps=0.3, has=eq.has_dehum),
+        "hum": dict(ch=A_HUM, light=0.0, t_out=10.0, rh_out=20.0, pv=i_rh, sp=50.0, rh0=50.0,
+                    sign=1.0, kp=0.05, eps=0.3, has=eq.has_hum),
+    }
+    gains: dict[str, dict[str, Array]] = {k: {} for k in ("kp", "ti", "td", "tu", "ok", "tt")}
+    for loop, s in setups.items():
+        ch, sp, sign = s["ch"], s["sp"], s["sign"]
+        res: list = [None] * n_all
+        static: dict[int, float] = {}
+        bias = np.zeros(n_all)
+        for h_max, eps_mult in ((0.1, 1.0), (0.05, 3.0), (0.03, 6.0)):
+            todo = [j for j in range(n_all) if s["has"][j] and res[j] is None]
+            if not todo:
+                break
+            st = initial_state(fp.params, t_air_c=24.0, rh_pct=s["rh0"])
+            model = ZoneModel(fp.params, adjacency=fp.adjacency, dt_s=dt, state=st)
+            w = ZoneWeather.constant(n_steps=hold, n_zones=n_all, t_out_c=s["t_out"],
+                                     rh_out_pct=s["rh_out"])
+            a = np.zeros((n_all, len(ACTION_NAMES)))
+            a[:, A_LIGHT] = s["light"]
+            pv = np.full(n_all, sp)
+            t_air = np.full(n_all, 24.0)
+
+            def helper(a: Array, t_air: Array, loop: str = loop) -> None:
+                # during the RH experiments a proportional T loop holds the air near 24 degC
+                if loop == "dehum":
+                    a[:, A_COOL] = np.clip((t_air - 24.0) * 0.5 + 0.5, 0.0, 1.0) * eq.has_cool
+                elif loop == "hum":
+                    a[:, A_HEAT] = np.clip((24.0 - t_air) * 0.5 + 0.3, 0.0, 1.0) * eq.has_heat
+
+            us = []
+            u_i = np.full(n_all, 0.5)
+            for _ in range(60):
+                err = sign * (sp - pv)
+                u_i = np.clip(u_i + 0.3 * s["kp"] * err, 0.0, 1.0)
+                u = np.clip(u_i + s["kp"] * err, 0.0, 1.0)
+                us.append(u)
+                a[:, ch] = u * s["has"]
+                helper(a, t_air)
+                out, _ = model.advance(a, w, n_steps=hold, record_every=hold)
+                pv, t_air = out[0, -1, :, s["pv"]], out[0, -1, :, i_t]
+            bias = np.mean(us[-10:], axis=0)
+            tuners: dict[int, RelayTuner] = {}
+            for j in todo:
+                h = min(h_max, bias[j], 1.0 - bias[j])
+                if h < 0.03:
+                    continue
+                tuners[j] = RelayTuner(setpoint=sp, bias=float(bias[j]), amplitude=h,
+                                       hysteresis=s["eps"] * eps_mult, dt_s=control_period_s,
+                                       direction="direct" if sign > 0 else "reverse",
+                                       tolerance=tolerance, max_time_s=max_time_s)
+            live = set(tuners)
+            hist: dict[int, list[float]] = {j: [] for j in tuners}
+            while live:
+                for j in list(live):
+                    hist[j].append(float(pv[j]))
+                    try:
+                        a[j, ch] = tuners[j].step(float(pv[j]))
+                    except TuningError:
+                        live.discard(j)
+                        a[j, ch] = bias[j]
+                        # static-gain estimate from the last cycles: |dPV| per unit output
+                        tail = np.asarray(hist[j][-20:])
+                        static[j] = 0.5 * float(tail.max() - tail.min()) / tuners[j].amplitude
+                        continue
+                    if tuners[j].done:
+                        res[j] = tuners[j].result
+                        live.discard(j)
+                helper(a, t_air)
+                out, _ = model.advance(a, w, n_steps=hold, record_every=hold)
+                pv, t_air = out[0, -1, :, s["pv"]], out[0, -1, :, i_t]
+        vals = np.zeros((6, n_all))
+        for j in range(n_all):
+            r = res[j]
+            if r is not None:
+                vals[:, j] = (r.kp, r.ti_s, r.td_s, r.tu_s, 1.0, r.tuning_time_s)
+            elif j in static and static[j] > 0:
+                # the relay cycled at the Nyquist period: at this sampling the loop is a
+                # static gain K with one sample of delay; SIMC with T -> 0, L = dt gives pure
+                # integral action Ki = 1/(2K) per sample; a small Kp = 0.1/K is kept
+                k_st = static[j]
+                kp_f = 0.1 / k_st
+                vals[:, j] = (kp_f, kp_f * control_period_s * 2.0 * k_st, 0.0, math.nan, 0.0,
+                              math.nan)
+            else:
+                vals[:, j] = (*FALLBACK[loop], 0.0, math.nan, 0.0, math.nan)
+        for key, row in zip(("kp", "ti", "td", "tu", "ok", "tt"), vals, strict=True):
+            gains[key][loop] = row[order]
+    return LoopGains(kp=gains["kp"], ti_s=gains["ti"], td_s=gains["td"], tu_s=gains["tu"],
+                     tuned={k: v.astype(bool) for k, v in gains["ok"].items()},
+                     tuning_time_s=gains["tt"])
+

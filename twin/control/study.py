@@ -48,9 +48,11 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.control.policies import BaselinePolicy, CascadePolicy, LoopGains, tune_loops
+from twin.control.policies import BaselinePolicy, CascadePolicy
 from twin.control.precool import PreCooling
+from twin.control.relay import LoopGains, tune_loops
 from twin.errors import DomainError
+from twin.physics.layout import A_COOL, A_DEHUM, A_HEAT, A_HUM
 
 __all__ = [
     "FACILITIES",
@@ -287,7 +289,8 @@ def run_episode(
     alarms = alarm_episodes(bad, delay_steps=delay) + int(pol.failsafe.alarms.sum())
     A = res["actions"]
     on = A > 0.01
-    conflict = (on[..., 0] & on[..., 2]) | (on[..., 0] & on[..., 1]) | (on[..., 3] & on[..., 2])
+    conflict = ((on[..., A_HEAT] & on[..., A_DEHUM]) | (on[..., A_HEAT] & on[..., A_COOL])
+                | (on[..., A_HUM] & on[..., A_DEHUM]))
     conflict_min = float(conflict.sum() * control_period_s / 60.0)
     in_bounds = float(np.mean(~(out_t | out_rh)[warm]) * 100.0)
     m = RunMetrics(

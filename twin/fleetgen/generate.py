@@ -50,6 +50,7 @@ from twin.fleetgen.fleet import FleetEntry, load_fleet
 from twin.fleetgen.truth import ct_circuits, hold, physics_truth, power_classes_present, zone_truth
 from twin.physics import ACTION_NAMES
 from twin.physics.facility import params_from_facility
+from twin.physics.layout import A_IRR
 from twin.sensors.faults import Fault, FaultRates, disturbance_series, draw_fault_schedule
 from twin.sensors.measurement import point_infos
 from twin.sensors.simulate import SensorSimulator
@@ -79,7 +80,7 @@ def make_controller(env: FacilityEnv) -> Any:
 
     ``twin.sim.policies.make_policy("baseline", env)`` when it is available and accepts the
     facility; otherwise :class:`twin.control.policies.BaselinePolicy` with the loop gains of the
-    relay auto-tuning (:func:`twin.control.policies.tune_loops`) on the zones that follow a
+    relay auto-tuning (:func:`twin.control.relay.tune_loops`) on the zones that follow a
     recipe, wrapped by :class:`SubsetPolicy`: zones without a recipe (a headhouse) get all
     actions 0 (unconditioned, floating with the weather and their neighbours).
     """
@@ -88,7 +89,8 @@ def make_controller(env: FacilityEnv) -> Any:
     try:
         return make_policy("baseline", env)
     except (AttributeError, SpecError):  # BaselinePolicy.for_env missing, or zones without recipe
-        from twin.control.policies import BaselinePolicy, tune_loops
+        from twin.control.policies import BaselinePolicy
+        from twin.control.relay import tune_loops
 
         ids = [z.id for z in env.facility.zones if z.recipe]
         if not ids:
@@ -203,7 +205,7 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
                 else:
                     cop[CHANNEL_CLASS[f.params["equipment"]]][:, i] *= disturbance_series(t_samp_ns, [f]).cop_multiplier
             elif f.kind == "irrigation_anomaly":
-                mult[:, i, _A["irrigation_frac"]] *= disturbance_series(t_ctrl_ns, [f]).irrigation_multiplier
+                mult[:, i, A_IRR] *= disturbance_series(t_ctrl_ns, [f]).irrigation_multiplier
     obs, _ = env.reset()
     policy = make_controller(env)
     if hasattr(policy, "reset"):

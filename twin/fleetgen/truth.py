@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twin.errors import DomainError
 from twin.physics import ACTION_NAMES
+from twin.physics.layout import A_FAN, A_IRR
 from twin.sensors.measurement import true_vector
 from twin.spec.sensors import SensorPoint
 
@@ -77,7 +78,6 @@ POWER_CLASSES: tuple[tuple[str, str], ...] = (
     ("dehum", "e_dehum_kwh"), ("humidifier", "e_humidifier_kwh"), ("fans", "e_fans_kwh"),
     ("pump", "e_pump_kwh"),
 )
-_A = {n: i for i, n in enumerate(ACTION_NAMES)}
 _J_PER_KWH = 3.6e6
 
 
@@ -180,7 +180,7 @@ def physics_truth(
 
     ec = col("ec_ds_m")
     supply_ec = np.array(par("irr_ec_ds_m"))
-    fan = a[:, :, _A["fan_frac"]]
+    fan = a[:, :, A_FAN]
     dp = DP_BASE_PA - DP_FAN_PA * fan**2
     if door_open is not None:
         dp = np.where(np.asarray(door_open, dtype=bool), 0.0, dp)
@@ -190,7 +190,7 @@ def physics_truth(
         "sub_t": col("t_mass_c"), "leaf_t": col("t_leaf_c"),
         "sol_ec_supply": supply_ec, "sol_ec_drain": ec.copy(),
         "sol_ph": np.full((m, nz), SUPPLY_PH),
-        "flow": a[:, :, _A["irrigation_frac"]] * par("irr_flow_m3_s") * 60_000.0,
+        "flow": a[:, :, A_IRR] * par("irr_flow_m3_s") * 60_000.0,
         "dp": dp,
     }
     t_before = np.concatenate([[float(t_prev_s)], t[:-1]])

@@ -42,7 +42,22 @@ from twin.physics.constants import (
     T_REF_AIR_K,
     T_ZERO_CELSIUS_K,
 )
-from twin.physics.layout import ACTION_NAMES, FLOW_NAMES, OUTPUT_NAMES, STATE_NAMES
+from twin.physics.layout import (
+    A_CO2,
+    A_COOL,
+    A_DEHUM,
+    A_FAN,
+    A_HEAT,
+    A_HUM,
+    A_IRR,
+    A_LIGHT,
+    A_SCREEN,
+    A_VENT,
+    ACTION_NAMES,
+    FLOW_NAMES,
+    OUTPUT_NAMES,
+    STATE_NAMES,
+)
 from twin.physics.params import CURVE_TERMS, PARAM_INDEX, PARAM_NAMES
 
 __all__ = [
@@ -177,8 +192,7 @@ _PSY_CV = 1.86
 _PSY_CA = 1.006
 _PSY_DH = 2.326
 
-# --- action, state, flow and output indices (see twin.physics.layout) -----------------------
-A_HEAT, A_COOL, A_DEHUM, A_HUM, A_CO2, A_LIGHT, A_VENT, A_SCREEN, A_FAN, A_IRR = range(10)
+# --- state, flow and output indices (see twin.physics.layout; action indices are there) ----
 assert len(ACTION_NAMES) == 10
 S_TA, S_TM, S_W, S_X, S_WAT, S_SALT, S_TL = range(7)
 assert len(STATE_NAMES) == 7

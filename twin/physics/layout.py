@@ -12,6 +12,16 @@ __all__ = [
     "Channel",
     "ACTIONS",
     "ACTION_NAMES",
+    "A_HEAT",
+    "A_COOL",
+    "A_DEHUM",
+    "A_HUM",
+    "A_CO2",
+    "A_LIGHT",
+    "A_VENT",
+    "A_SCREEN",
+    "A_FAN",
+    "A_IRR",
     "STATE",
     "STATE_NAMES",
     "FLOWS",
@@ -46,6 +56,18 @@ ACTIONS: tuple[Channel, ...] = (
     Channel("irrigation_frac", "-", "irrigation valve duty / irr_flow_m3_s"),
 )
 ACTION_NAMES: tuple[str, ...] = tuple(c.name for c in ACTIONS)
+#: Column of each action channel in an action array (the position in :data:`ACTIONS`); the
+#: physics kernel, the controllers and the fleet generator index actions with these.
+A_HEAT: int = ACTION_NAMES.index("heat_frac")
+A_COOL: int = ACTION_NAMES.index("cool_frac")
+A_DEHUM: int = ACTION_NAMES.index("dehum_frac")
+A_HUM: int = ACTION_NAMES.index("humid_frac")
+A_CO2: int = ACTION_NAMES.index("co2_frac")
+A_LIGHT: int = ACTION_NAMES.index("light_frac")
+A_VENT: int = ACTION_NAMES.index("vent_open")
+A_SCREEN: int = ACTION_NAMES.index("screen_pos")
+A_FAN: int = ACTION_NAMES.index("fan_frac")
+A_IRR: int = ACTION_NAMES.index("irrigation_frac")
 
 #: Kernel state per zone.
 STATE: tuple[Channel, ...] = (

@@ -22,16 +22,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from twin.control.policies import (
-    BaselinePolicy,
-    CascadePolicy,
-    solve_decomposition_air,
-    solve_decomposition_air_reference,
-    tune_loops,
-)
+from twin.control.decomposition import solve_decomposition_air, solve_decomposition_air_reference
+from twin.control.fast import es_kpa
+from twin.control.policies import BaselinePolicy, CascadePolicy
+from twin.control.relay import tune_loops
 from twin.control.precool import PreCooling
 from twin.sim import FacilityEnv
 from twin.sim.runner import read_parquet
+from twin.psychro import saturation_vapour_pressure_kpa
 from twin.spec import load_facility
 
 DATA = Path(__file__).resolve().parents[3] / "datasets" / "facilities"
@@ -98,6 +96,16 @@ def test_compiled_act_matches_numpy_reference(nevada, nevada_gains, kind, kw):
         assert fast.precool.mode == "coast" and fast._shift_cache is not None
     assert n_cool > 0  # the run exercised the loops (a summer afternoon in Nevada)
     assert fast.guard_cool.starts.sum() > 0
+
+
+def test_compiled_es_equals_psychro():
+    """The kernels' copy of eq. (1) (``fast.es_kpa``) is twin.psychro's over 0-50 degC, scalar
+    and array form (libm's ``exp`` against numpy's: equal here, within an ulp on AVX-512)."""
+    t = np.linspace(0.0, 50.0, 5001)
+    got = np.array([es_kpa(float(x)) for x in t])
+    np.testing.assert_array_max_ulp(got, saturation_vapour_pressure_kpa(t), maxulp=1)
+    np.testing.assert_array_max_ulp(
+        got, np.array([saturation_vapour_pressure_kpa(float(x)) for x in t]), maxulp=1)
 
 
 def test_compiled_decomposition_matches_numpy_reference():

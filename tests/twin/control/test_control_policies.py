@@ -18,18 +18,12 @@ from twin.control import (
     VelocityPID,
     solve_decomposition,
 )
-from twin.control.policies import (
-    BaselinePolicy,
-    CascadePolicy,
-    VecCompressorGuard,
-    VecFailsafe,
-    VecInterlock,
-    VecVelocityPID,
-    ZoneEquipment,
-    energy_coefficients,
-    solve_decomposition_air,
-    tune_loops,
-)
+from twin.control.decomposition import energy_coefficients, solve_decomposition_air
+from twin.control.equipment import ZoneEquipment
+from twin.control.pid import VecVelocityPID
+from twin.control.policies import BaselinePolicy, CascadePolicy
+from twin.control.protection import VecCompressorGuard, VecFailsafe, VecInterlock
+from twin.control.relay import tune_loops
 from twin.errors import DomainError
 from twin.spec import load_facility
 

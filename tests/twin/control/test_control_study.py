@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twin.control.policies import tune_loops
+from twin.control.relay import tune_loops
 from twin.control.precool import PreCooling
 from twin.control.study import (
     alarm_episodes,
