@@ -18,6 +18,15 @@ def test_es_matches_psychro(t_c: float) -> None:
     )
 
 
+def test_es_equals_psychro_scalar_and_array_over_0_50() -> None:
+    # the kernel's jitted copy of eq. 1 (in Pa) against twin.psychro's scalar and array forms
+    t = np.linspace(0.0, 50.0, 5001)
+    got = np.array([k.es_pa(float(x)) for x in t])
+    np.testing.assert_allclose(got, 1000.0 * psychro.saturation_vapour_pressure_kpa(t), rtol=1e-15)
+    np.testing.assert_allclose(
+        got, [1000.0 * psychro.saturation_vapour_pressure_kpa(float(x)) for x in t], rtol=1e-15)
+
+
 def test_es_paper_point() -> None:
     # paper eq. 1 by hand at 24 degC: 0.61094 * exp(17.625*24/267.04) kPa
     assert k.es_pa(24.0) == pytest.approx(610.94 * math.exp(17.625 * 24.0 / 267.04), rel=1e-12)

@@ -1,8 +1,9 @@
 """Growing recipes: stages with climate targets, and IF/THEN/ELSE rules held as data.
 
 A stage's VPD target must be reachable inside its T and RH bounds on the constraint curve of the
-paper, eq. (eq:vpd): :math:`VPD = e_s(T)\\,(1 - RH/100)`. The saturation vapour pressure here is
-the Magnus form of Alduchov & Eskridge (1996) [1]_, :math:`e_s = 0.61094\\,\\exp(17.625 T /
+paper, eq. (eq:vpd): :math:`VPD = e_s(T)\\,(1 - RH/100)`, with the saturation vapour pressure
+of :func:`twin.psychro.saturation_vapour_pressure_kpa`, the Magnus form of Alduchov & Eskridge
+(1996) [1]_, :math:`e_s = 0.61094\\,\\exp(17.625 T /
 (T + 243.04))` [kPa], T in °C.
 
 Rules are validated, not executed: a condition is ``<variable> <op> <number>`` clauses joined
@@ -21,10 +22,10 @@ from __future__ import annotations
 import math
 import re
 
-from twin.psychro import saturation_vapour_pressure_kpa
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
+from twin.psychro import saturation_vapour_pressure_kpa
 from twin.spec._base import SpecModel
 
 #: Variables a rule condition may read, with their unit.
@@ -46,11 +47,6 @@ RULE_ACTIONS: dict[str, tuple[float, float]] = {
 }
 _PROHIBITED = {"photoperiod_h": "photoperiod", "stage": "growth stage transitions"}
 _CLAUSE = re.compile(r"^\s*([a-z_][a-z0-9_]*)\s*(<=|>=|==|!=|<|>)\s*(-?\d+(?:\.\d+)?)\s*$")
-
-
-def _es_kpa(t_c):
-    """Saturation vapour pressure [kPa], paper eq. 1 (:mod:`twin.psychro`), no domain check."""
-    return saturation_vapour_pressure_kpa(t_c, check=False)
 
 
 def parse_condition(text: str) -> list[tuple[str, str, str, float]]:
@@ -162,7 +158,7 @@ class Stage(SpecModel):
                 f"found T [{self.t_min_c}, {self.t_max_c}], RH [{self.rh_min_pct}, {self.rh_max_pct}]"
             )
         t = np.linspace(self.t_min_c, self.t_max_c, 401)
-        es = _es_kpa(t)
+        es = saturation_vapour_pressure_kpa(t, check=False)
         for label, vpd in (("vpd_day_kpa", self.vpd_day_kpa), ("vpd_night_kpa", self.vpd_night_kpa)):
             rh = 100.0 * (1.0 - vpd / es)
             ok = (rh >= self.rh_min_pct - 1e-9) & (rh <= self.rh_max_pct + 1e-9)
@@ -179,7 +175,7 @@ class Stage(SpecModel):
     @staticmethod
     def vpd_for(*, t_c: float, rh_pct: float) -> float:
         """Air VPD [kPa] from the paper's eq. (eq:vpd) with Alduchov-Eskridge e_s."""
-        return float(_es_kpa(np.asarray(t_c, dtype=float)) * (1.0 - rh_pct / 100.0))
+        return float(saturation_vapour_pressure_kpa(t_c, check=False) * (1.0 - rh_pct / 100.0))
 
 
 class Recipe(SpecModel):

@@ -29,11 +29,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from twin.psychro import saturation_vapour_pressure_kpa
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twin.errors import DomainError
+from twin.psychro import MAGNUS_B, MAGNUS_C_C, saturation_vapour_pressure_kpa
 from twin.weather.series import WeatherSeries
 
 
@@ -74,15 +74,10 @@ class Forecast:
     truth: WeatherSeries
 
 
-def _es_kpa(t_c):
-    """Saturation vapour pressure [kPa], paper eq. 1 (:mod:`twin.psychro`), no domain check."""
-    return saturation_vapour_pressure_kpa(t_c, check=False)
-
-
 def _dew_from_rh(t_c: NDArray, rh_pct: NDArray) -> NDArray:
-    # inverse of the Alduchov-Eskridge Magnus form
-    g = np.log(np.clip(rh_pct, 0.1, 100.0) / 100.0) + 17.625 * t_c / (t_c + 243.04)
-    return 243.04 * g / (17.625 - g)
+    # inverse of eq. 1 (twin.psychro's Magnus form; RH floored at 0.1 %)
+    g = np.log(np.clip(rh_pct, 0.1, 100.0) / 100.0) + MAGNUS_B * t_c / (t_c + MAGNUS_C_C)
+    return MAGNUS_C_C * g / (MAGNUS_B - g)
 
 
 def _ar1_unit(rng: np.random.Generator, lead_s: NDArray, corr_time_s: float) -> NDArray:
@@ -123,7 +118,8 @@ def make_forecast(
     t_f = true.t_air_c + e_t
     dew_true = true.dewpoint_c if true.dewpoint_c is not None else _dew_from_rh(true.t_air_c, true.rh_pct)
     dew_f = np.minimum(dew_true + e_d, t_f)
-    rh_f = np.clip(100.0 * _es_kpa(dew_f) / _es_kpa(t_f), 1.0, 100.0)
+    rh_f = np.clip(100.0 * saturation_vapour_pressure_kpa(dew_f, check=False)
+                   / saturation_vapour_pressure_kpa(t_f, check=False), 1.0, 100.0)
     cs = true.clear_sky_ghi()
     ghi_f = np.clip(true.ghi_w_m2 + e_k * cs, 0.0, cs * 1.3)
     wind_f = np.maximum(true.wind_m_s + e_w, 0.0)

@@ -50,12 +50,12 @@ from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
 
-from twin.psychro import saturation_vapour_pressure_kpa
 import numpy as np
 from numpy.typing import NDArray
 from scipy import special, stats
 
 from twin.errors import DomainError
+from twin.psychro import saturation_vapour_pressure_kpa
 from twin.weather.series import WeatherSeries, to_epoch_s
 from twin.weather.solar import clear_sky_ghi, declination_eot, sun_position, sunrise_solar_h
 
@@ -199,11 +199,6 @@ def _ar1(rng: np.random.Generator, n: int, *, phi: float, sd: float) -> NDArray:
     return out
 
 
-def _es_kpa(t_c):
-    """Saturation vapour pressure [kPa], paper eq. 1 (:mod:`twin.psychro`), no domain check."""
-    return saturation_vapour_pressure_kpa(t_c, check=False)
-
-
 def _cos_join(x: NDArray, xs: NDArray, ys: NDArray) -> NDArray:
     """Half-cosine interpolation through nodes (xs increasing): flat at every node."""
     i = np.clip(np.searchsorted(xs, x, side="right") - 1, 0, len(xs) - 2)
@@ -290,7 +285,8 @@ def generate_weather(
     dew = np.interp(h_sol, dd * 24.0 + 12.0, dew_daily)
     dew = dew + params.dew_diurnal_amp_c * np.cos(2.0 * np.pi * (s_h - 12.0) / 24.0)
     dew = np.minimum(dew, t_air)
-    rh = np.clip(100.0 * _es_kpa(dew) / _es_kpa(t_air), 1.0, 100.0)
+    rh = np.clip(100.0 * saturation_vapour_pressure_kpa(dew, check=False)
+                 / saturation_vapour_pressure_kpa(t_air, check=False), 1.0, 100.0)
 
     # irradiance
     cs_month = clear_sky_monthly_kwh_m2_day(lat, lon)
