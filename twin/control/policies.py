@@ -1,6 +1,7 @@
 """Zone-level control policies: the baseline and the cascade, as physics actions for the twin.
 
-Issue #4 items 6 (baseline) and the cascade of item 4 wired to the twin. A policy maps an
+A competent conventional baseline and the paper's cascading VPD controller (Sec. III, Fig. 2)
+wired to the twin. A policy maps an
 observation of :class:`twin.sim.FacilityEnv` to the ``(n_zones, 10)`` action array in the order
 of :data:`twin.physics.ACTION_NAMES` (heat, cool, dehum, humid, co2, light, vent, screen, fan,
 irrigation). Both policies run the same machinery, vectorised over zones (one numpy operation
@@ -18,7 +19,7 @@ about 45 000 control periods per facility-month):
   against them);
 * the recipe runtime (:class:`twin.control.recipe_runtime.RecipeRuntime`) for every target.
 
-The two differ only where the issue says they differ:
+The two differ only in the mechanisms the before/after study compares (:mod:`.study`):
 
 ========================  ===================================  ===================================
                           :class:`BaselinePolicy`              :class:`CascadePolicy`
@@ -299,7 +300,7 @@ class _ZonePolicy:
 
 
 class BaselinePolicy(_ZonePolicy):
-    """Conventional static-setpoint control (issue #4 item 6); choices in the module docstring."""
+    """Conventional static-setpoint control; choices in the module docstring."""
 
     name = "baseline"
 

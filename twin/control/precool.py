@@ -1,7 +1,7 @@
 """Predictive pre-cooling and load shifting from the weather forecast and the time-of-use tariff.
 
-Issue #4 item 8 (the paper's Nevada case study: the on-peak summer afternoon costs several times
-the off-peak price). The zones' thermal mass (slab, substrate water, racks: tens of MJ/K per
+The paper's Nevada case study: the on-peak summer afternoon costs several times the off-peak
+price. The zones' thermal mass (slab, substrate water, racks: tens of MJ/K per
 room) stores "cold": cooling it below the setpoint before the peak and letting the air float
 up during the peak moves compressor work from on-peak to off-peak hours.
 

@@ -1,6 +1,6 @@
 """Recipe runtime: the stage schedule and the IF/THEN/ELSE rules of a facility's recipes.
 
-Issue #4 item 7. Each zone follows its recipe (``twin.spec.Recipe``): the stage in force is read
+Each zone follows its recipe (``twin.spec.Recipe``): the stage in force is read
 from the day of the crop cycle (the zone's ``crop.day_at_start`` plus the elapsed days, cycling:
 the zones of a facility are in rotation, so a room that finishes a cycle starts the next one),
 and day or night from the photoperiod and the local time. The runtime returns, per zone, the

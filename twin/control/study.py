@@ -1,6 +1,6 @@
 """The before/after study: baseline vs cascade on the same facilities, weather and seed.
 
-Issue #4, "The before/after study". For each facility (Nevada desert, Illinois continental,
+For each facility (Nevada desert, Illinois continental,
 Florida humid-subtropical) and season (summer: from 1 July; winter: from 1 January; 2025,
 ``days`` long) both controllers run on :class:`twin.sim.FacilityEnv` with the same seed (same
 generated weather and forecast errors), the same relay-tuned gains and the same injected
