@@ -50,9 +50,9 @@ Cascade choices:
 * outer loop every ``outer_period_s`` (default 900 s): it must be slow against the inner loops
   (paper: 3-10x bandwidth separation). The relay-tuned inner loops of the shipped rooms are a
   static gain behind one sample of delay with (nearly) pure integral action Ki = 1/(2K) per
-  sample (:func:`twin.control.relay.tune_loops`): a closed-loop pole at 0.5 per sample, time constant about
-  1.4 control periods (170 s at 120 s, 90 s at 60 s), so 900 s is 5-10x slower; the
-  constructor refuses outer < 3 x control period, like
+  sample (:func:`twin.control.relay.tune_loops`): a closed-loop pole at 0.5 per sample, time
+  constant about 1.4 control periods (170 s at 120 s, 90 s at 60 s), so 900 s is 5-10x slower;
+  the constructor refuses outer < 3 x control period, like
   :class:`twin.control.decomposition.CascadeVPD`;
 * α coefficients from the equipment and the tariff
   (:func:`twin.control.decomposition.energy_coefficients`);
