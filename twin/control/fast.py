@@ -116,7 +116,6 @@ def act_kernel(
     """
     n = t_air.shape[0]
     e_out = es_kpa(t_out) * rh_out / 100.0 if econ_kind == 1 else 0.0
-    row = np.empty(_N_ACTIONS)
     w_t = 2.0 * db_t
     w_rh = 2.0 * db_rh
     for z in range(n):
@@ -237,7 +236,8 @@ def act_kernel(
                 mode_dehum[z] = True
             elif hum > 0:
                 mode_dehum[z] = False
-        # ---- actions
+        # ---- actions (written into the zone's row of ``out``, then clipped and failsafe-checked)
+        row = out[z]
         row[A_HEAT] = heat
         row[A_COOL] = cool
         row[A_DEHUM] = dehum
@@ -269,9 +269,9 @@ def act_kernel(
         for c in range(_N_ACTIONS):
             v = _clip(row[c], 0.0, 1.0)
             if bad:
-                out[z, c] = fs_safe[z, c]
+                row[c] = fs_safe[z, c]
             else:
-                out[z, c] = v
+                row[c] = v
                 fs_safe[z, c] = v
 
 
