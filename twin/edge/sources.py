@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import SimulationError
-from twin.spec.recipe import Recipe, _es_kpa
+from twin.psychro import saturation_vapour_pressure_kpa
+from twin.spec.recipe import Recipe
 from twin.spec.sensors import SensorPoint
 
 NS_PER_DAY = 86_400 * 1_000_000_000
@@ -80,7 +81,7 @@ class DiurnalSource:
         """Follow the first stage of ``recipe``."""
         s = recipe.stages[0]
         t = 0.5 * (s.t_min_c + s.t_max_c)
-        rh = 100.0 * (1.0 - s.vpd_day_kpa / float(_es_kpa(np.asarray(t))))
+        rh = 100.0 * (1.0 - s.vpd_day_kpa / saturation_vapour_pressure_kpa(t, check=False))
         self.base.update({
             "air_t": t, "air_rh": float(np.clip(rh, s.rh_min_pct, s.rh_max_pct)), "co2": s.co2_ppm,
             "ppfd": 0.6 * s.ppfd_umol_m2_s, "sol_ec": s.ec_ms_cm, "sub_ec": 1.2 * s.ec_ms_cm,
