@@ -45,7 +45,7 @@ from sqlalchemy.exc import IntegrityError
 
 from .db.models import Facility, Point, Zone
 from .db.models_alarms import SEVERITIES, Alarm, AlarmRule
-from .errors import BackendError, Conflict, NotFound
+from .errors import BackendError, Conflict, NotFound, UnknownFacility
 
 log = logging.getLogger(__name__)
 
@@ -66,10 +66,6 @@ class AlarmError(BackendError):
 
 class BadRule(AlarmError, ValueError):
     """A rule's fields are invalid (the API answers 422)."""
-
-
-class UnknownFacility(AlarmError, LookupError):
-    """A rule names a facility that is not in the catalogue (422: it is named inside the body)."""
 
 
 class DuplicateRule(AlarmError, Conflict):

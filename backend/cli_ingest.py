@@ -104,8 +104,8 @@ def ingest(
     from .archive.store import ArchiveError, open_store
     from .db import migrate
     from .db.engine import get_engine
-    from .errors import BackendError, ConfigError
-    from .ingest.errors import IngestError, UnknownFacility
+    from .errors import BackendError, ConfigError, UnknownFacility
+    from .ingest.errors import IngestError
     from .ingest.pipeline import ingest_file
 
     try:
@@ -142,7 +142,7 @@ def ingest(
                     res = ingest_file(p, engine=engine, store=store, source="cli", original_name=p.name)
                 mark = "[green]ok[/green]" if res.status == "ingested" else "[yellow]dup[/yellow]"
                 progress.console.print(f"{mark} {p}: {res.summary()}")
-            except (IngestError, RegisterError) as exc:
+            except (IngestError, UnknownFacility, RegisterError) as exc:
                 failed += 1
                 progress.console.print(f"[red]rejected[/red] {p}: {type(exc).__name__}: {escape(str(exc))}")
             except ArchiveError as exc:  # the store, not the file: the next files would fail alike

@@ -46,13 +46,13 @@ def run(
                                        "worker's share of the key space; default every facility"),
 ) -> None:
     """Run the live ingest until --duration or Ctrl-C; print the counters."""
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     from .archive.store import open_store
     from .db import migrate
     from .db.engine import get_engine
     from .errors import BackendError
-    from .ingest.live import LiveIngest
+    from .ingest.live.ingest import LiveIngest
     from .ingest.mqtt_bridge import MqttBridge, parse_hostport
 
     if mode not in ("peer", "client"):
@@ -117,7 +117,7 @@ def router(
     ``run --facility``."""
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     if duration is not None and not duration > 0:
         raise typer.BadParameter(f"--duration: expected > 0 s, found {duration}")

@@ -92,11 +92,11 @@ def _live(engine, store, fleet, settings: Settings, console: Console, *, seconds
 
     import sqlalchemy as sa
 
-    from twin.edge import zenoh_config
     from twin.edge.cli import build_agent
+    from twin.telemetry.keyspace import telemetry_key, zenoh_config
     from twin.telemetry.schema import encode_zone_sample
 
-    from .ingest.live import LiveIngest, port_open
+    from .ingest.live.ingest import LiveIngest, port_open
     from .ingest.mqtt_bridge import MqttBridge
 
     with socket.socket() as s:
@@ -130,7 +130,7 @@ def _live(engine, store, fleet, settings: Settings, console: Console, *, seconds
             for k in range(int(seconds)):
                 payload = encode_zone_sample(facility_id=other.id, zone_id=zone.id, t_ns=t0 + k * 10**9, sequence=k,
                                              values=[20.0 + 0.01 * j for j in range(n)])
-                client.publish(f"canopy/{other.id}/{zone.id}/telemetry", payload, qos=1).wait_for_publish(5)
+                client.publish(telemetry_key(other.id, zone.id), payload, qos=1).wait_for_publish(5)
                 time.sleep(1.0)
             mqtt_note = f"MQTT: {int(seconds)} samples of {other.id}/{zone.id} published to 127.0.0.1:1883"
         runner.join(seconds + 60)

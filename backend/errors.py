@@ -1,4 +1,5 @@
-"""Errors raised by the backend package; the API layer maps them to HTTP responses."""
+"""Errors raised by the backend package; the API layer maps them to HTTP responses
+(:mod:`backend.api.errors`)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,11 @@ class NotFound(BackendError, LookupError):
 
 class Conflict(BackendError, ValueError):
     """The request would duplicate or contradict stored data."""
+
+
+class UnknownFacility(BackendError, LookupError):
+    """A facility named inside a request's body (a file's channels, an alarm rule) is not in the
+    catalogue (the API answers 422: the URL exists, the facility the body names does not)."""
 
 
 class ConfigError(BackendError, ValueError):

@@ -9,7 +9,8 @@
 ``DELETE /api/v1/alarm-rules/{id}`` delete a rule and its alarms (204); 404 unknown
 =================================  =====================================================================
 
-Error bodies of the alarm checks are ``{"detail": "<field>: expected ..., found ...", "error": <class>}``.
+Error bodies of the alarm checks are ``{"detail": "<field>: expected ..., found ...", "error": <class>}``
+(:mod:`backend.api.errors` maps the errors to the status codes).
 An unknown facility is 404 as a query filter (the collection asked for does not exist) and 422
 inside a rule body (the URL exists; the facility the body names does not), as for ingest. A
 rejected request changes nothing. Evaluation itself runs after ingest (``backend.alarms``).
@@ -21,12 +22,11 @@ from datetime import datetime, timezone
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Query
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
 from .. import alarms as al
 from ..db.models_alarms import SEVERITIES
-from ..errors import NotFound
 from .deps import EngineDep
 
 router = APIRouter(prefix="/api/v1", tags=["alarms"])
@@ -111,10 +111,6 @@ def _ns(dt: datetime) -> int:
     return (delta.days * 86_400 + delta.seconds) * 10**9 + delta.microseconds * 1000
 
 
-def _error(exc: Exception, status: int) -> JSONResponse:
-    return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=status)
-
-
 _E404 = {"model": ErrorResponse, "description": "unknown id"}
 
 
@@ -130,28 +126,18 @@ def get_alarms(
     end: Annotated[datetime | None, Query(description="alarms starting before this time (ISO 8601)")] = None,
     limit: Annotated[int, Query(ge=1, le=10_000, description="at most this many alarms")] = 1000,
 ):
-    try:
-        with engine.connect() as conn:
-            return al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state,
-                                  start_ns=None if start is None else _ns(start),
-                                  end_ns=None if end is None else _ns(end), limit=limit)
-    except NotFound as exc:
-        return _error(exc, 404)
+    with engine.connect() as conn:
+        return al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state,
+                              start_ns=None if start is None else _ns(start),
+                              end_ns=None if end is None else _ns(end), limit=limit)
 
 
 @router.post("/alarms/{alarm_id}/ack", response_model=AlarmPublic, summary="Acknowledge an alarm",
              responses={404: _E404, 409: {"model": ErrorResponse, "description": "already acknowledged"},
                         422: {"model": ErrorResponse, "description": "empty or too long 'by'"}})
 def ack_alarm(alarm_id: Annotated[int, Path(description="alarm id")], body: AckRequest, engine: EngineDep):
-    try:
-        with engine.begin() as conn:
-            return al.acknowledge(conn, alarm_id, by=body.by)
-    except NotFound as exc:
-        return _error(exc, 404)
-    except al.AlreadyAcknowledged as exc:
-        return _error(exc, 409)
-    except al.BadRule as exc:
-        return _error(exc, 422)
+    with engine.begin() as conn:
+        return al.acknowledge(conn, alarm_id, by=body.by)
 
 
 @router.get("/alarm-rules", response_model=list[AlarmRulePublic], summary="Alarm rules, by name")
@@ -165,21 +151,13 @@ def get_rules(engine: EngineDep):
                         422: {"model": ErrorResponse,
                               "description": "invalid field (limits, delay, severity, unit) or unknown facility"}})
 def post_rule(body: AlarmRuleCreate, engine: EngineDep):
-    try:
-        with engine.begin() as conn:
-            return al.create_rule(conn, al.RuleSpec(**body.model_dump()))
-    except (al.BadRule, al.UnknownFacility) as exc:
-        return _error(exc, 422)
-    except al.DuplicateRule as exc:
-        return _error(exc, 409)
+    with engine.begin() as conn:
+        return al.create_rule(conn, al.RuleSpec(**body.model_dump()))
 
 
 @router.delete("/alarm-rules/{rule_id}", status_code=204, summary="Delete an alarm rule and its alarms",
                responses={404: _E404})
 def delete_rule(rule_id: Annotated[int, Path(description="rule id")], engine: EngineDep):
-    try:
-        with engine.begin() as conn:
-            al.delete_rule(conn, rule_id)
-    except NotFound as exc:
-        return _error(exc, 404)
+    with engine.begin() as conn:
+        al.delete_rule(conn, rule_id)
     return Response(status_code=204)

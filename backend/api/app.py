@@ -18,6 +18,7 @@ from ..db.engine import ping
 from .alarms import router as alarms_router
 from .catalog import router as catalog_router
 from .deps import EngineDep
+from .errors import install as install_error_handlers
 from .ingest import router as ingest_router
 from .telemetry import router as telemetry_router
 
@@ -49,6 +50,7 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
         redoc_url=None,  # ReDoc would load its script from a CDN; /docs is the documentation
     )
     app.state.engine = engine
+    install_error_handlers(app)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
     @app.get("/docs", include_in_schema=False)

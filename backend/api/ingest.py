@@ -19,7 +19,8 @@ worker thread and the store takes the file (``move=True``). Status codes:
        unreachable); nothing was committed
 =====  ======================================================================================
 
-Error bodies are ``{"detail": <message naming the record and check>, "error": <class name>}``.
+Error bodies are ``{"detail": <message naming the record and check>, "error": <class name>}``
+(:mod:`backend.api.errors` maps the errors to these codes).
 """
 
 from __future__ import annotations
@@ -34,10 +35,9 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
-from ..archive.store import ArchiveError, LocalStore, ObjectStore, open_store
+from ..archive.store import LocalStore, ObjectStore, open_store
 from ..config import get_settings
 from ..db.models_ingest import ArchiveChannel, ArchiveObject
-from ..ingest.errors import IngestError, http_status
 from ..ingest.pipeline import ingest_file
 from .deps import EngineDep
 
@@ -48,10 +48,7 @@ def get_store(request: Request) -> ObjectStore:
     """The app's archive: ``app.state.archive`` if set, else :func:`open_store` of the settings."""
     store = getattr(request.app.state, "archive", None)
     if store is None:
-        try:
-            store = open_store(get_settings())
-        except ArchiveError as exc:
-            raise HTTPException(503, detail=str(exc)) from exc
+        store = open_store(get_settings())  # ArchiveError: 503 (backend.api.errors)
         request.app.state.archive = store
     return store
 
@@ -156,14 +153,9 @@ async def upload_mcap(
                 if block:
                     h.update(block)
                     f.write(block)
-        try:
-            result = await run_in_threadpool(
-                ingest_file, tmp, engine=engine, store=store, source="upload", original_name=name or "upload.mcap",
-                sha256=h.hexdigest(), move=move)
-        except IngestError as exc:
-            return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=http_status(exc))
-        except ArchiveError as exc:
-            return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=503)
+        result = await run_in_threadpool(
+            ingest_file, tmp, engine=engine, store=store, source="upload", original_name=name or "upload.mcap",
+            sha256=h.hexdigest(), move=move)
     finally:
         if tmp.exists():
             os.unlink(tmp)

@@ -13,7 +13,8 @@
   facility's real-time data; ``start``/``end`` are then simulated times, and rollups are computed
   from the run's samples.
 * ``format=json`` answers ``{"point": {...}, "resolution", "run", "start", "end", "n", "columns": {name:
-  [values]}}`` (NaN as ``null``); ``csv`` one header line then one row per sample or bucket;
+  [values]}}`` (NaN as ``null``); ``csv`` one header line then one row per sample or bucket
+  (written by ``pyarrow.csv``: bare values, floats in shortest round-trip form, NaN as an empty field);
   ``parquet`` an Apache Parquet file of the same columns.
 """
 
@@ -25,16 +26,17 @@ from typing import Annotated, Literal
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pcsv
+import pyarrow.parquet as pq
 import sqlalchemy as sa
 from sqlalchemy.dialects.postgresql import JSONB
-import pyarrow.parquet as pq
 from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import Response
 from pydantic import BaseModel
 
 from ..db.models import Facility, Zone
 from ..db.models_ingest import IngestEvent
-from ..errors import NotFound
 
 try:  # msgspec (pinned in requirements.lock) encodes float columns ~5x faster than the json module
     from msgspec.json import encode as _encode_json
@@ -43,7 +45,7 @@ except ImportError:  # pragma: no cover - fallback keeps the route working witho
 
     def _encode_json(obj: object) -> bytes:
         return _json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-from ..ingest.query import BadQuery, read_raw, read_rollups, resolve_point, zone_coverage
+from ..ingest.query import read_raw, read_rollups, resolve_point, zone_coverage
 from ..ingest.sim_runs import list_runs, read_run_raw, read_run_rollups, resolve_run
 from .deps import EngineDep, id_in_range
 from .ingest import StoreDep
@@ -110,41 +112,32 @@ def get_telemetry(
     if resolution == "raw" and e_ns - s_ns > MAX_RAW_SPAN_S * 10**9:
         raise HTTPException(422, detail=f"raw window: expected at most {MAX_RAW_SPAN_S // 86_400} days, found "
                                         f"{(e_ns - s_ns) / 86_400e9:.1f} days; use a rollup resolution")
-    try:
-        with engine.connect() as conn:
-            p = resolve_point(conn, point)
-            if run is not None:
-                rid = resolve_run(conn, p.facility_id, run)
-                if resolution == "raw":
-                    cols = read_run_raw(conn, rid, p, start_ns=s_ns, end_ns=e_ns)
-                else:
-                    cols = read_run_rollups(conn, rid, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
-            elif resolution == "raw":
-                cols = read_raw(conn, store, p, start_ns=s_ns, end_ns=e_ns)
+    with engine.connect() as conn:  # NotFound: 404, BadQuery: 422 (backend.api.errors)
+        p = resolve_point(conn, point)
+        if run is not None:
+            rid = resolve_run(conn, p.facility_id, run)
+            if resolution == "raw":
+                cols = read_run_raw(conn, rid, p, start_ns=s_ns, end_ns=e_ns)
             else:
-                cols = read_rollups(conn, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
-    except NotFound as exc:
-        raise HTTPException(404, detail=str(exc)) from exc
-    except BadQuery as exc:
-        raise HTTPException(422, detail=str(exc)) from exc
-    names = ["t", *cols]
+                cols = read_run_rollups(conn, rid, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
+        elif resolution == "raw":
+            cols = read_raw(conn, store, p, start_ns=s_ns, end_ns=e_ns)
+        else:
+            cols = read_rollups(conn, p, resolution=resolution, start_ns=s_ns, end_ns=e_ns)
     n = int(cols["t_ns"].size)
-    if format == "parquet":
+    iso = _iso(cols["t_ns"])
+    if format in ("parquet", "csv"):
         table = pa.table({"t": pa.array(cols["t_ns"].astype("datetime64[ns]"), type=pa.timestamp("ns", tz="UTC")),
                           **{k: pa.array(v) for k, v in cols.items()}},
                          metadata={"point": f"{p.facility_id}/{p.zone_key}/{p.name}", "unit": p.unit,
                                    "resolution": resolution})
         buf = io.BytesIO()
-        pq.write_table(table, buf)
-        return Response(buf.getvalue(), media_type="application/vnd.apache.parquet",
-                        headers={"Content-Disposition": f'attachment; filename="{p.name}-{resolution}.parquet"'})
-    iso = _iso(cols["t_ns"])
-    if format == "csv":
-        out = io.StringIO()
-        out.write(",".join(names) + "\n")
-        text_cols = [iso] + [_csv_col(v) for v in cols.values()]
-        out.writelines(",".join(row) + "\n" for row in zip(*text_cols))
-        return Response(out.getvalue(), media_type="text/csv",
+        if format == "parquet":
+            pq.write_table(table, buf)
+            return Response(buf.getvalue(), media_type="application/vnd.apache.parquet",
+                            headers={"Content-Disposition": f'attachment; filename="{p.name}-{resolution}.parquet"'})
+        pcsv.write_csv(_csv_table(table, iso), buf, _CSV_OPTIONS)
+        return Response(buf.getvalue(), media_type="text/csv",
                         headers={"Content-Disposition": f'attachment; filename="{p.name}-{resolution}.csv"'})
     body = {
         "point": {"id": p.point_id, "facility_id": p.facility_id, "zone": p.zone_key, "zone_id": p.zone_id,
@@ -165,10 +158,20 @@ def _json_col(v: np.ndarray) -> list:
     return v.tolist()
 
 
-def _csv_col(v: np.ndarray) -> list[str]:
-    if v.dtype.kind == "f":
-        return ["" if x != x else repr(x) for x in v.astype(np.float64).tolist()]
-    return [str(x) for x in v.tolist()]
+_CSV_OPTIONS = pcsv.WriteOptions(quoting_style="none", quoting_header="none", null_string="", eol="\n")
+"""One header line of bare column names, then bare values; a null (NaN) is an empty field."""
+
+
+def _csv_table(table: pa.Table, iso: list[str]) -> pa.Table:
+    """The CSV form of a query's table: ``t`` as ISO 8601 text (ms, ``Z``), float columns as
+    float64 (the JSON answer's values, written in their shortest round-trip form) with NaN as
+    null."""
+    out = table.set_column(0, "t", pa.array(iso, pa.string()))
+    for i, f in enumerate(out.schema):
+        if pa.types.is_floating(f.type):
+            col = pc.cast(out.column(i), pa.float64())
+            out = out.set_column(i, f.name, pc.if_else(pc.is_nan(col), pa.scalar(None, pa.float64()), col))
+    return out
 
 
 def _check_window(start: datetime | None, end: datetime | None) -> None:
@@ -198,12 +201,9 @@ def get_zone_coverage(
     _check_window(start, end)
     if not id_in_range(zone_id):
         raise HTTPException(404, detail=f"unknown zone id {zone_id}")
-    try:
-        with engine.connect() as conn:
-            return _forwards(zone_coverage(conn, zone_id, start_ns=None if start is None else _ns(start),
-                                           end_ns=None if end is None else _ns(end)))
-    except NotFound as exc:
-        raise HTTPException(404, detail=str(exc)) from exc
+    with engine.connect() as conn:
+        return _forwards(zone_coverage(conn, zone_id, start_ns=None if start is None else _ns(start),
+                                       end_ns=None if end is None else _ns(end)))
 
 
 @router.get("/facilities/{facility_id}/coverage", response_model=list[CoveragePublic],
@@ -239,11 +239,8 @@ class SimRunPublic(BaseModel):
 @router.get("/facilities/{facility_id}/runs", response_model=list[SimRunPublic],
             summary="Simulated runs of a facility (accelerated edges, stored apart from real time)")
 def get_facility_runs(facility_id: str, engine: EngineDep) -> list[dict]:
-    try:
-        with engine.connect() as conn:
-            return list_runs(conn, facility_id)
-    except NotFound as exc:
-        raise HTTPException(404, detail=str(exc)) from exc
+    with engine.connect() as conn:
+        return list_runs(conn, facility_id)
 
 
 class EventPublic(BaseModel):

@@ -125,7 +125,7 @@ class LiveSample(Base):
 
 
 class SimRun(Base):
-    """One declared simulated run of an edge (migration ``0005_sim_runs``, ``twin.edge.timebase``).
+    """One declared simulated run of an edge (migration ``0005_sim_runs``, ``twin.telemetry.timebase``).
 
     Accelerated telemetry (``canopy edge run --speed 60``) is filed here and in
     :class:`SimSample`, never in the facility's coverage, rollups, alarms or archive.

@@ -7,11 +7,10 @@ from .errors import (
     EmptyFile,
     IngestError,
     TruncatedFile,
-    UnknownFacility,
     UnknownZone,
     WrongSchema,
 )
 from .pipeline import IngestPolicy, IngestResult, ingest_file
 
 __all__ = ["CatalogueConflict", "ClockSkew", "CorruptFile", "EmptyFile", "IngestError", "IngestPolicy",
-           "IngestResult", "TruncatedFile", "UnknownFacility", "UnknownZone", "WrongSchema", "ingest_file"]
+           "IngestResult", "TruncatedFile", "UnknownZone", "WrongSchema", "ingest_file"]

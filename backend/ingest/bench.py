@@ -34,7 +34,7 @@ Printed figures: ``ingest_points_per_s``, ``raw_read_points_per_s``, ``ratio`` (
 ``peak_rss_mib`` (the process's peak resident set), ``query_p99_ms``; and, unless ``--quick``
 (which skips the 10-minute live run and says so in ``live_note``), ``live_lost`` and
 ``live_p99_s`` (publish → commit, from the publish time each edge put carries) from
-:func:`backend.ingest.live.run_live_bench` (30 facilities × 1,800 points at 1 Hz over Zenoh on
+:func:`run_live_bench` (30 facilities × 1,800 points at 1 Hz over Zenoh on
 loopback for 600 s; ``--live-seconds S`` runs a shorter live run, labelled by ``live_seconds``).
 """
 
@@ -46,8 +46,10 @@ import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -57,6 +59,7 @@ from . import synth
 T0 = 1_780_000_000 * 10**9
 RUNS = 5
 """Files ingested (and read raw) per benchmark; the figures are the medians over them."""
+_NS = 1_000_000_000
 
 
 def _raw_read(path: Path) -> tuple[int, float]:
@@ -330,13 +333,172 @@ def run_bench(*, quick: bool, live_seconds: float | None = None, skip_live: bool
     if skip_live:
         out["live_note"] = "--skip-live: the live run was skipped"
     elif not quick or live_seconds is not None:
-        from .live import run_live_bench
-
         live = run_live_bench(facilities=30, points=1800, seconds=600, quick_seconds=live_seconds)
         out.update(live)
         out["live_note"] = (f"{live['live_seconds']:g} s live run"
-                            + (" (shorter than the 600 s of issue #6)" if live["live_seconds"] < 600 else ""))
+                            + (" (shorter than the full 600 s run)" if live["live_seconds"] < 600 else ""))
     return out
+
+
+# ---------------------------------------------------------------------- live
+
+
+class _LiveSource:
+    """Synthetic true values: point j of a zone is 20 + j/100 + sin(2π t / 1 day) (no physics)."""
+
+    def __init__(self, zones: dict[str, int]) -> None:
+        self.base = {z: 20.0 + np.arange(n) / 100 for z, n in zones.items()}
+
+    def next_sample(self, t_ns: int) -> dict[str, NDArray[np.float64]]:
+        s = np.sin(2 * np.pi * (t_ns % (86_400 * _NS)) / (86_400 * _NS))
+        return {z: b + s for z, b in self.base.items()}
+
+    def apply_recipe(self, recipe: object) -> None:
+        """Recipes are not part of the benchmark."""
+
+
+def _live_layout(points: int) -> dict[str, int]:
+    """Zones of a benchmark facility: 60-point zones (the demo fleet's), the rest in one more zone."""
+    zones = {f"room-{i:02d}": 60 for i in range(points // 60)}
+    if points % 60:
+        zones[f"room-{len(zones):02d}"] = points % 60
+    return zones
+
+
+def _live_publisher(port: int, facilities: int, points: int, seconds: float, buffer_root: str) -> None:
+    """Child process of :func:`run_live_bench`: ``facilities`` edge agents on one session, 1 Hz, real time."""
+    from twin.edge import EdgeAgent, MultiAgentLauncher
+    from twin.telemetry.keyspace import zenoh_config
+    from twin.telemetry.schema import PointInfo
+
+    zones = _live_layout(points)
+    cat = {z: [PointInfo(index=i, name=f"p_{i}", quantity="x", unit="1") for i in range(n)] for z, n in zones.items()}
+    t0 = time.time_ns()
+    agents = [EdgeAgent(f"bench-live-{i:02d}", cat, _LiveSource(zones), buffer_dir=Path(buffer_root) / f"f{i:02d}",
+                        buffer_max_bytes=256 * 2**20, speed=1.0, t0_ns=t0) for i in range(facilities)]
+    launcher = MultiAgentLauncher(agents, session_config=zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    launcher.start()
+    print("READY", flush=True)
+    launcher.run(duration_s=seconds)
+    time.sleep(5.0)  # keep serving history for the last gaps
+    launcher.close()
+    print(json.dumps({"samples": {a.facility_id: a.samples_taken for a in agents}, "t0_ns": t0}), flush=True)
+
+
+def run_live_bench(*, facilities: int = 30, points: int = 1800, seconds: float = 600,
+                   quick_seconds: float | None = None) -> dict[str, Any]:
+    """Live benchmark: ``facilities`` edge agents × ``points`` points at 1 Hz over Zenoh on loopback.
+
+    The agents run in a child process (real time, sample times from the wall clock of this host)
+    and publish to a :class:`backend.ingest.live.ingest.LiveIngest` in this process, which writes
+    into a fresh temporary database on the configured server. Afterwards the rolled-up samples are counted in the
+    database.
+
+    Parameters
+    ----------
+    facilities : int
+    points : int
+        Points per facility (60-point zones).
+    seconds : float
+        Duration of the publishing run [s] (the full run: 600).
+    quick_seconds : float, optional
+        A shorter run instead [s] (reported as such: ``live_seconds``).
+
+    Returns
+    -------
+    dict
+        ``live_lost`` (zone samples published but not in the rollups), ``live_p99_s`` (p99 of
+        publish → commit of the sample's rollup input [s]: the edge puts its wall time in the
+        attachment of every put, on the same host's clock), ``live_age_p99_s`` (p99 of sample
+        time → commit: also the edge's lag between taking a sample and publishing it, an upper
+        bound), ``live_latency_p99_s`` (receive → commit), counters.
+    """
+    import socket
+    import subprocess
+    import sys
+
+    import sqlalchemy as sa
+    from sqlalchemy.orm import Session
+
+    from twin.telemetry.keyspace import zenoh_config
+
+    from ..archive.store import LocalStore
+    from ..config import get_settings
+    from ..db.engine import scratch_database
+    from ..db.models import Facility, Point, Zone
+    from .live.ingest import LiveIngest
+    from .live.records import LiveIngestError
+
+    run_s = float(quick_seconds if quick_seconds is not None else seconds)
+    zones = _live_layout(points)
+    engine, drop_database = scratch_database("canopy_livebench", get_settings())
+    try:
+        with Session(engine) as s:
+            for i in range(facilities):
+                fid = f"bench-live-{i:02d}"
+                s.add(Facility(id=fid, name=fid, kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
+                               elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
+                s.flush()
+                for z, n in zones.items():
+                    zone = Zone(facility_id=fid, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
+                    s.add(zone)
+                    s.flush()
+                    s.add_all([Point(zone_id=zone.id, name=f"p_{j}", quantity="x", unit="1", sensor="", index=j)
+                               for j in range(n)])
+            s.commit()
+        with tempfile.TemporaryDirectory(prefix="canopy-livebench-") as tmp:
+            with socket.socket() as sock:
+                sock.bind(("127.0.0.1", 0))
+                port = int(sock.getsockname()[1])
+            ing = LiveIngest(engine, LocalStore(Path(tmp) / "archive"),
+                             session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
+                             flush_interval_s=0.25, segment_seconds=600, spool_dir=Path(tmp) / "spool")
+            ing.start()
+            t_start = time.perf_counter()
+            child = subprocess.Popen(
+                [sys.executable, "-m", "backend.ingest.bench", "live-publisher", str(port), str(facilities),
+                 str(points), str(run_s), str(Path(tmp) / "edge")],
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                cwd=str(Path(__file__).resolve().parents[2]))
+            try:
+                assert child.stdout is not None
+                line = child.stdout.readline()
+                if line.strip() != "READY":
+                    raise LiveIngestError(f"bench publisher: expected READY, found {line!r}")
+                out, _ = child.communicate(timeout=run_s + 120)
+            finally:
+                if child.poll() is None:
+                    child.kill()
+                    child.wait(10)
+            pub = json.loads(out.strip().splitlines()[-1])
+            ing.wait_idle(timeout_s=120)
+            ing.stop()
+            elapsed = time.perf_counter() - t_start
+        published = sum(pub["samples"].values()) * len(zones)
+        with engine.connect() as conn:
+            rolled = int(conn.execute(sa.text(
+                "SELECT coalesce(sum(r.n), 0) FROM rollup_1h r JOIN points p ON p.id = r.point_id "
+                "WHERE p.index = 0")).scalar())
+            values = int(conn.execute(sa.text("SELECT coalesce(sum(n), 0) FROM rollup_1h")).scalar())
+        s = ing.summary()
+        return {
+            "live_lost": published - rolled,
+            "live_p99_s": s["publish_latency_p99_s"],
+            "live_publish_timed_samples": s["publish_latency_count"],
+            "live_age_p99_s": s["age_p99_s"],
+            "live_latency_p99_s": s["latency_p99_s"],
+            "live_age_max_s": s["age_max_s"],
+            "live_published_samples": published,
+            "live_rolled_up_samples": rolled,
+            "live_values": values,
+            "live_backfilled": s["backfilled"],
+            "live_seconds": run_s,
+            "live_facilities": facilities,
+            "live_points": points,
+            "live_elapsed_s": elapsed,
+        }
+    finally:
+        drop_database()
 
 
 def bench(
@@ -347,7 +509,7 @@ def bench(
     skip_live: bool = typer.Option(False, "--skip-live", help="no live run (file and query figures only)"),
     memory_gb: float = typer.Option(None, "--memory-gb", min=0.01, max=100.0,
                                     help="also write a file of this many GB and report the peak memory of "
-                                         "ingesting it (issue #6: 5)"),
+                                         "ingesting it (the memory figure is quoted for 5 GB)"),
     fleet_hours: float = typer.Option(None, "--fleet-hours", min=0.0, max=48.0,
                                       help=f"hours of generated demo-fleet files behind the fleet_file_* figures "
                                            f"(default {FLEET_HOURS:g}, --quick {FLEET_HOURS_QUICK:g}; 0: none)"),
@@ -380,5 +542,8 @@ if __name__ == "__main__":
 
     if len(sys.argv) == 5 and sys.argv[1] == "memory-child":
         _memory_child(sys.argv[2], sys.argv[3], sys.argv[4])
+    elif len(sys.argv) == 7 and sys.argv[1] == "live-publisher":
+        _live_publisher(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), sys.argv[6])
     else:
-        raise SystemExit("usage: python -m backend.ingest.bench memory-child DATABASE_URL FILE ARCHIVE_DIR")
+        raise SystemExit("usage: python -m backend.ingest.bench memory-child DATABASE_URL FILE ARCHIVE_DIR\n"
+                         "       python -m backend.ingest.bench live-publisher PORT FACILITIES POINTS SECONDS DIR")

@@ -1,5 +1,6 @@
 """Errors of the ingest path. Each names the record (kind, index, byte offset) and the check
-that failed; :mod:`backend.api.ingest` maps them to HTTP status codes (see ``HTTP_STATUS``)."""
+that failed; :mod:`backend.api.errors` maps them to HTTP status codes. A file naming a facility
+that is not registered raises :class:`backend.errors.UnknownFacility` (shared with the alarm rules)."""
 
 from __future__ import annotations
 
@@ -27,10 +28,6 @@ class WrongSchema(IngestError, ValueError):
     """A Canopy telemetry channel does not follow the Canopy schema or point catalogue."""
 
 
-class UnknownFacility(IngestError, LookupError):
-    """A Canopy file names a facility that is not in the catalogue."""
-
-
 class UnknownZone(IngestError, LookupError):
     """A Canopy file names a zone that is neither registered nor described by the file's spec."""
 
@@ -41,24 +38,3 @@ class CatalogueConflict(IngestError, ValueError):
 
 class ClockSkew(IngestError, ValueError):
     """Log times of a Canopy channel lie in the future or step backwards beyond the tolerance."""
-
-
-#: HTTP status of each error class (most specific class first).
-HTTP_STATUS: tuple[tuple[type[IngestError], int], ...] = (
-    (EmptyFile, 400),
-    (TruncatedFile, 400),
-    (CorruptFile, 400),
-    (WrongSchema, 422),
-    (UnknownFacility, 422),
-    (UnknownZone, 422),
-    (ClockSkew, 422),
-    (CatalogueConflict, 409),
-)
-
-
-def http_status(exc: IngestError) -> int:
-    """The HTTP status code the API answers for ``exc``."""
-    for cls, code in HTTP_STATUS:
-        if isinstance(exc, cls):
-            return code
-    return 400

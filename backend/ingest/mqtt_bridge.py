@@ -1,16 +1,16 @@
 """MQTT bridge: Canopy telemetry published to an MQTT broker, fed into the live ingest.
 
-Topic ``canopy/<facility>/<zone>/telemetry`` (the Zenoh key), payload exactly one encoded
+Topic ``canopy/<facility>/<zone>/telemetry`` (the Zenoh key, :mod:`twin.telemetry.keyspace`), payload exactly one encoded
 ``canopy.ZoneTelemetry`` zone sample (the bytes of a Zenoh sample; MQTT carries no attachment,
 the sequence number is read from the payload). The bridge subscribes to
 ``canopy/+/+/telemetry`` with paho-mqtt 2.x (callback API version 2) and hands each message to
-:meth:`backend.ingest.live.LiveIngest.enqueue`, so both transports share one queue, one worker,
+:meth:`backend.ingest.live.ingest.LiveIngest.enqueue`, so both transports share one queue, one worker,
 one catalogue check and one duplicate filter: a sample that arrives over both is counted once.
 The subscription is renewed in ``on_connect``, so it survives broker reconnects.
 
 Each message is judged alone by the ingest: a malformed one is rejected with its reason and the
 others of the same flush are committed. MQTT 3.1.1 carries no attachment, so an MQTT publisher
-cannot declare a simulated timebase (``twin.edge.timebase``): MQTT carries real-time data, whose
+cannot declare a simulated timebase (``twin.telemetry.timebase``): MQTT carries real-time data, whose
 sample times must be within ``IngestPolicy.future_tolerance_s`` of the server clock; an
 accelerated edge publishes over Zenoh, where it declares its run.
 """
@@ -24,11 +24,11 @@ import uuid
 from collections.abc import Sequence
 from typing import Any, Protocol
 
+from twin.telemetry.keyspace import mqtt_topic_filters
+
 from ..errors import BackendError
 
 log = logging.getLogger(__name__)
-
-TOPIC = "canopy/+/+/telemetry"
 
 
 class MqttBridgeError(BackendError, ConnectionError):
@@ -49,7 +49,7 @@ class MqttBridge:
     port : int
         Broker TCP port (1883: MQTT without TLS).
     sink : object with ``enqueue(key, payload, *, recv_ns, transport)``
-        Usually a :class:`backend.ingest.live.LiveIngest`.
+        Usually a :class:`backend.ingest.live.ingest.LiveIngest`.
     qos : {0, 1, 2}
         Subscription QoS (1: at least once; duplicates are dropped by the ingest).
     client_id : str, optional
@@ -59,7 +59,7 @@ class MqttBridge:
         How long :meth:`start` waits for the subscription to be acknowledged [s].
     topics : sequence of str, optional
         Topic filters (default ``canopy/+/+/telemetry``; a live worker's share:
-        :attr:`backend.ingest.live.LiveIngest.mqtt_topics`).
+        :attr:`backend.ingest.live.ingest.LiveIngest.mqtt_topics`).
     """
 
     def __init__(
@@ -76,7 +76,7 @@ class MqttBridge:
     ) -> None:
         if qos not in (0, 1, 2):
             raise MqttBridgeError(f"qos: expected 0, 1 or 2, found {qos!r}")
-        self.topics = list(topics) if topics is not None else [TOPIC]
+        self.topics = list(topics) if topics is not None else mqtt_topic_filters()
         if not self.topics:
             raise MqttBridgeError("topics: expected at least one topic filter, found none")
         self.host = broker_host

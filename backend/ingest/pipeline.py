@@ -47,9 +47,6 @@ from sqlalchemy.engine import Connection, Engine
 from twin.telemetry.errors import TelemetryFormatError
 from twin.telemetry.schema import (
     FAULT_SCHEMA_NAME,
-    QUALITY_DEVICE_FAULT,
-    QUALITY_OUT_OF_RANGE,
-    QUALITY_STALE,
     SCHEMA_NAME,
     SCHEMA_VERSION,
     FaultLabel,
@@ -63,15 +60,17 @@ from twin.telemetry.writer import FAULTS_TOPIC, METADATA_NAME, SPEC_ATTACHMENT_N
 from ..alarms import evaluate_alarms
 from ..archive.store import ObjectStore, PutResult, sha256_file
 from ..db.models import Facility, Point, Zone
+from ..errors import UnknownFacility
 from ..db.models_ingest import ArchiveChannel, ArchiveObject, IngestEvent, ZoneCoverage
 from .errors import (
     CatalogueConflict,
     ClockSkew,
     EmptyFile,
-    UnknownFacility,
     UnknownZone,
     WrongSchema,
 )
+from .archive_index import QUALITY_FLAGS, channel_row, quality_flag_event
+from .coverage import coverage_intervals, covered, merge_intervals
 from .quality import QualityPolicy, ZoneQuality, gap_events
 from .rollup import DirectConflict, IncrementalRollups, RollupStage
 from .scan import ChannelStats, ScanResult, scan_mcap, summary_channels
@@ -84,7 +83,6 @@ _MAX_TAIL_VALUES = 4_000_000
 a larger one is rolled up at once and the zone's rows merged with grouping."""
 Source = Literal["upload", "cli", "live"]
 Status = Literal["ingested", "already_ingested"]
-QUALITY_FLAGS = {"stale": QUALITY_STALE, "out_of_range": QUALITY_OUT_OF_RANGE, "device_fault": QUALITY_DEVICE_FAULT}
 _LIMITS = {"name": 64, "quantity": 64, "unit": 32, "sensor": 128}
 
 
@@ -185,45 +183,6 @@ class _Zone:
     acc: IncrementalRollups = field(default_factory=lambda: IncrementalRollups(max_tail_values=_MAX_TAIL_VALUES))
 
 
-def _merge_intervals(starts: NDArray[np.int64], ends: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Union of closed intervals, as sorted disjoint ``(starts, ends)``."""
-    if starts.size == 0:
-        return starts, ends
-    o = np.argsort(starts, kind="stable")
-    s, e = starts[o], ends[o]
-    run_end = np.maximum.accumulate(e)
-    new = np.concatenate(([True], s[1:] > run_end[:-1]))
-    idx = np.flatnonzero(new)
-    return s[idx], np.maximum.reduceat(run_end, idx)
-
-
-def covered(t_ns: NDArray[np.int64], starts: NDArray[np.int64], ends: NDArray[np.int64]) -> NDArray[np.bool_]:
-    """Mask of the times inside any of the sorted disjoint closed intervals ``[starts, ends]``."""
-    if starts.size == 0:
-        return np.zeros(t_ns.shape, dtype=bool)
-    i = np.searchsorted(starts, t_ns, side="right") - 1
-    ok = i >= 0
-    return ok & (t_ns <= ends[np.where(ok, i, 0)])
-
-
-def coverage_intervals(t_ns: NDArray[np.int64], *, gap_factor: float) -> list[tuple[int, int, int, int]]:
-    """Split sorted sample times into ``(start_ns, end_ns, n_samples, period_ns)`` runs.
-
-    The period is the median positive spacing; a run ends where the spacing exceeds
-    ``gap_factor`` × period.
-    """
-    if t_ns.size == 0:
-        return []
-    d = np.diff(t_ns)
-    pos = d[d > 0]
-    period = int(np.median(pos)) if pos.size else 0
-    if period == 0:
-        return [(int(t_ns[0]), int(t_ns[-1]), int(t_ns.size), 0)]
-    cut = np.flatnonzero(d > gap_factor * period) + 1
-    bounds = np.concatenate(([0], cut, [t_ns.size]))
-    return [(int(t_ns[a]), int(t_ns[b - 1]), int(b - a), period) for a, b in zip(bounds[:-1], bounds[1:])]
-
-
 class _Handler:
     """Scan callbacks that check Canopy channels and stage their rollups."""
 
@@ -300,7 +259,7 @@ class _Handler:
         for k in keys:
             zid = ids.get(k)
             c = cov.get(zid, [])
-            cs, ce = _merge_intervals(np.array([a for a, _ in c], np.int64), np.array([b for _, b in c], np.int64))
+            cs, ce = merge_intervals(np.array([a for a, _ in c], np.int64), np.array([b for _, b in c], np.int64))
             out[k] = (zid, cs, ce, pts.get(zid, {}))
         return out
 
@@ -611,6 +570,8 @@ def ingest_file(
     ------
     backend.ingest.errors.IngestError
         A subclass naming the record and the failed check; nothing stored has changed.
+    backend.errors.UnknownFacility
+        The file's channels name a facility that is not registered; nothing stored has changed.
     """
     t0 = time.perf_counter()
     p = Path(path)
@@ -735,10 +696,10 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
         message_count=scan.message_count, channel_count=len(scan.channels)).returning(ArchiveObject.id)).scalar_one()
     if scan.channels:
         conn.execute(sa.insert(ArchiveChannel), [
-            dict(object_id=obj_id, channel_id=c.id, topic=c.topic, message_encoding=c.message_encoding,
-                 schema_name=c.schema_name, schema_encoding=c.schema_encoding, message_count=c.count,
-                 start_ns=c.start_ns, end_ns=c.end_ns,
-                 zone_id=h.zones[c.id].zone_id if c.id in h.zones else None)
+            channel_row(object_id=obj_id, channel_id=c.id, topic=c.topic, message_encoding=c.message_encoding,
+                        schema_name=c.schema_name, schema_encoding=c.schema_encoding, message_count=c.count,
+                        start_ns=c.start_ns, end_ns=c.end_ns,
+                        zone_id=h.zones[c.id].zone_id if c.id in h.zones else None)
             for c in sorted(scan.channels.values(), key=lambda c: c.id)])
     cov_rows = []
     events: list[dict[str, Any]] = []
@@ -764,10 +725,10 @@ def _index(conn: Connection, scan: ScanResult, h: _Handler, *, digest: str, size
                                detail=f["detail"]))
         for name, cnt in z.q_count.items():
             for col in np.flatnonzero(cnt).tolist():
-                events.append(dict(object_id=obj_id, facility_id=facility, zone_id=z.zone_id, point_id=pid[col],
-                                   kind="quality", code=name, start_ns=int(z.q_first[name][col]),
-                                   end_ns=int(z.q_last[name][col]), sample_count=int(cnt[col]),
-                                   detail={"point": z.points[col].name}))
+                events.append(quality_flag_event(
+                    object_id=obj_id, facility_id=facility, zone_id=z.zone_id, point_id=pid[col],
+                    point_name=z.points[col].name, code=name, start_ns=int(z.q_first[name][col]),
+                    end_ns=int(z.q_last[name][col]), sample_count=int(cnt[col])))
     zone_ids = {z.key: z.zone_id for z in h.zones.values()}
     for f in h.faults:
         events.append(dict(object_id=obj_id, facility_id=facility, zone_id=zone_ids.get(f.zone_id), point_id=None,

@@ -39,7 +39,7 @@ Checks (one event per point, check and contiguous episode; ``docs/ingest.md`` "D
     last sample where the file starts or ends missing).
 ``gap``
     No message of the zone for longer than ``gap_factor`` × the expected interval: the breaks
-    between the file's coverage intervals (:func:`backend.ingest.pipeline.coverage_intervals`),
+    between the file's coverage intervals (:func:`backend.ingest.coverage.coverage_intervals`),
     one event per zone (``point_id`` NULL).
 ``spike``
     A transient of 1 to ``spike_max_samples`` samples: every sample departs from the baseline
@@ -716,7 +716,7 @@ class ZoneQuality:
 
 def gap_events(intervals: Sequence[tuple[int, int, int, int]], *, gap_factor: float) -> list[dict[str, Any]]:
     """Zone-level ``gap`` events between consecutive coverage intervals ``(start_ns, end_ns,
-    n_samples, period_ns)`` of one file (:func:`backend.ingest.pipeline.coverage_intervals`)."""
+    n_samples, period_ns)`` of one file (:func:`backend.ingest.coverage.coverage_intervals`)."""
     out = []
     for (_, e0, _, per), (s1, _, _, _) in zip(intervals[:-1], intervals[1:]):
         gap = s1 - e0

@@ -24,7 +24,7 @@ from ..db.models import Point, Zone
 from ..db.models_ingest import ArchiveObject, ZoneCoverage
 from ..errors import NotFound
 from .errors import IngestError
-from .pipeline import _merge_intervals, covered
+from .coverage import covered, merge_intervals
 
 Resolution = Literal["raw", "1m", "15m", "1h"]
 
@@ -131,7 +131,7 @@ def read_raw(conn: Connection, store: ObjectStore, point: PointRef, *, start_ns:
             qs.append(q[keep])
         s_arr = np.concatenate([prior_s, np.array([s for s, _ in ivs], np.int64)])
         e_arr = np.concatenate([prior_e, np.array([e for _, e in ivs], np.int64)])
-        prior_s, prior_e = _merge_intervals(s_arr, e_arr)
+        prior_s, prior_e = merge_intervals(s_arr, e_arr)
     if not ts:
         return {"t_ns": np.zeros(0, np.int64), "value": np.zeros(0, np.float32), "quality": np.zeros(0, np.uint8)}
     t = np.concatenate(ts)

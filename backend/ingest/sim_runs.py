@@ -1,7 +1,7 @@
 """Reads of simulated runs: accelerated edge telemetry stored apart from real time.
 
 The live ingest files samples whose telemetry attachment declares a simulated timebase
-(``twin.edge.timebase``: ``canopy edge run --speed N``) under the run, in ``sim_runs`` and
+(``twin.telemetry.timebase``: ``canopy edge run --speed N``) under the run, in ``sim_runs`` and
 ``sim_samples`` (migration ``0005_sim_runs``), never in the facility's coverage or rollup tables.
 This module lists a facility's runs and reads one point of a run: raw samples, or rollups
 computed from them on the fly with the same reduction as the rollup tables

@@ -1,7 +1,7 @@
 """Simulated runs: accelerated edge telemetry, stored apart from the facilities' real-time data.
 
 An edge that runs faster than the wall clock (``canopy edge run --speed 60``) declares its
-timebase in every telemetry attachment (``twin.edge.timebase``: run id, speed, an anchor of
+timebase in every telemetry attachment (``twin.telemetry.timebase``: run id, speed, an anchor of
 simulated to wall time). The live ingest files such samples under the run: ``sim_runs`` holds one
 row per declared run (facility, the edge's run id, its declared clock, the committed simulated
 time range and sample count), ``sim_samples`` each flush's samples of one zone of one run as

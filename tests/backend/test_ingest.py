@@ -23,13 +23,13 @@ from backend.ingest import (
     EmptyFile,
     IngestPolicy,
     TruncatedFile,
-    UnknownFacility,
     UnknownZone,
     WrongSchema,
     ingest_file,
 )
 from backend.ingest import synth
-from backend.ingest.pipeline import coverage_intervals, covered
+from backend.errors import UnknownFacility
+from backend.ingest.coverage import coverage_intervals, covered
 from twin.telemetry.schema import catalogue_to_json, encode_zone_sample, file_descriptor_set
 
 T0 = 1_780_000_000 * 10**9  # 2026-05-28T20:26:40Z [ns]

@@ -18,7 +18,8 @@ from backend.archive import LocalStore
 from backend.db.models import Facility, Point, Zone
 from backend.db.models_ingest import INGEST_TABLES
 from backend.ingest import ingest_file
-from backend.ingest.live import LatencyHistogram, LiveIngest, port_open
+from backend.ingest.live.ingest import LiveIngest, port_open
+from backend.ingest.live.stats import LatencyHistogram
 from backend.ingest.mqtt_bridge import MqttBridge, MqttBridgeError, parse_hostport
 from twin.telemetry.schema import PointInfo, encode_block, make_layout
 from twin.telemetry.writer import TelemetryWriter
@@ -153,7 +154,7 @@ def test_parse_hostport() -> None:
 def live_pair(committed_engine, registered, tmp_path: Path):
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     port = _free_port()
     store = LocalStore(tmp_path / "archive")
@@ -277,7 +278,7 @@ def test_sequence_jump_is_backfilled_from_the_history_queryable(committed_engine
     queryable for (t9, t20) and rolls up what comes back: every sample exactly once."""
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     port = _free_port()
     asked: list[str] = []

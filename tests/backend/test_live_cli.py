@@ -29,7 +29,7 @@ pytestmark = pytest.mark.network
 def test_cli_run_ingests_for_its_duration_and_archives_the_segment(committed_engine, db_url, tmp_path: Path) -> None:
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     with Session(committed_engine) as s:
         s.add(Facility(id=FAC, name="Cli", kind="indoor", latitude_deg=1.0, longitude_deg=1.0, elevation_m=1.0,

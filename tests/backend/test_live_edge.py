@@ -64,7 +64,8 @@ def _watch(path: Path, event, max_s: float) -> None:
 def _agent_main(port: int, buffer_dir: str, stop_file: str, max_s: float, speed: float) -> None:
     import threading
 
-    from twin.edge import EdgeAgent, zenoh_config
+    from twin.edge import EdgeAgent
+    from twin.telemetry.keyspace import zenoh_config
 
     agent = EdgeAgent(FAC, {z: _cat(n) for z, n in ZONES.items()}, SineSource(ZONES),
                       session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
@@ -84,8 +85,8 @@ def _ingest_main(port: int, db_url: str, archive: str, spool: str, go_file: str,
 
     from backend.archive import LocalStore
     from backend.db.engine import make_engine
-    from backend.ingest.live import LiveIngest
-    from twin.edge import zenoh_config
+    from backend.ingest.live.ingest import LiveIngest
+    from twin.telemetry.keyspace import zenoh_config
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
     eng = make_engine(db_url)

@@ -12,7 +12,8 @@ import pytest
 import sqlalchemy as sa
 
 from backend.archive import LocalStore
-from backend.ingest.live import LiveIngest, LiveIngestError
+from backend.ingest.live.ingest import LiveIngest
+from backend.ingest.live.records import LiveIngestError
 from backend.ingest.mqtt_bridge import MqttBridge
 
 from .test_live import FAC, NS, T0, _free_port, _msg, _value, _wait_for, mqtt_publisher, register
@@ -67,7 +68,7 @@ def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_f
     receives only its share, and every sample is rolled up exactly once."""
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     port = _free_port()
     router = zenoh.open(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]))

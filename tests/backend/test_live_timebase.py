@@ -31,7 +31,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
 from backend.db.models import Facility, Point, Zone
-from backend.ingest.live import port_open
+from backend.ingest.live.ingest import port_open
 from twin.telemetry.schema import encode_block, make_layout
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -182,8 +182,9 @@ def test_accelerated_edge_is_stored_as_a_simulated_run_and_a_real_time_run_after
 def test_undeclared_future_samples_are_refused_with_how_to_declare(committed_engine, db_url, tmp_path: Path) -> None:
     import zenoh
 
-    from twin.edge import zenoh_config
-    from twin.edge.timebase import Timebase, pack_attachment
+    from twin.telemetry.keyspace import zenoh_config
+    from twin.telemetry.keyspace import pack_attachment
+    from twin.telemetry.timebase import Timebase
 
     facs = ("tb-undeclared", "tb-badtb", "tb-ahead")
     for f in facs:
@@ -293,7 +294,7 @@ def test_one_malformed_zenoh_message_is_rejected_alone_and_the_rest_commit(commi
                                                                            tmp_path: Path) -> None:
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     fac = "tb-zenoh"
     _register(committed_engine, fac, 3)

@@ -50,7 +50,8 @@ def _agent_main(port: int, buffer_dir: str, duration_s: float, speed: float, max
                 *, dial: bool = False) -> None:
     import logging
 
-    from twin.edge import EdgeAgent, zenoh_config
+    from twin.edge import EdgeAgent
+    from twin.telemetry.keyspace import zenoh_config
     from twin.telemetry.schema import PointInfo
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
@@ -71,8 +72,8 @@ def _agent_main(port: int, buffer_dir: str, duration_s: float, speed: float, max
 def _sub_main(port: int, out: str, duration_s: float) -> None:
     import zenoh
 
-    from twin.edge import zenoh_config
-    from twin.edge.timebase import parse_attachment
+    from twin.telemetry.keyspace import zenoh_config
+    from twin.telemetry.keyspace import parse_attachment
     from twin.telemetry.schema import decode_zone_sample
 
     f = open(out, "a", buffering=1)
@@ -185,7 +186,7 @@ def test_subscriber_process_receives_consecutive_sequences_and_buffer_rolls(tmp_
 def test_outage_and_backfill_leave_zero_missing_sequence_numbers(tmp_path: Path) -> None:
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
     from twin.telemetry.schema import decode_zone_sample
 
     port = _free_port()
@@ -234,7 +235,7 @@ def test_outage_and_backfill_leave_zero_missing_sequence_numbers(tmp_path: Path)
 def test_recipe_accepted_and_rejected_acks_with_reasons(tmp_path: Path) -> None:
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     port = _free_port()
     agent = _spawn("agent", str(port), str(tmp_path / "buf"), "20", "5", str(16 * 1024 * 1024),
@@ -290,7 +291,7 @@ def test_edge_first_agent_runs_without_cloud_and_backfills_when_it_appears(tmp_p
     without cloud is served from the buffer."""
     import zenoh
 
-    from twin.edge import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
     from twin.telemetry.schema import decode_zone_sample
 
     port = _free_port()

@@ -118,7 +118,7 @@ def test_build_agent_uses_the_twin_by_default(fac, tmp_path):
 def test_twin_telemetry_reaches_a_zenoh_subscriber(tmp_path):
     import zenoh
 
-    from twin.edge.config import zenoh_config
+    from twin.telemetry.keyspace import zenoh_config
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

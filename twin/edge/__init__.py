@@ -1,17 +1,16 @@
 """The live edge agent: Zenoh transport, rolling MCAP buffer, history backfill, recipe guardrails.
 
-See ``docs/edge.md`` for the key space, payloads and buffer policy.
+See ``docs/edge.md`` for payloads and buffer policy; the key space is
+:mod:`twin.telemetry.keyspace` (``docs/telemetry.md``, "Zenoh key space").
 """
 
 from twin.edge.agent import EdgeAgent, MultiAgentLauncher, SampleSource
 from twin.edge.buffer import BufferError, RollingBuffer
 from twin.edge.cli import build_agent, run_agent_cli
-from twin.edge.config import ack_key, history_key, recipe_key, telemetry_key, zenoh_config
 from twin.edge.guardrails import Guardrails, RecipeDecision, check_recipe
 from twin.edge.sources import DiurnalSource
 
 __all__ = [
     "BufferError", "DiurnalSource", "EdgeAgent", "Guardrails", "MultiAgentLauncher",
-    "RecipeDecision", "RollingBuffer", "SampleSource", "ack_key", "build_agent", "check_recipe",
-    "history_key", "recipe_key", "run_agent_cli", "telemetry_key", "zenoh_config",
+    "RecipeDecision", "RollingBuffer", "SampleSource", "build_agent", "check_recipe", "run_agent_cli",
 ]

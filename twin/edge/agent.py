@@ -6,9 +6,8 @@ optional :class:`twin.sensors.SensorSimulator` s, encodes each zone sample with
 :func:`twin.telemetry.schema.encode_block` and
 
 - publishes it on ``canopy/<facility>/<zone>/telemetry`` (congestion control BLOCK, attachment =
-  sequence number, uint32 little-endian, then the publish wall time in ns, int64 little-endian,
-  then, for a simulated run, the timebase declaration of :mod:`twin.edge.timebase`; the payload
-  carries the sequence number too, bytes 10..13);
+  sequence number, publish wall time and, for a simulated run, the timebase declaration:
+  :func:`twin.telemetry.keyspace.pack_attachment`; the key space is :mod:`twin.telemetry.keyspace`);
 - writes the same message into its :class:`twin.edge.buffer.RollingBuffer`;
 - serves ``canopy/<facility>/history`` (selector parameters ``zone``, ``start``, ``end`` in ns,
   ``start <= t < end``, each optional): one reply per buffered sample, in time order per zone,
@@ -45,13 +44,14 @@ import zenoh
 from numpy.typing import NDArray
 
 from twin.edge.buffer import RollingBuffer
-from twin.edge.config import ack_key, history_key, recipe_key, telemetry_key, zenoh_config
 from twin.edge.guardrails import Guardrails, RecipeDecision, check_recipe
-from twin.edge.timebase import Timebase, TimebaseError, check_speed, pack_attachment
 from twin.errors import SimulationError, TwinError
 from twin.sensors.simulate import SensorSimulator
 from twin.spec.recipe import Recipe
+from twin.telemetry.keyspace import (ack_key, history_attachment, history_key, pack_attachment, recipe_key,
+                                     telemetry_key, zenoh_config)
 from twin.telemetry.schema import FaultLabel, Layout, PointInfo, check_id, encode_block, make_layout
+from twin.telemetry.timebase import Timebase, TimebaseError, check_speed
 
 log = logging.getLogger("twin.edge.agent")
 
@@ -71,14 +71,6 @@ class SampleSource(Protocol):
     def apply_recipe(self, recipe: Recipe) -> None:
         """Start following an accepted recipe."""
         ...
-
-
-def _seq_attachment(seq: int, publish_ns: int | None = None, timebase: Timebase | None = None) -> bytes:
-    """The attachment of a telemetry put: sequence number (uint32 LE), then, on live puts, the
-    publish wall time [ns since the Unix epoch] (int64 LE), from which the cloud measures
-    publish → commit latency exactly (``twin.edge.config``), then a simulated run's timebase
-    declaration (:func:`twin.edge.timebase.pack_attachment`)."""
-    return pack_attachment(seq, publish_ns, timebase)
 
 
 class EdgeAgent:
@@ -260,7 +252,7 @@ class EdgeAgent:
                 return
             n = 0
             for _, msg in self.buffer.query(zone=zone, start_ns=bounds[0], end_ns=bounds[1]):
-                query.reply(key, msg, attachment=msg[10:14])
+                query.reply(key, msg, attachment=history_attachment(msg))
                 n += 1
             log.info("%s: served %d history samples (zone=%s, start=%s, end=%s)",
                      self.facility_id, n, zone, bounds[0], bounds[1])
@@ -331,7 +323,7 @@ class EdgeAgent:
                 ).tobytes()
                 pub = self._pubs.get(z)
                 if pub is not None:
-                    pub.put(msg, attachment=_seq_attachment(seq, time.time_ns(), tb))
+                    pub.put(msg, attachment=pack_attachment(seq, time.time_ns(), tb))
                     self.published += 1
                 self.buffer.append(z, t_ns=t, sequence=seq, values=values, quality=quality, message=msg)
                 self.sequence[z] = seq + 1

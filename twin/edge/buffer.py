@@ -127,7 +127,7 @@ class RollingBuffer:
         self.seed = seed
         self.faults = tuple(faults)
         self.timebase: dict[str, str] | None = None
-        """A simulated run's timebase declaration (:meth:`twin.edge.timebase.Timebase.metadata`),
+        """A simulated run's timebase declaration (:meth:`twin.telemetry.timebase.Timebase.metadata`),
         written as the ``canopy.timebase`` metadata record of every segment opened after it is set."""
         self._lock = threading.RLock()
         self._closed: list[tuple[int, Path, int]] = []  # (index, path, size)

@@ -8,7 +8,7 @@ runs one facility's agent; ``canopy edge launch --fleet FILE [--facility ID ...]
 (:class:`twin.edge.sources.TwinSource`) unless ``--source diurnal``.
 
 At a speed other than 1 an agent is a *simulated run*: it declares its timebase to the cloud
-(:mod:`twin.edge.timebase`) and buffers under ``<buffer dir>/simulated``, so that the real edge's
+(:mod:`twin.telemetry.timebase`) and buffers under ``<buffer dir>/simulated``, so that the real edge's
 buffer, history and recipe cache in ``<buffer dir>`` never hold simulated samples (a later
 real-time run would otherwise serve them as history for backfill).
 """
@@ -25,9 +25,9 @@ from typing import Literal, Sequence
 import typer
 
 from twin.edge.agent import DEFAULT_BUFFER_BYTES, NS_PER_S, EdgeAgent, MultiAgentLauncher
-from twin.edge.config import zenoh_config
 from twin.edge.sources import DiurnalSource, TwinSource
-from twin.edge.timebase import MAX_SPEED, TimebaseError, check_speed
+from twin.telemetry.keyspace import zenoh_config
+from twin.telemetry.timebase import MAX_SPEED, TimebaseError, check_speed
 from twin.sensors.faults import draw_fault_schedule
 from twin.sensors.measurement import point_infos
 from twin.sensors.simulate import SensorSimulator

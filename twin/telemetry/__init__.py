@@ -25,7 +25,7 @@ from twin.telemetry.schema import (
     encode_zone_sample,
 )
 from twin.telemetry.validate import Problem, check_file
-from twin.telemetry.writer import TelemetryWriter, telemetry_topic, zenoh_key
+from twin.telemetry.writer import TelemetryWriter, telemetry_topic
 
 __all__ = [
     "QUALITY_DEVICE_FAULT", "QUALITY_ESTIMATED", "QUALITY_MISSING", "QUALITY_OUT_OF_RANGE",
@@ -33,5 +33,4 @@ __all__ = [
     "TelemetryError", "TelemetryFile", "TelemetryFormatError", "TelemetryWriter", "ZoneBatch",
     "ZoneSample", "catalogue_from_json", "catalogue_to_json", "check_file", "decode_batch",
     "decode_many", "decode_zone_sample", "encode_zone_sample", "open_telemetry", "telemetry_topic",
-    "zenoh_key",
 ]

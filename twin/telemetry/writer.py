@@ -5,7 +5,7 @@ protobuf schema ``canopy.ZoneTelemetry`` and the point catalogue in its metadata
 ``/faults`` channel (JSON) with ground-truth fault labels; the facility spec as an attachment
 ``facility.toml`` (``application/toml``); a metadata record ``canopy`` with facility id, fleet,
 generator version and seed; for a simulated run's edge buffer, a record ``canopy.timebase``
-(its declared clock, ``twin.edge.timebase``). The file is chunked, zstd-compressed, indexed, with a summary
+(its declared clock, ``twin.telemetry.timebase``). The file is chunked, zstd-compressed, indexed, with a summary
 section (statistics, repeated schemas and channels, chunk/attachment/metadata indexes, summary
 offsets) and a data-section CRC. Layout details: ``docs/telemetry.md``.
 
@@ -14,7 +14,7 @@ a zone's messages as one numpy array of MCAP Message records (the mcap library's
 ``Writer.add_message`` was ~90 % of a fleet-day's generation time).
 
 The bytes of each telemetry message are exactly what a Zenoh sample on
-``canopy/<facility>/<zone>/telemetry`` carries.
+``canopy/<facility>/<zone>/telemetry`` carries (:mod:`twin.telemetry.keyspace`).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ SPEC_ATTACHMENT_NAME = "facility.toml"
 SPEC_MEDIA_TYPE = "application/toml"
 METADATA_NAME = "canopy"
 TIMEBASE_METADATA_NAME = "canopy.timebase"
-"""Metadata record of a simulated run's declared clock (``twin.edge.timebase``): run_id, speed,
+"""Metadata record of a simulated run's declared clock (``twin.telemetry.timebase``): run_id, speed,
 sim_epoch_ns, wall_epoch_ns."""
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 """Uncompressed chunk size target [bytes]: large enough for zstd to find the repetition between
@@ -60,11 +60,6 @@ consecutive samples, small enough that a time seek decompresses little it does n
 def telemetry_topic(facility_id: str, zone_id: str) -> str:
     """MCAP topic of a zone's telemetry: ``/<facility>/<zone>/telemetry``."""
     return f"/{check_id(facility_id, what='facility_id')}/{check_id(zone_id, what='zone_id')}/telemetry"
-
-
-def zenoh_key(facility_id: str, zone_id: str) -> str:
-    """Zenoh key expression of a zone's telemetry: ``canopy/<facility>/<zone>/telemetry``."""
-    return f"canopy/{check_id(facility_id, what='facility_id')}/{check_id(zone_id, what='zone_id')}/telemetry"
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,7 +92,7 @@ class TelemetryWriter:
         Chunk compression; zstd unless there is a reason.
     timebase : mapping of str to str, optional
         A simulated run's declared clock, written as the metadata record ``canopy.timebase``
-        (:meth:`twin.edge.timebase.Timebase.metadata`); absent for real-time data.
+        (:meth:`twin.telemetry.timebase.Timebase.metadata`); absent for real-time data.
 
     Notes
     -----
@@ -163,7 +158,7 @@ class TelemetryWriter:
                 "schema_version": str(SCHEMA_VERSION),
             },
         )
-        if timebase is not None:  # a simulated run's declared clock (twin.edge.timebase)
+        if timebase is not None:  # a simulated run's declared clock (twin.telemetry.timebase)
             self._mcap.add_metadata(TIMEBASE_METADATA_NAME, {str(k): str(v) for k, v in timebase.items()})
         if spec_toml is not None:
             self._mcap.add_attachment(

@@ -1,0 +1,72 @@
+"""The one map from the backend's domain errors to HTTP responses.
+
+A route lets a domain error (:class:`backend.errors.BackendError` subclasses listed in
+:data:`HTTP_STATUS`) propagate; the handlers :func:`install` registers answer it with the status
+of its class and the body ``{"detail": <the error's message>, "error": <class name>}``. Errors
+not listed (a database that cannot be reached, a programming error) are not handled here.
+
+=====  ============================================================================================
+400    ``EmptyFile``, ``TruncatedFile``, ``CorruptFile`` (an upload that is not a valid MCAP file)
+404    ``NotFound`` (a facility, zone, point, alarm or rule the URL or a query filter names)
+409    ``CatalogueConflict``, ``DuplicateRule``, ``AlreadyAcknowledged`` (``Conflict``)
+422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``:
+       the URL exists, what the body or a parameter names or holds cannot be accepted
+503    ``ArchiveError`` (the archive could not store or read an object); nothing was committed
+=====  ============================================================================================
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from ..alarms import AlreadyAcknowledged, BadRule, DuplicateRule
+from ..archive.store import ArchiveError
+from ..errors import BackendError, Conflict, NotFound, UnknownFacility
+from ..ingest.errors import (CatalogueConflict, ClockSkew, CorruptFile, EmptyFile, IngestError, TruncatedFile,
+                             UnknownZone, WrongSchema)
+from ..ingest.query import BadQuery
+
+#: HTTP status of each error class (most specific class first).
+HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
+    (EmptyFile, 400),
+    (TruncatedFile, 400),
+    (CorruptFile, 400),
+    (WrongSchema, 422),
+    (UnknownFacility, 422),
+    (UnknownZone, 422),
+    (ClockSkew, 422),
+    (CatalogueConflict, 409),
+    (BadQuery, 422),
+    (IngestError, 400),
+    (BadRule, 422),
+    (DuplicateRule, 409),
+    (AlreadyAcknowledged, 409),
+    (NotFound, 404),
+    (Conflict, 409),
+    (ArchiveError, 503),
+)
+
+
+def http_status(exc: BackendError) -> int:
+    """The HTTP status code the API answers for ``exc`` (500 for a class not in :data:`HTTP_STATUS`)."""
+    for cls, code in HTTP_STATUS:
+        if isinstance(exc, cls):
+            return code
+    return 500
+
+
+def error_response(exc: BackendError) -> JSONResponse:
+    """``{"detail", "error"}`` with the status of ``exc``'s class."""
+    return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=http_status(exc))
+
+
+async def _handle(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, BackendError)
+    return error_response(exc)
+
+
+def install(app: FastAPI) -> None:
+    """Register the handler for every class of :data:`HTTP_STATUS` on ``app``."""
+    for cls, _code in HTTP_STATUS:
+        app.add_exception_handler(cls, _handle)
