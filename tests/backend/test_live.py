@@ -5,17 +5,13 @@ from __future__ import annotations
 
 import contextlib
 import math
-import socket
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import sqlalchemy as sa
-from sqlalchemy.orm import Session
 
 from backend.archive import LocalStore
-from backend.db.models import Facility, Point, Zone
 from backend.db.models_ingest import INGEST_TABLES
 from backend.ingest import ingest_file
 from backend.ingest.live.ingest import LiveIngest, port_open
@@ -47,39 +43,10 @@ def _cat(n: int) -> list[PointInfo]:
     return [PointInfo(index=i, name=f"p_{i}", quantity="x", unit="1") for i in range(n)]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_for(pred, timeout_s: float, step_s: float = 0.05) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step_s)
-    return pred()
-
-
-def register(engine, fac: str = FAC) -> None:
-    """Register facility ``fac`` with the zones of :data:`ZONES` and their points."""
-    with Session(engine) as s:
-        s.add(Facility(id=fac, name=fac, kind="indoor", latitude_deg=36.2, longitude_deg=-115.1, elevation_m=610.0,
-                       timezone="UTC", climate_zone="hot-dry"))
-        s.flush()
-        for z, n in ZONES.items():
-            zone = Zone(facility_id=fac, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
-            s.add(zone)
-            s.flush()
-            s.add_all([Point(zone_id=zone.id, name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor,
-                             index=p.index) for p in _cat(n)])
-        s.commit()
-
-
 @pytest.fixture
-def registered(committed_engine) -> None:
-    register(committed_engine)
+def registered(committed_engine, register_facility) -> None:
+    """Facility :data:`FAC` with the zones of :data:`ZONES` and their points."""
+    register_facility(committed_engine, FAC, ZONES)
 
 
 @contextlib.contextmanager
@@ -151,12 +118,12 @@ def test_parse_hostport() -> None:
 
 
 @pytest.fixture
-def live_pair(committed_engine, registered, tmp_path: Path):
+def live_pair(committed_engine, registered, tmp_path: Path, free_port):
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
 
-    port = _free_port()
+    port = free_port()
     store = LocalStore(tmp_path / "archive")
     ing = LiveIngest(committed_engine, store, session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
                      flush_interval_s=0.1, segment_seconds=600, spool_dir=tmp_path / "spool", backfill=False)
@@ -169,7 +136,7 @@ def live_pair(committed_engine, registered, tmp_path: Path):
         pub.close()
 
 
-def _put_until_received(ing: LiveIngest, pub, key: str, payloads: list[bytes], *, expect: int) -> None:
+def _put_until_received(wait_for, ing: LiveIngest, pub, key: str, payloads: list[bytes], *, expect: int) -> None:
     """Zenoh routes a put only once the subscription has propagated: resend the first message until
     the ingest has seen it, then the rest (duplicates are dropped by the ingest and counted)."""
     import zenoh
@@ -178,21 +145,21 @@ def _put_until_received(ing: LiveIngest, pub, key: str, payloads: list[bytes], *
     base = ing.stats.received + len(ing._queue)
     for _ in range(50):
         p.put(payloads[0])
-        if _wait_for(lambda: ing.stats.received + len(ing._queue) > base, 0.2):
+        if wait_for(lambda: ing.stats.received + len(ing._queue) > base, 0.2):
             break
     for m in payloads[1:]:
         p.put(m)
-    assert _wait_for(lambda: ing.stats.received >= expect, 10), ing.summary()
+    assert wait_for(lambda: ing.stats.received >= expect, 10), ing.summary()
     p.undeclare()
 
 
 @pytest.mark.network
-def test_live_samples_are_rolled_up_archived_and_not_double_counted_by_upload(live_pair, committed_engine,
+def test_live_samples_are_rolled_up_archived_and_not_double_counted_by_upload(live_pair, committed_engine, wait_for,
                                                                               tmp_path: Path) -> None:
     ing, pub, store = live_pair
     ks = {"z1": list(range(0, 90)), "z2": list(range(0, 90))}
     for z, k in ks.items():
-        _put_until_received(ing, pub, f"canopy/{FAC}/{z}/telemetry", [_msg(z, i) for i in k],
+        _put_until_received(wait_for, ing, pub, f"canopy/{FAC}/{z}/telemetry", [_msg(z, i) for i in k],
                             expect=sum(len(v) for v in ks.values()) if z == "z2" else len(k))
     assert ing.wait_idle(timeout_s=10)
     assert ing.stats.committed == 180
@@ -232,14 +199,16 @@ def test_live_samples_are_rolled_up_archived_and_not_double_counted_by_upload(li
 
 
 @pytest.mark.network
-def test_unknown_facility_zone_and_bad_payload_are_rejected_and_change_nothing(live_pair, committed_engine) -> None:
+def test_unknown_facility_zone_and_bad_payload_are_rejected_and_change_nothing(live_pair, committed_engine,
+                                                                              wait_for) -> None:
     ing, pub, store = live_pair
     before = _snapshot(committed_engine, store)
-    _put_until_received(ing, pub, "canopy/nobody/z1/telemetry", [_msg("z1", i, fac="nobody") for i in range(5)],
-                        expect=5)
-    _put_until_received(ing, pub, f"canopy/{FAC}/z9/telemetry", [_msg("z9", i, n=3) for i in range(2)], expect=7)
-    _put_until_received(ing, pub, f"canopy/{FAC}/z1/telemetry", [b"not a protobuf message"], expect=8)
-    _put_until_received(ing, pub, f"canopy/{FAC}/z1/telemetry", [_msg("z1", 0, n=6)], expect=9)
+    _put_until_received(wait_for, ing, pub, "canopy/nobody/z1/telemetry",
+                        [_msg("z1", i, fac="nobody") for i in range(5)], expect=5)
+    _put_until_received(wait_for, ing, pub, f"canopy/{FAC}/z9/telemetry", [_msg("z9", i, n=3) for i in range(2)],
+                        expect=7)
+    _put_until_received(wait_for, ing, pub, f"canopy/{FAC}/z1/telemetry", [b"not a protobuf message"], expect=8)
+    _put_until_received(wait_for, ing, pub, f"canopy/{FAC}/z1/telemetry", [_msg("z1", 0, n=6)], expect=9)
     assert ing.wait_idle(timeout_s=10)
     s = ing.stats
     assert s.rejected == {"unknown_facility": 5, "unknown_zone": 2, "decode": 1, "catalogue": 1}
@@ -248,7 +217,7 @@ def test_unknown_facility_zone_and_bad_payload_are_rejected_and_change_nothing(l
 
 
 @pytest.mark.network
-def test_mqtt_publish_of_the_same_bytes_is_ingested(committed_engine, registered, tmp_path: Path) -> None:
+def test_mqtt_publish_of_the_same_bytes_is_ingested(committed_engine, registered, tmp_path: Path, wait_for) -> None:
     store = LocalStore(tmp_path / "archive")
     ing = LiveIngest(committed_engine, store, zenoh_enabled=False, flush_interval_s=0.1, spool_dir=tmp_path / "sp")
     with mqtt_publisher("canopy-test-pub") as c:
@@ -259,7 +228,7 @@ def test_mqtt_publish_of_the_same_bytes_is_ingested(committed_engine, registered
             for i in range(30):
                 c.publish(f"canopy/{FAC}/z2/telemetry", _msg("z2", i), qos=1).wait_for_publish(5)
             c.publish("canopy/nobody/z2/telemetry", _msg("z2", 0, fac="nobody"), qos=1).wait_for_publish(5)
-            assert _wait_for(lambda: ing.stats.received >= 31, 10), ing.summary()
+            assert wait_for(lambda: ing.stats.received >= 31, 10), ing.summary()
             assert ing.wait_idle(timeout_s=10)
         finally:
             bridge.stop()
@@ -273,14 +242,15 @@ def test_mqtt_publish_of_the_same_bytes_is_ingested(committed_engine, registered
 
 
 @pytest.mark.network
-def test_sequence_jump_is_backfilled_from_the_history_queryable(committed_engine, registered, tmp_path: Path) -> None:
+def test_sequence_jump_is_backfilled_from_the_history_queryable(committed_engine, registered, tmp_path: Path,
+                                                                 free_port, wait_for) -> None:
     """Messages 10..19 of z1 never arrive live; the ingest sees the jump 9 -> 20, asks the
     queryable for (t9, t20) and rolls up what comes back: every sample exactly once."""
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
 
-    port = _free_port()
+    port = free_port()
     asked: list[str] = []
     held = {i: _msg("z1", i) for i in range(10, 20)}
 
@@ -300,10 +270,11 @@ def test_sequence_jump_is_backfilled_from_the_history_queryable(committed_engine
                      spool_dir=tmp_path / "spool", history_timeout_s=5)
     ing.start()
     try:
-        _put_until_received(ing, edge, f"canopy/{FAC}/z1/telemetry", [_msg("z1", i) for i in range(10)], expect=10)
+        _put_until_received(wait_for, ing, edge, f"canopy/{FAC}/z1/telemetry", [_msg("z1", i) for i in range(10)],
+                            expect=10)
         assert ing.wait_idle(timeout_s=10)
-        _put_until_received(ing, edge, f"canopy/{FAC}/z1/telemetry", [_msg("z1", i) for i in range(20, 30)],
-                            expect=20)
+        _put_until_received(wait_for, ing, edge, f"canopy/{FAC}/z1/telemetry",
+                            [_msg("z1", i) for i in range(20, 30)], expect=20)
         assert ing.wait_idle(timeout_s=15)
     finally:
         ing.stop()
@@ -334,7 +305,7 @@ def _enqueue(ing: LiveIngest, zone: str, ks, *, quality: dict[int, int] | None =
 
 
 def test_open_segment_reads_raw_from_committed_rows_then_archives_with_quality_events(
-        committed_engine, registered, tmp_path: Path) -> None:
+        committed_engine, registered, tmp_path: Path, wait_for) -> None:
     from backend.ingest.query import read_raw, resolve_point
     from twin.telemetry.schema import QUALITY_STALE
 
@@ -344,7 +315,7 @@ def test_open_segment_reads_raw_from_committed_rows_then_archives_with_quality_e
     ing.start()
     try:
         _enqueue(ing, "z1", range(0, 40), quality={5: QUALITY_STALE, 9: QUALITY_STALE})
-        assert _wait_for(lambda: ing.stats.committed == 40, 10), ing.summary()
+        assert wait_for(lambda: ing.stats.committed == 40, 10), ing.summary()
         with committed_engine.connect() as conn:
             # committed, not folded yet (fold interval 600 s): the rollups are empty, the rows are there
             assert conn.execute(sa.text("SELECT count(*) FROM rollup_1m")).scalar() == 0
@@ -370,7 +341,7 @@ def test_open_segment_reads_raw_from_committed_rows_then_archives_with_quality_e
     _assert_sums(committed_engine, {"z1": list(range(40))})
 
 
-def test_two_folders_roll_each_committed_sample_up_once(committed_engine, registered, tmp_path: Path) -> None:
+def test_two_folders_roll_each_committed_sample_up_once(committed_engine, registered, tmp_path: Path, wait_for) -> None:
     import threading
 
     store = LocalStore(tmp_path / "archive")
@@ -380,7 +351,7 @@ def test_two_folders_roll_each_committed_sample_up_once(committed_engine, regist
     ing.start()
     try:
         _enqueue(ing, "z2", range(0, 300))
-        assert _wait_for(lambda: ing.stats.committed == 300, 20), ing.summary()
+        assert wait_for(lambda: ing.stats.committed == 300, 20), ing.summary()
         folded = []
         ths = [threading.Thread(target=lambda f=f: folded.append(f.fold(max_rows=3))) for f in (ing, other)]
         for th in ths:
@@ -395,7 +366,7 @@ def test_two_folders_roll_each_committed_sample_up_once(committed_engine, regist
 
 
 def test_first_sample_after_start_up_requests_every_coverage_gap_in_the_horizon(
-        committed_engine, registered, tmp_path: Path) -> None:
+        committed_engine, registered, tmp_path: Path, wait_for) -> None:
     store = LocalStore(tmp_path / "archive")
     # stored coverage of z1: samples 0..99 and 200..299 (a hole 100..199 left by an earlier outage)
     for name, ks in (("a.mcap", range(0, 100)), ("b.mcap", range(200, 300))):
@@ -411,7 +382,7 @@ def test_first_sample_after_start_up_requests_every_coverage_gap_in_the_horizon(
     try:
         _enqueue(ing, "z1", range(400, 405))
         _enqueue(ing, "z2", range(400, 405))
-        assert _wait_for(lambda: ing.stats.committed == 10, 10), ing.summary()
+        assert wait_for(lambda: ing.stats.committed == 10, 10), ing.summary()
         reqs = sorted(ing.recent_gaps)
     finally:
         ing.stop()
@@ -420,7 +391,8 @@ def test_first_sample_after_start_up_requests_every_coverage_gap_in_the_horizon(
     assert (FAC, "z2", 0, T0 + 400 * NS) in reqs  # never covered: everything the edge buffers
 
 
-def test_segments_rotate_by_wall_time_and_raw_reads_span_them(committed_engine, registered, tmp_path: Path) -> None:
+def test_segments_rotate_by_wall_time_and_raw_reads_span_them(committed_engine, registered, tmp_path: Path,
+                                                              wait_for) -> None:
     from backend.ingest.query import read_raw, resolve_point
 
     store = LocalStore(tmp_path / "archive")
@@ -430,9 +402,9 @@ def test_segments_rotate_by_wall_time_and_raw_reads_span_them(committed_engine, 
     try:
         _enqueue(ing, "z1", range(0, 20))
         _enqueue(ing, "z2", range(0, 20))
-        assert _wait_for(lambda: ing.stats.segments_closed >= 1, 10), ing.summary()
+        assert wait_for(lambda: ing.stats.segments_closed >= 1, 10), ing.summary()
         _enqueue(ing, "z1", range(20, 40))
-        assert _wait_for(lambda: ing.stats.committed == 60, 10), ing.summary()
+        assert wait_for(lambda: ing.stats.committed == 60, 10), ing.summary()
         assert ing.wait_idle(timeout_s=10)
     finally:
         ing.stop()

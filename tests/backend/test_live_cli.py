@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -13,9 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sqlalchemy as sa
-from sqlalchemy.orm import Session
 
-from backend.db.models import Facility, Point, Zone
 from twin.telemetry.schema import encode_block, make_layout
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,23 +23,15 @@ FAC = "cli-fac"
 pytestmark = pytest.mark.network
 
 
-def test_cli_run_ingests_for_its_duration_and_archives_the_segment(committed_engine, db_url, tmp_path: Path) -> None:
+def test_cli_run_ingests_for_its_duration_and_archives_the_segment(committed_engine, db_url, tmp_path: Path,
+                                                                   free_port, register_facility) -> None:
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
 
-    with Session(committed_engine) as s:
-        s.add(Facility(id=FAC, name="Cli", kind="indoor", latitude_deg=1.0, longitude_deg=1.0, elevation_m=1.0,
-                       timezone="UTC", climate_zone="x"))
-        s.flush()
-        z = Zone(facility_id=FAC, key="z1", name="z1", floor_area_m2=10.0, volume_m3=30.0)
-        s.add(z)
-        s.flush()
-        s.add_all([Point(zone_id=z.id, name=f"p_{i}", quantity="x", unit="1", sensor="", index=i) for i in range(3)])
-        s.commit()
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
+    register_facility(committed_engine, FAC, {"z1": 3}, name="Cli", latitude_deg=1.0, longitude_deg=1.0,
+                      elevation_m=1.0, climate_zone="x", floor_area_m2=10.0, volume_m3=30.0)
+    port = free_port()
     env = dict(os.environ, PYTHONPATH=str(ROOT), DATABASE_URL=db_url, CANOPY_ARCHIVE_DIR=str(tmp_path / "archive"))
     p = subprocess.Popen([str(Path(sys.executable).parent / "canopy"), "ingest-live", "run", "--listen",
                           f"tcp/127.0.0.1:{port}", "--duration", "8", "--flush-interval", "0.2", "--json"],

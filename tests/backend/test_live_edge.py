@@ -13,7 +13,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sqlalchemy as sa
-from sqlalchemy.orm import Session
 
 ROOT = Path(__file__).resolve().parents[2]
 NS = 1_000_000_000
@@ -106,12 +104,6 @@ def _ingest_main(port: int, db_url: str, archive: str, spool: str, go_file: str,
     eng.dispose()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _start(*args: str, log: Path) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with open(log, "w") as err:
@@ -139,15 +131,6 @@ def _stop(p: subprocess.Popen[str], timeout_s: float = 30) -> str:
     return out or ""
 
 
-def _wait_for(pred, timeout_s: float, step_s: float = 0.1) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step_s)
-    return pred()
-
-
 def _counts(engine) -> dict[str, int]:
     """Samples rolled up per zone (n of point 0 summed over its 1-minute buckets)."""
     with engine.connect() as conn:
@@ -161,28 +144,16 @@ pytestmark = pytest.mark.network
 
 
 @pytest.fixture
-def registered(committed_engine) -> None:
-    from backend.db.models import Facility, Point, Zone
-
-    with Session(committed_engine) as s:
-        s.add(Facility(id=FAC, name="Edge live", kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
-                       elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
-        s.flush()
-        for z, n in ZONES.items():
-            zone = Zone(facility_id=FAC, key=z, name=z, floor_area_m2=100.0, volume_m3=400.0)
-            s.add(zone)
-            s.flush()
-            s.add_all([Point(zone_id=zone.id, name=p.name, quantity=p.quantity, unit=p.unit, sensor=p.sensor,
-                             index=p.index) for p in _cat(n)])
-        s.commit()
+def registered(committed_engine, register_facility) -> None:
+    register_facility(committed_engine, FAC, ZONES, name="Edge live")
 
 
 def test_edge_to_rollups_kill_restart_backfills_with_zero_missing(committed_engine, registered, db_url,
-                                                                   tmp_path: Path) -> None:
+                                                                   tmp_path: Path, free_port, wait_for) -> None:
     from backend.archive import LocalStore
     from backend.ingest.query import zone_coverage
 
-    port = _free_port()
+    port = free_port()
     stop_agent, go_a, go_b = tmp_path / "stop-agent", tmp_path / "go-a", tmp_path / "go-b"
     args = [str(port), db_url, str(tmp_path / "archive")]
     go_a.touch()
@@ -194,19 +165,19 @@ def test_edge_to_rollups_kill_restart_backfills_with_zero_missing(committed_engi
     try:
         agent, ing_a, ing_b = (_ready(p, tmp_path / n) for p, n in
                                zip(procs, ("agent.log", "ingest-a.log", "ingest-b.log")))
-        assert _wait_for(lambda: min(_counts(committed_engine).values()) >= 40, 30), _counts(committed_engine)
+        assert wait_for(lambda: min(_counts(committed_engine).values()) >= 40, 30, 0.1), _counts(committed_engine)
         os.kill(ing_a.pid, signal.SIGKILL)  # the cloud side dies; the edge keeps publishing
         ing_a.wait(timeout=10)
         at_kill = _counts(committed_engine)
         time.sleep(2.0)  # ~40 samples per zone published to nobody
         go_b.touch()  # the restarted ingest (a new process) starts
-        assert _wait_for(lambda: min(_counts(committed_engine).values()) >= max(at_kill.values()) + 100, 30), \
+        assert wait_for(lambda: min(_counts(committed_engine).values()) >= max(at_kill.values()) + 100, 30, 0.1), \
             (at_kill, _counts(committed_engine), (tmp_path / "ingest-b.log").read_text()[-2000:])
         stop_agent.touch()
         out = _stop(agent, timeout_s=30)
         assert "DONE" in out, (tmp_path / "agent.log").read_text()
         n_taken = int(out.split("DONE")[1].split()[0])
-        done = _wait_for(lambda: _counts(committed_engine) == {z: n_taken for z in ZONES}, 20)
+        done = wait_for(lambda: _counts(committed_engine) == {z: n_taken for z in ZONES}, 20, 0.1)
         (tmp_path / "stop-b").touch()
         out_b = _stop(ing_b)
         assert "SUMMARY " in out_b, (tmp_path / "ingest-b.log").read_text()[-3000:]

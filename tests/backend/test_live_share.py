@@ -16,15 +16,15 @@ from backend.ingest.live.ingest import LiveIngest
 from backend.ingest.live.records import LiveIngestError
 from backend.ingest.mqtt_bridge import MqttBridge
 
-from .test_live import FAC, NS, T0, _free_port, _msg, _value, _wait_for, mqtt_publisher, register
+from .test_live import FAC, NS, T0, ZONES, _msg, _value, mqtt_publisher
 
 FAC2 = "live-fac2"
 
 
 @pytest.fixture
-def two_facilities(committed_engine) -> None:
-    register(committed_engine, FAC)
-    register(committed_engine, FAC2)
+def two_facilities(committed_engine, register_facility) -> None:
+    register_facility(committed_engine, FAC, ZONES)
+    register_facility(committed_engine, FAC2, ZONES)
 
 
 def _counts(engine) -> dict[tuple[str, str], int]:
@@ -62,7 +62,8 @@ def test_a_message_outside_the_share_is_rejected_and_changes_nothing(committed_e
 
 
 @pytest.mark.network
-def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_facilities, tmp_path: Path) -> None:
+def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_facilities, tmp_path: Path, free_port,
+                                                         wait_for) -> None:
     """A router (library router mode, as `canopy ingest-live router` runs it), two workers in client
     mode with disjoint shares, an edge in client mode publishing both facilities: each worker
     receives only its share, and every sample is rolled up exactly once."""
@@ -70,7 +71,7 @@ def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_f
 
     from twin.telemetry.keyspace import zenoh_config
 
-    port = _free_port()
+    port = free_port()
     router = zenoh.open(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]))
     client = dict(mode="client", connect=[f"tcp/127.0.0.1:{port}"])
     store = LocalStore(tmp_path / "archive")
@@ -87,13 +88,13 @@ def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_f
         for fac, w in workers.items():  # resend the first sample until the subscription has propagated
             for _ in range(100):
                 pubs[fac].put(_msg("z1", 0, fac=fac))
-                if _wait_for(lambda: w.stats.received + len(w._queue) > 0, 0.1):
+                if wait_for(lambda: w.stats.received + len(w._queue) > 0, 0.1):
                     break
         for k in range(1, n):
             for fac in workers:
                 pubs[fac].put(_msg("z1", k, fac=fac))
         for w in workers.values():
-            assert _wait_for(lambda: w.stats.received >= n, 15), w.summary()
+            assert wait_for(lambda: w.stats.received >= n, 15), w.summary()
             assert w.wait_idle(timeout_s=15)
     finally:
         for w in workers.values():
@@ -114,7 +115,7 @@ def test_two_workers_behind_a_router_split_the_key_space(committed_engine, two_f
 
 @pytest.mark.network
 def test_mqtt_bridge_of_a_share_subscribes_to_its_facilities_only(committed_engine, two_facilities,
-                                                                    tmp_path: Path) -> None:
+                                                                    tmp_path: Path, wait_for) -> None:
     ing = LiveIngest(committed_engine, LocalStore(tmp_path / "a"), zenoh_enabled=False, facilities=[FAC2],
                      flush_interval_s=0.1, spool_dir=tmp_path / "sp")
     with mqtt_publisher("canopy-test-share-pub") as c:
@@ -125,7 +126,7 @@ def test_mqtt_bridge_of_a_share_subscribes_to_its_facilities_only(committed_engi
             for i in range(10):
                 c.publish(f"canopy/{FAC}/z1/telemetry", _msg("z1", i), qos=1).wait_for_publish(5)
                 c.publish(f"canopy/{FAC2}/z1/telemetry", _msg("z1", i, fac=FAC2), qos=1).wait_for_publish(5)
-            assert _wait_for(lambda: ing.stats.received >= 10, 10), ing.summary()
+            assert wait_for(lambda: ing.stats.received >= 10, 10), ing.summary()
             assert ing.wait_idle(timeout_s=10)
         finally:
             bridge.stop()
@@ -134,8 +135,8 @@ def test_mqtt_bridge_of_a_share_subscribes_to_its_facilities_only(committed_engi
     assert _counts(committed_engine) == {(FAC2, "z1"): 10}
 
 
-def test_router_command_runs_and_stops(tmp_path: Path) -> None:
-    port = _free_port()
+def test_router_command_runs_and_stops(tmp_path: Path, free_port) -> None:
+    port = free_port()
     r = subprocess.run([str(Path(sys.executable).parent / "canopy"), "ingest-live", "router", "--listen",
                         f"tcp/127.0.0.1:{port}", "--duration", "1"], capture_output=True, text=True, timeout=60,
                        cwd=str(Path(__file__).resolve().parents[2]))

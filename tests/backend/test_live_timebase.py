@@ -17,7 +17,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,9 +27,7 @@ import numpy as np
 import pytest
 import sqlalchemy as sa
 from fastapi.testclient import TestClient
-from sqlalchemy.orm import Session
 
-from backend.db.models import Facility, Point, Zone
 from backend.ingest.live.ingest import port_open
 from twin.telemetry.schema import encode_block, make_layout
 
@@ -41,12 +38,6 @@ NS = 1_000_000_000
 CANOPY = str(Path(sys.executable).parent / "canopy")
 
 pytestmark = pytest.mark.network
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _env(db_url: str, tmp_path: Path) -> dict[str, str]:
@@ -104,7 +95,7 @@ def _real_time_rows(engine) -> dict[str, int]:
 
 
 def test_accelerated_edge_is_stored_as_a_simulated_run_and_a_real_time_run_after_it_is_accepted(
-        committed_engine, db_url, tmp_path: Path) -> None:
+        committed_engine, db_url, tmp_path: Path, free_port) -> None:
     from backend.api.app import create_app
 
     env = _env(db_url, tmp_path)
@@ -112,7 +103,7 @@ def test_accelerated_edge_is_stored_as_a_simulated_run_and_a_real_time_run_after
                        timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     buf = tmp_path / "edge-buffer"  # one buffer folder for both runs, as the README's default
-    port = _free_port()
+    port = free_port()
     ing = IngestCli(env, port)
     try:
         published = _edge(env, port, "60", buf, "5")
@@ -160,7 +151,7 @@ def test_accelerated_edge_is_stored_as_a_simulated_run_and_a_real_time_run_after
         assert bad.status_code == 422 and "32 lowercase hex digits" in bad.json()["detail"]
         assert c.get("/api/v1/telemetry", params={**q, "run": uuid.uuid4().hex}).status_code == 404
     # a real-time run of the same facility afterwards is accepted: nothing is "already covered"
-    port = _free_port()
+    port = free_port()
     ing = IngestCli(env, port)
     try:
         published2 = _edge(env, port, "1", buf, "4")
@@ -179,17 +170,17 @@ def test_accelerated_edge_is_stored_as_a_simulated_run_and_a_real_time_run_after
     assert (buf / "simulated").is_dir() and list(buf.glob(f"{FAC}_*.mcap")), sorted(buf.iterdir())
 
 
-def test_undeclared_future_samples_are_refused_with_how_to_declare(committed_engine, db_url, tmp_path: Path) -> None:
+def test_undeclared_future_samples_are_refused_with_how_to_declare(committed_engine, db_url, tmp_path: Path,
+                                                                   free_port, register_facility) -> None:
     import zenoh
 
-    from twin.telemetry.keyspace import zenoh_config
-    from twin.telemetry.keyspace import pack_attachment
+    from twin.telemetry.keyspace import pack_attachment, zenoh_config
     from twin.telemetry.timebase import Timebase
 
     facs = ("tb-undeclared", "tb-badtb", "tb-ahead")
     for f in facs:
-        _register(committed_engine, f, 3)
-    port = _free_port()
+        register_facility(committed_engine, f, {"z1": 3}, **ONE_ZONE)
+    port = free_port()
     ing = IngestCli(_env(db_url, tmp_path), port)
     now = time.time_ns()
     t0 = now + 3600 * NS  # an hour ahead
@@ -231,16 +222,9 @@ def test_undeclared_future_samples_are_refused_with_how_to_declare(committed_eng
 # ------------------------------------------------------------------ item 4: one bad message
 
 
-def _register(engine, fac: str, n: int) -> None:
-    with Session(engine) as s:
-        s.add(Facility(id=fac, name=fac, kind="indoor", latitude_deg=1.0, longitude_deg=1.0, elevation_m=1.0,
-                       timezone="UTC", climate_zone="x"))
-        s.flush()
-        z = Zone(facility_id=fac, key="z1", name="z1", floor_area_m2=10.0, volume_m3=30.0)
-        s.add(z)
-        s.flush()
-        s.add_all([Point(zone_id=z.id, name=f"p_{i}", quantity="x", unit="1", sensor="", index=i) for i in range(n)])
-        s.commit()
+ONE_ZONE = dict(latitude_deg=1.0, longitude_deg=1.0, elevation_m=1.0, climate_zone="x", floor_area_m2=10.0,
+                volume_m3=30.0)
+"""Facility and zone fields of the one-zone facilities below (``register_facility(..., {"z1": n}, **ONE_ZONE)``)."""
 
 
 def _good(fac: str, k: int, t0: int) -> bytes:
@@ -261,15 +245,16 @@ def _assert_100_committed_1_rejected(engine, s: dict, fac: str) -> None:
 
 
 def test_one_malformed_mqtt_message_is_rejected_alone_and_the_rest_commit(committed_engine, db_url,
-                                                                          tmp_path: Path) -> None:
+                                                                          tmp_path: Path, free_port,
+                                                                          register_facility) -> None:
     if not port_open("127.0.0.1", 1883):
         pytest.skip("no MQTT broker listens on 127.0.0.1:1883 (start Mosquitto to run this test)")
     import paho.mqtt.client as mqtt
 
     fac = f"tb-mqtt-{uuid.uuid4().hex[:8]}"  # the broker is shared: a topic of this test only
-    _register(committed_engine, fac, 3)
+    register_facility(committed_engine, fac, {"z1": 3}, **ONE_ZONE)
     t0 = (time.time_ns() // NS - 600) * NS
-    ing = IngestCli(_env(db_url, tmp_path), _free_port(), "--mqtt", "127.0.0.1:1883", "--facility", fac,
+    ing = IngestCli(_env(db_url, tmp_path), free_port(), "--mqtt", "127.0.0.1:1883", "--facility", fac,
                     "--flush-interval", "2")  # one flush (mostly) takes all 101 messages
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"canopy-tb-{uuid.uuid4().hex[:8]}")
     c.connect("127.0.0.1", 1883)
@@ -291,15 +276,16 @@ def test_one_malformed_mqtt_message_is_rejected_alone_and_the_rest_commit(commit
 
 
 def test_one_malformed_zenoh_message_is_rejected_alone_and_the_rest_commit(committed_engine, db_url,
-                                                                           tmp_path: Path) -> None:
+                                                                           tmp_path: Path, free_port,
+                                                                           register_facility) -> None:
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
 
     fac = "tb-zenoh"
-    _register(committed_engine, fac, 3)
+    register_facility(committed_engine, fac, {"z1": 3}, **ONE_ZONE)
     t0 = (time.time_ns() // NS - 600) * NS
-    port = _free_port()
+    port = free_port()
     ing = IngestCli(_env(db_url, tmp_path), port, "--flush-interval", "2")
     sess = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
     try:

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -95,12 +94,6 @@ def _sub_main(port: int, out: str, duration_s: float) -> None:
     sess.close()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _spawn(*args: str, log: Path) -> subprocess.Popen[str]:
     """Start a child; its stderr goes to ``log`` (a pipe could fill and block it)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -141,27 +134,19 @@ def _read(path: Path) -> dict[str, list[tuple[int, int, int]]]:
     return got
 
 
-def _wait_for(pred, timeout_s: float, step_s: float = 0.05) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step_s)
-    return pred()
-
-
 # ------------------------------------------------------------------ tests
 
 pytestmark = pytest.mark.network
 
 
-def test_subscriber_process_receives_consecutive_sequences_and_buffer_rolls(tmp_path: Path) -> None:
-    port = _free_port()
+def test_subscriber_process_receives_consecutive_sequences_and_buffer_rolls(tmp_path: Path, free_port,
+                                                                            wait_for) -> None:
+    port = free_port()
     agent = _spawn("agent", str(port), str(tmp_path / "buf"), "4", "20", str(64 * 1024), log=tmp_path / "agent.log")
     sub = None
     try:
         sub = _spawn("sub", str(port), str(tmp_path / "s.txt"), "2", log=tmp_path / "sub.log")
-        assert _wait_for(lambda: sub.poll() is not None, 20)
+        assert wait_for(lambda: sub.poll() is not None, 20)
         got = _read(tmp_path / "s.txt")
         assert set(got) == set(ZONES)
         for z, rows in got.items():
@@ -170,7 +155,7 @@ def test_subscriber_process_receives_consecutive_sequences_and_buffer_rolls(tmp_
             assert np.all(np.diff(seqs) == 1), f"{z}: gaps or reordering in {seqs}"
             assert all(att == seq for seq, _, att in rows)  # attachment: the sequence number, then the publish time
             assert all(t == T0 + seq * NS for seq, t, _ in rows)
-        assert _wait_for(lambda: agent.poll() is not None, 20)
+        assert wait_for(lambda: agent.poll() is not None, 20)
         out = _stop(agent)
         err = (tmp_path / "agent.log").read_text()
         assert "DONE" in out
@@ -183,26 +168,26 @@ def test_subscriber_process_receives_consecutive_sequences_and_buffer_rolls(tmp_
         _stop(agent)
 
 
-def test_outage_and_backfill_leave_zero_missing_sequence_numbers(tmp_path: Path) -> None:
+def test_outage_and_backfill_leave_zero_missing_sequence_numbers(tmp_path: Path, free_port, wait_for) -> None:
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
     from twin.telemetry.schema import decode_zone_sample
 
-    port = _free_port()
+    port = free_port()
     agent = _spawn("agent", str(port), str(tmp_path / "buf"), "20", "20", str(64 * 1024 * 1024),
                    log=tmp_path / "agent.log")
     subs: list[subprocess.Popen[str]] = []
     try:
         first = tmp_path / "a.txt"
         subs.append(_spawn("sub", str(port), str(first), "30", log=tmp_path / "sub-a.log"))
-        assert _wait_for(lambda: sum(len(v) for v in _read(first).values()) >= 40, 15)
+        assert wait_for(lambda: sum(len(v) for v in _read(first).values()) >= 40, 15)
         os.kill(subs[0].pid, signal.SIGKILL)  # the cloud side dies; the agent keeps publishing
         subs[0].wait(timeout=10)
         time.sleep(1.5)  # ~30 samples per zone published to nobody
         second = tmp_path / "b.txt"
         subs.append(_spawn("sub", str(port), str(second), "30", log=tmp_path / "sub-b.log"))
-        assert _wait_for(lambda: all(len(_read(second).get(z, [])) >= 10 for z in ZONES), 15)
+        assert wait_for(lambda: all(len(_read(second).get(z, [])) >= 10 for z in ZONES), 15)
         a, b = _read(first), _read(second)
         sess = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
         try:
@@ -232,12 +217,12 @@ def test_outage_and_backfill_leave_zero_missing_sequence_numbers(tmp_path: Path)
         _stop(agent)
 
 
-def test_recipe_accepted_and_rejected_acks_with_reasons(tmp_path: Path) -> None:
+def test_recipe_accepted_and_rejected_acks_with_reasons(tmp_path: Path, free_port, wait_for) -> None:
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
 
-    port = _free_port()
+    port = free_port()
     agent = _spawn("agent", str(port), str(tmp_path / "buf"), "20", "5", str(16 * 1024 * 1024),
                    log=tmp_path / "agent.log")
     acks: list[dict] = []
@@ -257,7 +242,7 @@ def test_recipe_accepted_and_rejected_acks_with_reasons(tmp_path: Path) -> None:
             def send_until_ack(recipe: dict) -> dict:
                 for _ in range(5):  # the first put can race the subscription's propagation
                     sess.put(f"canopy/{FAC}/recipe", json.dumps(recipe).encode())
-                    if _wait_for(lambda: any(a["recipe_id"] == recipe["id"] for a in acks), 2.0):
+                    if wait_for(lambda: any(a["recipe_id"] == recipe["id"] for a in acks), 2.0):
                         return next(a for a in acks if a["recipe_id"] == recipe["id"])
                 raise AssertionError(f"no ack for {recipe['id']}; acks {acks}")
 
@@ -285,7 +270,7 @@ if __name__ == "__main__":
         raise SystemExit(f"expected mode agent or sub, found {mode!r}")
 
 
-def test_edge_first_agent_runs_without_cloud_and_backfills_when_it_appears(tmp_path: Path) -> None:
+def test_edge_first_agent_runs_without_cloud_and_backfills_when_it_appears(tmp_path: Path, free_port, wait_for) -> None:
     """The agent dials a cloud endpoint where nobody listens yet; it samples and buffers anyway.
     When the cloud starts listening, the agent's connection retry finds it and the whole period
     without cloud is served from the buffer."""
@@ -294,7 +279,7 @@ def test_edge_first_agent_runs_without_cloud_and_backfills_when_it_appears(tmp_p
     from twin.telemetry.keyspace import zenoh_config
     from twin.telemetry.schema import decode_zone_sample
 
-    port = _free_port()
+    port = free_port()
     agent = _spawn("agent-dial", str(port), str(tmp_path / "buf"), "30", "20", str(64 * 1024 * 1024),
                    log=tmp_path / "agent.log")
     try:
@@ -304,7 +289,7 @@ def test_edge_first_agent_runs_without_cloud_and_backfills_when_it_appears(tmp_p
         try:
             sess.declare_subscriber(f"canopy/{FAC}/z1/telemetry",
                                     lambda s: live.append(decode_zone_sample(s.payload.to_bytes()).sequence))
-            assert _wait_for(lambda: len(live) >= 5, 20), "the agent never reached the cloud endpoint"
+            assert wait_for(lambda: len(live) >= 5, 20), "the agent never reached the cloud endpoint"
             first_live = min(live)
             assert first_live >= 30, "expected the agent to have sampled while the cloud was away"
             replies = list(sess.get(f"canopy/{FAC}/history?zone=z1;end={T0 + first_live * NS}", timeout=10.0,

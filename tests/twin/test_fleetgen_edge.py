@@ -5,7 +5,6 @@ controller; telemetry reaches a real Zenoh subscriber on loopback.
 
 from __future__ import annotations
 
-import socket
 import time
 from pathlib import Path
 
@@ -115,14 +114,12 @@ def test_build_agent_uses_the_twin_by_default(fac, tmp_path):
 
 
 @pytest.mark.network
-def test_twin_telemetry_reaches_a_zenoh_subscriber(tmp_path):
+def test_twin_telemetry_reaches_a_zenoh_subscriber(tmp_path, free_port):
     import zenoh
 
     from twin.telemetry.keyspace import zenoh_config
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     agent = build_agent(SPEC, buffer_dir=tmp_path, t0_ns=T0, seed=5, speed=20.0,
                         listen=[f"tcp/127.0.0.1:{port}"], connect=[])
     got: list = []
