@@ -1,11 +1,11 @@
 """Declared timebases and per-message rejection in the live ingest, on the user's path.
 
-* Issue 11 item 3: ``canopy edge run --speed 60`` (the README's command, the console script)
+* ``canopy edge run --speed 60`` (the README's command, the console script)
   into ``canopy ingest-live run``: the accelerated samples are stored as a simulated run
   (queryable over HTTP with ``run=``), they fill none of the facility's real-time coverage or
   rollups, and a real-time run afterwards is accepted; an undeclared sample far in the future is
   refused with a reason that says how to declare.
-* Issue 11 item 4: 100 good samples and 1 malformed message, over the real Mosquitto and over
+* 100 good samples and 1 malformed message, over the real Mosquitto and over
   Zenoh, into ``canopy ingest-live run``: 100 committed, the 1 rejected with its reason.
 
 Real Zenoh on 127.0.0.1 (explicit endpoints, scouting off), real PostgreSQL, real Mosquitto.
@@ -219,7 +219,7 @@ def test_undeclared_future_samples_are_refused_with_how_to_declare(committed_eng
     assert _real_time_rows(committed_engine)["zone_coverage"] == 0
 
 
-# ------------------------------------------------------------------ item 4: one bad message
+# ------------------------------------------------------------------ one bad message
 
 
 ONE_ZONE = dict(latitude_deg=1.0, longitude_deg=1.0, elevation_m=1.0, climate_zone="x", floor_area_m2=10.0,
