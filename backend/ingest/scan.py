@@ -1,17 +1,19 @@
 """One streaming, CRC-checked pass over any MCAP file, with byte offsets in every error.
 
-:func:`scan_mcap` reads the file record by record with its own framing loop (each record's
-9-byte header, then its body in one read, so every top-level record's byte offset is known),
-keeps the running CRC of the data section for the DataEnd check, and parses record bodies with
-the mcap library's record readers (``mcap.records.*.read``) on a bounded stream, so a field that
-runs past its record's length is an error, not a silent short read. Chunks are decompressed and
-CRC-checked, and the records inside are walked with ``struct.unpack_from`` on the decompressed
-bytes (Message records without per-field stream reads: this walk is most of an ingest's
-parsing time). MessageIndex records are not needed for a sequential pass; their framing
-(``records_length`` a multiple of 16 within the record) is checked without decoding every
-entry. Every failure (``McapError`` and subclasses, ``CRCValidationError``, ``zstandard``/``lz4``
-errors, ``struct.error``, ``UnicodeDecodeError``, ...) becomes a :class:`CorruptFile` or
-:class:`TruncatedFile` naming the record kind, its index and byte offset, and the failed check.
+:func:`scan_mcap` reads the file record by record (each record's 9-byte header, then its body
+in one read, so every top-level record's byte offset is known) and keeps the running CRC of the
+data section for the DataEnd check. Everything below the file reads is the MCAP layer
+:mod:`twin.telemetry.mcap_io`, which the telemetry reader and validator share: record bodies
+(:func:`~twin.telemetry.mcap_io.read_body`: the mcap library's record readers on a stream bounded
+to the record, ``struct`` for Message, Chunk and MessageIndex records), chunk decompression with
+its size and CRC checks (:func:`~twin.telemetry.mcap_io.chunk_data`), the walk over a decompressed
+chunk (:func:`~twin.telemetry.mcap_io.iter_chunk`: one ``struct`` unpack per message, most of an
+ingest's parsing time) and Attachment CRCs. MessageIndex records are not needed for a sequential
+pass; their framing (``records_length`` a multiple of 16 within the record) is checked without
+decoding every entry. This module maps every failure (``RecordOverrun``, ``ChunkError`` and other
+``TelemetryFormatError``, ``McapError`` and subclasses, ``struct.error``, ...) to a
+:class:`CorruptFile` or :class:`TruncatedFile` naming the record kind, its index and byte offset,
+and the failed check.
 
 Checks beyond the library's: leading and trailing magic, nothing after the trailing magic,
 chunk compression known, uncompressed size of each chunk, Attachment CRCs, the summary CRC of
@@ -32,40 +34,26 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Iterator
-from io import BytesIO
 from typing import Any, BinaryIO, Protocol
 
 from mcap import records as MR
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
-from mcap.opcode import Opcode
-from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import CRCValidationError
 
-try:
-    import zstandard
-except ImportError:  # pragma: no cover - a dependency of mcap here
-    zstandard = None
-try:
-    import lz4.frame as lz4_frame
-except ImportError:  # pragma: no cover
-    lz4_frame = None
+from twin.telemetry import mcap_io as M
+from twin.telemetry.errors import ChunkError, RecordOverrun
 
 from .errors import CorruptFile, EmptyFile, IngestError, TruncatedFile
 
-MAGIC = b"\x89MCAP0\r\n"
-KNOWN_COMPRESSION = ("", "zstd", "lz4")
 RECORD_LIMIT = 4 * 2**30
 """Largest record the scanner accepts [bytes] (the mcap library's default limit)."""
 
 
 def opcode_name(op: int | None) -> str:
-    """Record kind of an opcode, e.g. ``Chunk``; ``opcode 0x42`` when unknown."""
+    """Record kind of an opcode, e.g. ``Chunk``; ``record (opcode 0x42)`` when unknown."""
     if op is None:
         return "record"
-    try:
-        return "".join(p.capitalize() for p in Opcode(op).name.split("_"))
-    except ValueError:
-        return f"record (opcode 0x{op:02X})"
+    return M.OPCODE_NAMES.get(op) or f"record (opcode 0x{op:02X})"
 
 
 class _CountingFile:
@@ -87,120 +75,6 @@ class _CountingFile:
         if len(data) != n:
             raise EndOfFile()
         return data
-
-
-class _Bounded(ReadDataStream):
-    """A record body as a stream whose short reads raise (fields past the record's length)."""
-
-    def __init__(self, body: bytes) -> None:
-        super().__init__(BytesIO(body))
-
-    def read(self, length: int) -> bytes:
-        data = super().read(length)
-        if len(data) != length:
-            raise EndOfFile()
-        return data
-
-
-_READERS: dict[int, Any] = {
-    Opcode.HEADER: MR.Header, Opcode.FOOTER: MR.Footer, Opcode.SCHEMA: MR.Schema, Opcode.CHANNEL: MR.Channel,
-    Opcode.ATTACHMENT: MR.Attachment, Opcode.ATTACHMENT_INDEX: MR.AttachmentIndex,
-    Opcode.CHUNK_INDEX: MR.ChunkIndex, Opcode.DATA_END: MR.DataEnd, Opcode.METADATA: MR.Metadata,
-    Opcode.METADATA_INDEX: MR.MetadataIndex, Opcode.STATISTICS: MR.Statistics,
-    Opcode.SUMMARY_OFFSET: MR.SummaryOffset,
-}
-_MSG = struct.Struct("<HIQQ")
-_HDR = struct.Struct("<BQ")
-_CHUNK_HEAD = struct.Struct("<QQQII")
-
-
-def _parse_chunk(body: bytes) -> MR.Chunk:
-    start, end, usize, ucrc, clen = _CHUNK_HEAD.unpack_from(body, 0)
-    p = _CHUNK_HEAD.size
-    if p + clen + 8 > len(body):
-        raise EndOfFile()
-    compression = str(body[p:p + clen], "utf-8")
-    p += clen
-    (dlen,) = struct.unpack_from("<Q", body, p)
-    p += 8
-    if p + dlen > len(body):
-        raise EndOfFile()
-    return MR.Chunk(message_start_time=start, message_end_time=end, uncompressed_size=usize,
-                    uncompressed_crc=ucrc, compression=compression, data=body[p:p + dlen])
-
-
-def _parse(opcode: int, body: bytes) -> Any:
-    """The record of ``opcode`` in ``body``; None for records a sequential pass skips."""
-    if opcode == Opcode.MESSAGE:
-        if len(body) < _MSG.size:
-            raise EndOfFile()
-        ch, seq, log_t, pub_t = _MSG.unpack_from(body, 0)
-        return MR.Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t, data=body[_MSG.size:])
-    if opcode == Opcode.CHUNK:
-        return _parse_chunk(body)
-    if opcode == Opcode.MESSAGE_INDEX:
-        if len(body) < 6:
-            raise EndOfFile()
-        (n,) = struct.unpack_from("<I", body, 2)
-        if n > len(body) - 6 or n % 16:
-            raise McapError(f"MessageIndex records_length {n}: expected a multiple of 16 of at most "
-                            f"{len(body) - 6} (the record's length minus 6)")
-        return None
-    cls = _READERS.get(opcode)
-    if cls is None:
-        return None  # unknown opcode: skipped, as the format asks
-    return cls.read(_Bounded(body))
-
-
-def _chunk_data(chunk: MR.Chunk) -> bytes:
-    """Decompressed, CRC-checked records of a chunk."""
-    if chunk.compression == "zstd":
-        if zstandard is None:  # pragma: no cover
-            raise McapError("zstd compression needs the zstandard package")
-        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        if lz4_frame is None:  # pragma: no cover
-            raise McapError("lz4 compression needs the lz4 package")
-        data = lz4_frame.decompress(chunk.data)
-    else:
-        data = chunk.data
-    if len(data) != chunk.uncompressed_size:
-        raise McapError(f"uncompressed_size: expected {len(data)} (the decompressed records), "
-                        f"found {chunk.uncompressed_size}")
-    if chunk.uncompressed_crc != 0:
-        got = zlib.crc32(data)
-        if got != chunk.uncompressed_crc:
-            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=got, record=chunk)
-    return data
-
-
-def _chunk_records(data: bytes, *, as_tuples: bool = False) -> Iterator[Any]:
-    """Schema, Channel and Message records inside decompressed chunk ``data`` (others skipped);
-    with ``as_tuples`` messages come as ``(channel_id, sequence, log_time, publish_time, data)``."""
-    n = len(data)
-    pos = 0
-    hdr = _HDR.unpack_from
-    msg = _MSG.unpack_from
-    Message = MR.Message
-    while pos < n:
-        if pos + 9 > n:
-            raise EndOfFile()
-        op, length = hdr(data, pos)
-        b = pos + 9
-        e = b + length
-        if e > n:
-            raise EndOfFile()
-        if op == 0x05:
-            if length < 22:
-                raise EndOfFile()
-            ch, seq, log_t, pub_t = msg(data, b)
-            if as_tuples:
-                yield ch, seq, log_t, pub_t, data[b + 22:e]
-            else:
-                yield Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t, data=data[b + 22:e])
-        elif op == 0x03 or op == 0x04:
-            yield _parse(op, data[b:e])
-        pos = e
 
 
 @dataclass
@@ -273,7 +147,7 @@ class ScanHandler(Protocol):
 @dataclass
 class _Where:
     index: int = -1  # index of the current top-level record
-    offset: int = len(MAGIC)  # byte offset of the current top-level record
+    offset: int = len(M.MAGIC)  # byte offset of the current top-level record
     inner: str = ""
 
 
@@ -313,25 +187,19 @@ def scan_mcap(path: str | os.PathLike[str], handler: ScanHandler) -> ScanResult:
         except InvalidMagic as exc:
             if where.index < 0:
                 raise CorruptFile(
-                    f"byte offset 0: expected MCAP magic {MAGIC.hex(' ')}, found {_peek(side, 0, 8).hex(' ')}"
+                    f"byte offset 0: expected MCAP magic {M.MAGIC.hex(' ')}, found {_peek(side, 0, 8).hex(' ')}"
                 ) from exc
             raise CorruptFile(
                 f"byte offset {cf.pos - 8}: expected trailing MCAP magic after the Footer, found "
                 f"{_peek(side, cf.pos - 8, 8).hex(' ')}"
             ) from exc
-        except (EndOfFile, struct.error, RecordLengthLimitExceeded) as exc:
+        except ChunkError as exc:
+            raise _chunk_error(where, exc) from exc
+        except (EndOfFile, struct.error, RecordLengthLimitExceeded, RecordOverrun) as exc:
             raise _truncated(side, size, where, exc) from exc
         except (McapError, ValueError, KeyError, IndexError, OverflowError, UnicodeDecodeError,
                 MemoryError, zlib.error) as exc:
             raise _corrupt(side, size, where, exc) from exc
-        except Exception as exc:  # zstandard.ZstdError, lz4 errors: no common base class
-            mod = type(exc).__module__.split(".")[0]
-            if mod in ("zstandard", "lz4", "_zstd"):
-                raise CorruptFile(
-                    f"Chunk record #{where.index} at byte offset {where.offset}: decompression failed "
-                    f"({type(exc).__name__}: {exc})"
-                ) from exc
-            raise
     handler.on_end(res)
     return res
 
@@ -343,16 +211,16 @@ def summary_channels(path: str | os.PathLike[str]) -> list[MR.Channel]:
     try:
         with open(path, "rb") as f:
             size = f.seek(0, os.SEEK_END)
-            tail = 9 + 20 + len(MAGIC)
-            if size < len(MAGIC) + tail:
+            tail = M.FOOTER_LENGTH + len(M.MAGIC)
+            if size < len(M.MAGIC) + tail:
                 return []
             f.seek(size - tail)
             end = f.read(tail)
-            if end[-8:] != MAGIC or end[0] != Opcode.FOOTER or struct.unpack_from("<Q", end, 1)[0] != 20:
+            if end[-8:] != M.MAGIC or end[0] != M.OP_FOOTER or struct.unpack_from("<Q", end, 1)[0] != 20:
                 return []
             summary_start, offset_start, _ = struct.unpack_from("<QQI", end, 9)
             stop = offset_start or (size - tail)
-            if not len(MAGIC) <= summary_start < stop <= size - tail or stop - summary_start > 64 * 2**20:
+            if not len(M.MAGIC) <= summary_start < stop <= size - tail or stop - summary_start > 64 * 2**20:
                 return []
             f.seek(summary_start)
             data = f.read(stop - summary_start)
@@ -362,8 +230,8 @@ def summary_channels(path: str | os.PathLike[str]) -> list[MR.Channel]:
             body = data[p + 9:p + 9 + n]
             if len(body) != n:
                 break
-            if op == Opcode.CHANNEL:
-                out.append(MR.Channel.read(_Bounded(body)))
+            if op == M.OP_CHANNEL:
+                out.append(M.read_body(op, body, 0, n))
             p += 9 + n
         return out
     except (OSError, McapError, EndOfFile, struct.error, UnicodeDecodeError, ValueError):
@@ -420,22 +288,25 @@ def _corrupt(side: BinaryIO, size: int, where: _Where, exc: BaseException) -> Co
     )
 
 
-def _attachment_crc(side: BinaryIO, offset: int, a: MR.Attachment) -> tuple[int, int]:
-    """(stored CRC, computed CRC) of an Attachment record at ``offset``."""
-    name = a.name.encode()
-    media = a.media_type.encode()
-    body = (struct.pack("<QQ", a.log_time, a.create_time) + struct.pack("<I", len(name)) + name
-            + struct.pack("<I", len(media)) + media + struct.pack("<Q", len(a.data)))
-    stored = struct.unpack("<I", _peek(side, offset + 9 + len(body) + len(a.data), 4))[0]
-    return stored, zlib.crc32(a.data, zlib.crc32(body))
+def _chunk_error(where: _Where, exc: ChunkError) -> CorruptFile:
+    """The ingest message of a chunk that does not decompress to its stated records."""
+    at = f"Chunk record #{where.index} at byte offset {where.offset}"
+    if exc.check == "chunk_crc":
+        return CorruptFile(f"{at}{where.inner}: Chunk CRC check failed: expected 0x{exc.expected:08X}, "
+                           f"found 0x{exc.found:08X}")
+    if exc.check == "chunk_size":
+        return CorruptFile(f"{at}{where.inner}: unparseable (uncompressed_size: expected {exc.found} (the "
+                           f"decompressed records), found {exc.expected})")
+    cause = exc.__cause__ or exc
+    return CorruptFile(f"{at}: decompression failed ({type(cause).__name__}: {cause})")
 
 
-def _top_records(cf: _CountingFile, size: int, where: _Where) -> Iterator[tuple[int, Any, int]]:
-    """``(byte offset, record or None, CRC of the bytes before it)`` of each top-level record,
-    leading magic to trailing magic."""
+def _top_records(cf: _CountingFile, size: int, where: _Where) -> Iterator[tuple[int, Any, int, bytes]]:
+    """``(byte offset, record or None, CRC of the bytes before it, body of an Attachment)`` of
+    each top-level record, leading magic to trailing magic (bodies parsed by :func:`twin.telemetry.mcap_io.read_body`)."""
     where.index = -1
-    magic = cf.read(len(MAGIC))
-    if magic != MAGIC:
+    magic = cf.read(len(M.MAGIC))
+    if magic != M.MAGIC:
         raise InvalidMagic(magic)
     where.index = 0
     while True:
@@ -443,18 +314,22 @@ def _top_records(cf: _CountingFile, size: int, where: _Where) -> Iterator[tuple[
         crc = cf.crc
         if off + 9 > size:
             raise EndOfFile()
-        op, length = _HDR.unpack(cf.read_exact(9))
+        op, length = M.RECORD_HEAD.unpack(cf.read_exact(M.RECORD_HEADER))
         if length > RECORD_LIMIT:
             raise RecordLengthLimitExceeded(op, length, RECORD_LIMIT)
         if off + 9 + length > size:
             raise EndOfFile()
-        rec = _parse(op, cf.read_exact(length))
-        yield off, rec, crc
-        if op == Opcode.FOOTER:
-            tail = cf.read(len(MAGIC))
-            if len(tail) < len(MAGIC):
+        body = cf.read_exact(length)
+        rec = M.read_body(op, body, 0, length, index_entries=False)
+        if op != M.OP_ATTACHMENT:
+            body = b""  # only an Attachment's body is needed after parsing (its CRC): a Chunk's is
+            # not kept alive while the chunk is decompressed
+        yield off, rec, crc, body
+        if op == M.OP_FOOTER:
+            tail = cf.read(len(M.MAGIC))
+            if len(tail) < len(M.MAGIC):
                 raise EndOfFile()
-            if tail != MAGIC:
+            if tail != M.MAGIC:
                 raise InvalidMagic(tail)
             return
 
@@ -467,7 +342,7 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
     stats: tuple[int, MR.Statistics] | None = None
     footer: tuple[int, MR.Footer] | None = None
     data_end_seen = False
-    last_end = len(MAGIC)
+    last_end = len(M.MAGIC)
     top = -1
     in_summary = False
     keep = handler.keep_attachments
@@ -559,7 +434,7 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
             handler.on_messages(ch, times, datas, first_index=idx, offset=off)
         return lo, hi
 
-    for off, rec, crc_before in _top_records(cf, res.size, where):
+    for off, rec, crc_before, body in _top_records(cf, res.size, where):
         top += 1
         last_end = cf.pos
         where.index, where.offset, where.inner = top, off, ""
@@ -569,12 +444,16 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
         if isinstance(rec, MR.Chunk):
             if in_summary:
                 raise CorruptFile(f"Chunk record #{top} at byte offset {off}: expected no Chunk after DataEnd")
-            if rec.compression not in KNOWN_COMPRESSION:
+            if rec.compression not in M.KNOWN_COMPRESSION:
                 raise CorruptFile(
                     f"Chunk record #{top} at byte offset {off}: compression {rec.compression!r}: expected one "
-                    f"of {list(KNOWN_COMPRESSION)} ('' = none)"
+                    f"of {list(M.KNOWN_COMPRESSION)} ('' = none)"
                 )
-            inner = list(_chunk_records(_chunk_data(rec), as_tuples=batched))
+            # (the decompressed records are not bound to a name: they are freed once walked)
+            inner = list(M.iter_chunk(
+                M.chunk_data(rec.compression, rec.data, rec.uncompressed_size, rec.uncompressed_crc,
+                             where=f"offset {off}"),
+                as_tuples=batched, where=f"chunk@{off}"))
             res.chunk_count += 1
             chunks[off] = (last_end - off - 9, rec.message_start_time, rec.message_end_time)
             lo = hi = None
@@ -603,7 +482,7 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
                 raise CorruptFile(f"Message record #{top} at byte offset {off}: expected no Message after DataEnd")
             message(rec, off)
         elif isinstance(rec, MR.Attachment):
-            stored, got = _attachment_crc(side, off, rec)
+            stored, got = M.attachment_crc(body, 0, len(body))
             if stored != 0 and stored != got:
                 raise CorruptFile(
                     f"Attachment record #{top} {rec.name!r} at byte offset {off}: Attachment CRC check failed: "
@@ -648,7 +527,7 @@ def _check_summary(side: BinaryIO, res: ScanResult, footer: tuple[int, MR.Footer
                    chunk_indexes: list[tuple[int, MR.ChunkIndex]], data_end_seen: bool) -> None:
     foff, f = footer
     if f.summary_start:
-        if not len(MAGIC) <= f.summary_start <= foff:
+        if not len(M.MAGIC) <= f.summary_start <= foff:
             raise CorruptFile(
                 f"Footer record at byte offset {foff}: summary_start {f.summary_start}: expected an offset "
                 f"in [8, {foff}]"

@@ -19,7 +19,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from twin.telemetry._chunk import MESSAGE_HEADER, McapBlockWriter
+from twin.telemetry._chunk import McapBlockWriter
+from twin.telemetry.mcap_io import MESSAGE_HEADER
 from twin.telemetry.errors import TelemetryFormatError
 from twin.telemetry.reader import open_telemetry
 from twin.telemetry.schema import FaultLabel, PointInfo, decode_zone_sample

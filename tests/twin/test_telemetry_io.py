@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from twin.telemetry import _records
+from twin.telemetry import mcap_io
 from twin.telemetry.errors import TelemetryFormatError
 from twin.telemetry.reader import open_telemetry
 from twin.telemetry.schema import (
@@ -105,13 +105,13 @@ def test_time_seek_reads_only_overlapping_chunks(tmp_path: Path, monkeypatch: py
         n_chunks = len(make_reader(fh).get_summary().chunk_indexes)  # type: ignore[union-attr]
     assert n_chunks > 20
     calls: list[int] = []
-    real = _records.chunk_records
+    real = mcap_io.chunk_records
 
     def counting(buf, rec, **kw):  # type: ignore[no-untyped-def]
         calls.append(rec.offset)
         return real(buf, rec, **kw)
 
-    monkeypatch.setattr(_records, "chunk_records", counting)
+    monkeypatch.setattr(mcap_io, "chunk_records", counting)
     t, _ = data["zone-00"]
     with open_telemetry(path) as f:
         calls.clear()

@@ -38,7 +38,6 @@ from typing import IO, Literal
 
 import numpy as np
 from mcap.data_stream import RecordBuilder
-from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     AttachmentIndex,
@@ -55,11 +54,9 @@ from mcap.records import (
 )
 from numpy.typing import NDArray
 
+from twin.telemetry import mcap_io as M
 from twin.telemetry.errors import TelemetryFormatError
 
-MAGIC = b"\x89MCAP0\r\n"
-MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8
-"""Bytes of a Message record before its data: opcode, length, channel, sequence, two times."""
 
 Compression = Literal["zstd", "lz4", ""]
 
@@ -160,7 +157,7 @@ class McapBlockWriter:
 
     def start(self, *, profile: str, library: str) -> None:
         """Write the magic and the Header record."""
-        self._write(MAGIC)
+        self._write(M.MAGIC)
         self._write_record(Header(profile=profile, library=library))
 
     def register_schema(self, *, name: str, encoding: str, data: bytes) -> int:
@@ -243,14 +240,14 @@ class McapBlockWriter:
         dt = self._dtypes.get(length)
         if dt is None:
             dt = self._dtypes[length] = _message_dtype(length)
-        r = MESSAGE_HEADER + length
+        r = M.MESSAGE_HEADER + length
         i = 0
         while i < n:
             p = self._pending
             room = (self._chunk_size - p.size) // r + 1  # messages until the chunk exceeds chunk_size
             k = min(room, n - i)
             rec = np.empty(k, dtype=dt)
-            rec["op"] = Opcode.MESSAGE
+            rec["op"] = M.OP_MESSAGE
             rec["length"] = r - 9
             rec["channel_id"] = channel_id
             rec["sequence"] = s[i : i + k]
@@ -299,7 +296,7 @@ class McapBlockWriter:
         name = self._compression.encode()
         body = 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(packed)
         start = self._pos
-        self._write(struct.pack("<BQQQQI", Opcode.CHUNK, body, p.t_min, p.t_max, len(raw), crc)
+        self._write(struct.pack("<BQQQQI", M.OP_CHUNK, body, p.t_min, p.t_max, len(raw), crc)
                     + struct.pack("<I", len(name)) + name + struct.pack("<Q", len(packed)))
         self._write(packed)
         chunk_len = self._pos - start
@@ -311,7 +308,7 @@ class McapBlockWriter:
             pairs[:, 0] = np.concatenate(times)
             pairs[:, 1] = np.concatenate(offsets)
             mi_offsets[cid] = self._pos
-            self._write(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + 16 * m, cid, 16 * m) + pairs.tobytes())
+            self._write(struct.pack("<BQHI", M.OP_MESSAGE_INDEX, 2 + 4 + 16 * m, cid, 16 * m) + pairs.tobytes())
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=p.t_min, message_end_time=p.t_max, chunk_start_offset=start,
             chunk_length=chunk_len, message_index_offsets=mi_offsets,
@@ -333,32 +330,32 @@ class McapBlockWriter:
         b = RecordBuilder()
         groups: list[SummaryOffset] = []
 
-        def group(op: Opcode, records: list[object]) -> None:
+        def group(op: int, records: list[object]) -> None:
             g0 = b.count
             for rec in records:
                 rec.write(b)  # type: ignore[attr-defined]
             groups.append(SummaryOffset(group_opcode=op, group_start=summary_start + g0, group_length=b.count - g0))
 
-        group(Opcode.SCHEMA, list(self._schemas.values()))
-        group(Opcode.CHANNEL, list(self._channels.values()))
-        group(Opcode.STATISTICS, [Statistics(
+        group(M.OP_SCHEMA, list(self._schemas.values()))
+        group(M.OP_CHANNEL, list(self._channels.values()))
+        group(M.OP_STATISTICS, [Statistics(
             message_count=self._n_messages, schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=self._n_attachments,
             metadata_count=self._n_metadata, chunk_count=len(self._chunk_indexes),
             message_start_time=self._t_min, message_end_time=self._t_max,
             channel_message_counts=dict(self._counts),
         )])
-        group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
-        group(Opcode.ATTACHMENT_INDEX, list(self._attachment_indexes))
-        group(Opcode.METADATA_INDEX, list(self._metadata_indexes))
+        group(M.OP_CHUNK_INDEX, list(self._chunk_indexes))
+        group(M.OP_ATTACHMENT_INDEX, list(self._attachment_indexes))
+        group(M.OP_METADATA_INDEX, list(self._metadata_indexes))
         summary_offset_start = summary_start + b.count
         for g in groups:
             g.write(b)
         summary = b.end()
-        foot_prefix = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start)
+        foot_prefix = struct.pack("<BQQQ", M.OP_FOOTER, 8 + 8 + 4, summary_start, summary_offset_start)
         summary_crc = zlib.crc32(foot_prefix, zlib.crc32(summary))
         self._write(summary)
         self._write_record(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
                                   summary_crc=summary_crc))
-        self._write(MAGIC)
+        self._write(M.MAGIC)
         self._finished = True

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.telemetry import _records as R
+from twin.telemetry import mcap_io as R
 from twin.telemetry.errors import TelemetryFormatError
 from twin.telemetry.schema import (
     SCHEMA_NAME,
@@ -35,7 +35,7 @@ from twin.telemetry.schema import (
 )
 from twin.telemetry.writer import FAULTS_TOPIC, METADATA_NAME, SPEC_ATTACHMENT_NAME
 
-_MSG_DATA = R.RECORD_HEADER + 2 + 4 + 8 + 8  # opcode+length, channel_id, sequence, log_time, publish_time
+_MSG_DATA = R.MESSAGE_HEADER
 
 
 @dataclass
@@ -333,12 +333,11 @@ def _scan(mm: Any) -> tuple[dict[int, dict[str, Any]], dict[int, dict[str, Any]]
 def _check_attachment_crc(mm: Any, rec: R.Record) -> None:
     f = rec.fields
     if f["crc"] != 0:
-        start = rec.offset + R.RECORD_HEADER
-        crc = zlib.crc32(mm[start : f["crc_covered_end"]])
-        if crc != f["crc"]:
+        stored, crc = R.attachment_crc(mm, rec.offset + R.RECORD_HEADER, rec.end)
+        if crc != stored:
             raise TelemetryFormatError(
                 f"Attachment {f['name']!r} at offset {rec.offset}: CRC mismatch: expected "
-                f"0x{f['crc']:08X}, found 0x{crc:08X}"
+                f"0x{stored:08X}, found 0x{crc:08X}"
             )
 
 

@@ -1,6 +1,6 @@
 """Validate MCAP files: the checks of ``mcap doctor`` plus Canopy's own.
 
-:func:`check_file` walks the raw record structure itself (see :mod:`twin.telemetry._records`)
+:func:`check_file` walks the raw record structure itself (see :mod:`twin.telemetry.mcap_io`)
 so that each :class:`Problem` names the record kind and its byte offset. MCAP checks:
 
 * leading and trailing magic; Header first; Footer last, DataEnd before the summary;
@@ -44,8 +44,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from twin.telemetry import _records as R
-from twin.telemetry.errors import TelemetryFormatError
+from twin.telemetry import mcap_io as R
+from twin.telemetry.errors import ChunkError, TelemetryFormatError
 from twin.telemetry.schema import (
     FAULT_SCHEMA_NAME,
     QUALITY_MISSING,
@@ -257,10 +257,10 @@ def _check(mm: Any, ctx: _Ctx, canopy: CanopyMode) -> None:  # noqa: C901 - one 
         elif rec.op == R.OP_ATTACHMENT:
             attachments[off] = {**f, "length": rec.end - off}
             if f["crc"] != 0:
-                crc = zlib.crc32(mm[off + R.RECORD_HEADER : f["crc_covered_end"]])
-                if crc != f["crc"]:
+                stored, crc = R.attachment_crc(mm, off + R.RECORD_HEADER, rec.end)
+                if crc != stored:
                     ctx.err("attachment_crc", "Attachment", off,
-                            f"attachment {f['name']!r}: CRC expected 0x{f['crc']:08X} (stored), found 0x{crc:08X}")
+                            f"attachment {f['name']!r}: CRC expected 0x{stored:08X} (stored), found 0x{crc:08X}")
         elif rec.op == R.OP_METADATA:
             metadata[off] = {**f, "length": rec.end - off}
         elif rec.op == R.OP_CHUNK:
@@ -412,20 +412,16 @@ def _check_chunk(mm: Any, rec: R.Record, ctx: _Ctx, define: Any, message: Any,
         "messages": {}, "mi": {}, "mi_seen": set(), "mi_expected": set(), "mi_end": rec.end,
     }
     try:
-        data = R.decompress(f["compression"], mm[f["records_offset"] : f["records_offset"] + f["records_length"]],
-                            f["uncompressed_size"], where=f"offset {off}")
-    except TelemetryFormatError as exc:
-        ctx.err("chunk_size" if "uncompressed bytes" in str(exc) else "chunk_decompress", "Chunk", off, str(exc))
+        data = R.chunk_records(mm, rec)
+    except ChunkError as exc:
+        if exc.check == "chunk_crc":
+            ctx.err("chunk_crc", "Chunk", off,
+                    f"CRC expected 0x{exc.expected:08X} (stored), found 0x{exc.found:08X} over the "
+                    f"{f['uncompressed_size']} uncompressed bytes; the chunk's contents are corrupt")
+        else:
+            ctx.err(exc.check, "Chunk", off, str(exc))
         info["mi_seen"] = None
         return info
-    if f["uncompressed_crc"] != 0:
-        crc = zlib.crc32(data)
-        if crc != f["uncompressed_crc"]:
-            ctx.err("chunk_crc", "Chunk", off,
-                    f"CRC expected 0x{f['uncompressed_crc']:08X} (stored), found 0x{crc:08X} over the "
-                    f"{len(data)} uncompressed bytes; the chunk's contents are corrupt")
-            info["mi_seen"] = None
-            return info
     tmin, tmax = None, None
     try:
         for r in R.iter_records(data, 0, len(data), where_prefix=f"chunk@{off}+"):
