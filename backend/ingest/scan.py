@@ -218,21 +218,21 @@ def summary_channels(path: str | os.PathLike[str]) -> list[MR.Channel]:
             end = f.read(tail)
             if end[-8:] != M.MAGIC or end[0] != M.OP_FOOTER or struct.unpack_from("<Q", end, 1)[0] != 20:
                 return []
-            summary_start, offset_start, _ = struct.unpack_from("<QQI", end, 9)
+            summary_start, offset_start, _ = struct.unpack_from("<QQI", end, M.RECORD_HEADER)
             stop = offset_start or (size - tail)
             if not len(M.MAGIC) <= summary_start < stop <= size - tail or stop - summary_start > 64 * 2**20:
                 return []
             f.seek(summary_start)
             data = f.read(stop - summary_start)
         out, p = [], 0
-        while p + 9 <= len(data):
-            op, n = data[p], struct.unpack_from("<Q", data, p + 1)[0]
-            body = data[p + 9:p + 9 + n]
-            if len(body) != n:
+        h = M.RECORD_HEADER
+        while p + h <= len(data):
+            op, n = M.RECORD_HEAD.unpack_from(data, p)
+            if p + h + n > len(data):
                 break
             if op == M.OP_CHANNEL:
-                out.append(M.read_body(op, body, 0, n))
-            p += 9 + n
+                out.append(M.read_body(op, data, p + h, p + h + n))
+            p += h + n
         return out
     except (OSError, McapError, EndOfFile, struct.error, UnicodeDecodeError, ValueError):
         return []
@@ -244,9 +244,9 @@ def _peek(side: BinaryIO, offset: int, n: int) -> bytes:
 
 
 def _header_at(side: BinaryIO, offset: int) -> tuple[int | None, int | None]:
-    h = _peek(side, offset, 9)
+    h = _peek(side, offset, M.RECORD_HEADER)
     op = h[0] if len(h) >= 1 else None
-    length = struct.unpack("<Q", h[1:9])[0] if len(h) == 9 else None
+    length = M.RECORD_HEAD.unpack(h)[1] if len(h) == M.RECORD_HEADER else None
     return op, length
 
 
@@ -263,7 +263,7 @@ def _truncated(side: BinaryIO, size: int, where: _Where, exc: BaseException) -> 
             f"{name} record #{where.index} at byte offset {where.offset}: expected a 9-byte record "
             f"header, file ends at byte {size}"
         )
-    end = where.offset + 9 + length
+    end = where.offset + M.RECORD_HEADER + length
     if end > size:
         return TruncatedFile(
             f"{name} record #{where.index} at byte offset {where.offset}: record length {length} "
@@ -277,10 +277,10 @@ def _truncated(side: BinaryIO, size: int, where: _Where, exc: BaseException) -> 
 
 def _corrupt(side: BinaryIO, size: int, where: _Where, exc: BaseException) -> CorruptFile:
     op, length = _header_at(side, where.offset)
-    if length is not None and where.offset + 9 + length > size:
+    if length is not None and where.offset + M.RECORD_HEADER + length > size:
         return TruncatedFile(
             f"{opcode_name(op)} record #{where.index} at byte offset {where.offset}: record length "
-            f"{length} expects bytes up to {where.offset + 9 + length}, file ends at byte {size}"
+            f"{length} expects bytes up to {where.offset + M.RECORD_HEADER + length}, file ends at byte {size}"
         )
     return CorruptFile(
         f"{opcode_name(op)} record #{where.index} at byte offset {where.offset}{where.inner}: "
@@ -312,12 +312,12 @@ def _top_records(cf: _CountingFile, size: int, where: _Where) -> Iterator[tuple[
     while True:
         off = cf.pos
         crc = cf.crc
-        if off + 9 > size:
+        if off + M.RECORD_HEADER > size:
             raise EndOfFile()
         op, length = M.RECORD_HEAD.unpack(cf.read_exact(M.RECORD_HEADER))
         if length > RECORD_LIMIT:
             raise RecordLengthLimitExceeded(op, length, RECORD_LIMIT)
-        if off + 9 + length > size:
+        if off + M.RECORD_HEADER + length > size:
             raise EndOfFile()
         body = cf.read_exact(length)
         rec = M.read_body(op, body, 0, length, index_entries=False)
@@ -455,7 +455,7 @@ def _run(cf: _CountingFile, side: BinaryIO, handler: ScanHandler, res: ScanResul
                              where=f"offset {off}"),
                 as_tuples=batched, where=f"chunk@{off}"))
             res.chunk_count += 1
-            chunks[off] = (last_end - off - 9, rec.message_start_time, rec.message_end_time)
+            chunks[off] = (last_end - off - M.RECORD_HEADER, rec.message_start_time, rec.message_end_time)
             lo = hi = None
             if batched:
                 lo, hi = chunk_batched(inner, off)
@@ -534,7 +534,7 @@ def _check_summary(side: BinaryIO, res: ScanResult, footer: tuple[int, MR.Footer
             )
         if f.summary_crc:
             side.seek(f.summary_start)
-            covered = side.read(foff + 9 + 16 - f.summary_start)
+            covered = side.read(foff + M.SUMMARY_CRC_FOOTER_BYTES - f.summary_start)
             got = zlib.crc32(covered)
             if got != f.summary_crc:
                 raise CorruptFile(
@@ -575,9 +575,9 @@ def _check_summary(side: BinaryIO, res: ScanResult, footer: tuple[int, MR.Footer
                 f"expected the offset of a Chunk record, found none there"
             )
         length, lo, hi = c
-        if ci.chunk_length != length + 9 or (ci.message_start_time, ci.message_end_time) != (lo, hi):
+        if ci.chunk_length != length + M.RECORD_HEADER or (ci.message_start_time, ci.message_end_time) != (lo, hi):
             raise CorruptFile(
-                f"ChunkIndex record at byte offset {ioff}: expected chunk_length {length + 9} and times "
+                f"ChunkIndex record at byte offset {ioff}: expected chunk_length {length + M.RECORD_HEADER} and times "
                 f"{lo}..{hi} of the Chunk at {ci.chunk_start_offset}, found {ci.chunk_length} and "
                 f"{ci.message_start_time}..{ci.message_end_time}"
             )

@@ -22,7 +22,8 @@ Record layouts follow the MCAP specification [1]_ (all integers little-endian):
 Schemas, channels, metadata and attachments are written in the data section outside chunks as
 they are registered (the specification allows both). The small records are serialised with the
 mcap library's record classes (``mcap.records``); chunks, message indexes and the data-section
-bookkeeping are this module's own. A chunk is closed as soon as its uncompressed records exceed
+bookkeeping are this module's own; the magic, the opcodes and the Message record layout come from
+the project's MCAP layer, :mod:`twin.telemetry.mcap_io`. A chunk is closed as soon as its uncompressed records exceed
 ``chunk_size`` bytes, the same rule as the mcap library's writer.
 
 References
@@ -56,7 +57,6 @@ from numpy.typing import NDArray
 
 from twin.telemetry import mcap_io as M
 from twin.telemetry.errors import TelemetryFormatError
-
 
 Compression = Literal["zstd", "lz4", ""]
 

@@ -69,6 +69,9 @@ OPCODE_NAMES = {
 RECORD_HEADER = 9
 """Bytes of a record before its body: opcode, length."""
 FOOTER_LENGTH = 1 + 8 + 20  # opcode, length, summary_start u64, summary_offset_start u64, crc u32
+SUMMARY_CRC_FOOTER_BYTES = RECORD_HEADER + 16
+"""Bytes of the Footer record that its summary CRC covers after the summary: opcode, length,
+summary_start, summary_offset_start."""
 MESSAGE_FIELDS = 2 + 4 + 8 + 8
 """Bytes of a Message body before its data: channel_id, sequence, log_time, publish_time."""
 MESSAGE_HEADER = RECORD_HEADER + MESSAGE_FIELDS
@@ -111,8 +114,7 @@ class _Body:
         p = self.pos
         if p + n > self.end:
             raise RecordOverrun(
-                f"{self.what}: a field needs {n} bytes at offset {p - self.start} of the body, only "
-                f"{self.end - p} left in the record"
+                f"{self.what}: a field needs {n} bytes at offset {p}, only {self.end - p} left in the record"
             )
         self.pos = p + n
         return p
@@ -148,7 +150,9 @@ _LIBRARY_READERS: dict[int, Any] = {
     OP_METADATA_INDEX: MR.MetadataIndex, OP_STATISTICS: MR.Statistics,
     OP_SUMMARY_OFFSET: MR.SummaryOffset,
 }
-_U16_U64_MAP_AT = {OP_CHUNK_INDEX: 32, OP_STATISTICS: 42}  # body offset of the map's byte length
+_U16_U64_MAPS = {  # body offset of a uint16 -> uint64 map's byte length, the map's name
+    OP_CHUNK_INDEX: (32, "message_index_offsets"), OP_STATISTICS: (42, "channel_message_counts"),
+}
 
 
 def _overrun(what: str, field: str, n: int, p: int, end: int) -> RecordOverrun:
@@ -216,11 +220,11 @@ def read_body(op: int, buf: bytes | memoryview, start: int, end: int, *, what: s
     cls = _LIBRARY_READERS.get(op)
     if cls is None:
         return None
-    at = _U16_U64_MAP_AT.get(op)
-    if at is not None and start + at + 4 <= end:
-        n = _U32.unpack_from(buf, start + at)[0]
-        if n % 10:
-            raise TelemetryFormatError(f"{what}: a uint16 -> uint64 map: expected a multiple of 10 bytes, found {n}")
+    m = _U16_U64_MAPS.get(op)
+    if m is not None and start + m[0] + 4 <= end:
+        n = _U32.unpack_from(buf, start + m[0])[0]
+        if n % 10:  # the library's reader would read on past the map
+            raise TelemetryFormatError(f"{what}: field {m[1]!r}: expected a multiple of 10 bytes, found {n}")
     return cls.read(_Body(buf, start, end, what))
 
 

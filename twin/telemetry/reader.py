@@ -394,7 +394,7 @@ def _open(p: Path, mm: Any) -> TelemetryFile:
             )
         crc = footer.fields["summary_crc"]
         if crc:
-            got = zlib.crc32(mm[ss : foot_off + R.RECORD_HEADER + 16])
+            got = zlib.crc32(mm[ss : foot_off + R.SUMMARY_CRC_FOOTER_BYTES])
             if got != crc:
                 raise TelemetryFormatError(
                     f"{p}: summary section at {ss}: CRC mismatch: expected 0x{crc:08X}, found 0x{got:08X}"

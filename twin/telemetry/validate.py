@@ -321,7 +321,7 @@ def _check(mm: Any, ctx: _Ctx, canopy: CanopyMode) -> None:  # noqa: C901 - one 
             return
     crc_stored = footer.fields["summary_crc"]
     if crc_stored != 0:
-        crc = zlib.crc32(mm[(ss or foot_off) : foot_off + R.RECORD_HEADER + 16])
+        crc = zlib.crc32(mm[(ss or foot_off) : foot_off + R.SUMMARY_CRC_FOOTER_BYTES])
         if crc != crc_stored:
             ctx.err("summary_crc", "Footer", foot_off,
                     f"summary CRC expected 0x{crc_stored:08X} (stored), found 0x{crc:08X}")
