@@ -216,9 +216,11 @@ def summary_channels(path: str | os.PathLike[str]) -> list[MR.Channel]:
                 return []
             f.seek(size - tail)
             end = f.read(tail)
-            if end[-8:] != M.MAGIC or end[0] != M.OP_FOOTER or struct.unpack_from("<Q", end, 1)[0] != 20:
+            op, n = M.RECORD_HEAD.unpack_from(end, 0)
+            if end[-8:] != M.MAGIC or op != M.OP_FOOTER or n != M.FOOTER_LENGTH - M.RECORD_HEADER:
                 return []
-            summary_start, offset_start, _ = struct.unpack_from("<QQI", end, M.RECORD_HEADER)
+            footer = M.read_body(op, end, M.RECORD_HEADER, M.FOOTER_LENGTH)
+            summary_start, offset_start = footer.summary_start, footer.summary_offset_start
             stop = offset_start or (size - tail)
             if not len(M.MAGIC) <= summary_start < stop <= size - tail or stop - summary_start > 64 * 2**20:
                 return []

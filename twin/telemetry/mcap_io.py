@@ -202,24 +202,24 @@ def read_body(op: int, buf: bytes | memoryview, start: int, end: int, *, what: s
     ``index_entries=False`` leaves a MessageIndex's entries undecoded (``records`` empty; the
     framing is still checked): a sequential pass does not need them.
     """
-    what = what or f"{op_name(op)} record"
     if op == OP_MESSAGE:
         if start + MESSAGE_FIELDS > end:
-            raise _overrun(what, "message header", MESSAGE_FIELDS, start, end)
+            raise _overrun(what or "Message record", "message header", MESSAGE_FIELDS, start, end)
         ch, seq, log_t, pub_t = MESSAGE_HEAD.unpack_from(buf, start)
         return MR.Message(channel_id=ch, sequence=seq, log_time=log_t, publish_time=pub_t,
                           data=bytes(buf[start + MESSAGE_FIELDS : end]))
     if op == OP_CHUNK:
-        t0, t1, usize, ucrc, comp, p, n = chunk_head(buf, start, end, what=what)
+        t0, t1, usize, ucrc, comp, p, n = chunk_head(buf, start, end, what=what or "Chunk record")
         return MR.Chunk(message_start_time=t0, message_end_time=t1, uncompressed_size=usize,
                         uncompressed_crc=ucrc, compression=comp, data=bytes(buf[p : p + n]))
     if op == OP_MESSAGE_INDEX:
-        ch, p, n = message_index_head(buf, start, end, what=what)
+        ch, p, n = message_index_head(buf, start, end, what=what or "MessageIndex record")
         entries = [struct.unpack_from("<QQ", buf, p + i) for i in range(0, n, 16)] if index_entries else []
         return MR.MessageIndex(channel_id=ch, records=entries)
     cls = _LIBRARY_READERS.get(op)
     if cls is None:
         return None
+    what = what or f"{op_name(op)} record"
     m = _U16_U64_MAPS.get(op)
     if m is not None and start + m[0] + 4 <= end:
         n = _U32.unpack_from(buf, start + m[0])[0]
