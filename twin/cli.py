@@ -123,7 +123,7 @@ def simulate(
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .sim import FacilityEnv
-    from .sim.policies import make_policy
+    from .control.select import make_policy
     from .sim.runner import run_episode, write_parquet
     from .spec import load_facility
 

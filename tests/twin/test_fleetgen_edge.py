@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from twin.control.select import make_controller
 from twin.edge.cli import build_agent
 from twin.edge.sources import TWIN_BLOCK_S, TwinSource
 from twin.errors import SimulationError
-from twin.fleetgen.generate import make_controller
 from twin.sim.env import FacilityEnv
 from twin.spec.load import load_facility
 from twin.telemetry.schema import decode_zone_sample

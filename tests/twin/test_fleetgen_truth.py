@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from twin.errors import DomainError
-from twin.fleetgen.truth import (
+from twin.sensors.truth import (
     DP_BASE_PA,
     DP_FAN_PA,
     SUPPLY_PH,

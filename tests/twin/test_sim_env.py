@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from twin.control.replay import ActionSeries, OpenLoopPolicy
 from twin.errors import SimulationError, SpecError
 from twin.physics import ACTION_NAMES
 from twin.sim import Disturbance, FacilityEnv
 from twin.sim.env import _erbs
-from twin.sim.runner import ActionSeries, ConstantPolicy, OpenLoopPolicy, read_parquet, run_episode, write_parquet
+from twin.sim.runner import ConstantPolicy, read_parquet, run_episode, write_parquet
 from twin.spec.load import DATA_DIR, load_facility
 
 A = {n: i for i, n in enumerate(ACTION_NAMES)}

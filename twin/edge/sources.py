@@ -1,10 +1,10 @@
 """What drives a live edge agent: the facility's twin (:class:`TwinSource`), or a synthetic
 diurnal stand-in (:class:`DiurnalSource`) for benchmarks and tests without the physics.
 
-:class:`TwinSource` runs the facility's :class:`twin.sim.env.FacilityEnv` under its controller
-(:func:`twin.fleetgen.generate.make_controller`) ahead of the agent's clock, in blocks of
-:data:`TWIN_BLOCK_S` simulated seconds, and maps the twin's state onto every Table I point with
-:mod:`twin.fleetgen.truth` (the same mapping as the fleet files). The 10 s physics samples are
+:class:`TwinSource` runs the facility's twin under its controller
+(:class:`twin.sim.controlled.ControlledTwin`, the same loop as the fleet files) ahead of the
+agent's clock, in blocks of :data:`TWIN_BLOCK_S` simulated seconds, and maps the twin's state onto
+every Table I point with :mod:`twin.sensors.truth` (the same mapping as the fleet files). The 10 s physics samples are
 held for the agent's 1 s samples (the agent's sensor models add fresh noise every second).
 Episodes are one day (``episode_days``) long and chained: each new episode starts where the
 previous one ended, from its last air state (T, RH, CO2; thermal mass and substrate start
@@ -29,6 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import SimulationError
+from twin.physics.facility import params_from_facility
+from twin.sim.controlled import ControlledTwin
 from twin.spec.recipe import Recipe, _es_kpa
 from twin.spec.sensors import SensorPoint
 
@@ -107,8 +109,6 @@ class TwinSource:
     """
 
     def __init__(self, facility, *, t0_ns: int, seed: int = 0, episode_days: float = 1.0) -> None:
-        from twin.physics.facility import params_from_facility
-
         if not episode_days * 86_400.0 >= TWIN_BLOCK_S:
             raise SimulationError(f"episode_days: expected >= {TWIN_BLOCK_S / 86_400:.4f}, found {episode_days}")
         self.facility = facility
@@ -125,83 +125,34 @@ class TwinSource:
         self._block_t: np.ndarray | None = None
         self._block: dict[str, NDArray[np.float64]] = {}
         self._episode_end_s = -np.inf
-        self._env = None
-        self._policy = None
+        self._twin: ControlledTwin | None = None
         self._start_episode(self._t0_s, initial=None)
 
     # ------------------------------------------------------------------ twin
     def _start_episode(self, start_s: float, *, initial: dict | None) -> None:
-        from twin.fleetgen.truth import ct_circuits, power_classes_present
-        from twin.sim.env import FacilityEnv
-
-        cp = 60.0
-        env = FacilityEnv(self.facility, start_utc=start_s - cp, days=self.episode_days + cp / 86_400,
-                          seed=self.seed, record_every_s=10.0, control_period_s=cp)
-        obs, _ = env.reset(options={"initial": initial} if initial else None)
-        self._env = env
-        self._obs = obs
-        if getattr(self, "_policy", None) is None:
-            self._policy = self._controller(env)  # kept across episodes: its loop state carries on
+        # the controller is kept across episodes: its loop state carries on
+        policy = None if self._twin is None else self._twin.policy
+        self._twin = ControlledTwin(self.facility, start_s=start_s, days=self.episode_days, seed=self.seed,
+                                    initial=initial, params=self.params, policy=policy)
         self._n_done = 0  # recorded samples already turned into blocks
         self._episode_end_s = start_s + self.episode_days * 86_400
-        self.circuits = {}
-        for i, z in enumerate(self.zone_ids):
-            n_ct = sum(1 for p in self.points[z] if p.quantity == "power")
-            self.circuits[z] = ct_circuits(n_ct, power_classes_present(self.params, i))
-
-    def _controller(self, env):
-        from twin.fleetgen.generate import make_controller
-
-        fac = self._recipes_facility
-        if fac is self.facility:
-            pol = make_controller(env)
-        else:  # a recipe was applied: the controller follows the updated facility's recipes
-            real = env.facility
-            env.facility = fac
-            try:
-                pol = make_controller(env)
-            finally:
-                env.facility = real
-        if hasattr(pol, "reset"):
-            pol.reset(env, self._obs)
-        return pol
-
-    @staticmethod
-    def _env_done(env) -> bool:
-        return env.time_s >= env.start_s + env.n_control * env.control_period_s - 1e-6
+        self.circuits = self._twin.circuits
 
     def _advance(self) -> None:
         """Run the twin one block further and refresh the block of true values."""
-        from twin.fleetgen.truth import physics_truth, zone_truth
-
-        env = self._env
-        if self._rebuild:
-            self._policy = self._controller(env)
+        tw = self._twin
+        if self._rebuild:  # the controller follows the updated facility's recipes
+            tw.policy = tw.controller(self._recipes_facility)
             self._rebuild = False
-        steps = int(round(TWIN_BLOCK_S / env.control_period_s))
+        steps = int(round(TWIN_BLOCK_S / tw.env.control_period_s))
         for _ in range(steps):
-            if self._env_done(env):
+            if tw.done:
                 break
-            self._obs, _, _, _, _ = env.step(self._policy.act(self._obs))
-        res = env.results()
-        t = np.asarray(res["time_s"], dtype=float)
-        i0 = self._n_done
-        part = {k: np.asarray(v)[i0:] for k, v in res.items() if k not in ("zone_ids", "actions", "cost_usd")
-                and np.ndim(v) == 2}
-        part["time_s"] = t[i0:]
-        if i0 > 0:  # cumulative energies: count from the block's previous sample
-            for k in part:
-                if k.startswith("e_"):
-                    part[k] = part[k] - np.asarray(res[k])[i0 - 1][None, :]
-        cp = env.control_period_s
-        period = np.minimum(((t[i0:] - env.start_s - 1e-6) // cp).astype(np.int64), env.n_control - 1)
-        acts = np.asarray(res["actions"])[period]
-        truth = physics_truth(part, t_prev_s=t[i0 - 1] if i0 > 0 else env.start_s, actions=acts,
-                              params=self.params)
-        self._block_t = t[i0:]
-        self._block = {z: zone_truth(self.points[z], truth, zone=i, circuits=self.circuits[z])
-                       for i, z in enumerate(self.zone_ids)}
-        self._n_done = t.size
+            tw.step()
+        t, truth = tw.truth(since=self._n_done)
+        self._block_t = t
+        self._block = {z: tw.zone_values(z, truth) for z in self.zone_ids}
+        self._n_done += t.size
 
     def next_sample(self, t_ns: int) -> dict[str, NDArray[np.float64]]:
         """True values per zone at ``t_ns`` [ns] (the latest 10 s physics sample at or before it)."""
@@ -210,7 +161,7 @@ class TwinSource:
             raise SimulationError(f"TwinSource: time {t_s} s is before the start {self._t0_s} s")
         while True:
             if t_s >= self._episode_end_s:
-                st = self._env.results()
+                st = self._twin.env.results()
                 last = {k: np.asarray(st[k])[-1].copy() for k in ("t_air_c", "rh_pct", "co2_ppm")}
                 last["rh_pct"] = np.clip(last["rh_pct"], 1.0, 100.0)
                 self._start_episode(self._episode_end_s, initial=last)
@@ -218,7 +169,7 @@ class TwinSource:
             bt = self._block_t
             if bt is not None and bt.size and bt[0] <= t_s + 1e-9 and t_s < bt[-1] + 10.0 - 1e-9:
                 break
-            if self._env_done(self._env):
+            if self._twin.done:
                 self._episode_end_s = min(self._episode_end_s, t_s)
                 continue
             self._advance()

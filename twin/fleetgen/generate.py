@@ -1,9 +1,10 @@
 """Generate a simulated facility's telemetry file from the twin, and a whole fleet in parallel.
 
-:func:`generate_facility` runs one facility's :class:`twin.sim.env.FacilityEnv` under a
-controller (:func:`make_controller`) with the equipment and process faults of its seeded fault
-schedule (:func:`twin.sensors.faults.draw_fault_schedule`) acting on the physics, maps the
-twin's state onto every Table I point (:mod:`twin.fleetgen.truth`), turns true values into
+:func:`generate_facility` runs one facility's twin under its controller
+(:class:`twin.sim.controlled.ControlledTwin`, :func:`twin.control.select.make_controller`) with
+the equipment and process faults of its seeded fault schedule
+(:func:`twin.sensors.faults.draw_fault_schedule`) acting on the physics, maps the twin's state
+onto every Table I point (:mod:`twin.sensors.truth`), turns true values into
 readings (:class:`twin.sensors.SensorSimulator`: bias, noise, quantisation, sensor faults) and
 writes one MCAP file per facility (:class:`twin.telemetry.TelemetryWriter`: catalogue in channel
 metadata, spec attachment, metadata record, ground-truth labels on ``/faults``), in blocks of
@@ -21,7 +22,7 @@ How faults act on the physics
     command; the controller sees the slower setpoint achievement).
 ``equipment_degradation`` (cop)
     The equipment's electric power on its CT clamps is divided by the COP multiplier
-    (:func:`twin.fleetgen.truth.physics_truth`); the heat delivered is unchanged.
+    (:func:`twin.sensors.truth.physics_truth`); the heat delivered is unchanged.
 ``irrigation_anomaly``
     The irrigation valve duty is multiplied by the volume multiplier (clogged emitters < 1,
     leak > 1, clipped at a fully open valve): an abnormal dry-back.
@@ -40,25 +41,28 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from twin.errors import SimulationError, SpecError
 from twin.fleetgen.fleet import FleetEntry, load_fleet
-from twin.fleetgen.truth import ct_circuits, hold, physics_truth, power_classes_present, zone_truth
 from twin.physics import ACTION_NAMES
 from twin.physics.facility import params_from_facility
 from twin.sensors.faults import Fault, FaultRates, disturbance_series, draw_fault_schedule
 from twin.sensors.measurement import point_infos
 from twin.sensors.simulate import SensorSimulator
+from twin.sensors.truth import hold, power_classes_present, sample_periods, zone_truth
+from twin.sim.controlled import CONTROL_PERIOD_S, ControlledTwin
 from twin.sim.env import Disturbance, FacilityEnv
+from twin.spec.sensors import SensorPoint
 from twin.telemetry.writer import TelemetryWriter
 
-__all__ = ["BLOCK_S", "DOOR_ACH", "GENERATOR_VERSION", "FacilityRun", "SubsetPolicy", "generate_facility",
-           "generate_fleet", "make_controller", "zone_equipment_channels", "facility_faults",
-           "simulate_facility"]
+__all__ = ["BLOCK_S", "DOOR_ACH", "GENERATOR_VERSION", "FacilityRun", "generate_facility",
+           "generate_fleet", "zone_equipment_channels", "facility_faults", "simulate_facility"]
 
 GENERATOR_VERSION = "canopy-fleetgen/0.1"
 BLOCK_S = 3600
@@ -68,54 +72,10 @@ DOOR_ACH = 10.0
 (ASHRAE Handbook Fundamentals 2021 ch. 16); our mid value."""
 NS_PER_S = 1_000_000_000
 _A = {n: i for i, n in enumerate(ACTION_NAMES)}
-#: Action channel -> power class of :data:`twin.fleetgen.truth.POWER_CLASSES`.
+#: Action channel -> power class of :data:`twin.sensors.truth.POWER_CLASSES`.
 CHANNEL_CLASS = {"cool_frac": "cooling", "heat_frac": "heating", "dehum_frac": "dehum",
                  "humid_frac": "humidifier", "fan_frac": "fans"}
 _CLASS_CHANNEL = {v: k for k, v in CHANNEL_CLASS.items()}
-
-
-def make_controller(env: FacilityEnv) -> Any:
-    """The controller of a generated facility: the baseline controller of issue #4.
-
-    ``twin.sim.policies.make_policy("baseline", env)`` when it is available and accepts the
-    facility; otherwise :class:`twin.control.policies.BaselinePolicy` with the loop gains of the
-    relay auto-tuning (:func:`twin.control.policies.tune_loops`) on the zones that follow a
-    recipe, wrapped by :class:`SubsetPolicy`: zones without a recipe (a headhouse) get all
-    actions 0 (unconditioned, floating with the weather and their neighbours).
-    """
-    from twin.sim.policies import make_policy
-
-    try:
-        return make_policy("baseline", env)
-    except (AttributeError, SpecError):  # BaselinePolicy.for_env missing, or zones without recipe
-        from twin.control.policies import BaselinePolicy, tune_loops
-
-        ids = [z.id for z in env.facility.zones if z.recipe]
-        if not ids:
-            raise SpecError(f"facility {env.facility.id!r}: expected at least one zone with a recipe, found none") from None
-        gains = tune_loops(env.facility, control_period_s=env.control_period_s, zone_ids=ids)
-        inner = BaselinePolicy(env.facility, gains=gains, zone_ids=ids, control_period_s=env.control_period_s)
-        return inner if ids == list(env.zone_ids) else SubsetPolicy(inner, all_ids=env.zone_ids, ids=ids)
-
-
-class SubsetPolicy:
-    """Run ``inner`` on the zones ``ids`` of an environment with zones ``all_ids``; the other
-    zones get all actions 0. Per-zone observation arrays are sliced, scalars passed through."""
-
-    def __init__(self, inner: Any, *, all_ids: Sequence[str], ids: Sequence[str]) -> None:
-        self.inner = inner
-        self.n = len(all_ids)
-        self.sel = np.array([list(all_ids).index(z) for z in ids], dtype=np.int64)
-
-    def act(self, obs: dict) -> np.ndarray:
-        sub = {k: (v[self.sel] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n,) else v)
-               for k, v in obs.items()}
-        a = np.zeros((self.n, len(ACTION_NAMES)))
-        a[self.sel] = self.inner.act(sub)
-        return a
-
-    def __getattr__(self, name: str) -> Any:  # e.g. the inner policy's runtime, for recipes
-        return getattr(self.inner, name)
 
 
 def zone_equipment_channels(params: dict, zone: int) -> list[str]:
@@ -140,17 +100,33 @@ def facility_faults(entry: FleetEntry, params: dict, *, start_ns: int, end_ns: i
     return out
 
 
+@dataclass
 class FacilityRun:
     """The physics of one generated facility: true values per zone at the 10 s samples.
 
-    Built by :func:`simulate_facility`. Attributes: ``env`` (after the run), ``sample_t_s`` (m,)
-    [s], ``truth`` (:func:`twin.fleetgen.truth.physics_truth`, arrays (m, n_zones)),
-    ``circuits`` per zone id (:func:`twin.fleetgen.truth.ct_circuits`), ``faults`` per zone id,
-    ``start_ns`` and ``n_samples`` of the telemetry, ``sim_wall_s``.
+    Built by :func:`simulate_facility`.
     """
 
-    def __init__(self, **kw: Any) -> None:
-        self.__dict__.update(kw)
+    env: FacilityEnv
+    """The environment, after the run."""
+    sample_t_s: NDArray[np.float64]
+    """Physics sample times (m,) [s]."""
+    truth: dict[str, NDArray[np.float64]]
+    """:func:`twin.sensors.truth.physics_truth` of the run, arrays (m, n_zones)."""
+    circuits: dict[str, list[dict[str, float]]]
+    """Per zone id, :func:`twin.sensors.truth.ct_circuits` of its CT clamps."""
+    faults: dict[str, list[Fault]]
+    """Per zone id, its fault schedule."""
+    points: dict[str, Sequence[SensorPoint]]
+    """Per zone id, its Table I points."""
+    start_ns: int
+    """First telemetry time [ns since the Unix epoch]."""
+    n_samples: int
+    """Telemetry samples per zone (1 Hz)."""
+    params: dict
+    """The facility's zone parameters as a dict."""
+    sim_wall_s: float
+    """Wall time of the simulation [s]."""
 
     def zone_true(self, zone_id: str, t_s: np.ndarray) -> np.ndarray:
         """True values of a zone's points at telemetry times ``t_s`` [s], shape (k, n_points)."""
@@ -173,7 +149,7 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
     start_ns = int(round(start_s)) * NS_PER_S
     n_samples = int(round(days * 86_400))
     end_ns = start_ns + n_samples * NS_PER_S
-    cp = 60.0
+    cp = CONTROL_PERIOD_S
     params = params_from_facility(fac).params.as_dict()
     faults = facility_faults(entry, params, start_ns=start_ns, end_ns=end_ns, rates=rates)
     dist: list[Disturbance] = []
@@ -186,8 +162,8 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
             elif f.kind == "equipment_trip":
                 dist.append(Disturbance(kind="equipment_trip", zone=z, start_s=s0, duration_s=dur,
                                         magnitude=1.0, channel=f.params["equipment"]))
-    env = FacilityEnv(fac, start_utc=start_s - cp, days=days + cp / 86_400, seed=entry.seed,
-                      record_every_s=10.0, control_period_s=cp, disturbances=dist)
+    twin = ControlledTwin(fac, start_s=start_s, days=days, seed=entry.seed, disturbances=dist, params=params)
+    env = twin.env
     nz = env.n_zones
     # per-control-period action multipliers (capacity degradation, irrigation anomalies)
     t_ctrl_ns = ((env.start_s + np.arange(env.n_control) * cp) * NS_PER_S).astype(np.int64)
@@ -204,16 +180,11 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
                     cop[CHANNEL_CLASS[f.params["equipment"]]][:, i] *= disturbance_series(t_samp_ns, [f]).cop_multiplier
             elif f.kind == "irrigation_anomaly":
                 mult[:, i, _A["irrigation_frac"]] *= disturbance_series(t_ctrl_ns, [f]).irrigation_multiplier
-    obs, _ = env.reset()
-    policy = make_controller(env)
-    if hasattr(policy, "reset"):
-        policy.reset(env, obs)
     done = False
     k = 0
     per_hour = int(round(3600 / cp))
     while not done:
-        a = np.clip(np.asarray(policy.act(obs), dtype=float) * mult[k], 0.0, 1.0)
-        obs, _, _, done, _ = env.step(a)
+        done = twin.step(mult[k])
         k += 1
         if progress is not None and k % per_hour == 0:
             progress(0.5 * k / env.n_control)
@@ -221,21 +192,14 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
     t = np.asarray(res["time_s"], dtype=float)
     if t.size != n_samp:
         raise SimulationError(f"expected {n_samp} physics samples, found {t.size}")
-    period = np.minimum(((t - env.start_s - 1e-6) // cp).astype(np.int64), env.n_control - 1)
-    acts = res["actions"][period]
+    period = sample_periods(t, start_s=env.start_s, control_period_s=cp, n_control=env.n_control)
     period_t = period * cp  # relative to the env start, as Disturbance.active sees it
     door = np.zeros((t.size, nz), dtype=bool)
     for d in dist:
         if d.kind == "door_open":
             door[:, env.zone_ids.index(d.zone)] |= (period_t >= d.start_s) & (period_t < d.start_s + d.duration_s)
-    truth = physics_truth(res, t_prev_s=env.start_s, actions=acts, params=params, door_open=door,
-                          cop_multiplier=cop)
-    points = {z.id: z.sensor_points() for z in fac.zones}
-    circuits = {}
-    for i, z in enumerate(env.zone_ids):
-        n_ct = sum(1 for p in points[z] if p.quantity == "power")
-        circuits[z] = ct_circuits(n_ct, power_classes_present(params, i))
-    return FacilityRun(env=env, sample_t_s=t, truth=truth, circuits=circuits, faults=faults, points=points,
+    _, truth = twin.truth(door_open=door, cop_multiplier=cop, res=res)
+    return FacilityRun(env=env, sample_t_s=t, truth=truth, circuits=twin.circuits, faults=faults, points=twin.points,
                        start_ns=start_ns, n_samples=n_samples, params=params,
                        sim_wall_s=time.perf_counter() - t_wall)
 

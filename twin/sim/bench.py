@@ -7,7 +7,7 @@ commands. A user's run is more work per control period: the environment
 light for greenhouses, recording, reward), the recipe runtime, the cascade's decomposition,
 PID loops, protection and pre-cooling. :func:`closed_loop` runs exactly the simulate command's
 path - :func:`twin.spec.load_facility`, :class:`~twin.sim.FacilityEnv` with the command's
-defaults, :func:`twin.sim.policies.make_policy` (which relay-tunes the loops on the twin) and
+defaults, :func:`twin.control.select.make_policy` (which relay-tunes the loops on the twin) and
 :func:`twin.sim.runner.run_episode` - without the progress bar and the Parquet file.
 
 Timed figures: ``wall_s`` and ``cpu_s`` (process CPU time, which a loaded machine does not
@@ -32,7 +32,7 @@ CONTROL_PERIOD_S = 60.0
 
 def _run(spec, *, days: float, controller: str, seed: int) -> dict:
     from twin.sim import FacilityEnv
-    from twin.sim.policies import make_policy
+    from twin.control.select import make_policy
     from twin.sim.runner import run_episode
 
     t0 = time.perf_counter()

@@ -189,7 +189,7 @@ def test_episode_cost_reward_and_actions_match_the_recorded_run():
     """The library path under ``canopy twin simulate``: every action of the run, its cost and
     its total reward as recorded before the fast path (cost and reward to 1e-12 relative: the
     summation order of the meters is part of what is compared)."""
-    from twin.sim.policies import make_policy
+    from twin.control.select import make_policy
     from twin.sim.runner import run_episode
 
     ref = np.load(REF)

@@ -9,6 +9,12 @@ expands them onto a zone's points (co-located sensors share a true value,
 for the 1 s telemetry samples (zero-order hold: the latest physics sample at or before each
 telemetry time; the sensor noise is drawn anew every second, so readings still vary each second).
 
+:func:`results_truth` is the one block step from recorded results to true values that the fleet
+generator (:func:`twin.fleetgen.generate.simulate_facility`, the whole run at once) and the live
+edge source (:class:`twin.edge.sources.TwinSource`, block by block) share: the samples recorded
+since a given index, the actions in force during each (:func:`sample_periods`) and the
+cumulative energy meters counted from the block's previous sample.
+
 Mappings (twin output -> Table I quantity [Table I unit])
 --------------------------------------------------------
 ``air_t``   ``t_air_c`` [°C], the well-mixed zone air node.
@@ -56,7 +62,8 @@ from twin.spec.sensors import SensorPoint
 
 __all__ = [
     "DP_BASE_PA", "DP_FAN_PA", "POWER_CLASSES", "SUPPLY_PH", "ct_circuits", "hold",
-    "physics_truth", "power_classes_present", "zone_truth",
+    "physics_truth", "power_classes_present", "results_truth", "sample_periods", "zone_circuits",
+    "zone_truth",
 ]
 
 SUPPLY_PH = 5.8
@@ -125,6 +132,18 @@ def ct_circuits(n_ct: int, classes: Sequence[str]) -> list[dict[str, float]]:
     owner = [cls[i % len(cls)] for i in range(n_ct)]
     count = {c: owner.count(c) for c in cls}
     return [{c: 1.0 / count[c]} for c in owner]
+
+
+def zone_circuits(points: Mapping[str, Sequence[SensorPoint]], params: Mapping[str, ArrayLike],
+                  zone_ids: Sequence[str]) -> dict[str, list[dict[str, float]]]:
+    """:func:`ct_circuits` of every zone: its CT points (quantity ``power``) over its electric
+    classes (:func:`power_classes_present`); zone ``i`` of ``zone_ids`` is column ``i`` of
+    ``params``."""
+    out = {}
+    for i, z in enumerate(zone_ids):
+        n_ct = sum(1 for p in points[z] if p.quantity == "power")
+        out[z] = ct_circuits(n_ct, power_classes_present(params, i))
+    return out
 
 
 def physics_truth(
@@ -250,3 +269,59 @@ def hold(sample_t_s: ArrayLike, values: ArrayLike, *, t_s: ArrayLike) -> NDArray
     if idx.size and idx.min() < 0:
         raise DomainError(f"hold: time {float(tt[np.argmin(idx)])} is before the first sample {float(st[0])}")
     return np.asarray(values)[idx]
+
+
+def sample_periods(time_s: ArrayLike, *, start_s: float, control_period_s: float, n_control: int) -> NDArray[np.int64]:
+    """Index of the control period each physics sample at ``time_s`` [s] closes (the period whose
+    actions were in force during the sample's interval), for an episode from ``start_s`` [s] of
+    ``n_control`` periods of ``control_period_s`` [s]."""
+    t = np.asarray(time_s, dtype=float)
+    return np.minimum(((t - start_s - 1e-6) // control_period_s).astype(np.int64), n_control - 1)
+
+
+def results_truth(
+    res: Mapping[str, ArrayLike],
+    *,
+    since: int = 0,
+    start_s: float,
+    control_period_s: float,
+    n_control: int,
+    params: Mapping[str, ArrayLike],
+    door_open: ArrayLike | None = None,
+    cop_multiplier: Mapping[str, ArrayLike] | None = None,
+) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
+    """True values (:func:`physics_truth`) of the samples recorded since index ``since``.
+
+    Parameters
+    ----------
+    res : mapping
+        :meth:`twin.sim.env.FacilityEnv.results` of an episode from ``start_s`` [s] with
+        ``n_control`` control periods of ``control_period_s`` [s]: ``time_s``, the per-zone
+        outputs and ``actions`` (n_control, n_zones, 10).
+    since : int
+        First sample of the block; the cumulative energy meters count from sample
+        ``since - 1`` (from the episode start, where they are 0, for ``since`` 0).
+    params, door_open, cop_multiplier
+        As :func:`physics_truth`; ``door_open`` and ``cop_multiplier`` cover the block's samples.
+
+    Returns
+    -------
+    (time_s, truth)
+        The block's sample times (m,) [s] and :func:`physics_truth` of them.
+    """
+    t = np.asarray(res["time_s"], dtype=float)
+    i0 = int(since)
+    if i0 == 0:
+        part: Mapping[str, ArrayLike] = res
+    else:
+        part = {k: np.asarray(v)[i0:] for k, v in res.items() if k not in ("zone_ids", "actions", "cost_usd")
+                and np.ndim(v) == 2}
+        part["time_s"] = t[i0:]
+        for k in part:  # cumulative energies: count from the block's previous sample
+            if k.startswith("e_"):
+                part[k] = part[k] - np.asarray(res[k])[i0 - 1][None, :]
+    period = sample_periods(t[i0:], start_s=start_s, control_period_s=control_period_s, n_control=n_control)
+    acts = np.asarray(res["actions"])[period]
+    truth = physics_truth(part, t_prev_s=t[i0 - 1] if i0 > 0 else start_s, actions=acts, params=params,
+                          door_open=door_open, cop_multiplier=cop_multiplier)
+    return t[i0:], truth
