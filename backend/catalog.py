@@ -118,10 +118,10 @@ def register_spec_toml(session: Session, spec_toml: bytes, *, source: str, expec
 
 
 def register_fleet(session: Session, fleet_path: Path, *, replace: bool = False) -> list[Registration]:
-    """Register every facility a fleet file defines (:func:`twin.fleetgen.fleet.load_fleet`), each
+    """Register every facility a fleet file defines (:func:`twin.spec.fleet.load_fleet`), each
     with the spec its telemetry files carry, so registering again, or from a file's attachment,
     is a no-op."""
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
 
     fleet = load_fleet(fleet_path)
     return [register_facility(session, e.facility, spec_sha256=hashlib.sha256(e.spec_toml).hexdigest(),

@@ -200,7 +200,7 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
     summary["paper_point"] = {"vpd_kpa": vpd, "rh_at_25_5_pct": rh}
 
     _step(console, f"4. simulated demo fleet ({fleet_hours:g} h at 1 s, twin + controllers + sensors + faults)")
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
     from twin.fleetgen.generate import generate_fleet
 
     fleet_file = DEMO_FLEET

@@ -32,7 +32,7 @@ def list_(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """List a fleet's facilities: state, weather station, zones, points, crop, start."""
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
 
     try:
         fl = load_fleet(fleet)

@@ -94,7 +94,7 @@ def fleet_files(hours: float, *, cache_root: Path | None = None) -> list[Path]:
     import os
     import shutil
 
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
     from twin.fleetgen.generate import GENERATOR_VERSION, generate_fleet
 
     from ..demo import DEMO_FLEET
@@ -134,7 +134,7 @@ def run_fleet_file_bench(engine, store, *, hours: float, policy=None) -> dict:
 
     from sqlalchemy.orm import Session
 
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
 
     from ..catalog import register_facility
     from ..demo import DEMO_FLEET

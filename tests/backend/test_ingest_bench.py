@@ -49,7 +49,7 @@ def test_quick_bench_reports_medians_over_consecutive_files():
 
 def _demo():
     from backend.demo import DEMO_FLEET
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
 
     return load_fleet(DEMO_FLEET)
 

@@ -248,7 +248,8 @@ def own_partitions(committed_engine):
 
 @pytest.fixture(scope="module")
 def fleet_files(tmp_path_factory):
-    from twin.fleetgen import generate_facility, load_fleet
+    from twin.fleetgen import generate_facility
+    from twin.spec.fleet import load_fleet
     from twin.sensors import FaultRates
 
     entry = load_fleet(Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml").entry(

@@ -296,7 +296,7 @@ def test_benchmark_reports_cpu_per_wall_second() -> None:
 
 def test_twin_driven_benchmark_runs_the_fleets_twins_and_times_their_physics() -> None:
     from twin.edge.bench import run_twin_benchmark
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
     from twin.spec.load import DATA_DIR
 
     fl = load_fleet(DATA_DIR.parent / "fleets" / "demo-fleet.toml")

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from twin.errors import SpecError
-from twin.fleetgen.fleet import STATION_CLIMATE_ZONE, facility_seed, load_fleet
+from twin.spec.fleet import STATION_CLIMATE_ZONE, facility_seed, load_fleet
 
 FLEETS = Path(__file__).resolve().parents[2] / "datasets" / "fleets"
 FAC = (FLEETS.parent / "facilities").resolve()

@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twin.fleetgen import generate_facility, load_fleet, simulate_facility
+from twin.fleetgen import generate_facility, simulate_facility
 from twin.fleetgen.generate import facility_faults
 from twin.sensors import FaultRates
 from twin.sensors.measurement import point_infos
+from twin.spec.fleet import load_fleet
 from twin.telemetry import QUALITY_MISSING, QUALITY_OUT_OF_RANGE, check_file, open_telemetry
 
 DEMO = Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml"

@@ -129,7 +129,7 @@ def run_twin_benchmark(*, seconds: float = 20.0, fleet: str | Path | None = None
     """
     from twin.edge.cli import build_agent
     from twin.edge.sources import TWIN_BLOCK_S
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
     from twin.spec.load import DATA_DIR
 
     path = Path(fleet) if fleet is not None else DATA_DIR.parent / "fleets" / "paper-fleet.toml"

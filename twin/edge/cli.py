@@ -163,7 +163,7 @@ def launch_agents_cli(
     """
     todo: list[tuple[object, int, str]] = []
     if fleet is not None:
-        from twin.fleetgen.fleet import load_fleet
+        from twin.spec.fleet import load_fleet
 
         fl = load_fleet(fleet)
         entries = [fl.entry(f) for f in facilities] if facilities else list(fl.entries)

@@ -28,7 +28,7 @@ def run_benchmark(*, days: float = 1.0, facilities: int = 0, workers: int = 2, e
     """Generate ``days`` of the fleet (the first ``facilities`` facilities; 0 = all) with
     ``workers`` processes into a temporary folder and measure it; then the live-agent benchmark
     for ``edge_seconds`` (0 = skip). See the module docstring for the figures."""
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
     from twin.fleetgen.generate import generate_fleet
 
     fl = load_fleet(fleet_path)

@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import SimulationError, SpecError
-from twin.fleetgen.fleet import FleetEntry, load_fleet
+from twin.spec.fleet import FleetEntry, load_fleet
 from twin.physics import ACTION_NAMES
 from twin.physics.facility import params_from_facility
 from twin.sensors.faults import Fault, FaultRates, disturbance_series, draw_fault_schedule
@@ -219,7 +219,7 @@ def generate_facility(
     Parameters
     ----------
     entry : FleetEntry
-        The facility (from :func:`twin.fleetgen.fleet.load_fleet`).
+        The facility (from :func:`twin.spec.fleet.load_fleet`).
     days : float
         Simulated days of 1 Hz telemetry [day].
     out_dir : path
