@@ -15,7 +15,7 @@ key and point name; it names a ``low`` and/or ``high`` limit in the points' ``un
   not evidence that the condition held.
 * A run of ``k`` minutes lasts ``k × 60`` s; it is an **episode** when that is at least
   ``delay_s`` (so at least one minute, also for ``delay_s = 0``). With the 10-minute delay of the
-  control study (``twin.control.study.alarm_episodes``) 10 minutes beyond raise an alarm, 9 do not.
+  control study (``twin.sim.study.alarm_episodes``) 10 minutes beyond raise an alarm, 9 do not.
 * The episode starts at the first minute of the run (``start_ns``) and ends at the start of the
   first minute after it (``end_ns`` = last minute + 60 s, state ``cleared``). A run that reaches
   the last stored minute of the point (no later rollup row at all) stays ``active`` with

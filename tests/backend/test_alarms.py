@@ -2,7 +2,7 @@
 
 Expected episodes are worked out by hand from the minute series each test writes (1-minute
 rollup rows inserted directly), or counted with the control study's independent loop
-(``twin.control.study.alarm_episodes``).
+(``twin.sim.study.alarm_episodes``).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from backend.api.app import create_app
 from backend.db.models import Facility, Point, Zone
 from backend.db.models_alarms import Alarm, AlarmRule
 from backend.ingest.rollup import month_bounds, partition_name
-from twin.control.study import alarm_episodes
+from twin.sim.study import alarm_episodes
 
 MIN = 60 * 10**9
 T0 = (1_780_000_000 // 60 + 1) * MIN  # a minute start, 2026-05-28T20:27:00Z [ns]

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from twin.edge import (
-    BufferError,
     EdgeAgent,
+    EdgeBufferError,
     Guardrails,
     MultiAgentLauncher,
     RollingBuffer,
@@ -145,12 +145,12 @@ def test_restart_adopts_segments_and_continues_sequences(tmp_path: Path) -> None
 
 
 def test_buffer_argument_checks(tmp_path: Path) -> None:
-    with pytest.raises(BufferError, match="max_bytes: expected >="):
+    with pytest.raises(EdgeBufferError, match="max_bytes: expected >="):
         RollingBuffer(tmp_path, facility_id="f", zones={"z": catalogue(2)}, max_bytes=100)
-    with pytest.raises(BufferError, match="segment_bytes: expected within"):
+    with pytest.raises(EdgeBufferError, match="segment_bytes: expected within"):
         RollingBuffer(tmp_path, facility_id="f", zones={"z": catalogue(2)}, max_bytes=1 << 20, segment_bytes=1 << 20)
     b = RollingBuffer(tmp_path, facility_id="f", zones={"z": catalogue(2)}, max_bytes=1 << 20)
-    with pytest.raises(BufferError, match="zone 'q': expected one of"):
+    with pytest.raises(EdgeBufferError, match="zone 'q': expected one of"):
         list(b.query(zone="q"))
 
 

@@ -145,7 +145,7 @@ def test_twin_telemetry_reaches_a_zenoh_subscriber(tmp_path):
 
 
 def test_writer_first_sequence_and_buffer_segments_continue_the_numbers(tmp_path):
-    from twin.edge.buffer import BufferError, RollingBuffer
+    from twin.edge.buffer import EdgeBufferError, RollingBuffer
     from twin.telemetry import TelemetryFormatError, TelemetryWriter, open_telemetry
     from twin.telemetry.schema import PointInfo
 
@@ -163,7 +163,7 @@ def test_writer_first_sequence_and_buffer_segments_continue_the_numbers(tmp_path
     for k in range(600):
         v = rng.standard_normal(50).astype(np.float32)
         buf.append("z", t_ns=T0 + k * NS, sequence=k, values=v, quality=np.zeros(50, dtype=np.uint8), message=b"x" * 200)
-    with pytest.raises(BufferError, match="expected the next sequence number 600, found 602"):
+    with pytest.raises(EdgeBufferError, match="expected the next sequence number 600, found 602"):
         buf.append("z", t_ns=T0 + 600 * NS, sequence=602, values=v, quality=np.zeros(50, dtype=np.uint8), message=b"x")
     buf.close()
     seqs = []

@@ -12,11 +12,15 @@ and a ``step`` method called once per control period. Pure Python + numpy; no nu
 * :mod:`twin.control.recipe_runtime` - stage schedule and IF/THEN/ELSE rules of the recipes
 * :mod:`twin.control.precool` - predictive pre-cooling / load shifting (forecast + tariff)
 * :mod:`twin.control.policies` - baseline and cascade zone policies for the twin
-* :mod:`twin.control.study` - the before/after study (``canopy bench control``)
+* :mod:`twin.control.select` - choosing a controller for the twin (by name, a generated facility's)
+* :mod:`twin.control.replay` - open-loop replay of recorded actuator signals
+
+The before/after study runs the simulation and so sits above control: :mod:`twin.sim.study`
+(``canopy bench control``).
 
 ``policies`` imports the twin's physics only when a policy is built or tuned, so the names
 exported here keep the controller library importable without the simulation stack;
-``study`` is used through its module (``from twin.control.study import run_study``).
+``select`` and ``replay`` are used through their modules.
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ MAX_CHUNK_BYTES = 128 * 1024
 small enough that a crash loses little and history seeks decompress little."""
 
 
-class BufferError(TwinError, OSError):
+class EdgeBufferError(TwinError, OSError):
     """The local buffer could not be written or read."""
 
 
@@ -106,10 +106,10 @@ class RollingBuffer:
         faults: Sequence[FaultLabel] = (),
     ) -> None:
         if max_bytes < 2 * 16384:
-            raise BufferError(f"max_bytes: expected >= {2 * 16384} bytes, found {max_bytes}")
+            raise EdgeBufferError(f"max_bytes: expected >= {2 * 16384} bytes, found {max_bytes}")
         seg = max_bytes // 8 if segment_bytes is None else int(segment_bytes)
         if not 4096 <= seg <= max_bytes // 2:
-            raise BufferError(
+            raise EdgeBufferError(
                 f"segment_bytes: expected within [4096, max_bytes // 2 = {max_bytes // 2}], found {seg}"
             )
         self.directory = Path(directory)
@@ -215,7 +215,7 @@ class RollingBuffer:
         """Buffer one zone sample; ``message`` is its encoded bytes (as published)."""
         with self._lock:
             if int(sequence) != self.next_sequence.get(zone_id):
-                raise BufferError(
+                raise EdgeBufferError(
                     f"zone {zone_id!r}: expected the next sequence number "
                     f"{self.next_sequence.get(zone_id)}, found {sequence} (sequence numbers of a "
                     "zone are contiguous)"
@@ -278,7 +278,7 @@ class RollingBuffer:
         zones = list(self.zones) if zone is None else [zone]
         for z in zones:
             if z not in self.zones:
-                raise BufferError(f"zone {z!r}: expected one of {sorted(self.zones)}")
+                raise EdgeBufferError(f"zone {z!r}: expected one of {sorted(self.zones)}")
         lo = 0 if start_ns is None else int(start_ns)
         hi = (1 << 64) if end_ns is None else int(end_ns)
         with self._lock:

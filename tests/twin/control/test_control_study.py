@@ -12,7 +12,7 @@ import pytest
 
 from twin.control.policies import tune_loops
 from twin.control.precool import PreCooling
-from twin.control.study import (
+from twin.sim.study import (
     alarm_episodes,
     format_table,
     recovery_minutes,

@@ -1,8 +1,7 @@
 """The before/after study: baseline vs cascade on the same facilities, weather and seed.
 
-Issue #4, "The before/after study". For each facility (Nevada desert, Illinois continental,
-Florida humid-subtropical) and season (summer: from 1 July; winter: from 1 January; 2025,
-``days`` long) both controllers run on :class:`twin.sim.FacilityEnv` with the same seed (same
+For each facility (Nevada desert, Illinois continental, Florida humid-subtropical) and season
+(summer: from 1 July; winter: from 1 January; 2025, ``days`` long) both controllers run on :class:`twin.sim.FacilityEnv` with the same seed (same
 generated weather and forecast errors), the same relay-tuned gains and the same injected
 disturbances. A table in the shape of the paper's Tables IV-VI is built from the runs, plus
 one line per mechanism of the cascade (ablation runs, Nevada summer by default).
@@ -119,7 +118,7 @@ class EpisodeResult:
 def default_disturbances(zone_ids: Sequence[str], *, days: float) -> list:
     """Door-open in the first zone (day 3, 30 min, 10 ACH), cooling trip in the second (day 5,
     60 min); only those that fit in ``days``."""
-    from twin.sim import Disturbance
+    from twin.sim.env import Disturbance
 
     out = []
     z0 = zone_ids[0]
@@ -217,7 +216,7 @@ def run_episode(
     ``vpd_float``, ``economiser``, ``precool`` and ``nn_tuning`` configure the cascade (see
     :class:`twin.control.policies.CascadePolicy`); they are ignored for the baseline.
     """
-    from twin.sim import FacilityEnv
+    from twin.sim.env import FacilityEnv
 
     if controller not in ("baseline", "cascade"):
         raise DomainError(f"controller: expected 'baseline' or 'cascade', found {controller!r}")
