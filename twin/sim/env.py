@@ -1,4 +1,4 @@
-"""A facility twin as a Gymnasium-style environment.
+"""A facility twin as a Gymnasium environment.
 
 :class:`FacilityEnv` couples the pieces of the twin for one facility:
 
@@ -11,25 +11,33 @@
   (:class:`twin.scene.light.LightModel`) every ``light_period_s``,
 - disturbances (door-open, equipment trip) injected at known times, for recovery-time studies.
 
-The interface follows Gymnasium: ``reset(*, seed, options) -> (obs, info)`` and
+:class:`FacilityEnv` is a :class:`gymnasium.Env`: ``reset(*, seed, options) -> (obs, info)`` and
 ``step(action) -> (obs, reward, terminated, truncated, info)``. Actions are an array of shape
-``(n_zones, 10)`` of fractions in [0, 1] in the order of :data:`twin.physics.ACTION_NAMES`.
-Observations are a dict of numpy arrays (per zone) and floats (site-wide). The reward is the
+``(n_zones, 10)`` of fractions in [0, 1] in the order of :data:`twin.physics.ACTION_NAMES`
+(``action_space``: a :class:`gymnasium.spaces.Box`). Observations are a dict of numpy arrays
+(per zone) and Python scalars (site-wide); ``observation_space`` is the matching
+:class:`gymnasium.spaces.Dict` (:func:`observation_space`: a :class:`~gymnasium.spaces.Box` per
+quantity, :class:`~gymnasium.spaces.Discrete` for ``weekday`` and ``month``). The reward is the
 paper's eq. 14 multi-objective reward (VPD tracking, energy cost, switching, constraint violation).
-
-Gymnasium itself is not imported: the observation is a dict of variable-size arrays that its
-``spaces`` would only restate; :func:`twin.sim.check.check_twin` is the checker.
+The environment's randomness (generated weather, forecast errors) follows its ``seed``;
+``reset(seed=...)`` also seeds :attr:`gymnasium.Env.np_random`. A test runs
+:func:`gymnasium.utils.env_checker.check_env` on it; :func:`twin.sim.check.check_twin` checks
+the physics.
 """
 
 from __future__ import annotations
 
+import copy
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Literal
 from zoneinfo import ZoneInfo
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from twin import psychro
@@ -39,7 +47,7 @@ from twin.physics.facility import params_from_facility
 from twin.weather.series import WeatherSeries, to_epoch_s
 from twin.weather.solar import sun_position
 
-__all__ = ["Disturbance", "FacilityEnv", "RewardWeights", "N_ACTIONS"]
+__all__ = ["Disturbance", "FacilityEnv", "RewardWeights", "N_ACTIONS", "observation_space"]
 
 N_ACTIONS = len(ACTION_NAMES)
 _A = {n: i for i, n in enumerate(ACTION_NAMES)}
@@ -52,6 +60,38 @@ _OBS = ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa
         "ppfd_umol_m2_s")
 _OBS_IDX = np.array([_O[n] for n in _OBS])
 _SUM, _MAX = np.add.reduce, np.maximum.reduce
+
+#: Bounds of the per-zone observations, in their units: the physical domain where one exists
+#: (fractions, non-negative quantities), the validity range of the psychrometrics for
+#: temperatures (:data:`twin.psychro.T_MIN_C` .. :data:`~twin.psychro.T_MAX_C`), |VPD| below the
+#: saturation pressure at its upper end (19.9 kPa at 60 °C), RH up to 150 % (the lumped air node
+#: can briefly hold more vapour than saturation), and ceilings far above any grow room otherwise.
+ZONE_OBS_BOUNDS: dict[str, tuple[float, float]] = {
+    "t_air_c": (psychro.T_MIN_C, psychro.T_MAX_C), "rh_pct": (0.0, 150.0), "co2_ppm": (0.0, 100_000.0),
+    "t_leaf_c": (psychro.T_MIN_C, psychro.T_MAX_C), "vpd_air_kpa": (-20.0, 20.0),
+    "vpd_leaf_kpa": (-20.0, 20.0), "vwc_m3_m3": (0.0, 1.0), "ec_ds_m": (0.0, 100.0),
+    "ppfd_umol_m2_s": (0.0, 5000.0),
+}
+#: Bounds of the site-wide scalar observations: epoch seconds, local hour, outdoor conditions
+#: (air temperature beyond the recorded extremes, RH, GHI below the solar constant), the
+#: tariff's price [USD/kWh] and the time since the episode start [s].
+SITE_OBS_BOUNDS: dict[str, tuple[float, float]] = {
+    "time_s": (0.0, 1.0e11), "local_hour": (0.0, 24.0), "t_out_c": (-100.0, 100.0),
+    "rh_out_pct": (0.0, 100.0), "ghi_w_m2": (0.0, 1400.0), "price_usd_kwh": (-1000.0, 1000.0),
+    "elapsed_s": (0.0, 1.0e11),
+}
+
+
+def observation_space(n_zones: int) -> spaces.Dict:
+    """The observation space of a facility of ``n_zones`` zones (keys in observation order)."""
+    box = {k: spaces.Box(lo, hi, shape=(n_zones,), dtype=np.float64) for k, (lo, hi) in ZONE_OBS_BOUNDS.items()}
+    site = {k: spaces.Box(lo, hi, shape=(), dtype=np.float64) for k, (lo, hi) in SITE_OBS_BOUNDS.items()}
+    return spaces.Dict(OrderedDict({  # an OrderedDict keeps the observation order (a dict is sorted)
+        **{k: box[k] for k in _OBS},
+        "time_s": site["time_s"], "local_hour": site["local_hour"], "weekday": spaces.Discrete(2),
+        "month": spaces.Discrete(12, start=1), "t_out_c": site["t_out_c"], "rh_out_pct": site["rh_out_pct"],
+        "ghi_w_m2": site["ghi_w_m2"], "price_usd_kwh": site["price_usd_kwh"], "elapsed_s": site["elapsed_s"],
+    }))
 
 
 @dataclass(frozen=True)
@@ -126,7 +166,7 @@ class _Recorder:
         self.k += 1
 
 
-class FacilityEnv:
+class FacilityEnv(gym.Env):
     """The twin of one facility, stepped one control period at a time.
 
     Parameters
@@ -209,6 +249,8 @@ class FacilityEnv:
         self.zone_ids: list[str] = list(fp.zone_ids)
         self.n_zones = len(self.zone_ids)
         self.action_names = ACTION_NAMES
+        self.action_space = spaces.Box(0.0, 1.0, shape=(self.n_zones, N_ACTIONS), dtype=np.float64)
+        self.observation_space = observation_space(self.n_zones)
         self._params = fp.params
         self._adjacency = fp.adjacency
         self.param_notes = fp.notes
@@ -290,6 +332,7 @@ class FacilityEnv:
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Start a new episode. ``seed`` replaces the constructor's seed (weather, forecast errors)."""
+        super().reset(seed=seed)
         if seed is not None:
             self.seed = int(seed)
         if options:
@@ -323,7 +366,7 @@ class FacilityEnv:
         self._obs_ghi = np.asarray(self._ghi)[i_obs].tolist()
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
-        return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
+        return obs, {"zone_ids": list(self.zone_ids), "param_notes": copy.deepcopy(self.param_notes)}
 
     def _initial_outputs(self) -> NDArray:
         out = np.zeros((self.n_zones, len(OUTPUT_NAMES)))
