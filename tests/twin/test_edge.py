@@ -283,7 +283,7 @@ def test_build_agent_from_a_facility_spec(tmp_path: Path) -> None:
 
 
 def test_benchmark_reports_cpu_per_wall_second() -> None:
-    from twin.edge.bench import run_benchmark
+    from twin.edge.workload import run_benchmark
 
     r = run_benchmark(seconds=1.0, n_agents=2, zones_per_agent=3)
     assert r["n_agents"] == 2 and r["points_per_agent"] == 180  # 3 zones x 60 Table I points

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from twin.fleetgen.bench import run_benchmark
+from fleet.bench import run_benchmark
 
 DEMO = Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml"
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from twin.physics.bench import run_benchmark
+from twin.physics.workload import run_benchmark
 
 
 def test_quick_benchmark_reports_consistent_figures() -> None:

@@ -24,7 +24,7 @@ from twin.physics import (
     initial_state,
     simulate,
 )
-from twin.physics.bench import _actions, _weather
+from twin.physics.workload import _actions, _weather
 from twin.physics.facility import params_from_facility
 from twin.spec import load_facility
 from twin.spec.load import DATA_DIR

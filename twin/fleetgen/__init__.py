@@ -3,7 +3,7 @@ values from the twin: :mod:`twin.sensors.truth`).
 
 - :mod:`twin.fleetgen.generate`: one facility's MCAP file (:func:`generate_facility`) and a whole
   fleet on a process pool (:func:`generate_fleet`).
-- :mod:`twin.fleetgen.bench`: ``canopy bench fleet``.
+``canopy bench fleet`` is :mod:`fleet.bench` (it also runs the edge agents' workload).
 
 See ``docs/fleet.md``.
 """

@@ -1,4 +1,5 @@
-"""Throughput and size benchmark of the telemetry format (not a test; prints figures).
+"""Throughput and size benchmark of the telemetry format (not a test; prints figures):
+``canopy bench telemetry`` (:func:`bench`).
 
 ``python -m twin.telemetry.bench [--zones 20 --points 60 --hours 6]`` writes a demo-sized
 file (default 20 zones × 60 points × 1 Hz × 6 h = 25.9 M point values), then measures:
@@ -7,7 +8,8 @@ file (default 20 zones × 60 points × 1 Hz × 6 h = 25.9 M point values), then 
 * ``read_points_per_s``: :meth:`TelemetryFile.read_zones` for all zones (chunk index seek,
   CRC check, zstd, vectorised gather and decode);
 * ``mcap_lib_read_points_per_s``: the mcap library's ``iter_messages`` (CRCs validated) plus
-  :func:`decode_many` per zone, the baseline issue #6 compares its ingest against;
+  :func:`decode_many` per zone, the baseline the cloud ingest's throughput is compared against
+  (``canopy bench ingest``);
 * ``bytes_per_point``: file size / number of point values;
 * ``validate_s``: :func:`check_file` over the whole file.
 
@@ -26,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import typer
 
 from twin.telemetry.reader import open_telemetry
 from twin.telemetry.schema import PointInfo, decode_many
@@ -120,6 +123,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     print(json.dumps(run_benchmark(zones=a.zones, points=a.points, hours=a.hours, seed=a.seed), indent=1))
+
+
+def bench(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    hours: float = typer.Option(6.0, help="simulated hours of the demo-sized file (20 zones x 60 points at 1 Hz)"),
+) -> None:
+    """MCAP telemetry write and read/decode speed and bytes per point (``canopy bench telemetry``)."""
+    from twin.figures import emit
+
+    emit("canopy bench telemetry", run_benchmark(hours=hours), json_out=json_out)
 
 
 if __name__ == "__main__":

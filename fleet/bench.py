@@ -1,8 +1,8 @@
 """``canopy bench fleet``: generating the paper fleet's telemetry, and the live agents' CPU.
 
-Issue #5 targets: one simulated day of the whole paper fleet (``datasets/fleets/paper-fleet.toml``)
+Targets: one simulated day of the whole paper fleet (``datasets/fleets/paper-fleet.toml``)
 at 1 s sampling in at most 10 minutes on 2 cores; 30 live agents at 1 Hz with 1,800 points each
-on at most one core (:func:`twin.edge.bench.run_benchmark`).
+on at most one core (:func:`twin.edge.workload.run_benchmark`).
 
 ``paper_fleet_day_wall_s`` is reported only when the whole fleet was generated for exactly one
 day; a run of a subset (``--facilities N``: the first N facilities) or of other ``--days`` reports
@@ -20,7 +20,7 @@ from typing import Any
 
 import typer
 
-PAPER_FLEET = Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "paper-fleet.toml"
+PAPER_FLEET = Path(__file__).resolve().parents[1] / "datasets" / "fleets" / "paper-fleet.toml"
 
 
 def run_benchmark(*, days: float = 1.0, facilities: int = 0, workers: int = 2, edge_seconds: float = 10.0,
@@ -28,8 +28,8 @@ def run_benchmark(*, days: float = 1.0, facilities: int = 0, workers: int = 2, e
     """Generate ``days`` of the fleet (the first ``facilities`` facilities; 0 = all) with
     ``workers`` processes into a temporary folder and measure it; then the live-agent benchmark
     for ``edge_seconds`` (0 = skip). See the module docstring for the figures."""
-    from twin.spec.fleet import load_fleet
     from twin.fleetgen.generate import generate_fleet
+    from twin.spec.fleet import load_fleet
 
     fl = load_fleet(fleet_path)
     ids = [e.id for e in fl.entries]
@@ -62,7 +62,7 @@ def run_benchmark(*, days: float = 1.0, facilities: int = 0, workers: int = 2, e
                          for r in res],
     }
     if edge_seconds > 0:
-        from twin.edge.bench import run_benchmark as edge_bench
+        from twin.edge.workload import run_benchmark as edge_bench
 
         e = edge_bench(seconds=edge_seconds)
         fig["live_agents_cpu_cores"] = e["live_agents_cpu_cores"]
@@ -82,7 +82,7 @@ def bench(
 ) -> None:
     """Paper-fleet telemetry generation (target: 1 day of the whole fleet at 1 s in <= 10 min on
     2 cores) and live-agent CPU (target: 30 agents x 1,800 points at 1 Hz on <= 1 core)."""
-    from twin.bench_cli import emit
+    from twin.figures import emit
 
     fig = run_benchmark(days=days, facilities=facilities, workers=workers, edge_seconds=edge_seconds,
                         show_progress=not json_out)

@@ -1,4 +1,5 @@
-"""Speed benchmark of the zone physics kernel (issue #3, "Speed").
+"""Speed workload of the zone physics kernel (the kernel figures of ``canopy bench twin``,
+:func:`twin.sim.bench.twin`).
 
 Case 1: a 30-zone facility, 30 simulated days at the 10 s step, every piece of equipment
 commanded (seeded random fractions, a new command every 5 min), diurnal weather and sun,
