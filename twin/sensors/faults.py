@@ -13,9 +13,10 @@ equipment and process faults (no points; exposed to the physics as series by :fu
     a multiplier on delivered irrigation volume (clogged emitters < 1, leak > 1: an abnormal
     dry-back); ``door_open`` and ``equipment_trip`` windows as boolean event series.
 
-A window is ``start_ns <= t < end_ns`` [ns]. Labels are plain dicts (:meth:`Fault.to_dict`)
-or :class:`twin.telemetry.schema.FaultLabel` (:meth:`Fault.to_label`) for the ``/faults``
-channel. Parameter keys carry their unit.
+A window is ``start_ns <= t < end_ns`` [ns]. A :class:`Fault` is the telemetry's fault record
+(:class:`twin.telemetry.schema.FaultLabel`, the ``/faults`` channel) with the simulation's rules;
+labels are plain dicts (:meth:`Fault.to_dict`) or the plain record (:meth:`Fault.to_label`).
+Parameter keys carry their unit.
 
 The default rates and durations in :class:`FaultRates` are our assumptions for a plausible
 synthetic fleet; the paper reports only that sensor drift was the dominant operational
@@ -47,30 +48,17 @@ NS_PER_S = 1_000_000_000
 NS_PER_DAY = 86_400 * NS_PER_S
 
 
-@dataclass(frozen=True)
-class Fault:
-    """One injected fault and its ground truth.
+@dataclass(frozen=True, slots=True)
+class Fault(FaultLabel):
+    """One injected fault and its ground truth: the telemetry's fault record
+    (:class:`twin.telemetry.schema.FaultLabel`: ``fault_id``, ``kind``, ``start_ns``, ``end_ns``,
+    ``zone_id``, ``points``, ``params``) with the simulation's rules.
 
-    Parameters
-    ----------
-    fault_id : str
-    kind : FaultKind
-    zone_id : str
-    start_ns, end_ns : int
-        Window ``start_ns <= t < end_ns`` [ns since the Unix epoch].
-    points : tuple of str
-        Affected point names (empty for equipment/process faults).
-    params : dict
-        Kind-specific parameters, units in the key names.
+    Rules on top of the record's: ``kind`` is a :data:`FaultKind`, the window
+    ``start_ns <= t < end_ns`` [ns since the Unix epoch] is not empty, sensor faults name their
+    points and equipment/process faults none (:class:`twin.errors.DomainError`). Times are stored
+    as Python ints; ``params`` are kind-specific, units in the key names.
     """
-
-    fault_id: str
-    kind: str
-    zone_id: str
-    start_ns: int
-    end_ns: int
-    points: tuple[str, ...] = ()
-    params: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind not in get_args(FaultKind):
@@ -85,7 +73,9 @@ class Fault:
                 f"fault {self.fault_id!r} ({self.kind}): expected points for sensor faults and "
                 f"none for equipment/process faults, found {list(self.points)}"
             )
-        object.__setattr__(self, "points", tuple(self.points))
+        object.__setattr__(self, "start_ns", int(self.start_ns))
+        object.__setattr__(self, "end_ns", int(self.end_ns))
+        FaultLabel.__post_init__(self)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready label: fault_id, kind, zone_id, start_ns, end_ns, points, params."""
@@ -96,11 +86,10 @@ class Fault:
         }
 
     def to_label(self) -> FaultLabel:
-        """The label as written on the telemetry ``/faults`` channel."""
+        """The plain record as written on the telemetry ``/faults`` channel."""
         return FaultLabel(
-            fault_id=self.fault_id, kind=self.kind, start_ns=int(self.start_ns),
-            end_ns=int(self.end_ns), zone_id=self.zone_id, points=self.points,
-            params=dict(self.params),
+            fault_id=self.fault_id, kind=self.kind, start_ns=self.start_ns, end_ns=self.end_ns,
+            zone_id=self.zone_id, points=self.points, params=dict(self.params),
         )
 
 
