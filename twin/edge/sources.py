@@ -29,8 +29,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import SimulationError
-from twin.physics.facility import params_from_facility
-from twin.sim.controlled import ControlledTwin
 from twin.spec.recipe import Recipe, _es_kpa
 from twin.spec.sensors import SensorPoint
 
@@ -109,6 +107,10 @@ class TwinSource:
     """
 
     def __init__(self, facility, *, t0_ns: int, seed: int = 0, episode_days: float = 1.0) -> None:
+        # the twin's stack (physics kernel, controllers) is imported when a twin source is built:
+        # agents driven by other sources, and importing twin.edge, do without it
+        from twin.physics.facility import params_from_facility
+
         if not episode_days * 86_400.0 >= TWIN_BLOCK_S:
             raise SimulationError(f"episode_days: expected >= {TWIN_BLOCK_S / 86_400:.4f}, found {episode_days}")
         self.facility = facility
@@ -125,11 +127,13 @@ class TwinSource:
         self._block_t: np.ndarray | None = None
         self._block: dict[str, NDArray[np.float64]] = {}
         self._episode_end_s = -np.inf
-        self._twin: ControlledTwin | None = None
+        self._twin = None
         self._start_episode(self._t0_s, initial=None)
 
     # ------------------------------------------------------------------ twin
     def _start_episode(self, start_s: float, *, initial: dict | None) -> None:
+        from twin.sim.controlled import ControlledTwin
+
         # the controller is kept across episodes: its loop state carries on
         policy = None if self._twin is None else self._twin.policy
         self._twin = ControlledTwin(self.facility, start_s=start_s, days=self.episode_days, seed=self.seed,
