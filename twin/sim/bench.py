@@ -37,8 +37,8 @@ CONTROL_PERIOD_S = 60.0
 
 
 def _run(spec, *, days: float, controller: str, seed: int) -> dict:
-    from twin.sim import FacilityEnv
     from twin.control.select import make_policy
+    from twin.sim import FacilityEnv
     from twin.sim.runner import run_episode
 
     t0 = time.perf_counter()
