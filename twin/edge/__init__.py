@@ -5,12 +5,12 @@ See ``docs/edge.md`` for payloads and buffer policy; the key space is
 """
 
 from twin.edge.agent import EdgeAgent, MultiAgentLauncher, SampleSource
-from twin.edge.buffer import BufferError, RollingBuffer
+from twin.edge.buffer import EdgeBufferError, RollingBuffer
 from twin.edge.cli import build_agent, run_agent_cli
 from twin.edge.guardrails import Guardrails, RecipeDecision, check_recipe
 from twin.edge.sources import DiurnalSource
 
 __all__ = [
-    "BufferError", "DiurnalSource", "EdgeAgent", "Guardrails", "MultiAgentLauncher",
+    "DiurnalSource", "EdgeAgent", "EdgeBufferError", "Guardrails", "MultiAgentLauncher",
     "RecipeDecision", "RollingBuffer", "SampleSource", "build_agent", "check_recipe", "run_agent_cli",
 ]
