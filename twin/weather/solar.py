@@ -1,8 +1,18 @@
-"""Sun position and clear-sky irradiance.
+"""Sun position, clear-sky irradiance and the split of GHI into direct and diffuse.
 
 Sun position follows the NOAA Solar Calculator equations, which implement the low-precision
 algorithms of Meeus [1]_ (accuracy about 0.01° for 1800-2100; refraction not applied, so the
-zenith is the geometric one). Clear-sky global horizontal irradiance is the Haurwitz model [2]_.
+zenith is the geometric one). It is kept here rather than taken from
+:func:`pvlib.solarposition.get_solarposition` because pvlib is measurably slower on the paths
+that call it (docs/weather.md, "Sun position", has the figures): the environment asks for one
+time per light period, where pvlib's pandas round trip costs 3.2 ms a call (``nrel_numpy``;
+1.1 ms ``ephemeris``) against 0.09 ms here, and ``nrel_numba`` compiles for about 4 s in every
+process; pvlib also gives no declination, which the weather generator needs. The tests check
+these values against pvlib's NREL SPA.
+
+Clear-sky global horizontal irradiance is the Haurwitz model [2]_
+(:func:`pvlib.clearsky.haurwitz`); the split of GHI into DNI and DHI is the Erbs et al.
+correlation [3]_ (:func:`pvlib.irradiance.erbs`).
 
 References
 ----------
@@ -12,13 +22,18 @@ References
    (1945) 154-166; GHI_cs = 1098 cos(z) exp(-0.059 / cos(z)) [W/m²], in the form given by
    M. Reno, C. Hansen, J. Stein, "Global Horizontal Irradiance Clear Sky Models: Implementation
    and Analysis", Sandia report SAND2012-2389, 2012.
+.. [3] D. G. Erbs, S. A. Klein, J. A. Duffie, "Estimation of the diffuse radiation fraction for
+   hourly, daily and monthly-average global radiation", Solar Energy 28(4) (1982) 293-302.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime, timezone
 
 import numpy as np
+import pandas as pd
+import pvlib
 from numpy.typing import ArrayLike, NDArray
 
 _DEG = np.pi / 180.0
@@ -125,9 +140,22 @@ def sunrise_solar_h(*, latitude_deg: float, declination_deg: ArrayLike) -> NDArr
 
 
 def clear_sky_ghi(zenith_deg: ArrayLike) -> NDArray[np.float64]:
-    """Haurwitz clear-sky global horizontal irradiance [W/m²] [2]; 0 with the sun down."""
-    cosz = np.cos(np.asarray(zenith_deg, dtype=float) * _DEG)
-    out = np.zeros_like(cosz)
-    up = cosz > 0.0
-    out[up] = 1098.0 * cosz[up] * np.exp(-0.059 / cosz[up])
-    return out
+    """Haurwitz clear-sky global horizontal irradiance [W/m²] [2] (:func:`pvlib.clearsky.haurwitz`,
+    here of the geometric zenith); 0 with the sun down."""
+    z = np.asarray(zenith_deg, dtype=float)
+    ghi = pvlib.clearsky.haurwitz(pd.Series(z.ravel()))["ghi"].to_numpy()
+    return ghi.reshape(z.shape)
+
+
+def diffuse_split(ghi_w_m2: float, zenith_deg: float, t_s: float) -> tuple[float, float]:
+    """Split GHI into DNI and DHI [W/m²] with the Erbs et al. correlation [3]
+    (:func:`pvlib.irradiance.erbs`, its defaults: cos z floored at 0.065, all diffuse beyond
+    87° zenith, Spencer's extraterrestrial irradiance on the UTC day of year of ``t_s``).
+
+    Clearness index ``kt = GHI / (I0 cos z)``; diffuse fraction ``1 - 0.09 kt`` for kt <= 0.22,
+    ``0.9511 - 0.1604 kt + 4.388 kt² - 16.638 kt³ + 12.336 kt⁴`` for kt <= 0.80, else 0.165.
+    Returns ``(dni, dhi)``; GHI = DHI + DNI cos z.
+    """
+    doy = datetime.fromtimestamp(t_s, tz=timezone.utc).timetuple().tm_yday
+    out = pvlib.irradiance.erbs(float(ghi_w_m2), float(zenith_deg), doy)
+    return float(out["dni"]), float(out["dhi"])
