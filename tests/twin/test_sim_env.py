@@ -8,9 +8,9 @@ import pytest
 from twin.errors import SimulationError, SpecError
 from twin.physics import ACTION_NAMES
 from twin.sim import Disturbance, FacilityEnv
-from twin.sim.env import _erbs
 from twin.sim.runner import ActionSeries, ConstantPolicy, OpenLoopPolicy, read_parquet, run_episode, write_parquet
 from twin.spec.load import DATA_DIR, load_facility
+from twin.weather.solar import diffuse_split
 
 A = {n: i for i, n in enumerate(ACTION_NAMES)}
 SMALL = load_facility(DATA_DIR / "small-indoor-farm.toml")
@@ -171,7 +171,7 @@ def test_erbs_split_matches_pvlib(ghi, zenith, doy):
     import pvlib
 
     t_s = 1735689600.0 + (doy - 1) * 86400.0  # 2025-01-01 + doy
-    dni, dhi = _erbs(ghi, zenith, t_s)
+    dni, dhi = diffuse_split(ghi, zenith, t_s)
     ref = pvlib.irradiance.erbs(ghi, zenith, doy)
     assert dhi == pytest.approx(float(ref["dhi"]), rel=0.01, abs=1.0)
     assert dni == pytest.approx(float(ref["dni"]), rel=0.01, abs=1.0)

@@ -37,7 +37,7 @@ from twin.errors import SimulationError, SpecError
 from twin.physics import ACTION_NAMES, OUTPUT_NAMES, PARAM_NAMES, ZoneModel, ZoneWeather, initial_state
 from twin.physics.facility import params_from_facility
 from twin.weather.series import WeatherSeries, to_epoch_s
-from twin.weather.solar import sun_position
+from twin.weather.solar import diffuse_split, sun_position
 
 __all__ = ["Disturbance", "FacilityEnv", "RewardWeights", "N_ACTIONS"]
 
@@ -442,7 +442,7 @@ class FacilityEnv:
                               longitude_deg=self.facility.location.longitude_deg)
             zen, azi = float(sp.zenith_deg[0]), float(sp.azimuth_deg[0])
             ghi = float(np.mean(self._ghi[i0:i0 + self.steps_per_control]))
-            dni, dhi = _erbs(ghi, zen, t_mid)
+            dni, dhi = diffuse_split(ghi, zen, t_mid)
             if dni + dhi > 0.0:
                 res = self._light.compute(zenith_deg=zen, azimuth_deg=azi, dni_w_m2=dni, dhi_w_m2=dhi)
                 self._light_now = res.transmitted_w_m2[self._scene_order]
@@ -541,33 +541,3 @@ class FacilityEnv:
     def flows(self) -> dict[str, NDArray]:
         """Flow accumulators of the physics (per zone), for budgets."""
         return {k: v[0] for k, v in self._model.flows().items()}
-
-
-#: Solar constant [W/m²] used by Erbs et al. (1982) with Spencer's eccentricity correction.
-SOLAR_CONSTANT_W_M2 = 1367.0
-
-
-def _erbs(ghi_w_m2: float, zenith_deg: float, t_s: float) -> tuple[float, float]:
-    """Split GHI into DNI and DHI [W/m²] with the Erbs et al. (1982) diffuse-fraction correlation.
-
-    Clearness index ``kt = GHI / (I0 cos z)``; diffuse fraction ``1 - 0.09 kt`` for kt <= 0.22,
-    ``0.9511 - 0.1604 kt + 4.388 kt² - 16.638 kt³ + 12.336 kt⁴`` for kt <= 0.80, else 0.165.
-    Erbs, D. G., Klein, S. A., Duffie, J. A., "Estimation of the diffuse radiation fraction for
-    hourly, daily and monthly-average global radiation", Solar Energy 28(4), 293-302, 1982.
-    The tests compare this with ``pvlib.irradiance.erbs``.
-    """
-    cosz = math.cos(math.radians(zenith_deg))
-    if ghi_w_m2 <= 0.0 or cosz <= 0.0:
-        return 0.0, max(ghi_w_m2, 0.0)
-    doy = datetime.fromtimestamp(t_s, tz=timezone.utc).timetuple().tm_yday
-    i0 = SOLAR_CONSTANT_W_M2 * (1.0 + 0.033 * math.cos(2.0 * math.pi * doy / 365.0))
-    kt = min(max(ghi_w_m2 / (i0 * max(cosz, 0.065)), 0.0), 1.0)
-    if kt <= 0.22:
-        df = 1.0 - 0.09 * kt
-    elif kt <= 0.80:
-        df = 0.9511 - 0.1604 * kt + 4.388 * kt**2 - 16.638 * kt**3 + 12.336 * kt**4
-    else:
-        df = 0.165
-    dhi = df * ghi_w_m2
-    dni = max((ghi_w_m2 - dhi) / cosz, 0.0) if zenith_deg < 87.0 else 0.0
-    return dni, dhi
