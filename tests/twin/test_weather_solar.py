@@ -55,3 +55,26 @@ def test_haurwitz_matches_pvlib():
     ref = pvlib.clearsky.haurwitz(pd.Series(z))["ghi"].to_numpy()
     assert np.allclose(clear_sky_ghi(z), ref, atol=1e-6)
     assert np.all(clear_sky_ghi(z[z >= 90]) == 0.0)
+
+
+@pytest.mark.parametrize("ghi, zenith, doy", [(800, 30, 180), (300, 60, 10), (50, 80, 100), (120, 45, 300)])
+def test_diffuse_split_follows_the_published_erbs_correlation(ghi, zenith, doy):
+    """Erbs, Klein & Duffie (1982), Solar Energy 28(4) 293-302, eq. 1: the diffuse fraction as a
+    function of the clearness index, written out here from the paper (not from pvlib)."""
+    from twin.weather.solar import diffuse_split
+
+    t_s = 1735689600.0 + (doy - 1) * 86400.0  # 2025-01-01 + doy - 1, UTC
+    dni, dhi = diffuse_split(ghi, zenith, t_s)
+    cosz = np.cos(np.radians(zenith))
+    # extraterrestrial normal irradiance, Duffie & Beckman eq. 1.4.1a (solar constant 1367 W/m²)
+    i0 = 1367.0 * (1 + 0.033 * np.cos(2 * np.pi * doy / 365))
+    kt = ghi / (i0 * cosz)
+    if kt <= 0.22:
+        fd = 1 - 0.09 * kt
+    elif kt <= 0.80:
+        fd = 0.9511 - 0.1604 * kt + 4.388 * kt**2 - 16.638 * kt**3 + 12.336 * kt**4
+    else:
+        fd = 0.165
+    # the two extraterrestrial formulas differ by < 0.3 %, which moves kt and so fd by < 1 %
+    assert dhi / ghi == pytest.approx(fd, rel=0.01)
+    assert dhi + dni * cosz == pytest.approx(ghi, rel=1e-9)
