@@ -1,4 +1,4 @@
-"""User errors and "nothing was done" through the installed ``canopy`` script (issue 11, items 2 and 6).
+"""User errors and "nothing was done" through the installed ``canopy`` script.
 
 Each case runs the console script as a user does and checks the exit status, that the message is
 one short line naming the setting, the value and what is allowed, and that no traceback shows.

@@ -101,7 +101,7 @@ FLEET_IDS = ["demo-fl-lettuce", "demo-mi-greenhouse", "demo-nv-flower", "demo-oh
 
 
 def _check_ingest(out: str, cwd: Path) -> None:
-    # before issue 11 every file was rejected as an unknown facility
+    # the fleet's facilities are registered by the README's own commands (else: unknown facility)
     assert sorted(p.stem for p in (cwd / "fleet").glob("*.mcap")) == FLEET_IDS
     assert "4 of 4 files ingested or already present, 0 rejected" in out, out[-3000:]
     for fid in FLEET_IDS:
@@ -132,7 +132,7 @@ def _check_simulate(out: str, cwd: Path) -> None:
 
 def _check_replay(out: str, cwd: Path) -> None:
     """The open-loop replay of the recorded actuator columns on the same weather file reproduces
-    the recorded run (the simulate output is replayable, issue 11 item 9)."""
+    the recorded run (the simulate output is replayable)."""
     from twin.sim.runner import read_parquet
 
     run, _ = read_parquet(cwd / "farm.parquet")

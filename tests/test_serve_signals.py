@@ -1,5 +1,5 @@
 """``canopy serve`` on the embedded default stops the embedded PostgreSQL on Ctrl-C and SIGTERM, and
-leaves running a server it did not start (issue 11, item 5).
+leaves running a server it did not start.
 
 Each test has its own ``CANOPY_HOME`` (a temporary folder), so its own embedded server.
 """

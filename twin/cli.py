@@ -21,7 +21,7 @@ def vpd(
     at_t_c: list[float] = typer.Option([], "--same-vpd-at", help="temperatures [°C] at which to print the RH keeping this VPD"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Vapour pressure deficit of an air state (paper eqs. 1-3) and the RH that keeps it at other temperatures (eq. 5; the issues call it eq. 7)."""
+    """Vapour pressure deficit of an air state (paper eqs. 1-3) and the RH that keeps it at other temperatures (eq. 5 of the compiled paper)."""
     from . import psychro
 
     out = {

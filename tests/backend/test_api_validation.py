@@ -1,4 +1,4 @@
-"""HTTP validation (issue 11, item 7): ids beyond the integer range, reversed coverage windows,
+"""HTTP validation: ids beyond the integer range, reversed coverage windows,
 self-hosted API docs, and form uploads to the raw-bytes endpoint; against a real PostgreSQL server."""
 
 from __future__ import annotations

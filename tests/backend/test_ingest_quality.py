@@ -1,4 +1,4 @@
-"""Server-side data-quality checks (issue 11 item 8): closed-form unit cases for every check,
+"""Server-side data-quality checks: closed-form unit cases for every check,
 episodes across batch boundaries, and the user's path on a generated fleet file with injected
 faults: ``canopy ingest FILE`` then ``GET /api/v1/facilities/{id}/events`` (recall against the
 fault labels, precision on the same facility without faults, no duplicates on re-ingest)."""

@@ -1,4 +1,4 @@
-"""Fleet files: the shipped fleets meet issue #5's shape, and bad entries fail naming entry and field."""
+"""Fleet files: the shipped fleets have the paper fleet's shape, and bad entries fail naming entry and field."""
 
 from __future__ import annotations
 

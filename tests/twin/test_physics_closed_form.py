@@ -1,4 +1,4 @@
-"""Zone kernel against closed-form solutions (issue #3, "Validation")."""
+"""Zone kernel against closed-form solutions (independent references, docs/physics.md)."""
 
 from __future__ import annotations
 

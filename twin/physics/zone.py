@@ -32,7 +32,8 @@ from twin.physics.params import Adjacency, ZoneParams
 
 __all__ = ["ZoneWeather", "ZoneModel", "SimResult", "simulate", "initial_state", "DEFAULT_DT_S"]
 
-#: Physics time step [s] (issue #3).
+#: Physics time step [s]: 10 s resolves the fastest lumped state (zone air, time constant of
+#: minutes) with the explicit integrator and matches the 10 s telemetry of the edge tier.
 DEFAULT_DT_S: float = 10.0
 N_ACTIONS = len(ACTIONS)
 

@@ -17,7 +17,8 @@ from twin.physics.facility import params_from_facility
 from twin.sim.env import FacilityEnv
 from twin.sim.runner import ConstantPolicy, run_episode
 
-#: Largest budget residual accepted, as a fraction of the budget's throughput (issue #3: 0.1 %).
+#: Largest budget residual accepted, as a fraction of the budget's throughput (0.1 %: energy and mass balances must close to
+#: within a tenth of a percent, well below any sensor's accuracy).
 BUDGET_TOLERANCE = 1e-3
 
 

@@ -180,7 +180,7 @@ class FacilityEnv(gym.Env):
     seed : int
         Seed of the generated weather and forecast errors; the run is deterministic for a seed.
     dt_s : float
-        Physics step [s] (10 s, issue #3).
+        Physics step [s] (10 s, ``twin.physics.zone.DEFAULT_DT_S``).
     control_period_s : float
         Time one :meth:`step` advances [s]; a multiple of ``dt_s``.
     record_every_s : float, optional
