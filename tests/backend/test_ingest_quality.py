@@ -1,4 +1,4 @@
-"""Server-side data-quality checks (issue 11 item 8): closed-form unit cases for every check,
+"""Server-side data-quality checks: closed-form unit cases for every check,
 episodes across batch boundaries, and the user's path on a generated fleet file with injected
 faults: ``canopy ingest FILE`` then ``GET /api/v1/facilities/{id}/events`` (recall against the
 fault labels, precision on the same facility without faults, no duplicates on re-ingest)."""
@@ -248,7 +248,8 @@ def own_partitions(committed_engine):
 
 @pytest.fixture(scope="module")
 def fleet_files(tmp_path_factory):
-    from twin.fleetgen import generate_facility, load_fleet
+    from twin.fleetgen import generate_facility
+    from twin.spec.fleet import load_fleet
     from twin.sensors import FaultRates
 
     entry = load_fleet(Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml").entry(

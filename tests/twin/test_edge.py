@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from twin.edge import (
-    BufferError,
     EdgeAgent,
+    EdgeBufferError,
     Guardrails,
     MultiAgentLauncher,
     RollingBuffer,
@@ -145,12 +145,12 @@ def test_restart_adopts_segments_and_continues_sequences(tmp_path: Path) -> None
 
 
 def test_buffer_argument_checks(tmp_path: Path) -> None:
-    with pytest.raises(BufferError, match="max_bytes: expected >="):
+    with pytest.raises(EdgeBufferError, match="max_bytes: expected >="):
         RollingBuffer(tmp_path, facility_id="f", zones={"z": catalogue(2)}, max_bytes=100)
-    with pytest.raises(BufferError, match="segment_bytes: expected within"):
+    with pytest.raises(EdgeBufferError, match="segment_bytes: expected within"):
         RollingBuffer(tmp_path, facility_id="f", zones={"z": catalogue(2)}, max_bytes=1 << 20, segment_bytes=1 << 20)
     b = RollingBuffer(tmp_path, facility_id="f", zones={"z": catalogue(2)}, max_bytes=1 << 20)
-    with pytest.raises(BufferError, match="zone 'q': expected one of"):
+    with pytest.raises(EdgeBufferError, match="zone 'q': expected one of"):
         list(b.query(zone="q"))
 
 
@@ -283,7 +283,7 @@ def test_build_agent_from_a_facility_spec(tmp_path: Path) -> None:
 
 
 def test_benchmark_reports_cpu_per_wall_second() -> None:
-    from twin.edge.bench import run_benchmark
+    from twin.edge.workload import run_benchmark
 
     r = run_benchmark(seconds=1.0, n_agents=2, zones_per_agent=3)
     assert r["n_agents"] == 2 and r["points_per_agent"] == 180  # 3 zones x 60 Table I points
@@ -296,7 +296,7 @@ def test_benchmark_reports_cpu_per_wall_second() -> None:
 
 def test_twin_driven_benchmark_runs_the_fleets_twins_and_times_their_physics() -> None:
     from twin.edge.bench import run_twin_benchmark
-    from twin.fleetgen.fleet import load_fleet
+    from twin.spec.fleet import load_fleet
     from twin.spec.load import DATA_DIR
 
     fl = load_fleet(DATA_DIR.parent / "fleets" / "demo-fleet.toml")

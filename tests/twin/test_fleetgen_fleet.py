@@ -1,4 +1,4 @@
-"""Fleet files: the shipped fleets meet issue #5's shape, and bad entries fail naming entry and field."""
+"""Fleet files: the shipped fleets have the paper fleet's shape, and bad entries fail naming entry and field."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from twin.errors import SpecError
-from twin.fleetgen.fleet import STATION_CLIMATE_ZONE, facility_seed, load_fleet
+from twin.spec.fleet import STATION_CLIMATE_ZONE, facility_seed, load_fleet
 
 FLEETS = Path(__file__).resolve().parents[2] / "datasets" / "fleets"
 FAC = (FLEETS.parent / "facilities").resolve()

@@ -21,11 +21,15 @@ against it; the policies' per-period arithmetic is compiled (:mod:`twin.control.
 * :mod:`twin.control.recipe_runtime` - stage schedule and IF/THEN/ELSE rules of the recipes
 * :mod:`twin.control.precool` - predictive pre-cooling / load shifting (forecast + tariff)
 * :mod:`twin.control.policies` - baseline and cascade zone policies for the twin
-* :mod:`twin.control.study` - the before/after study (``canopy bench control``)
+* :mod:`twin.control.select` - choosing a controller for the twin (by name, a generated facility's)
+* :mod:`twin.control.replay` - open-loop replay of recorded actuator signals
+
+The before/after study runs the simulation and so sits above control: :mod:`twin.sim.study`
+(``canopy bench control``).
 
 Action arrays are indexed with :mod:`twin.physics.layout`'s ``A_*`` columns; the zone physics
-itself runs only when loops are tuned or equipment is read from a facility. ``study`` is used
-through its module (``from twin.control.study import run_study``).
+itself runs only when loops are tuned or equipment is read from a facility. ``select`` and
+``replay`` are used through their modules.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A facility twin as a Gymnasium-style environment.
+"""A facility twin as a Gymnasium environment.
 
 :class:`FacilityEnv` couples the pieces of the twin for one facility:
 
@@ -11,25 +11,33 @@
   (:class:`twin.scene.light.LightModel`) every ``light_period_s``,
 - disturbances (door-open, equipment trip) injected at known times, for recovery-time studies.
 
-The interface follows Gymnasium: ``reset(*, seed, options) -> (obs, info)`` and
+:class:`FacilityEnv` is a :class:`gymnasium.Env`: ``reset(*, seed, options) -> (obs, info)`` and
 ``step(action) -> (obs, reward, terminated, truncated, info)``. Actions are an array of shape
-``(n_zones, 10)`` of fractions in [0, 1] in the order of :data:`twin.physics.ACTION_NAMES`.
-Observations are a dict of numpy arrays (per zone) and floats (site-wide). The reward is the
+``(n_zones, 10)`` of fractions in [0, 1] in the order of :data:`twin.physics.ACTION_NAMES`
+(``action_space``: a :class:`gymnasium.spaces.Box`). Observations are a dict of numpy arrays
+(per zone) and Python scalars (site-wide); ``observation_space`` is the matching
+:class:`gymnasium.spaces.Dict` (:func:`observation_space`: a :class:`~gymnasium.spaces.Box` per
+quantity, :class:`~gymnasium.spaces.Discrete` for ``weekday`` and ``month``). The reward is the
 paper's eq. 14 multi-objective reward (VPD tracking, energy cost, switching, constraint violation).
-
-Gymnasium itself is not imported: the observation is a dict of variable-size arrays that its
-``spaces`` would only restate; :func:`twin.sim.check.check_twin` is the checker.
+The environment's randomness (generated weather, forecast errors) follows its ``seed``;
+``reset(seed=...)`` also seeds :attr:`gymnasium.Env.np_random`. A test runs
+:func:`gymnasium.utils.env_checker.check_env` on it; :func:`twin.sim.check.check_twin` checks
+the physics.
 """
 
 from __future__ import annotations
 
+import copy
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Literal
 from zoneinfo import ZoneInfo
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from twin import psychro
@@ -37,9 +45,9 @@ from twin.errors import SimulationError, SpecError
 from twin.physics import ACTION_NAMES, OUTPUT_NAMES, PARAM_NAMES, ZoneModel, ZoneWeather, initial_state
 from twin.physics.facility import params_from_facility
 from twin.weather.series import WeatherSeries, to_epoch_s
-from twin.weather.solar import sun_position
+from twin.weather.solar import diffuse_split, sun_position
 
-__all__ = ["Disturbance", "FacilityEnv", "RewardWeights", "N_ACTIONS"]
+__all__ = ["Disturbance", "FacilityEnv", "RewardWeights", "N_ACTIONS", "observation_space"]
 
 N_ACTIONS = len(ACTION_NAMES)
 _A = {n: i for i, n in enumerate(ACTION_NAMES)}
@@ -52,6 +60,38 @@ _OBS = ("t_air_c", "rh_pct", "co2_ppm", "t_leaf_c", "vpd_air_kpa", "vpd_leaf_kpa
         "ppfd_umol_m2_s")
 _OBS_IDX = np.array([_O[n] for n in _OBS])
 _SUM, _MAX = np.add.reduce, np.maximum.reduce
+
+#: Bounds of the per-zone observations, in their units: the physical domain where one exists
+#: (fractions, non-negative quantities), the validity range of the psychrometrics for
+#: temperatures (:data:`twin.psychro.T_MIN_C` .. :data:`~twin.psychro.T_MAX_C`), |VPD| below the
+#: saturation pressure at its upper end (19.9 kPa at 60 °C), RH up to 150 % (the lumped air node
+#: can briefly hold more vapour than saturation), and ceilings far above any grow room otherwise.
+ZONE_OBS_BOUNDS: dict[str, tuple[float, float]] = {
+    "t_air_c": (psychro.T_MIN_C, psychro.T_MAX_C), "rh_pct": (0.0, 150.0), "co2_ppm": (0.0, 100_000.0),
+    "t_leaf_c": (psychro.T_MIN_C, psychro.T_MAX_C), "vpd_air_kpa": (-20.0, 20.0),
+    "vpd_leaf_kpa": (-20.0, 20.0), "vwc_m3_m3": (0.0, 1.0), "ec_ds_m": (0.0, 100.0),
+    "ppfd_umol_m2_s": (0.0, 5000.0),
+}
+#: Bounds of the site-wide scalar observations: epoch seconds, local hour, outdoor conditions
+#: (air temperature beyond the recorded extremes, RH, GHI below the solar constant), the
+#: tariff's price [USD/kWh] and the time since the episode start [s].
+SITE_OBS_BOUNDS: dict[str, tuple[float, float]] = {
+    "time_s": (0.0, 1.0e11), "local_hour": (0.0, 24.0), "t_out_c": (-100.0, 100.0),
+    "rh_out_pct": (0.0, 100.0), "ghi_w_m2": (0.0, 1400.0), "price_usd_kwh": (-1000.0, 1000.0),
+    "elapsed_s": (0.0, 1.0e11),
+}
+
+
+def observation_space(n_zones: int) -> spaces.Dict:
+    """The observation space of a facility of ``n_zones`` zones (keys in observation order)."""
+    box = {k: spaces.Box(lo, hi, shape=(n_zones,), dtype=np.float64) for k, (lo, hi) in ZONE_OBS_BOUNDS.items()}
+    site = {k: spaces.Box(lo, hi, shape=(), dtype=np.float64) for k, (lo, hi) in SITE_OBS_BOUNDS.items()}
+    return spaces.Dict(OrderedDict({  # an OrderedDict keeps the observation order (a dict is sorted)
+        **{k: box[k] for k in _OBS},
+        "time_s": site["time_s"], "local_hour": site["local_hour"], "weekday": spaces.Discrete(2),
+        "month": spaces.Discrete(12, start=1), "t_out_c": site["t_out_c"], "rh_out_pct": site["rh_out_pct"],
+        "ghi_w_m2": site["ghi_w_m2"], "price_usd_kwh": site["price_usd_kwh"], "elapsed_s": site["elapsed_s"],
+    }))
 
 
 @dataclass(frozen=True)
@@ -126,7 +166,7 @@ class _Recorder:
         self.k += 1
 
 
-class FacilityEnv:
+class FacilityEnv(gym.Env):
     """The twin of one facility, stepped one control period at a time.
 
     Parameters
@@ -140,7 +180,7 @@ class FacilityEnv:
     seed : int
         Seed of the generated weather and forecast errors; the run is deterministic for a seed.
     dt_s : float
-        Physics step [s] (10 s, issue #3).
+        Physics step [s] (10 s, ``twin.physics.zone.DEFAULT_DT_S``).
     control_period_s : float
         Time one :meth:`step` advances [s]; a multiple of ``dt_s``.
     record_every_s : float, optional
@@ -209,6 +249,8 @@ class FacilityEnv:
         self.zone_ids: list[str] = list(fp.zone_ids)
         self.n_zones = len(self.zone_ids)
         self.action_names = ACTION_NAMES
+        self.action_space = spaces.Box(0.0, 1.0, shape=(self.n_zones, N_ACTIONS), dtype=np.float64)
+        self.observation_space = observation_space(self.n_zones)
         self._params = fp.params
         self._adjacency = fp.adjacency
         self.param_notes = fp.notes
@@ -290,6 +332,7 @@ class FacilityEnv:
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Start a new episode. ``seed`` replaces the constructor's seed (weather, forecast errors)."""
+        super().reset(seed=seed)
         if seed is not None:
             self.seed = int(seed)
         if options:
@@ -323,7 +366,7 @@ class FacilityEnv:
         self._obs_ghi = np.asarray(self._ghi)[i_obs].tolist()
         self._totals = {"cost_usd": 0.0, "energy_kwh": np.zeros(len(_ENERGY))}
         obs = self._observe(self._initial_outputs())
-        return obs, {"zone_ids": self.zone_ids, "param_notes": self.param_notes}
+        return obs, {"zone_ids": list(self.zone_ids), "param_notes": copy.deepcopy(self.param_notes)}
 
     def _initial_outputs(self) -> NDArray:
         out = np.zeros((self.n_zones, len(OUTPUT_NAMES)))
@@ -442,7 +485,7 @@ class FacilityEnv:
                               longitude_deg=self.facility.location.longitude_deg)
             zen, azi = float(sp.zenith_deg[0]), float(sp.azimuth_deg[0])
             ghi = float(np.mean(self._ghi[i0:i0 + self.steps_per_control]))
-            dni, dhi = _erbs(ghi, zen, t_mid)
+            dni, dhi = diffuse_split(ghi, zen, t_mid)
             if dni + dhi > 0.0:
                 res = self._light.compute(zenith_deg=zen, azimuth_deg=azi, dni_w_m2=dni, dhi_w_m2=dhi)
                 self._light_now = res.transmitted_w_m2[self._scene_order]
@@ -541,33 +584,3 @@ class FacilityEnv:
     def flows(self) -> dict[str, NDArray]:
         """Flow accumulators of the physics (per zone), for budgets."""
         return {k: v[0] for k, v in self._model.flows().items()}
-
-
-#: Solar constant [W/m²] used by Erbs et al. (1982) with Spencer's eccentricity correction.
-SOLAR_CONSTANT_W_M2 = 1367.0
-
-
-def _erbs(ghi_w_m2: float, zenith_deg: float, t_s: float) -> tuple[float, float]:
-    """Split GHI into DNI and DHI [W/m²] with the Erbs et al. (1982) diffuse-fraction correlation.
-
-    Clearness index ``kt = GHI / (I0 cos z)``; diffuse fraction ``1 - 0.09 kt`` for kt <= 0.22,
-    ``0.9511 - 0.1604 kt + 4.388 kt² - 16.638 kt³ + 12.336 kt⁴`` for kt <= 0.80, else 0.165.
-    Erbs, D. G., Klein, S. A., Duffie, J. A., "Estimation of the diffuse radiation fraction for
-    hourly, daily and monthly-average global radiation", Solar Energy 28(4), 293-302, 1982.
-    The tests compare this with ``pvlib.irradiance.erbs``.
-    """
-    cosz = math.cos(math.radians(zenith_deg))
-    if ghi_w_m2 <= 0.0 or cosz <= 0.0:
-        return 0.0, max(ghi_w_m2, 0.0)
-    doy = datetime.fromtimestamp(t_s, tz=timezone.utc).timetuple().tm_yday
-    i0 = SOLAR_CONSTANT_W_M2 * (1.0 + 0.033 * math.cos(2.0 * math.pi * doy / 365.0))
-    kt = min(max(ghi_w_m2 / (i0 * max(cosz, 0.065)), 0.0), 1.0)
-    if kt <= 0.22:
-        df = 1.0 - 0.09 * kt
-    elif kt <= 0.80:
-        df = 0.9511 - 0.1604 * kt + 4.388 * kt**2 - 16.638 * kt**3 + 12.336 * kt**4
-    else:
-        df = 0.165
-    dhi = df * ghi_w_m2
-    dni = max((ghi_w_m2 - dhi) / cosz, 0.0) if zenith_deg < 87.0 else 0.0
-    return dni, dhi
