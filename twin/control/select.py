@@ -55,7 +55,7 @@ def make_controller(env: Any, *, facility: Any = None) -> Any:
 
     ``make_policy("baseline", env)`` when it accepts the facility; otherwise
     :class:`twin.control.policies.BaselinePolicy` with the loop gains of the relay auto-tuning
-    (:func:`twin.control.policies.tune_loops`) on the zones that follow a recipe, wrapped by
+    (:func:`twin.control.relay.tune_loops`) on the zones that follow a recipe, wrapped by
     :class:`SubsetPolicy`: zones without a recipe (a headhouse) get all actions 0
     (unconditioned, floating with the weather and their neighbours).
 
@@ -65,7 +65,8 @@ def make_controller(env: Any, *, facility: Any = None) -> Any:
     try:
         return make_policy("baseline", env, facility=fac)
     except (AttributeError, SpecError):  # BaselinePolicy.for_env missing, or zones without recipe
-        from twin.control.policies import BaselinePolicy, tune_loops
+        from twin.control.policies import BaselinePolicy
+        from twin.control.relay import tune_loops
 
         ids = [z.id for z in fac.zones if z.recipe]
         if not ids:

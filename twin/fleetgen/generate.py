@@ -52,6 +52,7 @@ from twin.errors import SimulationError, SpecError
 from twin.spec.fleet import FleetEntry, load_fleet
 from twin.physics import ACTION_NAMES
 from twin.physics.facility import params_from_facility
+from twin.physics.layout import A_IRR
 from twin.sensors.faults import Fault, FaultRates, disturbance_series, draw_fault_schedule
 from twin.sensors.measurement import point_infos
 from twin.sensors.simulate import SensorSimulator
@@ -179,7 +180,7 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
                 else:
                     cop[CHANNEL_CLASS[f.params["equipment"]]][:, i] *= disturbance_series(t_samp_ns, [f]).cop_multiplier
             elif f.kind == "irrigation_anomaly":
-                mult[:, i, _A["irrigation_frac"]] *= disturbance_series(t_ctrl_ns, [f]).irrigation_multiplier
+                mult[:, i, A_IRR] *= disturbance_series(t_ctrl_ns, [f]).irrigation_multiplier
     done = False
     k = 0
     per_hour = int(round(3600 / cp))
