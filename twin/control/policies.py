@@ -105,7 +105,7 @@ __all__ = [
     "BaselinePolicy",
     "CascadePolicy",
     "MIN_STAGE",
-    "make_policy",
+    "make_zone_policy",
 ]
 
 Array = NDArray[np.float64]
@@ -506,7 +506,7 @@ class CascadePolicy(_ZonePolicy):
         return np.where((dehum > 0.01) & (t_air > tg.t_min_c + 0.5), 0.0, heat)
 
 
-def make_policy(
+def make_zone_policy(
     controller: Literal["baseline", "cascade"],
     facility,
     *,

@@ -38,7 +38,7 @@ def make_policy(name: str, env: Any, *, actions_path: str | Path | None = None, 
     if actions_path is not None:
         raise SpecError(f"--actions is only used with --controller open-loop, not {name!r}")
     if name in ("baseline", "cascade"):
-        from twin.control.policies import make_policy as make_zone_policy
+        from twin.control.policies import make_zone_policy
 
         # loops are relay-tuned on the facility's own zone physics at the env's control period
         return make_zone_policy(name, env.facility if facility is None else facility, zone_ids=env.zone_ids,

@@ -264,11 +264,11 @@ def test_cascade_refuses_a_fast_outer_loop(florida, florida_gains):
 
 
 def test_make_policy_by_name(florida, florida_gains):
-    from twin.control.policies import make_policy
+    from twin.control.policies import make_zone_policy
 
-    b = make_policy("baseline", florida, gains=florida_gains, control_period_s=120.0)
-    c = make_policy("cascade", florida, gains=florida_gains, control_period_s=120.0)
+    b = make_zone_policy("baseline", florida, gains=florida_gains, control_period_s=120.0)
+    c = make_zone_policy("cascade", florida, gains=florida_gains, control_period_s=120.0)
     assert isinstance(b, BaselinePolicy) and isinstance(c, CascadePolicy)
     assert c.precool is not None and c.outer_period_s == 900.0
     with pytest.raises(DomainError):
-        make_policy("bang-bang", florida, gains=florida_gains)  # type: ignore[arg-type]
+        make_zone_policy("bang-bang", florida, gains=florida_gains)  # type: ignore[arg-type]

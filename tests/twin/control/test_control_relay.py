@@ -1,4 +1,5 @@
-"""Relay auto-tuning on FOPDT plants against the exact closed forms (issue #4 acceptance)."""
+"""Relay auto-tuning on FOPDT plants against the exact closed forms (the FOPDT step response and its
+ultimate point, where the phase is −180°), and the relay method's describing-function error measured on them."""
 
 from __future__ import annotations
 
