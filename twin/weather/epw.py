@@ -17,10 +17,12 @@ and stamps each record with the *end* of its hour (pvlib's index is the hour's s
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import pvlib
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 from twin.errors import DomainError
 from twin.weather.series import WeatherSeries
@@ -94,6 +96,9 @@ def read_epw(path: str | Path, *, coerce_year: int | None = None) -> WeatherSeri
 
 def _parse(path: Path, coerce_year: int | None) -> pd.DataFrame:
     """pvlib's parse of the file, its errors as one :class:`DomainError` line."""
+    import pandas as pd  # pvlib and pandas load on first use: a run without weather files never pays for them
+    import pvlib
+
     try:
         with open(path, encoding="latin-1") as fh:
             df, _ = pvlib.iotools.read_epw(fh, coerce_year=coerce_year)

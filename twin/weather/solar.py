@@ -32,8 +32,6 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 
 import numpy as np
-import pandas as pd
-import pvlib
 from numpy.typing import ArrayLike, NDArray
 
 _DEG = np.pi / 180.0
@@ -143,6 +141,9 @@ def clear_sky_ghi(zenith_deg: ArrayLike) -> NDArray[np.float64]:
     """Haurwitz clear-sky global horizontal irradiance [W/m²] [2] (:func:`pvlib.clearsky.haurwitz`,
     here of the geometric zenith); 0 with the sun down."""
     z = np.asarray(zenith_deg, dtype=float)
+    import pandas as pd  # pvlib and pandas load on first use: a run without weather files never pays for them
+    import pvlib
+
     ghi = pvlib.clearsky.haurwitz(pd.Series(z.ravel()))["ghi"].to_numpy()
     return ghi.reshape(z.shape)
 
@@ -157,5 +158,7 @@ def diffuse_split(ghi_w_m2: float, zenith_deg: float, t_s: float) -> tuple[float
     Returns ``(dni, dhi)``; GHI = DHI + DNI cos z.
     """
     doy = datetime.fromtimestamp(t_s, tz=timezone.utc).timetuple().tm_yday
+    import pvlib
+
     out = pvlib.irradiance.erbs(float(ghi_w_m2), float(zenith_deg), doy)
     return float(out["dni"]), float(out["dhi"])

@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-import pvlib
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 from twin.errors import DomainError
 from twin.weather.epw import _first_line
@@ -70,6 +72,9 @@ def read_tmy3(path: str | Path, *, coerce_year: int | None = 1990) -> WeatherSer
     for col in (_DATE, _TIME, *_NAMES.values()):
         if col not in header:
             raise DomainError(f"{path}: expected a column {col!r}; found columns {header[:8]}...")
+    import pandas as pd  # pvlib and pandas load on first use: a run without weather files never pays for them
+    import pvlib
+
     try:
         df, _ = pvlib.iotools.read_tmy3(path, coerce_year=None, map_variables=True, encoding="latin-1")
     except pd.errors.EmptyDataError as exc:
