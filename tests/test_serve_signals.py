@@ -46,8 +46,11 @@ def _postmaster_pid(home: Path) -> int | None:
 
 def _start_serve(home: Path) -> tuple[subprocess.Popen, int]:
     port = _free_port()
+    # the server gets SIGHUP's default disposition, as under a terminal: a suite run under nohup
+    # would otherwise hand it an ignored SIGHUP, which `canopy serve` keeps ignored by design
     proc = subprocess.Popen([CANOPY, "serve", "--port", str(port)], env=_env(home), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()[0]
