@@ -64,7 +64,7 @@ def make_controller(env: Any, *, facility: Any = None) -> Any:
     fac = env.facility if facility is None else facility
     try:
         return make_policy("baseline", env, facility=fac)
-    except (AttributeError, SpecError):  # BaselinePolicy.for_env missing, or zones without recipe
+    except SpecError:  # zones without a recipe (a headhouse): run the baseline on the others
         from twin.control.policies import BaselinePolicy
         from twin.control.relay import tune_loops
 
