@@ -7,6 +7,11 @@ ingested or already ingested, 2 when any was rejected or when no MCAP file was f
 A file whose facility is not in the catalogue is rejected unless ``--register`` is given: then the
 facility is registered from the spec the file carries (its ``facility.toml`` attachment, written
 by ``canopy fleet generate`` and the edge gateway) and the file ingested.
+
+``canopy ingest --csv FILE... --facility ID --map MAP.toml`` imports legacy climate-computer CSV
+exports instead (:mod:`backend.ingest.legacy`): they become one telemetry MCAP file of the
+registered facility, which goes through the same pipeline. ``--suggest-map`` prints a mapping
+derived from the exports' headers and the facility's catalogue instead of importing.
 """
 
 from __future__ import annotations
@@ -90,16 +95,107 @@ def register_from_attachment(path: Path, engine) -> str:
     return f"{path}: {state} {reg.facility_id} ({reg.zones} zones, {reg.points} points) from its {SPEC_ATTACHMENT_NAME}"
 
 
+def collect_csv(paths: list[Path]) -> list[Path]:
+    """CSV exports named, plus ``*.csv`` under folders named (sorted), without duplicates."""
+    out: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() == ".csv")
+            if not found:
+                raise typer.BadParameter(f"{p}: expected a folder holding *.csv exports (searched recursively), "
+                                         "found none")
+            out.extend(found)
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise typer.BadParameter(f"{p}: expected a CSV export or a folder, found nothing there")
+    return list({p.resolve(): p for p in out}.values())
+
+
+def _ingest_csv(paths: list[Path], *, facility: str | None, map_path: Path | None, suggest: bool,
+                archive: Path | None, mcap_out: Path | None) -> None:
+    """``--csv``: import (or, with ``--suggest-map``, suggest a mapping for) legacy CSV exports."""
+    from rich.markup import escape
+
+    from .archive.store import ArchiveError, open_store
+    from .db import migrate
+    from .db.engine import get_engine
+    from .errors import BackendError, ConfigError
+
+    def fail(msg: str) -> None:
+        console.print(f"[red]error:[/red] {escape(msg)}; nothing imported")
+        raise typer.Exit(2)
+
+    if not paths:
+        fail("--csv: expected CSV export files or folders, found none")
+    if facility is None:
+        fail("--csv: expected --facility ID (a registered facility), found none")
+    if not suggest and map_path is None:
+        fail("--csv: expected --map MAP.toml (or --suggest-map to print one), found neither")
+    if map_path is not None and not map_path.is_file():
+        fail(f"--map: expected a mapping file, found nothing at {map_path}")
+    try:
+        files = collect_csv(paths)
+    except typer.BadParameter as exc:
+        fail(str(exc.message))
+    try:
+        engine = get_engine()
+        migrate.check_migrated(engine)
+        from .ingest.legacy import import_csv, load_catalogue, suggest_map
+
+        if suggest:
+            typer.echo(suggest_map(files, load_catalogue(engine, facility)), nl=False)
+            return
+        store = open_store(archive_dir=archive)
+        res = import_csv(files, facility_id=facility, map_path=map_path, engine=engine, store=store,
+                         mcap_out=mcap_out)
+    except ConfigError:
+        raise
+    except ArchiveError as exc:
+        console.print(f"[red]error:[/red] {type(exc).__name__}: {escape(str(exc))}; nothing was stored")
+        raise typer.Exit(2) from None
+    except BackendError as exc:
+        console.print(f"[red]rejected[/red] {type(exc).__name__}: {escape(str(exc))}; nothing imported")
+        raise typer.Exit(2) from None
+    for line in res.summary_lines():
+        console.print(escape(line))
+    mark = "[green]ok[/green]" if res.status == "ingested" else "[yellow]nothing new[/yellow]"
+    console.print(f"{mark} {len(files)} CSV files of {escape(facility)}: {res.status}")
+
+
 @app.callback(invoke_without_command=True)
 def ingest(
-    paths: list[Path] = typer.Argument(..., help="MCAP files or folders (searched for *.mcap)"),
+    paths: list[Path] = typer.Argument(None, show_default=False,
+                                       help="MCAP files or folders (searched for *.mcap); with --csv, CSV exports "
+                                            "or folders (searched for *.csv)"),
     archive: Path = typer.Option(None, help="local archive folder (default: $CANOPY_ARCHIVE_URL, else "
                                  "$CANOPY_ARCHIVE_DIR or $CANOPY_HOME/archive)"),
     register: bool = typer.Option(False, "--register", help="register a facility missing from the catalogue from "
                                   "the spec attached to its file (facility.toml) instead of rejecting the file"),
+    csv: bool = typer.Option(False, "--csv", help="the paths are legacy climate-computer CSV exports (one file per "
+                             "month, any order): convert them with --map into one telemetry file of --facility and "
+                             "ingest that (docs/ingest.md, \"Legacy controller exports\")"),
+    facility: str = typer.Option(None, "--facility", help="--csv: the registered facility the exports belong to"),
+    map_path: Path = typer.Option(None, "--map", help="--csv: the mapping file (MAP.toml)"),
+    suggest_map: bool = typer.Option(False, "--suggest-map", help="--csv: print a mapping derived from the "
+                                     "exports' headers and the facility's catalogue instead of importing"),
+    mcap_out: Path = typer.Option(None, "--mcap-out", help="--csv: also keep the telemetry MCAP file written, here"),
 ) -> None:
     """Verify, archive, index and roll up each file; print one line per file."""
     from rich.markup import escape
+
+    if csv or suggest_map:
+        _ingest_csv(list(paths or []), facility=facility, map_path=map_path, suggest=suggest_map, archive=archive,
+                    mcap_out=mcap_out)
+        return
+    if facility is not None or map_path is not None or mcap_out is not None:
+        console.print("[red]error:[/red] --facility, --map and --mcap-out go with --csv (legacy CSV exports); "
+                      "nothing ingested")
+        raise typer.Exit(2)
+    if not paths:
+        console.print("[red]error:[/red] expected MCAP files or folders (or --csv with CSV exports), found none; "
+                      "nothing ingested")
+        raise typer.Exit(2)
 
     from .archive.store import ArchiveError, open_store
     from .db import migrate

@@ -63,8 +63,9 @@ class Converted:
     per_point: dict[str, dict[str, int]]
     """``zone/point`` -> ``samples`` (values), ``missing``, ``out_of_range``."""
     flagged: dict[str, int]
-    """``sentinel`` (values), ``all_zero_row`` (rows), ``out_of_range`` (values),
-    ``dst_repeated_hour`` (rows), ``empty`` (values) over the rows read."""
+    """``sentinel`` (values), ``all_zero_row`` (rows) and ``empty`` (values) over the rows read;
+    ``out_of_range`` (values) and ``dst_repeated_hour`` (samples whose local time lay in an autumn
+    repeated hour) over the merged samples."""
     ignored: dict[str, int]
     """Columns of the exports that feed no point -> in how many files."""
 
@@ -169,7 +170,7 @@ def convert(paths: list[Path], mapping: Mapping, catalogue: Catalogue) -> Conver
     flagged = {"sentinel": int(sum(int(pf.sentinels.sum()) for pf in files)),
                "all_zero_row": sum(pf.zero_rows for pf in files),
                "out_of_range": int(np.count_nonzero(oor)),
-               "dst_repeated_hour": sum(pf.dst_repeated_rows for pf in files),
+               "dst_repeated_hour": int(np.unique(np.concatenate([pf.dst_t_ns for pf in files])).size),
                "empty": int(sum(int(pf.empty.sum()) for pf in files))}
     return Converted(facility_id=catalogue.facility_id, files=files, t_ns=t, zones=zones,
                      rows_read=sum(int(pf.t_ns.size) for pf in files), duplicate_rows=dups, per_point=per_point,

@@ -284,6 +284,8 @@ class ParsedFile:
     zero_rows: int = 0
     dst_repeated_rows: int = 0
     """Rows in the autumn repeated hour (both passes), placed by row order."""
+    dst_t_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    """UTC times [ns] of those rows."""
     ignored: list[str] = field(default_factory=list)
     """Header fields neither mapped nor a date/time column."""
     date_format: str | None = None
@@ -389,7 +391,7 @@ def parse_file(path: Path, spec: ParseSpec) -> ParsedFile:
                 time_cache[ts] = sec
         local[i] = day * 86400 + sec
     clock = _Clock(spec.timezone)
-    t_ns, dst_rows = _to_utc(p, clock, local, lines, dcol or "")
+    t_ns, dst_mask = _to_utc(p, clock, local, lines, dcol or "")
     # ----- values
     vals = np.full((n, k), np.nan)
     flags = np.zeros((n, k), np.uint8)
@@ -422,7 +424,7 @@ def parse_file(path: Path, spec: ParseSpec) -> ParsedFile:
                 flags[i, :] = QUALITY_MISSING | QUALITY_DEVICE_FAULT
     return ParsedFile(path=p, encoding=table.encoding, delimiter=table.delimiter, header_line=hl, lines=lines,
                       t_ns=t_ns, values=vals, flags=flags, sentinels=sentinels, empty=empty, zero_rows=zero_rows,
-                      dst_repeated_rows=dst_rows, ignored=ignored, date_format=dfmt, time_format=tfmt)
+                      dst_repeated_rows=int(dst_mask.sum()), dst_t_ns=t_ns[dst_mask], ignored=ignored, date_format=dfmt, time_format=tfmt)
 
 
 def _split_format(fmt: str) -> tuple[str, str | None]:
@@ -431,14 +433,15 @@ def _split_format(fmt: str) -> tuple[str, str | None]:
 
 
 def _to_utc(path: str, clock: _Clock, local: NDArray[np.int64], lines: NDArray[np.int64],
-            column: str) -> tuple[NDArray[np.int64], int]:
-    """UTC [ns] of naive local seconds in row order; rows in a repeated hour placed by row order."""
+            column: str) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """UTC [ns] of naive local seconds in row order, and which rows lay in a repeated hour
+    (placed by row order)."""
     n = local.size
     off = np.empty(n, dtype=np.int64)
     second_pass = False
     prev_amb: int | None = None
     seen: set[int] = set()
-    dst_rows = 0
+    dst = np.zeros(n, dtype=bool)
     cache: dict[int, tuple[int, int]] = {}
     for i in range(n):
         L = int(local[i])
@@ -461,14 +464,14 @@ def _to_utc(path: str, clock: _Clock, local: NDArray[np.int64], lines: NDArray[n
                 f"{clock.tz_name} (the spring-forward gap); expected a time outside the gap (a controller clock "
                 "kept on standard time all year needs a fixed-offset zone such as timezone = \"Etc/GMT-1\")",
                 file=path, line=int(lines[i]), column=column)
-        dst_rows += 1
+        dst[i] = True
         if prev_amb is not None and L < prev_amb:
             second_pass = True
         fold1 = second_pass or L in seen
         seen.add(L)
         off[i] = o1 if fold1 else o0
         prev_amb = L
-    return (local - off) * 1_000_000_000, dst_rows
+    return (local - off) * 1_000_000_000, dst
 
 
 def utc_text(t_ns: int) -> str:
