@@ -23,6 +23,8 @@ from backend.catalog import register_file
 from backend.errors import UnknownFacility
 from backend.ingest.legacy import LegacyCsvError, MappingError, import_csv, load_catalogue, suggest_map
 from backend.ingest.legacy.parse import parse_number
+from twin.telemetry.reader import open_telemetry
+from twin.telemetry.validate import check_file
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "datasets" / "facilities" / "glass-greenhouse.toml"
@@ -280,7 +282,7 @@ def _line_of(path: Path, needle: str) -> int:
 
 
 @pytest.mark.parametrize("case", ["number", "date", "column", "gap", "conflict", "zone", "point", "timezone",
-                                  "facility"])
+                                  "facility", "future"])
 def test_errors_name_file_line_and_column(committed_engine, facility, exports, store, case):
     a, b, m = exports["a"], exports["b"], exports["map"]
     files = [a]
@@ -337,8 +339,13 @@ def test_errors_name_file_line_and_column(committed_engine, facility, exports, s
         exc_type = UnknownFacility
         fac = "atlantis"
         want = ["'atlantis'", FAC, "canopy facility register"]
+    now_ns = None
+    if case == "future":  # a server clock at row 10: row 11 is 10 minutes ahead (tolerance 5 minutes)
+        now_ns = int((OCT_START + 10 * STEP).timestamp()) * 10**9
+        loc = (OCT_START + 11 * STEP).astimezone(AMS)
+        want = [str(a), f"line {_line_of(a, f'{loc:%d-%m-%Y};{loc:%H:%M};')}", "lies in the future"]
     with pytest.raises(exc_type) as ei:
-        import_csv(files, facility_id=fac, map_path=m, engine=committed_engine, store=store)
+        import_csv(files, facility_id=fac, map_path=m, engine=committed_engine, store=store, now_ns=now_ns)
     msg = str(ei.value)
     for w in want:
         assert w in msg, (w, msg)
@@ -390,6 +397,18 @@ def test_cli_suggest_import_and_repeat(committed_engine, facility, exports, tmp_
         assert ("flagged: 2 sentinel values, 1 all-zero rows, 1 out of range, 12 rows in a DST repeated hour" in out)
         assert "ignored columns (no point mapped): 'Afd 1 Raamstand [%]'" in out
         assert f"MCAP: {tmp_path / 'out.mcap'}" in out and "ingested: canopy glass-greenhouse, 126 messages" in out
+        # the file kept is a valid Canopy file; each zone packs all its registered points, the
+        # unmapped ones NaN + MISSING in every message
+        assert check_file(tmp_path / "out.mcap", canopy="require") == []
+        with open_telemetry(tmp_path / "out.mcap") as tf:
+            zb = tf.read_zone_batch("compartment-2")
+            names = [p.name for p in tf.catalogues["compartment-2"]]
+        assert zb.values.shape == (42, 36) and names[:6] == ["air_t_1", "air_t_2", "air_t_3", "air_t_4", "air_rh_1",
+                                                             "air_rh_2"]
+        mapped = [names.index("air_t_1"), names.index("air_rh_1")]
+        others = [i for i in range(36) if i not in mapped]
+        assert np.isnan(zb.values[:, others]).all() and (zb.quality[:, others] == 1).all()
+        assert np.isfinite(zb.values[:, mapped]).sum() == 41 + 41  # t2: the dropout row; rh: the same row
         r = CliRunner().invoke(app, args)
         assert r.exit_code == 0 and "nothing new stored: this import's MCAP is already ingested" in r.output
         r = CliRunner().invoke(app, ["ingest", "--csv", str(exports["a"]), "--facility", FAC])

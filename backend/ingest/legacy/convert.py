@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,7 +33,7 @@ from twin.telemetry.writer import TelemetryWriter
 from ...archive.store import ObjectStore
 from ...db.models_ingest import ArchiveObject, ZoneCoverage
 from ..coverage import covered, merge_intervals
-from ..pipeline import IngestResult, ingest_file
+from ..pipeline import IngestPolicy, IngestResult, ingest_file
 from .errors import LegacyCsvError, where
 from .mapping import Catalogue, CatZone, Mapping, load_catalogue, load_mapping
 from .parse import ParsedFile, parse_file, utc_text
@@ -254,6 +255,17 @@ def import_csv(paths: list[Path], *, facility_id: str, map_path: Path, engine: E
     catalogue = load_catalogue(engine, facility_id)
     mapping = load_mapping(Path(map_path), catalogue)
     conv = convert([Path(p) for p in paths], mapping, catalogue)
+    if conv.t_ns.size == 0:
+        raise LegacyCsvError(f"{', '.join(pf.path for pf in conv.files)}: expected data rows below the header, "
+                             "found none")
+    limit = (time.time_ns() if now_ns is None else int(now_ns)) + int(IngestPolicy().future_tolerance_s * 1e9)
+    for pf in conv.files:  # the pipeline would refuse them too, naming only the message
+        late = np.flatnonzero(pf.t_ns > limit)
+        if late.size:
+            i = int(late[0])
+            raise LegacyCsvError(f"{where(pf.path, int(pf.lines[i]))}: the row's time {utc_text(int(pf.t_ns[i]))} "
+                                 "UTC lies in the future; expected a time before now (check the mapping's timezone "
+                                 "and date_format)", file=pf.path, line=int(pf.lines[i]))
     tmpdir = None
     if mcap_out is None:
         tmpdir = tempfile.TemporaryDirectory(prefix="canopy-legacy-csv-")

@@ -129,9 +129,13 @@ class Mapping:
     ignore: tuple[str, ...] = ()
 
 
-def _line_of(text: str, needle: str) -> int | None:
+def _line_of(text: str, needle: str, *, key: bool = False) -> int | None:
+    """Line (1-based) of the first line holding ``needle`` (with ``key``: a line ``needle = ...``)."""
+    pat = re.compile(rf"^\s*{re.escape(needle)}\s*=") if key else None
     for i, line in enumerate(text.splitlines(), 1):
-        if needle in line:
+        if line.lstrip().startswith("#"):
+            continue
+        if (pat.match(line) if pat else needle in line):
             return i
     return None
 
@@ -150,7 +154,7 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
         raise MappingError(f"{src}: expected a TOML mapping: {exc}") from None
 
     def err(key: str, msg: str, needle: str | None = None) -> MappingError:
-        ln = _line_of(text, needle or key.split(".")[0])
+        ln = _line_of(text, needle) if needle else _line_of(text, key, key=True)
         return MappingError(f"{src}{f': line {ln}' if ln else ''}: {key}: {msg}")
 
     unknown = sorted(set(doc) - _TOP_KEYS)
@@ -393,7 +397,8 @@ def header_of_export(path: Path, *, delimiter: str | None = None, encoding: str 
     def is_header(fields: list[str]) -> bool:
         return len(fields) >= 2 and any(_DATETIME.match(f) or _DATE.match(f) for f in fields)
 
-    return read_table(path, delimiter=delimiter, encoding=encoding, is_header=is_header)
+    return read_table(path, delimiter=delimiter, encoding=encoding, is_header=is_header,
+                      expect="a line with a date or datetime column (Datum, Date, Datum/Tijd, Timestamp, ...)")
 
 
 def suggest_map(paths: list[Path], catalogue: Catalogue) -> str:

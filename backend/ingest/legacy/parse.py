@@ -169,7 +169,8 @@ def _split(line: str, delimiter: str) -> list[str]:
     return next(csv.reader([line], delimiter=delimiter, quotechar='"'), [])
 
 
-def find_header(path: str, text: str, *, delimiter: str | None, is_header) -> tuple[int, str, list[str]]:
+def find_header(path: str, text: str, *, delimiter: str | None, is_header,
+                expect: str = "a line holding the mapping's date/time column names") -> tuple[int, str, list[str]]:
     """(1-based line, delimiter, fields) of the header: the first of the first lines that
     ``is_header(fields)`` accepts, split by the delimiter that gives the most fields."""
     lines = text.splitlines()
@@ -184,17 +185,17 @@ def find_header(path: str, text: str, *, delimiter: str | None, is_header) -> tu
                 best = (d, fields)
         if best is not None:
             return i + 1, best[0], best[1]
-    raise LegacyCsvError(f"{path}: no header line found in the first {_HEADER_SCAN_LINES} lines; expected a line "
-                         "holding the mapping's date/time column names" +
+    raise LegacyCsvError(f"{path}: no header line found in the first {_HEADER_SCAN_LINES} lines; expected {expect}" +
                          (f" separated by {delimiter!r}" if delimiter else " (separated by ';', tab or ',')"),
                          file=path)
 
 
 def read_table(path: Path, *, delimiter: str | None, encoding: str | None, is_header,
-               skip_after_header: int = 0) -> Table:
+               skip_after_header: int = 0, expect: str | None = None) -> Table:
     """The header and data rows of an export (blank lines skipped)."""
     text, enc = decode(path, encoding)
-    hline, d, header = find_header(str(path), text, delimiter=delimiter, is_header=is_header)
+    hline, d, header = find_header(str(path), text, delimiter=delimiter, is_header=is_header,
+                                   **({"expect": expect} if expect else {}))
     body = io.StringIO(text)
     for _ in range(hline):
         body.readline()
