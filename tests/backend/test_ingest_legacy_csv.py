@@ -362,12 +362,12 @@ def test_suggested_map_maps_the_obvious_headers_and_imports(committed_engine, fa
     assert cols["Afd 1 Kasluchttemp [°C]"] == {"zone": "compartment-1", "point": "air_t_1"}
     assert cols["Comp.2 RV [%]"] == {"zone": "compartment-2", "point": "air_rh_1"}
     assert cols["Abt. 3 CO2-Gehalt"] == {"zone": "compartment-3", "point": "co2_1"}
-    assert cols["Afd 2 Kasluchttemp [0,1 °C]"] == {"zone": "compartment-2", "point": "air_t_1"}
+    assert cols["Afd 2 Kasluchttemp [0,1 °C]"] == {"zone": "compartment-2", "point": "air_t_1", "scale": 0.1,
+                                                   "offset": 0.0}  # tenths of a degree
     assert "Afd 1 Raamstand [%]" not in cols
     assert '# "Afd 1 Raamstand [%]": vent position; zone compartment-1 has no such point' in text
-    # the suggestion, with the controller's zone and the tenths scale, imports like the hand-written map
-    fixed = text.replace('timezone = "America/Detroit"', 'timezone = "Europe/Amsterdam"').replace(
-        'point = "air_t_1"  # air_t [degC]; compartment 2', 'scale = 0.1\npoint = "air_t_1"  # compartment 2')
+    # the suggestion, with the controller's zone, imports like the hand-written map
+    fixed = text.replace('timezone = "America/Detroit"', 'timezone = "Europe/Amsterdam"')
     (tmp_path / "suggested.toml").write_text(fixed, encoding="utf-8")
     res = import_csv([exports["a"], exports["b"], exports["c"]], facility_id=FAC,
                      map_path=tmp_path / "suggested.toml", engine=committed_engine, store=store)
@@ -451,3 +451,16 @@ def test_repeated_hour_sorted_by_local_time(tmp_path):
     utc = [datetime.fromtimestamp(int(t) / 1e9, tz=timezone.utc).strftime("%H:%M") for t in pf.t_ns]
     assert utc == ["23:30", "00:00", "01:00", "00:30", "01:30", "02:00"]
     assert pf.values[:, 0].tolist() == [1, 2, 3, 4, 5, 6] and pf.dst_repeated_rows == 4
+
+
+@pytest.mark.parametrize("header,comp,kind", [
+    ("Afd 1 Kasluchttemp [°C]", 1, "air_t"), ("Comp.2 RV [%]", 2, "air_rh"), ("Abt. 3 CO2-Gehalt", 3, "co2"),
+    ("Abteilung 3 Luftfeuchte [%]", 3, "air_rh"), ("Abt. 3 Lufttemperatur", 3, "air_t"),
+    ("Afd 1 Raamstand lij [%]", 1, "vent_position"), ("Afd 2 Buistemp onder [°C]", 2, "pipe_t"),
+    ("Afd 4 Scherm [%]", 4, "screen_position"), ("Afd 1 Belichting", 1, "lamp"), ("Kas 2 Bladtemp", 2, "leaf_t"),
+    ("Straling buiten [W/m²]", None, "radiation"), ("Afd 3 PAR [µmol/m2/s]", 3, "ppfd"),
+    ("Buitentemp [°C]", None, "outdoor_t"), ("Afd 1 Status", 1, None)])
+def test_classify_headers(header, comp, kind):
+    from backend.ingest.legacy.mapping import classify
+
+    assert classify(header)[:2] == (comp, kind)

@@ -375,10 +375,23 @@ def _zone_for(comp: int | None, catalogue: Catalogue) -> tuple[str | None, str]:
     return None, f"compartment {comp}: the facility has no such zone ({keys})"
 
 
+_FACTOR = re.compile(r"^(?:x\s*)?(\d+(?:[.,]\d+)?)\s*(?=\S)")
+
+
 def _unit_conversion(unit_text: str | None, unit: str) -> tuple[float, float] | None:
+    """(scale, offset) from a header's unit text to the point's unit: a leading factor (``0,1 °C``:
+    tenths, ``x10 ppm``), °F → degC, kW → W; None when nothing is to convert."""
     if unit_text is None:
         return None
     u = unit_text.replace(" ", "").lower()
+    m = _FACTOR.match(unit_text.strip())
+    if m is not None:
+        factor = float(m.group(1).replace(",", "."))
+        rest = unit_text.strip()[m.end():]
+        inner = _unit_conversion(rest, unit)
+        if factor > 0 and factor != 1:
+            return factor * (inner[0] if inner else 1.0), (inner[1] if inner else 0.0)
+        return inner
     if unit == "degC" and u in ("°f", "degf", "f"):
         return 5.0 / 9.0, -32.0 * 5.0 / 9.0
     if unit == "W" and u == "kw":
