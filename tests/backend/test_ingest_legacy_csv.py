@@ -464,3 +464,31 @@ def test_classify_headers(header, comp, kind):
     from backend.ingest.legacy.mapping import classify
 
     assert classify(header)[:2] == (comp, kind)
+
+
+def test_tab_export_with_units_line_and_2400(tmp_path):
+    """Tab-separated, a units line under the header (skip_after_header), 24:00 as the next day's
+    midnight, thousands separators next to the other decimal mark, a fixed-offset zone."""
+    from backend.ingest.legacy.parse import ParseSpec, parse_file
+
+    rows = ["Date\tTime\tCO2\tT", "\t\t[ppm]\t[°C]", "31.12.2025\t23:30\t1.050,5\t20,1",
+            "31.12.2025\t24:00\t1,100.0\t20.2", "01.01.2026\t00:30\t\t-9999"]
+    p = tmp_path / "tab.txt"
+    p.write_text("\n".join(rows), encoding="utf-8")
+    spec = ParseSpec(timezone="Etc/GMT-1", columns=("CO2", "T"), date_column="Date", time_column="Time",
+                     skip_after_header=1, missing_values=(-9999.0,))
+    pf = parse_file(p, spec)
+    assert pf.delimiter == "\t" and pf.date_format == "%d.%m.%Y" and pf.lines.tolist() == [3, 4, 5]
+    utc = [datetime.fromtimestamp(int(t) / 1e9, tz=timezone.utc).isoformat() for t in pf.t_ns]
+    assert utc == ["2025-12-31T22:30:00+00:00", "2025-12-31T23:00:00+00:00", "2025-12-31T23:30:00+00:00"]
+    assert pf.values[:2].tolist() == [[1050.5, 20.1], [1100.0, 20.2]]
+    assert np.isnan(pf.values[2]).all() and pf.sentinels.tolist() == [0, 1] and pf.empty.tolist() == [1, 0]
+
+
+def test_short_row_names_its_line(tmp_path):
+    from backend.ingest.legacy.parse import ParseSpec, parse_file
+
+    p = tmp_path / "short.csv"
+    p.write_text("Datum;Tijd;T;RV\n01-10-2025;10:00;20;70\n01-10-2025;10:05;20\n", encoding="utf-8")
+    with pytest.raises(LegacyCsvError, match=r"short\.csv: line 3: expected 4 fields \(the header's, line 1\), found 3"):
+        parse_file(p, ParseSpec(timezone="UTC", columns=("T",), date_column="Datum", time_column="Tijd"))

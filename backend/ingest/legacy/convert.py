@@ -19,7 +19,7 @@ import hashlib
 import math
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -201,7 +201,6 @@ class ImportResult:
     (every sample lies in coverage stored by earlier files; nothing was stored)."""
     ingest: IngestResult | None = None
     detail: str = ""
-    lines: list[str] = field(default_factory=list)
 
     def summary_lines(self) -> list[str]:
         c = self.conv
