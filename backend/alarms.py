@@ -44,7 +44,7 @@ from sqlalchemy.engine import Connection
 from sqlalchemy.exc import IntegrityError
 
 from .db.models import Facility, Point, Zone
-from .db.models_alarms import SEVERITIES, Alarm, AlarmRule
+from .db.models_alarms import ALARM_SOURCES, ANOMALY_CATEGORIES, SEVERITIES, Alarm, AlarmRule
 from .errors import BackendError, Conflict, NotFound, UnknownFacility
 
 log = logging.getLogger(__name__)
@@ -240,15 +240,19 @@ def delete_rule(conn: Connection, rule_id: int) -> None:
 
 # -------------------------------------------------------------------------------------- alarms
 
-_ALARM_COLS = (Alarm.id, Alarm.rule_id, AlarmRule.name.label("rule_name"), AlarmRule.severity, Alarm.point_id,
+_ALARM_COLS = (Alarm.id, Alarm.source, Alarm.rule_id, AlarmRule.name.label("rule_name"),
+               sa.func.coalesce(Alarm.severity, AlarmRule.severity).label("severity"), Alarm.point_id,
                Alarm.facility_id, Alarm.zone_id, Zone.key.label("zone_key"), Point.name.label("point_name"),
                Point.quantity, Point.unit, Alarm.start_ns, Alarm.end_ns, Alarm.peak, Alarm.limit_crossed,
-               AlarmRule.low, AlarmRule.high, Alarm.state, Alarm.acknowledged_at, Alarm.ack_by)
+               AlarmRule.low, AlarmRule.high, Alarm.state, Alarm.acknowledged_at, Alarm.ack_by, Alarm.category,
+               Alarm.detector, Alarm.score, Alarm.threshold, Alarm.points, Alarm.explanation, Alarm.evidence,
+               Alarm.repeat_count, Alarm.last_seen_ns)
 
 
 def _alarm_query() -> sa.Select:
-    return (sa.select(*_ALARM_COLS).join(AlarmRule, AlarmRule.id == Alarm.rule_id)
-            .join(Point, Point.id == Alarm.point_id).join(Zone, Zone.id == Alarm.zone_id))
+    # outer joins: an anomaly alarm (source 'anomaly') has no rule and no single point
+    return (sa.select(*_ALARM_COLS).outerjoin(AlarmRule, AlarmRule.id == Alarm.rule_id)
+            .outerjoin(Point, Point.id == Alarm.point_id).join(Zone, Zone.id == Alarm.zone_id))
 
 
 def _alarm_dict(r: Any) -> dict[str, Any]:
@@ -256,9 +260,11 @@ def _alarm_dict(r: Any) -> dict[str, Any]:
     d["limit_value"] = d.pop("high") if d["limit_crossed"] == "high" else d.pop("low")
     d.pop("high", None)
     d.pop("low", None)
-    d["point"] = f"{d['facility_id']}/{d['zone_key']}/{d['point_name']}"
+    d["point"] = None if d["point_name"] is None else f"{d['facility_id']}/{d['zone_key']}/{d['point_name']}"
     d["start"] = iso_utc(d["start_ns"])
     d["end"] = None if d["end_ns"] is None else iso_utc(d["end_ns"])
+    d["last_seen"] = None if d["last_seen_ns"] is None else iso_utc(d["last_seen_ns"])
+    d["points"] = None if d["points"] is None else list(d["points"])
     return d
 
 
@@ -268,19 +274,27 @@ def iso_utc(t_ns: int) -> str:
 
 def list_alarms(conn: Connection, *, facility_id: str | None = None, zone_id: int | None = None,
                 state: Literal["active", "cleared"] | None = None, start_ns: int | None = None,
-                end_ns: int | None = None, limit: int = 1000) -> list[dict[str, Any]]:
-    """Alarms, newest first, that overlap ``[start_ns, end_ns)`` (an active alarm extends to now).
+                end_ns: int | None = None, limit: int = 1000, source: Literal["rule", "anomaly"] | None = None,
+                category: str | None = None, acknowledged: bool | None = None) -> list[dict[str, Any]]:
+    """Alarms of both sources, newest first, that overlap ``[start_ns, end_ns)`` (an active alarm
+    extends to now); ``source``, ``category`` (anomaly alarms only) and ``acknowledged`` narrow it.
 
     Raises
     ------
     NotFound
         ``facility_id`` or ``zone_id`` is given and not registered.
+    BadRule
+        ``source`` or ``category`` is not one of the allowed values.
     """
     if facility_id is not None and conn.execute(
             sa.select(Facility.id).where(Facility.id == facility_id)).scalar() is None:
         raise NotFound(f"unknown facility {facility_id!r}")
     if zone_id is not None and conn.execute(sa.select(Zone.id).where(Zone.id == zone_id)).scalar() is None:
         raise NotFound(f"unknown zone id {zone_id}")
+    if source is not None and source not in ALARM_SOURCES:
+        raise BadRule(f"source: expected one of {', '.join(map(repr, ALARM_SOURCES))}, found {source!r}")
+    if category is not None and category not in ANOMALY_CATEGORIES:
+        raise BadRule(f"category: expected one of {', '.join(map(repr, ANOMALY_CATEGORIES))}, found {category!r}")
     q = _alarm_query()
     if facility_id is not None:
         q = q.where(Alarm.facility_id == facility_id)
@@ -288,6 +302,12 @@ def list_alarms(conn: Connection, *, facility_id: str | None = None, zone_id: in
         q = q.where(Alarm.zone_id == zone_id)
     if state is not None:
         q = q.where(Alarm.state == state)
+    if source is not None:
+        q = q.where(Alarm.source == source)
+    if category is not None:
+        q = q.where(Alarm.category == category)
+    if acknowledged is not None:
+        q = q.where(Alarm.acknowledged_at.is_not(None) if acknowledged else Alarm.acknowledged_at.is_(None))
     if start_ns is not None:
         q = q.where(sa.or_(Alarm.end_ns.is_(None), Alarm.end_ns > start_ns))
     if end_ns is not None:

@@ -1,8 +1,10 @@
-"""``canopy alarm ...``: threshold alarm rules, the alarms they found, acknowledgement, evaluation.
+"""``canopy alarm ...``: threshold alarm rules, anomaly detection, the alarms both found, acknowledgement.
 
 Alarms are evaluated on the 1-minute rollups after each ingest; ``canopy alarm evaluate``
-evaluates stored telemetry again (e.g. history ingested before a rule existed). Errors a user
-can cause (invalid rule, unknown id) print one red line and exit with status 2.
+evaluates stored telemetry again (e.g. history ingested before a rule existed). ``canopy alarm
+detect`` runs the L1 anomaly detectors on a facility's stored minutes and stores what they find
+as anomaly alarms (``backend.anomaly``). ``canopy alarm list`` lists both kinds. Errors a user
+can cause (invalid rule, unknown id, bad window) print one red line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-app = typer.Typer(help="Threshold alarms: rules, alarms, acknowledgement, evaluation.", no_args_is_help=True)
+app = typer.Typer(help="Alarms: threshold rules, anomaly detection, the alarms they found, acknowledgement.",
+                  no_args_is_help=True)
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True, soft_wrap=True)
 
@@ -115,6 +118,9 @@ def list_(
     facility: str = typer.Option(None, help="facility id"),
     zone: int = typer.Option(None, help="zone id"),
     state: str = typer.Option(None, help="active | cleared"),
+    source: str = typer.Option(None, help="rule | anomaly"),
+    category: str = typer.Option(None, help="anomaly category: sensor_drift | equipment_degradation | "
+                                            "environmental | irrigation"),
     start: str = typer.Option(None, help="alarms going on at or after this ISO 8601 time"),
     end: str = typer.Option(None, help="alarms starting before this ISO 8601 time"),
     limit: int = typer.Option(1000, min=1, max=10_000, help="at most this many"),
@@ -128,7 +134,7 @@ def list_(
     s_ns, e_ns = _ns(start, "--start"), _ns(end, "--end")
     with _engine() as engine, engine.connect() as conn:
         rows = al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state, start_ns=s_ns, end_ns=e_ns,
-                              limit=limit)
+                              limit=limit, source=source, category=category)
     if as_json:
         print(json.dumps(rows, default=str))
         return
@@ -136,11 +142,70 @@ def list_(
     for a in rows:
         ack = f", acknowledged by {a['ack_by']}" if a["ack_by"] else ""
         sev = f"[{colour.get(a['severity'], 'white')}]{a['severity']}[/]"
+        if a["source"] == "anomaly":
+            _print_anomaly(a, sev, ack)
+            continue
         console.print(f"{a['id']} {sev} {escape(repr(a['rule_name']))} {escape(a['point'])}: "
                       f"{a['limit_crossed']} {_num(a['limit_value'])} {a['unit']}, peak "
                       f"{a['peak']:.4g} {a['unit']}, {a['start']} .. {a['end'] or 'now'} ({a['state']}{ack})",
                       highlight=False)
     console.print(f"{len(rows)} alarms")
+
+
+def _print_anomaly(a: dict, sev: str, ack: str) -> None:
+    repeats = f", {a['repeat_count']} repeats" if a["repeat_count"] else ""
+    console.print(f"{a['id']} {sev} anomaly {a['category']} ({escape(a['detector'])}) "
+                  f"{escape(a['facility_id'])}/{escape(a['zone_key'])} [{escape(', '.join(a['points']))}]: "
+                  f"score {a['score']:.4g} > {a['threshold']:.4g}, {a['start']} .. {a['end'] or 'now'} "
+                  f"({a['state']}{repeats}{ack}): {escape(a['explanation'] or '')}", highlight=False)
+
+
+@app.command()
+def detect(
+    facility: str = typer.Option(..., help="facility id"),
+    from_: str = typer.Option(None, "--from", help="window start, ISO 8601 (default: --to minus 24 h)"),
+    to: str = typer.Option(None, "--to", help="window end, ISO 8601, exclusive (default: end of stored coverage)"),
+    model: str = typer.Option(None, help="model file for the default detector (fleet.anomaly.model)"),
+    suppress: int = typer.Option(3600, min=0, max=7 * 86_400,
+                                 help="repeat-suppression window [s]: a detection this close to an alarm of the "
+                                      "same zone, category, detector and points extends it"),
+    as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+) -> None:
+    """Run the L1 anomaly detectors on a facility's stored 1-minute rollups and store what they find.
+
+    New and extended alarms are published on canopy/<facility>/alarm when CANOPY_ZENOH_LISTEN or
+    CANOPY_ZENOH_CONNECT names an endpoint. Storing the same findings again writes nothing.
+    """
+    import sqlalchemy as sa
+
+    from .anomaly import publish, service
+    from .db.models import Facility
+    from .errors import NotFound
+
+    s_ns, e_ns = _ns(from_, "--from"), _ns(to, "--to")
+    with _engine() as engine:
+        with engine.connect() as conn:
+            if conn.execute(sa.select(Facility.id).where(Facility.id == facility)).scalar() is None:
+                raise NotFound(f"--facility: unknown facility {facility!r}")
+            s_ns, e_ns = service.resolve_window(conn, facility, s_ns, e_ns)
+        session = publish.session_from_settings()
+        try:
+            res = service.detect_and_store(engine, facility, s_ns, e_ns, model=model, session=session,
+                                           suppress_s=suppress)
+        finally:
+            if session is not None:
+                session.close()
+    if as_json:
+        print(json.dumps(res, default=str))
+        return
+    console.print(f"detected {res['start']} .. {res['end']} on {res['zones']} zones ({res['minutes_with_data']} "
+                  f"zone-minutes with data): {res['detections']} detections, {len(res['inserted'])} new alarms, "
+                  f"{len(res['extended'])} extended, {res['unchanged']} already known; {res['published']} published",
+                  highlight=False)
+    colour = {"critical": "red", "warning": "yellow"}
+    for a in res["alarms"]:
+        _print_anomaly(a, f"[{colour.get(a['severity'], 'white')}]{a['severity']}[/]",
+                       f", acknowledged by {a['ack_by']}" if a["ack_by"] else "")
 
 
 @app.command()
@@ -153,7 +218,9 @@ def ack(
 
     with _engine() as engine, engine.begin() as conn:
         a = al.acknowledge(conn, alarm_id, by=by)
-    console.print(escape(f"alarm {a['id']} ({a['rule_name']}, {a['point']}) acknowledged by {a['ack_by']}"))
+    what = (f"{a['rule_name']}, {a['point']}" if a["source"] == "rule"
+            else f"anomaly {a['category']}, {a['facility_id']}/{a['zone_key']}")
+    console.print(escape(f"alarm {a['id']} ({what}) acknowledged by {a['ack_by']}"))
 
 
 @app.command()

@@ -1,8 +1,10 @@
 """Alarm routes: threshold rules and the alarm episodes found on ingested telemetry.
 
 =================================  =====================================================================
-``GET /api/v1/alarms``             alarms, newest first; filters ``facility``, ``zone`` (id), ``state``,
-                                   ``start``/``end`` (alarms overlapping the window), ``limit``
+``GET /api/v1/alarms``             alarms of both sources (rule episodes, anomalies), newest first;
+                                   filters ``facility``, ``zone`` (id), ``state``, ``source``,
+                                   ``category``, ``acknowledged``, ``start``/``end`` (alarms
+                                   overlapping the window), ``limit``
 ``POST /api/v1/alarms/{id}/ack``   acknowledge (body ``{"by": "<name>"}``); 404 unknown, 409 acknowledged
 ``GET /api/v1/alarm-rules``        every rule
 ``POST /api/v1/alarm-rules``       create a rule (201); 422 invalid fields or unknown facility, 409 name taken
@@ -14,6 +16,7 @@ Error bodies of the alarm checks are ``{"detail": "<field>: expected ..., found 
 An unknown facility is 404 as a query filter (the collection asked for does not exist) and 422
 inside a rule body (the URL exists; the facility the body names does not), as for ingest. A
 rejected request changes nothing. Evaluation itself runs after ingest (``backend.alarms``).
+Anomaly detection and its summary are :mod:`backend.api.anomalies`.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
 from .. import alarms as al
-from ..db.models_alarms import SEVERITIES
+from ..db.models_alarms import ANOMALY_CATEGORIES, SEVERITIES
 from .deps import EngineDep
 
 router = APIRouter(prefix="/api/v1", tags=["alarms"])
@@ -76,28 +79,46 @@ class AlarmRuleCreated(AlarmRulePublic):
 
 
 class AlarmPublic(BaseModel):
+    """One alarm. ``source`` tells a threshold-rule episode (``rule``: rule, point, peak and limit
+    set) from an anomaly a detector found (``anomaly``: category, detector, score, threshold,
+    points, explanation, evidence set; no rule, no single point)."""
+
     id: int
-    rule_id: int
-    rule_name: str
-    severity: str = Field(description="warning | critical (the rule's)")
-    point_id: int
-    point: str = Field(description="facility/zone/point name")
+    source: Literal["rule", "anomaly"]
+    rule_id: int | None = Field(description="the rule (source rule); null for anomalies")
+    rule_name: str | None
+    severity: str = Field(description="warning | critical (a rule alarm: the rule's)")
+    point_id: int | None = Field(description="the point (source rule); null for anomalies")
+    point: str | None = Field(description="facility/zone/point name (source rule)")
     facility_id: str
     zone_id: int
     zone_key: str
-    point_name: str
-    quantity: str
-    unit: str
-    start_ns: int = Field(description="start of the first minute beyond the limit [ns since the Unix epoch]")
-    end_ns: int | None = Field(description="start of the first minute back within the limit [ns]; null while active")
+    point_name: str | None
+    quantity: str | None
+    unit: str | None
+    start_ns: int = Field(description="start of the first minute beyond the limit or flagged [ns since the Unix epoch]")
+    end_ns: int | None = Field(description="start of the first minute back within the limit or no longer flagged "
+                                           "[ns]; null while active")
     start: str = Field(description="start_ns as ISO 8601 (UTC)")
     end: str | None = Field(description="end_ns as ISO 8601 (UTC); null while active")
-    peak: float = Field(description="most extreme 1-minute mean of the episode [unit]")
-    limit_crossed: Literal["low", "high"]
+    peak: float | None = Field(description="most extreme 1-minute mean of the episode [unit] (source rule)")
+    limit_crossed: Literal["low", "high"] | None
     limit_value: float | None = Field(description="the rule's limit that was crossed [unit]")
     state: Literal["active", "cleared"]
     acknowledged_at: datetime | None
     ack_by: str | None
+    category: str | None = Field(None, description="anomaly category (source anomaly)",
+                                 json_schema_extra={"enum": list(ANOMALY_CATEGORIES)})
+    detector: str | None = Field(None, description="detector that found it (source anomaly)")
+    score: float | None = Field(None, description="highest score folded in, on the detector's own scale")
+    threshold: float | None = Field(None, description="the detector's threshold (an alarm means score > threshold)")
+    points: list[str] | None = Field(None, description="the zone's points the detection names, sorted")
+    explanation: str | None = None
+    evidence: dict | None = Field(None, description="points, window, score, threshold, top_points [{point, share}], "
+                                                    "detail (the detector's own)")
+    repeat_count: int = Field(0, description="repeat detections folded into this alarm (suppression)")
+    last_seen_ns: int | None = Field(None, description="end of the last flagged minute seen [ns] (source anomaly)")
+    last_seen: str | None = None
 
 
 class AckRequest(BaseModel):
@@ -122,12 +143,17 @@ def get_alarms(
     facility: Annotated[str | None, Query(description="facility id")] = None,
     zone: Annotated[int | None, Query(description="zone id")] = None,
     state: Annotated[Literal["active", "cleared"] | None, Query()] = None,
+    source: Annotated[Literal["rule", "anomaly"] | None, Query(description="rule episodes or anomalies")] = None,
+    category: Annotated[Literal[ANOMALY_CATEGORIES] | None,  # type: ignore[valid-type]
+                        Query(description="anomaly category (only anomaly alarms have one)")] = None,
+    acknowledged: Annotated[bool | None, Query(description="true: acknowledged only; false: unacknowledged only")] = None,
     start: Annotated[datetime | None, Query(description="alarms going on at or after this time (ISO 8601)")] = None,
     end: Annotated[datetime | None, Query(description="alarms starting before this time (ISO 8601)")] = None,
     limit: Annotated[int, Query(ge=1, le=10_000, description="at most this many alarms")] = 1000,
 ):
     with engine.connect() as conn:
-        return al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state,
+        return al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state, source=source,
+                              category=category, acknowledged=acknowledged,
                               start_ns=None if start is None else _ns(start),
                               end_ns=None if end is None else _ns(end), limit=limit)
 

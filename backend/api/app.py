@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.openapi.docs import get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
@@ -16,6 +17,7 @@ from .. import __version__
 from ..db import migrate
 from ..db.engine import ping
 from .alarms import router as alarms_router
+from .anomalies import router as anomalies_router
 from .catalog import router as catalog_router
 from .deps import EngineDep
 from .errors import install as install_error_handlers
@@ -26,8 +28,14 @@ from .telemetry import router as telemetry_router
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 
 
-def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
+def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any = None, anomaly_model: Any = None,
+               alarm_session: Any = None) -> FastAPI:
     """Build the app around ``engine``.
+
+    ``anomaly_detect`` is the detector ``POST /api/v1/facilities/{id}/anomalies/detect`` runs
+    (a callable ``zones -> detections``; default ``fleet.anomaly.detect.detect_facility`` with
+    ``anomaly_model``, a model or its path); ``alarm_session`` a Zenoh session on which new and
+    extended anomaly alarms are published (``canopy/<facility>/alarm``; None: not published).
 
     With ``check_schema`` (the default, and what ``canopy serve`` uses) the schema revision is
     checked before the app is returned: an unmigrated database raises
@@ -50,6 +58,9 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
         redoc_url=None,  # ReDoc would load its script from a CDN; /docs is the documentation
     )
     app.state.engine = engine
+    app.state.anomaly_detect = anomaly_detect
+    app.state.anomaly_model = anomaly_model
+    app.state.alarm_session = alarm_session
     install_error_handlers(app)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
@@ -92,4 +103,5 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
     app.include_router(ingest_router)
     app.include_router(telemetry_router)
     app.include_router(alarms_router)
+    app.include_router(anomalies_router)
     return app

@@ -9,9 +9,13 @@ not listed (a database that cannot be reached, a programming error) are not hand
 400    ``EmptyFile``, ``TruncatedFile``, ``CorruptFile`` (an upload that is not a valid MCAP file)
 404    ``NotFound`` (a facility, zone, point, alarm or rule the URL or a query filter names)
 409    ``CatalogueConflict``, ``DuplicateRule``, ``AlreadyAcknowledged`` (``Conflict``)
-422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``:
-       the URL exists, what the body or a parameter names or holds cannot be accepted
-503    ``ArchiveError`` (the archive could not store or read an object); nothing was committed
+422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``,
+       ``BadDetection``, ``BadWindow``: the URL exists, what the body or a parameter names or holds
+       cannot be accepted
+500    ``DetectorOutputError`` (the anomaly detector returned a detection that cannot be stored);
+       nothing was stored
+503    ``ArchiveError`` (the archive could not store or read an object), ``DetectorUnavailable``
+       (the anomaly detector or its model cannot be loaded); nothing was committed
 =====  ============================================================================================
 """
 
@@ -21,6 +25,9 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
 from ..alarms import AlreadyAcknowledged, BadRule, DuplicateRule
+from ..anomaly.data import BadWindow
+from ..anomaly.service import DetectorOutputError, DetectorUnavailable
+from ..anomaly.store import BadDetection
 from ..archive.store import ArchiveError
 from ..errors import BackendError, Conflict, NotFound, UnknownFacility
 from ..ingest.errors import (CatalogueConflict, ClockSkew, CorruptFile, EmptyFile, IngestError, TruncatedFile,
@@ -40,6 +47,10 @@ HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
     (BadQuery, 422),
     (IngestError, 400),
     (BadRule, 422),
+    (BadDetection, 422),
+    (BadWindow, 422),
+    (DetectorOutputError, 500),
+    (DetectorUnavailable, 503),
     (DuplicateRule, 409),
     (AlreadyAcknowledged, 409),
     (NotFound, 404),

@@ -479,7 +479,7 @@ def test_openapi_documents_the_alarm_routes(api):
     assert {"201", "409", "422"} <= set(paths["/api/v1/alarm-rules"]["post"]["responses"])
     assert {"200", "404", "409"} <= set(paths["/api/v1/alarms/{alarm_id}/ack"]["post"]["responses"])
     assert {p["name"] for p in paths["/api/v1/alarms"]["get"]["parameters"]} == \
-        {"facility", "zone", "state", "start", "end", "limit"}
+        {"facility", "zone", "state", "source", "category", "acknowledged", "start", "end", "limit"}
     props = doc["components"]["schemas"]["AlarmPublic"]["properties"]
     assert "[unit]" in props["peak"]["description"]
     assert doc["components"]["schemas"]["AlarmRuleCreate"]["properties"]["severity"]["enum"] == ["warning", "critical"]

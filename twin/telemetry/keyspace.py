@@ -21,6 +21,9 @@ key                                      direction         payload
 ``canopy/<facility>/recipe``             cloud -> edge     Recipe JSON (:class:`twin.spec.Recipe`)
 ``canopy/<facility>/ack``                edge -> cloud     JSON ``{accepted, reason, recipe_id,
                                                            facility_id, t_ns}``
+``canopy/<facility>/alarm``              cloud -> anyone   JSON of one new or changed anomaly
+                                                           alarm (``backend.anomaly.publish``:
+                                                           ``event``, ``alarm``)
 =======================================  ================  ========================================
 
 A cloud worker subscribes to :data:`TELEMETRY_KEY_EXPR` (``canopy/*/*/telemetry``) or, for its
@@ -104,6 +107,11 @@ def recipe_key(facility_id: str) -> str:
 def ack_key(facility_id: str) -> str:
     """``canopy/<facility>/ack``."""
     return f"{PREFIX}/{check_id(facility_id, what='facility_id')}/ack"
+
+
+def alarm_key(facility_id: str) -> str:
+    """``canopy/<facility>/alarm``: the cloud publishes each new or extended anomaly alarm here."""
+    return f"{PREFIX}/{check_id(facility_id, what='facility_id')}/alarm"
 
 
 def history_selector(facility_id: str, *, zone: str | None = None, start_ns: int | None = None,
