@@ -155,7 +155,7 @@ def list_(
 def _print_anomaly(a: dict, sev: str, ack: str) -> None:
     repeats = f", {a['repeat_count']} repeats" if a["repeat_count"] else ""
     console.print(f"{a['id']} {sev} anomaly {a['category']} ({escape(a['detector'])}) "
-                  f"{escape(a['facility_id'])}/{escape(a['zone_key'])} [{escape(', '.join(a['points']))}]: "
+                  f"{escape(a['facility_id'])}/{escape(a['zone_key'])} {escape('[' + ', '.join(a['points']) + ']')}: "
                   f"score {a['score']:.4g} > {a['threshold']:.4g}, {a['start']} .. {a['end'] or 'now'} "
                   f"({a['state']}{repeats}{ack}): {escape(a['explanation'] or '')}", highlight=False)
 

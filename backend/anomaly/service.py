@@ -94,7 +94,7 @@ def default_detector(model: Any = None) -> Detector:
             from fleet.anomaly.model import FleetAutoencoder
 
             model = FleetAutoencoder.load(model)
-        except (ImportError, OSError, ValueError) as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever the loader raises, the model is unusable
             raise DetectorUnavailable(f"model: expected a loadable fleet.anomaly.model.FleetAutoencoder file, "
                                       f"found {os.fspath(model)!r} ({exc})") from exc
 
