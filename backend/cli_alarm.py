@@ -167,7 +167,7 @@ def detect(
     to: str = typer.Option(None, "--to", help="window end, ISO 8601, exclusive (default: end of stored coverage)"),
     model: str = typer.Option(None, help="model file for the default detector (fleet.anomaly.model)"),
     suppress: int = typer.Option(3600, min=0, max=7 * 86_400,
-                                 help="repeat-suppression window [s]: a detection this close to an alarm of the "
+                                 help="repeat-suppression window in seconds: a detection this close to an alarm of the "
                                       "same zone, category, detector and points extends it"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
 ) -> None:
