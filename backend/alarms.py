@@ -26,6 +26,10 @@ Evaluation is a pure function of the stored minutes, and the stored alarms are r
 it inside the evaluated region, so evaluating the same data twice writes nothing, and evaluating
 data window by window (file by file, live fold by live fold) gives the same alarms as evaluating
 it all at once. See ``docs/ingest.md`` ("Alarms").
+
+The same ``alarms`` table holds the anomalies the L1 detectors found (``source = 'anomaly'``,
+stored by :mod:`backend.anomaly.store`); :func:`list_alarms`, :func:`get_alarm` and
+:func:`acknowledge` serve both kinds, the evaluation here reads and writes rule alarms only.
 """
 
 from __future__ import annotations

@@ -58,9 +58,21 @@ def publish_alarms(session: Putter | None, alarms: Iterable[tuple[str, dict[str,
     return n
 
 
-def open_session(*, mode: str = "peer", listen: Iterable[str] = (), connect: Iterable[str] = ()):
+CONNECT_WAIT_S = 2.0
+"""How long :func:`open_session` waits for a first peer or router when it dials one [s]."""
+
+
+def open_session(*, mode: str = "peer", listen: Iterable[str] = (), connect: Iterable[str] = (),
+                 wait_s: float = CONNECT_WAIT_S):
     """A Zenoh session with explicit endpoints (:func:`twin.telemetry.keyspace.zenoh_config`), or
-    None when neither ``listen`` nor ``connect`` names one (nothing to publish to)."""
+    None when neither ``listen`` nor ``connect`` names one (nothing to publish to).
+
+    With ``connect`` endpoints it waits up to ``wait_s`` for the first peer or router, so that a
+    short-lived publisher (``canopy alarm detect``) does not put before it is connected; an
+    endpoint nobody answers is not an error (the puts then reach nobody, as for any publisher).
+    """
+    import time
+
     listen, connect = list(listen), list(connect)
     if not listen and not connect:
         return None
@@ -68,7 +80,11 @@ def open_session(*, mode: str = "peer", listen: Iterable[str] = (), connect: Ite
 
     from twin.telemetry.keyspace import zenoh_config
 
-    return zenoh.open(zenoh_config(mode=mode, listen=listen, connect=connect))  # type: ignore[arg-type]
+    session = zenoh.open(zenoh_config(mode=mode, listen=listen, connect=connect))  # type: ignore[arg-type]
+    end = time.monotonic() + (wait_s if connect else 0.0)
+    while time.monotonic() < end and not (session.info.peers_zid() or session.info.routers_zid()):
+        time.sleep(0.02)
+    return session
 
 
 def session_from_settings():

@@ -76,8 +76,9 @@ def resolve_window(conn: Connection, facility_id: str, start_ns: int | None, end
     return int(start_ns), int(end_ns)
 
 
-def default_detector(model: Any = None) -> Detector:
-    """``detect_facility(zones, model=model)`` of :mod:`fleet.anomaly.detect`, imported now.
+def default_detector(model: Any = None, baseline: Any = None) -> Detector:
+    """``detect_facility(zones, model=model[, baseline=baseline])`` of :mod:`fleet.anomaly.detect`,
+    imported now (``baseline`` is passed only when given).
 
     Raises
     ------
@@ -99,14 +100,16 @@ def default_detector(model: Any = None) -> Detector:
                                       f"found {os.fspath(model)!r} ({exc})") from exc
 
     def detect(zones: list[ZoneMinutes]) -> Sequence[Detection]:
+        if baseline is not None:
+            return detect_facility(zones, model=model, baseline=baseline)
         return detect_facility(zones, model=model)
 
     return detect
 
 
 def detect_and_store(engine: Engine, facility_id: str, start_ns: int, end_ns: int, *,
-                     detect: Detector | None = None, model: Any = None, session: Putter | None = None,
-                     suppress_s: int = SUPPRESS_S) -> dict[str, Any]:
+                     detect: Detector | None = None, model: Any = None, baseline: Any = None,
+                     session: Putter | None = None, suppress_s: int = SUPPRESS_S) -> dict[str, Any]:
     """Run anomaly detection on ``[start_ns, end_ns)`` of a facility and store what it finds.
 
     Parameters
@@ -120,6 +123,8 @@ def detect_and_store(engine: Engine, facility_id: str, start_ns: int, end_ns: in
         ``detect(zones) -> detections``; default :func:`default_detector` of ``model``.
     model : object or path, optional
         Only for the default detector.
+    baseline : object, optional
+        Only for the default detector (``detect_facility``'s ``baseline``).
     session : zenoh.Session or anything with ``put(key, payload)``, optional
         Where new and extended alarms are published; None publishes nothing.
     suppress_s : int
@@ -146,7 +151,7 @@ def detect_and_store(engine: Engine, facility_id: str, start_ns: int, end_ns: in
     check_window(start_ns, end_ns)
     with engine.connect() as conn:
         zones = facility_minutes(conn, facility_id, start_ns, end_ns)
-    run = detect if detect is not None else default_detector(model)
+    run = detect if detect is not None else default_detector(model, baseline)
     found = list(run(zones))
     ends = {(facility_id, z.zone_id): data_end_ns(z) for z in zones}
     try:

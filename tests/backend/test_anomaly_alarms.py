@@ -635,3 +635,38 @@ def test_cli_detect_and_list(committed_engine, fac, db_url, monkeypatch):
         assert r.exit_code == 2 and "--facility: unknown facility 'atlantis'" in r.output
     finally:
         get_settings.cache_clear()
+
+
+def test_cli_detect_publishes_when_the_settings_name_an_endpoint(committed_engine, fac, db_url, monkeypatch,
+                                                                  free_port, wait_for):
+    import zenoh
+
+    from backend.anomaly.publish import open_session
+    from backend.cli import app
+    from backend.config import get_settings
+    from twin.telemetry.keyspace import zenoh_config
+
+    assert open_session() is None  # no endpoint: nothing to publish to
+    mod = types.ModuleType("fleet.anomaly.detect")
+    mod.detect_facility = lambda zones, model=None, baseline=None: threshold_detector("air_temperature", 30.0)(zones)
+    monkeypatch.setitem(sys.modules, "fleet.anomaly.detect", mod)
+    port = free_port()
+    got: list[dict] = []
+    listener = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    sub = listener.declare_subscriber("canopy/gh-a/alarm", lambda s: got.append(json.loads(s.payload.to_bytes())))
+    monkeypatch.setenv("DATABASE_URL", db_url)
+    monkeypatch.setenv("CANOPY_ZENOH_CONNECT", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    get_settings.cache_clear()
+    try:
+        r = CliRunner().invoke(app, ["alarm", "detect", "--facility", "gh-a", "--from", "2026-05-28T20:27:00Z",
+                                     "--to", "2026-05-28T21:27:00Z", "--json"])
+        assert r.exit_code == 0, r.output
+        res = json.loads(r.output)
+        assert res["published"] == 2
+        assert wait_for(lambda: len(got) >= 2, 10), got
+        assert sorted(m["alarm"]["id"] for m in got) == sorted(res["inserted"])
+    finally:
+        get_settings.cache_clear()
+        sub.undeclare()
+        listener.close()
+
