@@ -186,8 +186,9 @@ def test_loader_equals_the_raw_samples_minute_means_of_an_ingested_file(committe
     np.testing.assert_allclose(zm.values, expected, rtol=1e-12, atol=0)
     np.testing.assert_array_equal(fz.values, zm.values)
     assert ad.data_end_ns(zm) == T0 + 25 * MIN
-    # the co2 points is a Table I code, 50 ppm absolute; the synthetic names are not
-    assert np.isnan(zm.points[0].accuracy)
+    # co2 in ppm is a Table I quantity (NDIR, ±50 ppm); the synthetic air_temperature is not
+    assert (zm.points[2].accuracy, zm.points[2].accuracy_kind) == (50.0, "absolute")
+    assert np.isnan(zm.points[0].accuracy) and zm.points[0].role == ""
 
 
 def test_point_metadata_comes_from_the_registered_spec(db_session):
@@ -376,6 +377,46 @@ def test_rule_alarms_are_unaffected_and_the_kinds_are_kept_apart(conn, gh):
     # deleting the rule takes its alarms, not the anomalies
     al.delete_rule(conn, rid)
     assert [a["source"] for a in al.list_alarms(conn)] == ["anomaly"]
+
+
+def test_migration_keeps_stored_rule_alarms_and_downgrade_drops_only_anomalies(new_database):
+    from alembic import command
+
+    from backend.db import migrate
+    from backend.db.engine import make_engine
+
+    eng = make_engine(new_database())
+    try:
+        migrate.upgrade(eng, "0005_sim_runs")
+        with eng.begin() as c:
+            _facility(c, "gh-a", {"bay-1": [("air_t_1", "air_temperature", "degC")]})
+            rid = c.execute(sa.text("INSERT INTO alarm_rules (name, quantity, unit, high, delay_s, severity) "
+                                    "VALUES ('warm', 'air_temperature', 'degC', 30, 600, 'critical') "
+                                    "RETURNING id")).scalar_one()
+            c.execute(sa.text("INSERT INTO alarms (rule_id, point_id, facility_id, zone_id, start_ns, end_ns, peak, "
+                              "limit_crossed, state) SELECT :r, p.id, 'gh-a', p.zone_id, :s, :e, 31.5, 'high', "
+                              "'cleared' FROM points p"), {"r": rid, "s": T0, "e": T0 + 12 * MIN})
+            old = c.execute(sa.text("SELECT * FROM alarms")).mappings().one()
+        migrate.upgrade(eng)
+        with eng.begin() as c:
+            (a,) = al.list_alarms(c)
+            assert (a["source"], a["rule_name"], a["severity"], a["peak"], a["limit_value"], a["repeat_count"]) == \
+                ("rule", "warm", "critical", 31.5, 30.0, 0)
+            assert {k: v for k, v in c.execute(sa.text("SELECT * FROM alarms")).mappings().one().items()
+                    if k in old} == dict(old)
+            store_detections(c, [_det(points=("air_t_1",))])
+            assert sorted(x["source"] for x in al.list_alarms(c)) == ["anomaly", "rule"]
+        cfg = migrate.alembic_config(eng)
+        with eng.begin() as c:
+            cfg.attributes["connection"] = c
+            command.downgrade(cfg, "0005_sim_runs")
+        with eng.connect() as c:
+            assert dict(c.execute(sa.text("SELECT * FROM alarms")).mappings().one()) == dict(old)
+            nullable = dict(c.execute(sa.text("SELECT column_name, is_nullable FROM information_schema.columns "
+                                              "WHERE table_name = 'alarms'")).all())
+        assert nullable["rule_id"] == nullable["point_id"] == nullable["peak"] == "NO" and "source" not in nullable
+    finally:
+        eng.dispose()
 
 
 def test_summary_counts_by_category(conn, gh):
