@@ -167,6 +167,7 @@ def detect_and_store(engine: Engine, facility_id: str, start_ns: int, end_ns: in
     published = publish_alarms(session, [("raised" if a["id"] in new else "extended", a) for a in summary["alarms"]])
     n_minutes = int(zones[0].t_ns.size) if zones else 0
     with_data = sum(int(np.count_nonzero(~np.all(np.isnan(z.values), axis=1))) for z in zones if z.values.shape[1])
-    return {"facility_id": facility_id, "start_ns": int(start_ns), "end_ns": int(end_ns), "start": iso_utc(int(start_ns)),
+    return {"facility_id": facility_id, "start_ns": int(start_ns), "end_ns": int(end_ns),
+            "start": iso_utc(int(start_ns)),
             "end": iso_utc(int(end_ns)), "zones": len(zones), "minutes": n_minutes, "minutes_with_data": with_data,
             **summary, "published": published}

@@ -142,9 +142,11 @@ def validate_detection(d: Any, i: int) -> None:
         if (not isinstance(tp, (tuple, list)) or len(tp) != 2 or not isinstance(tp[0], str)
                 or not _is_real(tp[1]) or not math.isfinite(float(tp[1]))):
             raise BadDetection(f"{w}.top_points: expected (point name, finite share) pairs, found {tp!r}")
-    if not isinstance(d.explanation, str) or len(d.explanation) > 2000:
+    if not isinstance(d.explanation, str):
+        raise BadDetection(f"{w}.explanation: expected a text, found {type(d.explanation).__name__}")
+    if len(d.explanation) > 2000:
         raise BadDetection(f"{w}.explanation: expected a text of at most 2000 characters, found "
-                           f"{type(d.explanation).__name__} of length {len(d.explanation) if isinstance(d.explanation, str) else '-'}")
+                           f"{len(d.explanation)} characters")
     if not isinstance(d.evidence, Mapping):
         raise BadDetection(f"{w}.evidence: expected a mapping, found {type(d.evidence).__name__}")
 
@@ -271,7 +273,8 @@ def store_detections(conn: Connection, detections: Iterable[Detection], *,
         zones.setdefault((fac, key), (zid, set()))[1].update([pname] if pname is not None else [])
     for i, d in enumerate(dets):
         if d.facility_id not in known:
-            raise UnknownFacility(f"detections[{i}].facility_id: expected a registered facility, found {d.facility_id!r}")
+            raise UnknownFacility(f"detections[{i}].facility_id: expected a registered facility, "
+                                  f"found {d.facility_id!r}")
         z = zones.get((d.facility_id, d.zone_id))
         if z is None:
             have = ", ".join(repr(k) for f, k in sorted(zones) if f == d.facility_id) or "none"

@@ -146,7 +146,8 @@ def get_alarms(
     source: Annotated[Literal["rule", "anomaly"] | None, Query(description="rule episodes or anomalies")] = None,
     category: Annotated[Literal[ANOMALY_CATEGORIES] | None,  # type: ignore[valid-type]
                         Query(description="anomaly category (only anomaly alarms have one)")] = None,
-    acknowledged: Annotated[bool | None, Query(description="true: acknowledged only; false: unacknowledged only")] = None,
+    acknowledged: Annotated[bool | None,
+                            Query(description="true: acknowledged only; false: unacknowledged only")] = None,
     start: Annotated[datetime | None, Query(description="alarms going on at or after this time (ISO 8601)")] = None,
     end: Annotated[datetime | None, Query(description="alarms starting before this time (ISO 8601)")] = None,
     limit: Annotated[int, Query(ge=1, le=10_000, description="at most this many alarms")] = 1000,

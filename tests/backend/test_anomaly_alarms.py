@@ -169,7 +169,8 @@ def test_loader_equals_the_raw_samples_minute_means_of_an_ingested_file(committe
     v = np.column_stack([20 + rng.normal(0, 1, t.size), 60 + rng.normal(0, 5, t.size),
                          800 + rng.normal(0, 50, t.size)]).astype(np.float32)
     path = tmp_path / "a.mcap"
-    synth.write_arrays(path, facility_id="gh-1", data={"bay-1": (t, v)}, spec=synth.spec_toml({"bay-1": (100.0, 400.0)}))
+    synth.write_arrays(path, facility_id="gh-1", data={"bay-1": (t, v)},
+                       spec=synth.spec_toml({"bay-1": (100.0, 400.0)}))
     assert ingest_file(path, engine=committed_engine, store=LocalStore(tmp_path / "arch")).status == "ingested"
 
     with committed_engine.connect() as c:
