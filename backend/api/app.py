@@ -20,6 +20,7 @@ from .catalog import router as catalog_router
 from .deps import EngineDep
 from .errors import install as install_error_handlers
 from .ingest import router as ingest_router
+from .sites import router as sites_router
 from .telemetry import router as telemetry_router
 
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
@@ -92,4 +93,5 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
     app.include_router(ingest_router)
     app.include_router(telemetry_router)
     app.include_router(alarms_router)
+    app.include_router(sites_router)
     return app

@@ -1,0 +1,105 @@
+"""``canopy sites ...``: site KPIs and the peer ranking on stored telemetry (:mod:`backend.sites`).
+
+Errors a user can cause (a bad window, an unknown facility) print one red line and exit with
+status 2.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from datetime import datetime, timezone
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+app = typer.Typer(help="Site benchmarking: KPIs per site and the ranking against peer groups.", no_args_is_help=True)
+console = Console(soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
+
+
+@contextmanager
+def _context():
+    """The migrated engine's connection and the archive; backend errors become one red line, exit 2."""
+    from .archive.store import open_store
+    from .config import get_settings
+    from .db import migrate
+    from .db.engine import get_engine
+    from .errors import BackendError
+
+    try:
+        engine = get_engine()
+        migrate.check_migrated(engine)
+        store = open_store(get_settings())
+        with engine.connect() as conn:
+            yield conn, store
+    except BackendError as exc:
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
+        raise typer.Exit(2) from exc
+
+
+def _time(text: str, name: str) -> datetime:
+    try:
+        dt = datetime.fromisoformat(text)
+    except ValueError as exc:
+        raise typer.BadParameter(f"expected an ISO 8601 time such as 2025-06-02T00:00:00Z, found {text!r}",
+                                 param_hint=name) from exc
+    return dt if dt.tzinfo is not None else dt.replace(tzinfo=timezone.utc)
+
+
+def _n(v, fmt: str = ".3g") -> str:
+    return "" if v is None else format(v, fmt)
+
+
+@app.command("kpis")
+def kpis_cmd(
+    start: str = typer.Option(..., "--from", help="window start, ISO 8601 (whole minute)"),
+    end: str = typer.Option(..., "--to", help="window end (exclusive), ISO 8601"),
+    facility: str | None = typer.Option(None, "--facility", help="one facility id (default: all)"),
+    as_json: bool = typer.Option(False, "--json", help="print the JSON document the API returns"),
+) -> None:
+    """KPIs per site for a window (HVAC energy per m² and per degree day, cost, water, VPD, alarms...)."""
+    from . import sites
+
+    s, e = _time(start, "--from"), _time(end, "--to")
+    with _context() as (conn, store):
+        doc = sites.clean(sites.kpis(conn, store, start=s, end=e, facility=facility))
+    if as_json:
+        print(json.dumps(doc))
+        return
+    t = Table(title=f"site KPIs {doc['start']} .. {doc['end']}")
+    for col in ("facility", "kWh/m² HVAC", "per 1000 DD", "USD/m²", "L/m²", "VPD σ kPa", "in band",
+                "recovery min", "alarms/zone-mo", "downtime"):
+        t.add_column(col)
+    for x in doc["sites"]:
+        t.add_row(x["facility_id"], _n(x["hvac_kwh_m2"]), _n(x["hvac_kwh_m2_per_1000dd"]),
+                  _n(x["energy_cost_usd_m2"]), _n(x["water_l_m2"]), _n(x["vpd_sigma_kpa"]), _n(x["vpd_in_band"], ".0%"),
+                  _n(x["recovery_min"]), _n(x["alarms_per_zone_month"]), _n(x["downtime"], ".1%"))
+    console.print(t)
+
+
+@app.command("rank")
+def rank_cmd(
+    start: str = typer.Option(..., "--from", help="window start, ISO 8601 (whole minute)"),
+    end: str = typer.Option(..., "--to", help="window end (exclusive), ISO 8601"),
+    as_json: bool = typer.Option(False, "--json", help="print the JSON document the API returns"),
+) -> None:
+    """Rank the sites against their peer groups and say why a site is behind."""
+    from . import sites
+
+    s, e = _time(start, "--from"), _time(end, "--to")
+    with _context() as (conn, store):
+        doc = sites.clean(sites.ranking(conn, store, start=s, end=e))
+    if as_json:
+        print(json.dumps(doc))
+        return
+    for r in doc["ranking"]:
+        score = "no comparison" if r["score"] is None else f"score {r['score']:+.2f}"
+        console.print(f"{r['rank']}. [bold]{escape(r['facility_id'])}[/bold] ({score}; peers by "
+                      f"{r['peer_group']['level']}: {escape(', '.join(r['peer_group']['peers']) or 'none')})")
+        for reason in r["reasons"]:
+            console.print(f"   {escape(reason)}")
+    if doc["facilities_without_data"]:
+        console.print(f"no data in the window: {', '.join(doc['facilities_without_data'])}")
