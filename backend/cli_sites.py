@@ -70,14 +70,15 @@ def kpis_cmd(
         print(json.dumps(doc))
         return
     t = Table(title=f"site KPIs {doc['start']} .. {doc['end']}")
-    for col in ("facility", "kWh/m² HVAC", "per 1000 DD", "USD/m²", "L/m²", "VPD σ kPa", "in band",
-                "recovery min", "alarms/zone-mo", "downtime"):
-        t.add_column(col)
+    t.add_column("facility", no_wrap=True)
+    for col in ("HVAC kWh/m²", "per 1000 DD", "USD/m²", "L/m²", "VPD σ kPa", "in band", "recovery min",
+                "alarms /zone-mo", "down"):
+        t.add_column(col, justify="right")
     for x in doc["sites"]:
         t.add_row(x["facility_id"], _n(x["hvac_kwh_m2"]), _n(x["hvac_kwh_m2_per_1000dd"]),
                   _n(x["energy_cost_usd_m2"]), _n(x["water_l_m2"]), _n(x["vpd_sigma_kpa"]), _n(x["vpd_in_band"], ".0%"),
                   _n(x["recovery_min"]), _n(x["alarms_per_zone_month"]), _n(x["downtime"], ".1%"))
-    console.print(t)
+    Console(width=max(console.width, 140)).print(t)
 
 
 @app.command("rank")
