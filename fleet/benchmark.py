@@ -73,7 +73,7 @@ Array = NDArray[np.float64]
 __all__ = [
     "CDD_BASE_C", "EXCURSION_MIN", "HDD_BASE_C", "HVAC_CLASSES", "KPI_SPECS", "RECOVERY_HOLD_MIN",
     "VPD_BAND_KPA", "Comparison", "KpiSpec", "PeerGroup", "SiteInfo", "ZoneSeries", "degree_days",
-    "erbs_monthly_degree_days", "hour_of_day_profile", "normal_degree_days", "peer_groups",
+    "erbs_monthly_degree_days", "hour_of_day_profile", "monthly_outdoor_rh_pct", "normal_degree_days", "peer_groups",
     "rank_sites", "recovery_times", "site_kpis", "tariff_prices", "vpd_error", "vpd_targets",
     "zone_kpis",
 ]

@@ -16,7 +16,6 @@ signals are chosen so every KPI can be worked out by hand:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from datetime import datetime, timezone
@@ -85,6 +84,7 @@ def _write(entry, path: Path) -> None:
 @pytest.fixture(scope="module")
 def world(engine, tmp_path_factory):
     """The demo fleet registered, one file per facility ingested; tables emptied afterwards."""
+    _truncate(engine)  # the peer groups and rankings below assume these four facilities only
     tmp = tmp_path_factory.mktemp("sites")
     store = LocalStore(tmp / "archive")
     fleet = load_fleet(FLEET)
@@ -99,6 +99,10 @@ def world(engine, tmp_path_factory):
         _write(e, p)
         ingest_file(p, engine=engine, store=store)
     yield {"store": store, "fleet": fleet, "tmp": tmp}
+    _truncate(engine)
+
+
+def _truncate(engine) -> None:
     with engine.begin() as conn:
         conn.execute(sa.text("TRUNCATE facilities, zones, points, archive_objects, archive_channels, zone_coverage, "
                              "ingest_events, live_samples, rollup_1m, rollup_15m, rollup_1h, alarm_rules, alarms "
