@@ -331,3 +331,15 @@ def test_cli_kpis_and_rank(world, db_url, monkeypatch):
         get_settings.cache_clear()
 
 
+
+
+def test_a_facility_without_stored_spec_or_data_says_what_is_missing(client, engine, register_facility):
+    # last in the module: it adds a fifth facility to the catalogue (no files, no spec, no samples)
+    register_facility(engine, "bare", {"room": 2})
+    s = _site(client.get("/api/v1/sites/kpis", params={**DAY1, "facility": "bare"}).json(), "bare")
+    assert s["downtime"] == 1.0 and s["hvac_kwh_m2"] is None and s["vpd_sigma_kpa"] is None
+    assert s["energy_cost_usd_m2"] is None and s["hdd"] is None and s["crop"] is None
+    assert any("carries the spec it was registered from" in n for n in s["notes"])
+    assert any("no weather station" in n for n in s["notes"])
+    r = client.get("/api/v1/sites/ranking", params=DAY1).json()
+    assert r["facilities_without_data"] == ["bare"] and "bare" not in {x["facility_id"] for x in r["ranking"]}
