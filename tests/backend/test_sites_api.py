@@ -333,6 +333,27 @@ def test_cli_kpis_and_rank(world, db_url, monkeypatch):
 
 
 
+def test_bench_sites_reports_the_timings_and_sizes(world, db_url, monkeypatch):
+    import typer
+
+    from backend.config import get_settings
+    from backend.sites_bench import bench
+
+    monkeypatch.setenv("DATABASE_URL", db_url)
+    monkeypatch.setenv("CANOPY_ARCHIVE_DIR", str(world["store"].root))
+    get_settings.cache_clear()
+    app = typer.Typer()
+    app.command()(bench)
+    try:
+        r = CliRunner().invoke(app, ["--from", DAY1["start"], "--to", DAY1["end"], "--json"])
+    finally:
+        get_settings.cache_clear()
+    assert r.exit_code == 0, r.output
+    fig = json.loads(r.output)
+    assert (fig["facilities"], fig["zones"], fig["zone_minutes"], fig["ranked"]) == (4, 11, 11 * 1440, 4)
+    assert all(fig[f"{k}_wall_s"] > 0 for k in ("kpis", "ranking", "pid_prior", "vpd_prior", "seasonal_prior"))
+
+
 def test_a_facility_without_stored_spec_or_data_says_what_is_missing(client, engine, register_facility):
     # last in the module: it adds a fifth facility to the catalogue (no files, no spec, no samples)
     register_facility(engine, "bare", {"room": 2})
