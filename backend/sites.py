@@ -29,7 +29,7 @@ import math
 import re
 import threading
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -54,6 +54,8 @@ log = logging.getLogger(__name__)
 
 MAX_WINDOW_DAYS = 92
 """Longest KPI window [day]: minute series of a quarter (~132,000 minutes per point)."""
+PRIOR_DEFAULT_DAYS = 31
+"""Window of the VPD prior when none is given [day]: the last month of stored data."""
 T_QUANTITIES = ("air_t", "air_temperature")
 RH_QUANTITIES = ("air_rh", "relative_humidity")
 UNITS = {"air_t": "degC", "air_temperature": "degC", "air_rh": "%", "relative_humidity": "%",
@@ -194,19 +196,21 @@ def _circuits(spec: FacilitySpec) -> dict[str, dict[str, dict[str, float]]]:
 
 
 def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facility, start_s: int, n: int
-                         ) -> tuple[list[fb.ZoneSeries], dict]:
-    """The zones' minute series of the window and the context (spec, notes, zone specs, stages)."""
+                         ) -> tuple[Iterator[tuple[fb.ZoneSeries, list[str] | None]], dict]:
+    """The zones' minute series of the window, one zone at a time (a zone's points in one query,
+    so memory holds one zone's series: ~1 MB per point for a 92-day window), with each zone's stage
+    names per minute (None without a recipe), and the context (spec, notes)."""
     spec, reason = facility_spec(conn, store, fac)
     notes = [] if reason is None else [reason]
     zones = _orm(conn).scalars(sa.select(Zone).where(Zone.facility_id == fac.id).order_by(Zone.key)).all()
     pts = conn.execute(sa.select(Point.id, Point.zone_id, Point.name, Point.quantity, Point.unit)
                        .join(Zone, Zone.id == Point.zone_id).where(Zone.facility_id == fac.id)).all()
     wanted = [p for p in pts if p.quantity in UNITS]
-    skipped = [p for p in wanted if p.unit != UNITS[p.quantity]]
-    for p in skipped:
-        notes.append(f"point {p.name} of zone {p.zone_id}: unit {p.unit!r}, expected {UNITS[p.quantity]!r}; left out")
+    keys = {z.id: z.key for z in zones}
+    for p in wanted:
+        if p.unit != UNITS[p.quantity]:
+            notes.append(f"point {keys[p.zone_id]}/{p.name}: unit {p.unit!r}, expected {UNITS[p.quantity]!r}; left out")
     wanted = [p for p in wanted if p.unit == UNITS[p.quantity]]
-    series = _minute_matrix(conn, [p.id for p in wanted], start_s, n)
     alarms = dict(conn.execute(sa.select(Alarm.zone_id, sa.func.count()).where(
         Alarm.facility_id == fac.id, Alarm.start_ns >= start_s * 10**9, Alarm.start_ns < (start_s + 60 * n) * 10**9)
         .group_by(Alarm.zone_id)).all())
@@ -221,11 +225,12 @@ def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facil
     prices = None
     if spec is not None:
         prices = fb.tariff_prices(spec.tariff, start_s=start_s, n_minutes=n, time_zone=spec.location.time_zone)
-    out, stages = [], {}
-    for z in zones:
-        mine = [p for p in wanted if p.zone_id == z.id]
 
-        def mean_of(qs, mine=mine):
+    def zone_series(z: Zone) -> tuple[fb.ZoneSeries, list[str] | None]:
+        mine = [p for p in wanted if p.zone_id == z.id]
+        series = _minute_matrix(conn, [p.id for p in mine], start_s, n)
+
+        def mean_of(qs):
             cols = [series[p.id] for p in mine if p.quantity in qs]
             if not cols:
                 return np.full(n, np.nan)
@@ -245,7 +250,7 @@ def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facil
         present = np.zeros(n, dtype=bool)
         for p in mine:
             present |= np.isfinite(series[p.id])
-        target = None
+        target = names = None
         zspec = None
         if spec is not None:
             try:
@@ -253,17 +258,16 @@ def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facil
             except KeyError:
                 zspec = None
         if zspec is not None and zspec.recipe is not None and z.id in first:
-            rec = spec.recipes[zspec.recipe]
-            target, names = fb.vpd_targets(rec, day_at_start=zspec.crop.day_at_start,
+            target, names = fb.vpd_targets(spec.recipes[zspec.recipe], day_at_start=zspec.crop.day_at_start,
                                            cycle_start_s=first[z.id] / 1e9, start_s=start_s, n_minutes=n,
                                            time_zone=spec.location.time_zone)
-            stages[z.key] = names
-        out.append(fb.ZoneSeries(
+        return fb.ZoneSeries(
             zone=z.key, floor_area_m2=z.floor_area_m2, start_s=start_s, air_t_c=t, rh_pct=rh, power_w=power,
             circuits=circuits.get(z.key, {}), flow_l_min=flow, present=present, vpd_target_kpa=target,
             price_usd_kwh=prices, water_usd_m3=None if spec is None else spec.tariff.water_usd_m3,
-            alarms=int(alarms.get(z.id, 0))))
-    return out, {"spec": spec, "notes": notes, "stages": stages}
+            alarms=int(alarms.get(z.id, 0))), names
+
+    return (zone_series(z) for z in zones), {"spec": spec, "notes": notes}
 
 
 # ------------------------------------------------------------------------------------ KPIs
@@ -286,7 +290,7 @@ def _info(fac: Facility, spec: FacilitySpec | None, start_s: int, n: int) -> fb.
 def facility_kpis(conn: Connection, store: ObjectStore | None, fac: Facility, start_s: int, n: int) -> tuple[dict, fb.SiteInfo]:
     zs, ctx = load_facility_series(conn, store, fac, start_s, n)
     info = _info(fac, ctx["spec"], start_s, n)
-    zk = [fb.zone_kpis(z) for z in zs]
+    zk = [fb.zone_kpis(z) for z, _ in zs]
     site = fb.site_kpis(info, zk)
     site["notes"] = ctx["notes"] + site["notes"]
     site["weather_station"] = None if ctx["spec"] is None else (ctx["spec"].weather_station or None)
@@ -411,14 +415,14 @@ def _coverage_range(conn: Connection) -> tuple[int, int] | None:
 
 
 def _default_window(conn: Connection, start: datetime | None, end: datetime | None) -> tuple[int, int] | None:
-    """The given window, or the last :data:`MAX_WINDOW_DAYS` days of stored data (whole minutes)."""
+    """The given window, or the last :data:`PRIOR_DEFAULT_DAYS` days of stored data (whole minutes)."""
     if start is not None and end is not None:
         return window(start, end)
     rng = _coverage_range(conn)
     if rng is None:
         return None
     e_s = (rng[1] // 10**9) // 60 * 60 + 60 if end is None else _ns(end) // 10**9
-    s_s = max((rng[0] // 10**9) // 60 * 60, e_s - MAX_WINDOW_DAYS * 86_400) if start is None else _ns(start) // 10**9
+    s_s = max((rng[0] // 10**9) // 60 * 60, e_s - PRIOR_DEFAULT_DAYS * 86_400) if start is None else _ns(start) // 10**9
     return window(datetime.fromtimestamp(s_s, tz=timezone.utc), datetime.fromtimestamp(e_s, tz=timezone.utc))
 
 
@@ -433,13 +437,13 @@ def zone_days(conn: Connection, store: ObjectStore | None, specs, start_s: int, 
         t = start_s + 60 * np.arange(n)
         dates = np.array([datetime.fromtimestamp(int(x), tz=tz).date().isoformat() for x in t[::60]])
         date_of = np.repeat(dates, 60)[:n]
-        for z in zs:
+        for z, names in zs:
             if z.vpd_target_kpa is None:
                 continue
             zspec = spec.zone(z.zone)
             err = fb.vpd_error(z.air_t_c, z.rh_pct, z.vpd_target_kpa)
             vpd = err + z.vpd_target_kpa
-            stages = np.array(ctx["stages"][z.zone])
+            stages = np.array(names)
             for d in np.unique(date_of):
                 m = date_of == d
                 if m.sum() < 1440:  # partial local day at the window's edges

@@ -52,7 +52,7 @@ def get_pid_prior(engine: EngineDep, store: StoreDep,
 def get_vpd_prior(engine: EngineDep, store: StoreDep,
                   crop: Annotated[str, Query(description="crop species, e.g. lettuce")],
                   stage: Annotated[str, Query(description="recipe stage name, e.g. vegetative")],
-                  start: Annotated[datetime | None, Query(description="window start; default: the last 92 days of stored data")] = None,
+                  start: Annotated[datetime | None, Query(description="window start; default: the last 31 days of stored data")] = None,
                   end: Annotated[datetime | None, Query(description="window end; default: the end of stored data")] = None,
                   ) -> dict:
     with engine.connect() as conn:
