@@ -1,0 +1,370 @@
+"""Score any multivariate time series for anomalies, without look-ahead.
+
+:func:`score_series` takes ``values`` (n rows, p columns, NaN allowed) and returns one ``score``
+(higher = more anomalous, finite) and one ``is_anomaly`` flag per row, in order. The method is
+general: nothing in it is fitted to Canopy's own data; every default is stated below with its
+reason (and in ``docs/anomaly.md``, "Scoring any CSV").
+
+Pipeline (each stage reads only *reference* rows chosen by the baseline mode):
+
+1. **Features per column**: the value ``x``, its first difference ``d`` (against the last valid
+   earlier value) and the log short-window activity ``v = log(mean |d| over the last m rows + eps)``
+   (``m`` = :data:`SHORT_WINDOW`); ``v`` collapses on a stuck/flat-lined signal and jumps on a
+   variance burst.
+2. **Robust standardisation** of each feature against the reference rows: median and
+   IQR/1.349 (the Gaussian-consistent interquartile scale), falling back to the standard
+   deviation and then to a tiny floor when the IQR is zero, so a constant column makes any
+   departure from its constant anomalous.
+3. **Components** (raw statistics, converted to a nominal ``-log10 p``): per column ``|z_x|``,
+   ``|z_d|``, ``|z_v|`` (two-sided Gaussian tail) and the mean of ``z_x`` over the last ``m`` rows
+   (catches small persistent shifts); across columns (p >= 2) the Mahalanobis distance of the
+   ``z_x`` vector and of the ``z_d`` vector under a Ledoit-Wolf shrinkage covariance of the
+   reference (chi-square tail, Wilson-Hilferty), which catches a broken correlation that no single
+   column shows.
+4. **Calibration**: every component is mapped to an empirical tail probability against the same
+   component's values on the reference rows (peaks-over-threshold: empirical below the 90th
+   percentile ``u``, an exponential tail above it with a robust scale ``median(excess) / ln 2``),
+   then the per-row maximum over components is calibrated the same way. The final ``score`` is
+   ``-log10`` of that calibrated tail probability: 3 means "as extreme as one normal row in a
+   thousand". ``is_anomaly = score >= -log10(false_alarm_rate)``.
+
+Baseline modes:
+
+* ``baseline_rows=N`` / a boolean prefix mask: the reference is the first N rows (normal operation).
+  Baseline rows are scored out of sample with :data:`BASELINE_FOLDS` contiguous folds (each fold
+  by statistics from the other folds, calibrated against the other folds' held-out values); later
+  rows use the statistics of the whole baseline, calibrated against all held-out baseline values.
+* default (``None``): a trailing window. Rows are processed in blocks of ``B = window // 20`` rows (:data:`REFRESH_FRACTION`);
+  block ``[s, s+B)`` is scored with statistics, covariances and calibration pools from rows
+  ``[s-W, s)`` only (``W`` = ``window``), and the short-window features look back only. So
+  ``score[t]`` and ``is_anomaly[t]`` depend on rows ``<= t`` only. The first rows (fewer than
+  :data:`MIN_REFERENCE` reference rows) get score 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+DEFAULT_FALSE_ALARM_RATE = 1e-3
+"""Default false-alarm rate [fraction of normal rows]: one alarm per thousand normal rows, the
+usual operating point of unsupervised detectors on NAB/Yahoo-style benchmarks (a daily series of
+1-minute rows then raises about 1.4 false alarms a day)."""
+
+DEFAULT_WINDOW = 1000
+"""Trailing reference window of the default (online) mode [rows]. Long enough for stable robust
+quantiles and a calibration tail with about 100 exceedances; short enough that slow trends and
+level changes are absorbed after a few hundred rows. Independent of the file length, so appending
+rows never changes earlier scores."""
+
+REFRESH_FRACTION = 20
+"""Online mode: statistics are refitted every ``window // 20`` rows (50 rows at the default
+window): a row is scored with statistics at most 5 % of a window old, and the block-wise refit keeps
+a 300 000-row file fast."""
+
+MIN_REFERENCE = 32
+"""Fewest valid reference rows for a statistic or calibration pool [rows]; below it the row scores 0."""
+
+SHORT_WINDOW = 10
+"""Trailing window of the activity and mean-shift features [rows]: the mean of 10 standardised
+values has standard deviation 1/sqrt(10) = 0.32, so a persistent shift of about 1.5 robust
+standard deviations stands out within 10 rows; a stuck signal is seen after 10 identical values."""
+
+BASELINE_FOLDS = 5
+"""Contiguous folds for scoring the baseline rows out of sample (each fold is 20 % of the baseline)."""
+
+TAIL_QUANTILE = 0.9
+"""Calibration: the pool's 90th percentile starts the exponential tail (peaks over threshold with
+10 % of the pool as exceedances, a standard choice for POT tail fits)."""
+
+MIN_EXCESS = 5
+"""Fewest exceedances for a fitted tail scale; with fewer the nominal scale 1/ln 10 (a calibrated
+-log10 p) is used."""
+
+SCORE_CAP = 1000.0
+"""Largest score returned (-log10 p); keeps every score finite."""
+
+Z_CLIP_FIT = 5.0
+"""Standardised values are clipped to +-5 before fitting a covariance, so a few anomalous
+reference rows cannot dominate it."""
+
+LN10 = math.log(10.0)
+
+
+@dataclass
+class ScoreResult:
+    """One score and flag per input row, plus what the scorer used."""
+
+    score: NDArray[np.float64]
+    is_anomaly: NDArray[np.int8]
+    threshold: float
+    false_alarm_rate: float
+    mode: str
+    used_columns: list[int]
+    components: list[str]
+    warnings: list[str] = field(default_factory=list)
+    component_scores: NDArray[np.float64] | None = None
+
+
+class ScoreInputError(ValueError):
+    """The arrays or options handed to the scorer are unusable (the message says which and why)."""
+
+
+# --------------------------------------------------------------------------- small numerics
+
+
+def _col_quantiles(a: NDArray, qs: tuple[float, ...]) -> tuple[NDArray, NDArray, NDArray]:
+    """Per-column linear-interpolated quantiles of ``a`` (m, k) ignoring NaN.
+
+    Returns (quantiles (len(qs), k), sorted a with NaN last, count of valid values per column)."""
+    s = np.sort(a, axis=0)
+    cnt = np.sum(~np.isnan(a), axis=0)
+    out = np.full((len(qs), a.shape[1]), np.nan)
+    ok = cnt > 0
+    if not ok.any():
+        return out, s, cnt
+    cols = np.nonzero(ok)[0]
+    c = cnt[cols]
+    for i, q in enumerate(qs):
+        pos = q * (c - 1)
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, c - 1)
+        w = pos - lo
+        out[i, cols] = s[lo, cols] * (1 - w) + s[hi, cols] * w
+    return out, s, cnt
+
+
+def _nominal_gauss(z: NDArray) -> NDArray:
+    """-log10 of the two-sided standard normal tail of ``|z|`` (NaN stays NaN)."""
+    from scipy.special import log_ndtr
+
+    return -(math.log(2.0) + log_ndtr(-np.abs(z))) / LN10
+
+
+def _nominal_chi2(d2: NDArray, dof: int) -> NDArray:
+    """-log10 of the chi-square(dof) upper tail of ``d2`` by the Wilson-Hilferty cube-root normal
+    approximation (Wilson & Hilferty 1931), accurate to a few per cent of the exponent in the tail."""
+    from scipy.special import log_ndtr
+
+    a = 2.0 / (9.0 * dof)
+    z = (np.cbrt(np.maximum(d2, 0.0) / dof) - (1.0 - a)) / math.sqrt(a)
+    return -log_ndtr(-z) / LN10
+
+
+def _ledoit_wolf_precision(z: NDArray) -> tuple[NDArray, NDArray] | None:
+    """Mean and inverse of the Ledoit-Wolf (2004) shrinkage covariance of the rows of ``z``
+    (NaN rows dropped, entries clipped to +-:data:`Z_CLIP_FIT`); None when too few rows."""
+    z = z[~np.isnan(z).any(axis=1)]
+    m, p = z.shape
+    if m < max(MIN_REFERENCE, p + 2):
+        return None
+    z = np.clip(z, -Z_CLIP_FIT, Z_CLIP_FIT)
+    mu = z.mean(axis=0)
+    x = z - mu
+    s = x.T @ x / m
+    nu = np.trace(s) / p
+    d2 = np.sum((s - nu * np.eye(p)) ** 2)
+    b2_bar = (np.sum(np.sum(x * x, axis=1) ** 2) / m - np.sum(s * s)) / m
+    shrink = 0.0 if d2 <= 0 else min(max(b2_bar / d2, 0.0), 1.0)
+    cov = shrink * nu * np.eye(p) + (1.0 - shrink) * s
+    cov += 1e-6 * max(nu, 1e-12) * np.eye(p) + 1e-12 * np.eye(p)
+    return mu, np.linalg.inv(cov)
+
+
+def _calibrate(pool: NDArray, vals: NDArray) -> NDArray:
+    """Calibrated -log10 tail probability of ``vals`` (t, k) against ``pool`` (m, k), per column.
+
+    Empirical tail (count of pool >= v, +1 smoothed) up to the pool's :data:`TAIL_QUANTILE`
+    quantile ``u``; above ``u`` an exponential tail ``pi_u * exp(-(v-u)/beta)`` with the robust
+    scale ``beta = median(excess)/ln 2`` (the exponential's median is beta ln 2). NaN values, and
+    columns whose pool has fewer than :data:`MIN_REFERENCE` values, score 0."""
+    t, k = vals.shape
+    out = np.zeros((t, k))
+    if t == 0:
+        return out
+    qv, s, cnt = _col_quantiles(pool, (TAIL_QUANTILE,))
+    for j in range(k):
+        c = int(cnt[j])
+        if c < MIN_REFERENCE:
+            continue
+        sj = s[:c, j]
+        u = qv[0, j]
+        v = vals[:, j]
+        ok = ~np.isnan(v)
+        if not ok.any():
+            continue
+        vv = v[ok]
+        i0 = int(np.searchsorted(sj, u, side="right"))
+        n_exc = c - i0
+        if n_exc >= MIN_EXCESS:
+            med_exc = 0.5 * (sj[i0 + (n_exc - 1) // 2] + sj[i0 + n_exc // 2]) - u
+            beta = med_exc / math.log(2.0)
+        else:
+            beta = 1.0 / LN10
+        beta = max(beta, 1e-3 / LN10)
+        pi_u = (n_exc + 1.0) / (c + 1.0)
+        ge = c - np.searchsorted(sj, vv, side="left")
+        logp = np.log((ge + 1.0) / (c + 1.0))
+        above = vv > u
+        logp[above] = math.log(pi_u) - (vv[above] - u) / beta
+        res = np.minimum(-logp / LN10, SCORE_CAP)
+        out[ok, j] = np.maximum(res, 0.0)
+    return out
+
+
+# --------------------------------------------------------------------------- the scorer
+
+
+def _features(x: NDArray) -> NDArray:
+    """(n, 3p) raw features [x | d | v] for values ``x`` (n, p); look back only."""
+    import pandas as pd
+
+    n, p = x.shape
+    df = pd.DataFrame(x)
+    prev = df.ffill().shift(1).to_numpy()
+    d = x - prev
+    mean_abs = pd.DataFrame(np.abs(d)).rolling(SHORT_WINDOW, min_periods=max(2, SHORT_WINDOW // 2)).mean().to_numpy()
+    eps = 1e-9 * (1.0 + np.abs(np.nan_to_num(prev)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.log(mean_abs + eps)
+    return np.concatenate([x, d, v], axis=1)
+
+
+def _loc_scale(ref: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Median and robust scale per column of ``ref`` (m, k): IQR/1.349, else std, else a floor.
+    Also the count of valid values."""
+    q, _, cnt = _col_quantiles(ref, (0.25, 0.5, 0.75))
+    med = q[1]
+    scale = (q[2] - q[0]) / 1.349
+    bad = ~(scale > 0)
+    if bad.any():
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale[bad] = np.nanstd(ref[:, bad], axis=0) if ref.shape[0] else np.nan
+    floor = 1e-9 * (1.0 + np.abs(np.nan_to_num(med)))
+    scale = np.where(scale > floor, scale, floor)
+    return med, scale, cnt
+
+
+@dataclass
+class _Group:
+    rows: slice | NDArray  # target rows
+    ref: slice | NDArray  # reference rows (statistics, covariance, calibration pool)
+
+
+def _groups(n: int, baseline_n: int | None, window: int) -> list[_Group]:
+    if baseline_n is None:
+        step = max(1, window // REFRESH_FRACTION)
+        return [_Group(slice(s, min(s + step, n)), slice(max(0, s - window), s)) for s in range(0, n, step)]
+    k = BASELINE_FOLDS if baseline_n >= BASELINE_FOLDS * MIN_REFERENCE else 2
+    edges = np.linspace(0, baseline_n, k + 1).round().astype(int)
+    out = []
+    base = np.arange(baseline_n)
+    for f in range(k):
+        a, b = edges[f], edges[f + 1]
+        out.append(_Group(slice(a, b), np.concatenate([base[:a], base[b:]])))
+    if baseline_n < n:
+        out.append(_Group(slice(baseline_n, n), slice(0, baseline_n)))
+    return out
+
+
+def score_series(values: NDArray, *, baseline_rows: int | None = None,
+                 false_alarm_rate: float = DEFAULT_FALSE_ALARM_RATE, window: int = DEFAULT_WINDOW,
+                 column_names: list[str] | None = None, keep_components: bool = False) -> ScoreResult:
+    """Score every row of ``values`` (n,) or (n, p); see the module docstring for the method.
+
+    ``baseline_rows``: fit on the first N rows as normal operation (rows inside are scored out of
+    sample); None: trailing-window mode with no look-ahead. ``false_alarm_rate`` in (0, 0.5):
+    the fraction of normal rows allowed to be flagged. ``window`` [rows] only for the default mode.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise ScoreInputError(f"values must be 1-D or 2-D (rows, columns), got shape {x.shape}")
+    n, p0 = x.shape
+    names = column_names or [f"column{j + 1}" for j in range(p0)]
+    if not (0.0 < false_alarm_rate < 0.5):
+        raise ScoreInputError(f"false_alarm_rate must be in (0, 0.5), got {false_alarm_rate}")
+    if window < 2 * MIN_REFERENCE:
+        raise ScoreInputError(f"window must be at least {2 * MIN_REFERENCE} rows, got {window}")
+    if baseline_rows is not None:
+        if baseline_rows < 2 * MIN_REFERENCE:
+            raise ScoreInputError(f"baseline must cover at least {2 * MIN_REFERENCE} rows, got {baseline_rows}")
+        if baseline_rows > n:
+            raise ScoreInputError(f"baseline_rows={baseline_rows} exceeds the {n} rows of the series")
+    x = np.where(np.isfinite(x), x, np.nan)
+    warnings: list[str] = []
+    used = [j for j in range(p0) if not np.isnan(x[:, j]).all()]
+    for j in range(p0):
+        if j not in used:
+            warnings.append(f"column {names[j]!r} has no numeric value; ignored")
+    threshold = -math.log10(false_alarm_rate)
+    mode = "online" if baseline_rows is None else "baseline"
+    if not used or n == 0:
+        if not used and p0:
+            warnings.append("no usable column: every score is 0")
+        return ScoreResult(np.zeros(n), np.zeros(n, np.int8), threshold, false_alarm_rate, mode, used, [], warnings)
+    x = x[:, used]
+    p = len(used)
+    if baseline_rows is not None:
+        for j in range(p):
+            if np.isnan(x[:baseline_rows, j]).all():
+                warnings.append(f"column {names[used[j]]!r} has no value inside the baseline: it is scored "
+                                "against a tiny scale, so any value is anomalous")
+    feats = _features(x)
+    groups = _groups(n, baseline_rows, window)
+
+    # stage 2: robust standardisation
+    z = np.full_like(feats, np.nan)
+    for g in groups:
+        ref = feats[g.ref]
+        if ref.shape[0] < MIN_REFERENCE:
+            continue
+        med, scale, cnt = _loc_scale(ref)
+        zz = (feats[g.rows] - med) / scale
+        zz[:, cnt < MIN_REFERENCE] = np.nan
+        z[g.rows] = zz
+    zx, zd, zv = z[:, :p], z[:, p:2 * p], z[:, 2 * p:]
+    import pandas as pd
+
+    zbar = pd.DataFrame(zx).rolling(SHORT_WINDOW, min_periods=max(2, SHORT_WINDOW // 2)).mean().to_numpy()
+    zbar = zbar * math.sqrt(SHORT_WINDOW)
+    comps = [_nominal_gauss(zx), _nominal_gauss(zd), _nominal_gauss(zv), _nominal_gauss(zbar)]
+    comp_names = ([f"level:{names[j]}" for j in used] + [f"step:{names[j]}" for j in used]
+                  + [f"activity:{names[j]}" for j in used] + [f"shift:{names[j]}" for j in used])
+
+    # stage 3: multivariate components
+    if p >= 2:
+        for label, zz in (("mahalanobis:level", zx), ("mahalanobis:step", zd)):
+            d2 = np.full(n, np.nan)
+            for g in groups:
+                fit = _ledoit_wolf_precision(zz[g.ref])
+                if fit is None:
+                    continue
+                mu, prec = fit
+                t = zz[g.rows]
+                valid = ~np.isnan(t).all(axis=1)
+                c = np.where(np.isnan(t), 0.0, t - mu)
+                d2g = np.einsum("ij,jk,ik->i", c, prec, c)
+                d2g[~valid] = np.nan
+                d2[g.rows] = d2g
+            comps.append(_nominal_chi2(d2, p)[:, None])
+            comp_names.append(label)
+    raw = np.concatenate(comps, axis=1)
+
+    # stage 4: per-component calibration, then calibration of the maximum
+    cal = np.zeros_like(raw)
+    for g in groups:
+        cal[g.rows] = _calibrate(raw[g.ref], raw[g.rows])
+    comb = cal.max(axis=1)
+    comb[np.isnan(raw).all(axis=1)] = np.nan
+    score = np.zeros(n)
+    for g in groups:
+        score[g.rows] = _calibrate(comb[g.ref][:, None], comb[g.rows][:, None])[:, 0]
+    score = np.nan_to_num(score, nan=0.0, posinf=SCORE_CAP, neginf=0.0)
+    flags = (score >= threshold).astype(np.int8)
+    return ScoreResult(score, flags, threshold, false_alarm_rate, mode, used, comp_names, warnings,
+                       cal if keep_components else None)
