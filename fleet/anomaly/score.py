@@ -8,16 +8,16 @@ reason (and in ``docs/anomaly.md``, "Scoring any CSV").
 Pipeline (each stage reads only *reference* rows chosen by the baseline mode):
 
 1. **Features per column**: the value ``x``, its first difference ``d`` (against the last valid
-   earlier value) and the log short-window activity ``v = log(mean |d| over the last m rows + eps)``
+   earlier value) and the log short-window activity ``v = log(median |d| over the last m rows + eps)``
    (``m`` = :data:`SHORT_WINDOW`); ``v`` collapses on a stuck/flat-lined signal and jumps on a
-   variance burst.
+   variance burst, and (a median) ignores a single spike.
 2. **Robust standardisation** of each feature against the reference rows: median and
    IQR/1.349 (the Gaussian-consistent interquartile scale), falling back to the standard
    deviation and then to a tiny floor when the IQR is zero, so a constant column makes any
    departure from its constant anomalous.
 3. **Components** (raw statistics, converted to a nominal ``-log10 p``): per column ``|z_x|``,
-   ``|z_d|``, ``|z_v|`` (two-sided Gaussian tail) and the mean of ``z_x`` over the last ``m`` rows
-   (catches small persistent shifts); across columns (p >= 2) the Mahalanobis distance of the
+   ``|z_d|``, ``|z_v|`` (two-sided Gaussian tail) and the median of ``z_x`` over the last ``m`` rows
+   (catches small persistent shifts; one spike does not move it); across columns (p >= 2) the Mahalanobis distance of the
    ``z_x`` vector and of the ``z_d`` vector under a Ledoit-Wolf shrinkage covariance of the
    reference (chi-square tail, Wilson-Hilferty), which catches a broken correlation that no single
    column shows.
@@ -80,9 +80,13 @@ TAIL_QUANTILE = 0.9
 """Calibration: the pool's 90th percentile starts the exponential tail (peaks over threshold with
 10 % of the pool as exceedances, a standard choice for POT tail fits)."""
 
-MIN_EXCESS = 5
+MIN_EXCESS = 10
 """Fewest exceedances for a fitted tail scale; with fewer the nominal scale 1/ln 10 (a calibrated
 -log10 p) is used."""
+
+MIN_CALIBRATION = 100
+"""Fewest pool values for a calibration [rows]: 10 exceedances above the 90th percentile, the
+least for a usable tail scale. Rows scored before a pool is that large get score 0."""
 
 SCORE_CAP = 1000.0
 """Largest score returned (-log10 p); keeps every score finite."""
@@ -180,7 +184,7 @@ def _calibrate(pool: NDArray, vals: NDArray) -> NDArray:
     Empirical tail (count of pool >= v, +1 smoothed) up to the pool's :data:`TAIL_QUANTILE`
     quantile ``u``; above ``u`` an exponential tail ``pi_u * exp(-(v-u)/beta)`` with the robust
     scale ``beta = median(excess)/ln 2`` (the exponential's median is beta ln 2). NaN values, and
-    columns whose pool has fewer than :data:`MIN_REFERENCE` values, score 0."""
+    columns whose pool has fewer than :data:`MIN_CALIBRATION` values, score 0."""
     t, k = vals.shape
     out = np.zeros((t, k))
     if t == 0:
@@ -188,7 +192,7 @@ def _calibrate(pool: NDArray, vals: NDArray) -> NDArray:
     qv, s, cnt = _col_quantiles(pool, (TAIL_QUANTILE,))
     for j in range(k):
         c = int(cnt[j])
-        if c < MIN_REFERENCE:
+        if c < MIN_CALIBRATION:
             continue
         sj = s[:c, j]
         u = qv[0, j]
@@ -226,10 +230,10 @@ def _features(x: NDArray) -> NDArray:
     df = pd.DataFrame(x)
     prev = df.ffill().shift(1).to_numpy()
     d = x - prev
-    mean_abs = pd.DataFrame(np.abs(d)).rolling(SHORT_WINDOW, min_periods=max(2, SHORT_WINDOW // 2)).mean().to_numpy()
+    med_abs = pd.DataFrame(np.abs(d)).rolling(SHORT_WINDOW, min_periods=max(2, SHORT_WINDOW // 2)).median().to_numpy()
     eps = 1e-9 * (1.0 + np.abs(np.nan_to_num(prev)))
     with np.errstate(divide="ignore", invalid="ignore"):
-        v = np.log(mean_abs + eps)
+        v = np.log(med_abs + eps)
     return np.concatenate([x, d, v], axis=1)
 
 
@@ -248,25 +252,40 @@ def _loc_scale(ref: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     return med, scale, cnt
 
 
+EXCLUDE_FACTOR = 2.0
+"""Online mode: a row whose score reaches twice the threshold (tail probability <= rate^2, 1e-6 at
+the default rate) is left out of later calibration pools. Cutting the normal tail there changes
+the fitted tail negligibly, while excluding every flagged row would truncate the tail, lower the
+bar and feed back into ever more flags."""
+
+CALIBRATION_WINDOWS = 4
+"""Online mode: the calibration pools reach back this many windows (4000 rows at the default
+window). Calibrated values are already standardised, so an older pool is still comparable, and a
+4x larger pool makes the extrapolated tail (and so the false-alarm rate) about half as noisy."""
+
+
 @dataclass
 class _Group:
     rows: slice | NDArray  # target rows
-    ref: slice | NDArray  # reference rows (statistics, covariance, calibration pool)
+    ref: slice | NDArray  # reference rows (statistics, covariance)
+    pool: slice | NDArray  # calibration pool rows
 
 
 def _groups(n: int, baseline_n: int | None, window: int) -> list[_Group]:
     if baseline_n is None:
         step = max(1, window // REFRESH_FRACTION)
-        return [_Group(slice(s, min(s + step, n)), slice(max(0, s - window), s)) for s in range(0, n, step)]
+        return [_Group(slice(s, min(s + step, n)), slice(max(0, s - window), s),
+                       slice(max(0, s - CALIBRATION_WINDOWS * window), s)) for s in range(0, n, step)]
     k = BASELINE_FOLDS if baseline_n >= BASELINE_FOLDS * MIN_REFERENCE else 2
     edges = np.linspace(0, baseline_n, k + 1).round().astype(int)
     out = []
     base = np.arange(baseline_n)
     for f in range(k):
         a, b = edges[f], edges[f + 1]
-        out.append(_Group(slice(a, b), np.concatenate([base[:a], base[b:]])))
+        other = np.concatenate([base[:a], base[b:]])
+        out.append(_Group(slice(a, b), other, other))
     if baseline_n < n:
-        out.append(_Group(slice(baseline_n, n), slice(0, baseline_n)))
+        out.append(_Group(slice(baseline_n, n), slice(0, baseline_n), slice(0, baseline_n)))
     return out
 
 
@@ -330,8 +349,9 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
     zx, zd, zv = z[:, :p], z[:, p:2 * p], z[:, 2 * p:]
     import pandas as pd
 
-    zbar = pd.DataFrame(zx).rolling(SHORT_WINDOW, min_periods=max(2, SHORT_WINDOW // 2)).mean().to_numpy()
-    zbar = zbar * math.sqrt(SHORT_WINDOW)
+    # the median of SHORT_WINDOW standard normals has sd ~ 1.2533/sqrt(m) (asymptotic median variance)
+    zbar = pd.DataFrame(zx).rolling(SHORT_WINDOW, min_periods=max(2, SHORT_WINDOW // 2)).median().to_numpy()
+    zbar = zbar * (math.sqrt(SHORT_WINDOW) / 1.2533)
     comps = [_nominal_gauss(zx), _nominal_gauss(zd), _nominal_gauss(zv), _nominal_gauss(zbar)]
     comp_names = ([f"level:{names[j]}" for j in used] + [f"step:{names[j]}" for j in used]
                   + [f"activity:{names[j]}" for j in used] + [f"shift:{names[j]}" for j in used])
@@ -355,15 +375,31 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
             comp_names.append(label)
     raw = np.concatenate(comps, axis=1)
 
-    # stage 4: per-component calibration, then calibration of the maximum
+    # stage 4: per-component calibration, then calibration of the maximum.
     cal = np.zeros_like(raw)
-    for g in groups:
-        cal[g.rows] = _calibrate(raw[g.ref], raw[g.rows])
-    comb = cal.max(axis=1)
-    comb[np.isnan(raw).all(axis=1)] = np.nan
     score = np.zeros(n)
-    for g in groups:
-        score[g.rows] = _calibrate(comb[g.ref][:, None], comb[g.rows][:, None])[:, 0]
+    all_nan = np.isnan(raw).all(axis=1)
+    if baseline_rows is not None:
+        for g in groups:
+            cal[g.rows] = _calibrate(raw[g.pool], raw[g.rows])
+        comb = cal.max(axis=1)
+        comb[all_nan] = np.nan
+        for g in groups:
+            score[g.rows] = _calibrate(comb[g.pool][:, None], comb[g.rows][:, None])[:, 0]
+    else:
+        # Online, rows that scored beyond EXCLUDE_FACTOR x the threshold (p <= far^2) are left out of
+        # later calibration pools, so clear anomalies do not raise the bar for the next ones; the
+        # statistics of stages 2-3 still use every row, so a lasting change of level is absorbed.
+        excl = EXCLUDE_FACTOR * threshold
+        comb = np.full(n, np.nan)
+        for g in groups:
+            pool = np.arange(g.pool.start, g.pool.stop)
+            pool = pool[score[pool] < excl]
+            cal[g.rows] = _calibrate(raw[pool], raw[g.rows])
+            c = cal[g.rows].max(axis=1)
+            c[all_nan[g.rows]] = np.nan
+            comb[g.rows] = c
+            score[g.rows] = _calibrate(comb[pool][:, None], c[:, None])[:, 0]
     score = np.nan_to_num(score, nan=0.0, posinf=SCORE_CAP, neginf=0.0)
     flags = (score >= threshold).astype(np.int8)
     return ScoreResult(score, flags, threshold, false_alarm_rate, mode, used, comp_names, warnings,
