@@ -173,6 +173,13 @@ def _to_float(cells, decimal: str) -> NDArray[np.float64]:
     return out
 
 
+def _epoch_s(ts) -> NDArray[np.float64]:
+    """UTC datetimes (a pandas Series, any resolution) as float seconds since 1970."""
+    import pandas as pd
+
+    return ((ts - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1)).to_numpy(dtype=np.float64)
+
+
 def _time_error(path: Path, col: str, line: int, cell: str, what: str) -> CsvError:
     return CsvError(f"{path}: time column {col!r} at line {line}: {cell!r} is not {what}")
 
@@ -193,7 +200,7 @@ def _parse_times(path: Path, col: str, cells: list[str], first_line: int, time_f
         if bad.any():
             i = int(np.argmax(bad))
             raise _time_error(path, col, first_line + i, cells[i], what)
-        return (ts.astype("int64").to_numpy() / 1e9).astype(np.float64)
+        return _epoch_s(ts)
 
     if time_format:
         return via_format(time_format, f"a time in the format {time_format!r}"), time_format
@@ -385,7 +392,7 @@ def baseline_rows_until(series: CsvSeries, until: str) -> int:
         for fmt in fmts + ["ISO8601"]:
             ts = pd.to_datetime(pd.Series([u]), format=fmt, errors="coerce", utc=True)
             if not ts.isna().iloc[0]:
-                t = ts.astype("int64").iloc[0] / 1e9
+                t = float(_epoch_s(ts)[0])
                 break
     if t is None:
         raise CsvError(f"--baseline-until {until!r} is not a time in the time column's format ({kind}) nor ISO 8601")
