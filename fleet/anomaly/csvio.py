@@ -165,10 +165,14 @@ def _detect_header(rows: list[list[str]], decimal: str) -> bool:
 def _to_float(cells, decimal: str) -> NDArray[np.float64]:
     import pandas as pd
 
-    s = pd.Series(cells, dtype="string").str.strip()
+    s = cells if isinstance(cells, pd.Series) else pd.Series(cells, dtype="string")
+    s = s.str.strip()
     if decimal == ",":
         s = s.str.replace(",", ".", regex=False)
-    out = pd.to_numeric(s, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+    try:  # fast path: every cell a number (an Arrow cast)
+        out = np.array(s.astype("float64").to_numpy(dtype=np.float64, na_value=np.nan))
+    except (ValueError, TypeError):
+        out = np.array(pd.to_numeric(s, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan))
     out[~np.isfinite(out)] = np.nan
     return out
 
@@ -345,7 +349,7 @@ def read_series(path: str | Path, *, time_column: str | None = None, value_colum
     vals = np.empty((n, len(cols)))
     keep = []
     for j, c in enumerate(cols):
-        v = _to_float(df[c].tolist(), dec)
+        v = _to_float(df[c], dec)
         vals[:, j] = v
         if np.isnan(v).all():
             if value_columns:

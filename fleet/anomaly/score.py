@@ -178,45 +178,59 @@ def _ledoit_wolf_precision(z: NDArray) -> tuple[NDArray, NDArray] | None:
     return mu, np.linalg.inv(cov)
 
 
+def _fit_calibration(pool: NDArray) -> list[tuple | None]:
+    """Per column of ``pool`` (m, k): (sorted valid values, u, beta, pi_u), or None when the column
+    has fewer than :data:`MIN_CALIBRATION` values. See :func:`_calibrate`."""
+    qv, s, cnt = _col_quantiles(pool, (TAIL_QUANTILE,))
+    out: list[tuple | None] = []
+    for j in range(pool.shape[1]):
+        c = int(cnt[j])
+        if c < MIN_CALIBRATION:
+            out.append(None)
+            continue
+        sj = np.ascontiguousarray(s[:c, j])
+        u = float(qv[0, j])
+        i0 = int(np.searchsorted(sj, u, side="right"))
+        n_exc = c - i0
+        if n_exc >= MIN_EXCESS:
+            beta = (0.5 * (sj[i0 + (n_exc - 1) // 2] + sj[i0 + n_exc // 2]) - u) / math.log(2.0)
+        else:
+            beta = 1.0 / LN10
+        out.append((sj, u, max(beta, 1e-3 / LN10), (n_exc + 1.0) / (c + 1.0)))
+    return out
+
+
+def _apply_calibration(fit: list[tuple | None], vals: NDArray) -> NDArray:
+    """Calibrated -log10 p of ``vals`` under ``fit``; NaN where the value is NaN or the column has no fit."""
+    out = np.full(vals.shape, np.nan)
+    for j, f in enumerate(fit):
+        if f is None:
+            continue
+        sj, u, beta, pi_u = f
+        v = vals[:, j]
+        ok = ~np.isnan(v)
+        if not ok.any():
+            continue
+        vv = v[ok]
+        c = len(sj)
+        ge = c - np.searchsorted(sj, vv, side="left")
+        logp = np.log((ge + 1.0) / (c + 1.0))
+        above = vv > u
+        logp[above] = math.log(pi_u) - (vv[above] - u) / beta
+        out[ok, j] = np.clip(-logp / LN10, 0.0, SCORE_CAP)
+    return out
+
+
 def _calibrate(pool: NDArray, vals: NDArray) -> NDArray:
     """Calibrated -log10 tail probability of ``vals`` (t, k) against ``pool`` (m, k), per column.
 
     Empirical tail (count of pool >= v, +1 smoothed) up to the pool's :data:`TAIL_QUANTILE`
     quantile ``u``; above ``u`` an exponential tail ``pi_u * exp(-(v-u)/beta)`` with the robust
     scale ``beta = median(excess)/ln 2`` (the exponential's median is beta ln 2). NaN values, and
-    columns whose pool has fewer than :data:`MIN_CALIBRATION` values, score 0."""
-    t, k = vals.shape
-    out = np.zeros((t, k))
-    if t == 0:
-        return out
-    qv, s, cnt = _col_quantiles(pool, (TAIL_QUANTILE,))
-    for j in range(k):
-        c = int(cnt[j])
-        if c < MIN_CALIBRATION:
-            continue
-        sj = s[:c, j]
-        u = qv[0, j]
-        v = vals[:, j]
-        ok = ~np.isnan(v)
-        if not ok.any():
-            continue
-        vv = v[ok]
-        i0 = int(np.searchsorted(sj, u, side="right"))
-        n_exc = c - i0
-        if n_exc >= MIN_EXCESS:
-            med_exc = 0.5 * (sj[i0 + (n_exc - 1) // 2] + sj[i0 + n_exc // 2]) - u
-            beta = med_exc / math.log(2.0)
-        else:
-            beta = 1.0 / LN10
-        beta = max(beta, 1e-3 / LN10)
-        pi_u = (n_exc + 1.0) / (c + 1.0)
-        ge = c - np.searchsorted(sj, vv, side="left")
-        logp = np.log((ge + 1.0) / (c + 1.0))
-        above = vv > u
-        logp[above] = math.log(pi_u) - (vv[above] - u) / beta
-        res = np.minimum(-logp / LN10, SCORE_CAP)
-        out[ok, j] = np.maximum(res, 0.0)
-    return out
+    columns whose pool has fewer than :data:`MIN_CALIBRATION` values, give NaN (no evidence)."""
+    if vals.shape[0] == 0:
+        return np.full(vals.shape, np.nan)
+    return _apply_calibration(_fit_calibration(pool), vals)
 
 
 # --------------------------------------------------------------------------- the scorer
@@ -257,6 +271,11 @@ EXCLUDE_FACTOR = 2.0
 the default rate) is left out of later calibration pools. Cutting the normal tail there changes
 the fitted tail negligibly, while excluding every flagged row would truncate the tail, lower the
 bar and feed back into ever more flags."""
+
+CALIBRATION_REFIT = 4
+"""Online mode: the calibration tails are refitted every 4 blocks (200 rows at the default window),
+a twentieth of the 4000-row pool they are fitted on; refitting every block would cost 4x the time
+for no visible change."""
 
 CALIBRATION_WINDOWS = 4
 """Online mode: the calibration pools reach back this many windows (4000 rows at the default
@@ -376,14 +395,14 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
     raw = np.concatenate(comps, axis=1)
 
     # stage 4: per-component calibration, then calibration of the maximum.
-    cal = np.zeros_like(raw)
+    # A component without a calibration (too few reference rows) is NaN, not 0: "no evidence" must
+    # not enter later pools as a value. fmax ignores NaN and gives NaN only when all are NaN.
+    cal = np.full_like(raw, np.nan)
     score = np.zeros(n)
-    all_nan = np.isnan(raw).all(axis=1)
     if baseline_rows is not None:
         for g in groups:
             cal[g.rows] = _calibrate(raw[g.pool], raw[g.rows])
-        comb = cal.max(axis=1)
-        comb[all_nan] = np.nan
+        comb = np.fmax.reduce(cal, axis=1)
         for g in groups:
             score[g.rows] = _calibrate(comb[g.pool][:, None], comb[g.rows][:, None])[:, 0]
     else:
@@ -392,15 +411,18 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
         # statistics of stages 2-3 still use every row, so a lasting change of level is absorbed.
         excl = EXCLUDE_FACTOR * threshold
         comb = np.full(n, np.nan)
-        for g in groups:
-            pool = np.arange(g.pool.start, g.pool.stop)
-            pool = pool[score[pool] < excl]
-            cal[g.rows] = _calibrate(raw[pool], raw[g.rows])
-            c = cal[g.rows].max(axis=1)
-            c[all_nan[g.rows]] = np.nan
+        fit_c = fit_s = None
+        for b, g in enumerate(groups):
+            if b % CALIBRATION_REFIT == 0 or fit_c is None:
+                pool = np.arange(g.pool.start, g.pool.stop)
+                pool = pool[score[pool] < excl]
+                fit_c = _fit_calibration(raw[pool])
+                fit_s = _fit_calibration(comb[pool][:, None])
+            cal[g.rows] = _apply_calibration(fit_c, raw[g.rows])
+            c = np.fmax.reduce(cal[g.rows], axis=1)
             comb[g.rows] = c
-            score[g.rows] = _calibrate(comb[pool][:, None], c[:, None])[:, 0]
+            score[g.rows] = np.nan_to_num(_apply_calibration(fit_s, c[:, None])[:, 0], nan=0.0)
     score = np.nan_to_num(score, nan=0.0, posinf=SCORE_CAP, neginf=0.0)
     flags = (score >= threshold).astype(np.int8)
     return ScoreResult(score, flags, threshold, false_alarm_rate, mode, used, comp_names, warnings,
-                       cal if keep_components else None)
+                       np.nan_to_num(cal, nan=0.0) if keep_components else None)
