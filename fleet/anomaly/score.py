@@ -34,11 +34,14 @@ Baseline modes:
   Baseline rows are scored out of sample with :data:`BASELINE_FOLDS` contiguous folds (each fold
   by statistics from the other folds, calibrated against the other folds' held-out values); later
   rows use the statistics of the whole baseline, calibrated against all held-out baseline values.
-* default (``None``): a trailing window. Rows are processed in blocks of ``B = window // 20`` rows (:data:`REFRESH_FRACTION`);
-  block ``[s, s+B)`` is scored with statistics, covariances and calibration pools from rows
-  ``[s-W, s)`` only (``W`` = ``window``), and the short-window features look back only. So
-  ``score[t]`` and ``is_anomaly[t]`` depend on rows ``<= t`` only. The first rows (fewer than
-  :data:`MIN_REFERENCE` reference rows) get score 0.
+* default (``None``): a trailing window. Rows are processed in blocks of ``B = window // 20`` rows
+  (:data:`REFRESH_FRACTION`); block ``[s, s+B)`` is standardised with statistics and covariances
+  from rows ``[s-W, s)`` (``W`` = ``window``) and calibrated against pools from rows
+  ``[s-4W, s)`` (:data:`CALIBRATION_WINDOWS`, refitted every :data:`CALIBRATION_REFIT` blocks,
+  leaving out rows that scored beyond :data:`EXCLUDE_FACTOR` x the threshold); the short-window
+  features look back only. So ``score[t]`` and ``is_anomaly[t]`` depend on rows ``<= t`` only.
+  Rows before enough history (:data:`MIN_REFERENCE` reference rows, :data:`MIN_CALIBRATION` pool
+  values) get score 0.
 """
 
 from __future__ import annotations
@@ -413,7 +416,8 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
         comb = np.full(n, np.nan)
         fit_c = fit_s = None
         for b, g in enumerate(groups):
-            if b % CALIBRATION_REFIT == 0 or fit_c is None:
+            # refit on schedule, and at every block while some fit still lacks data (warm-up)
+            if b % CALIBRATION_REFIT == 0 or fit_c is None or fit_s[0] is None or any(f is None for f in fit_c):
                 pool = np.arange(g.pool.start, g.pool.stop)
                 pool = pool[score[pool] < excl]
                 fit_c = _fit_calibration(raw[pool])
