@@ -352,8 +352,7 @@ def read_series(path: str | Path, *, time_column: str | None = None, value_colum
         v = _to_float(df[c], dec)
         vals[:, j] = v
         if np.isnan(v).all():
-            if value_columns:
-                warnings.append(f"column {c!r} has no numeric value; ignored")
+            warnings.append(f"column {c!r} has no numeric value; ignored")
             continue
         keep.append(j)
         if c.strip().lower() in LABEL_NAMES:

@@ -286,6 +286,14 @@ window). Calibrated values are already standardised, so an older pool is still c
 4x larger pool makes the extrapolated tail (and so the false-alarm rate) about half as noisy."""
 
 
+def _warmup_rows(window: int) -> int:
+    """Rows before the first non-zero score in the trailing-window mode (no NaN): statistics need
+    MIN_REFERENCE rows, then each of the two calibrations MIN_CALIBRATION pool values, on the block grid."""
+    step = max(1, window // REFRESH_FRACTION)
+    up = lambda r: -(-r // step) * step  # noqa: E731
+    return up(MIN_REFERENCE) + 2 * up(MIN_CALIBRATION)
+
+
 @dataclass
 class _Group:
     rows: slice | NDArray  # target rows
@@ -428,5 +436,9 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
             score[g.rows] = np.nan_to_num(_apply_calibration(fit_s, c[:, None])[:, 0], nan=0.0)
     score = np.nan_to_num(score, nan=0.0, posinf=SCORE_CAP, neginf=0.0)
     flags = (score >= threshold).astype(np.int8)
+    if n and not score.any():
+        warnings.append(f"no row had enough history to be scored (every score is 0): the trailing-window mode needs "
+                        f"about {_warmup_rows(window)} rows"
+                        if baseline_rows is None else "no row could be scored (every score is 0)")
     return ScoreResult(score, flags, threshold, false_alarm_rate, mode, used, comp_names, warnings,
                        np.nan_to_num(cal, nan=0.0) if keep_components else None)

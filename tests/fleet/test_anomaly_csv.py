@@ -177,3 +177,21 @@ def test_cli_bad_input_exits_2_with_error(tmp_path):
         assert res.stderr.startswith("error:") and msg in res.stderr, (extra, res.stderr)
     res = runner.invoke(app, ["score", "--csv", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o.csv")])
     assert res.exit_code == 2 and "missing.csv: no such file" in res.stderr
+
+
+def test_warm_up_is_the_documented_length_and_short_files_warn(tmp_path):
+    from fleet.anomaly.score import _warmup_rows
+
+    x = np.random.default_rng(8).standard_normal((2000, 2))
+    r = score_series(x)
+    assert int(np.argmax(r.score > 0)) == _warmup_rows(1000) == 250
+    assert (r.score[:250] == 0).all() and not r.warnings
+    short = score_series(x[:200])
+    assert (short.score == 0).all() and any("about 250 rows" in w for w in short.warnings)
+    src = tmp_path / "s.csv"
+    src.write_text("t,v,empty\n" + "".join(f"{i},{v:.4f},\n" for i, v in enumerate(x[:120, 0])))
+    res = CliRunner().invoke(app, ["score", "--csv", str(src), "--time-column", "t", "--out", str(tmp_path / "o.csv")])
+    assert res.exit_code == 0, res.output
+    assert "warning: column 'empty' has no numeric value; ignored" in res.stderr
+    assert "warning: no row had enough history" in res.stderr
+    assert len((tmp_path / "o.csv").read_text().splitlines()) == 121
