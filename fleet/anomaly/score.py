@@ -84,8 +84,22 @@ TAIL_QUANTILE = 0.9
 10 % of the pool as exceedances, a standard choice for POT tail fits)."""
 
 MIN_EXCESS = 10
-"""Fewest exceedances for a fitted tail scale; with fewer the nominal scale 1/ln 10 (a calibrated
--log10 p) is used."""
+"""Fewest exceedances for a fitted tail; with fewer the exponential with the nominal scale 1/ln 10
+(that of a calibrated -log10 p) is used."""
+
+GPD_QUANTILE = 0.5
+"""Components: the generalised Pareto tail starts at the pool's median, so its shape comes from the
+pool's 75th and 87.5th percentiles (a Pickands-type quantile estimate) and survives up to 12.5 %
+anomalous rows in the pool; long events (drifts, stuck sensors) in the trailing pool would inflate
+a shape read from the top few per cent. The component values are nominal -log10 p, exactly
+exponential over their whole range for correctly modelled data, so the upper half is a fair
+sample of the tail's shape."""
+
+XI_MAX = 2.0
+"""Largest GPD shape of a calibration tail. The components are nominal -log10 p, which grow like
+z^2, so a power-law tail P(|z| > t) ~ t^-a becomes shape 2/a: 2 covers Cauchy-like (a = 1) data.
+The shape is clipped at 0 from below: a bounded (light) tail is treated as exponential, the
+conservative side."""
 
 MIN_CALIBRATION = 100
 """Fewest pool values for a calibration [rows]: 10 exceedances above the 90th percentile, the
@@ -181,10 +195,11 @@ def _ledoit_wolf_precision(z: NDArray) -> tuple[NDArray, NDArray] | None:
     return mu, np.linalg.inv(cov)
 
 
-def _fit_calibration(pool: NDArray) -> list[tuple | None]:
-    """Per column of ``pool`` (m, k): (sorted valid values, u, beta, pi_u), or None when the column
-    has fewer than :data:`MIN_CALIBRATION` values. See :func:`_calibrate`."""
-    qv, s, cnt = _col_quantiles(pool, (TAIL_QUANTILE,))
+def _fit_calibration(pool: NDArray, shape: bool = True) -> list[tuple | None]:
+    """Per column of ``pool`` (m, k): (sorted valid values, u, xi, sigma, pi_u), or None when the
+    column has fewer than :data:`MIN_CALIBRATION` values. ``shape=False``: exponential tail (xi = 0).
+    See :func:`_calibrate`."""
+    qv, s, cnt = _col_quantiles(pool, (GPD_QUANTILE if shape else TAIL_QUANTILE,))
     out: list[tuple | None] = []
     for j in range(pool.shape[1]):
         c = int(cnt[j])
@@ -194,12 +209,15 @@ def _fit_calibration(pool: NDArray) -> list[tuple | None]:
         sj = np.ascontiguousarray(s[:c, j])
         u = float(qv[0, j])
         i0 = int(np.searchsorted(sj, u, side="right"))
-        n_exc = c - i0
-        if n_exc >= MIN_EXCESS:
-            beta = (0.5 * (sj[i0 + (n_exc - 1) // 2] + sj[i0 + n_exc // 2]) - u) / math.log(2.0)
-        else:
-            beta = 1.0 / LN10
-        out.append((sj, u, max(beta, 1e-3 / LN10), (n_exc + 1.0) / (c + 1.0)))
+        exc = sj[i0:] - u
+        xi, sigma = 0.0, 1.0 / LN10
+        if len(exc) >= MIN_EXCESS:
+            q50, q75 = np.quantile(exc, (0.5, 0.75))
+            if q50 > 0:
+                ratio = q75 / q50 - 1.0
+                xi = min(max(math.log2(ratio), 0.0), XI_MAX) if (ratio > 0 and shape) else 0.0
+                sigma = q50 * xi / (2.0**xi - 1.0) if xi > 1e-9 else q50 / math.log(2.0)
+        out.append((sj, u, xi, max(sigma, 1e-3 / LN10), (len(exc) + 1.0) / (c + 1.0)))
     return out
 
 
@@ -209,7 +227,7 @@ def _apply_calibration(fit: list[tuple | None], vals: NDArray) -> NDArray:
     for j, f in enumerate(fit):
         if f is None:
             continue
-        sj, u, beta, pi_u = f
+        sj, u, xi, sigma, pi_u = f
         v = vals[:, j]
         ok = ~np.isnan(v)
         if not ok.any():
@@ -219,21 +237,30 @@ def _apply_calibration(fit: list[tuple | None], vals: NDArray) -> NDArray:
         ge = c - np.searchsorted(sj, vv, side="left")
         logp = np.log((ge + 1.0) / (c + 1.0))
         above = vv > u
-        logp[above] = math.log(pi_u) - (vv[above] - u) / beta
+        if above.any():
+            x = (vv[above] - u) / sigma
+            tail = -x if xi <= 1e-9 else -np.log1p(xi * x) / xi
+            floor = np.log(np.maximum(ge[above], 1e-300) / (c + 1.0))  # never rarer than the pool shows
+            logp[above] = np.maximum(math.log(pi_u) + tail, floor)
         out[ok, j] = np.clip(-logp / LN10, 0.0, SCORE_CAP)
     return out
 
 
-def _calibrate(pool: NDArray, vals: NDArray) -> NDArray:
+def _calibrate(pool: NDArray, vals: NDArray, shape: bool = True) -> NDArray:
     """Calibrated -log10 tail probability of ``vals`` (t, k) against ``pool`` (m, k), per column.
 
     Empirical tail (count of pool >= v, +1 smoothed) up to the pool's :data:`TAIL_QUANTILE`
-    quantile ``u``; above ``u`` an exponential tail ``pi_u * exp(-(v-u)/beta)`` with the robust
-    scale ``beta = median(excess)/ln 2`` (the exponential's median is beta ln 2). NaN values, and
+    quantile ``u``; above ``u`` a generalised Pareto tail ``pi_u * (1 + xi (v-u)/sigma)^(-1/xi)``
+    (peaks over threshold, Pickands 1975) fitted from the median and upper quartile of the
+    excesses: for a GPD ``Q75/Q50 = 2^xi + 1``, so ``xi = log2(Q75/Q50 - 1)`` clipped to
+    ``[0, XI_MAX]`` and ``sigma = Q50 xi / (2^xi - 1)`` (``Q50 / ln 2`` at ``xi = 0``, the
+    exponential). Quantiles of the excesses resist a few anomalous pool values. Above ``u`` the
+    probability is never below the pool's own fraction of values >= v (ties and atoms of
+    quantised data stay as common as they are). NaN values, and
     columns whose pool has fewer than :data:`MIN_CALIBRATION` values, give NaN (no evidence)."""
     if vals.shape[0] == 0:
         return np.full(vals.shape, np.nan)
-    return _apply_calibration(_fit_calibration(pool), vals)
+    return _apply_calibration(_fit_calibration(pool, shape), vals)
 
 
 # --------------------------------------------------------------------------- the scorer
@@ -415,7 +442,7 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
             cal[g.rows] = _calibrate(raw[g.pool], raw[g.rows])
         comb = np.fmax.reduce(cal, axis=1)
         for g in groups:
-            score[g.rows] = _calibrate(comb[g.pool][:, None], comb[g.rows][:, None])[:, 0]
+            score[g.rows] = _calibrate(comb[g.pool][:, None], comb[g.rows][:, None], shape=False)[:, 0]
     else:
         # Online, rows that scored beyond EXCLUDE_FACTOR x the threshold (p <= far^2) are left out of
         # later calibration pools, so clear anomalies do not raise the bar for the next ones; the
@@ -429,7 +456,7 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
                 pool = np.arange(g.pool.start, g.pool.stop)
                 pool = pool[score[pool] < excl]
                 fit_c = _fit_calibration(raw[pool])
-                fit_s = _fit_calibration(comb[pool][:, None])
+                fit_s = _fit_calibration(comb[pool][:, None], shape=False)
             cal[g.rows] = _apply_calibration(fit_c, raw[g.rows])
             c = np.fmax.reduce(cal[g.rows], axis=1)
             comb[g.rows] = c
