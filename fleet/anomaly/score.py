@@ -17,20 +17,23 @@ Pipeline (each stage reads only *reference* rows chosen by the baseline mode):
    departure from its constant anomalous.
 3. **Components** (raw statistics, converted to a nominal ``-log10 p``): per column ``|z_x|``,
    ``|z_d|``, ``|z_v|`` (two-sided Gaussian tail) and the median of ``z_x`` over the last ``m`` rows
-   (catches small persistent shifts; one spike does not move it); across columns (p >= 2) the Mahalanobis distance of the
+   (catches small persistent shifts; one spike does not move it); across columns (p >= 2) the
+   Mahalanobis distance of the
    ``z_x`` vector and of the ``z_d`` vector under a Ledoit-Wolf shrinkage covariance of the
    reference (chi-square tail, Wilson-Hilferty), which catches a broken correlation that no single
    column shows.
 4. **Calibration**: every component is mapped to an empirical tail probability against the same
-   component's values on the reference rows (peaks-over-threshold: empirical below the 90th
-   percentile ``u``, an exponential tail above it with a robust scale ``median(excess) / ln 2``),
-   then the per-row maximum over components is calibrated the same way. The final ``score`` is
-   ``-log10`` of that calibrated tail probability: 3 means "as extreme as one normal row in a
-   thousand". ``is_anomaly = score >= -log10(false_alarm_rate)``.
+   component's values in a calibration pool of reference rows: empirical up to the pool's median,
+   a generalised Pareto tail above it whose shape and scale come from the pool's 75th and 87.5th
+   percentiles (:func:`_calibrate`), never rarer than the pool's own fraction of values >= v. The
+   per-row maximum over components is calibrated the same way with an exponential tail above the
+   pool's 90th percentile (scale ``median(excess) / ln 2``). The final ``score`` is ``-log10`` of
+   that calibrated tail probability: 3 means "as extreme as one normal row in a thousand".
+   ``is_anomaly = score >= -log10(false_alarm_rate)``.
 
 Baseline modes:
 
-* ``baseline_rows=N`` / a boolean prefix mask: the reference is the first N rows (normal operation).
+* ``baseline_rows=N``: the reference is the first N rows (normal operation).
   Baseline rows are scored out of sample with :data:`BASELINE_FOLDS` contiguous folds (each fold
   by statistics from the other folds, calibrated against the other folds' held-out values); later
   rows use the statistics of the whole baseline, calibrated against all held-out baseline values.
@@ -80,8 +83,8 @@ BASELINE_FOLDS = 5
 """Contiguous folds for scoring the baseline rows out of sample (each fold is 20 % of the baseline)."""
 
 TAIL_QUANTILE = 0.9
-"""Calibration: the pool's 90th percentile starts the exponential tail (peaks over threshold with
-10 % of the pool as exceedances, a standard choice for POT tail fits)."""
+"""Calibration of the combined maximum: the pool's 90th percentile starts the exponential tail
+(peaks over threshold with 10 % of the pool as exceedances, a standard choice for POT tail fits)."""
 
 MIN_EXCESS = 10
 """Fewest exceedances for a fitted tail; with fewer the exponential with the nominal scale 1/ln 10
@@ -249,8 +252,9 @@ def _apply_calibration(fit: list[tuple | None], vals: NDArray) -> NDArray:
 def _calibrate(pool: NDArray, vals: NDArray, shape: bool = True) -> NDArray:
     """Calibrated -log10 tail probability of ``vals`` (t, k) against ``pool`` (m, k), per column.
 
-    Empirical tail (count of pool >= v, +1 smoothed) up to the pool's :data:`TAIL_QUANTILE`
-    quantile ``u``; above ``u`` a generalised Pareto tail ``pi_u * (1 + xi (v-u)/sigma)^(-1/xi)``
+    Empirical tail (count of pool >= v, +1 smoothed) up to the pool's :data:`GPD_QUANTILE`
+    quantile ``u`` (``shape=False``: :data:`TAIL_QUANTILE`, and xi = 0 with
+    ``sigma = median(excess) / ln 2``); above ``u`` a generalised Pareto tail ``pi_u * (1 + xi (v-u)/sigma)^(-1/xi)``
     (peaks over threshold, Pickands 1975) fitted from the median and upper quartile of the
     excesses: for a GPD ``Q75/Q50 = 2^xi + 1``, so ``xi = log2(Q75/Q50 - 1)`` clipped to
     ``[0, XI_MAX]`` and ``sigma = Q50 xi / (2^xi - 1)`` (``Q50 / ln 2`` at ``xi = 0``, the
