@@ -114,3 +114,17 @@ def test_baseline_until_and_writer_keep_original_text(tmp_path):
     write_scores(out, "t", s.time_text, np.array([0.0, 1.25, 7.0]), np.array([0, 0, 1]))
     assert out.read_text().splitlines() == ["t,score,is_anomaly", "01.01.2024 00:00,0,0", "01.01.2024 00:10,1.25,0",
                                             "01.01.2024 00:20,7,1"]
+
+
+def test_explicit_delimiter_and_decimal_override_detection(tmp_path):
+    p = _write(tmp_path, "o.csv", "t;a;b\n1;1,5;2\n2;2,5;3\n")
+    s = read_series(p, time_column="t", decimal=".")  # told '.', so '1,5' is not a number
+    assert s.decimal == "." and s.columns == ["b"] and any("'a' has no numeric value" in w for w in s.warnings)
+    s = read_series(p, time_column="t", delimiter=";", decimal=",")
+    np.testing.assert_allclose(s.values[:, 0], [1.5, 2.5])
+    with pytest.raises(CsvError, match="cannot also be the delimiter"):
+        read_series(p, delimiter=",", decimal=",")
+    with pytest.raises(CsvError, match="decimal mark must be"):
+        read_series(p, decimal=":")
+    t = _write(tmp_path, "t.tsv", "t\tv\n1\t2\n2\t3\n")
+    assert read_series(t, time_column="t", delimiter="tab").delimiter == "\t"
