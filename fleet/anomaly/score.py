@@ -453,18 +453,23 @@ def score_series(values: NDArray, *, baseline_rows: int | None = None,
         # statistics of stages 2-3 still use every row, so a lasting change of level is absorbed.
         excl = EXCLUDE_FACTOR * threshold
         comb = np.full(n, np.nan)
-        fit_c = fit_s = None
-        for b, g in enumerate(groups):
-            # refit on schedule, and at every block while some fit still lacks data (warm-up)
-            if b % CALIBRATION_REFIT == 0 or fit_c is None or fit_s[0] is None or any(f is None for f in fit_c):
-                pool = np.arange(g.pool.start, g.pool.stop)
-                pool = pool[score[pool] < excl]
-                fit_c = _fit_calibration(raw[pool])
-                fit_s = _fit_calibration(comb[pool][:, None], shape=False)
-            cal[g.rows] = _apply_calibration(fit_c, raw[g.rows])
-            c = np.fmax.reduce(cal[g.rows], axis=1)
-            comb[g.rows] = c
-            score[g.rows] = np.nan_to_num(_apply_calibration(fit_s, c[:, None])[:, 0], nan=0.0)
+        b = 0
+        while b < len(groups):
+            # refit on the schedule (every CALIBRATION_REFIT blocks), and at every block while some
+            # fit still lacks data (warm-up); one fit serves all rows up to the next refit
+            g = groups[b]
+            pool = np.arange(g.pool.start, g.pool.stop)
+            pool = pool[score[pool] < excl]
+            fit_c = _fit_calibration(raw[pool])
+            fit_s = _fit_calibration(comb[pool][:, None], shape=False)
+            complete = fit_s[0] is not None and all(f is not None for f in fit_c)
+            b_end = min(len(groups), (b // CALIBRATION_REFIT + 1) * CALIBRATION_REFIT) if complete else b + 1
+            rows = slice(g.rows.start, groups[b_end - 1].rows.stop)
+            cal[rows] = _apply_calibration(fit_c, raw[rows])
+            c = np.fmax.reduce(cal[rows], axis=1)
+            comb[rows] = c
+            score[rows] = np.nan_to_num(_apply_calibration(fit_s, c[:, None])[:, 0], nan=0.0)
+            b = b_end
     score = np.nan_to_num(score, nan=0.0, posinf=SCORE_CAP, neginf=0.0)
     flags = (score >= threshold).astype(np.int8)
     if n and not score.any():
