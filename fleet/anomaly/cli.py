@@ -41,7 +41,8 @@ def _names(arg: str | None) -> list[str] | None:
 def score(
     csv_path: Path = typer.Option(..., "--csv", help="input CSV file"),
     out: Path = typer.Option(..., "--out", help="output CSV: time column, score, is_anomaly"),
-    time_column: str = typer.Option(None, "--time-column", help="name of the time column (default: rows are numbered)"),
+    time_column: str = typer.Option(None, "--time-column", help="name of the time column (default: a column named "
+                                    "time/timestamp/date/datetime/ts, else the first holding dates, else row numbers)"),
     value_columns: str = typer.Option(None, "--value-columns", help="comma-separated columns to score "
                                       "(default: every numeric column but the time column)"),
     exclude_columns: str = typer.Option(None, "--exclude-columns", help="comma-separated columns to leave out "
@@ -68,26 +69,27 @@ def score(
         _fail(f"--false-alarm-rate must be in (0, 0.5), got {false_alarm_rate}")
     if baseline_rows is not None and baseline_rows <= 0:
         _fail(f"--baseline-rows must be a positive number of rows, got {baseline_rows}")
-    if baseline_until is not None and time_column is None:
-        _fail("--baseline-until needs --time-column")
     try:
         series = read_series(csv_path, time_column=time_column, value_columns=_names(value_columns),
                              exclude_columns=_names(exclude_columns), delimiter=delimiter, decimal=decimal,
                              time_format=time_format)
         if baseline_until is not None:
+            if series.time_column is None:
+                _fail("--baseline-until needs a time column: none was found; name it with --time-column")
             baseline_rows = baseline_rows_until(series, baseline_until)
             if baseline_rows == 0:
                 _fail(f"--baseline-until {baseline_until!r} is before the first row ({series.time_text[0]!r})")
         res = score_series(series.values, baseline_rows=baseline_rows, false_alarm_rate=false_alarm_rate,
                            window=window, column_names=series.columns)
-        write_scores(out, time_column or "row", series.time_text, res.score, res.is_anomaly)
+        write_scores(out, series.time_column or "row", series.time_text, res.score, res.is_anomaly)
     except (CsvError, ScoreInputError) as exc:
         _fail(exc)
     for w in series.warnings + res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     used = [series.columns[j] for j in res.used_columns]
     summary = {
-        "csv": str(csv_path), "out": str(out), "rows": len(res.score), "columns": used,
+        "csv": str(csv_path), "out": str(out), "rows": len(res.score), "time_column": series.time_column,
+        "columns": used,
         "dialect": series.dialect, "mode": res.mode, "baseline_rows": baseline_rows,
         "window": window if baseline_rows is None else None,
         "false_alarm_rate": false_alarm_rate, "threshold": res.threshold,

@@ -74,6 +74,8 @@ class CsvSeries:
     first_data_line: int
     """1-based file line of the first data row."""
     warnings: list[str] = field(default_factory=list)
+    time_detected: bool = False
+    """True when the time column was not named by the caller but found (:data:`TIME_NAMES` or dates)."""
 
     def line_of(self, row: int) -> int:
         return self.first_data_line + row
@@ -259,12 +261,32 @@ def _parse_times(path: Path, col: str, cells: list[str], first_line: int, time_f
                       "seconds or milliseconds, or an integer index); pass --time-format")
 
 
+TIME_NAMES = {"time", "timestamp", "timestamps", "date", "datetime", "date_time", "ts", "time_stamp", "zeit",
+              "datum", "fecha", "heure", "horodatage"}
+"""Header names taken as the time column when none is given (case-insensitive)."""
+
+
+def _detect_time_column(df, names: list[str]) -> str | None:
+    """The first column named like a time (:data:`TIME_NAMES`), else the first whose first cells are
+    dates/times (not bare numbers: a numeric column may be a value), else None."""
+    for c in names:
+        if c.strip().lower() in TIME_NAMES:
+            return c
+    head = df.head(20)
+    for c in names:
+        cells = [str(v).strip() for v in head[c].tolist() if str(v).strip()]
+        if cells and all(_is_time(v) for v in cells):
+            return c
+    return None
+
+
 def read_series(path: str | Path, *, time_column: str | None = None, value_columns: list[str] | None = None,
                 exclude_columns: list[str] | None = None, delimiter: str | None = None,
                 decimal: str | None = None, time_format: str | None = None) -> CsvSeries:
     """Read ``path`` as a time series (see the module docstring for what is detected).
 
-    ``time_column``: its name (or None: rows are indexed 0..n-1). ``value_columns``: names to score
+    ``time_column``: its name (or None: detected by name or by holding dates, see
+    :func:`_detect_time_column`; without one rows are numbered 0..n-1). ``value_columns``: names to score
     (default: every other column that holds at least one number). Raises :class:`CsvError`."""
     import pandas as pd
 
@@ -323,6 +345,10 @@ def read_series(path: str | Path, *, time_column: str | None = None, value_colum
         if col not in names:
             raise CsvError(f"{path}: no {what} column {col!r}; the columns are: {', '.join(repr(c) for c in names)}")
 
+    time_detected = False
+    if time_column is None:
+        time_column = _detect_time_column(df, [c for c in names if c not in (value_columns or [])])
+        time_detected = time_column is not None
     if time_column is not None:
         check(time_column, "time")
         t_text = df[time_column].tolist()
@@ -360,11 +386,13 @@ def read_series(path: str | Path, *, time_column: str | None = None, value_colum
                             "leave it out (--value-columns or --exclude-columns)")
     if value_columns is None and not keep:
         raise CsvError(f"{path}: no numeric value column; the columns are: {', '.join(repr(c) for c in names)}")
+    if time_detected:
+        warnings.append(f"time column {time_column!r} detected ({kind}); name another with --time-column")
     if value_columns is None:
         cols = [cols[j] for j in keep]
         vals = vals[:, keep]
     return CsvSeries(path, time_column, [str(t) for t in t_text], times, kind, cols, vals, delim, dec, header,
-                     first_line, warnings)
+                     first_line, warnings, time_detected)
 
 
 def write_scores(path: str | Path, time_header: str, time_text: list[str], score: NDArray, flags: NDArray) -> None:

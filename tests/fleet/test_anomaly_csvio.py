@@ -128,3 +128,14 @@ def test_explicit_delimiter_and_decimal_override_detection(tmp_path):
         read_series(p, decimal=":")
     t = _write(tmp_path, "t.tsv", "t\tv\n1\t2\n2\t3\n")
     assert read_series(t, time_column="t", delimiter="tab").delimiter == "\t"
+
+
+def test_time_column_detected_by_name_or_dates_when_not_given(tmp_path):
+    s = read_series(_write(tmp_path, "y.csv", "timestamp,value,is_anomaly\n1,5.0,0\n2,6.0,0\n3,7.0,1\n"),
+                    exclude_columns=["is_anomaly"])
+    assert s.time_column == "timestamp" and s.time_kind == "index" and s.columns == ["value"]
+    assert any("time column 'timestamp' detected" in w for w in s.warnings)
+    s = read_series(_write(tmp_path, "d.csv", "when;v\n01.02.2024 10:00;1\n01.02.2024 10:05;2\n"))
+    assert s.time_column == "when" and s.times[1] - s.times[0] == 300
+    s = read_series(_write(tmp_path, "n.csv", "a,b\n1,2\n3,4\n"))  # numbers only: no time column, rows numbered
+    assert s.time_column is None and s.columns == ["a", "b"] and s.time_text == ["0", "1"]
