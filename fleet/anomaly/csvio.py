@@ -298,6 +298,16 @@ def read_series(path: str | Path, *, time_column: str | None = None, value_colum
         delimiter = {"tab": "\t", "\\t": "\t", "comma": ",", "semicolon": ";", "pipe": "|"}.get(delimiter, delimiter)
         if len(delimiter) != 1 or delimiter in "\"'\r\n":
             raise CsvError(f"{path}: delimiter must be one character (or 'tab'), got {delimiter!r}")
+    # a preamble of blank and '#' comment lines (e.g. `canopy twin weather`'s provenance line) is
+    # skipped; error line numbers still count the file's physical lines
+    all_lines = text.splitlines()
+    lead_blank = 0
+    while lead_blank < len(all_lines) and (not all_lines[lead_blank].strip()
+                                           or all_lines[lead_blank].lstrip().startswith("#")):
+        lead_blank += 1
+    text = "\n".join(all_lines[lead_blank:])
+    if not text.strip():
+        raise CsvError(f"{path}: no data rows (only comment lines)")
     delim = delimiter or _detect_delimiter(text)
     rows = _sample_rows(text, delim)
     if decimal is not None and decimal not in (".", ","):
@@ -306,12 +316,6 @@ def read_series(path: str | Path, *, time_column: str | None = None, value_colum
         raise CsvError(f"{path}: the decimal mark ',' cannot also be the delimiter")
     dec = decimal or _detect_decimal(rows[1:] if len(rows) > 1 else rows, delim)
     header = _detect_header(rows, dec)
-    # pandas counts physical lines; blank lines are skipped by skip_blank_lines
-    lead_blank = 0
-    for ln in text.splitlines():
-        if ln.strip():
-            break
-        lead_blank += 1
     try:
         df = pd.read_csv(io.StringIO(text), sep=delim, header=0 if header else None, dtype=str,
                          keep_default_na=False, na_filter=False, skip_blank_lines=True, engine="c",
