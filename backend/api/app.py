@@ -20,6 +20,7 @@ from .catalog import router as catalog_router
 from .deps import EngineDep
 from .errors import install as install_error_handlers
 from .ingest import router as ingest_router
+from .models import router as models_router
 from .telemetry import router as telemetry_router
 
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
@@ -39,6 +40,9 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         yield
+        jobs = getattr(app.state, "model_jobs", None)
+        if jobs is not None:
+            jobs.shutdown()
         engine.dispose()
 
     app = FastAPI(
@@ -92,4 +96,5 @@ def create_app(engine: Engine, *, check_schema: bool = True) -> FastAPI:
     app.include_router(ingest_router)
     app.include_router(telemetry_router)
     app.include_router(alarms_router)
+    app.include_router(models_router)
     return app

@@ -9,7 +9,8 @@ not listed (a database that cannot be reached, a programming error) are not hand
 400    ``EmptyFile``, ``TruncatedFile``, ``CorruptFile`` (an upload that is not a valid MCAP file)
 404    ``NotFound`` (a facility, zone, point, alarm or rule the URL or a query filter names)
 409    ``CatalogueConflict``, ``DuplicateRule``, ``AlreadyAcknowledged`` (``Conflict``)
-422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``:
+422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``,
+       ``BadModelRequest``:
        the URL exists, what the body or a parameter names or holds cannot be accepted
 503    ``ArchiveError`` (the archive could not store or read an object); nothing was committed
 =====  ============================================================================================
@@ -26,6 +27,7 @@ from ..errors import BackendError, Conflict, NotFound, UnknownFacility
 from ..ingest.errors import (CatalogueConflict, ClockSkew, CorruptFile, EmptyFile, IngestError, TruncatedFile,
                              UnknownZone, WrongSchema)
 from ..ingest.query import BadQuery
+from ..models_registry import BadModelRequest
 
 #: HTTP status of each error class (most specific class first).
 HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
@@ -40,6 +42,7 @@ HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
     (BadQuery, 422),
     (IngestError, 400),
     (BadRule, 422),
+    (BadModelRequest, 422),
     (DuplicateRule, 409),
     (AlreadyAcknowledged, 409),
     (NotFound, 404),

@@ -90,3 +90,4 @@ class Point(Base):
     )
 from . import models_ingest  # noqa: E402,F401
 from . import models_alarms  # noqa: E402,F401
+from . import models_registry  # noqa: E402,F401

@@ -1,0 +1,125 @@
+"""``canopy fleet ...`` with the backend's commands: ``train`` and ``models`` added to :mod:`fleet.cli`.
+
+``fleet`` may not import ``backend``, so this module takes ``fleet.cli.app`` and adds the two
+commands that need the database and the archive; the ``canopy.commands`` entry point ``fleet``
+names this module's ``app``.
+
+``canopy fleet train [--kind zone_response] [--fleet FILE] [--days N] [--val-days N] [--seed S]
+[--epochs E] [--facility ID ...] [--json]`` runs a training job (the same job the API runs,
+:class:`backend.model_training.JobManager`) with a progress bar and registers the model;
+``canopy fleet models [--kind K] [--json]`` lists the registry.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from fleet.cli import app, console, err_console
+
+from .model_training import DEFAULT_FLEET
+
+__all__ = ["app"]
+
+
+def _backend():
+    """(engine, store) of the settings; backend errors become one red line and exit status 2."""
+    from .archive.store import open_store
+    from .db import migrate
+    from .db.engine import get_engine
+    from .errors import BackendError
+
+    try:
+        engine = get_engine()
+        migrate.check_migrated(engine)
+        return engine, open_store()
+    except BackendError as exc:
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
+        raise typer.Exit(2) from exc
+
+
+@app.command("train")
+def train_cmd(
+    kind: str = typer.Option("zone_response", "--kind", help="model kind (zone_response)"),
+    fleet: Path = typer.Option(DEFAULT_FLEET, "--fleet", help="fleet TOML file whose twin runs make the training data"),
+    days: float = typer.Option(3.0, "--days", help="simulated days per facility [day]"),
+    val_days: float = typer.Option(1.0, "--val-days", help="held-out validation days at the end [day]"),
+    seed: int = typer.Option(0, "--seed", help="weights and batch order (same seed, same weights hash)"),
+    epochs: int = typer.Option(30, "--epochs", help="training epochs"),
+    facility: list[str] = typer.Option([], "--facility", help="only these facilities (repeatable)"),
+    as_json: bool = typer.Option(False, "--json", help="print the registered row as one JSON object"),
+) -> None:
+    """Train a model on the fleet's simulated data and register it (a background job with a progress bar)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .errors import BackendError
+    from .model_training import JobManager, TrainRequest, check_request
+
+    req = TrainRequest(kind=kind, fleet=str(fleet), days=days, val_days=val_days, seed=seed, epochs=epochs,
+                       facilities=tuple(facility))
+    try:
+        check_request(req)
+    except BackendError as exc:
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
+        raise typer.Exit(2) from None
+    engine, store = _backend()
+    jobs = JobManager(engine, store)
+    job = jobs.submit(req)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), console=err_console, disable=as_json, transient=False) as bar:
+        task = bar.add_task(f"train {kind}", total=1.0)
+        while job.state in ("queued", "running"):
+            bar.update(task, completed=job.progress, description=f"train {kind}: {job.message}"[:70])
+            time.sleep(0.1)
+        bar.update(task, completed=job.progress, description=f"train {kind}: {job.message}"[:70])
+    jobs.shutdown()
+    if job.state != "succeeded":
+        err_console.print(f"[red]error:[/red] {escape(job.error or 'training failed')}")
+        raise typer.Exit(2)
+    row = job.result
+    if as_json:
+        print(json.dumps(row))
+        return
+    m = row["metrics"]
+    console.print(f"registered {row['kind']} v{row['version']} sha256 {row['weights_sha256'][:16]}… "
+                  f"({row['size_bytes']} B, {len(row['facilities'])} facilities)")
+    console.print(f"validation error {m['val_error']:.3f} (mean RMSE / persistence RMSE; < 1 beats persistence), "
+                  f"training {m['train_wall_s']:.1f} s")
+
+
+@app.command("models")
+def models_cmd(
+    kind: str = typer.Option(None, "--kind", help="only this kind"),
+    as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """List the model registry: kind, version, creation time, data window, seed, metrics, weights hash."""
+    from .errors import BackendError
+    from .models_registry import list_models
+
+    engine, _ = _backend()
+    try:
+        rows = list_models(engine, kind=kind)
+    except BackendError as exc:
+        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
+        raise typer.Exit(2) from None
+    if as_json:
+        print(json.dumps({"models": rows}))
+        return
+    table = Table("kind", "version", "created", "facilities", "data window (UTC)", "seed", "val error",
+                  "sha256", "status", title=f"model registry ({len(rows)} versions)")
+
+    def day(ns):
+        return "" if ns is None else datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M")
+
+    for r in rows:
+        ve = r["metrics"].get("val_error")
+        table.add_row(r["kind"], str(r["version"]), r["created_at"][:19], str(len(r["facilities"])),
+                      f"{day(r['data_start_ns'])} – {day(r['data_end_ns'])}", "" if r["seed"] is None else str(r["seed"]),
+                      "" if ve is None else f"{ve:.3f}", r["weights_sha256"][:12], r["status"])
+    console.print(table)
