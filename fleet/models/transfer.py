@@ -86,7 +86,8 @@ def transfer_one(prior: ZoneResponseModel, new_train, new_val, *, config: TrainC
         "scratch_epochs": se, "scratch_wall_s": sw, "finetune_epochs": fe, "finetune_wall_s": fw,
         "zero_shot_val_error": f["curve"][0], "zero_shot": fe == 0,
         "finetune_best_val_error": min(f["curve"]),
-        "scratch_curve": [round(v, 4) for v in s["curve"]], "finetune_curve": [round(v, 4) for v in f["curve"]],
+        "scratch_curve": s["curve"], "finetune_curve": f["curve"],
+        "scratch_wall_curve_s": s["wall"], "finetune_wall_curve_s": f["wall"],
     }
     if se is not None and fe is not None:
         out["transfer_speedup"] = se / max(fe, 1)
