@@ -111,15 +111,15 @@ def models_cmd(
     if as_json:
         print(json.dumps({"models": rows}))
         return
-    table = Table("kind", "version", "created", "facilities", "data window (UTC)", "seed", "val error",
-                  "sha256", "status", title=f"model registry ({len(rows)} versions)")
+    table = Table("kind", "v", "data window (UTC)", "fac.", "seed", "val err", "sha256", "status",
+                  title=f"model registry ({len(rows)} versions)")
 
     def day(ns):
-        return "" if ns is None else datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M")
+        return "" if ns is None else datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d")
 
     for r in rows:
         ve = r["metrics"].get("val_error")
-        table.add_row(r["kind"], str(r["version"]), r["created_at"][:19], str(len(r["facilities"])),
-                      f"{day(r['data_start_ns'])} – {day(r['data_end_ns'])}", "" if r["seed"] is None else str(r["seed"]),
-                      "" if ve is None else f"{ve:.3f}", r["weights_sha256"][:12], r["status"])
+        table.add_row(r["kind"], str(r["version"]), f"{day(r['data_start_ns'])}…{day(r['data_end_ns'])}",
+                      str(len(r["facilities"])), "" if r["seed"] is None else str(r["seed"]),
+                      "" if ve is None else f"{ve:.3f}", r["weights_sha256"][:8], r["status"])
     console.print(table)

@@ -21,11 +21,15 @@ days (:func:`fleet.models.data.facility_series`). For each held-out facility ``h
    error is at or below the target (0 for the prior itself), and its *wall to target* the
    training wall time up to that epoch (validation passes excluded).
 
-``transfer_speedup`` = scratch epochs ÷ fine-tune epochs (the fine-tune count taken as at least 1,
-and a prior that already meets the target is reported as ``zero_shot``); ``wall_speedup`` the
-same for wall times; ``time_reduction`` = 1 − fine-tune wall ÷ scratch wall, the quantity the
-paper's "60–70 % faster" (Section V-C) speaks of. The summary takes the median over held-out
-facilities.
+``transfer_speedup`` = scratch epochs ÷ fine-tune epochs, the fine-tune count taken as at least 1
+(so for a prior that already meets the target before any update, reported as ``zero_shot``, it
+is a lower bound); ``wall_speedup`` = scratch wall ÷ fine-tune wall (null for a zero-shot prior,
+whose wall to target is 0); ``time_reduction`` = 1 − fine-tune wall ÷ scratch wall (1 for a
+zero-shot prior), the quantity the paper's "60–70 % faster" (Section V-C) speaks of. The
+summary takes the median over held-out facilities; a fine-tune that never reaches the target
+counts as speed-up 0 and time reduction −∞, a zero-shot prior as wall speed-up ∞ (a median
+that lands on an infinite value is reported as null); ``scratch_epochs``, ``finetune_epochs`` and
+their wall times are medians over the facilities whose fine-tune reached the target.
 """
 
 from __future__ import annotations
@@ -91,10 +95,9 @@ def transfer_one(prior: ZoneResponseModel, new_train, new_val, *, config: TrainC
     }
     if se is not None and fe is not None:
         out["transfer_speedup"] = se / max(fe, 1)
-        # a zero-shot prior spent no training time; one epoch's time stands for it
-        fw_eff = fw if fe > 0 else f["wall"][1]
-        out["wall_speedup"] = sw / fw_eff if fw_eff > 0 else None
-        out["time_reduction"] = 1.0 - fw_eff / sw if sw > 0 else None
+        # a prior that meets the target before any update spent no training time on it
+        out["time_reduction"] = 1.0 - fw / sw if sw > 0 else None
+        out["wall_speedup"] = sw / fw if fw > 0 else None
     else:
         out["transfer_speedup"] = out["wall_speedup"] = out["time_reduction"] = None
     return out
@@ -164,17 +167,30 @@ def run_transfer_benchmark(
         row["fleet_val_error"] = ev["val_error"]
         rows.append(row)
 
-    def med(key: str, *, failed: float | None = None) -> float | None:
-        vals = [r[key] if r.get(key) is not None else failed for r in rows]
-        vals = [v for v in vals if v is not None]
+    inf = float("inf")
+
+    def med(key: str, *, failed: float | None, zero_shot: float | None = None) -> float | None:
+        """Median over held-out facilities: a fine-tune that never reached the target counts as
+        ``failed``, a zero-shot prior as ``zero_shot`` where the row's value is null for it."""
+        vals = []
+        for r in rows:
+            v = r.get(key)
+            if r["finetune_epochs"] is None:
+                v = failed
+            elif v is None and r["zero_shot"]:
+                v = zero_shot
+            if v is not None:
+                vals.append(v)
         if not vals:
             return None
         m = statistics.median(vals)
-        return None if m in (float("inf"), float("-inf")) else m
+        return None if m in (inf, -inf) else m
 
-    # a fine-tune that never reached the target counts as no speed-up (0) and an unbounded loss of
-    # time (-inf) in the medians; a median that lands on such a case is reported as null
-    tr = med("time_reduction", failed=float("-inf"))
+    def med_reached(key: str) -> float | None:
+        vals = [r[key] for r in rows if r["finetune_epochs"] is not None and r[key] is not None]
+        return statistics.median(vals) if vals else None
+
+    tr = med("time_reduction", failed=-inf)
     fig: dict[str, Any] = {
         "fleet": Path(fleet_path).stem, "facilities": len(ids), "held_out": len(held),
         "fleet_days": fleet_days, "few_days": few_days, "val_days": val_days,
@@ -185,11 +201,11 @@ def run_transfer_benchmark(
         "fleet_val_error": statistics.median(e["val_error"] for e in prior_evals),
         "fleet_val_skill": {k: statistics.median(e["skill"][k] for e in prior_evals) for k in prior_evals[0]["skill"]},
         "transfer_speedup": med("transfer_speedup", failed=0.0),
-        "scratch_epochs": med("scratch_epochs"),
-        "finetune_epochs": med("finetune_epochs"),
-        "scratch_wall_s": med("scratch_wall_s"),
-        "finetune_wall_s": med("finetune_wall_s"),
-        "wall_speedup": med("wall_speedup", failed=0.0),
+        "scratch_epochs": med_reached("scratch_epochs"),
+        "finetune_epochs": med_reached("finetune_epochs"),
+        "scratch_wall_s": med_reached("scratch_wall_s"),
+        "finetune_wall_s": med_reached("finetune_wall_s"),
+        "wall_speedup": med("wall_speedup", failed=0.0, zero_shot=inf),
         "time_reduction": tr,
         "reached_target": sum(1 for r in rows if r["finetune_epochs"] is not None),
         "zero_shot": sum(1 for r in rows if r["zero_shot"]),

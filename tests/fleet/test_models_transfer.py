@@ -49,7 +49,8 @@ def test_fields_follow_the_curves_and_the_rule(result):
     else:
         assert row["transfer_speedup"] == pytest.approx(row["scratch_epochs"] / max(fe, 1))
         assert result["transfer_speedup"] == pytest.approx(row["transfer_speedup"])
-        ft_wall = row["finetune_wall_curve_s"][max(fe, 1)]
+        ft_wall = row["finetune_wall_curve_s"][fe]
+        assert row["finetune_wall_s"] == ft_wall and (fe > 0 or ft_wall == 0.0)
         assert row["time_reduction"] == pytest.approx(1 - ft_wall / row["scratch_wall_s"])
     assert 0 < result["fleet_val_error"] < 1.5
     assert set(result["fleet_val_skill"]) == {"d_t_air_c", "d_rh_pct", "d_co2_ppm", "power_w_m2"}
