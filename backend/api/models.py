@@ -30,12 +30,23 @@ router = APIRouter(prefix="/api/v1", tags=["models"])
 
 class TrainBody(BaseModel):
     kind: str = Field("zone_response", description="model kind to train (zone_response)")
-    fleet: str = Field(str(DEFAULT_FLEET), description="fleet TOML file on the server (default the demo fleet)")
+    fleet: str = Field("demo-fleet", description="a shipped fleet, by name: datasets/fleets/<name>.toml "
+                                                 "(the API reads no other files)")
     days: float = Field(3.0, description=f"simulated days per facility, (0, {MAX_DAYS:g}] [day]")
     val_days: float = Field(1.0, description="held-out days at the end of each facility's series [day]")
     seed: int = Field(0, description="weights and batch order; the same request gives the same weights hash")
     epochs: int = Field(30, description=f"training epochs, 1 to {MAX_EPOCHS}")
     facilities: list[str] = Field(default_factory=list, description="only these facilities (default: all)")
+
+
+FLEETS_DIR = DEFAULT_FLEET.parent
+
+
+def _fleet_file(name: str) -> str:
+    names = sorted(p.stem for p in FLEETS_DIR.glob("*.toml"))
+    if name not in names:
+        raise reg.BadModelRequest(f"fleet: expected one of {names} (shipped fleets), found {name!r}")
+    return str(FLEETS_DIR / f"{name}.toml")
 
 
 def get_jobs(request: Request) -> JobManager:
@@ -51,7 +62,7 @@ JobsDep = Annotated[JobManager, Depends(get_jobs)]
 
 @router.post("/models/train", status_code=202, summary="Start a training job")
 def start_training(body: TrainBody, jobs: JobsDep) -> JSONResponse:
-    job = jobs.submit(TrainRequest(kind=body.kind, fleet=body.fleet, days=body.days, val_days=body.val_days,
+    job = jobs.submit(TrainRequest(kind=body.kind, fleet=_fleet_file(body.fleet), days=body.days, val_days=body.val_days,
                                    seed=body.seed, epochs=body.epochs, facilities=tuple(body.facilities)))
     return JSONResponse(job.public(), status_code=202, headers={"Location": f"/api/v1/models/jobs/{job.id}"})
 

@@ -37,8 +37,9 @@ def _one_thread():
 
 
 @pytest.fixture
-def registry(committed_engine, tmp_path):
-    """(engine, archive) with an empty registry, emptied again afterwards."""
+def registry(committed_engine, tmp_path, monkeypatch):
+    """(engine, archive) with an empty registry, emptied again afterwards; simulated series cached in tmp_path."""
+    monkeypatch.setenv("CANOPY_CACHE_DIR", str(tmp_path / "cache"))
     with committed_engine.begin() as c:
         c.execute(sa.text("TRUNCATE model_registry RESTART IDENTITY"))
     yield committed_engine, LocalStore(tmp_path / "archive")
@@ -138,7 +139,7 @@ def test_api_training_job_runs_to_completion(registry):
     app = create_app(engine)
     app.state.archive = store
     with TestClient(app) as client:
-        body = {**SMALL, "facilities": [FAST], "seed": 1}
+        body = {**SMALL, "fleet": "demo-fleet", "facilities": [FAST], "seed": 1}
         r = client.post("/api/v1/models/train", json=body)
         assert r.status_code == 202, r.text
         job = r.json()
@@ -163,6 +164,8 @@ def test_api_training_job_runs_to_completion(registry):
         assert r.status_code == 422 and "days: expected a number of days in (0, 60], found -2" in r.json()["detail"]
         r = client.post("/api/v1/models/train", json={**body, "days": "many"})
         assert r.status_code == 422
+        r = client.post("/api/v1/models/train", json={**body, "fleet": "/etc/passwd"})
+        assert r.status_code == 422 and "fleet: expected one of ['demo-fleet', 'paper-fleet']" in r.json()["detail"]
         r = client.get("/api/v1/models/zone_response/7")
         assert r.status_code == 404 and "no version 7" in r.json()["detail"]
         r = client.get("/api/v1/models/zone_response/seven")
