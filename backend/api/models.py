@@ -6,6 +6,9 @@
 ``GET /api/v1/models/jobs/{id}``       the job's state, progress [0, 1], message, registered model
 ``GET /api/v1/models``                 every registered version (``kind=`` filters)
 ``GET /api/v1/models/{kind}/{version}`` one version (``latest``: the newest ready one); 404 unknown
+``POST /api/v1/models/zone_response/  next-step predictions of a registered zone-response model for
+{version}/predict``                    rows of features (``fleet.models.data.FEATURE_NAMES``) of one
+                                       of its facilities; 422 a wrong row length or facility
 =====================================  ==============================================================
 
 Jobs run in the service process on one worker thread (:class:`backend.model_training.JobManager`)
@@ -14,6 +17,7 @@ and are kept in memory; the registry rows and archived files are permanent.
 
 from __future__ import annotations
 
+import threading
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Query, Request
@@ -40,6 +44,7 @@ class TrainBody(BaseModel):
 
 
 FLEETS_DIR = DEFAULT_FLEET.parent
+_SERVED_LOCK = threading.Lock()
 
 
 def _fleet_file(name: str) -> str:
@@ -47,6 +52,13 @@ def _fleet_file(name: str) -> str:
     if name not in names:
         raise reg.BadModelRequest(f"fleet: expected one of {names} (shipped fleets), found {name!r}")
     return str(FLEETS_DIR / f"{name}.toml")
+
+
+class PredictBody(BaseModel):
+    facility_id: str = Field(description="a facility the model was trained on (its embedding)")
+    x: list[list[float]] = Field(description="rows of the 32 features of fleet.models.data.FEATURE_NAMES, "
+                                             "in that order and their units", max_length=100_000)
+    base: list[list[float]] | None = Field(None, description="the twin's predicted targets per row (residual models)")
 
 
 def get_jobs(request: Request) -> JobManager:
@@ -79,12 +91,53 @@ def models(engine: EngineDep, kind: Annotated[str | None, Query(max_length=64)] 
 
 @router.get("/models/{kind}/{version}", summary="One registered version ('latest': the newest ready one)")
 def model(kind: Annotated[str, Path(max_length=64)], version: str, engine: EngineDep) -> dict:
+    return reg.get_model(engine, kind, _version(version))
+
+
+def _version(version: str) -> int | None:
     if version == "latest":
-        return reg.get_model(engine, kind)
+        return None
     try:
         v = int(version)
     except ValueError:
         raise reg.BadModelRequest(f"version: expected an integer >= 1 or 'latest', found {version!r}") from None
     if not 1 <= v <= 2**31 - 1:
         raise reg.BadModelRequest(f"version: expected an integer in [1, 2147483647] or 'latest', found {version!r}")
-    return reg.get_model(engine, kind, v)
+    return v
+
+
+@router.post("/models/zone_response/{version}/predict", summary="Next-step predictions of a zone-response model")
+def predict(version: str, body: PredictBody, request: Request, engine: EngineDep) -> dict:
+    import numpy as np
+
+    from fleet.models.data import FEATURE_NAMES, TARGET_NAMES
+    from twin.errors import TwinError
+
+    row = reg.get_model(engine, "zone_response", _version(version))
+    key = ("zone_response", row["version"], row["weights_sha256"])
+    with _SERVED_LOCK:
+        served = getattr(request.app.state, "served_model", None)
+        if served is None or served[0] != key:  # one served model at a time: the last one asked for
+            served = (key, reg.load_model(engine, get_store(request), "zone_response", row["version"])[0])
+            request.app.state.served_model = served
+    m = served[1]
+    n = len(FEATURE_NAMES)
+    for i, r in enumerate(body.x):
+        if len(r) != n:
+            raise reg.BadModelRequest(f"x[{i}]: expected {n} features ({', '.join(FEATURE_NAMES[:3])}, ...), found {len(r)}")
+    if body.facility_id not in m.facility_ids:
+        raise reg.BadModelRequest(f"facility_id: expected one of {m.facility_ids} (the model's facilities), "
+                                  f"found {body.facility_id!r}")
+    x = np.asarray(body.x, dtype=np.float32).reshape(-1, n)
+    if not np.isfinite(x).all():
+        raise reg.BadModelRequest("x: expected finite numbers")
+    base = None
+    if body.base is not None:
+        base = np.asarray(body.base, dtype=np.float32)
+        if base.shape != (x.shape[0], len(TARGET_NAMES)):
+            raise reg.BadModelRequest(f"base: expected {x.shape[0]} rows of {len(TARGET_NAMES)}, found shape {list(base.shape)}")
+    try:
+        y = m.predict(x, body.facility_id, base=base)
+    except TwinError as exc:
+        raise reg.BadModelRequest(str(exc)) from None
+    return {"kind": "zone_response", "version": row["version"], "targets": list(TARGET_NAMES), "y": y.tolist()}

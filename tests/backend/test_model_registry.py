@@ -157,6 +157,17 @@ def test_api_training_job_runs_to_completion(registry):
         one = client.get("/api/v1/models/zone_response/1").json()
         assert one["weights_sha256"] == job["model"]["weights_sha256"]
         assert client.get("/api/v1/models/zone_response/latest").json()["version"] == 1
+        # serving: the registered model's predictions equal the loaded file's
+        model, _ = reg.load_model(engine, store, "zone_response", 1)
+        x = fleet_series(DEMO, days=0.125, facilities=[FAST])[0].flat()[0][:5]
+        r = client.post("/api/v1/models/zone_response/latest/predict", json={"facility_id": FAST, "x": x.tolist()})
+        assert r.status_code == 200, r.text
+        assert r.json()["targets"] == ["d_t_air_c", "d_rh_pct", "d_co2_ppm", "power_w_m2"]
+        np.testing.assert_allclose(r.json()["y"], model.predict(x, FAST), rtol=1e-6)
+        r = client.post("/api/v1/models/zone_response/1/predict", json={"facility_id": FAST, "x": [[1.0] * 31]})
+        assert r.status_code == 422 and "x[0]: expected 32 features" in r.json()["detail"]
+        r = client.post("/api/v1/models/zone_response/1/predict", json={"facility_id": "elsewhere", "x": x.tolist()})
+        assert r.status_code == 422 and "facility_id: expected one of ['demo-nv-flower']" in r.json()["detail"]
         # errors
         r = client.post("/api/v1/models/train", json={**body, "kind": "forest"})
         assert r.status_code == 422 and "kind: expected one of ['zone_response']" in r.json()["detail"]
