@@ -23,6 +23,7 @@ from .deps import EngineDep
 from .errors import install as install_error_handlers
 from .ingest import router as ingest_router
 from .sites import router as sites_router
+from .models import router as models_router
 from .telemetry import router as telemetry_router
 
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
@@ -48,6 +49,9 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         yield
+        jobs = getattr(app.state, "model_jobs", None)
+        if jobs is not None:
+            jobs.shutdown()
         engine.dispose()
 
     app = FastAPI(
@@ -106,4 +110,5 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     app.include_router(alarms_router)
     app.include_router(anomalies_router)
     app.include_router(sites_router)
+    app.include_router(models_router)
     return app

@@ -10,8 +10,8 @@ not listed (a database that cannot be reached, a programming error) are not hand
 404    ``NotFound`` (a facility, zone, point, alarm or rule the URL or a query filter names)
 409    ``CatalogueConflict``, ``DuplicateRule``, ``AlreadyAcknowledged`` (``Conflict``)
 422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``,
-       ``BadDetection``, ``BadWindow``: the URL exists, what the body or a parameter names or holds
-       cannot be accepted
+       ``BadDetection``, ``BadWindow``, ``BadModelRequest``: the URL exists, what the body or a parameter
+       names or holds cannot be accepted
 500    ``DetectorOutputError`` (the anomaly detector returned a detection that cannot be stored);
        nothing was stored
 503    ``ArchiveError`` (the archive could not store or read an object), ``DetectorUnavailable``
@@ -33,6 +33,7 @@ from ..errors import BackendError, Conflict, NotFound, UnknownFacility
 from ..ingest.errors import (CatalogueConflict, ClockSkew, CorruptFile, EmptyFile, IngestError, TruncatedFile,
                              UnknownZone, WrongSchema)
 from ..ingest.query import BadQuery
+from ..models_registry import BadModelRequest
 
 #: HTTP status of each error class (most specific class first).
 HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
@@ -51,6 +52,7 @@ HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
     (BadWindow, 422),
     (DetectorOutputError, 500),
     (DetectorUnavailable, 503),
+    (BadModelRequest, 422),
     (DuplicateRule, 409),
     (AlreadyAcknowledged, 409),
     (NotFound, 404),
