@@ -153,7 +153,34 @@ def _check_runs(out: str, cwd: Path) -> None:
     assert runs[0]["n_samples"] > 0, runs
 
 
+def _check_suggest_map(out: str, cwd: Path) -> None:
+    assert '[columns."Afd 1 Kasluchttemp [°C]"]' in out and 'point = "air_t_1"' in out, out[-2000:]
+
+
+def _check_legacy_import(out: str, cwd: Path) -> None:
+    assert "ok 2 CSV files of glass-greenhouse: ingested" in out, out[-3000:]
+    assert "1 sentinel values, 3 all-zero rows" in out and "12 rows in a DST repeated hour" in out, out[-3000:]
+
+
+def _check_sites_rank(out: str, cwd: Path) -> None:
+    for fid in FLEET_IDS:
+        assert fid in out, out[-3000:]
+
+
+def _check_anomaly_score(out: str, cwd: Path) -> None:
+    lines = (cwd / "scores.csv").read_text().splitlines()
+    data = [ln for ln in (cwd / "winter.csv").read_text().splitlines() if not ln.startswith("#")][1:]
+    assert lines[0] == "time,score,is_anomaly", lines[0]
+    assert [ln.split(",")[0] for ln in lines[1:]] == [ln.split(",")[0] for ln in data]  # one row per input row
+    flags = [int(ln.split(",")[2]) for ln in lines[1:]]
+    assert set(flags) <= {0, 1} and 0 < sum(flags) < len(flags) / 5, sum(flags)
+
+
 CHECKS: list[tuple[str, callable]] = [
+    (r"^canopy ingest --csv .* --suggest-map", _check_suggest_map),
+    (r"^canopy ingest --csv .* --map ", _check_legacy_import),
+    (r"^canopy sites rank", _check_sites_rank),
+    (r"^canopy anomaly score", _check_anomaly_score),
     (r"^canopy ingest fleet/", _check_ingest),
     (r"^canopy twin simulate .*--out run\.parquet", _check_simulate),
     (r"^curl .*/api/v1/facilities'?$", _check_facilities),
