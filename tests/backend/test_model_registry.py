@@ -186,12 +186,16 @@ def test_api_training_job_runs_to_completion(registry):
         assert len(client.get("/api/v1/models").json()) == 1  # rejected requests registered nothing
 
 
-def test_cli_train_and_models(registry, db_url, tmp_path, monkeypatch):
+def test_cli_train_and_models(registry, db_url, tmp_path, monkeypatch, request):
     engine, _ = registry
     from backend.cli_fleet import app
 
     monkeypatch.setenv("DATABASE_URL", db_url)
     monkeypatch.setenv("CANOPY_ARCHIVE_DIR", str(tmp_path / "cli-archive"))
+    from backend.config import get_settings
+
+    get_settings.cache_clear()  # the process-wide settings were read before these variables were set
+    request.addfinalizer(get_settings.cache_clear)
     runner = CliRunner()
     args = ["train", "--fleet", str(DEMO), "--days", "0.125", "--val-days", str(1 / 24), "--epochs", "2",
             "--facility", FAST, "--seed", "9", "--json"]
