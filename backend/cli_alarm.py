@@ -165,7 +165,7 @@ def detect(
     facility: str = typer.Option(..., help="facility id"),
     from_: str = typer.Option(None, "--from", help="window start, ISO 8601 (default: --to minus 24 h)"),
     to: str = typer.Option(None, "--to", help="window end, ISO 8601, exclusive (default: end of stored coverage)"),
-    model: str = typer.Option(None, help="model file for the default detector (fleet.anomaly.model)"),
+    model: str = typer.Option(None, help="the fleet autoencoder: a registry version, \"latest\" (the default when one is registered) or a model file"),
     suppress: int = typer.Option(3600, min=0, max=7 * 86_400,
                                  help="repeat-suppression window in seconds: a detection this close to an alarm of the "
                                       "same zone, category, detector and points extends it"),

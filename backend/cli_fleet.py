@@ -46,12 +46,18 @@ def _backend():
 
 @app.command("train")
 def train_cmd(
-    kind: str = typer.Option("zone_response", "--kind", help="model kind (zone_response)"),
-    fleet: Path = typer.Option(DEFAULT_FLEET, "--fleet", help="fleet TOML file whose twin runs make the training data"),
-    days: float = typer.Option(3.0, "--days", help="simulated days per facility [day]"),
-    val_days: float = typer.Option(1.0, "--val-days", help="held-out validation days at the end [day]"),
+    kind: str = typer.Option("zone_response", "--kind",
+                             help="model kind: zone_response (the fleet file's twin runs) or anomaly_autoencoder "
+                                  "(the stored 1-minute rollups)"),
+    fleet: Path = typer.Option(DEFAULT_FLEET, "--fleet", help="zone_response: fleet TOML file whose twin runs make "
+                                                            "the training data"),
+    days: float = typer.Option(None, "--days", help="zone_response: simulated days per facility (default 3); "
+                                                   "anomaly_autoencoder: stored baseline days before --to (default 14)"),
+    val_days: float = typer.Option(1.0, "--val-days", help="zone_response: held-out validation days at the end [day]"),
+    to: str = typer.Option(None, "--to", help="anomaly_autoencoder: end of the baseline window, ISO 8601 "
+                                            "(default: the end of the stored telemetry)"),
     seed: int = typer.Option(0, "--seed", help="weights and batch order (same seed, same weights hash)"),
-    epochs: int = typer.Option(30, "--epochs", help="training epochs"),
+    epochs: int = typer.Option(None, "--epochs", help="training epochs (default 30; anomaly_autoencoder 6)"),
     facility: list[str] = typer.Option([], "--facility", help="only these facilities (repeatable)"),
     as_json: bool = typer.Option(False, "--json", help="print the registered row as one JSON object"),
 ) -> None:
@@ -61,8 +67,23 @@ def train_cmd(
     from .errors import BackendError
     from .model_training import JobManager, TrainRequest, check_request
 
-    req = TrainRequest(kind=kind, fleet=str(fleet), days=days, val_days=val_days, seed=seed, epochs=epochs,
-                       facilities=tuple(facility))
+    from .model_training import DEFAULT_DAYS, DEFAULT_EPOCHS
+
+    end_ns = None
+    if to is not None:
+        from datetime import datetime as _dt
+
+        try:
+            t = _dt.fromisoformat(to.replace("Z", "+00:00"))
+        except ValueError:
+            err_console.print(f"[red]error:[/red] --to: expected an ISO 8601 time, found {escape(repr(to))}")
+            raise typer.Exit(2) from None
+        if t.tzinfo is None:
+            t = t.replace(tzinfo=timezone.utc)
+        end_ns = int(round(t.timestamp())) * 10**9
+    req = TrainRequest(kind=kind, fleet=str(fleet), days=DEFAULT_DAYS.get(kind, 3.0) if days is None else days,
+                       val_days=val_days, seed=seed, epochs=DEFAULT_EPOCHS.get(kind, 30) if epochs is None else epochs,
+                       facilities=tuple(facility), end_ns=end_ns)
     try:
         check_request(req)
     except BackendError as exc:
@@ -89,6 +110,11 @@ def train_cmd(
     m = row["metrics"]
     console.print(f"registered {row['kind']} v{row['version']} sha256 {row['weights_sha256'][:16]}… "
                   f"({row['size_bytes']} B, {len(row['facilities'])} facilities)")
+    if row["kind"] == "anomaly_autoencoder":
+        console.print(f"{m['zones']} zones, {m['zone_minutes']} zone-minutes of baseline; threshold {m['threshold']:.4g} "
+                      f"(calibrated to {m['false_alarm_target_per_zone_month']:g} alarms per zone-month on the "
+                      f"held-out end), training {m['train_wall_s']:.1f} s")
+        return
     console.print(f"validation error {m['val_error']:.3f} (mean RMSE / persistence RMSE; < 1 beats persistence), "
                   f"training {m['train_wall_s']:.1f} s")
 

@@ -46,10 +46,8 @@ def _load_zone_response(path: Path) -> Any:
 
 
 def _load_autoencoder(path: Path) -> Any:
-    try:
-        from fleet.anomaly.autoencoder import FleetAutoencoder  # type: ignore[import-not-found]
-    except ImportError as exc:
-        raise BadModelRequest(f"kind 'anomaly_autoencoder': fleet.anomaly.autoencoder is not installed ({exc})") from None
+    from fleet.anomaly.model import FleetAutoencoder
+
     return FleetAutoencoder.load(path)
 
 

@@ -8,8 +8,15 @@ suppression) and, after the commit, publishes each new or extended alarm on
 
 The detector is a parameter: any callable ``detect(zones: list[ZoneMinutes]) -> list[Detection]``.
 Without one the service imports :func:`fleet.anomaly.detect.detect_facility` when it is called
-and runs ``detect_facility(zones, model=model)``; ``model`` may be a loaded model or the path of
-one (loaded with :meth:`fleet.anomaly.model.FleetAutoencoder.load`).
+and runs ``detect_facility(zones, model=model, baseline=baseline)``:
+
+* ``model`` may be a loaded model, the path of a model file
+  (:meth:`fleet.anomaly.model.FleetAutoencoder.load`), ``"latest"`` or a version number of the
+  model registry's ``anomaly_autoencoder`` kind; by default the latest registered version, or
+  none (the detectors without the autoencoder) when none is registered;
+* ``baseline`` defaults to each zone's stored 1-minute rollups over the :data:`BASELINE_DAYS`
+  before the window (the paper's rolling 14-day baseline of normal operation); with no stored
+  minute there, each detector falls back to the window itself (robust statistics).
 
 The read, the detector and the write are three steps: the detector runs with no transaction
 open (it may take seconds); the write is one transaction, so a detection that fails validation
@@ -42,6 +49,36 @@ Detector = Callable[[list[ZoneMinutes]], Sequence[Detection]]
 
 DEFAULT_WINDOW_S = 86_400
 """Length of the default window [s]: the last day of the facility's stored telemetry."""
+BASELINE_DAYS = 14
+"""Default baseline before the window [day] (paper Section IV-A: 14-day rolling baselines)."""
+
+
+def stored_baseline(engine: Engine, facility_id: str, start_ns: int, *, days: float = BASELINE_DAYS
+                    ) -> dict[str, ZoneMinutes]:
+    """Each zone's 1-minute rollups over the ``days`` before ``start_ns`` that hold any value."""
+    b0 = max(0, int(start_ns) - int(round(days * 86_400)) * 10**9)
+    if b0 >= start_ns:
+        return {}
+    with engine.connect() as conn:
+        zones = facility_minutes(conn, facility_id, b0, int(start_ns))
+    return {z.zone_id: z for z in zones if z.values.size and not np.all(np.isnan(z.values))}
+
+
+def registered_model(engine: Engine, version: int | str | None = None) -> Any:
+    """The registry's ``anomaly_autoencoder`` (``version`` None or ``"latest"``: the newest ready one),
+    or None when none is registered and no version was asked for."""
+    from ..archive.store import open_store
+    from ..errors import NotFound
+    from ..models_registry import load_model
+
+    v = None if version in (None, "latest") else int(version)
+    try:
+        model, _row = load_model(engine, open_store(), "anomaly_autoencoder", v)
+    except NotFound:
+        if v is None:
+            return None
+        raise
+    return model
 
 
 class DetectorUnavailable(BackendError, RuntimeError):
@@ -151,6 +188,11 @@ def detect_and_store(engine: Engine, facility_id: str, start_ns: int, end_ns: in
     check_window(start_ns, end_ns)
     with engine.connect() as conn:
         zones = facility_minutes(conn, facility_id, start_ns, end_ns)
+    if detect is None:
+        if model is None or (isinstance(model, str) and (model == "latest" or model.isdigit())):
+            model = registered_model(engine, model)
+        if baseline is None:
+            baseline = stored_baseline(engine, facility_id, start_ns) or None
     run = detect if detect is not None else default_detector(model, baseline)
     found = list(run(zones))
     ends = {(facility_id, z.zone_id): data_end_ns(z) for z in zones}

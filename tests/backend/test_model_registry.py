@@ -120,7 +120,7 @@ def test_same_seed_same_registered_weights(registry):
 
 
 @pytest.mark.parametrize("field,value,message", [
-    ("kind", "forest", r"kind: expected one of \['zone_response'\] \(trainable kinds\), found 'forest'"),
+    ("kind", "forest", r"kind: expected one of \['zone_response', 'anomaly_autoencoder'\] \(trainable kinds\), found 'forest'"),
     ("days", 0, r"days: expected a number of days in \(0, 60\], found 0"),
     ("days", 1000, r"days: expected a number of days in \(0, 60\], found 1000"),
     ("val_days", 0.5, r"val_days: expected less than days \(0.125\), found 0.5"),
@@ -170,7 +170,7 @@ def test_api_training_job_runs_to_completion(registry):
         assert r.status_code == 422 and "facility_id: expected one of ['demo-nv-flower']" in r.json()["detail"]
         # errors
         r = client.post("/api/v1/models/train", json={**body, "kind": "forest"})
-        assert r.status_code == 422 and "kind: expected one of ['zone_response']" in r.json()["detail"]
+        assert r.status_code == 422 and "kind: expected one of ['zone_response', 'anomaly_autoencoder']" in r.json()["detail"]
         r = client.post("/api/v1/models/train", json={**body, "days": -2})
         assert r.status_code == 422 and "days: expected a number of days in (0, 60], found -2" in r.json()["detail"]
         r = client.post("/api/v1/models/train", json={**body, "days": "many"})
@@ -210,7 +210,7 @@ def test_cli_train_and_models(registry, db_url, tmp_path, monkeypatch, request):
     r = runner.invoke(app, ["models"])
     assert r.exit_code == 0 and "zone_response" in r.stdout
     r = runner.invoke(app, ["train", "--kind", "forest"])
-    assert r.exit_code == 2 and "kind: expected one of ['zone_response']" in r.output
+    assert r.exit_code == 2 and "kind: expected one of ['zone_response', 'anomaly_autoencoder']" in r.output
     r = runner.invoke(app, ["train", "--days", "0"])
     assert r.exit_code == 2 and "days: expected a number of days in (0, 60], found 0" in r.output
     assert len(reg.list_models(engine)) == 1
