@@ -1,7 +1,7 @@
 """``canopy fleet ...``: the simulated fleet from the command line.
 
 ``canopy fleet list --fleet FILE`` lists a fleet file's facilities; ``canopy fleet generate
---fleet FILE --days N --out DIR [--workers 2] [--facility ID ...]`` writes one telemetry MCAP
+--fleet FILE --days N --out DIR [--workers 2] [--facility ID ...] [--sample-period S] [--no-faults]`` writes one telemetry MCAP
 file per facility (:func:`twin.fleetgen.generate_fleet`) with a progress bar per facility.
 """
 
@@ -57,21 +57,26 @@ def list_(
 @app.command()
 def generate(
     fleet: Path = typer.Option(..., "--fleet", help="fleet TOML file"),
-    days: float = typer.Option(..., "--days", help="simulated days of 1 Hz telemetry per facility [day]"),
+    days: float = typer.Option(..., "--days", help="simulated days of telemetry per facility [day]"),
     out: Path = typer.Option(..., "--out", help="output folder; one <facility>.mcap per facility"),
     workers: int = typer.Option(2, "--workers", help="worker processes (both cores by default)"),
     facility: list[str] = typer.Option([], "--facility", help="only these facility ids (repeatable)"),
+    sample_period: float = typer.Option(1.0, "--sample-period",
+                                        help="telemetry sample period [s], whole seconds 1..3600 (1 = 1 Hz)"),
+    no_faults: bool = typer.Option(False, "--no-faults", help="fault-free run (every fault rate 0)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object instead of a table"),
 ) -> None:
     """Simulate each facility with its twin, sensors and faults and write its telemetry MCAP file."""
     import time
 
     from twin.fleetgen.generate import generate_fleet
+    from twin.sensors.faults import FaultRates
 
     t0 = time.perf_counter()
     try:
         res = generate_fleet(fleet, days=days, out_dir=out, workers=workers, facilities=facility or None,
-                             show_progress=not as_json)
+                             show_progress=not as_json, sample_period_s=sample_period,
+                             rates=FaultRates.none() if no_faults else None)
     except TwinError as exc:
         _fail(exc)
     wall = time.perf_counter() - t0

@@ -33,7 +33,9 @@ Equipment in fault labels is named by the action channel it drives (``cool_frac`
 
 Timing: the environment starts one control period before the telemetry so that a physics sample
 exists at the first telemetry time; telemetry samples are ``start + j`` seconds,
-``j = 0 .. days × 86 400 - 1``, holding the latest 10 s physics sample (``docs/fleet.md``).
+``j = 0 .. days × 86 400 - 1``, holding the latest 10 s physics sample (``docs/fleet.md``); with
+``sample_period_s = P`` they are ``start + j × P`` seconds, ``j = 0 .. ⌊days × 86 400 / P⌋ - 1``
+(fault start times snapped to the same grid), for long runs at e.g. 60 s polling.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,14 +92,31 @@ def zone_equipment_channels(params: dict, zone: int) -> list[str]:
 
 
 def facility_faults(entry: FleetEntry, params: dict, *, start_ns: int, end_ns: int,
-                    rates: FaultRates | None = None) -> dict[str, list[Fault]]:
+                    rates: FaultRates | None = None, sample_period_s: float = 1.0,
+                    extra_faults: Mapping[str, Sequence[Fault]] | None = None) -> dict[str, list[Fault]]:
     """Each zone's fault schedule over ``[start_ns, end_ns)`` (seeded by the entry's seed;
-    ``rates`` default :class:`twin.sensors.FaultRates`)."""
+    ``rates`` default :class:`twin.sensors.FaultRates`; start times snapped to the
+    ``sample_period_s`` grid), plus the planted ``extra_faults`` per zone id (checked: known zone,
+    window inside the run, points of the zone)."""
     out = {}
     for i, z in enumerate(entry.facility.zones):
         out[z.id] = draw_fault_schedule(
             zone_id=z.id, points=z.sensor_points(), start_ns=start_ns, end_ns=end_ns, seed=entry.seed,
-            equipment=zone_equipment_channels(params, i), rates=rates)
+            equipment=zone_equipment_channels(params, i), rates=rates, sample_period_s=sample_period_s)
+    for zid, fl in (extra_faults or {}).items():
+        if zid not in out:
+            raise SpecError(f"extra_faults: zone {zid!r} is not in facility {entry.id!r}; expected one of {list(out)}")
+        names = {p.point for p in entry.facility.zone(zid).sensor_points()}
+        for f in fl:
+            if f.zone_id != zid:
+                raise SpecError(f"extra_faults[{zid!r}]: fault {f.fault_id!r} names zone {f.zone_id!r}")
+            if not (start_ns <= f.start_ns < end_ns):
+                raise SpecError(f"extra_faults[{zid!r}]: fault {f.fault_id!r} starts at {f.start_ns} ns, outside "
+                                f"the run [{start_ns}, {end_ns})")
+            bad = [p for p in f.points if p not in names]
+            if bad:
+                raise SpecError(f"extra_faults[{zid!r}]: fault {f.fault_id!r}: points {bad} are not in the zone")
+        out[zid] = sorted([*out[zid], *fl], key=lambda f: (f.start_ns, f.fault_id))
     return out
 
 
@@ -123,11 +142,13 @@ class FacilityRun:
     start_ns: int
     """First telemetry time [ns since the Unix epoch]."""
     n_samples: int
-    """Telemetry samples per zone (1 Hz)."""
+    """Telemetry samples per zone (one per ``sample_period_s``)."""
     params: dict
     """The facility's zone parameters as a dict."""
     sim_wall_s: float
     """Wall time of the simulation [s]."""
+    sample_period_s: int = 1
+    """Telemetry sample period [s]."""
 
     def zone_true(self, zone_id: str, t_s: np.ndarray) -> np.ndarray:
         """True values of a zone's points at telemetry times ``t_s`` [s], shape (k, n_points)."""
@@ -138,21 +159,40 @@ class FacilityRun:
         return hold(self.sample_t_s[sel], vals, t_s=t_s)
 
 
+def _check_period(sample_period_s: float) -> int:
+    """The telemetry sample period as whole seconds (1 .. 3600), or a :class:`SpecError`."""
+    try:
+        p = float(sample_period_s)
+    except (TypeError, ValueError):
+        raise SpecError(f"sample_period_s: expected a number of seconds, found {sample_period_s!r}") from None
+    if not (p >= 1 and p <= 3600 and p == int(p)):
+        raise SpecError(f"sample_period_s: expected a whole number of seconds in 1..3600, found {sample_period_s!r}")
+    return int(p)
+
+
 def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[float], None] | None = None,
-                      rates: FaultRates | None = None) -> FacilityRun:
+                      rates: FaultRates | None = None, sample_period_s: float = 1.0,
+                      extra_faults: Mapping[str, Sequence[Fault]] | None = None) -> FacilityRun:
     """Run the facility's twin for ``days`` [day] from its start with its faults (drawn with
-    ``rates``); see the module docstring. ``progress(fraction)`` is called every simulated hour."""
+    ``rates``, plus the planted ``extra_faults`` per zone id); see the module docstring.
+    ``sample_period_s`` [s] is the telemetry sample period (whole seconds); the physics is the
+    same for every period. ``progress(fraction)`` is called every simulated hour."""
     t_wall = time.perf_counter()
     if not days > 0:
         raise SpecError(f"days: expected > 0, found {days}")
+    tel_period = _check_period(sample_period_s)
     fac = entry.facility
     start_s = entry.start_utc.timestamp()
     start_ns = int(round(start_s)) * NS_PER_S
-    n_samples = int(round(days * 86_400))
-    end_ns = start_ns + n_samples * NS_PER_S
+    # 1 s: the samples of the rounded length; longer periods: only samples inside the simulated days
+    n_samples = int(round(days * 86_400)) if tel_period == 1 else int(np.floor(days * 86_400 / tel_period + 1e-9))
+    if n_samples < 1:
+        raise SpecError(f"days: {days} day is shorter than one sample period of {tel_period} s")
+    end_ns = start_ns + n_samples * tel_period * NS_PER_S
     cp = CONTROL_PERIOD_S
     params = params_from_facility(fac).params.as_dict()
-    faults = facility_faults(entry, params, start_ns=start_ns, end_ns=end_ns, rates=rates)
+    faults = facility_faults(entry, params, start_ns=start_ns, end_ns=end_ns, rates=rates,
+                             sample_period_s=float(tel_period), extra_faults=extra_faults)
     dist: list[Disturbance] = []
     for z, fl in faults.items():
         for f in fl:
@@ -202,7 +242,7 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
     _, truth = twin.truth(door_open=door, cop_multiplier=cop, res=res)
     return FacilityRun(env=env, sample_t_s=t, truth=truth, circuits=twin.circuits, faults=faults, points=twin.points,
                        start_ns=start_ns, n_samples=n_samples, params=params,
-                       sim_wall_s=time.perf_counter() - t_wall)
+                       sim_wall_s=time.perf_counter() - t_wall, sample_period_s=tel_period)
 
 
 def generate_facility(
@@ -214,6 +254,8 @@ def generate_facility(
     progress: Callable[[float], None] | None = None,
     compression: str = "zstd",
     rates: FaultRates | None = None,
+    sample_period_s: float = 1.0,
+    extra_faults: Mapping[str, Sequence[Fault]] | None = None,
 ) -> Path:
     """Simulate one facility and write its telemetry file ``<out_dir>/<facility id>.mcap``.
 
@@ -231,7 +273,14 @@ def generate_facility(
         ``progress(fraction_done)``.
     compression : {"zstd", "lz4", "none"}
     rates : FaultRates, optional
-        Fault rates of the schedule (default :class:`twin.sensors.FaultRates`).
+        Fault rates of the schedule (default :class:`twin.sensors.FaultRates`;
+        :meth:`twin.sensors.FaultRates.none` for fault-free data).
+    sample_period_s : int
+        Telemetry sample period [s], a whole number 1..3600 (default 1: 1 Hz). Each sample is a
+        reading of the twin's state at that time (same physics, sensors and faults); a longer
+        period writes fewer samples, e.g. 60 s for weeks of data for the anomaly detectors.
+    extra_faults : mapping of zone id to list of Fault, optional
+        Faults planted on top of the drawn schedule (tests, benchmarks), written as labels too.
 
     Returns
     -------
@@ -241,7 +290,8 @@ def generate_facility(
         from dataclasses import replace
 
         entry = replace(entry, seed=int(seed))
-    run = simulate_facility(entry, days=days, progress=progress, rates=rates)
+    run = simulate_facility(entry, days=days, progress=progress, rates=rates, sample_period_s=sample_period_s,
+                            extra_faults=extra_faults)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{entry.id}.mcap"
@@ -249,6 +299,7 @@ def generate_facility(
     zones = list(run.env.zone_ids)
     sims = {z: SensorSimulator(run.points[z], zone_id=z, seed=entry.seed, faults=run.faults[z]) for z in zones}
     start_s = run.start_ns // NS_PER_S
+    period = run.sample_period_s
     with TelemetryWriter(part, facility_id=entry.id, fleet=entry.fleet, seed=entry.seed,
                          generator_version=GENERATOR_VERSION, spec_toml=entry.spec_toml,
                          compression=compression) as w:
@@ -259,8 +310,8 @@ def generate_facility(
                 w.add_fault(f.to_label())
         for j0 in range(0, run.n_samples, BLOCK_S):
             j = np.arange(j0, min(j0 + BLOCK_S, run.n_samples), dtype=np.int64)
-            t_s = (start_s + j).astype(float)
-            t_ns = (start_s + j) * NS_PER_S
+            t_s = (start_s + j * period).astype(float)
+            t_ns = (start_s + j * period) * NS_PER_S
             for z in zones:
                 true = run.zone_true(z, t_s)
                 values, quality = sims[z].read(t_ns, true)
@@ -271,14 +322,16 @@ def generate_facility(
     return path
 
 
-def _worker(entry: FleetEntry, days: float, out_dir: str, queue: Any) -> tuple[str, str, float, int]:
+def _worker(entry: FleetEntry, days: float, out_dir: str, queue: Any, sample_period_s: float = 1.0,
+            rates: FaultRates | None = None) -> tuple[str, str, float, int]:
     t0 = time.perf_counter()
 
     def report(frac: float) -> None:
         if queue is not None:
             queue.put((entry.id, frac))
 
-    p = generate_facility(entry, days=days, out_dir=out_dir, progress=report)
+    p = generate_facility(entry, days=days, out_dir=out_dir, progress=report, sample_period_s=sample_period_s,
+                          rates=rates)
     return entry.id, str(p), time.perf_counter() - t0, p.stat().st_size
 
 
@@ -290,9 +343,12 @@ def generate_fleet(
     workers: int = 2,
     facilities: Sequence[str] | None = None,
     show_progress: bool = True,
+    sample_period_s: float = 1.0,
+    rates: FaultRates | None = None,
 ) -> list[dict[str, Any]]:
     """Generate every facility of a fleet file (or the ids in ``facilities``) with a process pool
-    of ``workers`` processes and a rich progress bar per facility.
+    of ``workers`` processes and a rich progress bar per facility; ``sample_period_s`` and
+    ``rates`` as in :func:`generate_facility`.
 
     Returns
     -------
@@ -306,7 +362,8 @@ def generate_fleet(
     if workers < 1:
         raise SpecError(f"workers: expected >= 1, found {workers}")
     out: list[dict[str, Any]] = []
-    n_samples = int(round(days * 86_400))
+    period = _check_period(sample_period_s)
+    n_samples = int(round(days * 86_400)) if period == 1 else int(np.floor(days * 86_400 / period + 1e-9))
     info = {e.id: e for e in entries}
 
     def record(fid: str, path: str, wall: float, size: int) -> None:
@@ -320,7 +377,7 @@ def generate_fleet(
             for e in entries:
                 task = bar.add_task(e.id, total=1.0)
                 t0 = time.perf_counter()
-                p = generate_facility(e, days=days, out_dir=out_dir,
+                p = generate_facility(e, days=days, out_dir=out_dir, sample_period_s=period, rates=rates,
                                       progress=lambda f, task=task: bar.update(task, completed=f))
                 record(e.id, str(p), time.perf_counter() - t0, p.stat().st_size)
         return out
@@ -333,7 +390,7 @@ def generate_fleet(
         queue = manager.Queue()
         tasks = {e.id: bar.add_task(e.id, total=1.0) for e in entries}
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futs = [pool.submit(_worker, e, days, str(out_dir), queue) for e in entries]
+            futs = [pool.submit(_worker, e, days, str(out_dir), queue, period, rates) for e in entries]
             pending = set(futs)
             while pending:
                 while not queue.empty():

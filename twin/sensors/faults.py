@@ -112,6 +112,11 @@ class FaultRates:
         "door_open": (60.0, 600.0), "equipment_trip": (300.0, 3600.0),
     })
 
+    @classmethod
+    def none(cls) -> "FaultRates":
+        """Rates of a fault-free run: every kind at 0 per day (default durations)."""
+        return cls(rate_per_day={k: 0.0 for k in get_args(FaultKind)})
+
     def __post_init__(self) -> None:
         for k in list(self.rate_per_day) + list(self.duration_s):
             if k not in get_args(FaultKind):
