@@ -14,7 +14,9 @@ Workload (nothing here is tuned to the results):
    ``train_wall_s`` is its wall time (``torch.set_num_threads(threads)``).
 3. **Scoring**: for each facility, :func:`fleet.anomaly.detect.detect_facility` on days
    ``[days, days + eval_days)`` of the faulty run with the fault-free first ``days`` as baseline
-   -> detections scored against the labels overlapping that window
+   -> detections scored against the labels starting in that window (a fault that began in the
+   baseline days and goes on is not scored, nor are the detections of its category and zone
+   that overlap it)
    (:func:`fleet.anomaly.evaluate.evaluate`); the same on the fault-free run's days
    ``[days, days + eval_days)`` -> ``false_alarms_per_zone_month`` (data no model or threshold saw).
    ``score_facility_day_s`` is the median over facilities of the scoring wall time per facility-day.
@@ -98,7 +100,7 @@ def run_benchmark(*, days: float = 14, facilities: int = 30, eval_days: float = 
 
     from fleet.anomaly.data import fault_labels_from_mcap, zone_minutes_from_mcap
     from fleet.anomaly.detect import detect_facility
-    from fleet.anomaly.evaluate import evaluate
+    from fleet.anomaly.evaluate import GRACE_NS, evaluate
     from fleet.anomaly.model import slice_time, train_fleet_autoencoder
     from twin.spec.fleet import load_fleet
 
@@ -140,7 +142,13 @@ def run_benchmark(*, days: float = 14, facilities: int = 30, eval_days: float = 
         fd = (ev[0].t_ns.size / 1440.0) if ev else 1.0
         score_walls.append((time.perf_counter() - t_s) / fd)
         lo, hi = int(ev[0].t_ns[0]), int(ev[0].t_ns[-1]) + 60 * 10**9
-        labels.extend(lab for lab in fault_labels_from_mcap(paths["faulty"][fid]) if lab.end_ns > lo and lab.start_ns < hi)
+        labs = fault_labels_from_mcap(paths["faulty"][fid])
+        labels.extend(lab for lab in labs if lo <= lab.start_ns < hi)
+        # a fault that began in the baseline days and goes on: detections of it are neither
+        # true nor false positives of the scored window
+        early = [lab for lab in labs if lab.start_ns < lo < lab.end_ns + GRACE_NS and lab.category is not None]
+        d = [x for x in d if not any(x.zone_id == e.zone_id and x.category == e.category
+                                     and x.start_ns < e.end_ns + GRACE_NS for e in early)]
         dets.extend(d)
         clean_dets.extend(detect_facility(clean_eval[fid], model, base[fid]))
         n_zones += len(ev)

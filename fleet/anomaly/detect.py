@@ -18,12 +18,13 @@ with a physical floor from the sensors' stated accuracy, so nothing is tuned per
     a run of exactly repeated 1-minute values longer than the baseline makes plausible
     (probability < :data:`STUCK_P` given the baseline's rate of repeats).
 ``equipment_degradation`` (:func:`detect_equipment`)
-    Each power point's trailing 1-hour and 6-hour mean against what a least-squares model of the
-    baseline predicts from the context (outdoor temperature, irradiance, lights, time of day);
-    the relative residual is scored against its baseline spread (more power for the same
-    conditions: falling COP; less or none: lost capacity or a trip). The zone's response, the air
-    temperature's deviation from the same kind of baseline model, is the setpoint-achievement
-    term.
+    Each power point's trailing 1-hour and 6-hour mean against the baseline's daily profile at
+    that minute of the day (median over the baseline days: the photoperiod and setpoint
+    schedule) plus a least-squares term in the outdoor-temperature anomaly (a hot day draws more
+    cooling), as a fraction of the point's running power (95th percentile), scored against its
+    baseline spread (more power for the same conditions: falling COP; less or none: lost
+    capacity or a trip). The zone's response, the air temperature's deviation from its own
+    baseline profile, is the setpoint-achievement term.
 ``environmental`` (:func:`detect_environmental`)
     The fleet autoencoder's per-minute reconstruction error above its calibrated threshold
     (:mod:`fleet.anomaly.model`): the decoder sees weather and lights, so a hot day is expected.
@@ -52,7 +53,7 @@ from fleet.anomaly.features import FEATURES, feature_groups, point_accuracy
 from fleet.anomaly.model import MERGE_GAP_MIN, FleetAutoencoder, alarm_runs
 from fleet.anomaly.types import MINUTE_NS, Detection, SeriesPoint, ZoneMinutes
 
-__all__ = ["detect_environmental", "detect_equipment", "detect_facility", "detect_irrigation",
+__all__ = ["detect_environmental", "detect_transients", "detect_equipment", "detect_facility", "detect_irrigation",
            "detect_sensor_faults", "detect_zone"]
 
 DRIFT_WINDOW_MIN = 60
@@ -72,8 +73,12 @@ STUCK_P = 1e-7
 """Largest chance of the observed run of repeats under the baseline's repeat rate [-]."""
 STUCK_MIN = 10
 """Shortest stuck run [min]."""
-EQ_K = 6.0
-"""Equipment threshold in baseline standard deviations of the residual means [-]."""
+EQ_Q = 0.999
+"""Quantile of the baseline's |residual| that sets the equipment threshold [-]: residual means of
+power and temperature carry the weather's and the schedule's day-to-day variation, heavy-tailed,
+so the threshold is a margin over the baseline's own extremes rather than a multiple of a spread."""
+EQ_MARGIN = 1.5
+"""Margin over that quantile [-]."""
 EQ_REL = 0.1
 """Equipment floor: 10 % of the point's mean baseline power [-] (COP and capacity losses of
 interest are 10-40 %)."""
@@ -131,11 +136,18 @@ def _iso(t_ns: int) -> str:
     return _dt.datetime.fromtimestamp(t_ns / 1e9, tz=_dt.timezone.utc).strftime("%Y-%m-%dT%H:%MZ")
 
 
+NOT_PEERS = ("power",)
+"""Quantities whose points measure different things: a zone's CT clamps sit on different circuits
+(:func:`twin.sensors.truth.ct_circuits`), so they are no peer group."""
+
+
 def _peer_groups(points: Sequence[SeriesPoint]) -> dict[str, list[int]]:
     """Co-located sensors of one quantity (and role), two or more: the rule of
-    :func:`twin.sensors.crosscheck.peer_groups` on catalogue points."""
+    :func:`twin.sensors.crosscheck.peer_groups` on catalogue points, less :data:`NOT_PEERS`."""
     g: dict[str, list[int]] = {}
     for i, p in enumerate(points):
+        if p.quantity in NOT_PEERS:
+            continue
         g.setdefault(f"{p.quantity}_{p.role}" if p.role else p.quantity, []).append(i)
     return {k: v for k, v in g.items() if len(v) >= 2}
 
@@ -163,20 +175,41 @@ def detect_sensor_faults(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = No
             members = [(cols, zone.values[:, cols[0]] - zone.values[:, cols[1]],
                         base.values[:, cols[0]] - base.values[:, cols[1]])]
         else:
-            med = _nanmedian(zone.values[:, cols], axis=1)
-            bmed = _nanmedian(base.values[:, cols], axis=1)
-            members = [([c], zone.values[:, c] - med, base.values[:, c] - bmed) for c in cols]
+            # each sensor against the median of the others, after removing every sensor's
+            # constant bias (its baseline median departure from the group median)
+            bias = np.asarray(_nanmedian(base.values[:, cols] - np.asarray(
+                _nanmedian(base.values[:, cols], axis=1))[:, None], axis=0), dtype=float)
+            zc, bc = zone.values[:, cols] - bias, base.values[:, cols] - bias
+            members = []
+            for j, c in enumerate(cols):
+                others = [k for k in range(len(cols)) if k != j]
+                members.append(([c], zc[:, j] - np.asarray(_nanmedian(zc[:, others], axis=1)),
+                                bc[:, j] - np.asarray(_nanmedian(bc[:, others], axis=1))))
+        group_dets: list[Detection] = []
+        rel_group = any(zone.points[c].accuracy_kind == "relative" for c in cols)
         for mcols, r, rb in members:
-            acc = float(np.nanmax([point_accuracy(zone.points[c], level) for c in mcols]))
-            if not (np.isfinite(acc) and acc > 0):
+            if rel_group and not abs(level) > 0:
                 continue
-            off = float(_nanmedian(rb))
+            pts = [zone.points[c] for c in mcols]
+            rel = any(p.accuracy_kind == "relative" for p in pts)
+            a_abs = float(np.nanmax([p.accuracy for p in pts]))
+            if not (np.isfinite(a_abs) and a_abs > 0):
+                continue
+            if rel:  # relative accuracy: of the group's reading that minute (floor: 1 % of the typical level)
+                lvl = np.maximum(np.abs(np.asarray(_nanmedian(zone.values[:, cols], axis=1), dtype=float)), 0.01 * abs(level))
+                lvlb = np.maximum(np.abs(np.asarray(_nanmedian(base.values[:, cols], axis=1), dtype=float)), 0.01 * abs(level))
+                acc_t, acc_tb = a_abs * lvl, a_abs * lvlb
+            else:
+                acc_t, acc_tb = np.full(zone.t_ns.size, a_abs), np.full(base.t_ns.size, a_abs)
+            acc = a_abs * abs(level) if rel else a_abs
+            off = float(_nanmedian(rb / acc_tb))
             if not np.isfinite(off):
                 continue
-            d, db = r - off, rb - off
+            # residuals in units of the stated accuracy
+            d, db = r / acc_t - off, rb / acc_tb - off
             long_, long_b = _trailing_mean(d, DRIFT_WINDOW_MIN), _trailing_mean(db, DRIFT_WINDOW_MIN)
-            thr_l = max(DRIFT_K * np.nan_to_num(_robust_sd(long_b)), DRIFT_ACC * acc)
-            thr_s = max(STEP_K * np.nan_to_num(_robust_sd(db)), STEP_ACC * acc)
+            thr_l = max(DRIFT_K * np.nan_to_num(_robust_sd(long_b)), DRIFT_ACC)
+            thr_s = max(STEP_K * np.nan_to_num(_robust_sd(db)), STEP_ACC)
             names = [zone.points[c].name for c in mcols]
             with np.errstate(invalid="ignore"):
                 f_long = np.abs(long_) > thr_l
@@ -192,22 +225,95 @@ def detect_sensor_faults(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = No
                 slope = float(np.polyfit(tt[ok], d[i0:i1][ok], 1)[0]) if ok.sum() >= 3 else float("nan")
                 peak = float(np.nanmax(np.abs(d[i0:i1]))) if ok.any() else float("nan")
                 who = " and ".join(names)
+                unit = zone.points[mcols[0]].unit
                 if len(mcols) == 2:
                     what = f"{who} disagree with each other"
                 else:
                     what = f"{who} departs from its {len(cols) - 1} co-located {zone.points[mcols[0]].quantity} peers"
-                expl = (f"{what} by up to {peak:.3g} {zone.points[mcols[0]].unit} "
-                        f"({peak / acc:.1f}x its stated accuracy"
-                        + (f", trending {slope:+.3g} {zone.points[mcols[0]].unit}/day" if kind == "drift" and np.isfinite(slope) else "")
+                expl = (f"{what} by up to {peak:.1f}x the stated accuracy (about {peak * acc:.3g} {unit}"
+                        + (f", trending {slope * acc:+.3g} {unit}/day" if kind == "drift" and np.isfinite(slope) else "")
                         + f") since {_iso(int(zone.t_ns[i0]))}: likely sensor {'drift' if kind == 'drift' else 'fault'}.")
                 share = 1.0 / len(names)
-                out.append(_det(zone, i0, i1, category="sensor_drift", detector=f"peer_{kind}",
+                group_dets.append(_det(zone, i0, i1, category="sensor_drift", detector=f"peer_{kind}",
                                 score=max(ratio_l, ratio_s), threshold=1.0, points=names,
                                 top=[(nm, share) for nm in names], explanation=expl,
-                                evidence={"group": key, "offset": off, "accuracy": acc, "drift_threshold": thr_l,
-                                          "step_threshold": thr_s, "peak_residual": peak, "slope_per_day": slope,
+                                evidence={"group": key, "offset_acc": off, "accuracy": acc, "relative_accuracy": rel,
+                                          "drift_threshold_acc": float(thr_l), "step_threshold_acc": float(thr_s),
+                                          "peak_residual_acc": peak, "slope_acc_per_day": slope,
                                           "window_min": DRIFT_WINDOW_MIN}))
+        # with three sensors a faulty one pulls the others' reference: keep, of overlapping
+        # detections in a group, those within a factor 1.5 of the largest departure
+        for d in group_dets:
+            rivals = [e for e in group_dets if e is not d and d.start_ns < (e.end_ns or 2**63)
+                      and e.start_ns < (d.end_ns or 2**63)]
+            if any(e.evidence["peak_residual_acc"] > 1.5 * d.evidence["peak_residual_acc"] for e in rivals):
+                continue
+            out.append(d)
+    out.extend(_single_drift(zone, base))
     out.extend(_stuck(zone, base))
+    return out
+
+
+SINGLE_QUANTITIES = ("air_t", "air_rh", "co2", "leaf_t")
+"""Quantities whose lone sensors (no co-located peer) are checked against the zone model: the air
+and canopy state, which the zone's other sensors predict; solution and substrate sensors follow
+irrigation and dosing, which the model does not see."""
+SINGLE_ACC = 1.5
+"""Floor of the lone-sensor drift threshold in units of the stated accuracy [-]: three times the
+peer floor, because a model's expectation is less exact than a co-located twin sensor."""
+_REGRESSORS = ("air_t", "air_rh", "co2", "ppfd", "leaf_t", "sub_t", "vwc")
+
+
+def _single_drift(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
+    """Drift of a sensor without peers: its trailing-hour residual from a least-squares model of the
+    baseline that predicts it from the zone's other climate quantities and the time of day."""
+    out = []
+    groups = _peer_groups(zone.points)
+    grouped = {c for v in groups.values() for c in v}
+    for j, p in enumerate(zone.points):
+        if j in grouped or p.quantity not in SINGLE_QUANTITIES:
+            continue
+        level = float(_nanmedian(base.values[:, j]))
+        acc = point_accuracy(p, level)
+        if not (np.isfinite(acc) and acc > 0):
+            continue
+
+        def design(z: ZoneMinutes) -> NDArray[np.float64]:
+            cols = [np.ones(z.t_ns.size)]
+            for q in _REGRESSORS:
+                cs = [c for c in z.columns(q) if c != j]
+                if cs:
+                    cols.append(np.asarray(_nanmedian(z.values[:, cs], axis=1), dtype=float))
+            h = (z.t_ns / 3.6e12) % 24.0
+            cols += [np.sin(2 * np.pi * h / 24), np.cos(2 * np.pi * h / 24)]
+            return np.stack(cols, axis=1)
+
+        Xb, Xz = design(base), design(zone)
+        yb = base.values[:, j]
+        ok = ~np.isnan(yb) & ~np.isnan(Xb).any(axis=1)
+        if ok.sum() < 1440:
+            continue
+        coef, *_ = np.linalg.lstsq(Xb[ok], yb[ok], rcond=None)
+        rb = (yb - Xb @ coef) / acc
+        r = (zone.values[:, j] - Xz @ coef) / acc
+        lb = _trailing_mean(rb, DRIFT_WINDOW_MIN)
+        l_ = _with_history(r, rb, zone, base, DRIFT_WINDOW_MIN)
+        a = np.abs(lb[~np.isnan(lb)])
+        if a.size < 1440:
+            continue
+        thr = max(EQ_MARGIN * float(np.quantile(a, EQ_Q)), SINGLE_ACC)
+        with np.errstate(invalid="ignore"):
+            flag = np.abs(l_) > thr
+        for i0, i1 in alarm_runs(flag, merge_gap=MERGE_GAP_MIN):
+            peak = float(np.nanmax(np.abs(l_[i0:i1])))
+            out.append(_det(zone, i0, i1, category="sensor_drift", detector="model_drift", score=peak / thr,
+                            threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
+                            explanation=(f"{p.name} (no co-located peer) departs from what the zone's other "
+                                         f"sensors predict by up to {peak:.1f}x its stated accuracy (about "
+                                         f"{peak * acc:.3g} {p.unit}, hourly mean) since {_iso(int(zone.t_ns[i0]))}: "
+                                         f"likely sensor drift."),
+                            evidence={"threshold_acc": thr, "peak_residual_acc": peak, "accuracy": acc,
+                                      "coefficients": [float(c) for c in coef]}))
     return out
 
 
@@ -216,7 +322,7 @@ def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
     for j, p in enumerate(zone.points):
         b = base.values[:, j]
         db = np.diff(b)
-        db = db[~np.isnan(db)]
+        db = db[~np.isnan(db) & (b[1:] != 0)]  # an idle unit or an empty line reads exactly 0: not stuck
         if db.size < 60:
             continue
         p_eq = float(np.mean(db == 0))
@@ -224,7 +330,7 @@ def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
             continue  # a point that often repeats (a pump that is off, a flat series) cannot look stuck
         need = max(STUCK_MIN, int(math.ceil(math.log(STUCK_P) / math.log(max(p_eq, 1e-12)))))
         x = zone.values[:, j]
-        same = np.concatenate(([False], np.diff(x) == 0))
+        same = np.concatenate(([False], (np.diff(x) == 0) & (x[1:] != 0)))
         # runs of repeats: minutes i where x[i] == x[i-1]
         for i0, i1 in alarm_runs(same, merge_gap=0):
             if i1 - i0 + 1 < need:
@@ -241,70 +347,105 @@ def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
 
 
 # ------------------------------------------------------------------ equipment
-def _design(z: ZoneMinutes) -> NDArray[np.float64]:
-    n = z.t_ns.size
-    cols = [np.ones(n)]
-    ctx = z.context
-    for k in ("outdoor_t_c", "ghi_w_m2", "lights_on", "hour_sin", "hour_cos"):
-        if k in ctx:
-            v = np.nan_to_num(ctx[k], nan=float(_nanmedian(ctx[k])) if np.any(~np.isnan(ctx[k])) else 0.0)
-            cols.append(v)
-    if "outdoor_t_c" in ctx:
-        cols.append(np.nan_to_num(ctx["outdoor_t_c"]) ** 2 / 100.0)
-    return np.stack(cols, axis=1)
+def _minute_of_day(t_ns: NDArray[np.int64]) -> NDArray[np.int64]:
+    return (t_ns // MINUTE_NS) % 1440
 
 
-def _fit_predict(base: ZoneMinutes, zone: ZoneMinutes, yb: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    Xb = _design(base)
-    ok = ~np.isnan(yb)
-    if ok.sum() < 10 * Xb.shape[1]:
+def _profile(y: NDArray[np.float64], t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Median over the days of ``y`` at each minute of the day (UTC), shape (1440,): a facility's
+    daily schedule (photoperiod, setpoint profile) as seen in the baseline."""
+    m = t_ns // MINUTE_NS
+    day = (m - (m[0] - m[0] % 1440)) // 1440
+    grid = np.full((int(day[-1]) + 1, 1440), np.nan)
+    grid[day, m % 1440] = y
+    return np.asarray(_nanmedian(grid, axis=0), dtype=float)
+
+
+def _weather_anomaly(z: ZoneMinutes, base: ZoneMinutes) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    if "outdoor_t_c" not in z.context or "outdoor_t_c" not in base.context:
         return None
-    coef, *_ = np.linalg.lstsq(Xb[ok], yb[ok], rcond=None)
-    return coef
+    pb = _profile(base.context["outdoor_t_c"], base.t_ns)
+    return (z.context["outdoor_t_c"] - pb[_minute_of_day(z.t_ns)],
+            base.context["outdoor_t_c"] - pb[_minute_of_day(base.t_ns)])
+
+
+def _profile_residual(y: NDArray[np.float64], yb: NDArray[np.float64], zone: ZoneMinutes, base: ZoneMinutes,
+                      wa: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Residuals of ``y`` (zone) and ``yb`` (baseline) from the baseline's daily profile, less a
+    least-squares linear term in the outdoor-temperature anomaly (a hot day draws more cooling)."""
+    prof = _profile(yb, base.t_ns)
+    r = y - prof[_minute_of_day(zone.t_ns)]
+    rb = yb - prof[_minute_of_day(base.t_ns)]
+    if wa is not None:
+        ok = ~np.isnan(rb) & ~np.isnan(wa[1])
+        if ok.sum() > 100 and np.var(wa[1][ok]) > 1e-6:
+            beta = float(np.dot(wa[1][ok], rb[ok]) / np.dot(wa[1][ok], wa[1][ok]))
+            r, rb = r - beta * np.nan_to_num(wa[0]), rb - beta * np.nan_to_num(wa[1])
+    return r, rb
+
+
+def _tail(rb: NDArray[np.float64]) -> float:
+    a = np.abs(rb[~np.isnan(rb)])
+    return EQ_MARGIN * float(np.quantile(a, EQ_Q)) if a.size else float("inf")
+
+
+def _with_history(x: NDArray[np.float64], xb: NDArray[np.float64], zone: ZoneMinutes, base: ZoneMinutes,
+                  w: int) -> NDArray[np.float64]:
+    """Trailing ``w``-minute mean of the zone's ``x``, continued from the baseline's last minutes
+    when the baseline ends where the zone starts (a rolling baseline), so the first hours are
+    full windows too."""
+    if base is not zone and base.t_ns.size and int(base.t_ns[-1]) + MINUTE_NS == int(zone.t_ns[0]):
+        h = min(w, xb.size)
+        return _trailing_mean(np.concatenate([xb[-h:], x]), w, 0.9)[h:]
+    return _trailing_mean(x, w, 0.9)
 
 
 def detect_equipment(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) -> list[Detection]:
     """``equipment_degradation`` detections from power points and the zone's air temperature."""
     base = _check_baseline(zone, baseline)
     out: list[Detection] = []
-    series: list[tuple[str, list[int], str]] = [(zone.points[c].name, [c], "power") for c in zone.columns("power")]
     flagged_any = np.zeros(zone.t_ns.size, dtype=bool)
-    comps: list[tuple[str, NDArray[np.float64], float, float, str]] = []
-    for name, cols, kind in series:
-        c = cols[0]
-        mean_b = float(np.nanmean(base.values[:, c])) if np.any(~np.isnan(base.values[:, c])) else float("nan")
-        if not (np.isfinite(mean_b) and mean_b > 1.0):
+    comps: list[tuple[str, NDArray[np.float64], float, int, str]] = []
+    wa = _weather_anomaly(zone, base)
+    for c in zone.columns("power"):
+        name = zone.points[c].name
+        vb = base.values[:, c]
+        if np.sum(~np.isnan(vb)) < 1440:
+            continue
+        run_level = float(np.nanpercentile(vb, 95))
+        if not run_level > 1.0:
             continue  # a clamp that reads nothing in the baseline cannot degrade
         for w in (60, 360):
-            yb = _trailing_mean(base.values[:, c], w)
-            coef = _fit_predict(base, zone, yb)
-            if coef is None:
-                continue
-            rb = (yb - _design(base) @ coef) / mean_b
-            y = _trailing_mean(zone.values[:, c], w)
-            r = (y - _design(zone) @ coef) / mean_b
-            sd = _robust_sd(rb)
-            thr = max(EQ_K * np.nan_to_num(sd), EQ_REL * (1.0 if w == 360 else 3.0))
-            comps.append((name, r, thr, w, kind))
-    # setpoint achievement: the air temperature against its baseline model
+            yb = _trailing_mean(vb, w, 0.9)
+            y = _with_history(zone.values[:, c], vb, zone, base, w)
+            r, rb = _profile_residual(y, yb, zone, base, wa)
+            r, rb = r / run_level, rb / run_level
+            thr = max(_tail(rb), EQ_REL * (1.0 if w == 360 else 3.0))
+            comps.append((name, r, thr, w, "power"))
+    # setpoint achievement: the air temperature against its baseline daily profile
     at = zone.columns("air_t")
-    if at:
-        yb = _trailing_mean(np.asarray(_nanmedian(base.values[:, at], axis=1), dtype=float), 360)
-        coef = _fit_predict(base, zone, yb)
-        if coef is not None:
-            rb = yb - _design(base) @ coef
-            y = _trailing_mean(np.asarray(_nanmedian(zone.values[:, at], axis=1), dtype=float), 360)
-            r = y - _design(zone) @ coef
-            acc = float(np.nanmean([point_accuracy(zone.points[c], 20.0) for c in at]))
-            thr = max(EQ_K * np.nan_to_num(_robust_sd(rb)), 5.0 * acc)
-            comps.append(("air_t", r, thr, 360, "response"))
+    if at and np.sum(~np.isnan(base.values[:, at[0]])) >= 1440:
+        ab = np.asarray(_nanmedian(base.values[:, at], axis=1), dtype=float)
+        yb = _trailing_mean(ab, 360, 0.9)
+        y = _with_history(np.asarray(_nanmedian(zone.values[:, at], axis=1), dtype=float), ab, zone, base, 360)
+        r, rb = _profile_residual(y, yb, zone, base, wa)
+        acc = float(np.nanmean([point_accuracy(zone.points[c], 20.0) for c in at]))
+        thr = max(_tail(rb), 5.0 * acc)
+        comps.append(("air_t", r, thr, 360, "response"))
     flags = []
     for name, r, thr, w, kind in comps:
         with np.errstate(invalid="ignore"):
             f = np.abs(r) > thr
         flags.append(f)
         flagged_any |= f
+    power_flag = np.zeros(zone.t_ns.size, dtype=bool)
+    for (name, r, thr, w, kind), f in zip(comps, flags):
+        if kind == "power":
+            power_flag |= f
     for i0, i1 in alarm_runs(flagged_any, merge_gap=MERGE_GAP_MIN * 4):
+        if not power_flag[i0:i1].any():
+            continue  # the zone's response alone may be the weather: a power point must depart too
         contrib = []
         for (name, r, thr, w, kind), f in zip(comps, flags):
             if f[i0:i1].any():
@@ -314,19 +455,21 @@ def detect_equipment(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) 
         power = [c for c in contrib if c[4] == "power"]
         if power:
             nm, ratio, mean_r, w, _ = power[0]
-            what = (f"{nm} draws {abs(mean_r) * 100:.0f}% {'more' if mean_r > 0 else 'less'} power than the "
-                    f"baseline predicts for the weather, lights and time of day ({w // 60} h mean)")
+            what = (f"{nm} draws {abs(mean_r) * 100:.0f}% of its running power {'more' if mean_r > 0 else 'less'} "
+                    f"than its baseline daily profile for the outdoor temperature ({w // 60} h mean)")
             why = "falling efficiency (COP)" if mean_r > 0 else "lost capacity or a tripped unit"
         else:
             nm, ratio, mean_r, w, _ = contrib[0]
-            what = f"the air temperature is {mean_r:+.2f} off its baseline for the conditions ({w // 60} h mean)"
+            what = f"the air temperature is {mean_r:+.2f} off its baseline daily profile ({w // 60} h mean)"
             why = "equipment no longer achieving the setpoint"
-        pts = [c[0] for c in contrib if c[0] != "air_t"] + (["air_t"] if any(c[0] == "air_t" for c in contrib) else [])
-        names = [p if p != "air_t" else zone.points[at[0]].name for p in pts]
+        share: dict[str, float] = {}
+        for c in contrib:
+            nm2 = zone.points[at[0]].name if c[0] == "air_t" else c[0]
+            share[nm2] = max(share.get(nm2, 0.0), c[1] / tot)
+        names = sorted(share, key=lambda k: -share[k])
         out.append(_det(zone, i0, i1, category="equipment_degradation", detector="power_response",
                         score=contrib[0][1], threshold=1.0, points=names,
-                        top=[(n2 if n2 != "air_t" else zone.points[at[0]].name, c[1] / tot) for n2, c in
-                             zip([c[0] for c in contrib], contrib)][:5],
+                        top=[(k, share[k]) for k in names[:5]],
                         explanation=f"Since {_iso(int(zone.t_ns[i0]))} {what}: likely {why}.",
                         evidence={"components": [{"point": c[0], "ratio": c[1], "mean_residual": c[2], "window_min": c[3],
                                                   "kind": c[4]} for c in contrib]}))
@@ -334,11 +477,100 @@ def detect_equipment(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) 
 
 
 # ------------------------------------------------------------------ environmental
+TRANSIENT_QUANTITIES = ("air_t", "air_rh", "co2", "dp")
+"""Zone-climate quantities whose joint abrupt change marks an outside disturbance (a door or vent
+opened: outdoor air mixes in, the room's pressure equalises)."""
+TRANSIENT_LAG = 2
+"""Span of the change statistic [min]: ``x(t) - x(t - 2)`` sees onsets spread over two minutes."""
+LIGHTS_SETTLE_MIN = 15
+"""Minutes after a lights step during which the climate settles and no transient is scored [min]."""
+TRANSIENT_Q = 0.9999
+"""Quantile of the baseline's transient score taken as its normal extreme [-]."""
+TRANSIENT_MARGIN = 1.5
+"""Margin over that extreme [-]."""
+
+
+def _transient_score(z: ZoneMinutes, base: ZoneMinutes) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]] | None:
+    keys, zs, zbs = [], [], []
+    for q in TRANSIENT_QUANTITIES:
+        cols = z.columns(q)
+        if not cols:
+            continue
+        x = np.asarray(_nanmedian(z.values[:, cols], axis=1), dtype=float)
+        xb = np.asarray(_nanmedian(base.values[:, cols], axis=1), dtype=float)
+        dx = np.concatenate((np.full(TRANSIENT_LAG, np.nan), x[TRANSIENT_LAG:] - x[:-TRANSIENT_LAG]))
+        dxb = np.concatenate((np.full(TRANSIENT_LAG, np.nan), xb[TRANSIENT_LAG:] - xb[:-TRANSIENT_LAG]))
+        sd = _robust_sd(dxb)
+        if not (np.isfinite(sd) and sd > 0):
+            continue
+        keys.append(q)
+        zs.append(dx / sd)
+        zbs.append(dxb / sd)
+    if len(keys) < 2:
+        return None
+    Z, Zb = np.stack(zs, axis=1), np.stack(zbs, axis=1)
+    # the recipe's light switching steps the climate on purpose: no transient within
+    # LIGHTS_SETTLE_MIN after a step of the zone's PPFD
+    for zz, ZZ in ((z, Z), (base, Zb)):
+        ppfd = zz.context.get("ppfd")
+        if ppfd is None:
+            continue
+        ref = float(np.nanpercentile(base.context["ppfd"], 95)) if "ppfd" in base.context else float("nan")
+        if not ref > 0:
+            continue
+        dp_ = np.abs(np.concatenate((np.full(TRANSIENT_LAG, 0.0), ppfd[TRANSIENT_LAG:] - ppfd[:-TRANSIENT_LAG])))
+        step = np.nan_to_num(dp_) > 0.2 * ref
+        near = np.convolve(step.astype(float), np.ones(LIGHTS_SETTLE_MIN + 1), mode="full")[:step.size] > 0
+        ZZ[near] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(Z ** 2, axis=1), np.nanmean(Zb ** 2, axis=1), keys
+
+
+def detect_transients(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """``environmental`` detections of abrupt joint changes of the zone climate (doors, vents):
+    the mean squared robust z of the 2-minute changes of air temperature, humidity, CO2 and room
+    pressure, above :data:`TRANSIENT_MARGIN` × its baseline :data:`TRANSIENT_Q` quantile."""
+    base = _check_baseline(zone, baseline)
+    ts = _transient_score(zone, base)
+    if ts is None:
+        return []
+    sc, scb, keys = ts
+    ok = scb[~np.isnan(scb)]
+    if ok.size < 1440:
+        return []
+    thr = TRANSIENT_MARGIN * float(np.quantile(ok, TRANSIENT_Q))
+    out = []
+    with np.errstate(invalid="ignore"):
+        flag = sc > thr
+    for i0, i1 in alarm_runs(flag, merge_gap=10):
+        a = max(0, i0 - TRANSIENT_LAG)
+        parts = []
+        top = []
+        for q in keys:
+            cols = zone.columns(q)
+            x = np.asarray(_nanmedian(zone.values[a:i1 + 1, cols], axis=1), dtype=float)
+            if np.all(np.isnan(x)):
+                continue
+            ch = float(np.nanmax(x) - np.nanmin(x))
+            parts.append(f"{q} {ch:.3g} {zone.points[cols[0]].unit}")
+            top.extend((zone.points[c].name, 1.0 / (len(keys) * len(cols))) for c in cols)
+        out.append(_det(zone, a, i1, category="environmental", detector="transient",
+                        score=float(np.nanmax(sc[i0:i1])), threshold=thr, points=[p for p, _ in top], top=top[:6],
+                        explanation=(f"Abrupt joint change of the zone climate at {_iso(int(zone.t_ns[a]))} "
+                                     f"(swing of {', '.join(parts)}): outside air coming in, e.g. a door or vent "
+                                     f"left open."),
+                        evidence={"quantities": keys, "peak_score": float(np.nanmax(sc[i0:i1])), "threshold": thr}))
+    return out
+
+
 def detect_environmental(zone: ZoneMinutes, model: FleetAutoencoder | None, *,
                          baseline: ZoneMinutes | None = None) -> list[Detection]:
-    """``environmental`` detections from the fleet autoencoder (none without a model)."""
+    """``environmental`` detections: abrupt transients (:func:`detect_transients`) and the fleet
+    autoencoder's reconstruction error (none of the latter without a model)."""
+    trans = detect_transients(zone, baseline=baseline)
     if model is None:
-        return []
+        return trans
     base = _check_baseline(zone, baseline) if baseline is not None else None
     s, err, m = model.score(zone, baseline=base)
     thr = model.threshold
@@ -368,7 +600,9 @@ def detect_environmental(zone: ZoneMinutes, model: FleetAutoencoder | None, *,
                                      f"lights and time of day since {_iso(int(zone.t_ns[i0]))}; most of the "
                                      f"deviation is in {desc}."),
                         evidence={"features": feats, "peak_score": float(np.nanmax(s[i0:i1])), "threshold": thr}))
-    return out
+    end = int(zone.t_ns[-1]) + MINUTE_NS
+    out = [d for d in out if not any(_overlaps(d, t, end) for t in trans)]
+    return sorted(trans + out, key=lambda d: d.start_ns)
 
 
 # ------------------------------------------------------------------ irrigation
