@@ -67,9 +67,9 @@ def generate_cached(fleet_path: Path, ids: list[str], days: float, cache: Path, 
     Returns paths per kind (``clean``/``faulty``) and facility, and generation wall times."""
     paths: dict[str, dict[str, Path]] = {"clean": {}, "faulty": {}}
     jobs = []
-    for kind in ("clean", "faulty"):
-        d = cache / f"{fleet_path.stem}-{kind}-{days:g}d-{PERIOD_S}s"
-        for fid in ids:
+    for fid in ids:
+        for kind in ("clean", "faulty"):
+            d = cache / f"{fleet_path.stem}-{kind}-{days:g}d-{PERIOD_S}s"
             p = d / f"{fid}.mcap"
             paths[kind][fid] = p
             if not p.exists():

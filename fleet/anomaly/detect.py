@@ -69,6 +69,10 @@ STEP_K = 6.0
 """Step threshold in baseline standard deviations of the 1-minute residual [-]."""
 STEP_ACC = 3.0
 """Step floor in units of the stated accuracy [-]."""
+ATTRIBUTION_RATIO = 1.25
+"""A peer detection overlapping one with a departure this many times larger is the echo of that
+fault in the peers' reference (a faulty sensor of three shifts the others' reference by half
+its departure: ratio 2), not a fault of its own [-]."""
 STUCK_P = 1e-7
 """Largest chance of the observed run of repeats under the baseline's repeat rate [-]."""
 STUCK_MIN = 10
@@ -241,12 +245,12 @@ def detect_sensor_faults(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = No
                                           "drift_threshold_acc": float(thr_l), "step_threshold_acc": float(thr_s),
                                           "peak_residual_acc": peak, "slope_acc_per_day": slope,
                                           "window_min": DRIFT_WINDOW_MIN}))
-        # with three sensors a faulty one pulls the others' reference: keep, of overlapping
-        # detections in a group, those within a factor 1.5 of the largest departure
+        # with three sensors a faulty one pulls the others' reference by half its departure: keep,
+        # of overlapping detections in a group, those within ATTRIBUTION_RATIO of the largest
         for d in group_dets:
             rivals = [e for e in group_dets if e is not d and d.start_ns < (e.end_ns or 2**63)
                       and e.start_ns < (d.end_ns or 2**63)]
-            if any(e.evidence["peak_residual_acc"] > 1.5 * d.evidence["peak_residual_acc"] for e in rivals):
+            if any(e.evidence["peak_residual_acc"] > ATTRIBUTION_RATIO * d.evidence["peak_residual_acc"] for e in rivals):
                 continue
             out.append(d)
     out.extend(_single_drift(zone, base))
@@ -332,10 +336,15 @@ def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
         x = zone.values[:, j]
         same = np.concatenate(([False], (np.diff(x) == 0) & (x[1:] != 0)))
         # runs of repeats: minutes i where x[i] == x[i-1]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = np.nanmin([np.nanmin(x), np.nanmin(b)]), np.nanmax([np.nanmax(x), np.nanmax(b)])
         for i0, i1 in alarm_runs(same, merge_gap=0):
             if i1 - i0 + 1 < need:
                 continue
             a = i0 - 1
+            if x[a] in (lo, hi):
+                continue  # pegged at the extreme of everything seen: a saturated transmitter span
             out.append(_det(zone, a, i1, category="sensor_drift", detector="stuck", score=(i1 - a) / need,
                             threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
                             explanation=(f"{p.name} has repeated exactly {x[a]:.6g} {p.unit} for {i1 - a} min "
@@ -484,6 +493,9 @@ TRANSIENT_LAG = 2
 """Span of the change statistic [min]: ``x(t) - x(t - 2)`` sees onsets spread over two minutes."""
 LIGHTS_SETTLE_MIN = 15
 """Minutes after a lights step during which the climate settles and no transient is scored [min]."""
+TRANSIENT_AFTERMATH_NS = 2 * 3600 * 10**9
+"""After a transient the zone climate recovers for about two hours (CO2 enrichment refills a room
+at a few hundred ppm per hour); lone-sensor drift starting then is not scored [ns]."""
 TRANSIENT_Q = 0.9999
 """Quantile of the baseline's transient score taken as its normal extreme [-]."""
 TRANSIENT_MARGIN = 1.5
@@ -637,8 +649,13 @@ def detect_irrigation(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None)
     vwc = np.asarray(_nanmedian(zone.values[:, vc], axis=1), dtype=float) if vc else None
     vwcb = np.asarray(_nanmedian(base.values[:, vc], axis=1), dtype=float) if vc else None
     labels = ("volume", "flow level", "dry-back rate")
-    for c in zone.columns("flow"):
-        fb = base.values[:, c]
+    fc = zone.columns("flow")
+    if not fc:
+        return out
+    # co-located flow meters measure the same line: their median is the zone's flow
+    flow_z = np.asarray(_nanmedian(zone.values[:, fc], axis=1), dtype=float)
+    flow_b = np.asarray(_nanmedian(base.values[:, fc], axis=1), dtype=float)
+    for fb in (flow_b,):
         if not np.any(fb > 0):
             continue
         on = 0.05 * float(np.nanpercentile(fb[fb > 0], 99))
@@ -646,10 +663,10 @@ def detect_irrigation(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None)
         if len(evb) < 2 * IRR_EVENTS:
             continue
         sb = _event_stats(fb, vwcb, evb)
-        ev = _events(zone.values[:, c], on)
+        ev = _events(flow_z, on)
         if not ev:
             continue
-        st = _event_stats(zone.values[:, c], vwc, ev)
+        st = _event_stats(flow_z, vwc, ev)
         med = _nanmedian(sb, axis=0)
         sd = np.array([_robust_sd(sb[:, j]) for j in range(3)])
         floor = np.array([IRR_REL, IRR_REL, np.nan])
@@ -662,13 +679,16 @@ def detect_irrigation(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None)
             if j < 2:
                 ok = np.abs(dev) > floor[j]
                 z[:, j] = np.where(ok, dev / s_j, 0.0)
-            else:
-                z[:, j] = dev / max(s_j, 1e-3)
+            else:  # floor: a tenth of the VWC sensors' stated accuracy per hour
+                acc_v = float(np.nanmean([zone.points[v].accuracy for v in vc])) if vc else 1.0
+                z[:, j] = dev / max(s_j, 0.1 * acc_v)
         run = np.full_like(z, np.nan)
         for k in range(len(ev)):
             run[k] = _nanmedian(z[max(0, k - IRR_EVENTS + 1):k + 1], axis=0)
         with np.errstate(invalid="ignore"):
-            bad = np.nanmax(np.abs(np.nan_to_num(run, nan=0.0)), axis=1) > IRR_K
+            # volume and flow level raise the alarm; the dry-back rate is evidence (its baseline
+            # spread is too small on clean substrates to be a trigger of its own)
+            bad = np.nanmax(np.abs(np.nan_to_num(run[:, :2], nan=0.0)), axis=1) > IRR_K
         k = 0
         while k < len(ev):
             if not bad[k]:
@@ -679,24 +699,25 @@ def detect_irrigation(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None)
                 k1 += 1
             first = max(0, k - IRR_EVENTS + 1)
             # the run of abnormal events: from the first event in the window that deviates
-            devs = np.abs(np.nan_to_num(z[first:k + 1], nan=0.0)).max(axis=1) > IRR_K
+            devs = np.abs(np.nan_to_num(z[first:k + 1, :2], nan=0.0)).max(axis=1) > IRR_K
             k0 = first + int(np.argmax(devs)) if devs.any() else k
             i0, i1 = ev[k0][0], ev[k1][1]
-            seg = np.nan_to_num(run[k:k1 + 1], nan=0.0)
+            seg = np.nan_to_num(run[k:k1 + 1, :2], nan=0.0)
             j = int(np.argmax(np.abs(seg).max(axis=0)))
+            db = float(_nanmedian(z[k0:k1 + 1, 2])) if np.any(~np.isnan(z[k0:k1 + 1, 2])) else float("nan")
             zz = float(seg[np.argmax(np.abs(seg[:, j])), j])
             ratio = math.exp(float(_nanmedian(st[k0:k1 + 1, j])) - float(med[j])) if j < 2 else float("nan")
-            nm = zone.points[c].name
-            what = (f"irrigation {labels[j]} is {ratio:.2f}x the baseline" if j < 2 else
-                    f"the dry-back after irrigation is {zz:+.1f} robust SD off the baseline")
-            why = ("clogged emitters or a restricted valve" if (j < 2 and ratio < 1) else
-                   "a leak or a valve stuck open" if j < 2 else "a change in uptake or drainage")
-            pts = [nm] + ([zone.points[v].name for v in vc] if vc and j == 2 else [])
+            what = f"irrigation {labels[j]} is {ratio:.2f}x the baseline" + (
+                f" and the dry-back after it {db:+.1f} robust SD off the baseline's" if np.isfinite(db) else "")
+            why = "clogged emitters or a restricted valve" if ratio < 1 else "a leak or a valve stuck open"
+            nm = " / ".join(zone.points[f].name for f in fc)
+            pts = [zone.points[f].name for f in fc] + ([zone.points[v].name for v in vc] if vc and np.isfinite(db) else [])
             out.append(_det(zone, i0, i1, category="irrigation", detector="dry_back", score=abs(zz) / IRR_K,
-                            threshold=1.0, points=pts, top=[(nm, 1.0)] if j < 2 else [(p, 1.0 / len(pts)) for p in pts],
+                            threshold=1.0, points=pts, top=[(zone.points[f].name, 1.0 / len(fc)) for f in fc],
                             explanation=(f"Over {k1 - k0 + 1} irrigation events since {_iso(int(zone.t_ns[i0]))} "
                                          f"{what} (on {nm}): likely {why}."),
                             evidence={"events": k1 - k0 + 1, "statistic": labels[j], "robust_z": zz,
+                                      "ratio": ratio, "dry_back_robust_z": db,
                                       "baseline_median": float(med[j]), "baseline_events": len(evb)}))
             k = k1 + 1
     return out
@@ -719,6 +740,11 @@ def detect_zone(zone: ZoneMinutes, model: FleetAutoencoder | None = None, *,
                 + detect_irrigation(zone, baseline=baseline))
     env = detect_environmental(zone, model, baseline=baseline)
     end = int(zone.t_ns[-1]) + MINUTE_NS
+    # a lone sensor departing from the zone model right after an outside-air transient follows the
+    # zone climate (CO2 recovering after a door), not a sensor fault
+    trans = [e for e in env if e.detector == "transient"]
+    specific = [d for d in specific if d.detector != "model_drift" or not any(
+        t.start_ns <= d.start_ns <= (t.end_ns or end) + TRANSIENT_AFTERMATH_NS for t in trans)]
     env = [e for e in env if not any(_overlaps(e, s, end) for s in specific)]
     return sorted(specific + env, key=lambda d: (d.start_ns, d.category, d.detector))
 

@@ -88,7 +88,7 @@ def alarm_runs(flag: NDArray[np.bool_], *, merge_gap: int = MERGE_GAP_MIN) -> li
     idx = np.flatnonzero(flag)
     if idx.size == 0:
         return []
-    breaks = np.flatnonzero(np.diff(idx) > merge_gap)
+    breaks = np.flatnonzero(np.diff(idx) - 1 > merge_gap)
     starts = np.concatenate(([idx[0]], idx[breaks + 1]))
     ends = np.concatenate((idx[breaks], [idx[-1]])) + 1
     return list(zip(starts.tolist(), ends.tolist()))
