@@ -123,7 +123,7 @@ def _spec(spec_toml: bytes | None) -> Any:
         return None
 
 
-def _weather_context(fac: Any, seed: int, t_ns: NDArray[np.int64]) -> dict[str, NDArray[np.float64]]:
+def _weather_context(fac: Any, seed: int, t_ns: NDArray[np.int64], weather: bool = True) -> dict[str, NDArray[np.float64]]:
     out: dict[str, NDArray[np.float64]] = {}
     if fac is None or t_ns.size == 0:
         return out
@@ -133,7 +133,7 @@ def _weather_context(fac: Any, seed: int, t_ns: NDArray[np.int64]) -> dict[str, 
     out["hour_sin"] = np.sin(2 * math.pi * hour / 24.0)
     out["hour_cos"] = np.cos(2 * math.pi * hour / 24.0)
     station = getattr(fac, "weather_station", None)
-    if not station:
+    if not station or not weather:
         return out
     try:
         from twin.weather.normals import generate_weather
@@ -155,7 +155,7 @@ def zone_minutes_from_mcap(path: str | os.PathLike[str], *, start_ns: int | None
 
     ``start_ns``/``end_ns`` [ns] limit the samples read (``start_ns <= t < end_ns``); the grid then
     starts at the minute holding the first sample read. ``weather=False`` leaves out the weather
-    context (faster).
+    series of the context (faster; the time of day and lights stay).
     """
     if start_ns is not None and end_ns is not None and end_ns <= start_ns:
         raise ValueError(f"zone_minutes_from_mcap: expected start_ns < end_ns, found {start_ns}, {end_ns}")
@@ -178,7 +178,7 @@ def zone_minutes_from_mcap(path: str | os.PathLike[str], *, start_ns: int | None
     m1 = int(max(b.t_ns[-1] for b in batches.values() if b.t_ns.size)) // MINUTE_NS
     n = m1 - m0 + 1
     t_grid = (np.arange(n, dtype=np.int64) + m0) * MINUTE_NS
-    base_ctx = _weather_context(fac, seed, t_grid) if weather else {}
+    base_ctx = _weather_context(fac, seed, t_grid, weather)
     out = []
     for z in zones:
         b = batches[z]

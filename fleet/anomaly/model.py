@@ -192,7 +192,8 @@ def calibrate_threshold(scores: list[NDArray[np.float64]], *, target: float = FA
         raise ValueError("calibrate_threshold: no held-out minutes with a score")
     allowed = target * minutes / (30 * 1440)
     allv = np.concatenate([s[~np.isnan(s)] for s in scores])
-    cands = np.unique(np.quantile(allv, np.linspace(0.9, 1.0, 201)))
+    top = np.partition(allv, allv.size - min(allv.size, 20000))[allv.size - min(allv.size, 20000):]
+    cands = np.unique(np.concatenate([np.quantile(allv, np.linspace(0.9, 1.0, 201)), top]))
 
     def events(t: float) -> int:
         return sum(len(alarm_runs(np.nan_to_num(s, nan=0.0) > t)) for s in scores)

@@ -1,0 +1,27 @@
+"""``canopy bench anomaly`` as a function: one small run prints one JSON object with the figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from fleet.anomaly.bench import bench
+
+DEMO = Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml"
+
+
+def test_bench_prints_the_figures_as_one_json_object(tmp_path, capsys):
+    bench(json_=True, days=1.0, facilities=1, eval_days=0.5, epochs=1, threads=1, workers=1,
+          cache=str(tmp_path), fleet=str(DEMO))
+    out = json.loads(capsys.readouterr().out)
+    for k in ("f1", "precision", "recall", "per_category", "false_alarms_per_zone_month", "drift_delay_h_median",
+              "train_wall_s", "score_facility_day_s", "note"):
+        assert k in out, k
+    assert set(out["per_category"]) == {"sensor_drift", "equipment_degradation", "environmental", "irrigation"}
+    assert out["facilities"] == 1 and out["zones"] == 3 and out["train_wall_s"] > 0
+    assert out["note"].startswith("SUBSET")
+    assert out["score_facility_day_s"] > 0 and out["false_alarms_per_zone_month"] >= 0
+    # the generated data is cached: a second run generates nothing
+    bench(json_=True, days=1.0, facilities=1, eval_days=0.5, epochs=1, threads=1, workers=1,
+          cache=str(tmp_path), fleet=str(DEMO))
+    assert json.loads(capsys.readouterr().out)["generated_runs"] == 0
