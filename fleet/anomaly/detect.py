@@ -77,15 +77,19 @@ STUCK_P = 1e-7
 """Largest chance of the observed run of repeats under the baseline's repeat rate [-]."""
 STUCK_MIN = 10
 """Shortest stuck run [min]."""
+STUCK_BASELINE_FACTOR = 2
+"""A stuck run must also be this many times the longest run of repeats the baseline shows at the
+same level (repeats are correlated in time, so the independent-minute chance alone is optimistic) [-]."""
 EQ_Q = 0.999
 """Quantile of the baseline's |residual| that sets the equipment threshold [-]: residual means of
 power and temperature carry the weather's and the schedule's day-to-day variation, heavy-tailed,
 so the threshold is a margin over the baseline's own extremes rather than a multiple of a spread."""
-EQ_MARGIN = 1.5
+EQ_MARGIN = 2.0
 """Margin over that quantile [-]."""
 EQ_REL = 0.1
-"""Equipment floor: 10 % of the point's mean baseline power [-] (COP and capacity losses of
-interest are 10-40 %)."""
+"""Equipment floor unit: 10 % of the point's running power [-]; the 6-hour mean must depart by
+2 units (a 20 % loss of COP or capacity, the middle of the 10-40 % of interest), the 1-hour mean
+by 5 (a trip of half an hour or more of a unit that was running)."""
 IRR_EVENTS = 3
 """Events in the irrigation statistic's running median [-]."""
 IRR_K = 4.0
@@ -98,6 +102,13 @@ _MAD = 1.4826
 
 # ------------------------------------------------------------------ helpers
 def _nanmedian(x: NDArray[np.float64], axis: int | None = None) -> NDArray[np.float64] | float:
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 2 and axis in (0, 1):  # sort-based: numpy's nanmedian goes through masked arrays
+        xs = np.sort(x if axis == 1 else x.T, axis=1)  # NaN sort last
+        n = np.sum(~np.isnan(xs), axis=1)
+        r = np.arange(xs.shape[0])
+        lo, hi = xs[r, np.maximum(n - 1, 0) // 2], xs[r, np.minimum(n // 2, xs.shape[1] - 1)]
+        return np.where(n > 0, 0.5 * (lo + hi), np.nan)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmedian(x, axis=axis)
@@ -325,14 +336,22 @@ def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
     out = []
     for j, p in enumerate(zone.points):
         b = base.values[:, j]
-        db = np.diff(b)
-        db = db[~np.isnan(db) & (b[1:] != 0)]  # an idle unit or an empty line reads exactly 0: not stuck
-        if db.size < 60:
+        okb = ~np.isnan(b[1:]) & ~np.isnan(b[:-1]) & (b[1:] != 0)  # an idle unit reads exactly 0: not stuck
+        if okb.sum() < 60:
             continue
-        p_eq = float(np.mean(db == 0))
-        if p_eq >= 0.5:
-            continue  # a point that often repeats (a pump that is off, a flat series) cannot look stuck
-        need = max(STUCK_MIN, int(math.ceil(math.log(STUCK_P) / math.log(max(p_eq, 1e-12)))))
+        rep = (np.diff(b) == 0)[okb]
+        lvl = b[1:][okb]
+        # repeat rate per level decile: a dark PPFD sensor or a quantised low reading repeats often
+        edges = np.unique(np.quantile(lvl, np.linspace(0, 1, 11)))
+        bins = np.clip(np.searchsorted(edges, lvl, side="right") - 1, 0, max(edges.size - 2, 0))
+        nb = max(edges.size - 1, 1)
+        rate = np.array([rep[bins == k].mean() if np.any(bins == k) else 1.0 for k in range(nb)])
+        # longest run of repeats the baseline shows at each level: a stuck run must be longer
+        longest = np.zeros(nb, dtype=int)
+        sb = np.concatenate(([False], (np.diff(b) == 0) & (b[1:] != 0)))
+        for r0, r1 in alarm_runs(sb, merge_gap=0):
+            kb = int(np.clip(np.searchsorted(edges, b[r0], side="right") - 1, 0, nb - 1))
+            longest[kb] = max(longest[kb], r1 - r0 + 1)
         x = zone.values[:, j]
         same = np.concatenate(([False], (np.diff(x) == 0) & (x[1:] != 0)))
         # runs of repeats: minutes i where x[i] == x[i-1]
@@ -340,15 +359,21 @@ def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
             warnings.simplefilter("ignore", RuntimeWarning)
             lo, hi = np.nanmin([np.nanmin(x), np.nanmin(b)]), np.nanmax([np.nanmax(x), np.nanmax(b)])
         for i0, i1 in alarm_runs(same, merge_gap=0):
-            if i1 - i0 + 1 < need:
-                continue
             a = i0 - 1
             if x[a] in (lo, hi):
                 continue  # pegged at the extreme of everything seen: a saturated transmitter span
+            k = int(np.clip(np.searchsorted(edges, x[a], side="right") - 1, 0, rate.size - 1))
+            p_eq = float(rate[k])
+            if p_eq >= 0.5:
+                continue  # a level that often repeats cannot look stuck
+            need = max(STUCK_MIN, int(math.ceil(math.log(STUCK_P) / math.log(max(p_eq, 1e-12)))),
+                       STUCK_BASELINE_FACTOR * int(longest[k]))
+            if i1 - i0 + 1 < need:
+                continue
             out.append(_det(zone, a, i1, category="sensor_drift", detector="stuck", score=(i1 - a) / need,
                             threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
                             explanation=(f"{p.name} has repeated exactly {x[a]:.6g} {p.unit} for {i1 - a} min "
-                                         f"since {_iso(int(zone.t_ns[a]))} (the baseline repeats a value in "
+                                         f"since {_iso(int(zone.t_ns[a]))} (the baseline repeats a value at that level in "
                                          f"{100 * p_eq:.2g}% of minutes): likely a stuck sensor."),
                             evidence={"value": float(x[a]), "run_min": int(i1 - a), "repeat_rate": p_eq,
                                       "min_run": need}))
@@ -430,7 +455,7 @@ def detect_equipment(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) 
             y = _with_history(zone.values[:, c], vb, zone, base, w)
             r, rb = _profile_residual(y, yb, zone, base, wa)
             r, rb = r / run_level, rb / run_level
-            thr = max(_tail(rb), EQ_REL * (1.0 if w == 360 else 3.0))
+            thr = max(_tail(rb), EQ_REL * (2.0 if w == 360 else 5.0))
             comps.append((name, r, thr, w, "power"))
     # setpoint achievement: the air temperature against its baseline daily profile
     at = zone.columns("air_t")
