@@ -265,7 +265,53 @@ def detect_sensor_faults(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = No
                 continue
             out.append(d)
     out.extend(_single_drift(zone, base))
+    out.extend(_lone_steps(zone, base))
     out.extend(_stuck(zone, base))
+    return out
+
+
+LONE_HALF_WINDOW = 3
+"""Half width of the running median a lone sensor's minute is compared with [min]."""
+
+
+def _lone_steps(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
+    """Spikes of a sensor without peers (not CT clamps): one minute's departure from the running
+    median of its neighbours beyond max(TRANSIENT_MARGIN x the baseline's TRANSIENT_Q quantile of the
+    same statistic, STEP_ACC x accuracy)."""
+    out = []
+    grouped = {c for v in _peer_groups(zone.points).values() for c in v}
+    w = 2 * LONE_HALF_WINDOW + 1
+    for j, p in enumerate(zone.points):
+        if j in grouped or p.quantity in NOT_PEERS or p.quantity in ("flow", "ppfd"):
+            continue  # pumps and lights switch: their steps are operation
+
+        def dev(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            if x.size < w:
+                return np.full(x.size, np.nan)
+            win = np.lib.stride_tricks.sliding_window_view(np.pad(x, LONE_HALF_WINDOW, constant_values=np.nan), w)
+            nb = np.concatenate([win[:, :LONE_HALF_WINDOW], win[:, LONE_HALF_WINDOW + 1:]], axis=1)
+            return np.abs(x - np.asarray(_nanmedian(nb, axis=1), dtype=float))
+
+        level = float(_nanmedian(base.values[:, j]))
+        acc = point_accuracy(p, level)
+        if not (np.isfinite(acc) and acc > 0):
+            continue
+        db = dev(base.values[:, j])
+        ok = db[~np.isnan(db)]
+        if ok.size < 1440:
+            continue
+        thr = max(TRANSIENT_MARGIN * float(np.quantile(ok, TRANSIENT_Q)), STEP_ACC * acc)
+        d = dev(zone.values[:, j])
+        with np.errstate(invalid="ignore"):
+            flag = d > thr
+        for i0, i1 in alarm_runs(flag, merge_gap=0):
+            peak = float(np.nanmax(d[i0:i1]))
+            out.append(_det(zone, i0, i1, category="sensor_drift", detector="lone_step", score=peak / thr,
+                            threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
+                            explanation=(f"{p.name} jumps {peak:.3g} {p.unit} ({peak / acc:.1f}x its stated accuracy) "
+                                         f"away from its neighbouring minutes at {_iso(int(zone.t_ns[i0]))} for "
+                                         f"{i1 - i0} min: likely a sensor spike or glitch."),
+                            evidence={"peak": peak, "threshold": thr, "accuracy": acc, "minutes": int(i1 - i0)}))
     return out
 
 

@@ -212,7 +212,7 @@ def calibrate_threshold(scores: list[NDArray[np.float64]], *, target: float = FA
 
 def train_fleet_autoencoder(zones: list[ZoneMinutes], *, seed: int = 0, epochs: int = 6,
                             progress: Callable[[float], None] | None = None, batch_size: int = 256,
-                            lr: float = 2e-3, max_windows_per_zone: int = 2000) -> FleetAutoencoder:
+                            lr: float = 2e-3, max_windows_per_zone: int = 500) -> FleetAutoencoder:
     """Train the fleet model on normal-operation zones (e.g. 14-day baselines) and calibrate its
     threshold on their held-out ends (see the module docstring).
 
