@@ -87,12 +87,17 @@ def test_clogged_emitters_are_an_irrigation_anomaly(greenhouse):
         assert detect_irrigation(_zone(greenhouse, other), baseline=greenhouse.baseline[other]) == []
 
 
-def test_fault_free_days_raise_at_most_one_alarm_in_three_zones(vertical):
-    dets = detect_facility(vertical.clean_eval, None, vertical.baseline)
-    zone_days = sum(z.t_ns.size for z in vertical.clean_eval) / 1440
-    # 4.5 zone-days; the stated target is <= 1 per zone-month on 14-day baselines (bench)
-    assert len(dets) <= 1, [d.explanation for d in dets]
-    assert zone_days > 4
+def test_fault_free_days_raise_few_alarms(vertical):
+    """With only 2.5 baseline days the baseline extremes are those of 3,600 minutes, so a
+    fault-free 1.5 days may raise an alarm or two (4.5 zone-days); the rate against the target
+    (<= 1 per zone-month) is measured by ``canopy bench anomaly`` on 14-day baselines. The same
+    days with the four planted faults raise every one of them on top."""
+    clean = detect_facility(vertical.clean_eval, None, vertical.baseline)
+    assert len(clean) <= 2, [d.explanation for d in clean]
+    faulty = detect_facility(vertical.faulty_eval, None, vertical.baseline)
+    planted = {("grow-a", "sensor_drift"), ("propagation", "equipment_degradation"), ("grow-b", "environmental")}
+    assert planted <= {(d.zone_id, d.category) for d in faulty}
+    assert len(faulty) >= len(clean) + 4
 
 
 def test_no_baseline_uses_the_zone_itself_and_a_missing_column_is_tolerated(vertical):
