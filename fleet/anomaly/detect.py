@@ -8,32 +8,41 @@ with a physical floor from the sensors' stated accuracy, so nothing is tuned per
 
 ``sensor_drift`` (:func:`detect_sensor_faults`)
     Peer groups of co-located sensors of one quantity (``twin.sensors.crosscheck.peer_groups``
-    rule: same quantity and role, two or more). The residual of a sensor is its reading minus the
-    group median (for a pair: the difference of the two, and both are named, because two sensors
-    cannot say which one is wrong), less the residual's baseline median (a constant bias is not a
-    fault). *Drift*: its trailing :data:`DRIFT_WINDOW_MIN`-minute mean beyond
+    rule: same quantity and role, two or more; CT clamps excluded, they sit on different
+    circuits). The residual of a sensor is its reading minus the median of the others after each
+    sensor's constant bias (its baseline median departure) is removed (for a pair: the difference
+    of the two, and both are named, because two sensors cannot say which one is wrong), in units of
+    its stated accuracy. *Drift*: its trailing :data:`DRIFT_WINDOW_MIN`-minute mean beyond
     ``max(DRIFT_K × baseline spread of that mean, DRIFT_ACC × accuracy)``; a drift of 3× the
     accuracy per day crosses 0.5× accuracy after 4 h. *Step* (failed sensor, spike): one minute's
     residual beyond ``max(STEP_K × baseline spread, STEP_ACC × accuracy)``. *Stuck* (any point):
     a run of exactly repeated 1-minute values longer than the baseline makes plausible
-    (probability < :data:`STUCK_P` given the baseline's rate of repeats).
+    (probability < :data:`STUCK_P` given the baseline's rate of repeats at that level, and
+    :data:`STUCK_BASELINE_FACTOR` × its longest run there). *Lone sensors* (no peer): drift
+    against a least-squares model of the zone's other sensors (``model_drift``) and one-minute
+    spikes against the running median of the neighbouring minutes (``lone_step``).
 ``equipment_degradation`` (:func:`detect_equipment`)
     Each power point's trailing 1-hour and 6-hour mean against the baseline's daily profile at
     that minute of the day (median over the baseline days: the photoperiod and setpoint
     schedule) plus a least-squares term in the outdoor-temperature anomaly (a hot day draws more
     cooling), as a fraction of the point's running power (95th percentile), scored against its
     baseline spread (more power for the same conditions: falling COP; less or none: lost
-    capacity or a trip). The zone's response, the air temperature's deviation from its own
-    baseline profile, is the setpoint-achievement term.
+    capacity or a trip); the threshold is :data:`EQ_MARGIN` × the baseline's :data:`EQ_Q` quantile
+    with floors in :data:`EQ_REL` units. The zone's response, the air temperature's deviation from
+    its own baseline profile, is the setpoint-achievement term (evidence; it cannot raise the
+    alarm alone, a hot day does that too).
 ``environmental`` (:func:`detect_environmental`)
-    The fleet autoencoder's per-minute reconstruction error above its calibrated threshold
-    (:mod:`fleet.anomaly.model`): the decoder sees weather and lights, so a hot day is expected.
-    Without a model: no environmental detections.
+    Abrupt joint changes of air temperature, humidity, CO2 and room pressure (``transient``:
+    doors, vents; not right after the recipe switches the lights), and the fleet autoencoder's
+    per-minute reconstruction error above its calibrated threshold (:mod:`fleet.anomaly.model`):
+    the decoder sees weather and lights, so a hot day is expected. Without a model only the
+    transients.
 ``irrigation`` (:func:`detect_irrigation`)
     Irrigation events from the flow points (minutes with flow above 5 % of the baseline's
     high flow); each event's volume and flow level and the following dry-back rate of the zone's
     mean VWC, as robust z against the baseline's events; the median of the last
-    :data:`IRR_EVENTS` events beyond :data:`IRR_K`.
+    :data:`IRR_EVENTS` events beyond :data:`IRR_K` on volume or flow level raises the alarm, the
+    dry-back z is its evidence.
 
 :func:`detect_facility` runs all four on every zone and keeps the most specific explanation: an
 ``environmental`` detection overlapping another category's detection in the same zone is dropped
@@ -270,6 +279,10 @@ def detect_sensor_faults(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = No
     return out
 
 
+LONE_STEP_SKIP = ("flow", "ppfd", "leaf_t", "dp")
+"""Quantities whose minute-to-minute steps are operation, not glitches: pumps and lights switch,
+the canopy temperature an IR sensor sees follows the radiation within a minute, room pressure
+follows the fan speed."""
 LONE_HALF_WINDOW = 3
 """Half width of the running median a lone sensor's minute is compared with [min]."""
 
@@ -277,13 +290,13 @@ LONE_HALF_WINDOW = 3
 def _lone_steps(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
     """Spikes of a sensor without peers (not CT clamps): one minute's departure from the running
     median of its neighbours beyond max(TRANSIENT_MARGIN x the baseline's TRANSIENT_Q quantile of the
-    same statistic, STEP_ACC x accuracy)."""
+    same statistic, STEP_ACC x accuracy); not for :data:`LONE_STEP_SKIP`."""
     out = []
     grouped = {c for v in _peer_groups(zone.points).values() for c in v}
     w = 2 * LONE_HALF_WINDOW + 1
     for j, p in enumerate(zone.points):
-        if j in grouped or p.quantity in NOT_PEERS or p.quantity in ("flow", "ppfd"):
-            continue  # pumps and lights switch: their steps are operation
+        if j in grouped or p.quantity in NOT_PEERS or p.quantity in LONE_STEP_SKIP:
+            continue
 
         def dev(x: NDArray[np.float64]) -> NDArray[np.float64]:
             if x.size < w:
@@ -573,6 +586,25 @@ TRANSIENT_MARGIN = 1.5
 """Margin over that extreme [-]."""
 
 
+def _after_lights_step(zz: ZoneMinutes, base: ZoneMinutes, before: int = 0) -> NDArray[np.bool_]:
+    """Minutes from ``before`` minutes before to :data:`LIGHTS_SETTLE_MIN` after a step of the
+    zone's PPFD (the recipe switching the lights) of more than 20 % of the baseline's high PPFD;
+    all False without PPFD."""
+    ppfd = zz.context.get("ppfd")
+    out = np.zeros(zz.t_ns.size, dtype=bool)
+    if ppfd is None or "ppfd" not in base.context or not np.any(~np.isnan(base.context["ppfd"])):
+        return out
+    ref = float(np.nanpercentile(base.context["ppfd"], 95))
+    if not ref > 0:
+        return out
+    d = np.abs(np.concatenate((np.full(TRANSIENT_LAG, 0.0), ppfd[TRANSIENT_LAG:] - ppfd[:-TRANSIENT_LAG])))
+    step = np.nan_to_num(d) > 0.2 * ref
+    near = np.convolve(step.astype(float), np.ones(LIGHTS_SETTLE_MIN + 1), mode="full")[:step.size] > 0
+    for k in range(1, before + 1):
+        near[:-k] |= step[k:]
+    return near
+
+
 def _transient_score(z: ZoneMinutes, base: ZoneMinutes) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]] | None:
     keys, zs, zbs = [], [], []
     for q in TRANSIENT_QUANTITIES:
@@ -594,17 +626,8 @@ def _transient_score(z: ZoneMinutes, base: ZoneMinutes) -> tuple[NDArray[np.floa
     Z, Zb = np.stack(zs, axis=1), np.stack(zbs, axis=1)
     # the recipe's light switching steps the climate on purpose: no transient within
     # LIGHTS_SETTLE_MIN after a step of the zone's PPFD
-    for zz, ZZ in ((z, Z), (base, Zb)):
-        ppfd = zz.context.get("ppfd")
-        if ppfd is None:
-            continue
-        ref = float(np.nanpercentile(base.context["ppfd"], 95)) if "ppfd" in base.context else float("nan")
-        if not ref > 0:
-            continue
-        dp_ = np.abs(np.concatenate((np.full(TRANSIENT_LAG, 0.0), ppfd[TRANSIENT_LAG:] - ppfd[:-TRANSIENT_LAG])))
-        step = np.nan_to_num(dp_) > 0.2 * ref
-        near = np.convolve(step.astype(float), np.ones(LIGHTS_SETTLE_MIN + 1), mode="full")[:step.size] > 0
-        ZZ[near] = np.nan
+    Z[_after_lights_step(z, base)] = np.nan
+    Zb[_after_lights_step(base, base)] = np.nan
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmean(Z ** 2, axis=1), np.nanmean(Zb ** 2, axis=1), keys
