@@ -1,0 +1,859 @@
+"""The four L1 detectors (paper, Section IV-A) over one zone's 1-minute grid.
+
+Every detector compares the zone with its **baseline**: ``baseline`` (e.g. the zone's previous
+14 days, :class:`ZoneMinutes` of the same points) when given, else the zone's own data (robust
+statistics: medians and median absolute deviations, which a fault lasting a minority of the
+window does not move much). Each threshold is a multiple of a spread measured on the baseline
+with a physical floor from the sensors' stated accuracy, so nothing is tuned per file.
+
+``sensor_drift`` (:func:`detect_sensor_faults`)
+    Peer groups of co-located sensors of one quantity (``twin.sensors.crosscheck.peer_groups``
+    rule: same quantity and role, two or more; CT clamps excluded, they sit on different
+    circuits). The residual of a sensor is its reading minus the median of the others after each
+    sensor's constant bias (its baseline median departure) is removed (for a pair: the difference
+    of the two, and both are named, because two sensors cannot say which one is wrong), in units of
+    its stated accuracy. *Drift*: its trailing :data:`DRIFT_WINDOW_MIN`-minute mean beyond
+    ``max(DRIFT_K × baseline spread of that mean, DRIFT_ACC × accuracy)``; a drift of 3× the
+    accuracy per day crosses 0.5× accuracy after 4 h. *Step* (failed sensor, spike): one minute's
+    residual beyond ``max(STEP_K × baseline spread, STEP_ACC × accuracy)``. *Stuck* (any point):
+    a run of exactly repeated 1-minute values longer than the baseline makes plausible
+    (probability < :data:`STUCK_P` given the baseline's rate of repeats at that level, and
+    :data:`STUCK_BASELINE_FACTOR` × its longest run there). *Lone sensors* (no peer): drift
+    against a least-squares model of the zone's other sensors (``model_drift``) and one-minute
+    spikes against the running median of the neighbouring minutes (``lone_step``).
+``equipment_degradation`` (:func:`detect_equipment`)
+    Each power point's trailing 1-hour and 6-hour mean against the baseline's daily profile at
+    that minute of the day (median over the baseline days: the photoperiod and setpoint
+    schedule) plus a least-squares term in the outdoor-temperature anomaly (a hot day draws more
+    cooling), as a fraction of the point's running power (95th percentile), scored against its
+    baseline spread (more power for the same conditions: falling COP; less or none: lost
+    capacity or a trip); the threshold is :data:`EQ_MARGIN` × the baseline's :data:`EQ_Q` quantile
+    with floors in :data:`EQ_REL` units. The zone's response, the air temperature's deviation from
+    its own baseline profile, is the setpoint-achievement term (evidence; it cannot raise the
+    alarm alone, a hot day does that too).
+``environmental`` (:func:`detect_environmental`)
+    Abrupt joint changes of air temperature, humidity, CO2 and room pressure (``transient``:
+    doors, vents; not right after the recipe switches the lights), and the fleet autoencoder's
+    per-minute reconstruction error above its calibrated threshold (:mod:`fleet.anomaly.model`):
+    the decoder sees weather and lights, so a hot day is expected. Without a model only the
+    transients.
+``irrigation`` (:func:`detect_irrigation`)
+    Irrigation events from the flow points (minutes with flow above 5 % of the baseline's
+    high flow); each event's volume and flow level and the following dry-back rate of the zone's
+    mean VWC, as robust z against the baseline's events; the median of the last
+    :data:`IRR_EVENTS` events beyond :data:`IRR_K` on volume or flow level raises the alarm, the
+    dry-back z is its evidence.
+
+:func:`detect_facility` runs all four on every zone and keeps the most specific explanation: an
+``environmental`` detection overlapping another category's detection in the same zone is dropped
+(the sensor, equipment or irrigation detector says why).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet.anomaly.features import FEATURES, feature_groups, point_accuracy
+from fleet.anomaly.model import MERGE_GAP_MIN, FleetAutoencoder, alarm_runs
+from fleet.anomaly.types import MINUTE_NS, Detection, SeriesPoint, ZoneMinutes
+
+__all__ = ["detect_environmental", "detect_transients", "detect_equipment", "detect_facility", "detect_irrigation",
+           "detect_sensor_faults", "detect_zone"]
+
+DRIFT_WINDOW_MIN = 60
+"""Trailing mean of the peer residual for drift [min]: averages 1-minute noise down by √60."""
+DRIFT_K = 6.0
+"""Drift threshold in baseline standard deviations of the trailing mean [-]: a 6σ Gaussian tail is
+1e-9 per sample, so the floor below (not noise) sets the threshold on clean co-located sensors."""
+DRIFT_ACC = 0.5
+"""Drift floor in units of the sensor's stated accuracy [-]: a sensor half its accuracy off its
+peers is worth a maintenance look (paper Section II-A flags 2.5 standard uncertainties = 1.25×
+accuracy for coverage 2; we flag half as much, sustained for an hour, to catch drift early)."""
+STEP_K = 6.0
+"""Step threshold in baseline standard deviations of the 1-minute residual [-]."""
+STEP_ACC = 3.0
+"""Step floor in units of the stated accuracy [-]."""
+ATTRIBUTION_RATIO = 1.25
+"""A peer detection overlapping one with a departure this many times larger is the echo of that
+fault in the peers' reference (a faulty sensor of three shifts the others' reference by half
+its departure: ratio 2), not a fault of its own [-]."""
+STUCK_P = 1e-7
+"""Largest chance of the observed run of repeats under the baseline's repeat rate [-]."""
+STUCK_MIN = 10
+"""Shortest stuck run [min]."""
+STUCK_BASELINE_FACTOR = 2
+"""A stuck run must also be this many times the longest run of repeats the baseline shows at the
+same level (repeats are correlated in time, so the independent-minute chance alone is optimistic) [-]."""
+EQ_Q = 0.999
+"""Quantile of the baseline's |residual| that sets the equipment threshold [-]: residual means of
+power and temperature carry the weather's and the schedule's day-to-day variation, heavy-tailed,
+so the threshold is a margin over the baseline's own extremes rather than a multiple of a spread."""
+EQ_MARGIN = 2.0
+"""Margin over that quantile [-]."""
+EQ_REL = 0.1
+"""Equipment floor unit: 10 % of the point's running power [-]; the 6-hour mean must depart by
+2 units (a 20 % loss of COP or capacity, the middle of the 10-40 % of interest), the 1-hour mean
+by 5 (a trip of half an hour or more of a unit that was running)."""
+IRR_EVENTS = 3
+"""Events in the irrigation statistic's running median [-]."""
+IRR_K = 4.0
+"""Irrigation threshold in baseline robust standard deviations [-]."""
+IRR_REL = math.log(1.15)
+"""Irrigation floor: a 15 % change of volume or flow level [-, natural log]."""
+_MAD = 1.4826
+"""Scale of the median absolute deviation to a Gaussian standard deviation [-]."""
+
+
+# ------------------------------------------------------------------ helpers
+def _nanmedian(x: NDArray[np.float64], axis: int | None = None) -> NDArray[np.float64] | float:
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 2 and axis in (0, 1):  # sort-based: numpy's nanmedian goes through masked arrays
+        xs = np.sort(x if axis == 1 else x.T, axis=1)  # NaN sort last
+        n = np.sum(~np.isnan(xs), axis=1)
+        r = np.arange(xs.shape[0])
+        lo, hi = xs[r, np.maximum(n - 1, 0) // 2], xs[r, np.minimum(n // 2, xs.shape[1] - 1)]
+        return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(x, axis=axis)
+
+
+def _robust_sd(x: NDArray[np.float64]) -> float:
+    x = x[~np.isnan(x)]
+    if x.size < 5:
+        return float("nan")
+    return float(_MAD * np.median(np.abs(x - np.median(x))))
+
+
+def _trailing_mean(x: NDArray[np.float64], w: int, min_frac: float = 0.5) -> NDArray[np.float64]:
+    """Mean over ``[t - w + 1, t]`` ignoring NaN; NaN with fewer than ``min_frac × w`` values."""
+    v = ~np.isnan(x)
+    cs = np.concatenate(([0.0], np.cumsum(np.where(v, x, 0.0))))
+    cn = np.concatenate(([0], np.cumsum(v)))
+    i = np.arange(x.size)
+    lo = np.maximum(0, i - w + 1)
+    s, n = cs[i + 1] - cs[lo], cn[i + 1] - cn[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n >= max(1, int(min_frac * w)), s / np.maximum(n, 1), np.nan)
+
+
+def _det(zone: ZoneMinutes, i0: int, i1: int, *, category: str, detector: str, score: float, threshold: float,
+         points: Sequence[str], top: Sequence[tuple[str, float]], explanation: str, evidence: dict,
+         severity: str = "warning") -> Detection:
+    n = zone.t_ns.size
+    end = None if i1 >= n else int(zone.t_ns[i1])
+    return Detection(facility_id=zone.facility_id, zone_id=zone.zone_id, category=category,  # type: ignore[arg-type]
+                     detector=detector, start_ns=int(zone.t_ns[i0]), end_ns=end, severity=severity,  # type: ignore[arg-type]
+                     score=float(score), threshold=float(threshold), points=tuple(points),
+                     top_points=tuple((p, round(float(s), 4)) for p, s in top), explanation=explanation,
+                     evidence=evidence)
+
+
+def _iso(t_ns: int) -> str:
+    import datetime as _dt
+
+    return _dt.datetime.fromtimestamp(t_ns / 1e9, tz=_dt.timezone.utc).strftime("%Y-%m-%dT%H:%MZ")
+
+
+NOT_PEERS = ("power",)
+"""Quantities whose points measure different things: a zone's CT clamps sit on different circuits
+(:func:`twin.sensors.truth.ct_circuits`), so they are no peer group."""
+
+
+def _peer_groups(points: Sequence[SeriesPoint]) -> dict[str, list[int]]:
+    """Co-located sensors of one quantity (and role), two or more: the rule of
+    :func:`twin.sensors.crosscheck.peer_groups` on catalogue points, less :data:`NOT_PEERS`."""
+    g: dict[str, list[int]] = {}
+    for i, p in enumerate(points):
+        if p.quantity in NOT_PEERS:
+            continue
+        g.setdefault(f"{p.quantity}_{p.role}" if p.role else p.quantity, []).append(i)
+    return {k: v for k, v in g.items() if len(v) >= 2}
+
+
+def _check_baseline(zone: ZoneMinutes, baseline: ZoneMinutes | None) -> ZoneMinutes:
+    if baseline is None:
+        return zone
+    if [p.name for p in baseline.points] != [p.name for p in zone.points]:
+        raise ValueError(f"baseline of {zone.facility_id}/{zone.zone_id}: points "
+                         f"{[p.name for p in baseline.points][:6]}... differ from the zone's "
+                         f"{[p.name for p in zone.points][:6]}...")
+    return baseline
+
+
+# ------------------------------------------------------------------ sensor faults
+def detect_sensor_faults(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """``sensor_drift`` detections: peer drift, peer steps, stuck points (module docstring)."""
+    base = _check_baseline(zone, baseline)
+    out: list[Detection] = []
+    for key, cols in _peer_groups(zone.points).items():
+        level = float(_nanmedian(base.values[:, cols]))
+        if not np.isfinite(level):
+            continue
+        if len(cols) == 2:
+            members = [(cols, zone.values[:, cols[0]] - zone.values[:, cols[1]],
+                        base.values[:, cols[0]] - base.values[:, cols[1]])]
+        else:
+            # each sensor against the median of the others, after removing every sensor's
+            # constant bias (its baseline median departure from the group median)
+            bias = np.asarray(_nanmedian(base.values[:, cols] - np.asarray(
+                _nanmedian(base.values[:, cols], axis=1))[:, None], axis=0), dtype=float)
+            zc, bc = zone.values[:, cols] - bias, base.values[:, cols] - bias
+            members = []
+            for j, c in enumerate(cols):
+                others = [k for k in range(len(cols)) if k != j]
+                members.append(([c], zc[:, j] - np.asarray(_nanmedian(zc[:, others], axis=1)),
+                                bc[:, j] - np.asarray(_nanmedian(bc[:, others], axis=1))))
+        group_dets: list[Detection] = []
+        rel_group = any(zone.points[c].accuracy_kind == "relative" for c in cols)
+        for mcols, r, rb in members:
+            if rel_group and not abs(level) > 0:
+                continue
+            pts = [zone.points[c] for c in mcols]
+            rel = any(p.accuracy_kind == "relative" for p in pts)
+            a_abs = float(np.nanmax([p.accuracy for p in pts]))
+            if not (np.isfinite(a_abs) and a_abs > 0):
+                continue
+            if rel:  # relative accuracy: of the group's reading that minute (floor: 1 % of the typical level)
+                lvl = np.maximum(np.abs(np.asarray(_nanmedian(zone.values[:, cols], axis=1), dtype=float)), 0.01 * abs(level))
+                lvlb = np.maximum(np.abs(np.asarray(_nanmedian(base.values[:, cols], axis=1), dtype=float)), 0.01 * abs(level))
+                acc_t, acc_tb = a_abs * lvl, a_abs * lvlb
+            else:
+                acc_t, acc_tb = np.full(zone.t_ns.size, a_abs), np.full(base.t_ns.size, a_abs)
+            acc = a_abs * abs(level) if rel else a_abs
+            off = float(_nanmedian(rb / acc_tb))
+            if not np.isfinite(off):
+                continue
+            # residuals in units of the stated accuracy
+            d, db = r / acc_t - off, rb / acc_tb - off
+            long_, long_b = _trailing_mean(d, DRIFT_WINDOW_MIN), _trailing_mean(db, DRIFT_WINDOW_MIN)
+            thr_l = max(DRIFT_K * np.nan_to_num(_robust_sd(long_b)), DRIFT_ACC)
+            thr_s = max(STEP_K * np.nan_to_num(_robust_sd(db)), STEP_ACC)
+            names = [zone.points[c].name for c in mcols]
+            with np.errstate(invalid="ignore"):
+                f_long = np.abs(long_) > thr_l
+                f_step = np.abs(d) > thr_s
+            for i0, i1 in alarm_runs(f_long | f_step, merge_gap=MERGE_GAP_MIN):
+                seg_l, seg_s = np.abs(long_[i0:i1]), np.abs(d[i0:i1])
+                ratio_l = float(np.nanmax(seg_l) / thr_l) if np.any(~np.isnan(seg_l)) else 0.0
+                ratio_s = float(np.nanmax(seg_s) / thr_s) if np.any(~np.isnan(seg_s)) else 0.0
+                kind = "drift" if f_long[i0:i1].sum() >= f_step[i0:i1].sum() else "step"
+                # slope of the residual over the run [unit/day]: the drift rate
+                tt = (np.arange(i0, i1) - i0) / 1440.0
+                ok = ~np.isnan(d[i0:i1])
+                slope = float(np.polyfit(tt[ok], d[i0:i1][ok], 1)[0]) if ok.sum() >= 3 else float("nan")
+                peak = float(np.nanmax(np.abs(d[i0:i1]))) if ok.any() else float("nan")
+                who = " and ".join(names)
+                unit = zone.points[mcols[0]].unit
+                if len(mcols) == 2:
+                    what = f"{who} disagree with each other"
+                else:
+                    what = f"{who} departs from its {len(cols) - 1} co-located {zone.points[mcols[0]].quantity} peers"
+                expl = (f"{what} by up to {peak:.1f}x the stated accuracy (about {peak * acc:.3g} {unit}"
+                        + (f", trending {slope * acc:+.3g} {unit}/day" if kind == "drift" and np.isfinite(slope) else "")
+                        + f") since {_iso(int(zone.t_ns[i0]))}: likely sensor {'drift' if kind == 'drift' else 'fault'}.")
+                share = 1.0 / len(names)
+                group_dets.append(_det(zone, i0, i1, category="sensor_drift", detector=f"peer_{kind}",
+                                score=max(ratio_l, ratio_s), threshold=1.0, points=names,
+                                top=[(nm, share) for nm in names], explanation=expl,
+                                evidence={"group": key, "offset_acc": off, "accuracy": acc, "relative_accuracy": rel,
+                                          "drift_threshold_acc": float(thr_l), "step_threshold_acc": float(thr_s),
+                                          "peak_residual_acc": peak, "slope_acc_per_day": slope,
+                                          "window_min": DRIFT_WINDOW_MIN}))
+        # with three sensors a faulty one pulls the others' reference by half its departure: keep,
+        # of overlapping detections in a group, those within ATTRIBUTION_RATIO of the largest
+        for d in group_dets:
+            rivals = [e for e in group_dets if e is not d and d.start_ns < (e.end_ns or 2**63)
+                      and e.start_ns < (d.end_ns or 2**63)]
+            if any(e.evidence["peak_residual_acc"] > ATTRIBUTION_RATIO * d.evidence["peak_residual_acc"] for e in rivals):
+                continue
+            out.append(d)
+    out.extend(_single_drift(zone, base))
+    out.extend(_lone_steps(zone, base))
+    out.extend(_stuck(zone, base))
+    return out
+
+
+LONE_STEP_SKIP = ("flow", "ppfd", "leaf_t", "dp")
+"""Quantities whose minute-to-minute steps are operation, not glitches: pumps and lights switch,
+the canopy temperature an IR sensor sees follows the radiation within a minute, room pressure
+follows the fan speed."""
+LONE_HALF_WINDOW = 3
+"""Half width of the running median a lone sensor's minute is compared with [min]."""
+
+
+def _lone_steps(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
+    """Spikes of a sensor without peers (not CT clamps): one minute's departure from the running
+    median of its neighbours beyond max(TRANSIENT_MARGIN x the baseline's TRANSIENT_Q quantile of the
+    same statistic, STEP_ACC x accuracy); not for :data:`LONE_STEP_SKIP`."""
+    out = []
+    grouped = {c for v in _peer_groups(zone.points).values() for c in v}
+    w = 2 * LONE_HALF_WINDOW + 1
+    for j, p in enumerate(zone.points):
+        if j in grouped or p.quantity in NOT_PEERS or p.quantity in LONE_STEP_SKIP:
+            continue
+
+        def dev(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            if x.size < w:
+                return np.full(x.size, np.nan)
+            win = np.lib.stride_tricks.sliding_window_view(np.pad(x, LONE_HALF_WINDOW, constant_values=np.nan), w)
+            nb = np.concatenate([win[:, :LONE_HALF_WINDOW], win[:, LONE_HALF_WINDOW + 1:]], axis=1)
+            return np.abs(x - np.asarray(_nanmedian(nb, axis=1), dtype=float))
+
+        level = float(_nanmedian(base.values[:, j]))
+        acc = point_accuracy(p, level)
+        if not (np.isfinite(acc) and acc > 0):
+            continue
+        db = dev(base.values[:, j])
+        ok = db[~np.isnan(db)]
+        if ok.size < 1440:
+            continue
+        thr = max(TRANSIENT_MARGIN * float(np.quantile(ok, TRANSIENT_Q)), STEP_ACC * acc)
+        d = dev(zone.values[:, j])
+        with np.errstate(invalid="ignore"):
+            flag = d > thr
+        for i0, i1 in alarm_runs(flag, merge_gap=0):
+            peak = float(np.nanmax(d[i0:i1]))
+            out.append(_det(zone, i0, i1, category="sensor_drift", detector="lone_step", score=peak / thr,
+                            threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
+                            explanation=(f"{p.name} jumps {peak:.3g} {p.unit} ({peak / acc:.1f}x its stated accuracy) "
+                                         f"away from its neighbouring minutes at {_iso(int(zone.t_ns[i0]))} for "
+                                         f"{i1 - i0} min: likely a sensor spike or glitch."),
+                            evidence={"peak": peak, "threshold": thr, "accuracy": acc, "minutes": int(i1 - i0)}))
+    return out
+
+
+SINGLE_QUANTITIES = ("air_t", "air_rh", "co2", "leaf_t")
+"""Quantities whose lone sensors (no co-located peer) are checked against the zone model: the air
+and canopy state, which the zone's other sensors predict; solution and substrate sensors follow
+irrigation and dosing, which the model does not see."""
+SINGLE_ACC = 1.5
+"""Floor of the lone-sensor drift threshold in units of the stated accuracy [-]: three times the
+peer floor, because a model's expectation is less exact than a co-located twin sensor."""
+_REGRESSORS = ("air_t", "air_rh", "co2", "ppfd", "leaf_t", "sub_t", "vwc")
+
+
+def _single_drift(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
+    """Drift of a sensor without peers: its trailing-hour residual from a least-squares model of the
+    baseline that predicts it from the zone's other climate quantities and the time of day."""
+    out = []
+    groups = _peer_groups(zone.points)
+    grouped = {c for v in groups.values() for c in v}
+    for j, p in enumerate(zone.points):
+        if j in grouped or p.quantity not in SINGLE_QUANTITIES:
+            continue
+        level = float(_nanmedian(base.values[:, j]))
+        acc = point_accuracy(p, level)
+        if not (np.isfinite(acc) and acc > 0):
+            continue
+
+        def design(z: ZoneMinutes) -> NDArray[np.float64]:
+            cols = [np.ones(z.t_ns.size)]
+            for q in _REGRESSORS:
+                cs = [c for c in z.columns(q) if c != j]
+                if cs:
+                    cols.append(np.asarray(_nanmedian(z.values[:, cs], axis=1), dtype=float))
+            h = (z.t_ns / 3.6e12) % 24.0
+            cols += [np.sin(2 * np.pi * h / 24), np.cos(2 * np.pi * h / 24)]
+            return np.stack(cols, axis=1)
+
+        Xb, Xz = design(base), design(zone)
+        yb = base.values[:, j]
+        ok = ~np.isnan(yb) & ~np.isnan(Xb).any(axis=1)
+        if ok.sum() < 1440:
+            continue
+        coef, *_ = np.linalg.lstsq(Xb[ok], yb[ok], rcond=None)
+        rb = (yb - Xb @ coef) / acc
+        r = (zone.values[:, j] - Xz @ coef) / acc
+        lb = _trailing_mean(rb, DRIFT_WINDOW_MIN)
+        l_ = _with_history(r, rb, zone, base, DRIFT_WINDOW_MIN)
+        a = np.abs(lb[~np.isnan(lb)])
+        if a.size < 1440:
+            continue
+        thr = max(EQ_MARGIN * float(np.quantile(a, EQ_Q)), SINGLE_ACC)
+        with np.errstate(invalid="ignore"):
+            flag = np.abs(l_) > thr
+        for i0, i1 in alarm_runs(flag, merge_gap=MERGE_GAP_MIN):
+            peak = float(np.nanmax(np.abs(l_[i0:i1])))
+            out.append(_det(zone, i0, i1, category="sensor_drift", detector="model_drift", score=peak / thr,
+                            threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
+                            explanation=(f"{p.name} (no co-located peer) departs from what the zone's other "
+                                         f"sensors predict by up to {peak:.1f}x its stated accuracy (about "
+                                         f"{peak * acc:.3g} {p.unit}, hourly mean) since {_iso(int(zone.t_ns[i0]))}: "
+                                         f"likely sensor drift."),
+                            evidence={"threshold_acc": thr, "peak_residual_acc": peak, "accuracy": acc,
+                                      "coefficients": [float(c) for c in coef]}))
+    return out
+
+
+def _stuck(zone: ZoneMinutes, base: ZoneMinutes) -> list[Detection]:
+    out = []
+    for j, p in enumerate(zone.points):
+        b = base.values[:, j]
+        okb = ~np.isnan(b[1:]) & ~np.isnan(b[:-1]) & (b[1:] != 0)  # an idle unit reads exactly 0: not stuck
+        if okb.sum() < 60:
+            continue
+        rep = (np.diff(b) == 0)[okb]
+        lvl = b[1:][okb]
+        # repeat rate per level decile: a dark PPFD sensor or a quantised low reading repeats often
+        edges = np.unique(np.quantile(lvl, np.linspace(0, 1, 11)))
+        bins = np.clip(np.searchsorted(edges, lvl, side="right") - 1, 0, max(edges.size - 2, 0))
+        nb = max(edges.size - 1, 1)
+        rate = np.array([rep[bins == k].mean() if np.any(bins == k) else 1.0 for k in range(nb)])
+        # longest run of repeats the baseline shows at each level: a stuck run must be longer
+        longest = np.zeros(nb, dtype=int)
+        sb = np.concatenate(([False], (np.diff(b) == 0) & (b[1:] != 0)))
+        for r0, r1 in alarm_runs(sb, merge_gap=0):
+            kb = int(np.clip(np.searchsorted(edges, b[r0], side="right") - 1, 0, nb - 1))
+            longest[kb] = max(longest[kb], r1 - r0 + 1)
+        x = zone.values[:, j]
+        same = np.concatenate(([False], (np.diff(x) == 0) & (x[1:] != 0)))
+        # runs of repeats: minutes i where x[i] == x[i-1]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = np.nanmin([np.nanmin(x), np.nanmin(b)]), np.nanmax([np.nanmax(x), np.nanmax(b)])
+        for i0, i1 in alarm_runs(same, merge_gap=0):
+            a = i0 - 1
+            if x[a] in (lo, hi):
+                continue  # pegged at the extreme of everything seen: a saturated transmitter span
+            k = int(np.clip(np.searchsorted(edges, x[a], side="right") - 1, 0, rate.size - 1))
+            p_eq = float(rate[k])
+            if p_eq >= 0.5:
+                continue  # a level that often repeats cannot look stuck
+            need = max(STUCK_MIN, int(math.ceil(math.log(STUCK_P) / math.log(max(p_eq, 1e-12)))),
+                       STUCK_BASELINE_FACTOR * int(longest[k]))
+            if i1 - i0 + 1 < need:
+                continue
+            out.append(_det(zone, a, i1, category="sensor_drift", detector="stuck", score=(i1 - a) / need,
+                            threshold=1.0, points=[p.name], top=[(p.name, 1.0)],
+                            explanation=(f"{p.name} has repeated exactly {x[a]:.6g} {p.unit} for {i1 - a} min "
+                                         f"since {_iso(int(zone.t_ns[a]))} (the baseline repeats a value at that level in "
+                                         f"{100 * p_eq:.2g}% of minutes): likely a stuck sensor."),
+                            evidence={"value": float(x[a]), "run_min": int(i1 - a), "repeat_rate": p_eq,
+                                      "min_run": need}))
+    return out
+
+
+# ------------------------------------------------------------------ equipment
+def _minute_of_day(t_ns: NDArray[np.int64]) -> NDArray[np.int64]:
+    return (t_ns // MINUTE_NS) % 1440
+
+
+def _profile(y: NDArray[np.float64], t_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Median over the days of ``y`` at each minute of the day (UTC), shape (1440,): a facility's
+    daily schedule (photoperiod, setpoint profile) as seen in the baseline."""
+    m = t_ns // MINUTE_NS
+    day = (m - (m[0] - m[0] % 1440)) // 1440
+    grid = np.full((int(day[-1]) + 1, 1440), np.nan)
+    grid[day, m % 1440] = y
+    return np.asarray(_nanmedian(grid, axis=0), dtype=float)
+
+
+def _weather_anomaly(z: ZoneMinutes, base: ZoneMinutes) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    if "outdoor_t_c" not in z.context or "outdoor_t_c" not in base.context:
+        return None
+    pb = _profile(base.context["outdoor_t_c"], base.t_ns)
+    return (z.context["outdoor_t_c"] - pb[_minute_of_day(z.t_ns)],
+            base.context["outdoor_t_c"] - pb[_minute_of_day(base.t_ns)])
+
+
+def _profile_residual(y: NDArray[np.float64], yb: NDArray[np.float64], zone: ZoneMinutes, base: ZoneMinutes,
+                      wa: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Residuals of ``y`` (zone) and ``yb`` (baseline) from the baseline's daily profile, less a
+    least-squares linear term in the outdoor-temperature anomaly (a hot day draws more cooling)."""
+    prof = _profile(yb, base.t_ns)
+    r = y - prof[_minute_of_day(zone.t_ns)]
+    rb = yb - prof[_minute_of_day(base.t_ns)]
+    if wa is not None:
+        ok = ~np.isnan(rb) & ~np.isnan(wa[1])
+        if ok.sum() > 100 and np.var(wa[1][ok]) > 1e-6:
+            beta = float(np.dot(wa[1][ok], rb[ok]) / np.dot(wa[1][ok], wa[1][ok]))
+            r, rb = r - beta * np.nan_to_num(wa[0]), rb - beta * np.nan_to_num(wa[1])
+    return r, rb
+
+
+def _tail(rb: NDArray[np.float64]) -> float:
+    a = np.abs(rb[~np.isnan(rb)])
+    return EQ_MARGIN * float(np.quantile(a, EQ_Q)) if a.size else float("inf")
+
+
+def _with_history(x: NDArray[np.float64], xb: NDArray[np.float64], zone: ZoneMinutes, base: ZoneMinutes,
+                  w: int) -> NDArray[np.float64]:
+    """Trailing ``w``-minute mean of the zone's ``x``, continued from the baseline's last minutes
+    when the baseline ends where the zone starts (a rolling baseline), so the first hours are
+    full windows too."""
+    if base is not zone and base.t_ns.size and int(base.t_ns[-1]) + MINUTE_NS == int(zone.t_ns[0]):
+        h = min(w, xb.size)
+        return _trailing_mean(np.concatenate([xb[-h:], x]), w, 0.9)[h:]
+    return _trailing_mean(x, w, 0.9)
+
+
+def detect_equipment(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """``equipment_degradation`` detections from power points and the zone's air temperature."""
+    base = _check_baseline(zone, baseline)
+    out: list[Detection] = []
+    flagged_any = np.zeros(zone.t_ns.size, dtype=bool)
+    comps: list[tuple[str, NDArray[np.float64], float, int, str]] = []
+    wa = _weather_anomaly(zone, base)
+    for c in zone.columns("power"):
+        name = zone.points[c].name
+        vb = base.values[:, c]
+        if np.sum(~np.isnan(vb)) < 1440:
+            continue
+        run_level = float(np.nanpercentile(vb, 95))
+        if not run_level > 1.0:
+            continue  # a clamp that reads nothing in the baseline cannot degrade
+        for w in (60, 360):
+            yb = _trailing_mean(vb, w, 0.9)
+            y = _with_history(zone.values[:, c], vb, zone, base, w)
+            r, rb = _profile_residual(y, yb, zone, base, wa)
+            r, rb = r / run_level, rb / run_level
+            thr = max(_tail(rb), EQ_REL * (2.0 if w == 360 else 5.0))
+            comps.append((name, r, thr, w, "power"))
+    # setpoint achievement: the air temperature against its baseline daily profile
+    at = zone.columns("air_t")
+    if at and np.sum(~np.isnan(base.values[:, at[0]])) >= 1440:
+        ab = np.asarray(_nanmedian(base.values[:, at], axis=1), dtype=float)
+        yb = _trailing_mean(ab, 360, 0.9)
+        y = _with_history(np.asarray(_nanmedian(zone.values[:, at], axis=1), dtype=float), ab, zone, base, 360)
+        r, rb = _profile_residual(y, yb, zone, base, wa)
+        acc = float(np.nanmean([point_accuracy(zone.points[c], 20.0) for c in at]))
+        thr = max(_tail(rb), 5.0 * acc)
+        comps.append(("air_t", r, thr, 360, "response"))
+    flags = []
+    for name, r, thr, w, kind in comps:
+        with np.errstate(invalid="ignore"):
+            f = np.abs(r) > thr
+        flags.append(f)
+        flagged_any |= f
+    power_flag = np.zeros(zone.t_ns.size, dtype=bool)
+    for (name, r, thr, w, kind), f in zip(comps, flags):
+        if kind == "power":
+            power_flag |= f
+    for i0, i1 in alarm_runs(flagged_any, merge_gap=MERGE_GAP_MIN * 4):
+        if not power_flag[i0:i1].any():
+            continue  # the zone's response alone may be the weather: a power point must depart too
+        contrib = []
+        for (name, r, thr, w, kind), f in zip(comps, flags):
+            if f[i0:i1].any():
+                contrib.append((name, float(np.nanmax(np.abs(r[i0:i1])) / thr), float(np.nanmean(r[i0:i1][f[i0:i1]])), w, kind))
+        contrib.sort(key=lambda t: -t[1])
+        tot = sum(c[1] for c in contrib) or 1.0
+        power = [c for c in contrib if c[4] == "power"]
+        if power:
+            nm, ratio, mean_r, w, _ = power[0]
+            what = (f"{nm} draws {abs(mean_r) * 100:.0f}% of its running power {'more' if mean_r > 0 else 'less'} "
+                    f"than its baseline daily profile for the outdoor temperature ({w // 60} h mean)")
+            why = "falling efficiency (COP)" if mean_r > 0 else "lost capacity or a tripped unit"
+        else:
+            nm, ratio, mean_r, w, _ = contrib[0]
+            what = f"the air temperature is {mean_r:+.2f} off its baseline daily profile ({w // 60} h mean)"
+            why = "equipment no longer achieving the setpoint"
+        share: dict[str, float] = {}
+        for c in contrib:
+            nm2 = zone.points[at[0]].name if c[0] == "air_t" else c[0]
+            share[nm2] = max(share.get(nm2, 0.0), c[1] / tot)
+        names = sorted(share, key=lambda k: -share[k])
+        out.append(_det(zone, i0, i1, category="equipment_degradation", detector="power_response",
+                        score=contrib[0][1], threshold=1.0, points=names,
+                        top=[(k, share[k]) for k in names[:5]],
+                        explanation=f"Since {_iso(int(zone.t_ns[i0]))} {what}: likely {why}.",
+                        evidence={"components": [{"point": c[0], "ratio": c[1], "mean_residual": c[2], "window_min": c[3],
+                                                  "kind": c[4]} for c in contrib]}))
+    return out
+
+
+# ------------------------------------------------------------------ environmental
+TRANSIENT_QUANTITIES = ("air_t", "air_rh", "co2", "dp")
+"""Zone-climate quantities whose joint abrupt change marks an outside disturbance (a door or vent
+opened: outdoor air mixes in, the room's pressure equalises)."""
+TRANSIENT_LAG = 2
+"""Span of the change statistic [min]: ``x(t) - x(t - 2)`` sees onsets spread over two minutes."""
+LIGHTS_SETTLE_MIN = 15
+"""Minutes after a lights step during which the climate settles and no transient is scored [min]."""
+TRANSIENT_AFTERMATH_NS = 2 * 3600 * 10**9
+"""After a transient the zone climate recovers for about two hours (CO2 enrichment refills a room
+at a few hundred ppm per hour); lone-sensor drift starting then is not scored [ns]."""
+TRANSIENT_Q = 0.9999
+"""Quantile of the baseline's transient score taken as its normal extreme [-]."""
+TRANSIENT_MARGIN = 1.5
+"""Margin over that extreme [-]."""
+
+
+def _after_lights_step(zz: ZoneMinutes, base: ZoneMinutes, before: int = 0) -> NDArray[np.bool_]:
+    """Minutes from ``before`` minutes before to :data:`LIGHTS_SETTLE_MIN` after a step of the
+    zone's PPFD (the recipe switching the lights) of more than 20 % of the baseline's high PPFD;
+    all False without PPFD."""
+    ppfd = zz.context.get("ppfd")
+    out = np.zeros(zz.t_ns.size, dtype=bool)
+    if ppfd is None or "ppfd" not in base.context or not np.any(~np.isnan(base.context["ppfd"])):
+        return out
+    ref = float(np.nanpercentile(base.context["ppfd"], 95))
+    if not ref > 0:
+        return out
+    d = np.abs(np.concatenate((np.full(TRANSIENT_LAG, 0.0), ppfd[TRANSIENT_LAG:] - ppfd[:-TRANSIENT_LAG])))
+    step = np.nan_to_num(d) > 0.2 * ref
+    near = np.convolve(step.astype(float), np.ones(LIGHTS_SETTLE_MIN + 1), mode="full")[:step.size] > 0
+    for k in range(1, before + 1):
+        near[:-k] |= step[k:]
+    return near
+
+
+def _transient_score(z: ZoneMinutes, base: ZoneMinutes) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]] | None:
+    keys, zs, zbs = [], [], []
+    for q in TRANSIENT_QUANTITIES:
+        cols = z.columns(q)
+        if not cols:
+            continue
+        x = np.asarray(_nanmedian(z.values[:, cols], axis=1), dtype=float)
+        xb = np.asarray(_nanmedian(base.values[:, cols], axis=1), dtype=float)
+        dx = np.concatenate((np.full(TRANSIENT_LAG, np.nan), x[TRANSIENT_LAG:] - x[:-TRANSIENT_LAG]))
+        dxb = np.concatenate((np.full(TRANSIENT_LAG, np.nan), xb[TRANSIENT_LAG:] - xb[:-TRANSIENT_LAG]))
+        sd = _robust_sd(dxb)
+        if not (np.isfinite(sd) and sd > 0):
+            continue
+        keys.append(q)
+        zs.append(dx / sd)
+        zbs.append(dxb / sd)
+    if len(keys) < 2:
+        return None
+    Z, Zb = np.stack(zs, axis=1), np.stack(zbs, axis=1)
+    # the recipe's light switching steps the climate on purpose: no transient within
+    # LIGHTS_SETTLE_MIN after a step of the zone's PPFD
+    Z[_after_lights_step(z, base)] = np.nan
+    Zb[_after_lights_step(base, base)] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(Z ** 2, axis=1), np.nanmean(Zb ** 2, axis=1), keys
+
+
+def detect_transients(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """``environmental`` detections of abrupt joint changes of the zone climate (doors, vents):
+    the mean squared robust z of the 2-minute changes of air temperature, humidity, CO2 and room
+    pressure, above :data:`TRANSIENT_MARGIN` × its baseline :data:`TRANSIENT_Q` quantile."""
+    base = _check_baseline(zone, baseline)
+    ts = _transient_score(zone, base)
+    if ts is None:
+        return []
+    sc, scb, keys = ts
+    ok = scb[~np.isnan(scb)]
+    if ok.size < 1440:
+        return []
+    thr = TRANSIENT_MARGIN * float(np.quantile(ok, TRANSIENT_Q))
+    out = []
+    with np.errstate(invalid="ignore"):
+        flag = sc > thr
+    for i0, i1 in alarm_runs(flag, merge_gap=10):
+        a = max(0, i0 - TRANSIENT_LAG)
+        parts = []
+        top = []
+        for q in keys:
+            cols = zone.columns(q)
+            x = np.asarray(_nanmedian(zone.values[a:i1 + 1, cols], axis=1), dtype=float)
+            if np.all(np.isnan(x)):
+                continue
+            ch = float(np.nanmax(x) - np.nanmin(x))
+            parts.append(f"{q} {ch:.3g} {zone.points[cols[0]].unit}")
+            top.extend((zone.points[c].name, 1.0 / (len(keys) * len(cols))) for c in cols)
+        out.append(_det(zone, a, i1, category="environmental", detector="transient",
+                        score=float(np.nanmax(sc[i0:i1])), threshold=thr, points=[p for p, _ in top], top=top[:6],
+                        explanation=(f"Abrupt joint change of the zone climate at {_iso(int(zone.t_ns[a]))} "
+                                     f"(swing of {', '.join(parts)}): outside air coming in, e.g. a door or vent "
+                                     f"left open."),
+                        evidence={"quantities": keys, "peak_score": float(np.nanmax(sc[i0:i1])), "threshold": thr}))
+    return out
+
+
+def detect_environmental(zone: ZoneMinutes, model: FleetAutoencoder | None, *,
+                         baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """``environmental`` detections: abrupt transients (:func:`detect_transients`) and the fleet
+    autoencoder's reconstruction error (none of the latter without a model)."""
+    trans = detect_transients(zone, baseline=baseline)
+    if model is None:
+        return trans
+    base = _check_baseline(zone, baseline) if baseline is not None else None
+    s, err, m = model.score(zone, baseline=base)
+    thr = model.threshold
+    with np.errstate(invalid="ignore"):
+        flag = s > thr
+    groups = feature_groups(zone.points)
+    out = []
+    for i0, i1 in alarm_runs(flag, merge_gap=MERGE_GAP_MIN):
+        e = np.nansum(err[i0:i1], axis=0)
+        tot = float(e.sum()) or 1.0
+        order = np.argsort(-e)
+        top: list[tuple[str, float]] = []
+        feats = []
+        for j in order[:3]:
+            if e[j] <= 0:
+                break
+            k = FEATURES[j]
+            feats.append((k, float(e[j] / tot)))
+            cols = groups.get(k, [])
+            for c in cols:
+                top.append((zone.points[c].name, float(e[j] / tot) / len(cols)))
+        desc = ", ".join(f"{k} ({100 * sh:.0f}%)" for k, sh in feats)
+        out.append(_det(zone, i0, i1, category="environmental", detector="fleet_autoencoder",
+                        score=float(np.nanmax(s[i0:i1])), threshold=thr,
+                        points=[p for p, _ in top], top=top[:6],
+                        explanation=(f"The zone climate departs from the fleet model's expectation for its weather, "
+                                     f"lights and time of day since {_iso(int(zone.t_ns[i0]))}; most of the "
+                                     f"deviation is in {desc}."),
+                        evidence={"features": feats, "peak_score": float(np.nanmax(s[i0:i1])), "threshold": thr}))
+    end = int(zone.t_ns[-1]) + MINUTE_NS
+    out = [d for d in out if not any(_overlaps(d, t, end) for t in trans)]
+    return sorted(trans + out, key=lambda d: d.start_ns)
+
+
+# ------------------------------------------------------------------ irrigation
+def _events(flow: NDArray[np.float64], on: float) -> list[tuple[int, int]]:
+    with np.errstate(invalid="ignore"):
+        return alarm_runs(flow > on, merge_gap=1)
+
+
+def _event_stats(flow: NDArray[np.float64], vwc: NDArray[np.float64] | None, ev: list[tuple[int, int]]
+                 ) -> NDArray[np.float64]:
+    """Per event: log volume [log L], log median flow level [log L/min], dry-back rate [%/h]."""
+    out = np.full((len(ev), 3), np.nan)
+    for k, (a, b) in enumerate(ev):
+        seg = flow[a:b]
+        vol = float(np.nansum(seg))
+        out[k, 0] = math.log(vol) if vol > 0 else np.nan
+        lvl = float(_nanmedian(seg))
+        out[k, 1] = math.log(lvl) if lvl > 0 else np.nan
+        if vwc is not None and b + 60 < vwc.size:
+            nxt = ev[k + 1][0] if k + 1 < len(ev) else vwc.size
+            if nxt >= b + 60:
+                v0, v1 = _nanmedian(vwc[b + 2:b + 12]), _nanmedian(vwc[b + 50:b + 60])
+                out[k, 2] = (v1 - v0) / (48 / 60.0)
+    return out
+
+
+def detect_irrigation(zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """``irrigation`` detections from irrigation events and dry-back (module docstring)."""
+    base = _check_baseline(zone, baseline)
+    out: list[Detection] = []
+    vc = zone.columns("vwc")
+    vwc = np.asarray(_nanmedian(zone.values[:, vc], axis=1), dtype=float) if vc else None
+    vwcb = np.asarray(_nanmedian(base.values[:, vc], axis=1), dtype=float) if vc else None
+    labels = ("volume", "flow level", "dry-back rate")
+    fc = zone.columns("flow")
+    if not fc:
+        return out
+    # co-located flow meters measure the same line: their median is the zone's flow
+    flow_z = np.asarray(_nanmedian(zone.values[:, fc], axis=1), dtype=float)
+    flow_b = np.asarray(_nanmedian(base.values[:, fc], axis=1), dtype=float)
+    for fb in (flow_b,):
+        if not np.any(fb > 0):
+            continue
+        on = 0.05 * float(np.nanpercentile(fb[fb > 0], 99))
+        evb = _events(fb, on)
+        if len(evb) < 2 * IRR_EVENTS:
+            continue
+        sb = _event_stats(fb, vwcb, evb)
+        ev = _events(flow_z, on)
+        if not ev:
+            continue
+        st = _event_stats(flow_z, vwc, ev)
+        med = _nanmedian(sb, axis=0)
+        sd = np.array([_robust_sd(sb[:, j]) for j in range(3)])
+        floor = np.array([IRR_REL, IRR_REL, np.nan])
+        z = np.full_like(st, np.nan)
+        for j in range(3):
+            if not np.isfinite(med[j]):
+                continue
+            dev = st[:, j] - med[j]
+            s_j = max(np.nan_to_num(sd[j]), 1e-9)
+            if j < 2:
+                ok = np.abs(dev) > floor[j]
+                z[:, j] = np.where(ok, dev / s_j, 0.0)
+            else:  # floor: a tenth of the VWC sensors' stated accuracy per hour
+                acc_v = float(np.nanmean([zone.points[v].accuracy for v in vc])) if vc else 1.0
+                z[:, j] = dev / max(s_j, 0.1 * acc_v)
+        run = np.full_like(z, np.nan)
+        for k in range(len(ev)):
+            run[k] = _nanmedian(z[max(0, k - IRR_EVENTS + 1):k + 1], axis=0)
+        with np.errstate(invalid="ignore"):
+            # volume and flow level raise the alarm; the dry-back rate is evidence (its baseline
+            # spread is too small on clean substrates to be a trigger of its own)
+            bad = np.nanmax(np.abs(np.nan_to_num(run[:, :2], nan=0.0)), axis=1) > IRR_K
+        k = 0
+        while k < len(ev):
+            if not bad[k]:
+                k += 1
+                continue
+            k1 = k
+            while k1 + 1 < len(ev) and bad[k1 + 1]:
+                k1 += 1
+            first = max(0, k - IRR_EVENTS + 1)
+            # the run of abnormal events: from the first event in the window that deviates
+            devs = np.abs(np.nan_to_num(z[first:k + 1, :2], nan=0.0)).max(axis=1) > IRR_K
+            k0 = first + int(np.argmax(devs)) if devs.any() else k
+            i0, i1 = ev[k0][0], ev[k1][1]
+            seg = np.nan_to_num(run[k:k1 + 1, :2], nan=0.0)
+            j = int(np.argmax(np.abs(seg).max(axis=0)))
+            db = float(_nanmedian(z[k0:k1 + 1, 2])) if np.any(~np.isnan(z[k0:k1 + 1, 2])) else float("nan")
+            zz = float(seg[np.argmax(np.abs(seg[:, j])), j])
+            ratio = math.exp(float(_nanmedian(st[k0:k1 + 1, j])) - float(med[j])) if j < 2 else float("nan")
+            what = f"irrigation {labels[j]} is {ratio:.2f}x the baseline" + (
+                f" and the dry-back after it {db:+.1f} robust SD off the baseline's" if np.isfinite(db) else "")
+            why = "clogged emitters or a restricted valve" if ratio < 1 else "a leak or a valve stuck open"
+            nm = " / ".join(zone.points[f].name for f in fc)
+            pts = [zone.points[f].name for f in fc] + ([zone.points[v].name for v in vc] if vc and np.isfinite(db) else [])
+            out.append(_det(zone, i0, i1, category="irrigation", detector="dry_back", score=abs(zz) / IRR_K,
+                            threshold=1.0, points=pts, top=[(zone.points[f].name, 1.0 / len(fc)) for f in fc],
+                            explanation=(f"Over {k1 - k0 + 1} irrigation events since {_iso(int(zone.t_ns[i0]))} "
+                                         f"{what} (on {nm}): likely {why}."),
+                            evidence={"events": k1 - k0 + 1, "statistic": labels[j], "robust_z": zz,
+                                      "ratio": ratio, "dry_back_robust_z": db,
+                                      "baseline_median": float(med[j]), "baseline_events": len(evb)}))
+            k = k1 + 1
+    return out
+
+
+# ------------------------------------------------------------------ all four
+def _overlaps(a: Detection, b: Detection, end_ns: int) -> bool:
+    ae = end_ns if a.end_ns is None else a.end_ns
+    be = end_ns if b.end_ns is None else b.end_ns
+    return a.start_ns < be and b.start_ns < ae
+
+
+def detect_zone(zone: ZoneMinutes, model: FleetAutoencoder | None = None, *,
+                baseline: ZoneMinutes | None = None) -> list[Detection]:
+    """All four detectors on one zone, sorted by start; environmental detections that overlap a
+    more specific one are dropped (module docstring)."""
+    if zone.t_ns.size == 0:
+        return []
+    specific = (detect_sensor_faults(zone, baseline=baseline) + detect_equipment(zone, baseline=baseline)
+                + detect_irrigation(zone, baseline=baseline))
+    env = detect_environmental(zone, model, baseline=baseline)
+    end = int(zone.t_ns[-1]) + MINUTE_NS
+    # a lone sensor departing from the zone model right after an outside-air transient follows the
+    # zone climate (CO2 recovering after a door), not a sensor fault
+    trans = [e for e in env if e.detector == "transient"]
+    specific = [d for d in specific if d.detector != "model_drift" or not any(
+        t.start_ns <= d.start_ns <= (t.end_ns or end) + TRANSIENT_AFTERMATH_NS for t in trans)]
+    env = [e for e in env if not any(_overlaps(e, s, end) for s in specific)]
+    return sorted(specific + env, key=lambda d: (d.start_ns, d.category, d.detector))
+
+
+def detect_facility(zones: Sequence[ZoneMinutes], model: FleetAutoencoder | None = None,
+                    baseline: Sequence[ZoneMinutes] | dict[str, ZoneMinutes] | None = None) -> list[Detection]:
+    """:func:`detect_zone` on each zone; ``baseline`` per zone id (a mapping, or a sequence matched by
+    zone id)."""
+    if baseline is None:
+        bmap: dict[str, ZoneMinutes] = {}
+    elif isinstance(baseline, dict):
+        bmap = baseline
+    else:
+        bmap = {b.zone_id: b for b in baseline}
+    out: list[Detection] = []
+    for z in zones:
+        out.extend(detect_zone(z, model, baseline=bmap.get(z.zone_id)))
+    return out
