@@ -158,8 +158,61 @@ def _live(engine, store, fleet, settings: Settings, console: Console, *, seconds
             "by_transport": s["by_transport"], "segments_closed": s["segments_closed"], "age_p99_s": p99}
 
 
+def _learning(engine, store, settings: Settings, console: Console, *, days: float) -> dict:
+    """The demo fleet at 60 s polling for ``days`` days, ingested; the fleet autoencoder trained on
+    the stored rollups of all but the last day (normal operation by assumption: the faults of the
+    schedule are in it too) and registered; the L1 detectors on the last day of each facility
+    against the days before as baseline; alarms by category; the site ranking of the last day."""
+    from twin.fleetgen.generate import generate_fleet
+    from twin.spec.fleet import load_fleet
+
+    from .anomaly.service import detect_and_store
+    from .anomaly.store import anomaly_summary
+    from .ingest.pipeline import ingest_file
+    from .model_training import TrainRequest, train_and_register
+    from . import sites
+
+    fleet = load_fleet(DEMO_FLEET)
+    out_dir = settings.home_dir / "fleet" / f"{fleet.name}-60s"
+    t0 = time.perf_counter()
+    generate_fleet(DEMO_FLEET, days=days, out_dir=out_dir, workers=2, show_progress=False, sample_period_s=60)
+    files = sorted(out_dir.glob("*.mcap"))
+    results = [ingest_file(f, engine=engine, store=store, source="cli") for f in files]
+    console.print(f"{len(files)} files at 60 s polling ({days:g} days each), ingested in "
+                  f"{time.perf_counter() - t0:.1f} s: " + ", ".join(f"{f.stem} {r.status}" for f, r in zip(files, results)))
+    start = min(e.start_utc for e in fleet.entries)
+    train_end = start + timedelta(days=days - 1)
+    train_end_ns = int(train_end.timestamp()) * 10**9
+    row = train_and_register(engine, store, TrainRequest(kind="anomaly_autoencoder", days=days - 1, epochs=6, seed=0,
+                                                         end_ns=train_end_ns))
+    m = row["metrics"]
+    console.print(f"fleet autoencoder v{row['version']}: {m['zones']} zones x {days - 1:g} days of stored 1-minute "
+                  f"rollups, trained in {m['train_wall_s']:.1f} s, threshold {m['threshold']:.4g} (calibrated to "
+                  f"{m['false_alarm_target_per_zone_month']:g} alarms per zone-month on the held-out end)")
+    detected = {}
+    for e in fleet.entries:
+        d0 = max(train_end, e.start_utc + timedelta(days=1))
+        d1 = e.start_utc + timedelta(days=days)
+        res = detect_and_store(engine, e.id, int(d0.timestamp()) * 10**9, int(d1.timestamp()) * 10**9, model="latest")
+        detected[e.id] = res["detections"]
+    with engine.connect() as conn:
+        summ = anomaly_summary(conn)
+    by_cat = {c: v["total"] for c, v in summ["categories"].items()}
+    console.print(f"L1 anomaly alarms by category: " + ", ".join(f"{c} {n}" for c, n in by_cat.items())
+                  + f" ({summ['total']} in all; detections per facility {detected})")
+    day_end = start + timedelta(days=days)
+    with engine.connect() as conn:
+        doc = sites.clean(sites.ranking(conn, store, start=day_end - timedelta(days=1), end=day_end))
+    for r in doc["ranking"]:
+        score = "no comparison" if r["score"] is None else f"score {r['score']:+.2f}"
+        console.print(f"{r['rank']}. {r['facility_id']} ({score}; peers by {r['peer_group']['level']})"
+                      + (f": {r['reasons'][0]}" if r["reasons"] else ""), highlight=False)
+    return {"files": len(files), "model_version": row["version"], "alarms_by_category": by_cat,
+            "alarms": summ["total"], "ranking": [r["facility_id"] for r in doc["ranking"]]}
+
+
 def run_demo(*, home: str | None = None, console: Console | None = None, fleet_hours: float = 2.0,
-             live_seconds: float = 10.0) -> dict:
+             live_seconds: float = 10.0, learn_days: float = 4.0) -> dict:
     """Run the demo; return a summary dict (used by the tests)."""
     console = console or Console()
     settings = load_settings(home=Path(home)) if home else load_settings()
@@ -246,6 +299,10 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
 
     _step(console, f"7. live ingest ({live_seconds:g} s: edge agent -> Zenoh on loopback -> PostgreSQL; MQTT bridge)")
     summary["live"] = _live(engine, store, fleet, settings, console, seconds=live_seconds)
+
+    _step(console, f"8. fleet learning ({learn_days:g} days of the demo fleet at 60 s polling: fleet autoencoder, "
+                   "L1 anomaly alarms by category, site ranking)")
+    summary["learning"] = _learning(engine, store, settings, console, days=learn_days)
 
     engine.dispose()
     console.rule("[green]demo finished")

@@ -39,6 +39,15 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     assert f" {received} zone samples of " in live[0], live[0]  # every Zenoh sample folded into the rollups
     assert "MCAP segment(s) archived" in live[0] and not live[0].endswith(" 0 MCAP segment(s) archived")
     assert "resolution=15m -> 2 buckets (degC" in out
+    # step 8: fleet learning on the stored rollups, alarms by category, the site ranking
+    assert "fleet autoencoder v1: 11 zones x 3 days of stored 1-minute rollups" in out, out[-3000:]
+    cats = [line for line in out.splitlines() if line.startswith("L1 anomaly alarms by category: ")]
+    assert cats and all(c in cats[0] for c in ("sensor_drift", "equipment_degradation", "environmental",
+                                                 "irrigation")), out[-3000:]
+    assert " 0 in all;" not in cats[0], cats[0]  # the fleet's injected faults raise alarms
+    ranked = [line for line in out.splitlines() if line[:3] in ("1. ", "2. ", "3. ", "4. ")]
+    assert sorted(line.split()[1] for line in ranked) == ["demo-fl-lettuce", "demo-mi-greenhouse", "demo-nv-flower",
+                                                          "demo-oh-vertical"], ranked
     assert "demo finished" in out
     assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()
     # the embedded server was stopped when the demo exited
