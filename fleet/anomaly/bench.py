@@ -21,8 +21,20 @@ Workload (nothing here is tuned to the results):
    ``[days, days + eval_days)`` -> ``false_alarms_per_zone_month`` (data no model or threshold saw).
    ``score_facility_day_s`` is the median over facilities of the scoring wall time per facility-day.
 
+4. **Scoring any CSV** (:func:`fleet.anomaly.bench_csv.run_csv_benchmark`): ``canopy anomaly
+   score`` as a subprocess (start-up included) on a 10,000-row, 8-column CSV with planted
+   events -> ``csv_score_wall_s`` and the planted events' ``csv_event_recall`` /
+   ``csv_event_precision``.
+5. **Transfer** (:func:`fleet.models.transfer.run_transfer_benchmark`, protocol there): the
+   shared zone-response model of the first ``transfer_facilities`` paper facilities, each held out
+   in turn and fine-tuned from the fleet prior on 2 days vs trained from scratch ->
+   ``transfer_speedup`` (from-scratch epochs ÷ fine-tune epochs to the same validation error,
+   median over held-out facilities; 0 where the fine-tune never reached it) and
+   ``transfer_time_reduction``.
+
 Targets (claims to test): F1 >= 0.9 overall, drift detected within 6 h, <= 1 false alarm per
-zone-month, training <= 10 min on 2 cores, scoring a facility-day <= 1 s.
+zone-month, training <= 10 min on 2 cores, scoring a facility-day <= 1 s, the CSV scorer <= 10 s
+on 10,000 × 8, transfer 60-70 % faster (paper Section V-C).
 """
 
 from __future__ import annotations
@@ -197,6 +209,8 @@ def bench(
     workers: Annotated[int, typer.Option("--workers", help="generator processes")] = 2,
     cache: Annotated[Optional[str], typer.Option("--cache", help="folder of cached generated data")] = None,
     fleet: Annotated[Optional[str], typer.Option("--fleet", help="fleet TOML (default: the paper fleet)")] = None,
+    transfer_facilities: Annotated[int, typer.Option(
+        "--transfer-facilities", help="paper facilities of the transfer benchmark (0: skip it)")] = 8,
 ) -> None:
     """L1 anomaly detection on the paper fleet: F1 per category, drift delay, false alarms per
     zone-month, training and scoring time (targets: F1 >= 0.9, drift <= 6 h, <= 1 false alarm per
@@ -205,4 +219,35 @@ def bench(
 
     fig = run_benchmark(days=days, facilities=facilities, eval_days=eval_days, epochs=epochs, threads=threads,
                         workers=workers, cache=cache, fleet_path=Path(fleet) if fleet else PAPER_FLEET)
-    emit("canopy bench anomaly", fig, json_out=json_, notes=[fig["note"]])
+    fig.update(csv_figures())
+    notes = [fig["note"]]
+    if transfer_facilities > 0:
+        fig.update(transfer_figures(transfer_facilities, threads=threads))
+        notes.append(f"transfer: {fig['transfer_note']}")
+    emit("canopy bench anomaly", fig, json_out=json_, notes=notes)
+
+
+def csv_figures(rows: int = 10_000, cols: int = 8, seed: int = 0) -> dict[str, Any]:
+    """``canopy anomaly score`` on the planted CSV (:func:`fleet.anomaly.bench_csv.run_csv_benchmark`)."""
+    from fleet.anomaly.bench_csv import run_csv_benchmark
+
+    r = run_csv_benchmark(rows=rows, cols=cols, seed=seed)
+    return {"csv_score_wall_s": r["csv_score_wall_s"], "csv_rows": r["rows"], "csv_cols": r["cols"],
+            "csv_event_recall": r["event_recall"], "csv_event_precision": r["event_precision"],
+            "csv_clean_row_flag_rate": r["clean_row_flag_rate"]}
+
+
+def transfer_figures(n_facilities: int, *, threads: int = 1, seed: int = 0) -> dict[str, Any]:
+    """The transfer benchmark on the first ``n_facilities`` paper facilities (each held out in turn)."""
+    from fleet.models.transfer import run_transfer_benchmark
+    from twin.spec.fleet import load_fleet
+
+    ids = [e.id for e in load_fleet(PAPER_FLEET).entries][:n_facilities]
+    r = run_transfer_benchmark(fleet_path=PAPER_FLEET, facilities=ids, seed=seed, threads=threads)
+    return {"transfer_speedup": r["transfer_speedup"], "transfer_time_reduction": r["time_reduction"],
+            "transfer_scratch_epochs": r["scratch_epochs"], "transfer_finetune_epochs": r["finetune_epochs"],
+            "transfer_scratch_wall_s": r["scratch_wall_s"], "transfer_finetune_wall_s": r["finetune_wall_s"],
+            "transfer_reached_target": f"{r['reached_target']}/{r['held_out']}",
+            "transfer_paper_claim_holds": r["paper_claim_holds"],
+            "transfer_note": (f"zone-response model of the first {len(ids)} paper facilities, each held out in turn; "
+                              f"target rule: {r['target_rule']}")}
