@@ -74,9 +74,11 @@ def check_request(req: TrainRequest) -> TrainRequest:
         v = getattr(req, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v <= MAX_DAYS):
             raise BadModelRequest(f"{name}: expected a number of days in (0, {MAX_DAYS:g}], found {v!r}")
-    if not req.val_days < req.days:
+    if req.kind in STORED_KINDS:
+        pass  # the held-out calibration share is the model's (no val_days)
+    elif not req.val_days < req.days:
         raise BadModelRequest(f"val_days: expected less than days ({req.days:g}), found {req.val_days!r}")
-    if req.days - req.val_days < 600 / 86_400:
+    if req.kind not in STORED_KINDS and req.days - req.val_days < 600 / 86_400:
         raise BadModelRequest(f"days: expected at least 10 minutes of training data before the {req.val_days:g} "
                               f"validation days, found {req.days!r}")
     if isinstance(req.seed, bool) or not isinstance(req.seed, int) or not (0 <= req.seed < 2**63):

@@ -17,6 +17,8 @@ and are kept in memory; the registry rows and archived files are permanent.
 
 from __future__ import annotations
 
+from datetime import datetime
+
 import threading
 from typing import Annotated
 
@@ -33,7 +35,8 @@ router = APIRouter(prefix="/api/v1", tags=["models"])
 
 
 class TrainBody(BaseModel):
-    kind: str = Field("zone_response", description="model kind to train (zone_response)")
+    kind: str = Field("zone_response", description="model kind to train: zone_response (the fleet's simulated "
+                                                   "runs) or anomaly_autoencoder (the stored 1-minute rollups)")
     fleet: str = Field("demo-fleet", description="a shipped fleet, by name: datasets/fleets/<name>.toml "
                                                  "(the API reads no other files)")
     days: float = Field(3.0, description=f"simulated days per facility, (0, {MAX_DAYS:g}] [day]")
@@ -41,10 +44,18 @@ class TrainBody(BaseModel):
     seed: int = Field(0, description="weights and batch order; the same request gives the same weights hash")
     epochs: int = Field(30, description=f"training epochs, 1 to {MAX_EPOCHS}")
     facilities: list[str] = Field(default_factory=list, description="only these facilities (default: all)")
+    end: datetime | None = Field(None, description="anomaly_autoencoder: end of the stored baseline window, whose "
+                                                   "length is `days` (default: the end of the stored telemetry)")
 
 
 FLEETS_DIR = DEFAULT_FLEET.parent
 _SERVED_LOCK = threading.Lock()
+
+
+def _end_ns(t: datetime) -> int:
+    if t.tzinfo is None:
+        raise reg.BadModelRequest(f"end: expected a time with a zone offset (e.g. ...Z), found {t.isoformat()!r}")
+    return int(round(t.timestamp())) * 10**9
 
 
 def _fleet_file(name: str) -> str:
@@ -75,7 +86,8 @@ JobsDep = Annotated[JobManager, Depends(get_jobs)]
 @router.post("/models/train", status_code=202, summary="Start a training job")
 def start_training(body: TrainBody, jobs: JobsDep) -> JSONResponse:
     job = jobs.submit(TrainRequest(kind=body.kind, fleet=_fleet_file(body.fleet), days=body.days, val_days=body.val_days,
-                                   seed=body.seed, epochs=body.epochs, facilities=tuple(body.facilities)))
+                                   seed=body.seed, epochs=body.epochs, facilities=tuple(body.facilities),
+                                   end_ns=None if body.end is None else _end_ns(body.end)))
     return JSONResponse(job.public(), status_code=202, headers={"Location": f"/api/v1/models/jobs/{job.id}"})
 
 

@@ -153,8 +153,10 @@ class FleetAutoencoder:
 
     # ------------------------------------------------------------ persistence
     def save(self, path_or_file: str | os.PathLike[str] | BinaryIO) -> None:
-        """Write the state_dict and the JSON metadata (one ``torch.save`` file)."""
-        meta = dict(self.meta, facilities=self.facilities, threshold=self.threshold, window=self.net.window,
+        """Write the state_dict and the JSON metadata (one ``torch.save`` file). The file holds
+        nothing that varies between identical trainings (no wall times), so the same zones, seed
+        and epochs give the same bytes and the registry's same weights hash."""
+        meta = dict({k: v for k, v in self.meta.items() if k != "train_wall_s"}, facilities=self.facilities, threshold=self.threshold, window=self.net.window,
                     features=list(FEATURES), context=list(CONTEXT), version=MODEL_VERSION,
                     norms={k: v.to_json() for k, v in self.norms.items()})
         torch.save({"state_dict": self.net.state_dict(), "meta_json": json.dumps(meta)}, path_or_file)
