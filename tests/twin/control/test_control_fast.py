@@ -36,6 +36,12 @@ DATA = Path(__file__).resolve().parents[3] / "datasets" / "facilities"
 REF = Path(__file__).resolve().parent / "data" / "closed_loop_reference.npz"
 
 
+def _reference() -> dict[str, np.ndarray]:
+    """The recorded arrays, read and the file closed (an NpzFile left open warns when collected)."""
+    with np.load(REF) as z:
+        return {k: z[k] for k in z.files}
+
+
 @pytest.fixture(scope="module")
 def nevada():
     return load_facility(DATA / "nevada-desert-40k.toml")
@@ -100,12 +106,15 @@ def test_compiled_act_matches_numpy_reference(nevada, nevada_gains, kind, kw):
 
 def test_compiled_es_equals_psychro():
     """The kernels' copy of eq. (1) (``fast.es_kpa``) is twin.psychro's over 0-50 degC, scalar
-    and array form (libm's ``exp`` against numpy's: equal here, within an ulp on AVX-512)."""
+    and array form. The compiled copy calls libm's ``exp``, numpy its own SIMD ``exp``, whose
+    last bits depend on the CPU's vector extensions: equal on some machines, up to 2 ulp apart on
+    others (this project's VMs have shown both), so the bound is 4 ulp (a relative 1e-15, far
+    below any physical meaning; a wrong constant or formula is off by 1e-3 or more)."""
     t = np.linspace(0.0, 50.0, 5001)
     got = np.array([es_kpa(float(x)) for x in t])
-    np.testing.assert_array_max_ulp(got, saturation_vapour_pressure_kpa(t), maxulp=1)
+    np.testing.assert_array_max_ulp(got, saturation_vapour_pressure_kpa(t), maxulp=4)
     np.testing.assert_array_max_ulp(
-        got, np.array([saturation_vapour_pressure_kpa(float(x)) for x in t]), maxulp=1)
+        got, np.array([saturation_vapour_pressure_kpa(float(x)) for x in t]), maxulp=4)
 
 
 def test_compiled_decomposition_matches_numpy_reference():
@@ -151,7 +160,7 @@ def test_simulate_reproduces_the_runs_recorded_before_the_fast_path(tmp_path, fa
     """``canopy twin simulate`` (the user's path) against the stored pre-change runs."""
     from twin.cli import app
 
-    ref = np.load(REF)
+    ref = _reference()
     key = f"{fac}__{ctrl}"
     out = tmp_path / "run.parquet"
     r = CliRunner().invoke(app, ["simulate", "--facility", str(DATA / f"{fac}.toml"),
@@ -200,7 +209,7 @@ def test_episode_cost_reward_and_actions_match_the_recorded_run():
     from twin.control.select import make_policy
     from twin.sim.runner import run_episode
 
-    ref = np.load(REF)
+    ref = _reference()
     fac = load_facility(DATA / "nevada-desert-40k.toml")
     env = FacilityEnv(fac, start_utc="2025-07-01T00:00:00Z", days=0.25, seed=0)
     res = run_episode(env, make_policy("baseline", env), seed=0)
