@@ -35,10 +35,25 @@ def mcap(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
-def stored(committed_engine, mcap, tmp_path, monkeypatch):
+def own_engine(new_database):
+    """A database of its own: the June 2025 partitions this ingest creates must not show in the
+    session database that other ingest tests inspect."""
+    from backend.db import migrate
+    from backend.db.engine import make_engine
+
+    eng = make_engine(new_database())
+    migrate.upgrade(eng)
+    yield eng
+    eng.dispose()
+
+
+@pytest.fixture
+def stored(own_engine, mcap, tmp_path, monkeypatch):
     import hashlib
 
     from backend.config import get_settings
+
+    committed_engine = own_engine
 
     monkeypatch.setenv("CANOPY_ARCHIVE_DIR", str(tmp_path / "archive"))
     get_settings.cache_clear()

@@ -70,6 +70,20 @@ def _rss_mib() -> float:
     return psutil.Process(os.getpid()).memory_info().rss / 2**20
 
 
+def _vm_hwm_bytes() -> int | None:
+    """``VmHWM`` of ``/proc/self/status`` [B]: the peak resident set of this process's address
+    space since its ``exec``. Unlike ``ru_maxrss``, which Linux carries across ``fork`` + ``exec``
+    (a child started by a 1 GiB parent reports at least 1 GiB), it counts only this program."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def run_benchmark(*, quick: bool = False, facility=None, batch_threads: str = "parallel") -> dict[str, float]:
     """Time the kernel; return the figures (wall times in s, memory in MiB).
 
@@ -135,7 +149,9 @@ def run_benchmark(*, quick: bool = False, facility=None, batch_threads: str = "p
     del out2
 
     mem = psutil.Process(os.getpid()).memory_info()
-    peak = getattr(mem, "peak_wset", None)
+    peak = getattr(mem, "peak_wset", None)  # Windows
+    if peak is None:
+        peak = _vm_hwm_bytes()  # Linux: this address space's high-water mark
     if peak is None:
         try:
             import resource
