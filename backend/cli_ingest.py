@@ -27,31 +27,29 @@ app = typer.Typer(help="Ingest MCAP files (upload path without HTTP).", add_comp
 console = Console(soft_wrap=True)
 
 
-def collect(paths: list[Path]) -> list[Path]:
-    """Files named, plus ``*.mcap`` under folders named (sorted), without duplicates.
+def collect(paths: list[Path], *, suffix: str = ".mcap", what: str = "an MCAP file",
+            holding: str = "*.mcap files") -> list[Path]:
+    """Files named, plus the files ending in ``suffix`` (any case) under folders named (sorted),
+    without duplicates (by resolved path, first naming kept).
 
-    A folder holding no ``*.mcap`` file is an error naming it (nothing to do is not success).
+    A folder holding no such file is an error naming it (nothing to do is not success).
     """
     out: list[Path] = []
     for p in paths:
         if p.is_dir():
-            found = sorted(q for q in p.rglob("*.mcap") if q.is_file())
+            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() == suffix)
             if not found:
-                raise typer.BadParameter(f"{p}: expected a folder holding *.mcap files (searched recursively), "
+                raise typer.BadParameter(f"{p}: expected a folder holding {holding} (searched recursively), "
                                          "found none")
             out.extend(found)
         elif p.is_file():
             out.append(p)
         else:
-            raise typer.BadParameter(f"{p}: expected an MCAP file or a folder, found nothing there")
-    seen: set[Path] = set()
-    uniq = []
+            raise typer.BadParameter(f"{p}: expected {what} or a folder, found nothing there")
+    uniq: dict[Path, Path] = {}
     for p in out:
-        r = p.resolve()
-        if r not in seen:
-            seen.add(r)
-            uniq.append(p)
-    return uniq
+        uniq.setdefault(p.resolve(), p)
+    return list(uniq.values())
 
 
 class RegisterError(Exception):
@@ -97,19 +95,7 @@ def register_from_attachment(path: Path, engine) -> str:
 
 def collect_csv(paths: list[Path]) -> list[Path]:
     """CSV exports named, plus ``*.csv`` under folders named (sorted), without duplicates."""
-    out: list[Path] = []
-    for p in paths:
-        if p.is_dir():
-            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() == ".csv")
-            if not found:
-                raise typer.BadParameter(f"{p}: expected a folder holding *.csv exports (searched recursively), "
-                                         "found none")
-            out.extend(found)
-        elif p.is_file():
-            out.append(p)
-        else:
-            raise typer.BadParameter(f"{p}: expected a CSV export or a folder, found nothing there")
-    return list({p.resolve(): p for p in out}.values())
+    return collect(paths, suffix=".csv", what="a CSV export", holding="*.csv exports")
 
 
 def _ingest_csv(paths: list[Path], *, facility: str | None, map_path: Path | None, suggest: bool,

@@ -96,11 +96,5 @@ def rank_cmd(
     if as_json:
         print(json.dumps(doc))
         return
-    for r in doc["ranking"]:
-        score = "no comparison" if r["score"] is None else f"score {r['score']:+.2f}"
-        console.print(f"{r['rank']}. [bold]{escape(r['facility_id'])}[/bold] ({score}; peers by "
-                      f"{r['peer_group']['level']}: {escape(', '.join(r['peer_group']['peers']) or 'none')})")
-        for reason in r["reasons"]:
-            console.print(f"   {escape(reason)}")
-    if doc["facilities_without_data"]:
-        console.print(f"no data in the window: {', '.join(doc['facilities_without_data'])}")
+    for line in sites.ranking_lines(doc):
+        console.print(escape(line), highlight=False)

@@ -169,8 +169,10 @@ def _learning(engine, store, settings: Settings, console: Console, *, days: floa
     from .anomaly.service import detect_and_store
     from .anomaly.store import anomaly_summary
     from .ingest.pipeline import ingest_file
-    from .model_training import TrainRequest, train_and_register
+    from rich.markup import escape
+
     from . import sites
+    from .model_training import TrainRequest, train_and_register
 
     fleet = load_fleet(DEMO_FLEET)
     out_dir = settings.home_dir / "fleet" / f"{fleet.name}-60s"
@@ -203,10 +205,8 @@ def _learning(engine, store, settings: Settings, console: Console, *, days: floa
     day_end = start + timedelta(days=days)
     with engine.connect() as conn:
         doc = sites.clean(sites.ranking(conn, store, start=day_end - timedelta(days=1), end=day_end))
-    for r in doc["ranking"]:
-        score = "no comparison" if r["score"] is None else f"score {r['score']:+.2f}"
-        console.print(f"{r['rank']}. {r['facility_id']} ({score}; peers by {r['peer_group']['level']})"
-                      + (f": {r['reasons'][0]}" if r["reasons"] else ""), highlight=False)
+    for line in sites.ranking_lines(doc, reasons=1):
+        console.print(escape(line), highlight=False)
     return {"files": len(files), "model_version": row["version"], "alarms_by_category": by_cat,
             "alarms": summ["total"], "ranking": [r["facility_id"] for r in doc["ranking"]]}
 

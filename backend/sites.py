@@ -336,6 +336,20 @@ def ranking(conn: Connection, store: ObjectStore | None, *, start: datetime, end
                        "to [-1, 1]; rank 1 = best; reasons list KPIs >= 10 % worse than the peer median")}
 
 
+def ranking_lines(doc: dict, *, reasons: int | None = None) -> list[str]:
+    """The ranking as text, a line a site (``rank. id (score; peers by level: peers)``) followed by
+    its reasons (the first ``reasons`` of them; None: all), then the sites without data."""
+    lines = []
+    for r in doc["ranking"]:
+        score = "no comparison" if r["score"] is None else f"score {r['score']:+.2f}"
+        lines.append(f"{r['rank']}. {r['facility_id']} ({score}; peers by {r['peer_group']['level']}: "
+                     f"{', '.join(r['peer_group']['peers']) or 'none'})")
+        lines.extend(f"   {reason}" for reason in r["reasons"][:reasons])
+    if doc["facilities_without_data"]:
+        lines.append(f"no data in the window: {', '.join(doc['facilities_without_data'])}")
+    return lines
+
+
 # ---------------------------------------------------------------------------------- priors
 
 
