@@ -261,8 +261,8 @@ def test_accelerated_clock_and_shared_launcher(tmp_path: Path) -> None:
         launcher.run(duration_s=0.5)
     finally:
         launcher.close()
-    for a in agents:  # 100 simulated seconds per wall second, 1 s samples: ~50 in 0.5 s
-        assert 35 <= a.samples_taken <= 52, a.samples_taken
+    for a in agents:  # 100 simulated seconds per wall second, 1 s samples: due at 0, 10 ms, … 490 ms
+        assert a.samples_taken == 50, a.samples_taken
         assert a.published == a.samples_taken * 2  # two zones, published even with no subscriber
 
 

@@ -352,10 +352,11 @@ class EdgeAgent:
         log.info("%s: simulated run %s at %gx, simulated %d ns at wall %d ns", self.facility_id, self.run_id,
                  self.speed, sim_ns, wall_ns)
 
-    def catch_up(self, now: float) -> int:
-        """Take every sample due at monotonic wall time ``now`` [s]; returns how many."""
+    def catch_up(self, now: float, *, before: bool = False) -> int:
+        """Take every sample due at monotonic wall time ``now`` [s] (``before``: due strictly
+        before ``now``); returns how many."""
         n = 0
-        while self.next_due_wall() <= now:
+        while self.next_due_wall() < now if before else self.next_due_wall() <= now:
             self.step()
             n += 1
         return n
@@ -433,7 +434,12 @@ class MultiAgentLauncher:
         self._started = True
 
     def run(self, *, duration_s: float | None = None, stop_event: threading.Event | None = None) -> None:
-        """Timer loop in the calling thread until ``duration_s`` wall seconds or a stop."""
+        """Timer loop in the calling thread until ``duration_s`` wall seconds or a stop.
+
+        A run with ``duration_s`` ends with every sample due before its deadline taken, so it
+        yields ``ceil(duration_s * speed / period)`` samples per agent even when a step stalls
+        (a slow disk, a garbage-collection pause): a late sample is taken late, not dropped.
+        """
         self.start()
         stop = stop_event or self._stop
         now = time.monotonic()
@@ -443,6 +449,8 @@ class MultiAgentLauncher:
         while not stop.is_set() and not self._stop.is_set():
             now = time.monotonic()
             if deadline is not None and now >= deadline:
+                for a in self.agents:
+                    a.catch_up(deadline, before=True)
                 break
             for a in self.agents:
                 a.catch_up(now)
