@@ -91,3 +91,6 @@ class Point(Base):
 from . import models_ingest  # noqa: E402,F401
 from . import models_alarms  # noqa: E402,F401
 from . import models_registry  # noqa: E402,F401
+from . import models_users  # noqa: E402,F401
+from . import models_workflow  # noqa: E402,F401
+from . import models_twin  # noqa: E402,F401
