@@ -99,7 +99,8 @@ def serve(
     host: str = typer.Option("127.0.0.1", help="address to bind"),
     port: int = typer.Option(8000, min=1, max=65535, help="TCP port"),
 ) -> None:
-    """Run the HTTP API (OpenAPI docs at /docs). Refuses to start on an unmigrated database.
+    """Run the HTTP API (OpenAPI docs at /docs). Refuses to start on an unmigrated database, and
+    outside CANOPY_PROFILE=demo while an enabled demo user exists (demo: makes the demo users).
 
     On the embedded default, Ctrl-C, SIGTERM and SIGHUP stop the embedded PostgreSQL server too,
     unless other Canopy processes still use it, or it was already running (held by no Canopy
@@ -141,7 +142,9 @@ def serve(
     previous = {sig: signal.signal(sig, on_hup if sig == signal.SIGHUP else _raise_stopped) for sig in stop_signals}
     code = 0
     try:
-        application = create_app(get_engine())
+        engine = get_engine()
+        application = create_app(engine)
+        _demo_guard(engine, settings.profile)
         server = uvicorn.Server(uvicorn.Config(application, host=host, port=port, log_level="info"))
         server.run()
         if hup:
@@ -163,6 +166,24 @@ def serve(
                 err_console.print(note)
     if code:
         raise typer.Exit(code)
+
+
+def _demo_guard(engine, profile: str) -> None:
+    """``serve``'s users check: the demo profile (re)makes the demo users and prints their new
+    passwords; any other profile refuses to start while an enabled demo user exists."""
+    from sqlalchemy.orm import Session
+
+    from .auth import check_no_demo_users, ensure_demo_users
+
+    with Session(engine) as session:
+        if profile == "demo":
+            users = ensure_demo_users(session)
+            session.commit()
+            err_console.print("CANOPY_PROFILE=demo: demo users (passwords new at each start):")
+            for name, password, role in users:
+                err_console.print(f"  {name}  {password}  ({role}, every facility)", highlight=False)
+        else:
+            check_no_demo_users(session, profile)
 
 
 @app.command()

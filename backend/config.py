@@ -17,6 +17,7 @@ variable               default                     meaning
 ``CANOPY_ZENOH_LISTEN`` ``[]``                     Zenoh endpoints to listen on (JSON list)
 ``CANOPY_ZENOH_CONNECT`` ``[]``                    Zenoh endpoints to connect to (JSON list)
 ``CANOPY_ZENOH_MODE``  ``peer``                    ``peer`` or ``client``
+``CANOPY_PROFILE``     ``production``              ``production`` or ``demo`` (demo users allowed)
 =====================  ==========================  =============================================
 
 S3 credentials come from boto3's own chain (``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``,
@@ -58,6 +59,10 @@ class Settings(BaseSettings):
     zenoh_mode: Literal["peer", "client"] = "peer"
     zenoh_listen: list[str] = Field(default_factory=list)
     zenoh_connect: list[str] = Field(default_factory=list)
+    profile: Literal["production", "demo"] = Field(
+        default="production",
+        description="demo: 'canopy serve' makes the demo users (printed passwords); production refuses to "
+                    "start while an enabled demo user exists (backend.auth.check_no_demo_users)")
 
     @field_validator("database_url")
     @classmethod

@@ -18,6 +18,7 @@ from ..db import migrate
 from ..db.engine import ping
 from .alarms import router as alarms_router
 from .anomalies import router as anomalies_router
+from .auth import router as auth_router
 from .catalog import router as catalog_router
 from .deps import EngineDep
 from .errors import install as install_error_handlers
@@ -111,4 +112,5 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     app.include_router(anomalies_router)
     app.include_router(sites_router)
     app.include_router(models_router)
+    app.include_router(auth_router)
     return app

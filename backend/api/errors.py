@@ -7,10 +7,13 @@ not listed (a database that cannot be reached, a programming error) are not hand
 
 =====  ============================================================================================
 400    ``EmptyFile``, ``TruncatedFile``, ``CorruptFile`` (an upload that is not a valid MCAP file)
+401    ``AuthenticationFailed``, ``NotAuthenticated`` (bad log-in, no, expired or closed session, unknown
+       or revoked token); the answer carries ``WWW-Authenticate: Bearer``
+403    ``AccessRefused`` (the principal's roles or scopes do not allow it; the message names the rule)
 404    ``NotFound`` (a facility, zone, point, alarm or rule the URL or a query filter names)
 409    ``CatalogueConflict``, ``DuplicateRule``, ``AlreadyAcknowledged`` (``Conflict``)
 422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``,
-       ``BadDetection``, ``BadWindow``, ``BadModelRequest``: the URL exists, what the body or a parameter
+       ``BadDetection``, ``BadWindow``, ``BadModelRequest``, ``BadUserInput``: the URL exists, what the body or a parameter
        names or holds cannot be accepted
 500    ``DetectorOutputError`` (the anomaly detector returned a detection that cannot be stored);
        nothing was stored
@@ -29,14 +32,19 @@ from ..anomaly.data import BadWindow
 from ..anomaly.service import DetectorOutputError, DetectorUnavailable
 from ..anomaly.store import BadDetection
 from ..archive.store import ArchiveError
+from ..auth import AuthenticationFailed, BadUserInput
 from ..errors import BackendError, Conflict, NotFound, UnknownFacility
 from ..ingest.errors import (CatalogueConflict, ClockSkew, CorruptFile, EmptyFile, IngestError, TruncatedFile,
                              UnknownZone, WrongSchema)
 from ..ingest.query import BadQuery
 from ..models_registry import BadModelRequest
+from ..principal import AccessRefused
 
 #: HTTP status of each error class (most specific class first).
 HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
+    (AuthenticationFailed, 401),
+    (AccessRefused, 403),
+    (BadUserInput, 422),
     (EmptyFile, 400),
     (TruncatedFile, 400),
     (CorruptFile, 400),
@@ -70,8 +78,10 @@ def http_status(exc: BackendError) -> int:
 
 
 def error_response(exc: BackendError) -> JSONResponse:
-    """``{"detail", "error"}`` with the status of ``exc``'s class."""
-    return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=http_status(exc))
+    """``{"detail", "error"}`` with the status of ``exc``'s class (a 401 says ``WWW-Authenticate: Bearer``)."""
+    code = http_status(exc)
+    headers = {"WWW-Authenticate": 'Bearer realm="canopy"'} if code == 401 else None
+    return JSONResponse({"detail": str(exc), "error": type(exc).__name__}, status_code=code, headers=headers)
 
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:

@@ -58,3 +58,9 @@ class ApiToken(Base):
     created_at: Mapped[datetime] = mapped_column(sa.DateTime(timezone=True), server_default=sa.func.now())
     revoked_at: Mapped[datetime | None] = mapped_column(sa.DateTime(timezone=True))
     last_used_at: Mapped[datetime | None] = mapped_column(sa.DateTime(timezone=True))
+
+    __table_args__ = (
+        # one unrevoked token per (user, name): `canopy user token-revoke NAME --name N` names one token
+        sa.Index("uq_api_tokens_user_name_active", "user_id", "name", unique=True,
+                 postgresql_where=sa.text("revoked_at IS NULL")),
+    )

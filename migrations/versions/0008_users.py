@@ -72,9 +72,13 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id", name=op.f("pk_api_tokens")),
         sa.UniqueConstraint("token_sha256", name=op.f("uq_api_tokens_token_sha256")),
     )
+    # one unrevoked token per (user, name): token-revoke names the token to revoke
+    op.create_index("uq_api_tokens_user_name_active", "api_tokens", ["user_id", "name"], unique=True,
+                    postgresql_where=sa.text("revoked_at IS NULL"))
 
 
 def downgrade() -> None:
+    op.drop_index("uq_api_tokens_user_name_active", table_name="api_tokens")
     op.drop_table("api_tokens")
     op.drop_table("user_sessions")
     op.drop_table("user_roles")
