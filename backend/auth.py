@@ -39,7 +39,7 @@ from .principal import ROLES, Principal
 __all__ = [
     "AuthenticationFailed", "NotAuthenticated", "BadUserInput", "NAME_PATTERN", "MIN_PASSWORD_LENGTH",
     "MAX_PASSWORD_LENGTH", "SESSION_TTL_S", "TOKEN_PREFIX", "DEMO_USERS", "hasher", "hash_password",
-    "parse_role_spec", "add_user", "get_user", "grant", "revoke", "disable_user", "authenticate",
+    "parse_role_spec", "check_name", "add_user", "get_user", "grant", "revoke", "disable_user", "authenticate",
     "principal_for", "open_session", "session_principal", "close_session", "make_token", "token_principal",
     "revoke_token", "list_users", "ensure_demo_users", "check_no_demo_users", "sha256_hex",
 ]
@@ -92,7 +92,8 @@ def hash_password(password: str) -> str:
     return hasher.hash(password)
 
 
-def _check_name(name: object) -> str:
+def check_name(name: object) -> str:
+    """``name`` if it is a valid log-in name; :class:`BadUserInput` naming the pattern otherwise."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
         raise BadUserInput(f"name: expected 2-64 characters, a lower-case letter then lower-case letters, digits, "
                            f"'.', '_' or '-' (pattern {NAME_PATTERN.pattern}), found {name!r}")
@@ -153,7 +154,7 @@ def add_user(session: Session, name: str, password: str, roles: Iterable[tuple[s
     :data:`MIN_PASSWORD_LENGTH` unless ``demo``, unknown role), :class:`UnknownFacility` and
     :class:`backend.errors.Conflict` (the name is taken). Nothing is stored when it raises.
     """
-    _check_name(name)
+    check_name(name)
     _check_password(password, demo=demo)
     grants = []
     for role, facility_id in roles:

@@ -87,6 +87,10 @@ def add(
     """Add a user (the password is asked twice, hidden, unless --password-stdin)."""
     from . import auth
 
+    try:
+        auth.check_name(name)  # before asking for a password
+    except auth.BadUserInput as exc:
+        raise typer.BadParameter(str(exc).removeprefix("name: "), param_hint="NAME") from exc
     roles = _roles(role)
     password = _read_password(password_stdin)
     with _session() as s:
