@@ -180,3 +180,16 @@ def test_serve_in_demo_profile_prints_passwords_that_log_in(db, free_port, wait_
         proc.terminate()
         proc.wait(timeout=15)
         log.close()
+
+
+def test_profile_setting_is_validated(monkeypatch):
+    from backend.config import load_settings
+    from backend.errors import ConfigError
+
+    monkeypatch.setenv("CANOPY_PROFILE", "staging")
+    with pytest.raises(ConfigError, match=r"CANOPY_PROFILE='staging': expected 'production' or 'demo'"):
+        load_settings()
+    monkeypatch.setenv("CANOPY_PROFILE", "demo")
+    assert load_settings().profile == "demo"
+    monkeypatch.delenv("CANOPY_PROFILE")
+    assert load_settings().profile == "production"
