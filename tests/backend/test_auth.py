@@ -261,6 +261,8 @@ def test_login_sets_an_httponly_strict_cookie_and_me_answers(api):
     assert me.status_code == 200 and me.json()["user"] == "t-ann" and me.json()["via"] == "session"
 
     token = r.cookies[SESSION_COOKIE]
+    bearer = api.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
+    assert bearer.status_code == 200 and bearer.json()["via"] == "session"  # a script may send the session token
     out = api.post("/api/v1/auth/logout")
     assert out.json() == {"closed": True} and f'{SESSION_COOKIE}=""' in out.headers["set-cookie"]
     assert SESSION_COOKIE not in api.cookies  # the client dropped the cleared cookie
