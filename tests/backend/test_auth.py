@@ -23,6 +23,14 @@ from backend.principal import AccessRefused, Principal
 PW = "correct horse battery"
 
 
+@pytest.fixture(autouse=True)
+def quick_hashes(monkeypatch):
+    """Real argon2id with small parameters (t=1, 1 MiB, 1 lane) so the tests take milliseconds per
+    hash on a loaded machine; test_password_is_stored_as_argon2id_and_verifies checks the production
+    parameters."""
+    monkeypatch.setattr(auth, "hasher", PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1))
+
+
 def _facility(session, fid: str) -> None:
     session.add(Facility(id=fid, name=fid, kind="indoor", latitude_deg=36.2, longitude_deg=-115.1,
                          elevation_m=610.0, timezone="UTC", climate_zone="hot-dry"))
@@ -38,10 +46,11 @@ def s(db_session):
 
 # ------------------------------------------------------------------ passwords and log-in
 
-def test_password_is_stored_as_argon2id_and_verifies(s):
+def test_password_is_stored_as_argon2id_and_verifies(s, monkeypatch):
+    monkeypatch.setattr(auth, "hasher", PasswordHasher())  # the production parameters (RFC 9106 low memory)
     user = auth.add_user(s, "alice", PW, [("agronomist", None)])
     stored = s.execute(sa.select(User.password_hash).where(User.id == user.id)).scalar()
-    assert stored.startswith("$argon2id$v=19$") and PW not in stored
+    assert stored.startswith("$argon2id$v=19$m=65536,t=3,p=4$") and PW not in stored
     assert PasswordHasher().verify(stored, PW)
     p = auth.authenticate(s, "alice", PW)
     assert p == Principal("alice", {"agronomist": None}, via="session")
@@ -61,7 +70,7 @@ def test_every_log_in_refusal_is_the_same_message(s, case):
 
 def test_hash_with_old_parameters_is_replaced_at_log_in(s):
     user = auth.add_user(s, "alice", PW)
-    old = PasswordHasher(time_cost=1, memory_cost=8192, parallelism=1).hash(PW)
+    old = PasswordHasher(time_cost=2, memory_cost=2048, parallelism=1).hash(PW)  # other parameters
     user.password_hash = old
     s.flush()
     auth.authenticate(s, "alice", PW)

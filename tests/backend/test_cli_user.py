@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import httpx
+from argon2 import PasswordHasher
 import pytest
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
@@ -30,6 +31,14 @@ from backend.db.models_users import ApiToken, User
 
 ROOT = Path(__file__).resolve().parents[2]
 PW = "correct horse battery"
+
+
+@pytest.fixture(autouse=True)
+def quick_hashes(monkeypatch):
+    """Real argon2id with small parameters (t=1, 1 MiB, 1 lane) so the tests take milliseconds per
+    hash on a loaded machine; test_auth.py checks the production parameters, and the
+    serve test below runs them."""
+    monkeypatch.setattr(auth, "hasher", PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1))
 
 
 @pytest.fixture(scope="module")
