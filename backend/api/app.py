@@ -21,6 +21,7 @@ from .anomalies import router as anomalies_router
 from .catalog import router as catalog_router
 from .deps import EngineDep
 from .errors import install as install_error_handlers
+from .frames import router as frames_router
 from .ingest import router as ingest_router
 from .sites import router as sites_router
 from .models import router as models_router
@@ -107,6 +108,7 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     app.include_router(catalog_router)
     app.include_router(ingest_router)
     app.include_router(telemetry_router)
+    app.include_router(frames_router)
     app.include_router(alarms_router)
     app.include_router(anomalies_router)
     app.include_router(sites_router)
