@@ -1,0 +1,300 @@
+"""Data sources of :class:`viewer.frames.Frames`: the backend's HTTP API and MCAP telemetry files.
+
+:func:`fetch_frames` asks ``GET /api/v1/facilities/{id}/frames`` (Parquet: every zone point's
+series, the catalogue and the alarms of the window in one response) and :func:`frames_from_mcap`
+reads Canopy telemetry files with :func:`twin.telemetry.reader.open_telemetry`. Both put the
+points on one time axis (the union of their sample or bucket times) with array indexing, then
+reduce each zone's points per quantity (mean; sum for ``power``) and derive ``vpd`` [kPa] from
+the zone's mean air temperature and RH (:func:`twin.psychro.vpd_air_kpa`).
+
+VPD targets come from the facility spec's recipes when the caller passes the spec
+(:func:`vpd_targets`), else NaN.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from collections.abc import Sequence
+from datetime import datetime, timedelta, timezone
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin import psychro
+
+from .frames import AlarmMark, Frames
+
+__all__ = ["FramesError", "fetch_frames", "frames_from_mcap", "vpd_targets", "LIGHTS_ON_LOCAL_H"]
+
+LIGHTS_ON_LOCAL_H = 19.0
+"""Local hour the light period starts [h]: the twin's recipe runtime default
+(:class:`twin.control.recipe_runtime.RecipeRuntime`, ``lights_on_local_h``)."""
+
+_RESOLUTIONS = ("auto", "raw", "1m", "15m", "1h")
+_SUMMED = frozenset({"power"})
+"""Quantities a zone's value is the sum of its points for (circuits of one zone add up)."""
+
+
+class FramesError(ValueError):
+    """A data source cannot give the frames asked for (bad argument, HTTP error, bad file)."""
+
+
+def _iso(t_ns: int) -> str:
+    return datetime.fromtimestamp(t_ns // 10**9, tz=timezone.utc).replace(
+        microsecond=(t_ns % 10**9) // 1000).isoformat()
+
+
+def fetch_frames(api_url: str, facility_id: str, start_ns: int, end_ns: int, *, resolution: str = "auto",
+                 run: str | None = None, timeout_s: float = 30, spec: Any = None, max_buckets: int | None = None,
+                 cycle_start_ns: int | None = None) -> Frames:
+    """A facility's frames over ``[start_ns, end_ns)`` from the backend at ``api_url``.
+
+    Parameters
+    ----------
+    api_url : str
+        Base URL of the Canopy API, e.g. ``http://127.0.0.1:8000``.
+    resolution : {"auto", "raw", "1m", "15m", "1h"}
+        ``auto``: the server picks the finest rollup with at most ``max_buckets`` buckets.
+    run : str, optional
+        A simulated run's id (its own time axis); default the facility's real-time data.
+    spec : twin.spec.Facility, optional
+        The facility's spec: VPD targets from its recipes (:func:`vpd_targets`).
+    cycle_start_ns : int, optional
+        Day 0 of the crop cycles (the twin run's start) for the targets; default ``start_ns``.
+
+    Raises
+    ------
+    FramesError
+        A bad argument, an unreachable server or an error answer (its status and detail).
+    """
+    import httpx
+    import pyarrow.parquet as pq
+
+    if resolution not in _RESOLUTIONS:
+        raise FramesError(f"resolution: expected one of {', '.join(_RESOLUTIONS)}, found {resolution!r}")
+    if int(end_ns) <= int(start_ns):
+        raise FramesError(f"end_ns: expected after start_ns {int(start_ns)}, found {int(end_ns)}")
+    if not (timeout_s > 0):
+        raise FramesError(f"timeout_s: expected > 0 s, found {timeout_s!r}")
+    params: dict[str, Any] = {"start": _iso(int(start_ns)), "end": _iso(int(end_ns)), "resolution": resolution,
+                              "format": "parquet"}
+    if run is not None:
+        params["run"] = run
+    if max_buckets is not None:
+        params["max_buckets"] = int(max_buckets)
+    url = f"{api_url.rstrip('/')}/api/v1/facilities/{facility_id}/frames"
+    try:
+        r = httpx.get(url, params=params, timeout=timeout_s)
+    except httpx.HTTPError as exc:
+        raise FramesError(f"api_url: could not get {url}: {type(exc).__name__}: {exc}") from exc
+    if r.status_code != 200:
+        try:
+            detail = r.json().get("detail", r.text)
+        except ValueError:
+            detail = r.text
+        raise FramesError(f"{url} answered {r.status_code}: {detail}")
+    table = pq.read_table(io.BytesIO(r.content))
+    raw_meta = (table.schema.metadata or {}).get(b"canopy.frames")
+    if raw_meta is None:
+        raise FramesError(f"{url}: expected Parquet metadata 'canopy.frames', found none")
+    meta = json.loads(raw_meta)
+    cat = meta["points"]
+    zones = list(meta["zones"])
+    pidx = table.column("point").to_numpy().astype(np.int64)
+    t = table.column("t_ns").to_numpy().astype(np.int64)
+    v = table.column("value").to_numpy(zero_copy_only=False).astype(np.float64)
+    q = table.column("quality").to_numpy().astype(np.uint8) if "quality" in table.column_names else None
+    t_axis = np.unique(t)
+    n, p = t_axis.size, len(cat)
+    vals = np.full((n, p), np.nan)
+    rows = np.searchsorted(t_axis, t)
+    vals[rows, pidx] = v
+    qual = None
+    if q is not None:
+        qual = np.zeros((n, p), np.uint8)
+        qual[rows, pidx] = q
+    alarms = [AlarmMark(t_ns=int(a["start_ns"]), zone_id=a["zone"], category=str(a["category"]),
+                        severity=str(a["severity"]), message=str(a["message"])) for a in meta["alarms"]]
+    return _assemble(facility_id, t_axis, zones, cat, vals, qual, alarms, spec=spec,
+                     cycle_start_ns=int(start_ns) if cycle_start_ns is None else int(cycle_start_ns))
+
+
+def frames_from_mcap(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], *, spec: Any = None,
+                     start_ns: int | None = None, end_ns: int | None = None,
+                     cycle_start_ns: int | None = None) -> Frames:
+    """Frames of one facility's Canopy telemetry files (samples of later files win where two
+    files hold the same zone and time).
+
+    Each file's zones are read with :meth:`twin.telemetry.reader.TelemetryFile.read_zones`
+    (chunks decoded once, arrays gathered by numpy). ``spec`` defaults to the facility spec the
+    first file carries as an attachment (VPD targets from its recipes), if it loads.
+
+    Raises
+    ------
+    FramesError
+        No path, a missing file, files of different facilities, or a zone whose points differ
+        between files.
+    twin.telemetry.errors.TelemetryFormatError
+        A file that is not valid Canopy telemetry.
+    """
+    from twin.telemetry.reader import open_telemetry
+
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = list(paths)
+    if not paths:
+        raise FramesError("paths: expected at least one MCAP file, found none")
+    for p in paths:
+        if not os.path.isfile(p):
+            raise FramesError(f"paths: expected an MCAP file, found no file at {os.fspath(p)!r}")
+    facility = None
+    catalogues: dict[str, list[tuple[str, str, str]]] = {}
+    blocks: list[tuple[str, NDArray[np.int64], NDArray[np.float32], NDArray[np.uint8]]] = []
+    spec_toml = None
+    for p in paths:
+        with open_telemetry(p) as tf:
+            if facility is None:
+                facility, spec_toml = tf.facility_id, tf.spec_toml
+            elif tf.facility_id != facility:
+                raise FramesError(f"paths: expected files of one facility {facility!r}, found {tf.facility_id!r} "
+                                  f"in {os.fspath(p)!r}")
+            for z, b in tf.read_zones(None, start_ns, end_ns).items():
+                c = [(pi.name, pi.quantity, pi.unit) for pi in tf.catalogues[z]]
+                if catalogues.setdefault(z, c) != c:
+                    raise FramesError(f"{os.fspath(p)!r}: zone {z!r}: expected the points of the earlier files, "
+                                      "found a different catalogue")
+                blocks.append((z, b.t_ns, b.values, b.quality))
+    assert facility is not None
+    if spec is None and spec_toml:
+        spec = _spec_from_toml(spec_toml)
+    zones = sorted(catalogues)
+    cat, offset = [], {}
+    for z in zones:
+        offset[z] = len(cat)
+        cat.extend({"zone": z, "point": nm, "quantity": qn, "unit": u} for nm, qn, u in catalogues[z])
+    t_axis = np.unique(np.concatenate([b[1] for b in blocks])) if blocks else np.zeros(0, np.int64)
+    vals = np.full((t_axis.size, len(cat)), np.nan)
+    qual = np.zeros((t_axis.size, len(cat)), np.uint8)
+    for z, t, v, q in blocks:
+        rows = np.searchsorted(t_axis, t)
+        cols = slice(offset[z], offset[z] + v.shape[1])
+        vals[rows, cols] = v
+        qual[rows, cols] = q
+    first = int(t_axis[0]) if t_axis.size else 0
+    return _assemble(facility, t_axis, zones, cat, vals, qual, [], spec=spec,
+                     cycle_start_ns=first if cycle_start_ns is None else int(cycle_start_ns))
+
+
+def _spec_from_toml(text: bytes) -> Any:
+    """The facility spec a telemetry file carries, or None when it does not load here."""
+    import tempfile
+
+    from twin.spec.load import load_facility
+
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "facility.toml")
+            with open(path, "wb") as f:
+                f.write(text)
+            return load_facility(path)
+    except Exception:  # noqa: BLE001 - a spec that does not load leaves the targets unknown
+        return None
+
+
+def _assemble(facility_id: str, t_axis: NDArray[np.int64], zones: list[str], cat: list[dict],
+              vals: NDArray[np.float64], qual: NDArray[np.uint8] | None, alarms: list[AlarmMark], *,
+              spec: Any, cycle_start_ns: int) -> Frames:
+    """Frames from the (time, point) matrix ``vals`` whose columns are the catalogue ``cat``."""
+    n, nz = t_axis.size, len(zones)
+    zi = {z: i for i, z in enumerate(zones)}
+    groups: dict[str, dict[str, list[int]]] = {}
+    units: dict[str, str] = {}
+    for i, c in enumerate(cat):
+        groups.setdefault(c["quantity"], {}).setdefault(c["zone"], []).append(i)
+        units.setdefault(c["quantity"], c["unit"])
+    values: dict[str, NDArray[np.float64]] = {}
+    quality: dict[str, NDArray[np.uint8]] = {}
+    for qty, by_zone in groups.items():
+        out = np.full((n, nz), np.nan)
+        qo = np.zeros((n, nz), np.uint8) if qual is not None else None
+        for z, cols in by_zone.items():
+            block = vals[:, cols]
+            have = np.isfinite(block)
+            k = have.sum(axis=1)
+            s = np.where(have, block, 0.0).sum(axis=1)
+            out[:, zi[z]] = np.where(k > 0, s if qty in _SUMMED else s / np.maximum(k, 1), np.nan)
+            if qo is not None:
+                qo[:, zi[z]] = np.bitwise_or.reduce(qual[:, cols], axis=1) if cols else 0
+        values[qty] = out
+        if qo is not None:
+            quality[qty] = qo
+    if "air_t" in values and "air_rh" in values:
+        with np.errstate(invalid="ignore"):
+            rh = np.clip(values["air_rh"], 0.0, 100.0)
+            values["vpd"] = np.asarray(psychro.vpd_air_kpa(values["air_t"], rh, check=False), dtype=np.float64)
+        units["vpd"] = "kPa"
+    points = {(c["zone"], c["point"]): vals[:, i] for i, c in enumerate(cat)}
+    target = vpd_targets(spec, zones, t_axis, cycle_start_ns=cycle_start_ns) if spec is not None else (
+        np.full((n, nz), np.nan))
+    return Frames(facility_id=facility_id, t_ns=t_axis, zone_ids=list(zones), values=values,
+                  units={k: units[k] for k in values}, quality=quality, points=points, vpd_target_kpa=target,
+                  alarms=alarms)
+
+
+def _local_hours(t_ns: NDArray[np.int64], tz_name: str) -> NDArray[np.float64]:
+    """Local clock hour [h] of each time in the IANA zone ``tz_name`` (offsets looked up once per
+    UTC hour spanned, then indexed)."""
+    from zoneinfo import ZoneInfo
+
+    if t_ns.size == 0:
+        return np.zeros(0)
+    tz = ZoneInfo(tz_name)
+    h0 = int(t_ns[0] // 3_600_000_000_000)
+    h1 = int(t_ns[-1] // 3_600_000_000_000)
+    base = datetime(1970, 1, 1, tzinfo=timezone.utc)
+    off_s = np.array([(base + timedelta(hours=h)).astimezone(tz).utcoffset().total_seconds()  # type: ignore[union-attr]
+                      for h in range(h0, h1 + 1)])
+    k = (t_ns // 3_600_000_000_000 - h0).astype(np.int64)
+    local_s = t_ns / 1e9 + off_s[k]
+    return np.mod(local_s / 3600.0, 24.0)
+
+
+def vpd_targets(spec: Any, zone_ids: Sequence[str], t_ns: NDArray[np.int64], *, cycle_start_ns: int,
+                lights_on_local_h: float = LIGHTS_ON_LOCAL_H) -> NDArray[np.float64]:
+    """Each zone's recipe VPD target [kPa] at each time, shape (n, zones); NaN for a zone the spec
+    does not have or that follows no recipe.
+
+    As the twin's recipe runtime does: the day of the crop cycle is the zone's
+    ``crop.day_at_start`` plus the days since ``cycle_start_ns`` (modulo the recipe's cycle); its
+    stage gives ``vpd_day_kpa`` during the light period (``photoperiod_h`` from
+    ``lights_on_local_h`` local time, in the facility's time zone) and ``vpd_night_kpa`` outside
+    it. Rule adjustments are not applied (they depend on the live state).
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    out = np.full((t_ns.size, len(zone_ids)), np.nan)
+    if t_ns.size == 0:
+        return out
+    by_id = {z.id: z for z in spec.zones}
+    local_h = _local_hours(t_ns, spec.location.time_zone)
+    since_on = np.mod(local_h - lights_on_local_h, 24.0)
+    elapsed_d = (t_ns - int(cycle_start_ns)) / 86_400e9
+    for j, zid in enumerate(zone_ids):
+        z = by_id.get(zid)
+        if z is None or z.recipe is None or z.recipe not in spec.recipes:
+            continue
+        rec = spec.recipes[z.recipe]
+        day0 = z.crop.day_at_start if z.crop is not None else 0.0
+        day = np.mod(day0 + elapsed_d, rec.cycle_days)
+        ends = np.cumsum([s.duration_days for s in rec.stages])
+        k = np.minimum(np.searchsorted(ends, day, side="right"), len(rec.stages) - 1)
+        vday = np.array([s.vpd_day_kpa for s in rec.stages])[k]
+        vnight = np.array([s.vpd_night_kpa for s in rec.stages])[k]
+        photo = np.array([s.photoperiod_h for s in rec.stages])[k]
+        out[:, j] = np.where(since_on < photo, vday, vnight)
+    return out
+
+
