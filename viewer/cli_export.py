@@ -25,6 +25,11 @@ app = typer.Typer(help="Export a facility's telemetry as recordings for other to
 DEFAULT_API = "http://127.0.0.1:8000"
 
 
+@app.callback()
+def _group() -> None:
+    """Export a facility's telemetry as recordings for other tools (Rerun)."""
+
+
 def parse_time(value: str, option: str) -> int:
     """ISO 8601 date-time (no offset: UTC) to ns since the Unix epoch; BadParameter naming ``option``."""
     try:

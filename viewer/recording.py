@@ -95,32 +95,30 @@ def power_by_class(frames: Frames, zone_id: str, spec: Any = None) -> dict[str, 
         from twin.physics.facility import params_from_facility
         from twin.sensors.truth import ct_circuits, power_classes_present
 
-        ids = [z.id for z in spec.zones]
-        if zone_id in ids:
-            params = _params(spec, params_from_facility)
-            shares = ct_circuits(len(names), power_classes_present(params, ids.index(zone_id)))
+        fp = _params(spec, params_from_facility)
+        if zone_id in fp.zone_ids:
+            params = fp.params.as_dict()
+            shares = ct_circuits(len(names), power_classes_present(params, fp.zone_ids.index(zone_id)))
             out: dict[str, NDArray[np.float64]] = {}
             for k, clamp in enumerate(shares):
-                for cls, share in clamp.items():
-                    # A clamp measuring several classes: its reading is split evenly (shares
-                    # of one clamp are not told apart by the reading itself).
+                for cls in clamp:
+                    # A clamp measuring several classes (a shared sub-panel): its reading is
+                    # split evenly, the reading itself does not tell the classes apart.
                     part = series[:, k] / len(clamp)
                     out[cls] = part if cls not in out else out[cls] + part
-                    del share
             if out:
                 return out
     return {p: series[:, i] for i, p in enumerate(names)}
 
 
-_PARAMS_CACHE: dict[int, Any] = {}
+_PARAMS_CACHE: list[tuple[Any, Any]] = []
 
 
 def _params(spec: Any, build) -> Any:
-    key = id(spec)
-    if key not in _PARAMS_CACHE:
-        _PARAMS_CACHE.clear()
-        _PARAMS_CACHE[key] = build(spec)
-    return _PARAMS_CACHE[key]
+    """``build(spec)`` of the last spec asked for, kept (a recording asks once per zone)."""
+    if not _PARAMS_CACHE or _PARAMS_CACHE[0][0] is not spec:
+        _PARAMS_CACHE[:] = [(spec, build(spec))]
+    return _PARAMS_CACHE[0][1]
 
 
 def _energy_kwh(t_ns: NDArray[np.int64], p_w: NDArray[np.float64]) -> NDArray[np.float64]:
