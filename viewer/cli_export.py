@@ -123,13 +123,31 @@ def rerun_cmd(
             typer.echo(f"--serve: the installed rerun CLI ({version}) does not bundle the web viewer; open the "
                        f"recording with the native viewer instead: rerun {summary.path}", err=True)
             raise typer.Exit(3)
-        typer.echo(f"serving the web viewer on http://127.0.0.1:{web_port} (Ctrl-C stops it)")
+        grpc_port = _free_port()
+        typer.echo(f"serving the web viewer on http://127.0.0.1:{web_port} (recording on gRPC port {grpc_port}; "
+                   "Ctrl-C stops it)")
         cmd = [str(rerun_cli_path()), str(summary.path), "--web-viewer", "--bind", "127.0.0.1",
-               "--web-viewer-port", str(web_port)]
+               "--web-viewer-port", str(web_port), "--port", str(grpc_port)]
+        proc = subprocess.Popen(cmd, env={**os.environ, "RERUN_ANALYTICS": "0", "BROWSER": "true"})
         try:
-            subprocess.run(cmd, check=False, env={**os.environ, "RERUN_ANALYTICS": "0"})
+            proc.wait()
         except KeyboardInterrupt:
             pass
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 if __name__ == "__main__":
