@@ -10,7 +10,7 @@ index (each zone's chunks decoded once for all its points).
 
 * ``resolution=auto`` (the default) picks the finest rollup (``1m``, ``15m``, ``1h``) whose bucket
   count over the window is at most ``max_buckets`` (default 2000), else ``1h``: a day loads at 1 min,
-  a month at 15 min, a year at 1 h. ``raw`` is never chosen automatically; asked for, it is limited
+  ten days at 15 min, a month or a year at 1 h. ``raw`` is never chosen automatically; asked for, it is limited
   to :data:`MAX_FACILITY_RAW_SPAN_S` (a whole facility's points at 1 Hz grow fast).
 * The table is long: one row per (point, time) with ``point`` (the row of the catalogue), ``t_ns``
   (sample time or bucket start [ns since the Unix epoch]), ``value`` (the sample, or the bucket's
