@@ -4,7 +4,6 @@ what was ingested comes back (raw and 1-minute rollups), with catalogue, VPD and
 from __future__ import annotations
 
 import threading
-import time
 from datetime import datetime, timezone
 
 import numpy as np
