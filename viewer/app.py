@@ -124,10 +124,13 @@ class FacilityView:
         Address to listen on (default loopback only).
     compare : Frames, optional
         A second run of the same facility (a what-if run's proposed arm) to overlay.
+    env_map : bool
+        Image-based lighting (viser's bundled HDRI); False draws with the default lights only,
+        which software WebGL (headless Chromium, no GPU) renders an order of magnitude faster.
     """
 
     def __init__(self, facility_spec, frames: Frames | None, *, port: int, host: str = "127.0.0.1",
-                 compare: Frames | None = None) -> None:
+                 compare: Frames | None = None, env_map: bool = True) -> None:
         import viser
 
         if not isinstance(port, int) or not 0 <= port <= 65535:
@@ -139,6 +142,9 @@ class FacilityView:
         t0 = time.perf_counter()
         self.server = viser.ViserServer(host=host, port=port, label=f"Canopy: {self.facility.id}",
                                         verbose=False)
+        self.server.scene.configure_default_lights(cast_shadow=False)
+        if not env_map:
+            self.server.scene.configure_environment_map(None)
         self.scene = FacilityScene(self.server, self.facility)
         self.scene_build_s = time.perf_counter() - t0
         self.zone_ids = self.scene.zone_ids
@@ -177,7 +183,7 @@ class FacilityView:
         cam = self.server.initial_camera
         cam.up = (0.0, 0.0, 1.0)
         cam.look_at = (float(c[0]), float(c[1]), 0.0)
-        cam.position = (float(c[0]), float(c[1]) - 0.9 * span, 0.8 * span)
+        cam.position = (float(c[0]), float(c[1]) - 0.3 * span, 0.9 * span)
         cam.far = 20.0 * span
 
     def _gui(self) -> None:  # noqa: C901 - the panel, top to bottom

@@ -1,0 +1,148 @@
+"""``canopy view``: the facility's 3D view in a browser (Viser).
+
+``canopy view --facility FILE_OR_ID [--live | --run RUN_ID | --from T --to T | --twin-days N]
+[--port P] [--host H] [--api URL] [--connect EP] [--listen EP] [--no-block]``
+
+Exactly one data source:
+
+``--twin-days N``
+    simulate the facility with its twin for N days (:func:`viewer.twin_source.frames_from_twin`),
+    no backend needed;
+``--from T --to T``
+    stored telemetry from the backend's HTTP API (``--api``) between two times (ISO 8601, e.g.
+    ``2025-06-01T00:00Z``, or ns since the epoch), via :func:`viewer.client.fetch_frames`;
+``--run RUN_ID``
+    a stored run (a what-if run: if the API gives its two arms, the proposed one is the overlay);
+``--live``
+    the facility's live Zenoh telemetry (:class:`viewer.live.LiveFeed`).
+
+``--no-block`` builds the view, prints its URL and what it loaded, and exits (scripts, checks).
+"""
+
+from __future__ import annotations
+
+import os
+from datetime import datetime, timezone
+from typing import Optional
+
+import typer
+
+__all__ = ["app", "parse_time_ns", "view"]
+
+app = typer.Typer(help="The facility's 3D view in a browser (Viser).", add_completion=False)
+
+DEFAULT_API = "http://127.0.0.1:8000"
+
+
+def parse_time_ns(text: str, *, what: str) -> int:
+    """ns since the epoch from ISO 8601 (naive = UTC) or an integer of ns."""
+    s = text.strip()
+    if s.lstrip("-").isdigit():
+        v = int(s)
+        if v < 0:
+            raise typer.BadParameter(f"{what}: expected a time at or after 1970-01-01T00:00:00Z, found {text!r}")
+        return v
+    try:
+        dt = datetime.fromisoformat(s.replace("Z", "+00:00"))
+    except ValueError:
+        raise typer.BadParameter(f"{what}: expected an ISO 8601 time (2025-06-01T00:00Z) or ns since the "
+                                 f"epoch, found {text!r}") from None
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    return int(round(dt.timestamp() * 1e6)) * 1000
+
+
+def _split_arms(result):
+    """(frames, compare or None) from what :func:`viewer.client.fetch_frames` returned."""
+    from viewer.frames import Frames
+
+    if isinstance(result, Frames):
+        return result, None
+    if isinstance(result, dict) and "current" in result:
+        return result["current"], result.get("proposed")
+    if isinstance(result, (tuple, list)) and len(result) == 2 and all(isinstance(r, Frames) or r is None
+                                                                      for r in result):
+        return result[0], result[1]
+    raise typer.BadParameter(f"--api: expected Frames from viewer.client.fetch_frames, found "
+                             f"{type(result).__name__}")
+
+
+@app.command()
+def view(
+    facility: str = typer.Option(..., "--facility", help="facility TOML file or shipped facility id"),
+    live: bool = typer.Option(False, "--live", help="follow the facility's live Zenoh telemetry"),
+    run: Optional[str] = typer.Option(None, "--run", help="show a stored run (what-if: with its proposed arm)"),
+    start: Optional[str] = typer.Option(None, "--from", help="start time (ISO 8601 or ns)"),
+    end: Optional[str] = typer.Option(None, "--to", help="end time (ISO 8601 or ns), exclusive"),
+    twin_days: Optional[float] = typer.Option(None, "--twin-days", help="simulate N days with the twin (no backend)"),
+    seed: int = typer.Option(0, "--seed", help="weather/sensor seed of --twin-days"),
+    period_s: float = typer.Option(60.0, "--period", help="frame period of --twin-days [s], multiple of 10"),
+    port: int = typer.Option(8080, "--port", help="TCP port of the view (0: any free port)"),
+    host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
+    api: str = typer.Option(None, "--api", help=f"backend URL (default $CANOPY_API_URL, else {DEFAULT_API})"),
+    connect: list[str] = typer.Option(None, "--connect", help="Zenoh endpoint to dial (repeatable, --live)"),
+    listen: list[str] = typer.Option(None, "--listen", help="Zenoh endpoint to listen on (repeatable, --live)"),
+    mode: str = typer.Option("peer", "--mode", help="Zenoh session mode of --live: peer or client"),
+    no_block: bool = typer.Option(False, "--no-block", help="build the view, print its URL and exit"),
+) -> None:
+    """Open the 3D view of a facility: zones coloured by VPD deviation, sensors by quality,
+    equipment by power, alarms as markers; a time slider, play/pause, zone readouts and charts."""
+    from viewer.app import FacilityView, load_facility_spec
+
+    sources = [n for n, on in (("--live", live), ("--run", run is not None),
+                               ("--from/--to", start is not None or end is not None),
+                               ("--twin-days", twin_days is not None)) if on]
+    if len(sources) != 1:
+        raise typer.BadParameter(f"source: expected exactly one of --live, --run, --from/--to, --twin-days; "
+                                 f"found {sources or 'none'}")
+    if not 0 <= port <= 65535:
+        raise typer.BadParameter(f"--port: expected an integer in [0, 65535], found {port}")
+    if mode not in ("peer", "client"):
+        raise typer.BadParameter(f"--mode: expected peer or client, found {mode!r}")
+    fac = load_facility_spec(facility)
+    frames = compare = None
+    if twin_days is not None:
+        if not 0 < twin_days <= 30:
+            raise typer.BadParameter(f"--twin-days: expected in (0, 30] day, found {twin_days}")
+        from viewer.twin_source import frames_from_twin
+
+        typer.echo(f"simulating {fac.id} ({len(fac.zones)} zones) for {twin_days:g} day with the twin ...")
+        frames = frames_from_twin(fac, days=twin_days, seed=seed, period_s=period_s)
+    elif run is not None or start is not None or end is not None:
+        s_ns = e_ns = None
+        if run is None:
+            if start is None or end is None:
+                raise typer.BadParameter(f"--from/--to: expected both, found --from {start!r} --to {end!r}")
+            s_ns, e_ns = parse_time_ns(start, what="--from"), parse_time_ns(end, what="--to")
+            if e_ns <= s_ns:
+                raise typer.BadParameter(f"--to: expected after --from ({start}), found {end}")
+        from viewer.client import fetch_frames  # the backend client (the view itself needs no backend)
+
+        url = api or os.environ.get("CANOPY_API_URL") or DEFAULT_API
+        frames, compare = _split_arms(fetch_frames(url, fac.id, s_ns, e_ns, run=run))
+        if frames.n == 0:
+            raise typer.BadParameter(f"source: expected telemetry for {fac.id} in the window, found none")
+    v = FacilityView(fac, frames, port=port, host=host, compare=compare)
+    feed = None
+    if live:
+        from viewer.live import LiveFeed
+
+        feed = LiveFeed(v, connect=connect or (), listen=listen or (), mode=mode)  # type: ignore[arg-type]
+    what = "live telemetry" if live else f"{frames.n} frames"
+    typer.echo(f"{fac.id}: {len(v.zone_ids)} zones, {v.scene.n_sensors} sensors, {what}; "
+               f"scene built in {v.scene_build_s:.3f} s")
+    typer.echo(f"open {v.url}")
+    if no_block:
+        if feed is not None:
+            feed.close()
+        v.stop()
+        return
+    try:
+        v.block()
+    finally:
+        if feed is not None:
+            feed.close()
+
+
+if __name__ == "__main__":
+    app()
