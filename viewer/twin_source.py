@@ -89,7 +89,8 @@ def frames_from_twin(facility, *, days: float, start_s: float | None = None, see
                      period_s: float = 60.0, sensors: bool = True,
                      progress: Callable[[float], None] | None = None) -> Frames:
     """Simulate ``facility`` for ``days`` [day] from ``start_s`` [s since the epoch; default the
-    last midnight UTC] and return its zone telemetry every ``period_s`` [s] (module docstring).
+    last midnight UTC] and return its zone telemetry every ``period_s`` [s] (module docstring),
+    at ``start_s <= t <= start_s + days * 86400``.
 
     ``sensors=False`` gives the true values (no noise, no faults, no quality flags).
     """
@@ -111,7 +112,8 @@ def frames_from_twin(facility, *, days: float, start_s: float | None = None, see
             progress(k / n_ctrl)
     t_s, truth = twin.truth()
     t_s = np.asarray(t_s, dtype=np.float64)
-    keep = np.flatnonzero((np.rint(t_s - start_s) % period_s == 0) & (t_s >= start_s - 1e-6))
+    keep = np.flatnonzero((np.rint(t_s - start_s) % period_s == 0) & (t_s >= start_s - 1e-6)
+                          & (t_s <= start_s + days * 86_400.0 + 1e-6))
     t_ns = np.rint(t_s[keep] * NS_PER_S).astype(np.int64)
     per_zone = {}
     if sensors:

@@ -1,0 +1,69 @@
+"""The view in a real browser: headless Chromium loads it, the WebGL canvas shows the zones'
+colours (not a blank canvas) and the page logs no console error."""
+
+from __future__ import annotations
+
+import base64
+import io
+import time
+
+import numpy as np
+import pytest
+
+from viewer.app import FacilityView, load_facility_spec
+from viewer.browser import chromium_path, headless_page
+from viewer.frames import Frames
+
+pytestmark = [pytest.mark.browser, pytest.mark.network, pytest.mark.slow,
+              pytest.mark.skipif(chromium_path() is None, reason="no Chromium on this machine")]
+
+
+def _dry_pixels(png: bytes) -> int:
+    """Dry-red pixels in the middle left of an 800 x 500 shot: below the notification (top left),
+    above the axes gizmo (bottom left), left of the control panel (right)."""
+    from PIL import Image
+
+    im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    im = im[160:430, 70:440]
+    r, g, b = im[..., 0], im[..., 1], im[..., 2]
+    return int(((r > 140) & (r - g > 90) & (r - b > 70)).sum())
+
+
+@pytest.mark.timeout(120)
+def test_view_renders_zone_colours_without_console_errors():
+    fac = load_facility_spec("small-indoor-farm")
+    z = [zz.id for zz in fac.zones]
+    t0 = 1_750_000_000 * 10**9
+    fr = Frames(fac.id, np.array([t0, t0 + 60 * 10**9]), z, {"vpd": np.full((2, 3), 1.0)},
+                vpd_target_kpa=np.full((2, 3), 1.0))
+    view = FacilityView(fac, fr, port=0, env_map=False)
+    try:
+        with headless_page(view.url, width=800, height=500, timeout_s=60) as page:
+            page.wait_for_selector("canvas", timeout=60_000)
+            deadline = time.monotonic() + 30
+            while not view.server.get_clients() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert view.server.get_clients(), "the page did not connect to the view's websocket"
+            cdp = page.context.new_cdp_session(page)
+
+            def shot() -> bytes:
+                return base64.b64decode(cdp.send("Page.captureScreenshot", {"format": "png"})["data"])
+
+            time.sleep(1.0)
+            before = _dry_pixels(shot())  # every zone on target: near-white, no dry red
+            # every zone far above target: the dry colour must appear in the canvas
+            dry = Frames(fac.id, np.array([t0]), z, {"vpd": np.full((1, 3), 3.0)},
+                         vpd_target_kpa=np.full((1, 3), 1.0))
+            from viewer.app import _Prepared
+
+            view.scene.update(_Prepared(dry, fac, view.zone_ids).snapshot(0))
+            after = 0
+            deadline = time.monotonic() + 30
+            while after < 500 and time.monotonic() < deadline:
+                time.sleep(0.5)
+                after = _dry_pixels(shot())
+            assert before < 50, before
+            assert after >= 500, after
+            assert page.errors == [], page.errors
+    finally:
+        view.stop()
