@@ -76,7 +76,7 @@ def view(
     end: Optional[str] = typer.Option(None, "--to", help="end time (ISO 8601 or ns), exclusive"),
     twin_days: Optional[float] = typer.Option(None, "--twin-days", help="simulate N days with the twin (no backend)"),
     seed: int = typer.Option(0, "--seed", help="weather/sensor seed of --twin-days"),
-    period_s: float = typer.Option(60.0, "--period", help="frame period of --twin-days [s], multiple of 10"),
+    period_s: float = typer.Option(60.0, "--period", help="frame period of --twin-days in seconds, a multiple of 10"),
     port: int = typer.Option(8080, "--port", help="TCP port of the view (0: any free port)"),
     host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
     api: str = typer.Option(None, "--api", help=f"backend URL (default $CANOPY_API_URL, else {DEFAULT_API})"),
@@ -84,6 +84,8 @@ def view(
     listen: list[str] = typer.Option(None, "--listen", help="Zenoh endpoint to listen on (repeatable, --live)"),
     mode: str = typer.Option("peer", "--mode", help="Zenoh session mode of --live: peer or client"),
     no_block: bool = typer.Option(False, "--no-block", help="build the view, print its URL and exit"),
+    env_map: bool = typer.Option(True, "--env-map/--no-env-map", help="image-based lighting (off: faster on "
+                                 "software WebGL, e.g. a browser without a GPU)"),
 ) -> None:
     """Open the 3D view of a facility: zones coloured by VPD deviation, sensors by quality,
     equipment by power, alarms as markers; a time slider, play/pause, zone readouts and charts."""
@@ -122,7 +124,7 @@ def view(
         frames, compare = _split_arms(fetch_frames(url, fac.id, s_ns, e_ns, run=run))
         if frames.n == 0:
             raise typer.BadParameter(f"source: expected telemetry for {fac.id} in the window, found none")
-    v = FacilityView(fac, frames, port=port, host=host, compare=compare)
+    v = FacilityView(fac, frames, port=port, host=host, compare=compare, env_map=env_map)
     feed = None
     if live:
         from viewer.live import LiveFeed

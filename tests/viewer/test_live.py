@@ -70,3 +70,31 @@ def test_published_sample_is_applied_to_the_scene(free_port, wait_for):
         feed.close()
         pub.close()
         view.stop()
+
+
+def test_edge_agent_telemetry_draws_every_zone(tmp_path, free_port, wait_for):
+    """The real publisher: an edge agent (diurnal source, simulated at 60x) over loopback Zenoh."""
+    import threading
+
+    from twin.edge.cli import build_agent
+
+    fac = load_facility_spec("small-indoor-farm")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    agent = build_agent(fac, buffer_dir=tmp_path / "buf", speed=60.0, listen=[ep], source="diurnal")
+    stop = threading.Event()
+    th = threading.Thread(target=agent.run, kwargs={"duration_s": 20.0, "stop_event": stop}, daemon=True)
+    th.start()
+    view = FacilityView(fac, None, port=0)
+    feed = None
+    try:
+        feed = LiveFeed(view, connect=[ep])
+        assert wait_for(lambda: len(feed.last_applied_seq) == 3, 15.0), (feed.applied, dict(feed.rejected))
+        assert not feed.rejected
+        assert np.isfinite(feed.values["vpd"]).all()
+        assert not (view.scene.zone_colors == NO_DATA_COLOR).all(axis=1).any()  # every zone drawn
+    finally:
+        stop.set()
+        th.join(timeout=10)
+        if feed is not None:
+            feed.close()
+        view.stop()
