@@ -18,7 +18,9 @@ is called with each new zone state.
 from __future__ import annotations
 
 import collections
+import contextlib
 import os
+import sys
 import threading
 import time
 from datetime import datetime, timezone
@@ -32,7 +34,7 @@ from viewer.frames import Frames
 from viewer.scene3d import FacilityScene, Snapshot, legend_html
 from viewer.targets import ALARM_WINDOW_S, vpd_target_kpa, zone_vpd_kpa
 
-__all__ = ["FacilityView", "load_facility_spec", "DEFAULT_UNITS"]
+__all__ = ["FacilityView", "load_facility_spec", "quiet_stdout", "DEFAULT_UNITS"]
 
 #: Units shown when a Frames carries none for a quantity (Table I units, ``docs/telemetry.md``).
 DEFAULT_UNITS = {"air_t": "°C", "air_rh": "%", "vpd": "kPa", "co2": "ppm", "ppfd": "µmol/m²/s",
@@ -42,6 +44,12 @@ _READOUTS = [("air_t", "T"), ("air_rh", "RH"), ("vpd", "VPD"), ("co2", "CO2"), (
 _PLOTS = [("air_t", "Air temperature"), ("air_rh", "Relative humidity"), ("vpd", "VPD"),
           ("co2", "CO2")]
 _LIVE_HISTORY = 3600
+
+
+def quiet_stdout():
+    """Send what viser prints (its start banner, "Server stopped") to stderr, so that stdout stays
+    the command's own output (``--json``)."""
+    return contextlib.redirect_stdout(sys.stderr)
 
 
 def load_facility_spec(facility: Any):
@@ -140,8 +148,9 @@ class FacilityView:
             if fr is not None and fr.n == 0:
                 raise ValueError(f"{name}: expected at least one frame, found none")
         t0 = time.perf_counter()
-        self.server = viser.ViserServer(host=host, port=port, label=f"Canopy: {self.facility.id}",
-                                        verbose=False)
+        with quiet_stdout():
+            self.server = viser.ViserServer(host=host, port=port, label=f"Canopy: {self.facility.id}",
+                                            verbose=False)
         self.server.scene.configure_default_lights(cast_shadow=False)
         if not env_map:
             self.server.scene.configure_environment_map(None)
@@ -398,7 +407,8 @@ class FacilityView:
         self._stop.set()
         self._playing.clear()
         self._player.join(timeout=2.0)
-        self.server.stop()
+        with quiet_stdout():
+            self.server.stop()
 
     def block(self) -> None:
         """Serve until interrupted (Ctrl-C)."""

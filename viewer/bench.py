@@ -15,6 +15,9 @@ Figures
     the live view (:class:`viewer.live.LiveFeed`) decodes, aggregates and applies them to the
     scene; each latency is from the put's publish time to the return of the scene update that
     drew it.
+``live_apply_p50_ms``, ``live_apply_p99_ms``
+    Wall time of one applier pass (aggregate the samples that arrived, recolour the scene); the
+    rest of a latency is transport and waiting for the CPU.
 ``browser_client``
     Whether a headless Chromium was connected to the view during the live run (the updates were
     then also sent to a real client); ``--no-browser`` or no Chromium: false.
@@ -95,6 +98,8 @@ def _live_run(view, fac, *, samples: int, rate: float) -> dict:
                 "live_update_p50_ms": float(np.percentile(lat, 50)),
                 "live_update_p99_ms": float(np.percentile(lat, 99)),
                 "live_update_max_ms": float(lat.max()),
+                "live_apply_p50_ms": float(np.percentile(np.array(feed.apply_ms), 50)),
+                "live_apply_p99_ms": float(np.percentile(np.array(feed.apply_ms), 99)),
                 "live_scene_updates": int(view.updates)}
     finally:
         feed.close()
@@ -106,7 +111,7 @@ def run_benchmark(*, facility: Path = DEFAULT_FACILITY, builds: int = 5, samples
     """Measure the figures of the module docstring; returns them as a dict."""
     import viser
 
-    from viewer.app import FacilityView, load_facility_spec
+    from viewer.app import FacilityView, load_facility_spec, quiet_stdout
     from viewer.browser import chromium_path, headless_page
     from viewer.scene3d import FacilityScene
     from viewer.twin_source import zone_frames
@@ -115,7 +120,8 @@ def run_benchmark(*, facility: Path = DEFAULT_FACILITY, builds: int = 5, samples
         raise typer.BadParameter(f"expected --builds >= 1, --samples >= 200, --rate in (0, 1000]; found "
                                  f"{builds}, {samples}, {rate}")
     fac = load_facility_spec(facility)
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    with quiet_stdout():
+        server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     times = []
     try:
         for k in range(builds):
@@ -124,7 +130,8 @@ def run_benchmark(*, facility: Path = DEFAULT_FACILITY, builds: int = 5, samples
             times.append(time.perf_counter() - t0)
             sc.remove()
     finally:
-        server.stop()
+        with quiet_stdout():
+            server.stop()
     fig: dict = {"facility": fac.id, "zones": len(fac.zones), "scene_build_s": statistics.median(times)}
     view = FacilityView(fac, None, port=_free_port(), env_map=False)
     try:
@@ -148,7 +155,7 @@ def run_benchmark(*, facility: Path = DEFAULT_FACILITY, builds: int = 5, samples
         fig["scene_update_ms"] = 1e3 * statistics.median(ut)
         fig["browser_client"] = False
         if browser and chromium_path() is not None:
-            with headless_page(view.url, width=640, height=400) as page:
+            with headless_page(view.url, width=480, height=300) as page:
                 page.wait_for_selector("canvas", timeout=30_000)
                 deadline = time.monotonic() + 30.0
                 while not view.server.get_clients() and time.monotonic() < deadline:

@@ -16,7 +16,8 @@ and to ``canopy/<facility>/alarm``, and keeps the facility's current zone state:
 
 The time from a put (the publish wall time in its attachment, ``docs/edge.md``) to the return of
 that scene update is recorded per sample in :attr:`LiveFeed.latencies_ms` (``canopy bench viewer``
-reports its p50/p99).
+reports its p50/p99), the wall time of each applier pass (aggregate + scene update) in
+:attr:`LiveFeed.apply_ms`.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class LiveFeed:
         self.applied = 0
         self.rejected: collections.Counter[str] = collections.Counter()
         self.latencies_ms: collections.deque[float] = collections.deque(maxlen=100_000)
+        self.apply_ms: collections.deque[float] = collections.deque(maxlen=100_000)
         self.last_applied_seq: dict[str, int] = {}
         self._pending: list[tuple[int, object, int]] = []
         self._plock = threading.Lock()
@@ -160,6 +162,7 @@ class LiveFeed:
                     log.exception("live view: applying %d samples failed", len(batch))
 
     def _apply(self, batch) -> None:
+        t_start = time.perf_counter()
         zones = self.zone_ids
         for zi, smp, _ in batch:
             if zi < 0:
@@ -187,6 +190,7 @@ class LiveFeed:
                         power_peak_w=self.peak.copy(), alarm_zones=[z for _, z in self.alarms])
         self.view.apply_live(snap)
         done = time.time_ns()
+        self.apply_ms.append(1e3 * (time.perf_counter() - t_start))
         for zi, _, pub in batch:
             if zi >= 0 and pub >= 0:
                 self.latencies_ms.append((done - pub) / 1e6)

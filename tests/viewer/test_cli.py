@@ -14,6 +14,7 @@ pytestmark = pytest.mark.network
 runner = CliRunner()
 
 
+@pytest.mark.slow  # ~5 s alone: imports the twin physics stack and simulates 15 min
 def test_view_twin_days_no_block():
     r = runner.invoke(app, ["--facility", "small-indoor-farm", "--twin-days", "0.01", "--port", "0", "--no-block"])
     assert r.exit_code == 0, r.output
