@@ -147,6 +147,12 @@ class FacilityView:
         for name, fr in (("frames", frames), ("compare", compare)):
             if fr is not None and fr.n == 0:
                 raise ValueError(f"{name}: expected at least one frame, found none")
+            if fr is not None and fr.facility_id != self.facility.id:
+                raise ValueError(f"{name}: expected telemetry of facility {self.facility.id!r}, found "
+                                 f"{fr.facility_id!r}")
+            if fr is not None and not set(fr.zone_ids) & {z.id for z in self.facility.zones}:
+                raise ValueError(f"{name}: expected columns of the facility's zones "
+                                 f"{[z.id for z in self.facility.zones]}, found {fr.zone_ids}")
         t0 = time.perf_counter()
         with quiet_stdout():
             self.server = viser.ViserServer(host=host, port=port, label=f"Canopy: {self.facility.id}",

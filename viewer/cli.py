@@ -118,7 +118,11 @@ def view(
             s_ns, e_ns = parse_time_ns(start, what="--from"), parse_time_ns(end, what="--to")
             if e_ns <= s_ns:
                 raise typer.BadParameter(f"--to: expected after --from ({start}), found {end}")
-        from viewer.client import fetch_frames  # the backend client (the view itself needs no backend)
+        try:
+            from viewer.client import fetch_frames  # the backend client (the view itself needs no backend)
+        except ImportError as exc:
+            raise typer.BadParameter(f"source: --from/--to and --run read the backend through viewer.client, "
+                                     f"which is not available here ({exc}); use --twin-days or --live") from None
 
         url = api or os.environ.get("CANOPY_API_URL") or DEFAULT_API
         frames, compare = _split_arms(fetch_frames(url, fac.id, s_ns, e_ns, run=run))

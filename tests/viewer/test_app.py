@@ -97,5 +97,11 @@ def test_frames_of_other_zones_and_bad_input(fac):
         v.stop()
     with pytest.raises(ValueError, match=r"port: expected an integer in \[0, 65535\], found 70000"):
         FacilityView(fac, fr, port=70000)
+    other = Frames("elsewhere-farm", np.array([T0]), [z[0]], {"vpd": np.array([[1.0]])})
+    with pytest.raises(ValueError, match="frames: expected telemetry of facility 'small-indoor-farm', found 'elsewhere-farm'"):
+        FacilityView(fac, other, port=0)
+    alien = Frames(fac.id, np.array([T0]), ["x1"], {"vpd": np.array([[1.0]])})
+    with pytest.raises(ValueError, match="compare: expected columns of the facility's zones"):
+        FacilityView(fac, fr, port=0, compare=alien)
     with pytest.raises(SpecError, match="facility: expected a facility TOML file or one of the shipped ids"):
         load_facility_spec("no-such-facility")

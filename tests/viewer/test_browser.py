@@ -18,15 +18,21 @@ pytestmark = [pytest.mark.browser, pytest.mark.network, pytest.mark.slow,
               pytest.mark.skipif(chromium_path() is None, reason="no Chromium on this machine")]
 
 
-def _dry_pixels(png: bytes) -> int:
-    """Dry-red pixels in the middle left of an 800 x 500 shot: below the notification (top left),
-    above the axes gizmo (bottom left), left of the control panel (right)."""
+Y0, Y1, X0, X1 = 160, 430, 70, 440  # below the notification (top left), above the axes gizmo
+# (bottom left), left of the control panel (right) of an 800 x 500 shot
+
+
+def _dry_mask(png: bytes) -> np.ndarray:
+    """Dry-red pixels of the middle left of a shot."""
     from PIL import Image
 
-    im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    im = im[160:430, 70:440]
+    im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[Y0:Y1, X0:X1]
     r, g, b = im[..., 0], im[..., 1], im[..., 2]
-    return int(((r > 140) & (r - g > 90) & (r - b > 70)).sum())
+    return (r > 140) & (r - g > 90) & (r - b > 70)
+
+
+def _dry_pixels(png: bytes) -> int:
+    return int(_dry_mask(png).sum())
 
 
 @pytest.mark.timeout(120)
@@ -51,19 +57,28 @@ def test_view_renders_zone_colours_without_console_errors():
 
             time.sleep(1.0)
             before = _dry_pixels(shot())  # every zone on target: near-white, no dry red
-            # every zone far above target: the dry colour must appear in the canvas
-            dry = Frames(fac.id, np.array([t0]), z, {"vpd": np.full((1, 3), 3.0)},
+            # the first zone far above target: the dry colour must appear in the canvas
+            dry = Frames(fac.id, np.array([t0]), z, {"vpd": np.array([[3.0, 1.0, 1.0]])},
                          vpd_target_kpa=np.full((1, 3), 1.0))
             from viewer.app import _Prepared
 
             view.scene.update(_Prepared(dry, fac, view.zone_ids).snapshot(0))
             after = 0
             deadline = time.monotonic() + 30
-            while after < 500 and time.monotonic() < deadline:
+            while after < 150 and time.monotonic() < deadline:
                 time.sleep(0.5)
-                after = _dry_pixels(shot())
+                png = shot()
+                after = _dry_pixels(png)
             assert before < 50, before
-            assert after >= 500, after
+            assert after >= 150, after
+            # clicking the red zone in the canvas selects it (click ray -> zone box)
+            ys, xs = np.nonzero(_dry_mask(png))
+            page.mouse.click(int(np.median(xs)) + X0, int(np.median(ys)) + Y0)
+            deadline = time.monotonic() + 15
+            while view.selected is None and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert view.selected == z[0]
+            assert f"Zone {z[0]}" in view.readout.content
             assert page.errors == [], page.errors
     finally:
         view.stop()
