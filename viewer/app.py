@@ -91,10 +91,13 @@ class _Prepared:
         self.quality = {q: re(a, 0) for q, a in frames.quality.items()}
         if "vpd" not in self.values and "air_t" in self.values and "air_rh" in self.values:
             self.values["vpd"] = zone_vpd_kpa(self.values["air_t"], self.values["air_rh"])
+        # the source's target where it has one, else the spec's (viewer.targets)
+        derived = vpd_target_kpa(facility, frames.t_ns)
         if frames.vpd_target_kpa is not None:
-            self.target = re(frames.vpd_target_kpa, np.nan)
+            given = re(frames.vpd_target_kpa, np.nan)
+            self.target = np.where(np.isnan(given), derived, given)
         else:
-            self.target = vpd_target_kpa(facility, frames.t_ns, self.values.get("ppfd"))
+            self.target = derived
         pw = self.values.get("power")
         with np.errstate(all="ignore"):
             self.peak = (np.nanmax(np.where(np.isfinite(pw), pw, -np.inf), axis=0) if pw is not None and n

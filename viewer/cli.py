@@ -12,7 +12,8 @@ Exactly one data source:
     stored telemetry from the backend's HTTP API (``--api``) between two times (ISO 8601, e.g.
     ``2025-06-01T00:00Z``, or ns since the epoch), via :func:`viewer.client.fetch_frames`;
 ``--run RUN_ID``
-    a stored run (a what-if run: if the API gives its two arms, the proposed one is the overlay);
+    a stored simulated run (its whole time axis, or ``--from/--to`` of it); if the API gives two
+    arms (a what-if run: current, proposed), the proposed one is the overlay;
 ``--live``
     the facility's live Zenoh telemetry (:class:`viewer.live.LiveFeed`).
 
@@ -32,6 +33,8 @@ __all__ = ["app", "parse_time_ns", "view"]
 app = typer.Typer(help="The facility's 3D view in a browser (Viser).", add_completion=False)
 
 DEFAULT_API = "http://127.0.0.1:8000"
+#: End of the window of ``--run`` without ``--from/--to``: 2100-01-01T00:00Z [ns].
+RUN_WINDOW_END_NS = 4_102_444_800 * 10**9
 
 
 def parse_time_ns(text: str, *, what: str) -> int:
@@ -92,7 +95,7 @@ def view(
     from viewer.app import FacilityView, load_facility_spec
 
     sources = [n for n, on in (("--live", live), ("--run", run is not None),
-                               ("--from/--to", start is not None or end is not None),
+                               ("--from/--to", (start is not None or end is not None) and run is None),
                                ("--twin-days", twin_days is not None)) if on]
     if len(sources) != 1:
         raise typer.BadParameter(f"source: expected exactly one of --live, --run, --from/--to, --twin-days; "
@@ -111,8 +114,9 @@ def view(
         typer.echo(f"simulating {fac.id} ({len(fac.zones)} zones) for {twin_days:g} day with the twin ...")
         frames = frames_from_twin(fac, days=twin_days, seed=seed, period_s=period_s)
     elif run is not None or start is not None or end is not None:
-        s_ns = e_ns = None
-        if run is None:
+        if run is not None and start is None and end is None:
+            s_ns, e_ns = 0, RUN_WINDOW_END_NS  # a run's whole (simulated) time axis
+        else:
             if start is None or end is None:
                 raise typer.BadParameter(f"--from/--to: expected both, found --from {start!r} --to {end!r}")
             s_ns, e_ns = parse_time_ns(start, what="--from"), parse_time_ns(end, what="--to")
@@ -125,7 +129,7 @@ def view(
                                      f"which is not available here ({exc}); use --twin-days or --live") from None
 
         url = api or os.environ.get("CANOPY_API_URL") or DEFAULT_API
-        frames, compare = _split_arms(fetch_frames(url, fac.id, s_ns, e_ns, run=run))
+        frames, compare = _split_arms(fetch_frames(url, fac.id, s_ns, e_ns, run=run, spec=fac))
         if frames.n == 0:
             raise typer.BadParameter(f"source: expected telemetry for {fac.id} in the window, found none")
     v = FacilityView(fac, frames, port=port, host=host, compare=compare, env_map=env_map)

@@ -79,6 +79,7 @@ class LiveFeed:
         self.quality = {q: np.zeros(nz, dtype=np.uint8) for q in quantities}
         self.peak = np.full(nz, np.nan)
         self.t_ns = 0
+        self.cycle_start_ns: int | None = None  # day 0 of the crop cycles: the first sample's time
         self.alarms: list[tuple[int, str | None]] = []
         self.received = 0
         self.applied = 0
@@ -180,9 +181,9 @@ class LiveFeed:
                 self.peak[zi] = np.fmax(self.peak[zi], vals["power"][0])
             self.t_ns = max(self.t_ns, int(smp.t_ns))
             self.last_applied_seq[z] = int(smp.sequence)
-        ppfd = self.values.get("ppfd")
-        target = vpd_target_kpa(self.view.facility, np.array([self.t_ns]),
-                                None if ppfd is None else ppfd[None, :], cycle_start_ns=0)[0]
+        if self.cycle_start_ns is None:
+            self.cycle_start_ns = self.t_ns
+        target = vpd_target_kpa(self.view.facility, np.array([self.t_ns]), cycle_start_ns=self.cycle_start_ns)[0]
         win = int(ALARM_WINDOW_S * 1e9)
         self.alarms = [(t, z) for t, z in self.alarms if t > self.t_ns - win]
         snap = Snapshot(t_ns=self.t_ns, values={q: a.copy() for q, a in self.values.items()},

@@ -1,33 +1,35 @@
-"""The VPD target the zone colours are measured against, and Frames -> :class:`Snapshot`.
+"""The VPD target the zone colours are measured against.
 
-A source that knows the target (the twin run, the backend) puts it in
-:attr:`viewer.frames.Frames.vpd_target_kpa`; otherwise :func:`vpd_target_kpa` derives it from the
-facility spec:
+A source that knows the target puts it in :attr:`viewer.frames.Frames.vpd_target_kpa`; otherwise
+:func:`vpd_target_kpa` derives it from the facility spec the way the twin's recipe runtime does
+(:class:`twin.control.recipe_runtime.RecipeRuntime`):
 
-* a zone with a ``recipe`` takes its stage's ``vpd_day_kpa`` while its lights are on and
-  ``vpd_night_kpa`` otherwise; "lights on" is read from the data: the zone's mean PPFD above
-  :data:`LIGHTS_ON_PPFD` (without PPFD data, day is assumed). The stage is the recipe's stage at the
-  number of days since ``cycle_start_ns`` (default the first frame): the spec carries no planting date.
-* a zone with a climate band (``setpoints``) with an RH band takes the VPD at the band's middle
+* a zone with a ``recipe``: the day of its crop cycle is ``crop.day_at_start`` plus the days since
+  ``cycle_start_ns`` (default the first time asked for), modulo the recipe's cycle; that day's
+  stage gives ``vpd_day_kpa`` during the light period (``photoperiod_h`` from
+  :data:`LIGHTS_ON_LOCAL_H` local time in the facility's time zone, the controllers' default) and
+  ``vpd_night_kpa`` outside it. Rule adjustments are not applied (they depend on the live state).
+* a zone with a climate band (``setpoints``) with an RH band: the VPD at the band's middle
   temperature and middle RH (paper eq. (eq:vpd), :func:`twin.psychro.vpd_air_kpa`).
 * any other zone: NaN (drawn grey: no target).
 """
 
 from __future__ import annotations
 
+from datetime import datetime, timezone
+
 import numpy as np
 from numpy.typing import NDArray
 
 from twin.psychro import vpd_air_kpa
 
-__all__ = ["ALARM_WINDOW_S", "LIGHTS_ON_PPFD", "vpd_target_kpa", "zone_vpd_kpa"]
+__all__ = ["ALARM_WINDOW_S", "LIGHTS_ON_LOCAL_H", "local_hours", "vpd_target_kpa", "zone_vpd_kpa"]
 
-#: PPFD above which a zone counts as lit [µmol m⁻² s⁻¹] (ours: well above moonlight/leakage,
-#: well below any grow light).
-LIGHTS_ON_PPFD = 5.0
+#: Local clock hour the light period starts [h]: the default of the twin's controllers
+#: (:class:`twin.control.policies` ``lights_on_local_h``).
+LIGHTS_ON_LOCAL_H = 19.0
 #: How long an alarm marker stays shown after the alarm's time [s].
 ALARM_WINDOW_S = 3600.0
-_NS_PER_DAY = 86_400 * 10**9
 
 
 def zone_vpd_kpa(air_t_c: NDArray[np.float64], air_rh_pct: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -42,25 +44,43 @@ def zone_vpd_kpa(air_t_c: NDArray[np.float64], air_rh_pct: NDArray[np.float64]) 
     return out
 
 
-def vpd_target_kpa(facility, t_ns: NDArray[np.int64], ppfd: NDArray[np.float64] | None, *,
-                   cycle_start_ns: int | None = None) -> NDArray[np.float64]:
-    """VPD target [kPa] per time (n,) and zone of ``facility`` (rules in the module docstring),
-    shape (n, n_zones); ``ppfd`` (n, n_zones) [µmol m⁻² s⁻¹] or None."""
+def local_hours(t_ns: NDArray[np.int64], time_zone: str) -> NDArray[np.float64]:
+    """Local clock hour [h] in the IANA zone ``time_zone`` of each time [ns since the epoch]
+    (the UTC offset looked up once per distinct UTC hour)."""
+    from zoneinfo import ZoneInfo
+
     t = np.asarray(t_ns, dtype=np.int64)
-    n, zones = t.shape[0], facility.zones
-    out = np.full((n, len(zones)), np.nan)
-    t0 = int(t[0]) if cycle_start_ns is None and n else int(cycle_start_ns or 0)
-    day_no = (t - t0) / _NS_PER_DAY
+    if t.size == 0:
+        return np.zeros(0)
+    tz = ZoneInfo(time_zone)
+    hours = t // (3600 * 10**9)
+    uniq, inv = np.unique(hours, return_inverse=True)
+    off = np.array([datetime.fromtimestamp(int(h) * 3600, tz=timezone.utc).astimezone(tz).utcoffset().total_seconds()
+                    for h in uniq])
+    return np.mod((t / 1e9 + off[inv.ravel()]) / 3600.0, 24.0)
+
+
+def vpd_target_kpa(facility, t_ns: NDArray[np.int64], *, cycle_start_ns: int | None = None,
+                   lights_on_local_h: float = LIGHTS_ON_LOCAL_H) -> NDArray[np.float64]:
+    """VPD target [kPa] per time (n,) and zone of ``facility`` (rules in the module docstring),
+    shape (n, n_zones)."""
+    t = np.asarray(t_ns, dtype=np.int64).ravel()
+    zones = facility.zones
+    out = np.full((t.size, len(zones)), np.nan)
+    if t.size == 0:
+        return out
+    t0 = int(t[0]) if cycle_start_ns is None else int(cycle_start_ns)
+    elapsed_d = (t - t0) / 86_400e9
+    since_on = np.mod(local_hours(t, facility.location.time_zone) - lights_on_local_h, 24.0)
     for j, z in enumerate(zones):
         if z.recipe and z.recipe in facility.recipes:
             rec = facility.recipes[z.recipe]
-            lit = np.ones(n, dtype=bool) if ppfd is None else ~(ppfd[:, j] <= LIGHTS_ON_PPFD)
-            day_v = np.empty(n)
-            night_v = np.empty(n)
-            for k, d in enumerate(day_no):
-                st = rec.stage_at(float(d))
-                day_v[k], night_v[k] = st.vpd_day_kpa, st.vpd_night_kpa
-            out[:, j] = np.where(lit, day_v, night_v)
+            day0 = z.crop.day_at_start if z.crop is not None else 0.0
+            day = np.mod(day0 + elapsed_d, rec.cycle_days)
+            ends = np.cumsum([st.duration_days for st in rec.stages])
+            k = np.minimum(np.searchsorted(ends, day, side="right"), len(rec.stages) - 1)
+            pick = lambda name: np.array([getattr(st, name) for st in rec.stages])[k]  # noqa: E731
+            out[:, j] = np.where(since_on < pick("photoperiod_h"), pick("vpd_day_kpa"), pick("vpd_night_kpa"))
         elif z.setpoints is not None and z.setpoints.rh_min_pct is not None and z.setpoints.rh_max_pct is not None:
             sp = z.setpoints
             out[:, j] = zone_vpd_kpa(0.5 * (sp.t_min_c + sp.t_max_c), 0.5 * (sp.rh_min_pct + sp.rh_max_pct))

@@ -57,7 +57,8 @@ def aggregate(values: NDArray[np.float64], quality: NDArray[np.uint8] | None,
 
 
 def zone_frames(facility, t_ns: NDArray[np.int64], per_zone: Mapping[str, tuple[NDArray, NDArray | None]],
-                *, units: Mapping[str, str] | None = None, alarms: Sequence[AlarmMark] = ()) -> Frames:
+                *, units: Mapping[str, str] | None = None, alarms: Sequence[AlarmMark] = (),
+                cycle_start_ns: int | None = None) -> Frames:
     """A :class:`Frames` from each zone's point values and flags (``per_zone[zone] = (values (n,
     n_points), quality or None)``, columns in the zone's :meth:`~twin.spec.Zone.sensor_points` order)."""
     zone_ids = [z.id for z in facility.zones]
@@ -80,7 +81,7 @@ def zone_frames(facility, t_ns: NDArray[np.int64], per_zone: Mapping[str, tuple[
     if "air_t" in values and "air_rh" in values:
         values["vpd"] = zone_vpd_kpa(values["air_t"], values["air_rh"])
         unit_of["vpd"] = "kPa"
-    target = vpd_target_kpa(facility, t_ns, values.get("ppfd"))
+    target = vpd_target_kpa(facility, t_ns, cycle_start_ns=cycle_start_ns)
     return Frames(facility_id=facility.id, t_ns=t_ns, zone_ids=zone_ids, values=values, units=unit_of,
                   quality=quality, points=points, vpd_target_kpa=target, alarms=list(alarms))
 
@@ -95,7 +96,7 @@ def frames_from_twin(facility, *, days: float, start_s: float | None = None, see
     ``sensors=False`` gives the true values (no noise, no faults, no quality flags).
     """
     from twin.errors import SpecError
-    from twin.sim.controlled import RECORD_EVERY_S, ControlledTwin
+    from twin.sim.controlled import CONTROL_PERIOD_S, RECORD_EVERY_S, ControlledTwin
 
     if not 0 < days <= 30:
         raise SpecError(f"twin_days: expected in (0, 30] day, found {days}")
@@ -129,4 +130,6 @@ def frames_from_twin(facility, *, days: float, start_s: float | None = None, see
             per_zone[z.id] = sim.read(t_ns, true)
         else:
             per_zone[z.id] = (true, None)
-    return zone_frames(facility, t_ns, per_zone)
+    # the controller's crop-cycle clock starts with the episode, one control period before start_s
+    return zone_frames(facility, t_ns, per_zone,
+                       cycle_start_ns=int(round((start_s - CONTROL_PERIOD_S) * NS_PER_S)))
