@@ -33,6 +33,8 @@ __all__ = ["app", "parse_time_ns", "view"]
 app = typer.Typer(help="The facility's 3D view in a browser (Viser).", add_completion=False)
 
 DEFAULT_API = "http://127.0.0.1:8000"
+#: Zenoh endpoint of ``--live`` without ``--connect``/``--listen``: the local router, as ``canopy edge run``.
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 #: End of the window of ``--run`` without ``--from/--to``: 2100-01-01T00:00Z [ns].
 RUN_WINDOW_END_NS = 4_102_444_800 * 10**9
 
@@ -83,7 +85,7 @@ def view(
     port: int = typer.Option(8080, "--port", help="TCP port of the view (0: any free port)"),
     host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
     api: str = typer.Option(None, "--api", help=f"backend URL (default $CANOPY_API_URL, else {DEFAULT_API})"),
-    connect: list[str] = typer.Option(None, "--connect", help="Zenoh endpoint to dial (repeatable, --live)"),
+    connect: list[str] = typer.Option(None, "--connect", help="Zenoh endpoint to dial (repeatable, --live; default tcp/127.0.0.1:7447 when no --listen)"),
     listen: list[str] = typer.Option(None, "--listen", help="Zenoh endpoint to listen on (repeatable, --live)"),
     mode: str = typer.Option("peer", "--mode", help="Zenoh session mode of --live: peer or client"),
     no_block: bool = typer.Option(False, "--no-block", help="build the view, print its URL and exit"),
@@ -137,7 +139,9 @@ def view(
     if live:
         from viewer.live import LiveFeed
 
-        feed = LiveFeed(v, connect=connect or (), listen=listen or (), mode=mode)  # type: ignore[arg-type]
+        if not connect and not listen:
+            connect = [DEFAULT_CONNECT]  # the router edges and live workers meet at (docs/edge.md)
+        feed = LiveFeed(v, connect=connect, listen=listen or (), mode=mode)  # type: ignore[arg-type]
     what = "live telemetry" if live else f"{frames.n} frames"
     typer.echo(f"{fac.id}: {len(v.zone_ids)} zones, {v.scene.n_sensors} sensors, {what}; "
                f"scene built in {v.scene_build_s:.3f} s")
