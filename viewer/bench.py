@@ -20,7 +20,7 @@ Figures
     rest of a latency is transport and waiting for the CPU.
 ``browser_client``
     Whether a headless Chromium was connected to the view during the live run (the updates were
-    then also sent to a real client); ``--no-browser`` or no Chromium: false.
+    then also sent to a real client); ``--no-browser``, no Chromium or no Playwright: false.
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def run_benchmark(*, facility: Path = DEFAULT_FACILITY, builds: int = 5, samples
     import viser
 
     from viewer.app import FacilityView, load_facility_spec, quiet_stdout
-    from viewer.browser import chromium_path, headless_page
+    from viewer.browser import browser_available, headless_page
     from viewer.scene3d import FacilityScene
     from viewer.twin_source import zone_frames
 
@@ -154,7 +154,7 @@ def run_benchmark(*, facility: Path = DEFAULT_FACILITY, builds: int = 5, samples
             ut.append(time.perf_counter() - t0)
         fig["scene_update_ms"] = 1e3 * statistics.median(ut)
         fig["browser_client"] = False
-        if browser and chromium_path() is not None:
+        if browser and browser_available():
             with headless_page(view.url, width=480, height=300) as page:
                 page.wait_for_selector("canvas", timeout=30_000)
                 deadline = time.monotonic() + 30.0

@@ -11,7 +11,7 @@ import os
 import shutil
 from typing import Iterator
 
-__all__ = ["CHROMIUM_ARGS", "chromium_path", "headless_page"]
+__all__ = ["CHROMIUM_ARGS", "browser_available", "chromium_path", "headless_page"]
 
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -23,6 +23,13 @@ CHROMIUM_ARGS = [
 def chromium_path() -> str | None:
     """The Chromium executable, or None when there is none."""
     return os.environ.get("CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def browser_available() -> bool:
+    """Whether a headless page can be opened: Chromium found and Playwright (a test extra) installed."""
+    import importlib.util
+
+    return chromium_path() is not None and importlib.util.find_spec("playwright") is not None
 
 
 @contextlib.contextmanager

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from viewer.app import FacilityView, load_facility_spec
-from viewer.browser import chromium_path, headless_page
+from viewer.browser import browser_available, headless_page
 from viewer.frames import Frames
 
 pytestmark = [pytest.mark.browser, pytest.mark.network, pytest.mark.slow,
-              pytest.mark.skipif(chromium_path() is None, reason="no Chromium on this machine")]
+              pytest.mark.skipif(not browser_available(), reason="no Chromium or no Playwright here")]
 
 
 Y0, Y1, X0, X1 = 160, 430, 70, 440  # below the notification (top left), above the axes gizmo
