@@ -175,6 +175,7 @@ class FacilityView:
         self._live_t: collections.deque = collections.deque(maxlen=_LIVE_HISTORY)
         self._live_v: collections.deque = collections.deque(maxlen=_LIVE_HISTORY)
         self._last_plot = 0.0
+        self._syncing = False
         self.data = None if frames is None else _Prepared(frames, self.facility, self.zone_ids)
         self.compare = None if compare is None else _Prepared(compare, self.facility, self.zone_ids)
         self.whatif: FacilityScene | None = None
@@ -200,8 +201,10 @@ class FacilityView:
         span = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
         cam = self.server.initial_camera
         cam.up = (0.0, 0.0, 1.0)
-        cam.look_at = (float(c[0]), float(c[1]), 0.0)
-        cam.position = (float(c[0]), float(c[1]) - 0.3 * span, 0.9 * span)
+        # from the south, ~65 degrees up, the facility a little left of centre (the panel is right)
+        x = float(c[0]) + 0.12 * span
+        cam.look_at = (x, float(c[1]), 0.0)
+        cam.position = (x, float(c[1]) - 0.27 * span, 0.6 * span)
         cam.far = 20.0 * span
 
     def _gui(self) -> None:  # noqa: C901 - the panel, top to bottom
@@ -217,7 +220,8 @@ class FacilityView:
 
         @self.slider.on_update
         def _(_event) -> None:
-            self.show_frame(int(self.slider.value))
+            if not self._syncing:
+                self.show_frame(int(self.slider.value))
 
         @self.play.on_click
         def _(_event) -> None:
@@ -275,12 +279,18 @@ class FacilityView:
 
     # ------------------------------------------------------------------ drawing
     def show_frame(self, i: int) -> None:
-        """Draw frame ``i`` of the frames (clamped to the range)."""
+        """Draw frame ``i`` of the frames (clamped to the range); the slider follows."""
         if self.data is None:
             raise RuntimeError("show_frame: this view has no frames (a live view)")
         with self._lock:
             i = int(np.clip(i, 0, self.data.frames.n - 1))
             self.index = i
+            if int(self.slider.value) != i:  # its callback then finds the frame drawn
+                self._syncing = True
+                try:
+                    self.slider.value = i
+                finally:
+                    self._syncing = False
             snap = self.data.snapshot(i)
             self._draw(snap)
             self.clock.content = f"{_fmt_time(snap.t_ns)} (frame {i + 1} of {self.data.frames.n})"

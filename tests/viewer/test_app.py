@@ -49,6 +49,8 @@ def test_slider_scrubs_frames_and_readouts_have_units(fac, wait_for):
         assert "T: 24.50 degC" in text and "CO2: 900 ppm" in text
         assert v.plots["vpd"].visible and list(v.plots["vpd"].data[1]) == [1.0, 0.2, 1.0]
         assert not v.plots["air_rh"].visible  # no RH in these frames
+        v.show_frame(0)  # drawn from code: the slider follows
+        assert v.slider.value == 0 and (v.scene.zone_colors == NEUTRAL_COLOR).all()
         v.set_playing(True)
         assert wait_for(lambda: v.index == 2, 5.0)
         v.set_playing(False)
