@@ -141,11 +141,15 @@ class LiveFeed:
             msg = json.loads(sample.payload.to_bytes())
             alarm = msg["alarm"]
             zone = alarm.get("zone_id")
+            t = alarm.get("start_ns")
+            if t is None:
+                t = ((alarm.get("evidence") or {}).get("window") or {}).get("start_ns")
+            t = None if t is None else int(t)
         except (ValueError, KeyError, TypeError, AttributeError) as exc:
             self._reject("alarm", f"expected JSON {{event, alarm: {{zone_id, ...}}}}, found an error: {exc}")
             return
         with self._plock:
-            self._pending.append((-1, zone if zone in self._zone_index else None, -1))
+            self._pending.append((-1, (t, zone if zone in self._zone_index else None), -1))
         self._wake.set()
 
     # ------------------------------------------------------------------ applier thread
@@ -166,8 +170,9 @@ class LiveFeed:
         t_start = time.perf_counter()
         zones = self.zone_ids
         for zi, smp, _ in batch:
-            if zi < 0:
-                self.alarms.append((self.t_ns, smp))
+            if zi < 0:  # an alarm: (its start or None, zone or None); shown from then for the window
+                t_alarm, zone = smp
+                self.alarms.append((self.t_ns if t_alarm is None else t_alarm, zone))
                 continue
             z = zones[zi]
             vals, qual = aggregate(smp.values[None, :], smp.quality[None, :], self._groups[z])

@@ -66,6 +66,17 @@ def test_published_sample_is_applied_to_the_scene(free_port, wait_for):
         assert feed.applied == n_ok
         view.select_zone(zone.id)
         assert "T: 30.00" in view.readout.content
+        # an anomaly alarm on the alarm key puts a marker over its zone
+        import json
+
+        from twin.telemetry.keyspace import alarm_key
+
+        assert not np.asarray(view.scene.alarms.batched_scales).any()
+        pub.put(alarm_key(fac.id), json.dumps({"event": "raised", "alarm": {
+            "zone_id": zone.id, "start_ns": view.current.t_ns - 60 * 10**9}}).encode())
+        assert wait_for(lambda: np.asarray(view.scene.alarms.batched_scales)[1] > 0, 5.0)
+        pub.put(alarm_key(fac.id), b"not json")
+        assert wait_for(lambda: feed.rejected["alarm"] == 1, 5.0)
     finally:
         feed.close()
         pub.close()
