@@ -17,7 +17,7 @@ import io
 import json
 import os
 from collections.abc import Sequence
-from datetime import datetime, timedelta, timezone
+from datetime import datetime, timezone
 from typing import Any
 
 import numpy as np
@@ -29,9 +29,7 @@ from .frames import AlarmMark, Frames
 
 __all__ = ["FramesError", "fetch_frames", "frames_from_mcap", "vpd_targets", "LIGHTS_ON_LOCAL_H"]
 
-LIGHTS_ON_LOCAL_H = 19.0
-"""Local hour the light period starts [h]: the twin's recipe runtime default
-(:class:`twin.control.recipe_runtime.RecipeRuntime`, ``lights_on_local_h``)."""
+from .targets import LIGHTS_ON_LOCAL_H  # noqa: E402 - local hour the light period starts [h]
 
 _RESOLUTIONS = ("auto", "raw", "1m", "15m", "1h")
 _SUMMED = frozenset({"power"})
@@ -244,56 +242,20 @@ def _assemble(facility_id: str, t_axis: NDArray[np.int64], zones: list[str], cat
                   alarms=alarms)
 
 
-def _local_hours(t_ns: NDArray[np.int64], tz_name: str) -> NDArray[np.float64]:
-    """Local clock hour [h] of each time in the IANA zone ``tz_name`` (offsets looked up once per
-    UTC hour spanned, then indexed)."""
-    from zoneinfo import ZoneInfo
-
-    if t_ns.size == 0:
-        return np.zeros(0)
-    tz = ZoneInfo(tz_name)
-    h0 = int(t_ns[0] // 3_600_000_000_000)
-    h1 = int(t_ns[-1] // 3_600_000_000_000)
-    base = datetime(1970, 1, 1, tzinfo=timezone.utc)
-    off_s = np.array([(base + timedelta(hours=h)).astimezone(tz).utcoffset().total_seconds()  # type: ignore[union-attr]
-                      for h in range(h0, h1 + 1)])
-    k = (t_ns // 3_600_000_000_000 - h0).astype(np.int64)
-    local_s = t_ns / 1e9 + off_s[k]
-    return np.mod(local_s / 3600.0, 24.0)
-
-
 def vpd_targets(spec: Any, zone_ids: Sequence[str], t_ns: NDArray[np.int64], *, cycle_start_ns: int,
                 lights_on_local_h: float = LIGHTS_ON_LOCAL_H) -> NDArray[np.float64]:
-    """Each zone's recipe VPD target [kPa] at each time, shape (n, zones); NaN for a zone the spec
-    does not have or that follows no recipe.
+    """Each zone's VPD target [kPa] at each time, shape (n, zones), in ``zone_ids`` order: the rule of
+    :func:`viewer.targets.vpd_target_kpa` (the twin's recipe runtime; rule adjustments not applied);
+    NaN for a zone the spec does not have or that has no target."""
+    from .targets import vpd_target_kpa
 
-    As the twin's recipe runtime does: the day of the crop cycle is the zone's
-    ``crop.day_at_start`` plus the days since ``cycle_start_ns`` (modulo the recipe's cycle); its
-    stage gives ``vpd_day_kpa`` during the light period (``photoperiod_h`` from
-    ``lights_on_local_h`` local time, in the facility's time zone) and ``vpd_night_kpa`` outside
-    it. Rule adjustments are not applied (they depend on the live state).
-    """
     t_ns = np.asarray(t_ns, dtype=np.int64)
+    full = vpd_target_kpa(spec, t_ns, cycle_start_ns=cycle_start_ns, lights_on_local_h=lights_on_local_h)
+    col = {z.id: j for j, z in enumerate(spec.zones)}
     out = np.full((t_ns.size, len(zone_ids)), np.nan)
-    if t_ns.size == 0:
-        return out
-    by_id = {z.id: z for z in spec.zones}
-    local_h = _local_hours(t_ns, spec.location.time_zone)
-    since_on = np.mod(local_h - lights_on_local_h, 24.0)
-    elapsed_d = (t_ns - int(cycle_start_ns)) / 86_400e9
     for j, zid in enumerate(zone_ids):
-        z = by_id.get(zid)
-        if z is None or z.recipe is None or z.recipe not in spec.recipes:
-            continue
-        rec = spec.recipes[z.recipe]
-        day0 = z.crop.day_at_start if z.crop is not None else 0.0
-        day = np.mod(day0 + elapsed_d, rec.cycle_days)
-        ends = np.cumsum([s.duration_days for s in rec.stages])
-        k = np.minimum(np.searchsorted(ends, day, side="right"), len(rec.stages) - 1)
-        vday = np.array([s.vpd_day_kpa for s in rec.stages])[k]
-        vnight = np.array([s.vpd_night_kpa for s in rec.stages])[k]
-        photo = np.array([s.photoperiod_h for s in rec.stages])[k]
-        out[:, j] = np.where(since_on < photo, vday, vnight)
+        if zid in col:
+            out[:, j] = full[:, col[zid]]
     return out
 
 
