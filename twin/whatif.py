@@ -78,7 +78,7 @@ from twin.errors import SpecError
 from twin.physics.layout import FLOW_NAMES, OUTPUT_NAMES
 from twin.physics.params import PARAM_NAMES
 
-__all__ = ["KEY_METRICS", "METRICS", "WhatIfResult", "alarm_episodes_fast", "confidence",
+__all__ = ["KEY_METRICS", "METRICS", "WhatIfResult", "alarm_episodes_fast", "confidence", "format_table",
            "guardrail_findings", "run_whatif", "weather_digest"]
 
 MAX_DAYS = 365.0
@@ -697,3 +697,43 @@ def run_whatif(
         start_s=float(start_s), days=float(days), seed=int(seed), members=n_mem, metrics=metrics,
         per_member=per_member, guardrails=gr, confidence=conf, weather_sha256=w_sha or "",
         batch=mode, wall_s=time.perf_counter() - t0, notes=notes)
+
+
+def format_table(result: Mapping) -> str:
+    """Plain-text KPI table of a :meth:`WhatIfResult.to_dict` result: current and proposed with
+    their bands, the difference, then the guardrail findings and the confidence."""
+
+    def num(x: Any) -> str:
+        if x is None:
+            return "-"
+        return f"{x:.4g}" if abs(x) < 1e5 else f"{x:.0f}"
+
+    def cell(e: Mapping, signed: bool = False) -> str:
+        v = num(e["value"]) if not signed or e["value"] is None else f"{e['value']:+.4g}"
+        if e["lo"] == e["hi"]:
+            return v
+        return f"{v} [{num(e['lo'])}, {num(e['hi'])}]"
+
+    rows = [("metric", "unit", "current", "proposed", "proposed - current")]
+    for name, m in result["metrics"].items():
+        rows.append((name, m["unit"], cell(m["current"]), cell(m["proposed"]), cell(m["diff"], True)))
+    w = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = [f"{result['facility_id']}: {result['current_recipe']} (current) vs {result['proposed_recipe']} "
+             f"(proposed), zones {', '.join(result['zones'])}; {result['days']:g} days from "
+             f"{result['start_s']:.0f} s, seed {result['seed']}, {result['members']} member(s)"]
+    for i, r in enumerate(rows):
+        lines.append("  ".join(c.ljust(w[j]) if j < 2 else c.rjust(w[j]) for j, c in enumerate(r)))
+        if i == 0:
+            lines.append("  ".join("-" * x for x in w))
+    g = result["guardrails"]
+    lines.append("")
+    lines.append(f"L3 guardrails: {'accepted' if g['accepted_l3'] else 'REJECTED: ' + g['reason']}")
+    for f in g["findings"]:
+        where = f"{f['stage']}." if f["stage"] else ""
+        flag = "EXCEEDS" if f["exceeds"] else "within"
+        lines.append(f"  {where}{f['field']}: {f['current']} -> {f['proposed']} ({flag} {f['limit']})")
+    c = result["confidence"]
+    lines.append(f"confidence {c['score']:.2f} (sign agreement "
+                 + ", ".join(f"{k} {v:.2f}" for k, v in c["sign_agreement"].items())
+                 + f"; calibration factor {c['calibration_factor']:.2f})")
+    return "\n".join(lines)
