@@ -24,7 +24,8 @@ gets its member's parameters. Greenhouse facilities are run one variant per envi
 (their MuJoCo scene lays zones out in space; copies would shade each other).
 
 Metrics (over the chosen zones, per arm and member; samples once per 60 s control period,
-climate metrics after a ``warmup_h`` = 6 h start transient, as :mod:`twin.sim.study`):
+climate metrics after a 6 h start transient as in :mod:`twin.sim.study`, or a quarter of a shorter
+run):
 
 * ``hvac_kwh``: heating (electric + fuel) + cooling + dehumidifier + humidifier + fans [kWh];
   ``lamp_kwh``: lights; ``total_kwh``: HVAC + lamps + irrigation pumps.
@@ -85,7 +86,7 @@ MAX_DAYS = 365.0
 CONTROL_PERIOD_S = 60.0
 """Control period of the facility's controller [s] (that of :mod:`twin.sim.controlled`)."""
 WARMUP_H = 6.0
-"""Start transient excluded from the climate metrics [h]."""
+"""Start transient excluded from the climate metrics [h] (a quarter of a shorter run)."""
 VPD_BAND_KPA = 0.15
 """Half-width of the VPD target band [kPa] (:func:`twin.sim.study.recovery_minutes`)."""
 ALARM_VPD_KPA = 0.3
@@ -451,7 +452,8 @@ def _run_group(fac, member_params: list[dict | None], *, base, n_base: int, star
         pol.reset(env, obs)
     nc = env.n_control
     gas = fac.tariff.gas_usd_kwh
-    warm_k = int(math.ceil(WARMUP_H * 3600.0 / CONTROL_PERIOD_S))
+    # the start transient: WARMUP_H, or a quarter of a shorter run
+    warm_k = int(math.ceil(min(WARMUP_H * 3600.0, 0.25 * days * 86400.0) / CONTROL_PERIOD_S))
     sums = {k: np.zeros(nz) for k in ("s1", "s2", "n_band", "s_vpd", "s_rh", "n_in")}
     bad = np.zeros((max(nc - warm_k, 0), nz), dtype=bool)
     acc = env._model.acc  # (1, nz, n_flows): the flow accumulators the kernel writes in place
@@ -681,7 +683,8 @@ def run_whatif(
         p = np.array([per_var[2 * m + 1][name] for m in range(n_mem)])
         d = p - c
         diffs[name] = d
-        scales[name] = float(max(np.nanmax(np.abs(c)), np.nanmax(np.abs(p)), 1e-9))
+        both = np.abs(np.concatenate([c, p]))
+        scales[name] = float(max(np.max(both[np.isfinite(both)], initial=0.0), 1e-9))
         per_member[name] = {"current": c.tolist(), "proposed": p.tolist()}
         entry = {"unit": unit, "better": better, "description": desc}
         for arm, arr in (("current", c), ("proposed", p), ("diff", d)):
@@ -690,7 +693,8 @@ def run_whatif(
         metrics[name] = entry
     conf = confidence(diffs, scales, heldout_rmse=heldout_rmse)
     gr = guardrail_findings(proposed, cur)
-    notes = [f"metrics over zones {list(zones)}; climate metrics after a {WARMUP_H:g} h start transient",
+    notes = [f"metrics over zones {list(zones)}; climate metrics after a "
+             f"{min(WARMUP_H, 6.0 * days):g} h start transient",
              "yield_proxy_kg: gross CO2 assimilation x 30/44 g CH2O/g CO2, not harvested mass"]
     return WhatIfResult(
         facility_id=facility.id, current_recipe=cur.id, proposed_recipe=proposed.id, zones=list(zones),
