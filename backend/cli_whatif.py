@@ -46,10 +46,8 @@ def run(
     json_out: bool = typer.Option(False, "--json", help="print the stored run as one JSON object"),
 ) -> None:
     """Run both arms now (progress on stderr) and print the KPI table with bands and the confidence."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.console import Console
-
-    from twin.whatif import format_table
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from . import whatif as wi
     from .db import migrate

@@ -176,7 +176,7 @@ def create_whatif(engine: Engine, facility_id: str, proposed: Any, *, proposal_i
                   calibration: str | int | None = "latest", zones: list[str] | None = None) -> int:
     """Validate the request and store a ``queued`` run; returns its id (nothing stored on a
     :class:`BadWhatIf` / :class:`NotFound`)."""
-    from twin.whatif import _pick_current
+    from twin.whatif import current_recipe
 
     from .models_registry import code_version
 
@@ -195,7 +195,7 @@ def create_whatif(engine: Engine, facility_id: str, proposed: Any, *, proposal_i
     with Session(engine) as s:
         spec = registered_spec(s, facility_id)
         try:
-            current = _pick_current(spec, recipe, None)
+            current = current_recipe(spec, recipe, None)
         except TwinError as exc:
             raise BadWhatIf(str(exc)) from None
         if recipe.crop != current.crop:

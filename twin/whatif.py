@@ -79,7 +79,7 @@ from twin.errors import SpecError
 from twin.physics.layout import FLOW_NAMES, OUTPUT_NAMES
 from twin.physics.params import PARAM_NAMES
 
-__all__ = ["KEY_METRICS", "METRICS", "WhatIfResult", "alarm_episodes_fast", "confidence", "format_table",
+__all__ = ["KEY_METRICS", "METRICS", "WhatIfResult", "alarm_episodes_fast", "confidence", "current_recipe", "format_table",
            "guardrail_findings", "run_whatif", "weather_digest"]
 
 MAX_DAYS = 365.0
@@ -136,7 +136,9 @@ def _fail(msg: str) -> None:
     raise SpecError(msg)
 
 
-def _pick_current(facility, proposed, current):
+def current_recipe(facility, proposed, current=None):
+    """The recipe ``proposed`` replaces: ``current`` when given, else the facility's recipe with
+    the proposal's id, else its only recipe (followed by a zone) for the proposal's crop."""
     if current is not None:
         return current
     if proposed.id in facility.recipes:
@@ -620,7 +622,7 @@ def run_whatif(
         _fail(f"start_s: expected seconds since the Unix epoch in [0, 4.1e9), found {start_s}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**63:
         _fail(f"seed: expected an integer in [0, 2**63), found {seed!r}")
-    cur = _pick_current(facility, proposed, current)
+    cur = current_recipe(facility, proposed, current)
     if not isinstance(cur, Recipe):
         _fail(f"current: expected a twin.spec.Recipe, found {type(cur).__name__}")
     if proposed.crop != cur.crop:
