@@ -736,8 +736,14 @@ def format_table(result: Mapping) -> str:
     lines.append(f"L3 guardrails: {'accepted' if g['accepted_l3'] else 'REJECTED: ' + g['reason']}")
     for f in g["findings"]:
         where = f"{f['stage']}." if f["stage"] else ""
-        flag = "EXCEEDS" if f["exceeds"] else "within"
-        lines.append(f"  {where}{f['field']}: {f['current']} -> {f['proposed']} ({flag} {f['limit']})")
+        if f["exceeds"]:
+            flag = f"EXCEEDS {f['limit']}"
+        elif str(f["limit"]).startswith(("not bounded", "rule actions")):
+            flag = f["limit"]
+        else:
+            flag = f"within {f['limit']}"
+        show = (lambda v: f"{v:.6g}" if isinstance(v, float) else str(v))  # noqa: E731
+        lines.append(f"  {where}{f['field']}: {show(f['current'])} -> {show(f['proposed'])} ({flag})")
     c = result["confidence"]
     lines.append(f"confidence {c['score']:.2f} (sign agreement "
                  + ", ".join(f"{k} {v:.2f}" for k, v in c["sign_agreement"].items())

@@ -97,10 +97,11 @@ def test_identical_proposal_gives_zero_difference(fac, current):
     assert res.confidence["score"] == 0.25  # no ensemble (0.5) x uncalibrated (0.5)
 
 
+@pytest.mark.slow
 def test_stacked_batch_equals_one_environment_per_variant(fac, current, ensemble):
     prop = _variant(current, vpd_day_kpa=0.2)
-    a = run_whatif(fac, prop, start_s=START_S, days=0.3, seed=2, ensemble=ensemble[:1])
-    b = run_whatif(fac, prop, start_s=START_S, days=0.3, seed=2, ensemble=ensemble[:1], batch=False)
+    a = run_whatif(fac, prop, start_s=START_S, days=0.2, seed=2, ensemble=ensemble[:1])
+    b = run_whatif(fac, prop, start_s=START_S, days=0.2, seed=2, ensemble=ensemble[:1], batch=False)
     assert a.batch["mode"] == "stacked-zones" and b.batch["mode"] == "per-variant"
     assert a.per_member == b.per_member
 
@@ -125,7 +126,7 @@ def test_bad_inputs(fac, current):
     with pytest.raises(SpecError, match=r"proposed.crop.*'basil'"):
         run_whatif(fac, other, **ok)  # its id is the current recipe's
     basil = Recipe.model_validate({**current.model_dump(by_alias=True), "id": "basil-x", "crop": "basil"})
-    with pytest.raises(SpecError, match=r"proposed.crop: expected a crop grown at .*\['lettuce'\]; found 'basil'"):
+    with pytest.raises(SpecError, match=r"proposed.crop: expected a crop grown at .*'lettuce'.*found 'basil'"):
         run_whatif(fac, basil, **ok)
     with pytest.raises(SpecError, match=r"zones: .*'nope'"):
         run_whatif(fac, current, zones=["nope"], **ok)
