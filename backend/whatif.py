@@ -206,6 +206,9 @@ def create_whatif(engine: Engine, facility_id: str, proposed: Any, *, proposal_i
             bad = [z for z in zones if z not in known]
             if bad or not zones:
                 raise BadWhatIf(f"zones: expected zone ids of {facility_id!r} (one of {known}), found {zones!r}")
+            off = [z for z in zones if spec.zone(z).recipe != current.id]
+            if off:
+                raise BadWhatIf(f"zones: expected zones following the current recipe {current.id!r}, found {off}")
         if proposal_id is not None:
             if s.execute(sa.text("SELECT 1 FROM proposals WHERE id = :i"), {"i": proposal_id}).first() is None:
                 raise BadWhatIf(f"proposal_id: expected the id of a stored proposal, found {proposal_id}")
@@ -270,7 +273,7 @@ def execute_whatif(engine: Engine, run_id: int) -> None:
         current = spec.recipes[inputs["current_recipe"]]
         res = run_whatif(spec, proposed, current=current, zones=inputs.get("zones"), start_s=start_ns / 1e9,
                          days=days, seed=seed, params=params, ensemble=ensemble or None, progress=progress,
-                         heldout_rmse=rmse or None)
+                         heldout_rmse=rmse or None, workers=None)
         result = res.to_dict()
         result["calibration"] = {"id": cal_id, "version": inputs.get("calibration_version")}
         with Session(engine) as s:

@@ -394,6 +394,64 @@ def _clean(x: Any) -> Any:
 
 # ----------------------------------------------------------------------------- the run
 
+AUTO_WORKERS = 2
+"""Most processes a run uses by default (the 2-core deployment target)."""
+PARALLEL_MIN_ZONE_DAYS = 2000.0
+"""Smallest run (variants x zones x days) split over processes by default: below it, starting
+a process (imports, compiled-kernel cache) costs more than it saves."""
+
+
+def _workers(workers: int | None, *, n_mem: int, zone_days: float) -> int:
+    import os
+
+    if workers is None:
+        if zone_days < PARALLEL_MIN_ZONE_DAYS:
+            return 1
+        workers = AUTO_WORKERS
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        _fail(f"workers: expected an integer >= 1, found {workers!r}")
+    return max(1, min(workers, n_mem, os.cpu_count() or 1))
+
+
+_SHARED = None
+
+
+def _init_worker(shared) -> None:
+    global _SHARED
+    _SHARED = shared
+
+
+def _group_job(i: int, arms, base, members, n_base, start_s, days, seed, weather) -> dict:
+    n = 2 * len(members)
+
+    def prog(f: float) -> None:
+        _SHARED[i] = f
+
+    return _run_group(_stack(arms, n), [members[v // 2] for v in range(n)], base=base, n_base=n_base,
+                      start_s=start_s, days=days, seed=seed, weather=weather, progress=prog,
+                      done_before=0.0, share=1.0)
+
+
+def _run_parallel(arms, base, members, groups, *, n_base, start_s, days, seed, weather, progress) -> list[dict]:
+    """Each group of members in its own process (``spawn``: safe from a threaded server)."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("spawn")
+    shared = ctx.Array("d", len(groups), lock=False)
+    with ProcessPoolExecutor(max_workers=len(groups), mp_context=ctx, initializer=_init_worker,
+                             initargs=(shared,)) as ex:
+        futs = [ex.submit(_group_job, i, arms, base, [members[m] for m in grp], n_base, start_s, days, seed, weather)
+                for i, grp in enumerate(groups)]
+        pending = set(futs)
+        while pending:
+            _, pending = wait(pending, timeout=0.5, return_when=FIRST_EXCEPTION)
+            if progress is not None:
+                progress(min(1.0, sum(shared[i] * len(g) for i, g in enumerate(groups)) / sum(map(len, groups))))
+            if any(f.done() and f.exception() is not None for f in futs):
+                break
+        return [f.result() for f in futs]
+
 def _targets_full(pol, n: int) -> Any:
     """The controller's targets over all ``n`` zones (a :class:`SubsetPolicy` only has its
     zones': the others get NaN)."""
@@ -575,6 +633,7 @@ def run_whatif(
     progress: Callable[[float], None] | None = None,
     heldout_rmse: Mapping[str, float] | None = None,
     batch: bool = True,
+    workers: int | None = 1,
 ) -> WhatIfResult:
     """Run the current and the proposed recipe on ``facility``'s twin (see the module docstring).
 
@@ -608,6 +667,13 @@ def run_whatif(
     batch : bool
         Stack variants as zone copies in one environment (indoor facilities); False runs one
         environment per variant (the reference the batched path is tested against).
+    workers : int or None
+        Processes the members are split over (each stacks both arms of its members; never more
+        than the CPUs or the members); default 1 (this process). ``None``: :data:`AUTO_WORKERS`
+        when the run is at least :data:`PARALLEL_MIN_ZONE_DAYS` zone-days, else 1. Processes are
+        started with ``spawn`` (safe from a threaded server), which re-imports the caller's main
+        module: a script calling this with ``workers != 1`` needs the ``if __name__ ==
+        "__main__":`` guard.
     """
     from twin.spec import Facility, Recipe
 
@@ -654,7 +720,23 @@ def run_whatif(
     stacked = batch and not greenhouse and n_var > 1
     per_var: list[dict[str, float]] = [None] * n_var  # type: ignore[list-item]
     w_sha = None
-    if stacked:
+    n_workers = _workers(workers, n_mem=len(members), zone_days=n_var * n_base * days)
+    n_workers = n_workers if stacked else 1
+    if stacked and n_workers > 1:
+        # members split over processes, each stacking both arms of its members (the stacked
+        # result is bit-identical to one environment per variant, so the split changes nothing)
+        groups = [list(range(len(members)))[i::n_workers] for i in range(n_workers)]
+        outs = _run_parallel(arms, facility, members, groups, n_base=n_base, start_s=start_s, days=days,
+                             seed=int(seed), weather=weather, progress=progress)
+        for grp, g in zip(groups, outs):
+            if w_sha is None:
+                w_sha = g["weather_sha256"]
+            for j, m in enumerate(grp):
+                for arm in (0, 1):
+                    per_var[2 * m + arm] = _variant_metrics(g, (2 * j + arm) * n_base + idx)
+        mode = {"mode": "stacked-zones", "environments": n_workers, "processes": n_workers,
+                "zones_per_environment": max(len(g) for g in groups) * 2 * n_base}
+    elif stacked:
         fac = _stack(arms, n_var)
         g = _run_group(fac, [members[v // 2] for v in range(n_var)], base=facility, n_base=n_base, start_s=start_s,
                        days=days, seed=int(seed), weather=weather, progress=progress, done_before=0.0,
@@ -662,7 +744,7 @@ def run_whatif(
         w_sha = g["weather_sha256"]
         for v in range(n_var):
             per_var[v] = _variant_metrics(g, v * n_base + idx)
-        mode = {"mode": "stacked-zones", "environments": 1, "zones_per_environment": n_var * n_base}
+        mode = {"mode": "stacked-zones", "environments": 1, "processes": 1, "zones_per_environment": n_var * n_base}
     else:
         for v in range(n_var):
             g = _run_group(arms[v % 2], [members[v // 2]], base=facility, n_base=n_base, start_s=start_s, days=days,

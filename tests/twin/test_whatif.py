@@ -106,6 +106,19 @@ def test_stacked_batch_equals_one_environment_per_variant(fac, current, ensemble
     assert a.per_member == b.per_member
 
 
+@pytest.mark.slow
+def test_members_split_over_processes_give_the_same_numbers(fac, current, ensemble):
+    prop = _variant(current, vpd_day_kpa=0.2)
+    seen: list[float] = []
+    a = run_whatif(fac, prop, start_s=START_S, days=0.1, seed=4, ensemble=ensemble)
+    b = run_whatif(fac, prop, start_s=START_S, days=0.1, seed=4, ensemble=ensemble, workers=2, progress=seen.append)
+    assert b.batch["processes"] == 2 and a.batch["processes"] == 1
+    assert a.per_member == b.per_member and a.weather_sha256 == b.weather_sha256
+    assert seen[-1] == pytest.approx(1.0)
+    with pytest.raises(SpecError, match="workers: expected an integer >= 1, found 0"):
+        run_whatif(fac, prop, start_s=START_S, days=0.1, seed=4, ensemble=ensemble, workers=0)
+
+
 def test_guardrail_findings_name_the_exceeded_fields(current):
     prop = _variant(current, t_max_c=3.0, rh_min_pct=-4.0)
     d = prop.model_dump(by_alias=True)
