@@ -5,13 +5,14 @@ Runs against the database the settings select: registers the shipped spec file i
 is not registered yet (``canopy facility register``), then times :func:`backend.whatif.launch_whatif`
 (``whatif_wall_s``: validation, the stored queued row, both arms on the twin, progress updates,
 the stored result) and, beside it, :func:`twin.whatif.run_whatif` alone on the same spec
-(``twin_wall_s``). The proposal raises every stage's day VPD target by 0.1 kPa. ``--members N``
+(``twin_wall_s``; members split over processes as the backend does, ``workers=None``). The proposal raises every stage's day VPD target by 0.1 kPa. ``--members N``
 adds N-1 parameter sets to the twin-only run (envelope UA scaled 0.8..1.2: the cost of an
 ensemble). Numba compilation is loaded by a short untimed run first.
 """
 
 from __future__ import annotations
 
+import resource
 import time
 
 import typer
@@ -20,6 +21,12 @@ from twin.figures import emit
 
 FACILITY = "illinois-continental-120k"
 START_NS = 1_751_328_000 * 10**9  # 2025-07-01T00:00Z
+
+
+def _cpu() -> float:
+    """CPU time of this process and its finished children (the member processes) [s]."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
 def _proposal(spec):
@@ -59,10 +66,10 @@ def bench(
         spec = registered_spec(s, FACILITY)
     cur, prop = _proposal(spec)
     run_whatif(spec, Recipe.model_validate(prop), current=cur, start_s=START_NS / 1e9, days=0.05, seed=0)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), _cpu()
     run = launch_whatif(engine, FACILITY, prop, days=days, seed=0, start_ns=START_NS, created_by="bench",
                         calibration=None)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
     fig: dict = {"facility": FACILITY, "zones": float(len(spec.zones)), "days": days,
                  "whatif_status": run.status, "whatif_wall_s": wall, "whatif_cpu_s": cpu}
     if run.status != "done":
@@ -71,14 +78,16 @@ def bench(
     if members > 1:
         ua = params_from_facility(spec).params.ua_envelope_w_k
         ens = [{"ua_envelope_w_k": (ua * f).tolist()} for f in np.linspace(0.8, 1.2, members - 1)]
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), _cpu()
     res = run_whatif(spec, Recipe.model_validate(prop), current=cur, start_s=START_NS / 1e9, days=days, seed=0,
-                     ensemble=ens)
-    fig.update(twin_wall_s=time.perf_counter() - t0, twin_cpu_s=time.process_time() - c0,
+                     ensemble=ens, workers=None)
+    fig.update(twin_wall_s=time.perf_counter() - t0, twin_cpu_s=_cpu() - c0,
                twin_members=float(members), twin_batch=res.batch["mode"],
                twin_zones_per_environment=float(res.batch["zones_per_environment"]),
+               twin_processes=float(res.batch.get("processes", 1)),
                energy_cost_diff=res.metrics["energy_cost"]["diff"]["value"])
     notes = ["whatif_*: backend.whatif.launch_whatif (the CLI/API path, nominal twin: no calibration), "
              "twin_*: twin.whatif.run_whatif alone",
-             "*_cpu_s: process CPU time (a machine shared with other work inflates wall, not CPU, time)"]
+             "*_cpu_s: CPU time of the process and its member processes (a machine shared with other work "
+             "inflates wall, not CPU, time)"]
     emit("canopy bench whatif", fig, json_out=json_out, notes=notes)
