@@ -122,10 +122,11 @@ def db_session(engine: Engine) -> Iterator[Session]:
 
 @pytest.fixture
 def committed_engine(engine: Engine) -> Iterator[Engine]:
-    """For tests whose code commits through its own sessions (the API): tables are emptied afterwards."""
+    """For tests whose code commits through its own sessions (the API): tables are emptied afterwards
+    (all but the audit log, which the database keeps append-only)."""
     yield engine
     with engine.begin() as conn:
-        conn.execute(sa.text("TRUNCATE facilities, zones, points, archive_objects, archive_channels, zone_coverage, ingest_events, live_samples, rollup_1m, rollup_15m, rollup_1h, alarm_rules, alarms, model_registry RESTART IDENTITY CASCADE"))
+        conn.execute(sa.text("TRUNCATE facilities, zones, points, archive_objects, archive_channels, zone_coverage, ingest_events, live_samples, rollup_1m, rollup_15m, rollup_1h, alarm_rules, alarms, model_registry, users, recipe_versions RESTART IDENTITY CASCADE"))
 
 
 # ------------------------------------------------------------------ live and edge tests

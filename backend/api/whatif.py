@@ -8,7 +8,8 @@
 ``GET /api/v1/whatif/{id}``                the run: status, progress [0, 1], inputs, result / error
 =========================================  ==========================================================
 
-(No authentication yet: ``created_by`` is what the body says, default ``api``.)
+Starting a run needs the ``agronomist`` role on the facility (an approver or admin may too);
+reading one needs any role on its facility. ``created_by`` is the caller's user name.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from sqlalchemy.orm import Session
 
 from .. import whatif as wi
 from ..errors import NotFound
-from .deps import EngineDep
+from ..principal import AccessRefused, Principal
+from .deps import EngineDep, PrincipalDep
 
 router = APIRouter(prefix="/api/v1", tags=["whatif"])
 
@@ -35,7 +37,6 @@ class WhatIfBody(BaseModel):
     calibration: str | int | None = Field("latest", description="'latest', a calibration id, or null (the spec twin)")
     zones: list[str] | None = Field(None, description="zones that get the proposal (default: all on the current recipe)")
     proposal_id: int | None = Field(None, description="the proposal this run serves")
-    created_by: str = Field("api", min_length=1, max_length=64)
 
 
 def _bad(exc: Exception) -> JSONResponse:
@@ -44,10 +45,12 @@ def _bad(exc: Exception) -> JSONResponse:
 
 @router.post("/facilities/{facility_id}/whatif", status_code=202, summary="Start a what-if run")
 def start_whatif(facility_id: Annotated[str, Path(max_length=64)], body: WhatIfBody, engine: EngineDep,
-                 background: BackgroundTasks) -> JSONResponse:
+                 background: BackgroundTasks, principal: PrincipalDep) -> JSONResponse:
+    if not (principal.has("agronomist", facility_id) or principal.has("approver", facility_id)):
+        principal.require("agronomist", facility_id, action="start a what-if run")
     try:
         run_id = wi.create_whatif(engine, facility_id, body.proposed, proposal_id=body.proposal_id, days=body.days,
-                                  seed=body.seed, start_ns=body.start_ns, created_by=body.created_by,
+                                  seed=body.seed, start_ns=body.start_ns, created_by=principal.name,
                                   calibration=body.calibration, zones=body.zones)
     except wi.BadWhatIf as exc:
         return _bad(exc)
@@ -57,8 +60,17 @@ def start_whatif(facility_id: Annotated[str, Path(max_length=64)], body: WhatIfB
 
 
 @router.get("/whatif/{run_id}", summary="A what-if run's status, progress and result")
-def whatif(run_id: int, engine: EngineDep) -> dict:
+def whatif(run_id: int, engine: EngineDep, principal: PrincipalDep) -> dict:
     if not 1 <= run_id < 2**63:
         raise NotFound(f"what-if run {run_id} does not exist")
     with Session(engine) as s:
-        return wi.run_row(wi.get_whatif(s, run_id))
+        run = wi.get_whatif(s, run_id)
+        _may_read(principal, run.facility_id)
+        return wi.run_row(run)
+
+
+def _may_read(principal: Principal, facility_id: str) -> None:
+    """Any role on the facility may read its runs."""
+    if not any(principal.has(r, facility_id) for r in ("agronomist", "approver", "fleet_manager")):
+        raise AccessRefused(f"read what-if run: refused by rule 'a role on facility {facility_id!r} required': "
+                            f"user {principal.name!r} holds none there")

@@ -112,10 +112,26 @@ def test_bad_requests_store_nothing(registered):
     assert _count(registered) == before
 
 
+def _token(engine, name: str, roles) -> dict:
+    from backend import auth
+
+    with Session(engine) as s:
+        auth.add_user(s, name, "correct horse battery", roles)
+        tok = auth.make_token(s, name, "t")
+        s.commit()
+    return {"Authorization": f"Bearer {tok}"}
+
+
 def test_api_round_trip(registered):
+    ana = _token(registered, "ana-whatif", [("agronomist", FAC)])
+    fm = _token(registered, "fm-whatif", [("fleet_manager", None)])
     with TestClient(create_app(registered)) as c:
-        r = c.post(f"/api/v1/facilities/{FAC}/whatif",
-                   json={"proposed": _proposal(), "days": 0.2, "seed": 1, "start_ns": START_NS})
+        body = {"proposed": _proposal(), "days": 0.2, "seed": 1, "start_ns": START_NS}
+        assert c.post(f"/api/v1/facilities/{FAC}/whatif", json=body).status_code == 401
+        refused = c.post(f"/api/v1/facilities/{FAC}/whatif", json=body, headers=fm)
+        assert refused.status_code == 403 and "role agronomist required" in refused.json()["detail"]
+        c.headers.update(ana)
+        r = c.post(f"/api/v1/facilities/{FAC}/whatif", json=body)
         assert r.status_code == 202, r.text
         run_id = r.json()["id"]
         assert r.headers["location"] == f"/api/v1/whatif/{run_id}"
@@ -123,10 +139,16 @@ def test_api_round_trip(registered):
         assert got.status_code == 200
         body = got.json()
         assert body["status"] == "done" and body["progress"] == 1.0
+        assert body["created_by"] == "ana-whatif"
+        assert c.get(f"/api/v1/whatif/{run_id}", headers=fm).status_code == 200  # any role may read
         assert body["result"]["metrics"]["rh_mean_pct"]["diff"]["value"] < 0
         bad = c.post(f"/api/v1/facilities/{FAC}/whatif", json={"proposed": _proposal(), "days": -1})
         assert bad.status_code == 422 and "days" in bad.json()["detail"]
-        assert c.post("/api/v1/facilities/nope/whatif", json={"proposed": _proposal(), "days": 1}).status_code == 404
+        nope = c.post("/api/v1/facilities/nope/whatif", json={"proposed": _proposal(), "days": 1})
+        assert nope.status_code == 403  # outside the agronomist's scope: existence is not revealed
+        admin = _token(registered, "admin-whatif", [("admin", None)])
+        assert c.post("/api/v1/facilities/nope/whatif", json={"proposed": _proposal(), "days": 1},
+                      headers=admin).status_code == 404
         assert c.get("/api/v1/whatif/987654321").status_code == 404
 
 
