@@ -12,8 +12,7 @@ Exactly one data source:
     stored telemetry from the backend's HTTP API (``--api``) between two times (ISO 8601, e.g.
     ``2025-06-01T00:00Z``, or ns since the epoch), via :func:`viewer.client.fetch_frames`;
 ``--run RUN_ID``
-    a stored simulated run (its whole time axis, or ``--from/--to`` of it); if the API gives two
-    arms (a what-if run: current, proposed), the proposed one is the overlay;
+    a stored simulated run (its whole time axis, or ``--from/--to`` of it);
 ``--live``
     the facility's live Zenoh telemetry (:class:`viewer.live.LiveFeed`).
 
@@ -57,26 +56,11 @@ def parse_time_ns(text: str, *, what: str) -> int:
     return int(round(dt.timestamp() * 1e6)) * 1000
 
 
-def _split_arms(result):
-    """(frames, compare or None) from what :func:`viewer.client.fetch_frames` returned."""
-    from viewer.frames import Frames
-
-    if isinstance(result, Frames):
-        return result, None
-    if isinstance(result, dict) and "current" in result:
-        return result["current"], result.get("proposed")
-    if isinstance(result, (tuple, list)) and len(result) == 2 and all(isinstance(r, Frames) or r is None
-                                                                      for r in result):
-        return result[0], result[1]
-    raise typer.BadParameter(f"--api: expected Frames from viewer.client.fetch_frames, found "
-                             f"{type(result).__name__}")
-
-
 @app.command()
 def view(
     facility: str = typer.Option(..., "--facility", help="facility TOML file or shipped facility id"),
     live: bool = typer.Option(False, "--live", help="follow the facility's live Zenoh telemetry"),
-    run: Optional[str] = typer.Option(None, "--run", help="show a stored run (what-if: with its proposed arm)"),
+    run: Optional[str] = typer.Option(None, "--run", help="show a stored simulated run (an accelerated edge's)"),
     start: Optional[str] = typer.Option(None, "--from", help="start time (ISO 8601 or ns)"),
     end: Optional[str] = typer.Option(None, "--to", help="end time (ISO 8601 or ns), exclusive"),
     twin_days: Optional[float] = typer.Option(None, "--twin-days", help="simulate N days with the twin (no backend)"),
@@ -89,6 +73,7 @@ def view(
     listen: list[str] = typer.Option(None, "--listen", help="Zenoh endpoint to listen on (repeatable, --live)"),
     mode: str = typer.Option("peer", "--mode", help="Zenoh session mode of --live: peer or client"),
     no_block: bool = typer.Option(False, "--no-block", help="build the view, print its URL and exit"),
+    rerun_out: Optional[str] = typer.Option(None, "--rerun", help="also write the frames shown as a Rerun recording (.rrd)"),
     env_map: bool = typer.Option(True, "--env-map/--no-env-map", help="image-based lighting (off: faster on "
                                  "software WebGL, e.g. a browser without a GPU)"),
 ) -> None:
@@ -124,16 +109,23 @@ def view(
             s_ns, e_ns = parse_time_ns(start, what="--from"), parse_time_ns(end, what="--to")
             if e_ns <= s_ns:
                 raise typer.BadParameter(f"--to: expected after --from ({start}), found {end}")
-        try:
-            from viewer.client import fetch_frames  # the backend client (the view itself needs no backend)
-        except ImportError as exc:
-            raise typer.BadParameter(f"source: --from/--to and --run read the backend through viewer.client, "
-                                     f"which is not available here ({exc}); use --twin-days or --live") from None
+        from viewer.client import FramesError, fetch_frames
 
         url = api or os.environ.get("CANOPY_API_URL") or DEFAULT_API
-        frames, compare = _split_arms(fetch_frames(url, fac.id, s_ns, e_ns, run=run, spec=fac))
+        try:
+            frames = fetch_frames(url, fac.id, s_ns, e_ns, run=run, spec=fac)
+        except FramesError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--api") from None
         if frames.n == 0:
             raise typer.BadParameter(f"source: expected telemetry for {fac.id} in the window, found none")
+    if rerun_out is not None:
+        if frames is None:
+            raise typer.BadParameter("--rerun: expected a recorded source (--from/--to, --run or --twin-days), "
+                                     "found --live")
+        from viewer.recording import write_rrd
+
+        rec = write_rrd(frames, rerun_out, spec=fac)
+        typer.echo(f"wrote {rec.path} ({sum(rec.samples.values())} samples, {rec.size_bytes / 1e6:.1f} MB)")
     v = FacilityView(fac, frames, port=port, host=host, compare=compare, env_map=env_map)
     feed = None
     if live:

@@ -15,11 +15,15 @@ runner = CliRunner()
 
 
 @pytest.mark.slow  # ~5 s alone: imports the twin physics stack and simulates 15 min
-def test_view_twin_days_no_block():
-    r = runner.invoke(app, ["--facility", "small-indoor-farm", "--twin-days", "0.01", "--port", "0", "--no-block"])
+def test_view_twin_days_no_block(tmp_path):
+    out = tmp_path / "view.rrd"
+    r = runner.invoke(app, ["--facility", "small-indoor-farm", "--twin-days", "0.01", "--port", "0", "--no-block",
+                            "--rerun", str(out)])
     assert r.exit_code == 0, r.output
     assert "small-indoor-farm: 3 zones" in r.output and "frames" in r.output
     assert "open http://127.0.0.1:" in r.output
+    assert f"wrote {out}" in r.output and out.stat().st_size > 1000
+    assert out.read_bytes()[:4] == b"RRF2"  # Rerun's file magic (contents: tests/viewer/test_recording.py)
 
 
 @pytest.mark.parametrize("args, msg", [
