@@ -172,9 +172,13 @@ def _check_period(sample_period_s: float) -> int:
 
 def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[float], None] | None = None,
                       rates: FaultRates | None = None, sample_period_s: float = 1.0,
-                      extra_faults: Mapping[str, Sequence[Fault]] | None = None) -> FacilityRun:
+                      extra_faults: Mapping[str, Sequence[Fault]] | None = None,
+                      param_overrides: Mapping[str, Any] | None = None) -> FacilityRun:
     """Run the facility's twin for ``days`` [day] from its start with its faults (drawn with
     ``rates``, plus the planted ``extra_faults`` per zone id); see the module docstring.
+    ``param_overrides`` (parameter name -> scalar or per-zone value) makes the simulated building
+    differ from its spec (truth-known calibration, :mod:`twin.calibration.truth`); the telemetry
+    file still carries the spec.
     ``sample_period_s`` [s] is the telemetry sample period (whole seconds); the physics is the
     same for every period. ``progress(fraction)`` is called every simulated hour."""
     t_wall = time.perf_counter()
@@ -191,6 +195,10 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
     end_ns = start_ns + n_samples * tel_period * NS_PER_S
     cp = CONTROL_PERIOD_S
     params = params_from_facility(fac).params.as_dict()
+    for name, value in (param_overrides or {}).items():
+        if name not in params:
+            raise SpecError(f"param_overrides: unknown parameter {name!r}")
+        params[name] = np.broadcast_to(np.asarray(value, dtype=float), (len(fac.zones),)).copy()
     faults = facility_faults(entry, params, start_ns=start_ns, end_ns=end_ns, rates=rates,
                              sample_period_s=float(tel_period), extra_faults=extra_faults)
     dist: list[Disturbance] = []
@@ -203,7 +211,8 @@ def simulate_facility(entry: FleetEntry, *, days: float, progress: Callable[[flo
             elif f.kind == "equipment_trip":
                 dist.append(Disturbance(kind="equipment_trip", zone=z, start_s=s0, duration_s=dur,
                                         magnitude=1.0, channel=f.params["equipment"]))
-    twin = ControlledTwin(fac, start_s=start_s, days=days, seed=entry.seed, disturbances=dist, params=params)
+    twin = ControlledTwin(fac, start_s=start_s, days=days, seed=entry.seed, disturbances=dist, params=params,
+                          param_overrides=dict(param_overrides) if param_overrides else None)
     env = twin.env
     nz = env.n_zones
     # per-control-period action multipliers (capacity degradation, irrigation anomalies)
@@ -256,6 +265,7 @@ def generate_facility(
     rates: FaultRates | None = None,
     sample_period_s: float = 1.0,
     extra_faults: Mapping[str, Sequence[Fault]] | None = None,
+    param_overrides: Mapping[str, Any] | None = None,
 ) -> Path:
     """Simulate one facility and write its telemetry file ``<out_dir>/<facility id>.mcap``.
 
@@ -281,6 +291,8 @@ def generate_facility(
         period writes fewer samples, e.g. 60 s for weeks of data for the anomaly detectors.
     extra_faults : mapping of zone id to list of Fault, optional
         Faults planted on top of the drawn schedule (tests, benchmarks), written as labels too.
+    param_overrides : mapping, optional
+        True zone parameters differing from the spec (:func:`simulate_facility`).
 
     Returns
     -------
@@ -291,7 +303,7 @@ def generate_facility(
 
         entry = replace(entry, seed=int(seed))
     run = simulate_facility(entry, days=days, progress=progress, rates=rates, sample_period_s=sample_period_s,
-                            extra_faults=extra_faults)
+                            extra_faults=extra_faults, param_overrides=param_overrides)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{entry.id}.mcap"

@@ -49,6 +49,9 @@ class ControlledTwin:
         Initial state (``FacilityEnv.reset`` option ``initial``).
     params : dict, optional
         The facility's zone parameters as a dict (default from the facility).
+    param_overrides : dict, optional
+        Zone parameters replacing the spec's in the physics and in the true values
+        (:class:`twin.sim.env.FacilityEnv` ``param_overrides``).
     policy : optional
         A controller carried on from an earlier episode (its loop state carries on; not reset);
         default a new :func:`~twin.control.select.make_controller`, reset on this episode.
@@ -56,13 +59,16 @@ class ControlledTwin:
 
     def __init__(self, facility, *, start_s: float, days: float, seed: int,
                  disturbances: Sequence[Disturbance] = (), initial: dict | None = None,
-                 params: dict | None = None, policy: Any = None) -> None:
+                 params: dict | None = None, policy: Any = None,
+                 param_overrides: dict | None = None) -> None:
         cp = CONTROL_PERIOD_S
         self.env = env = FacilityEnv(facility, start_utc=start_s - cp, days=days + cp / 86_400, seed=seed,
                                      record_every_s=RECORD_EVERY_S, control_period_s=cp,
-                                     disturbances=list(disturbances))
+                                     disturbances=list(disturbances), param_overrides=param_overrides)
         self.obs, _ = env.reset(options={"initial": initial} if initial else None)
-        self.params = params_from_facility(facility).params.as_dict() if params is None else params
+        self.params = params_from_facility(facility).params.as_dict() if params is None else dict(params)
+        for name, value in (param_overrides or {}).items():
+            self.params[name] = np.broadcast_to(np.asarray(value, dtype=float), (env.n_zones,)).copy()
         self.zone_ids = list(env.zone_ids)
         self.points = {z.id: tuple(z.sensor_points()) for z in facility.zones}
         self.circuits = zone_circuits(self.points, self.params, self.zone_ids)

@@ -197,6 +197,10 @@ class FacilityEnv(gym.Env):
         greenhouse zones (indoor rooms see no sun and have no mechanisms).
     initial : dict, optional
         Initial air state: ``t_air_c``, ``rh_pct``, ``co2_ppm`` (default 22 °C, 60 %, 420 ppm).
+    param_overrides : mapping, optional
+        Zone parameters (names of :data:`twin.physics.PARAM_NAMES`, scalar or per zone, SI units
+        of :data:`twin.physics.PARAM_SPECS`) replacing the spec's values in the physics: a
+        building that differs from its spec (truth-known calibration tests), or a calibrated twin.
     """
 
     metadata = {"render_modes": []}
@@ -217,6 +221,7 @@ class FacilityEnv(gym.Env):
         scene: bool | None = None,
         initial: dict | None = None,
         reward_weights: RewardWeights = RewardWeights(),
+        param_overrides: dict | None = None,
     ) -> None:
         if days <= 0:
             raise SpecError(f"days: expected > 0, found {days}")
@@ -246,6 +251,11 @@ class FacilityEnv(gym.Env):
             # the ray-cast light already passes through the screens in their current positions;
             # the kernel's own screen attenuation would count them twice (its UA saving stays)
             fp.params.set("screen_solar_transmissivity", 1.0)
+        for name, value in (param_overrides or {}).items():
+            if name not in _P:
+                raise SpecError(f"param_overrides: unknown parameter {name!r}; expected one of PARAM_NAMES")
+            fp.params.set(name, np.broadcast_to(np.asarray(value, dtype=float), (len(fp.zone_ids),)).copy())
+        fp.params.validate()
         self.zone_ids: list[str] = list(fp.zone_ids)
         self.n_zones = len(self.zone_ids)
         self.action_names = ACTION_NAMES

@@ -1,0 +1,148 @@
+"""``canopy bench calibrate``: the truth-known calibration case, timed on the path users run.
+
+A simulated facility (``--template`` of ``datasets/facilities``, ``--zones`` zones, its
+climate-normals station) is generated for ``--days`` days (default 10, 60 s samples, fault-free
+unless ``--faults``) by the fleet generator with *perturbed* true parameters (UA x1.3, thermal
+capacitance x0.8, infiltration x1.5 of the spec: :data:`twin.calibration.truth.DEFAULT_PERTURBATION`).
+
+``--path db`` (default): the file is registered and ingested into the configured database and
+archive (``canopy ingest``'s pipeline; facility id ``--facility-id``, replaced if present) and
+calibrated with :func:`backend.calibration.calibrate_facility` from the spec defaults on the
+first ``days - heldout`` days, held-out errors on the last ``--heldout-days`` (default 3).
+``--path twin``: the same file read directly (:func:`twin.calibration.truth.observations_from_file`)
+and :func:`twin.calibration.calibrate` (no database), labelled as such.
+
+Figures: ``calibrate_wall_s`` (the calibration alone, not generation or ingest),
+``generate_wall_s``, ``ingest_wall_s``, held-out ``rmse_*`` / ``bias_*`` per minute and of
+15-minute means, the spec twin's held-out RMSE for comparison, energy errors, and per fitted
+parameter with a known truth ``relerr_<name>[zone]`` = (fitted - true) / true, plus the list
+of parameters reported as not identified. Nothing is tuned to the targets; nothing extrapolated.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+import time
+from pathlib import Path
+
+import typer
+
+NS = 1_000_000_000
+
+
+def _fleet_toml(template: Path, *, fid: str, zones: int, start_utc: str, seed: int) -> str:
+    return (f'name = "bench-calibrate"\nseed = {seed}\nstart_utc = "{start_utc}"\n\n[[facilities]]\n'
+            f'id = "{fid}"\ntemplate = "{template.as_posix()}"\nzones = {zones}\n')
+
+
+def bench(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    path: str = typer.Option("db", "--path", help="db: stored telemetry in PostgreSQL (users' path); twin: file only"),
+    template: str = typer.Option("nevada-desert-40k", "--template", help="facility template in datasets/facilities"),
+    zones: int = typer.Option(1, "--zones", min=1, max=8, help="zones of the simulated facility"),
+    days: float = typer.Option(10.0, "--days", min=2.0, max=31.0, help="simulated days (training + held-out)"),
+    heldout_days: float = typer.Option(3.0, "--heldout-days", min=0.5, max=14.0, help="held-out days at the end"),
+    faults: bool = typer.Option(False, "--faults", help="the generator's default fault rates (default: none)"),
+    facility_id: str = typer.Option("bench-calibrate", "--facility-id", help="facility id of the simulated site"),
+    max_nfev: int = typer.Option(12, "--max-nfev", min=1, max=200, help="most optimiser iterations"),
+    start_utc: str = typer.Option("2025-06-02T00:00:00Z", "--start", help="first simulated time, ISO 8601"),
+) -> None:
+    """Truth-known calibration: recovered parameters and held-out errors, with wall times."""
+    import numpy as np
+
+    from twin.calibration.truth import (DEFAULT_PERTURBATION, generate_truth_known, generator_weather,
+                                        observations_from_file, recovery_errors)
+    from twin.figures import emit
+    from twin.sensors.faults import FaultRates
+    from twin.spec.fleet import load_fleet
+
+    if path not in ("db", "twin"):
+        raise typer.BadParameter(f"expected 'db' or 'twin', found {path!r}", param_hint="--path")
+    if heldout_days >= days - 1:
+        raise typer.BadParameter(f"expected fewer than days - 1 = {days - 1:g} held-out days, found {heldout_days:g}",
+                                 param_hint="--heldout-days")
+    root = Path(__file__).resolve().parents[1] / "datasets" / "facilities"
+    tpl = root / f"{template}.toml"
+    if not tpl.is_file():
+        have = sorted(p.stem for p in root.glob("*.toml") if p.stem not in ("recipes", "equipment-templates"))
+        raise typer.BadParameter(f"expected one of {have}, found {template!r}", param_hint="--template")
+    fig: dict = {}
+    notes: list[str] = []
+    with tempfile.TemporaryDirectory(prefix="canopy-bench-calibrate-") as tmp:
+        fleet_path = Path(tmp) / "fleet.toml"
+        fleet_path.write_text(_fleet_toml(tpl, fid=facility_id, zones=zones, start_utc=start_utc, seed=20261217))
+        entry = load_fleet(fleet_path).entries[0]
+        t0 = time.perf_counter()
+        mcap, truth = generate_truth_known(entry, days=days, out_dir=Path(tmp) / "out",
+                                           rates=FaultRates() if faults else None, sample_period_s=60)
+        fig["generate_wall_s"] = time.perf_counter() - t0
+        start_ns = int(round(entry.start_utc.timestamp())) * NS
+        n_min = int(round(days * 1440))
+        train_to_ns = start_ns + (n_min - int(round(heldout_days * 1440))) * 60 * NS
+        if path == "db":
+            from sqlalchemy.orm import Session
+
+            from .archive.store import open_store
+            from .calibration import calibrate_facility
+            from .catalog import register_spec_toml
+            from .db import migrate
+            from .db.engine import get_engine
+            from .ingest import ingest_file
+
+            engine = get_engine()
+            migrate.check_migrated(engine)
+            store = open_store()
+            t0 = time.perf_counter()
+            with Session(engine) as s, s.begin():
+                register_spec_toml(s, entry.spec_toml, source=f"{fleet_path}: {facility_id}", replace=True)
+            ingest_file(mcap, engine=engine, store=store, source="cli")
+            fig["ingest_wall_s"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            cal = calibrate_facility(engine, facility_id, train_from_ns=start_ns, train_to_ns=train_to_ns,
+                                     heldout_days=heldout_days, store=store, max_nfev=max_nfev)
+            fig["calibrate_wall_s"] = time.perf_counter() - t0
+            params, errors, unidentified, report = cal.params, cal.errors, cal.unidentified, cal.report
+            zone_ids = [z.id for z in entry.facility.zones]
+            fig["calibration_id"] = cal.id
+            fig["calibration_version"] = cal.version
+            notes.append("path: stored telemetry in PostgreSQL (rollup_1m), backend.calibration.calibrate_facility")
+        else:
+            from twin.calibration import calibrate
+
+            obs, meta = observations_from_file(mcap, entry.facility)
+            w = generator_weather(entry.facility, start_s=obs.t_s[0], days=days, seed=int(meta["seed"]))
+            t0 = time.perf_counter()
+            res = calibrate(entry.facility, obs, weather=w, heldout_days=heldout_days, max_nfev=max_nfev)
+            fig["calibrate_wall_s"] = time.perf_counter() - t0
+            params, errors, unidentified, report = res.params, res.errors, res.unidentified, res.report
+            zone_ids = res.zone_ids
+            notes.append("path: twin level (telemetry file read directly, no database)")
+    held, spec = errors.get("heldout", {}), errors.get("heldout_spec", {})
+    for key, short in (("air_t_c", "air_t_c"), ("rh_pct", "rh_pct"), ("co2_ppm", "co2_ppm")):
+        for suffix in ("", "_15min"):
+            e = held.get(key + suffix, {})
+            fig[f"rmse_{short}{suffix}"] = e.get("rmse")
+            fig[f"bias_{short}{suffix}"] = e.get("bias")
+            fig[f"spec_rmse_{short}{suffix}"] = spec.get(key + suffix, {}).get("rmse")
+    fig["rmse_energy_kwh_per_h"] = held.get("energy_kwh_per_h", {}).get("rmse")
+    fig["bias_energy_kwh_per_h"] = held.get("energy_kwh_per_h", {}).get("bias")
+    fig["energy_total_error_pct"] = held.get("energy_total", {}).get("error_pct")
+    fig["spec_energy_total_error_pct"] = spec.get("energy_total", {}).get("error_pct")
+    for k, v in recovery_errors(params, {k: np.asarray(v) for k, v in truth.items()}, zone_ids).items():
+        fig[f"relerr_{k}"] = v
+    for k, v in (report.get("rel_sd") or {}).items():
+        fig[f"rel_sd_{k}"] = v
+    fig["unidentified"] = ", ".join(u["param"] for u in unidentified) or "none"
+    fig["replays"] = report.get("replays")
+    fig["variants"] = report.get("variants")
+    fig["nfev"] = report.get("nfev")
+    notes += [f"truth: {DEFAULT_PERTURBATION} x spec; {template}, {zones} zone(s), {days:g} days of 60 s "
+              f"telemetry ({'default faults' if faults else 'fault-free'}), {heldout_days:g} held out",
+              "targets (issue): held-out air T RMSE <= 0.5 degC, RH <= 3 %RH, CO2 <= 50 ppm; *_15min: "
+              "15-minute means (the minute errors include the replay's switching phase)"]
+    notes += [f"not identified: {u['param']}: {u['why']}" for u in unidentified]
+    emit("canopy bench calibrate", fig, json_out=json_out, notes=notes)
+
+
+_ = hashlib
