@@ -32,8 +32,12 @@ NS = 1_000_000_000
 
 
 def _fleet_toml(template: Path, *, fid: str, zones: int, start_utc: str, seed: int) -> str:
+    from twin.spec.load import load_facility
+
+    species = [z.crop.species for z in load_facility(template).zones[:zones] if z.crop is not None]
+    crop = f'crop = "{species[0]}"\n' if species else ""
     return (f'name = "bench-calibrate"\nseed = {seed}\nstart_utc = "{start_utc}"\n\n[[facilities]]\n'
-            f'id = "{fid}"\ntemplate = "{template.as_posix()}"\nzones = {zones}\n')
+            f'id = "{fid}"\ntemplate = "{template.as_posix()}"\nzones = {zones}\n{crop}')
 
 
 def bench(

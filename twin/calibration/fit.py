@@ -47,7 +47,7 @@ from twin.errors import SpecError, TwinError
 from twin.physics import PARAM_NAMES, PARAM_SPECS
 from twin.weather.series import WeatherSeries
 
-from .observations import CHANNELS, Observations
+from .observations import CHANNELS, Observations, nanmean
 from .replay import CONTROL_PERIOD_S, ClosedLoopReplay
 
 __all__ = ["CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "INFORMED_BY", "SIGMA", "calibrate",
@@ -187,9 +187,7 @@ class _Problem:
                 # hourly energy [kWh] = mean power [W] x 1 h / 1000
                 mean, ok = _block_means(np.nan_to_num(x), mask, b, self.lo, self.hi)
                 mean = mean / 1000.0
-                with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-                    sup.filter(RuntimeWarning)
-                    zmean = np.nanmean(np.where(ok, mean, np.nan), axis=0)
+                zmean = nanmean(np.where(ok, mean, np.nan), axis=0)
                 sigma = np.maximum(ENERGY_REL_SIGMA * np.nan_to_num(zmean), ENERGY_MIN_SIGMA_KWH)
             else:
                 mean, ok = _block_means(np.nan_to_num(x), mask, b, self.lo, self.hi)

@@ -26,6 +26,7 @@ facility's own controller in the loop (:mod:`twin.calibration.replay`).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -49,6 +50,13 @@ _RANGES = {"air_t_c": (-40.0, 70.0), "rh_pct": (0.0, 100.0), "co2_ppm": (0.0, 20
            "power_w": (0.0, 1e8), "t_mass_c": (-40.0, 70.0), "vwc_m3_m3": (0.0, 1.0)}
 
 
+def nanmean(a: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+    """``np.nanmean`` without the warning for all-NaN slices (they give NaN)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(a, axis=axis)
+
+
 def zone_channels(values: NDArray[np.float64], quantities: Sequence[str]) -> dict[str, NDArray[np.float64]]:
     """A zone's channels from its points' 1-minute means.
 
@@ -66,10 +74,7 @@ def zone_channels(values: NDArray[np.float64], quantities: Sequence[str]) -> dic
         if not cols:
             out[ch] = np.full(m, np.nan)
             continue
-        block = v[:, cols]
-        with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-            sup.filter(RuntimeWarning)
-            mean = np.nanmean(block, axis=1)
+        mean = nanmean(v[:, cols], axis=1)
         out[ch] = mean / 100.0 if ch == "vwc_m3_m3" else mean
     cols = [j for j, x in enumerate(q) if x == "power"]
     out["power_w"] = v[:, cols].sum(axis=1) if cols else np.full(m, np.nan)  # NaN if any clamp missing
@@ -164,10 +169,7 @@ class Observations:
         out = {}
         defaults = {"air_t_c": 22.0, "rh_pct": 60.0, "co2_ppm": 420.0}
         for ch in (*defaults, *INIT_CHANNELS):
-            blk = self.values[ch][first:first + n]
-            with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-                sup.filter(RuntimeWarning)
-                m = np.nanmean(blk, axis=0)
+            m = nanmean(self.values[ch][first:first + n], axis=0)
             if ch in defaults:
                 m = np.where(np.isfinite(m), m, defaults[ch])
             out[ch] = m
