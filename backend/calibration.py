@@ -91,7 +91,7 @@ def _weather(store: ObjectStore, spec, row, *, need_from_s: float, need_to_s: fl
 
 def calibrate_facility(engine: Engine, facility_id: str, *, train_from_ns: int, train_to_ns: int,
                        heldout_days: float = 3.0, params: Sequence[str] | None = None, seed: int = 0,
-                       store: ObjectStore | None = None, max_nfev: int = 12,
+                       store: ObjectStore | None = None, max_nfev: int = 12, spinup_h: float = 6.0,
                        progress: Callable[[str], None] | None = None) -> Calibration:
     """Fit ``facility_id``'s twin to its telemetry over ``[train_from_ns, train_to_ns)`` and
     evaluate it on the ``heldout_days`` after ``train_to_ns``; store and return the row.
@@ -112,6 +112,8 @@ def calibrate_facility(engine: Engine, facility_id: str, *, train_from_ns: int, 
     b = _int("train_to_ns", train_to_ns)
     if isinstance(heldout_days, bool) or not isinstance(heldout_days, (int, float)) or not (0 <= heldout_days <= 14):
         raise BadCalibrationRequest(f"heldout_days: expected a number of days in [0, 14], found {heldout_days!r}")
+    if isinstance(spinup_h, bool) or not isinstance(spinup_h, (int, float)) or not (0 <= spinup_h <= 48):
+        raise BadCalibrationRequest(f"spinup_h: expected hours in [0, 48], found {spinup_h!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise BadCalibrationRequest(f"seed: expected an integer >= 0, found {seed!r}")
     if a % MINUTE_NS or b % MINUTE_NS:
@@ -122,7 +124,7 @@ def calibrate_facility(engine: Engine, facility_id: str, *, train_from_ns: int, 
     say = progress or (lambda m: None)
     store = open_store() if store is None else store
     with engine.connect() as conn:
-        fac = conn.execute(sa.select(Facility).where(Facility.id == facility_id)).scalar_one_or_none()
+        fac = Session(bind=conn, autoflush=False).get(Facility, facility_id)
         if fac is None:
             known = conn.execute(sa.select(Facility.id).order_by(Facility.id)).scalars().all()
             raise UnknownFacility(f"facility_id: expected a registered facility (one of {known}), found {facility_id!r}")
@@ -164,7 +166,7 @@ def calibrate_facility(engine: Engine, facility_id: str, *, train_from_ns: int, 
                      f"archived file {row.sha256[:12]} (the fleet generator's weather)")
     try:
         res = calibrate(spec, obs, weather=weather, params=params, heldout_days=heldout_days, seed=seed,
-                        max_nfev=max_nfev, progress=say)
+                        max_nfev=max_nfev, spinup_h=spinup_h, progress=say)
     except CalibrationError as exc:
         raise BadCalibrationRequest(str(exc)) from None
     except TwinError as exc:
