@@ -24,7 +24,7 @@ TWIN_LAYERS: dict[str, int] = {
     "control": 6,
     "sim": 7,
     "fleetgen": 8, "edge": 8,
-    "cli": 9,
+    "cli": 9, "calibration": 9,
 }
 #: top-level packages each top-level package may import.
 TOP_ALLOWED = {"twin": set(), "fleet": {"twin"}, "backend": {"twin", "fleet"}, "viewer": {"twin"}}
