@@ -133,7 +133,11 @@ def bench(
     fig["bias_energy_kwh_per_h"] = held.get("energy_kwh_per_h", {}).get("bias")
     fig["energy_total_error_pct"] = held.get("energy_total", {}).get("error_pct")
     fig["spec_energy_total_error_pct"] = spec.get("energy_total", {}).get("error_pct")
-    for k, v in recovery_errors(params, {k: np.asarray(v) for k, v in truth.items()}, zone_ids).items():
+    # true value of every fitted parameter: the spec's times its factor (1: not perturbed)
+    from twin.calibration.truth import true_values
+
+    known = true_values(entry.facility, {n: DEFAULT_PERTURBATION.get(n, 1.0) for n in params})
+    for k, v in recovery_errors(params, {k: np.asarray(v) for k, v in known.items()}, zone_ids).items():
         fig[f"relerr_{k}"] = v
     for k, v in (report.get("rel_sd") or {}).items():
         fig[f"rel_sd_{k}"] = v
