@@ -21,7 +21,6 @@ of parameters reported as not identified. Nothing is tuned to the targets; nothi
 
 from __future__ import annotations
 
-import hashlib
 import tempfile
 import time
 from pathlib import Path
@@ -78,7 +77,7 @@ def bench(
         fleet_path.write_text(_fleet_toml(tpl, fid=facility_id, zones=zones, start_utc=start_utc, seed=20261217))
         entry = load_fleet(fleet_path).entries[0]
         t0 = time.perf_counter()
-        mcap, truth = generate_truth_known(entry, days=days, out_dir=Path(tmp) / "out",
+        mcap, _ = generate_truth_known(entry, days=days, out_dir=Path(tmp) / "out",
                                            rates=FaultRates() if faults else None, sample_period_s=60)
         fig["generate_wall_s"] = time.perf_counter() - t0
         start_ns = int(round(entry.start_utc.timestamp())) * NS
@@ -152,5 +151,3 @@ def bench(
     notes += [f"not identified: {u['param']}: {u['why']}" for u in unidentified]
     emit("canopy bench calibrate", fig, json_out=json_out, notes=notes)
 
-
-_ = hashlib

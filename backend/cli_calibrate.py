@@ -51,14 +51,12 @@ def _default_window(engine, facility: str, heldout_days: float) -> tuple[int, in
     last ``heldout_days`` days (at most 31 days in all)."""
     import sqlalchemy as sa
 
-    from .calibration import BadCalibrationRequest, DAY_NS, MINUTE_NS
-    from .db.models import Point, Zone
+    from .calibration import DAY_NS, MINUTE_NS, BadCalibrationRequest
 
     with engine.connect() as conn:
         lo, hi = conn.execute(sa.text(
             "SELECT min(r.bucket), max(r.bucket) FROM rollup_1m r JOIN points p ON p.id = r.point_id "
             "JOIN zones z ON z.id = p.zone_id WHERE z.facility_id = :f"), {"f": facility}).one()
-    del Point, Zone
     if lo is None:
         raise BadCalibrationRequest(f"facility {facility!r}: no stored telemetry (rollup_1m is empty for it)")
     a = int(lo.timestamp()) * NS
@@ -79,6 +77,8 @@ def run(
                                                       "infiltration, cooling COP, stomatal resistance)"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of the ensemble draw"),
     max_nfev: int = typer.Option(12, "--max-nfev", min=1, max=200, help="most optimiser iterations"),
+    spinup_h: float = typer.Option(6.0, "--spinup-h", min=0.0, max=48.0,
+                                   help="hours at the start excluded from the fit (mass temperature, loops settle)"),
     json_out: bool = typer.Option(False, "--json", help="print the stored calibration as one JSON object"),
 ) -> None:
     """Fit the facility's twin to its stored telemetry and store a new calibration version."""
@@ -95,7 +95,7 @@ def run(
         else:
             a, b = _time_ns(start, "--from"), _time_ns(end, "--to")
         cal = calibrate_facility(engine, facility, train_from_ns=a, train_to_ns=b, heldout_days=heldout_days,
-                                 params=names, seed=seed, max_nfev=max_nfev,
+                                 params=names, seed=seed, max_nfev=max_nfev, spinup_h=spinup_h,
                                  progress=lambda m: err_console.print(escape(m)))
     except BackendError as exc:
         _fail(exc)

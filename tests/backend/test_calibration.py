@@ -118,13 +118,22 @@ def test_cli_list_show_and_errors(stored, db_url, monkeypatch):
     cal = calibrate_facility(engine, FID, train_from_ns=t0, train_to_ns=t0 + 6 * 60 * MIN, heldout_days=0,
                              params=["cool_cop_rated"], store=store, max_nfev=1, spinup_h=1.0)
     monkeypatch.setenv("DATABASE_URL", db_url)
+    monkeypatch.setenv("CANOPY_ARCHIVE_DIR", str(store.root))
+    monkeypatch.delenv("CANOPY_ARCHIVE_URL", raising=False)
     get_settings.cache_clear()
     try:
-        runner = CliRunner()
+        runner = CliRunner(mix_stderr=False) if "mix_stderr" in CliRunner.__init__.__code__.co_varnames else CliRunner()
+        # run over all stored data (12 h) but the last 0.1 day, progress on stderr
+        r = runner.invoke(app, ["run", "--facility", FID, "--heldout-days", "0.1", "--params", "cool_cop_rated",
+                                "--max-nfev", "1", "--spinup-h", "1", "--json"])
+        assert r.exit_code == 0, r.output
+        ran = json.loads(r.stdout)
+        assert ran["version"] == 2 and ran["train_start_ns"] == t0 and ran["errors"]["heldout"]["air_t_c"]["n"] > 0
+        assert "replay" in r.stderr
         r = runner.invoke(app, ["list", "--facility", FID, "--json"])
         assert r.exit_code == 0, r.output
         rows = json.loads(r.stdout)
-        assert [x["version"] for x in rows] == [1] and rows[0]["id"] == cal.id
+        assert [x["version"] for x in rows] == [2, 1] and rows[1]["id"] == cal.id
         r = runner.invoke(app, ["show", str(cal.id), "--json"])
         assert r.exit_code == 0, r.output
         d = json.loads(r.stdout)

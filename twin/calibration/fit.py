@@ -43,12 +43,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.errors import SpecError, TwinError
+from twin.errors import TwinError
 from twin.physics import PARAM_NAMES, PARAM_SPECS
 from twin.weather.series import WeatherSeries
 
 from .observations import CHANNELS, Observations, nanmean
-from .replay import CONTROL_PERIOD_S, ClosedLoopReplay
+from .replay import ClosedLoopReplay
 
 __all__ = ["CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "INFORMED_BY", "SIGMA", "calibrate",
            "heldout_errors"]
@@ -171,8 +171,8 @@ class _Problem:
     obs: Observations
     lo: int
     hi: int
-    names: list[str]          # fitted (param, zone) pairs below
-    pairs: list[tuple[str, int]]
+    names: list[str]          # requested parameter names
+    pairs: list[tuple[str, int]]  # fitted (param, zone) pairs
     p0: NDArray               # spec values of the pairs
     channels: list[str]
 
