@@ -68,6 +68,7 @@ def test_observations_validate():
     assert not np.isfinite(o.values["air_t_c"]).any()
 
 
+@pytest.mark.slow
 def test_generator_weather_is_the_runs(tmp_path):
     """The weather the backend regenerates from a file's seed and span is the generator's."""
     from twin.fleetgen.generate import simulate_facility
@@ -150,6 +151,7 @@ def test_missing_channel_makes_its_parameters_unidentified(case):
         calibrate(entry.facility, short, weather=weather, params=["co2_cap_kg_s"], heldout_days=0, spinup_h=1.0)
 
 
+@pytest.mark.slow
 def test_gaps_are_masked(case):
     entry, obs, weather, _ = case
     full = obs.slice(0, 8 * 60)
