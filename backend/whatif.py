@@ -135,19 +135,18 @@ def _per_zone(params: Mapping, spec: FacilitySpec, where: str) -> dict[str, list
 
 
 def heldout_rmse(errors: Mapping | None) -> dict[str, float]:
-    """Held-out RMSE of air T [K] and RH [%] from a calibration's ``errors``: keys naming the
-    quantity (``t_air_c``, ``air_t``, ``temperature``...; ``rh_pct``, ``air_rh``, ``relative_humidity``...)
-    with a number or ``{"rmse": number}``; others are ignored."""
+    """Held-out RMSE of air T [K] and RH [%] of a calibration: ``errors["heldout"]["air_t_c"]["rmse"]``
+    and ``errors["heldout"]["rh_pct"]["rmse"]`` as :func:`twin.calibration.fit.heldout_errors`
+    writes them (per-minute values); a missing or non-finite one is left out."""
+    held = (errors or {}).get("heldout")
     out: dict[str, float] = {}
-    for key, val in (errors or {}).items():
-        k = str(key).lower()
-        x = val.get("rmse") if isinstance(val, Mapping) else val
-        if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x):
-            continue
-        if "rh" in k.split("_") or "humid" in k:
-            out.setdefault("rh_pct", float(x))
-        elif k.split("_")[0] in ("t", "air", "temp", "temperature") and ("t" in k.split("_") or "temp" in k):
-            out.setdefault("t_air_c", float(x))
+    if not isinstance(held, Mapping):
+        return out
+    for key, name in (("air_t_c", "t_air_c"), ("rh_pct", "rh_pct")):
+        val = held.get(key)
+        x = val.get("rmse") if isinstance(val, Mapping) else None
+        if isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x):
+            out[name] = float(x)
     return out
 
 

@@ -74,7 +74,7 @@ def test_calibration_parameters_are_used_and_a_bad_one_fails_the_run(registered)
         good = Calibration(facility_id=FAC, version=1, train_start_ns=0, train_end_ns=10, code_version="t",
                            params={"ua_envelope_w_k": [150.0] * n},
                            ensemble=[{"ua_envelope_w_k": [100.0] * n}, {"ua_envelope_w_k": [250.0] * n}],
-                           errors={"air_t": {"rmse": 0.4}, "air_rh": {"rmse": 2.5}})
+                           errors={"heldout": {"air_t_c": {"rmse": 0.4}, "rh_pct": {"rmse": 2.5}}})
         bad = Calibration(facility_id=FAC, version=2, train_start_ns=0, train_end_ns=10, code_version="t",
                           params={"ua_envelope_w_k": [150.0] * (n + 1)}, status="retired")
         s.add_all([good, bad])
@@ -176,8 +176,12 @@ def test_cli_run_and_show(registered, db_url, monkeypatch, tmp_path):
         get_settings.cache_clear()
 
 
-def test_heldout_rmse_reads_the_usual_keys():
-    assert heldout_rmse({"air_t": {"rmse": 0.5, "bias": 0.1}, "air_rh": 3.0, "co2": {"rmse": 40}}) == \
-        {"t_air_c": 0.5, "rh_pct": 3.0}
-    assert heldout_rmse({"t_air_c": {"rmse": 0.2}, "rh_pct": {"rmse": 1.0}}) == {"t_air_c": 0.2, "rh_pct": 1.0}
-    assert heldout_rmse(None) == {}
+def test_heldout_rmse_reads_what_calibration_stores():
+    import math
+
+    # the layout twin.calibration.fit.calibrate stores: errors[window][channel] = {rmse, bias, n}
+    errs = {"train": {"air_t_c": {"rmse": 9.0}}, "heldout": {"air_t_c": {"rmse": 0.5, "bias": 0.1},
+                                                            "rh_pct": {"rmse": 3.0}, "co2_ppm": {"rmse": 40}}}
+    assert heldout_rmse(errs) == {"t_air_c": 0.5, "rh_pct": 3.0}  # held-out, never the training figures
+    assert heldout_rmse({"heldout": {"air_t_c": {"rmse": math.nan}}}) == {}
+    assert heldout_rmse({"air_t_c": {"rmse": 0.2}}) == {} and heldout_rmse(None) == {}
