@@ -76,6 +76,9 @@ class Proposal(Base):
     decision_reason: Mapped[str | None] = mapped_column(sa.Text)
     deployed_version_id: Mapped[int | None] = mapped_column(sa.BigInteger, sa.ForeignKey("recipe_versions.id"))
     ack: Mapped[dict | None] = mapped_column(postgresql.JSONB, comment="the edge's acknowledgement")
+    error: Mapped[str | None] = mapped_column(sa.Text, comment="why the last simulation or deployment failed")
+    drift: Mapped[dict | None] = mapped_column(
+        postgresql.JSONB, comment="last drift check after deployment: live KPIs vs the what-if band, offers_rollback")
 
     __table_args__ = (
         sa.CheckConstraint(f"state IN {PROPOSAL_STATES}", name="state"),
@@ -98,6 +101,11 @@ class Recommendation(Base):
     decided_by: Mapped[str | None] = mapped_column(sa.String(64))
     decided_at: Mapped[datetime | None] = mapped_column(sa.DateTime(timezone=True))
     scheduled_for: Mapped[datetime | None] = mapped_column(sa.DateTime(timezone=True))
+    proposal_id: Mapped[int | None] = mapped_column(sa.BigInteger, sa.ForeignKey("proposals.id", ondelete="SET NULL"),
+                                                    comment="the draft proposal an accept created")
+    threshold: Mapped[float] = mapped_column(
+        sa.Float, server_default="0",
+        comment="confidence the recommendation had to reach when it was made (dismissals raise it)")
 
     __table_args__ = (
         sa.CheckConstraint("status IN ('open', 'accepted', 'dismissed', 'scheduled')", name="status"),
