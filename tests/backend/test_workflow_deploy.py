@@ -1,0 +1,164 @@
+"""Deploy and roll back approved proposals to a real edge agent over a real Zenoh session on 127.0.0.1.
+
+The edge (``twin.edge.EdgeAgent``) listens on a loopback port with scouting off and enforces a
+stricter operator envelope (CO2 <= 1100 ppm) than the cloud's default, so a recipe the cloud
+accepts can be refused at the edge; the test sees the edge's own reason."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from backend import audit, recipes, workflow
+from backend.db import migrate
+from backend.db.engine import make_engine
+from backend.db.models import Facility
+from backend.db.models_twin import WhatIfRun
+from backend.db.models_workflow import RecipeVersion
+from backend.principal import Principal
+from twin.edge import EdgeAgent
+from twin.edge.guardrails import Guardrails
+from twin.telemetry.keyspace import zenoh_config
+from twin.telemetry.schema import PointInfo
+
+FAC = "wf-edge"
+ANA = Principal("ana", {"agronomist": frozenset({FAC})})
+BOB = Principal("bob", {"approver": frozenset({FAC})})
+NS = 10**9
+
+
+class Source:
+    def __init__(self) -> None:
+        self.applied: list = []
+
+    def next_sample(self, t_ns: int) -> dict[str, np.ndarray]:
+        return {"z1": np.array([21.0])}
+
+    def apply_recipe(self, recipe) -> None:
+        self.applied.append(recipe)
+
+
+@pytest.fixture
+def eng(new_database):
+    e = make_engine(new_database())
+    migrate.upgrade(e)
+    with Session(e) as s, s.begin():
+        for fid in (FAC, "wf-silent"):
+            s.add(Facility(id=fid, name=fid, kind="indoor", latitude_deg=36.0, longitude_deg=-115.0,
+                           elevation_m=600.0, timezone="UTC", climate_zone="hot-dry"))
+        s.flush()
+        recipes.import_library(s, ANA)
+        recipes.assign(s, BOB, FAC, "lettuce-butterhead", reason="commissioning")
+        recipes.assign(s, Principal("root", {"admin": None}), "wf-silent", "lettuce-butterhead", reason="x")
+        for i in range(3):
+            c = recipes.start_cycle(s, ANA, FAC, started_ns=(1_700_000_000 + i * 100) * NS)
+            recipes.complete_cycle(s, ANA, c.id, yield_g_m2=3000, quality="A", ended_ns=(1_700_000_050 + i * 100) * NS)
+    yield e
+    e.dispose()
+
+
+@pytest.fixture
+def edge(tmp_path, free_port, eng):
+    import zenoh
+
+    port = free_port()
+    with Session(eng) as s:
+        base = recipes.validate_recipe(recipes.current_recipe(s, FAC).body)
+    src = Source()
+    agent = EdgeAgent(FAC, {"z1": [PointInfo(index=0, name="t", quantity="air_t", unit="degC")]}, src,
+                      session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), buffer_dir=tmp_path / "buf",
+                      guardrails=Guardrails(co2_max_ppm=1100), current_recipe=base, t0_ns=1_700_000_000 * NS)
+    agent.start()
+    cloud = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    end = time.monotonic() + 5
+    while time.monotonic() < end and not cloud.info.peers_zid():
+        time.sleep(0.02)
+    try:
+        yield agent, cloud
+    finally:
+        cloud.close()
+        agent.close()
+
+
+def _approved(eng, facility=FAC, **stage1):
+    with Session(eng, expire_on_commit=False) as s, s.begin():
+        body = copy.deepcopy(recipes.current_recipe(s, facility).body)
+        body["stages"][1].update(stage1)
+        who = ANA if facility == FAC else Principal("ana", {"agronomist": None})
+        p = workflow.propose(s, who, facility, body)
+        p.state = "simulating"
+        s.add(WhatIfRun(facility_id=facility, proposal_id=p.id, calibration_id=None,
+                        twin_version=workflow.current_twin_version(), seed=0, start_ns=1, horizon_days=7.0,
+                        status="done", created_by="ana", result={}))
+        s.flush()
+        workflow.sync_simulation(s, p)
+        if facility == FAC:
+            workflow.approve(s, BOB, p.id, "twin agrees")
+        else:
+            p.state = "approved"
+    return p.id
+
+
+def _kinds(eng, pid):
+    with Session(eng) as s:
+        return [e.kind for e in reversed(audit.entries(s, subject=f"proposal:{pid}"))]
+
+
+def test_deploy_gets_the_edge_ack_and_rollback_restores_the_base(eng, edge):
+    agent, cloud = edge
+    pid = _approved(eng, vpd_day_kpa=1.0)
+    p = workflow.deploy(eng, BOB, pid, zenoh_session=cloud, timeout_s=10)
+    assert p.state == "deployed" and p.ack["accepted"] is True and p.ack["recipe_id"] == "lettuce-butterhead"
+    assert agent.current_recipe.stages[1].vpd_day_kpa == 1.0
+    with Session(eng) as s:
+        cur = recipes.current_recipe(s, FAC)
+        assert (cur.version, cur.id) == (2, p.deployed_version_id)
+        assert audit.verify(s).ok
+    assert _kinds(eng, pid) == ["proposal.created", "proposal.simulated", "proposal.approved", "proposal.deployed"]
+    with pytest.raises(workflow.IllegalTransition, match="is 'deployed'; deploy needs state 'approved'"):
+        workflow.deploy(eng, BOB, pid, zenoh_session=cloud, timeout_s=2)
+
+    with pytest.raises(workflow.ApprovalRefused, match="reason required"):
+        workflow.rollback(eng, BOB, pid, "", zenoh_session=cloud)
+    p = workflow.rollback(eng, BOB, pid, "yield risk", zenoh_session=cloud, timeout_s=10)
+    assert p.state == "rolled_back" and agent.current_recipe.stages[1].vpd_day_kpa == 0.9
+    with Session(eng) as s:
+        assert recipes.current_recipe(s, FAC).version == 1
+        assert audit.verify(s).ok
+    assert _kinds(eng, pid)[-1] == "proposal.rolled_back"
+
+
+def test_recipe_the_edge_refuses_is_reported_with_the_edges_reason(eng, edge):
+    agent, cloud = edge
+    pid = _approved(eng, co2_ppm=1200)  # inside the cloud's envelope (1500), outside this edge's (1100)
+    with pytest.raises(workflow.EdgeRefused, match=r"edge refused .*co2_ppm expected <= 1100") as e:
+        workflow.deploy(eng, BOB, pid, zenoh_session=cloud, timeout_s=10)
+    assert e.value.ack["accepted"] is False
+    with Session(eng) as s:
+        p = workflow.get_proposal(s, pid)
+        assert p.state == "approved" and p.ack["accepted"] is False and "1100" in p.error
+        assert recipes.current_recipe(s, FAC).version == 1
+        assert s.execute(sa.select(sa.func.count()).select_from(RecipeVersion)
+                         .where(RecipeVersion.recipe_id == "lettuce-butterhead")).scalar_one() == 1
+    assert agent.current_recipe.stages[1].co2_ppm == 1000
+    assert _kinds(eng, pid)[-1] == "proposal.deploy_refused"
+
+
+def test_no_ack_changes_nothing(eng, edge):
+    _agent, cloud = edge
+    pid = _approved(eng, facility="wf-silent", vpd_day_kpa=1.0)  # no edge answers for this facility
+    with Session(eng) as s:
+        head = audit.verify(s).head_seq
+    t0 = time.monotonic()
+    with pytest.raises(workflow.NoAck, match="no acknowledgement .* within 1.5 s; nothing was changed"):
+        workflow.deploy(eng, BOB.__class__("root", {"admin": None}), pid, zenoh_session=cloud, timeout_s=1.5)
+    assert 1.4 < time.monotonic() - t0 < 5
+    with Session(eng) as s:
+        assert audit.verify(s).head_seq == head
+        assert workflow.get_proposal(s, pid).state == "approved"
+        assert recipes.current_recipe(s, "wf-silent").version == 1
