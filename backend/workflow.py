@@ -136,6 +136,10 @@ def _state(p: Proposal, allowed: tuple[str, ...], step: str) -> None:
         raise IllegalTransition(f"{step}: proposal {p.id} is {p.state!r}; {step} needs state {need}")
 
 
+check_state = _state
+"""``check_state(proposal, allowed_states, step)``: :class:`IllegalTransition` unless the state is allowed."""
+
+
 def _refuse(rule: str, action: str, why: str) -> ApprovalRefused:
     return ApprovalRefused(f"{action}: refused by rule '{rule}': {why}")
 

@@ -26,6 +26,7 @@ from .ingest import router as ingest_router
 from .sites import router as sites_router
 from .models import router as models_router
 from .telemetry import router as telemetry_router
+from .workflow import router as workflow_router
 
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -113,4 +114,5 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     app.include_router(sites_router)
     app.include_router(models_router)
     app.include_router(auth_router)
+    app.include_router(workflow_router)
     return app

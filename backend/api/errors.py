@@ -9,15 +9,20 @@ not listed (a database that cannot be reached, a programming error) are not hand
 400    ``EmptyFile``, ``TruncatedFile``, ``CorruptFile`` (an upload that is not a valid MCAP file)
 401    ``AuthenticationFailed``, ``NotAuthenticated`` (bad log-in, no, expired or closed session, unknown
        or revoked token); the answer carries ``WWW-Authenticate: Bearer``
-403    ``AccessRefused`` (the principal's roles or scopes do not allow it; the message names the rule)
+403    ``AccessRefused`` (the principal's roles or scopes do not allow it; the message names the rule),
+       ``ApprovalRefused`` and ``L3Refused`` (an approval rule or an L3 guardrail; the message names it)
 404    ``NotFound`` (a facility, zone, point, alarm or rule the URL or a query filter names)
 409    ``CatalogueConflict``, ``DuplicateRule``, ``AlreadyAcknowledged`` (``Conflict``)
 422    ``WrongSchema``, ``UnknownFacility``, ``UnknownZone``, ``ClockSkew``, ``BadQuery``, ``BadRule``,
        ``BadDetection``, ``BadWindow``, ``BadModelRequest``, ``BadUserInput``: the URL exists, what the body or a parameter
        names or holds cannot be accepted
+409    ``IllegalTransition`` (the proposal's state does not allow the step), ``EdgeRefused`` (the edge
+       refused the recipe; the message carries its reason)
+422    ``RecipeInvalid``, ``CycleError``, ``ProposalInvalid``, ``L3Invalid``, ``RecommendationInvalid``
 500    ``DetectorOutputError`` (the anomaly detector returned a detection that cannot be stored);
        nothing was stored
-503    ``ArchiveError`` (the archive could not store or read an object), ``DetectorUnavailable``
+504    ``NoAck`` (the edge did not acknowledge a deployment in time; nothing changed)
+503    ``DeployError`` (no Zenoh endpoint to reach the edge), ``ArchiveError`` (the archive could not store or read an object), ``DetectorUnavailable``
        (the anomaly detector or its model cannot be loaded); nothing was committed
 =====  ============================================================================================
 """
@@ -39,12 +44,24 @@ from ..ingest.errors import (CatalogueConflict, ClockSkew, CorruptFile, EmptyFil
 from ..ingest.query import BadQuery
 from ..models_registry import BadModelRequest
 from ..principal import AccessRefused
+from ..autonomy import L3Invalid
+from ..recipes import CycleError, RecipeInvalid
+from ..recommendations import RecommendationInvalid
+from ..workflow import DeployError, EdgeRefused, NoAck, ProposalInvalid
 
 #: HTTP status of each error class (most specific class first).
 HTTP_STATUS: tuple[tuple[type[BackendError], int], ...] = (
     (AuthenticationFailed, 401),
     (AccessRefused, 403),
     (BadUserInput, 422),
+    (RecipeInvalid, 422),
+    (CycleError, 422),
+    (ProposalInvalid, 422),
+    (L3Invalid, 422),
+    (RecommendationInvalid, 422),
+    (EdgeRefused, 409),
+    (NoAck, 504),
+    (DeployError, 503),
     (EmptyFile, 400),
     (TruncatedFile, 400),
     (CorruptFile, 400),
