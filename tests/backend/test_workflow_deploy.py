@@ -94,7 +94,9 @@ def _approved(eng, facility=FAC, **stage1):
         p.state = "simulating"
         s.add(WhatIfRun(facility_id=facility, proposal_id=p.id, calibration_id=None,
                         twin_version=workflow.current_twin_version(), seed=0, start_ns=1, horizon_days=7.0,
-                        status="done", created_by="ana", result={}))
+                        status="done", created_by="ana",
+                        result={"band": {"t_mean_c": [21.0, 23.0], "rh_mean_pct": [60.0, 75.0],
+                                         "vpd_std_kpa": [0.0, 0.2]}}))
         s.flush()
         workflow.sync_simulation(s, p)
         if facility == FAC:
@@ -162,3 +164,49 @@ def test_no_ack_changes_nothing(eng, edge):
         assert audit.verify(s).head_seq == head
         assert workflow.get_proposal(s, pid).state == "approved"
         assert recipes.current_recipe(s, "wf-silent").version == 1
+
+
+def _rollups(eng, start_ns, t_c, rh_pct, minutes=10):
+    """Minute rollups of one air-T and one RH point (one sample a minute) from ``start_ns``."""
+    from datetime import datetime, timezone
+
+    from backend.db.models import Point, Zone
+    from backend.ingest.rollup import create_partitions
+
+    with Session(eng) as s, s.begin():
+        z = s.execute(sa.select(Zone).where(Zone.facility_id == FAC, Zone.key == "z1")).scalars().first()
+        if z is None:
+            z = Zone(facility_id=FAC, key="z1", name="z1", floor_area_m2=10.0, volume_m3=30.0)
+            s.add(z)
+            s.flush()
+            s.add_all([Point(zone_id=z.id, name="t", quantity="air_t", unit="degC", sensor="", index=0),
+                       Point(zone_id=z.id, name="rh", quantity="air_rh", unit="%", sensor="", index=1)])
+            s.flush()
+        pts = {p.quantity: p.id for p in s.execute(sa.select(Point).where(Point.zone_id == z.id)).scalars()}
+        t0 = (start_ns // (60 * NS) + 1) * 60 * NS
+        buckets = [datetime.fromtimestamp((t0 + i * 60 * NS) / NS, timezone.utc) for i in range(minutes)]
+        conn = s.connection()
+        create_partitions(conn, table="rollup_1m",
+                          months={b.replace(day=1, hour=0, minute=0, second=0, microsecond=0) for b in buckets})
+        for i, b in enumerate(buckets):
+            for q, v in (("air_t", t_c + 0.1 * (i % 2)), ("air_rh", rh_pct)):
+                conn.execute(sa.text("INSERT INTO rollup_1m (point_id, bucket, n, vmin, vmax, vsum, vsumsq, "
+                                     "last_value, last_t_ns) VALUES (:p, :b, 1, :v, :v, :v, :v * :v, :v, :t)"),
+                             {"p": pts[q], "b": b, "v": v, "t": int(b.timestamp() * NS)})
+
+
+def test_drift_after_deploy_offers_rollback_when_live_kpis_leave_the_band(eng, edge):
+    _agent, cloud = edge
+    pid = _approved(eng, vpd_day_kpa=1.0)
+    workflow.deploy(eng, BOB, pid, zenoh_session=cloud, timeout_s=10)
+    now = time.time_ns()
+    _rollups(eng, now, 22.0, 68.0)
+    ok = workflow.check_drift(eng, pid)
+    assert ok["offers_rollback"] is False and ok["kpis"]["t_mean_c"] == pytest.approx(22.05)
+    assert ok["kpis"]["minutes"] == 10 and ok["kpis"]["vpd_std_kpa"] < 0.02
+    _rollups(eng, now + 10 * 60 * NS, 26.0, 68.0)  # a hot spell after it: the mean leaves [21, 23]
+    bad = workflow.check_drift(eng, pid)
+    assert bad["offers_rollback"] is True and [o["kpi"] for o in bad["outside"]] == ["t_mean_c"]
+    with Session(eng) as s:
+        assert workflow.get_proposal(s, pid).drift["offers_rollback"] is True
+    assert _kinds(eng, pid)[-1] == "proposal.drift_detected"
