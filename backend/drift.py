@@ -12,8 +12,16 @@ KPIs, from the stored 1-minute rollups (``rollup_1m``) of the facility's points:
   :math:`VPD = e_s(T)(1 - RH/100)`, :math:`e_s` of :func:`twin.psychro.saturation_vapour_pressure_kpa`
   (Alduchov & Eskridge 1996), minutes with both T and RH in a zone only, then averaged over zones.
 
-The what-if's result carries the predicted band as ``result["band"] = {kpi: [low, high]}`` with
-the KPI names above (any subset); a KPI the run did not predict is not checked.
+- ``vpd_mean_kpa``: mean of those minute VPDs [kPa].
+
+The predicted band of each KPI comes from the what-if run's result (``backend.whatif`` stores
+:meth:`twin.whatif.WhatIfResult.to_dict`): ``metrics.<kpi>.proposed.{lo, hi}`` for the KPIs
+the twin reports (``rh_mean_pct``, ``vpd_mean_kpa``), or an explicit ``band = {kpi: [lo, hi]}``
+(any KPI above). The twin's ``vpd_sigma_kpa`` is the σ of VPD *minus its target*, which the
+stored telemetry cannot reproduce without the lighting schedule, so ``vpd_std_kpa`` (σ of VPD
+itself) is compared only with an explicit band. Each band is widened by :data:`TOLERANCE`, the
+disagreement between a calibrated twin and the facility that is not drift (a point band without
+an ensemble would otherwise flag every value).
 """
 
 from __future__ import annotations
@@ -30,21 +38,33 @@ T_QUANTITIES = ("air_t", "air_temperature")
 """``points.quantity`` values of air-temperature points [°C]."""
 RH_QUANTITIES = ("air_rh", "air_relative_humidity", "relative_humidity")
 """``points.quantity`` values of relative-humidity points [%]."""
-KPIS = ("t_mean_c", "rh_mean_pct", "vpd_std_kpa")
+KPIS = ("t_mean_c", "rh_mean_pct", "vpd_mean_kpa", "vpd_std_kpa")
+TOLERANCE = {"t_mean_c": 0.5, "rh_mean_pct": 3.0, "vpd_mean_kpa": 0.1, "vpd_std_kpa": 0.05}
+"""Half-widths added to each predicted band [°C, %, kPa, kPa]: chosen defaults (of the order of
+climate-station sensor accuracy, ``twin.spec.sensors``: 0.1 °C, 1.5 % RH, widened for twin
+error), not measured; a calibration's held-out RMSE would be the better width where known."""
 
 
 
 def predicted_band(result: dict) -> dict[str, tuple[float, float]]:
-    """``{kpi: (low, high)}`` of a what-if result's ``band`` (KPIs of :data:`KPIS` only)."""
-    band = result.get("band") if isinstance(result, dict) else None
+    """``{kpi: (low, high)}`` predicted by a what-if result, widened by :data:`TOLERANCE`."""
+    if not isinstance(result, dict):
+        return {}
+    raw: dict[str, object] = {}
+    metrics = result.get("metrics")
+    if isinstance(metrics, dict):
+        for k in ("rh_mean_pct", "vpd_mean_kpa"):
+            arm = (metrics.get(k) or {}).get("proposed") if isinstance(metrics.get(k), dict) else None
+            if isinstance(arm, dict):
+                raw[k] = [arm.get("lo"), arm.get("hi")]
+    band = result.get("band")
+    if isinstance(band, dict):
+        raw.update({k: v for k, v in band.items() if k in KPIS})
     out: dict[str, tuple[float, float]] = {}
-    if not isinstance(band, dict):
-        return out
-    for k in KPIS:
-        v = band.get(k)
+    for k, v in raw.items():
         if isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v) \
                 and all(math.isfinite(x) for x in v) and v[0] <= v[1]:
-            out[k] = (float(v[0]), float(v[1]))
+            out[k] = (float(v[0]) - TOLERANCE[k], float(v[1]) + TOLERANCE[k])
     return out
 
 
@@ -73,6 +93,8 @@ def live_kpis(session: Session, facility_id: str, *, start_ns: int, end_ns: int 
             vpd = float(saturation_vapour_pressure_kpa(t, check=False) * (1.0 - h / 100.0))
             by_zone.setdefault(r.zone, []).append(vpd)
     stds = [float(np.std(v)) for v in by_zone.values() if len(v) >= 2]
+    allv = [x for v in by_zone.values() for x in v]
     return {"t_mean_c": tsum / tn if tn else None, "rh_mean_pct": hsum / hn if hn else None,
+            "vpd_mean_kpa": float(np.mean(allv)) if allv else None,
             "vpd_std_kpa": float(np.mean(stds)) if stds else None,
             "minutes": sum(len(v) for v in by_zone.values())}

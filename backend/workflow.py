@@ -103,8 +103,9 @@ class NoAck(DeployError, TimeoutError):
 
 
 def current_twin_version() -> str:
-    """The code version a what-if run must carry to count as evidence: ``backend.whatif``'s
-    ``twin_version()`` where that module provides it, else the package version."""
+    """The code version a what-if run must carry to count as evidence: the package version, which
+    ``backend.whatif`` stores as ``whatif_runs.twin_version`` (``models_registry.code_version()[0]``);
+    a ``backend.whatif.twin_version()`` takes precedence where that module defines one."""
     try:
         from . import whatif  # noqa: PLC0415 - built in parallel; optional here
     except ImportError:

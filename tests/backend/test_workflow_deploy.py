@@ -95,8 +95,8 @@ def _approved(eng, facility=FAC, **stage1):
         s.add(WhatIfRun(facility_id=facility, proposal_id=p.id, calibration_id=None,
                         twin_version=workflow.current_twin_version(), seed=0, start_ns=1, horizon_days=7.0,
                         status="done", created_by="ana",
-                        result={"band": {"t_mean_c": [21.0, 23.0], "rh_mean_pct": [60.0, 75.0],
-                                         "vpd_std_kpa": [0.0, 0.2]}}))
+                        result={"metrics": {"rh_mean_pct": {"proposed": {"value": 68.0, "lo": 66.0, "hi": 70.0}}},
+                                "band": {"t_mean_c": [21.0, 23.0], "vpd_std_kpa": [0.0, 0.2]}}))
         s.flush()
         workflow.sync_simulation(s, p)
         if facility == FAC:
@@ -207,6 +207,7 @@ def test_drift_after_deploy_offers_rollback_when_live_kpis_leave_the_band(eng, e
     _rollups(eng, now + 10 * 60 * NS, 26.0, 68.0)  # a hot spell after it: the mean leaves [21, 23]
     bad = workflow.check_drift(eng, pid)
     assert bad["offers_rollback"] is True and [o["kpi"] for o in bad["outside"]] == ["t_mean_c"]
+    assert bad["band"]["t_mean_c"] == [20.5, 23.5] and bad["band"]["rh_mean_pct"] == [63.0, 73.0]
     with Session(eng) as s:
         assert workflow.get_proposal(s, pid).drift["offers_rollback"] is True
     assert _kinds(eng, pid)[-1] == "proposal.drift_detected"
