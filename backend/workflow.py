@@ -40,7 +40,6 @@ import json
 import logging
 import queue
 import time
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any
 

@@ -7,12 +7,10 @@ from __future__ import annotations
 
 import copy
 import pytest
-import sqlalchemy as sa
 
 from backend import audit, recipes, workflow
 from backend.db.models import Facility
 from backend.db.models_twin import Calibration, WhatIfRun
-from backend.db.models_workflow import Proposal, RecipeVersion
 from backend.errors import Conflict, NotFound
 from backend.principal import AccessRefused, Principal
 
