@@ -20,7 +20,7 @@ from backend.db.engine import make_engine
 from backend.db.models import Facility
 from backend.db.models_twin import WhatIfRun
 from backend.db.models_workflow import RecipeVersion
-from backend.principal import Principal
+from backend.principal import AccessRefused, Principal
 from twin.edge import EdgeAgent
 from twin.edge.guardrails import Guardrails
 from twin.telemetry.keyspace import zenoh_config
@@ -211,3 +211,22 @@ def test_drift_after_deploy_offers_rollback_when_live_kpis_leave_the_band(eng, e
     with Session(eng) as s:
         assert workflow.get_proposal(s, pid).drift["offers_rollback"] is True
     assert _kinds(eng, pid)[-1] == "proposal.drift_detected"
+
+
+def test_simulate_that_cannot_run_returns_to_draft_with_the_error(eng):
+    # wf-edge has no registered facility spec, so the what-if cannot run (whichever the reason
+    # the what-if module gives, or its absence); the proposal must not stay 'simulating'
+    with Session(eng, expire_on_commit=False) as s, s.begin():
+        body = copy.deepcopy(recipes.current_recipe(s, FAC).body)
+        body["stages"][1]["vpd_day_kpa"] = 1.0
+        pid = workflow.propose(s, ANA, FAC, body).id
+    with pytest.raises(AccessRefused, match="role agronomist required"):
+        workflow.simulate(eng, BOB, pid, days=1, seed=0)
+    with pytest.raises(workflow.ProposalInvalid, match="days: expected a horizon within"):
+        workflow.simulate(eng, ANA, pid, days=0)
+    p = workflow.simulate(eng, ANA, pid, days=1, seed=0)
+    assert p.state == "draft" and p.error
+    kinds = _kinds(eng, pid)
+    assert kinds[:2] == ["proposal.created", "proposal.simulating"] and kinds[-1] == "proposal.simulation_failed"
+    with Session(eng) as s:
+        assert audit.verify(s).ok
