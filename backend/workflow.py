@@ -566,8 +566,8 @@ def _can_read(principal: Principal, facility_id: str) -> bool:
 
 def approval_queue(session: Session, principal: Principal) -> list[dict]:
     """Simulated proposals the principal may approve (approver on their facility), with diff,
-    evidence (what-if, cycles, calibration) and, for L2-originated ones, the recommendation's
-    confidence. Each item says which rules would refuse it now (``blocked_by``)."""
+    evidence (what-if, cycles, calibration) and a confidence: the recommendation's for an
+    L2-originated proposal, else the what-if result's ``confidence.score`` (``twin.whatif``). Each item says which rules would refuse it now (``blocked_by``)."""
     from .db.models_workflow import Recommendation
 
     out = []
@@ -577,7 +577,11 @@ def approval_queue(session: Session, principal: Principal) -> list[dict]:
             continue
         d = proposal_dict(session, p, trail=False)
         rec = session.execute(sa.select(Recommendation).where(Recommendation.proposal_id == p.id)).scalars().first()
-        d["confidence"] = None if rec is None else rec.confidence
+        res = (d["whatif"] or {}).get("result") or {}
+        c = res.get("confidence")
+        twin_conf = c.get("score") if isinstance(c, dict) else c
+        twin_conf = twin_conf if isinstance(twin_conf, (int, float)) and not isinstance(twin_conf, bool) else None
+        d["confidence"] = rec.confidence if rec is not None else twin_conf
         d["evidence"] = {"complete_cycles": complete_cycles(session, p.facility_id),
                          "recommendation": None if rec is None else rec.evidence}
         try:

@@ -62,7 +62,7 @@ def _run(s, p, *, status="done", calibration=None, twin=None):
                     calibration_id=None if calibration is None else calibration.id,
                     twin_version=workflow.current_twin_version() if twin is None else twin, seed=0,
                     start_ns=1_700_000_000 * NS, horizon_days=7.0, status=status, created_by="ana",
-                    result={"band": {"t_mean_c": [20.0, 24.0]}} if status == "done" else None,
+                    result={"band": {"t_mean_c": [20.0, 24.0]}, "confidence": {"score": 0.72}} if status == "done" else None,
                     error="solver diverged" if status == "failed" else None)
     s.add(run)
     s.flush()
@@ -306,7 +306,7 @@ def test_queue_shows_simulated_proposals_in_scope_with_blocking_rule(s):
     q = workflow.approval_queue(s, BOB)
     assert [d["id"] for d in q] == [p.id]
     assert q[0]["diff"][0]["path"] == "stages[1].vpd_day_kpa" and "L4 eligibility" in q[0]["blocked_by"]
-    assert q[0]["whatif"]["status"] == "done"
+    assert q[0]["whatif"]["status"] == "done" and q[0]["confidence"] == 0.72
     assert workflow.approval_queue(s, EVE) == [] and workflow.approval_queue(s, ANA) == []
     _cycles(s, 1)
     assert workflow.approval_queue(s, BOB)[0]["blocked_by"] is None
