@@ -35,6 +35,9 @@ def tokens(new_database, monkeypatch):
     monkeypatch.setenv("DATABASE_URL", url)
     get_settings.cache_clear()
     yield toks
+    from backend.db.engine import get_engine
+
+    get_engine().dispose()  # the commands' process-wide engine: close its connections to this database
     get_settings.cache_clear()
 
 

@@ -43,11 +43,24 @@ class Source:
         self.applied.append(recipe)
 
 
-@pytest.fixture
-def eng(new_database):
+@pytest.fixture(scope="module")
+def _db(new_database):
+    """One migrated database for the module; each test starts from the same rows (see ``eng``)."""
     e = make_engine(new_database())
     migrate.upgrade(e)
+    yield e
+    e.dispose()
+
+
+@pytest.fixture
+def eng(_db):
+    """Two facilities running lettuce-butterhead version 1, wf-edge with three documented cycles.
+    Rows of earlier tests are deleted first (the audit log, append-only, keeps growing: tests
+    look at their own proposals' entries)."""
+    e = _db
     with Session(e) as s, s.begin():
+        s.execute(sa.delete(Facility).where(Facility.id.in_([FAC, "wf-silent"])))  # cascades to their rows
+        s.execute(sa.delete(RecipeVersion))
         for fid in (FAC, "wf-silent"):
             s.add(Facility(id=fid, name=fid, kind="indoor", latitude_deg=36.0, longitude_deg=-115.0,
                            elevation_m=600.0, timezone="UTC", climate_zone="hot-dry"))
@@ -59,7 +72,6 @@ def eng(new_database):
             c = recipes.start_cycle(s, ANA, FAC, started_ns=(1_700_000_000 + i * 100) * NS)
             recipes.complete_cycle(s, ANA, c.id, yield_g_m2=3000, quality="A", ended_ns=(1_700_000_050 + i * 100) * NS)
     yield e
-    e.dispose()
 
 
 @pytest.fixture
