@@ -21,8 +21,9 @@ FAC = "api-fac"
 PW = "correct horse battery"
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def api(new_database):
+    """One database and app for the module (the tests touch disjoint rows: either order works)."""
     eng = make_engine(new_database())
     migrate.upgrade(eng)
     with Session(eng) as s, s.begin():
