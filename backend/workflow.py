@@ -419,13 +419,17 @@ def deploy(engine: Engine, principal: Principal, proposal_id: int, *, zenoh_sess
                                   f"{body['id']}: {ack.get('reason')}", ack)
         else:
             refused = None
-            _check_base(s, p, "deploy")
+            # the edge runs this recipe now (its ack says so): record it even if another assignment
+            # landed while we waited, and say so in the audit entry
+            cur = current_recipe(s, facility_id)
+            meanwhile = None if cur is None or cur.id == p.base_version_id else f"{cur.recipe_id}@{cur.version}"
             sv = store_version(s, body, actor=principal.name, reason=f"proposal {p.id}", proposal_id=p.id)
             record_assignment(s, facility_id, sv.version, actor=principal.name, reason=f"deployed proposal {p.id}",
                               kind="")
             p.state, p.ack, p.error, p.deployed_version_id, p.updated_at = "deployed", ack, None, sv.version.id, _now()
             _audit(s, principal.name, "proposal.deployed", p, ack=ack, recipe_version_id=sv.version.id,
-                   recipe=f"{sv.version.recipe_id}@{sv.version.version}", approved_by=p.decided_by)
+                   recipe=f"{sv.version.recipe_id}@{sv.version.version}", approved_by=p.decided_by,
+                   replaced_meanwhile=meanwhile)
     if refused is not None:
         raise refused
     return p
