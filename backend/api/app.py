@@ -25,6 +25,7 @@ from .ingest import router as ingest_router
 from .sites import router as sites_router
 from .models import router as models_router
 from .telemetry import router as telemetry_router
+from .. import web
 
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -111,4 +112,5 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     app.include_router(anomalies_router)
     app.include_router(sites_router)
     app.include_router(models_router)
+    web.install(app)  # the web pages at / and /ui/... (backend/web, docs/viewer.md "Web pages")
     return app

@@ -1,0 +1,71 @@
+// Fleet: every site's KPIs with its rank, peer group and reasons (/api/v1/sites/kpis and
+// /ranking), then a small trend per site (/ui/data/facilities/{id}/trend) with drill-down links.
+import { el, getJSON, num, pageData, query, showError } from "./api.js";
+import { KPIS, headerText, siteHref, zoneHref } from "./kpis.js";
+import { linePlot } from "./plots.js";
+
+const page = pageData("fleet");
+
+function table(sites, ranking, win) {
+  const rank = new Map(ranking.ranking.map((r) => [r.facility_id, r]));
+  const rows = [...sites].sort((a, b) => (rank.get(a.facility_id)?.rank ?? 1e9) - (rank.get(b.facility_id)?.rank ?? 1e9)
+    || a.facility_id.localeCompare(b.facility_id));
+  const head = el("tr", {}, el("th", { scope: "col", class: "num" }, "Rank"), el("th", { scope: "col" }, "Site"),
+    el("th", { scope: "col" }, "Kind · climate · crop"), el("th", { scope: "col", class: "num" }, "Score"),
+    KPIS.map((k) => el("th", { scope: "col", class: "num" }, headerText(k))),
+    el("th", { scope: "col" }, "Peer group"), el("th", { scope: "col" }, "Reasons"));
+  const body = rows.map((s) => {
+    const r = rank.get(s.facility_id);
+    const peers = r ? `${r.peer_group.level}: ${r.peer_group.peers.join(", ") || "none"}` : "no data in window";
+    return el("tr", { "data-facility": s.facility_id },
+      el("td", { class: "num" }, r ? String(r.rank) : "–"),
+      el("th", { scope: "row" }, el("a", { href: siteHref(s.facility_id, win) }, s.facility_id)),
+      el("td", {}, [s.kind, s.climate_zone, s.crop || "–"].join(" · ")),
+      el("td", { class: "num" }, r ? num(r.score, 2) : "–"),
+      KPIS.map((k) => el("td", { class: "num", "data-kpi": k.key }, k.fmt(s[k.key]))),
+      el("td", {}, peers),
+      el("td", {}, r && r.reasons.length ? el("ul", {}, r.reasons.map((x) => el("li", {}, x))) : "–"));
+  });
+  return el("table", { id: "fleet-kpis" }, el("caption", { class: "note" }, `KPIs of ${ranking.start} to ${ranking.end}`),
+    el("thead", {}, head), el("tbody", {}, body));
+}
+
+async function trend(card, facility, win) {
+  const box = el("div", { class: "trend" });
+  card.append(box);
+  try {
+    const doc = await getJSON(`/ui/data/facilities/${encodeURIComponent(facility)}/trend?${win}`);
+    const vpd = doc.series.find((s) => s.key === "vpd");
+    const t = doc.series.find((s) => s.key === "air_t");
+    linePlot(box, { title: `VPD (${doc.resolution})`, unit: vpd.unit, t: doc.t, series: [{ label: "VPD", values: vpd.values }], height: 120 });
+    linePlot(box, { title: `Air temperature (${doc.resolution})`, unit: t.unit, t: doc.t, series: [{ label: "air T", values: t.values }], height: 120 });
+  } catch (err) {
+    showError(box, `Trend of ${facility}`, err);
+  }
+}
+
+async function main() {
+  if (!page) return;
+  const win = query({ start: page.start, end: page.end });
+  const status = document.getElementById("fleet-status");
+  const [kpis, ranking] = await Promise.allSettled([getJSON(`/api/v1/sites/kpis?${win}`), getJSON(`/api/v1/sites/ranking?${win}`)]);
+  if (kpis.status === "rejected" || ranking.status === "rejected") {
+    const err = kpis.status === "rejected" ? kpis.reason : ranking.reason;
+    showError(status, kpis.status === "rejected" ? "Site KPIs" : "Site ranking", err);
+    return;
+  }
+  const sites = kpis.value.sites;
+  status.textContent = sites.length ? `${sites.length} sites, ${kpis.value.minutes} minutes` : "No facility is registered.";
+  document.getElementById("fleet-table").replaceChildren(table(sites, ranking.value, win));
+  document.getElementById("fleet-method").textContent = ranking.value.method;
+  const cards = document.getElementById("fleet-trends");
+  await Promise.all(sites.map((s) => {
+    const zones = el("ul", {}, s.zone_kpis.map((z) => el("li", {}, el("a", { href: zoneHref(s.facility_id, z.zone, win) }, z.zone))));
+    const card = el("article", { class: "card", "data-facility": s.facility_id },
+      el("h3", {}, el("a", { href: siteHref(s.facility_id, win) }, s.facility_id)), el("details", {}, el("summary", {}, `${s.zones} zones`), zones));
+    cards.append(card);
+    return trend(card, s.facility_id, win);
+  }));
+}
+
+main();
