@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install lock clean
+.PHONY: demo test install lock clean browser
 
 $(STAMP): pyproject.toml requirements.lock
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,19 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/canopy demo
 
+# Debian's Chromium for the browser tests (tests/web drive /usr/bin/chromium through Playwright;
+# no browser is downloaded): installed with apt-get when missing and make runs as root, else a
+# message says why the browser tests will be skipped. Never a prerequisite of `demo`.
+browser:
+	@if command -v chromium >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "make: installing Debian's chromium for the browser tests (tests/web)"; \
+	  { DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium; } || \
+	  echo "make: apt-get could not install chromium; the browser tests (tests/web) will be skipped" >&2; \
+	else echo "make: chromium is missing and cannot be installed here (needs root and apt-get); the browser tests (tests/web) will be skipped" >&2; fi
+
+test: browser
 test: $(STAMP)
 	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
