@@ -181,3 +181,29 @@ def test_every_asset_a_template_or_module_names_is_served(live_server):
     assert "/ui/static/vendor/uplot/uPlot.esm.js" in names and len(names) > 10
     for n in sorted(names):
         assert httpx.get(f"{live_server}{n}", timeout=10).status_code == 200, n
+
+
+def test_bench_web_times_what_each_page_asks_for(web_world, db_url, monkeypatch):
+    import json
+
+    import typer
+    from typer.testing import CliRunner
+
+    from backend.config import get_settings
+    from backend.web.bench import bench
+
+    monkeypatch.setenv("DATABASE_URL", db_url)
+    monkeypatch.setenv("CANOPY_ARCHIVE_DIR", str(web_world["store"].root))
+    get_settings.cache_clear()
+    app = typer.Typer()
+    app.command()(bench)
+    try:
+        r = CliRunner().invoke(app, ["--from", web_world["start"], "--to", web_world["end"], "--json"])
+    finally:
+        get_settings.cache_clear()
+    assert r.exit_code == 0, r.output
+    fig = json.loads(r.output)
+    assert fig["resolution"] == "1m" and fig["zone_buckets"] == 1440 and fig["facilities"] == 4
+    assert fig["fleet_requests"] == 3 + 4 and fig["zone_requests"] == 3
+    for page in ("fleet", "site", "zone", "alarms"):
+        assert fig[f"{page}_wall_s"] > 0 and fig[f"{page}_again_wall_s"] > 0 and fig[f"{page}_bytes"] > 1000
