@@ -4,7 +4,8 @@ Runs against the database and archive the settings select (e.g. after ``canopy d
 the real app in-process (``create_app`` over ASGI, no socket): for the window ``--from``/``--to``
 it requests, one after the other, everything a page's modules request, and reports per page the
 wall time of the whole set (``<page>_wall_s``; a browser sends them in parallel, so this is an
-upper bound of the server's part) and the bytes answered (``<page>_bytes``), plus the buckets a
+upper bound of the server's part) and the bytes answered (``<page>_bytes``), the requests the
+server refused (``<page>_refused``: a page shows their message; named in the notes), the buckets a
 zone plot draws (``zone_buckets``) and the resolution picked. Each set runs twice; the second
 (``*_again_wall_s``) is what a repeated visit costs. Nothing is extrapolated.
 """
@@ -36,6 +37,7 @@ def bench(
     with engine.connect() as conn:
         w = page_window(conn, start, end)
     fig: dict = {"resolution": w.resolution}
+    notes: list[str] = []
     with TestClient(create_app(engine)) as c:
         facilities = c.get("/api/v1/facilities").json()
         if not facilities:
@@ -59,17 +61,20 @@ def bench(
             for suffix in ("", "_again"):
                 t0 = time.perf_counter()
                 size = 0
+                refused = []
                 for u in urls:
                     r = c.get(u)
-                    if r.status_code != 200:
-                        raise typer.BadParameter(f"GET {u}: {r.status_code} {r.text[:300]}")
+                    if r.status_code != 200:  # timed too: the page shows the refusal
+                        refused.append(f"GET {u.split('?')[0]}: {r.status_code} {r.json().get('detail')}")
                     size += len(r.content)
                 fig[f"{name}{suffix}_wall_s"] = time.perf_counter() - t0
             fig[f"{name}_bytes"] = size
             fig[f"{name}_requests"] = len(urls)
+            fig[f"{name}_refused"] = len(refused)
+            notes.extend(refused)
         if zid is not None:
             fig["zone_buckets"] = len(c.get(f"/ui/data/zones/{zid}/climate?{win}").json()["t"])
     fig["facilities"] = len(facilities)
     emit("canopy bench web", fig, json_out=json_out,
-         notes=[f"window {w.start:%Y-%m-%dT%H:%MZ} .. {w.end:%Y-%m-%dT%H:%MZ}; site and zone pages of {fac}; "
+         notes=notes + [f"window {w.start:%Y-%m-%dT%H:%MZ} .. {w.end:%Y-%m-%dT%H:%MZ}; site and zone pages of {fac}; "
                 "stored data of the configured database, in-process ASGI (no network)"])

@@ -12,8 +12,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.network]
 
 DAY = {"start": "2025-06-01T00:00:00Z", "end": "2025-06-02T00:00:00Z"}
 ZONE = "/ui/sites/demo-nv-flower/zones/flower-a-01"
-PAGES = {
-    "fleet": "/ui/fleet",
+PAGES = {  # the Fleet page is loaded (and checked the same way) by its own test below
     "site": "/ui/sites/demo-fl-lettuce",
     "zone": ZONE,
     "compare": "/ui/compare?site=demo-fl-lettuce&site=demo-nv-flower",
@@ -39,16 +38,20 @@ def test_page_loads_without_console_errors(page, name):
 
 
 def test_home_redirects_to_the_fleet_page(page):
-    page.goto("/")
+    r = page.goto("/", wait_until="commit")
+    assert r.status == 200 and r.request.redirected_from.url.endswith("/")
     assert page.url.endswith("/ui/fleet")
-    _settled(page)
 
 
+@pytest.mark.slow  # the KPI and ranking routes take seconds on 2 busy cores
 def test_fleet_page_lists_every_facility_with_its_kpi_numbers(page, live_server):
     kpis = httpx.get(f"{live_server}/api/v1/sites/kpis", params=DAY, timeout=60).json()
     ranking = httpx.get(f"{live_server}/api/v1/sites/ranking", params=DAY, timeout=60).json()
-    page.goto("/ui/fleet")
+    r = page.goto("/ui/fleet")
+    assert r.status == 200
     _settled(page)
+    assert page.locator(".error").count() == 0, page.locator(".error").all_inner_texts()
+    page.console.check()  # no console error, exception or off-host request while it loaded
     rows = page.locator("#fleet-kpis tbody tr")
     assert sorted(rows.evaluate_all("rs => rs.map(r => r.dataset.facility)")) == sorted(
         s["facility_id"] for s in kpis["sites"])
@@ -63,8 +66,10 @@ def test_fleet_page_lists_every_facility_with_its_kpi_numbers(page, live_server)
         r = rank[s["facility_id"]]
         assert row.locator("td").first.inner_text() == str(r["rank"])
         assert ", ".join(r["peer_group"]["peers"]) in row.inner_text()
-        for reason in r["reasons"]:
-            assert reason in row.inner_text()
+        for reason in r["reasons"]:  # folded away under "behind on N" until opened
+            assert reason in row.text_content()
+        if r["reasons"]:
+            assert row.locator("td.reasons summary").inner_text() == f"behind on {len(r['behind_on'])}"
     nv = page.locator("#fleet-kpis tr[data-facility='demo-nv-flower'] td[data-kpi='alarms']").inner_text()
     assert nv == "1"  # the 30 minutes at 31 °C: one alarm of rule nv-hot
     # drill-down: the site link, and a zone link from the site's trend card
@@ -138,7 +143,7 @@ def test_alarm_page_shows_the_rule_alarm_and_every_anomaly_category(page, live_s
 
 
 def test_keyboard_reaches_every_nav_link_and_follows_one(page):
-    page.goto("/ui/fleet")
+    page.goto("/ui/alarms")
     _settled(page)
     seen = []
     for _ in range(12):
@@ -149,10 +154,12 @@ def test_keyboard_reaches_every_nav_link_and_follows_one(page):
     assert seen[:5] == ["Skip to content", "Canopy", "Fleet", "Sites compare", "Alarms"]
     style = page.evaluate("() => getComputedStyle(document.activeElement).outlineStyle")
     assert style != "none"  # the focused link is visibly marked
+    page.keyboard.press("Shift+Tab")
+    assert page.evaluate("() => document.activeElement.textContent.trim()") == "Sites compare"
     page.keyboard.press("Enter")
-    page.wait_for_url("**/ui/alarms")
-    assert page.locator("nav a[aria-current=page]").inner_text() == "Alarms"
-    _settled(page)
+    page.wait_for_url("**/ui/compare")
+    assert page.locator("nav a[aria-current=page]").inner_text() == "Sites compare"
+    assert page.locator("#compare-hint").inner_text() == "Choose two or more sites above to compare them."
 
 
 def test_api_refusal_is_shown_with_the_apis_message(page, live_server):

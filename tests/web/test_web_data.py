@@ -207,3 +207,4 @@ def test_bench_web_times_what_each_page_asks_for(web_world, db_url, monkeypatch)
     assert fig["fleet_requests"] == 3 + 4 and fig["zone_requests"] == 3
     for page in ("fleet", "site", "zone", "alarms"):
         assert fig[f"{page}_wall_s"] > 0 and fig[f"{page}_again_wall_s"] > 0 and fig[f"{page}_bytes"] > 1000
+        assert fig[f"{page}_refused"] == 0

@@ -10,8 +10,8 @@ function table(sites, ranking, win) {
   const rank = new Map(ranking.ranking.map((r) => [r.facility_id, r]));
   const rows = [...sites].sort((a, b) => (rank.get(a.facility_id)?.rank ?? 1e9) - (rank.get(b.facility_id)?.rank ?? 1e9)
     || a.facility_id.localeCompare(b.facility_id));
-  const head = el("tr", {}, el("th", { scope: "col", class: "num" }, "Rank"), el("th", { scope: "col" }, "Site"),
-    el("th", { scope: "col" }, "Kind · climate · crop"), el("th", { scope: "col", class: "num" }, "Score"),
+  const head = el("tr", {}, el("th", { scope: "col", class: "num" }, "Rank"), el("th", { scope: "col" }, "Site (kind · climate · crop)"),
+    el("th", { scope: "col", class: "num" }, "Score"),
     KPIS.map((k) => el("th", { scope: "col", class: "num" }, headerText(k))),
     el("th", { scope: "col" }, "Peer group"), el("th", { scope: "col" }, "Reasons"));
   const body = rows.map((s) => {
@@ -19,12 +19,14 @@ function table(sites, ranking, win) {
     const peers = r ? `${r.peer_group.level}: ${r.peer_group.peers.join(", ") || "none"}` : "no data in window";
     return el("tr", { "data-facility": s.facility_id },
       el("td", { class: "num" }, r ? String(r.rank) : "–"),
-      el("th", { scope: "row" }, el("a", { href: siteHref(s.facility_id, win) }, s.facility_id)),
-      el("td", {}, [s.kind, s.climate_zone, s.crop || "–"].join(" · ")),
+      el("th", { scope: "row" }, el("a", { href: siteHref(s.facility_id, win) }, s.facility_id),
+        el("div", { class: "note" }, [s.kind, s.climate_zone, s.crop || "–"].join(" · "))),
       el("td", { class: "num" }, r ? num(r.score, 2) : "–"),
       KPIS.map((k) => el("td", { class: "num", "data-kpi": k.key }, k.fmt(s[k.key]))),
-      el("td", {}, peers),
-      el("td", {}, r && r.reasons.length ? el("ul", {}, r.reasons.map((x) => el("li", {}, x))) : "–"));
+      el("td", { class: "peers" }, peers),
+      el("td", { class: "reasons" }, r && r.reasons.length
+        ? el("details", {}, el("summary", {}, `behind on ${r.behind_on.length}`), el("ul", {}, r.reasons.map((x) => el("li", {}, x))))
+        : "–"));
   });
   return el("table", { id: "fleet-kpis" }, el("caption", { class: "note" }, `KPIs of ${ranking.start} to ${ranking.end}`),
     el("thead", {}, head), el("tbody", {}, body));
