@@ -253,5 +253,6 @@ def get_facility_trend(facility_id: str, engine: EngineDep, start: Start = None,
             values[q] = np.where(n > 0, s / np.maximum(n, 1), np.nan)
     units["vpd"] = "kPa"
     clim = {"t": t_all, "values": values, "units": {k: v for k, v in units.items() if v}}
-    return JSONResponse({"facility_id": facility_id, "zones": len(zones), "resolution": w.resolution,
+    return JSONResponse({"facility_id": facility_id, "zones": len(zones), "zone_keys": [z.key for z in zones],
+                         "resolution": w.resolution,
                          "start": _iso(w.start), "end": _iso(w.end), "t": t_all, "series": _series_doc(clim)})

@@ -73,6 +73,7 @@ def test_fleet_page_lists_every_facility_with_its_kpi_numbers(page, live_server)
     nv = page.locator("#fleet-kpis tr[data-facility='demo-nv-flower'] td[data-kpi='alarms']").inner_text()
     assert nv == "1"  # the 30 minutes at 31 °C: one alarm of rule nv-hot
     # drill-down: the site link, and a zone link from the site's trend card
+    page.wait_for_selector("#fleet-trends article[data-facility='demo-nv-flower'] summary")
     page.locator("#fleet-trends article[data-facility='demo-nv-flower'] summary").click()
     page.locator("#fleet-trends article[data-facility='demo-nv-flower'] a", has_text="flower-a-01").click()
     page.wait_for_url("**/ui/sites/demo-nv-flower/zones/flower-a-01?*")
@@ -173,6 +174,23 @@ def test_api_refusal_is_shown_with_the_apis_message(page, live_server):
     assert page.locator("#fleet-status .error-detail").inner_text() == api.json()["detail"]
     assert "HTTP 422" in panel.inner_text()
     page.console.expect("status of 422")
+    # the trends do not need the KPIs: all four sites are still drawn
+    page.wait_for_function("() => document.querySelectorAll('#fleet-trends article canvas').length == 8")
+
+
+def test_a_year_on_the_fleet_page_draws_hourly_trends_and_shows_why_kpis_are_refused(page, live_server):
+    year = {"start": "2025-01-01T00:00:00Z", "end": "2026-01-01T00:00:00Z"}
+    api = httpx.get(f"{live_server}/api/v1/sites/kpis", params=year, timeout=10)
+    page.goto("/ui/fleet?start=2025-01-01T00:00:00Z&end=2026-01-01T00:00:00Z")
+    _settled(page)
+    if api.status_code == 422:  # today the KPI routes refuse windows over 92 days: the page says so
+        assert page.locator("#fleet-status .error-detail").inner_text() == api.json()["detail"]
+        page.console.expect("status of 422")
+    else:  # once they accept a year, the page shows its KPIs
+        assert api.status_code == 200 and page.locator("#fleet-kpis tbody tr").count() == 4
+    page.wait_for_function("() => document.querySelectorAll('#fleet-trends article canvas').length == 8")
+    captions = page.locator("#fleet-trends figcaption").all_inner_texts()
+    assert captions[:2] == ["VPD (1h) [kPa]", "Air temperature (1h) [°C]"]
 
 
 def test_unknown_site_and_bad_filter_are_shown_with_the_apis_message(page, live_server):

@@ -91,7 +91,7 @@ def test_site_trend_is_the_mean_over_its_zones(live_server):
     per_zone = [{x["key"]: x["values"] for x in httpx.get(f"{live_server}/ui/data/zones/{z['id']}/climate",
                                                           params=day, timeout=30).json()["series"]} for z in zones]
     doc = httpx.get(f"{live_server}/ui/data/facilities/demo-fl-lettuce/trend", params=day, timeout=30).json()
-    assert doc["zones"] == 3 and len(doc["t"]) == 1440
+    assert doc["zones"] == 3 and doc["zone_keys"] == [z["key"] for z in zones] and len(doc["t"]) == 1440
     for x in doc["series"]:
         np.testing.assert_allclose(x["values"], np.mean([z[x["key"]] for z in per_zone], axis=0), atol=2e-4)
 

@@ -32,23 +32,26 @@ function table(sites, ranking, win) {
     el("thead", {}, head), el("tbody", {}, body));
 }
 
-async function trend(card, facility, win) {
+/** A site's card: its trend (VPD and air T, mean over zones) and links to the site and its zones. */
+async function card(cards, f, win) {
   const box = el("div", { class: "trend" });
-  card.append(box);
+  const article = el("article", { class: "card", "data-facility": f.id },
+    el("h3", {}, el("a", { href: siteHref(f.id, win) }, f.id)), box);
+  cards.append(article);
   try {
-    const doc = await getJSON(`/ui/data/facilities/${encodeURIComponent(facility)}/trend?${win}`);
+    const doc = await getJSON(`/ui/data/facilities/${encodeURIComponent(f.id)}/trend?${win}`);
     const vpd = doc.series.find((s) => s.key === "vpd");
     const t = doc.series.find((s) => s.key === "air_t");
     linePlot(box, { title: `VPD (${doc.resolution})`, unit: vpd.unit, t: doc.t, series: [{ label: "VPD", values: vpd.values }], height: 120 });
     linePlot(box, { title: `Air temperature (${doc.resolution})`, unit: t.unit, t: doc.t, series: [{ label: "air T", values: t.values }], height: 120 });
+    article.append(el("details", {}, el("summary", {}, `${doc.zone_keys.length} zones`),
+      el("ul", {}, doc.zone_keys.map((z) => el("li", {}, el("a", { href: zoneHref(f.id, z, win) }, z))))));
   } catch (err) {
-    showError(box, `Trend of ${facility}`, err);
+    showError(box, `Trend of ${f.id}`, err);
   }
 }
 
-async function main() {
-  if (!page) return;
-  const win = query({ start: page.start, end: page.end });
+async function kpiTable(win) {
   const status = document.getElementById("fleet-status");
   const [kpis, ranking] = await Promise.allSettled([getJSON(`/api/v1/sites/kpis?${win}`), getJSON(`/api/v1/sites/ranking?${win}`)]);
   if (kpis.status === "rejected" || ranking.status === "rejected") {
@@ -60,14 +63,25 @@ async function main() {
   status.textContent = sites.length ? `${sites.length} sites, ${kpis.value.minutes} minutes` : "No facility is registered.";
   document.getElementById("fleet-table").replaceChildren(table(sites, ranking.value, win));
   document.getElementById("fleet-method").textContent = ranking.value.method;
+}
+
+async function trends(win) {
   const cards = document.getElementById("fleet-trends");
-  await Promise.all(sites.map((s) => {
-    const zones = el("ul", {}, s.zone_kpis.map((z) => el("li", {}, el("a", { href: zoneHref(s.facility_id, z.zone, win) }, z.zone))));
-    const card = el("article", { class: "card", "data-facility": s.facility_id },
-      el("h3", {}, el("a", { href: siteHref(s.facility_id, win) }, s.facility_id)), el("details", {}, el("summary", {}, `${s.zones} zones`), zones));
-    cards.append(card);
-    return trend(card, s.facility_id, win);
-  }));
+  let facilities;
+  try {
+    facilities = await getJSON("/api/v1/facilities");
+  } catch (err) {
+    showError(cards, "Facility list", err);
+    return;
+  }
+  await Promise.all(facilities.map((f) => card(cards, f, win)));
+}
+
+async function main() {
+  if (!page) return;
+  const win = query({ start: page.start, end: page.end });
+  // the trends read rollups and come quickly; the KPIs take longer: neither waits for the other
+  await Promise.all([kpiTable(win), trends(win)]);
 }
 
 main();
