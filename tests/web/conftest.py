@@ -112,6 +112,7 @@ def serve(app, *, start_timeout_s: float = 20.0):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
+    # lifespan off: the app's shutdown disposes its engine, which is the session's shared one
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
     thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
     thread.start()
