@@ -141,11 +141,10 @@ def test_nav_links_the_pages_an_app_has_and_greys_out_the_others(engine):
         assert '<a href="/ui/fleet">Fleet</a>' in html and '<a href="/ui/alarms" aria-current="page">Alarms</a>' in html
         assert '<span class="nav-off" aria-disabled="true" title="not part of this server yet">Recipes</span>' in html
         assert [n.label for n in NAV] == ["Fleet", "Sites compare", "Alarms", "Recipes", "Approvals", "3D view"]
-        # without the users part there is no log-in link and no call to /api/v1/auth/me
-        assert 'data-auth-me="0"' in html and "Log in</a>" not in html
+        # without a session cookie: the log-in link, and no call to /api/v1/auth/me
+        assert 'data-auth-me="0"' in html and "Log in</a>" in html
     app = create_app(engine)
     app.add_api_route("/ui/recipes", lambda: {"ok": True}, name="web.recipes")
-    app.add_api_route("/api/v1/auth/me", lambda: {"user": "x"})
     with TestClient(app) as c:
         html = c.get("/ui/fleet").text
         assert '<a href="/ui/recipes">Recipes</a>' in html
