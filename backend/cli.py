@@ -191,11 +191,14 @@ def demo(
     home: str = typer.Option(None, help="data folder (default: $CANOPY_HOME or ./.canopy)"),
     fleet_hours: float = typer.Option(2.0, min=0.05, max=48, help="simulated hours of demo-fleet telemetry"),
     live_seconds: float = typer.Option(10.0, min=2, max=3600, help="wall seconds of the live ingest step"),
+    no_serve: bool = typer.Option(False, "--no-serve", help="exit after printing the URLs instead of serving "
+                                  "the web pages and the 3D view until Ctrl-C"),
 ) -> None:
-    """Run everything that exists end to end on the embedded default, printing each step."""
+    """Run everything that exists end to end on the embedded default, printing each step; then serve
+    the web pages, the 3D view and the Rerun recording's path until Ctrl-C (unless --no-serve)."""
     from .demo import run_demo
 
-    run_demo(home=home, console=console, fleet_hours=fleet_hours, live_seconds=live_seconds)
+    run_demo(home=home, console=console, fleet_hours=fleet_hours, live_seconds=live_seconds, serve=not no_serve)
 
 
 app.add_typer(bench_app, name="bench")

@@ -78,8 +78,15 @@ def simulate_cmd(proposal_id: int, days: float = typer.Option(..., "--days", min
     """Run the proposal on the facility's twin (waits for the run)."""
     from . import workflow
 
-    with session_and_principal(token, engine_too=True) as (_s, p, engine):
+    from twin.whatif import format_table
+
+    with session_and_principal(token, engine_too=True) as (s, p, engine):
         prop = workflow.simulate(engine, p, proposal_id, days=days, seed=seed)
+        run = workflow.latest_whatif(s, proposal_id)
+        if run is not None and run.status == "done" and run.result:
+            console.print(f"what-if run {run.id} ({run.horizon_days:g} days, calibration "
+                          f"{run.calibration_id or 'none: the spec twin'}):", highlight=False)
+            console.print(escape(format_table(run.result)), highlight=False)
     console.print(f"proposal {proposal_id}: {prop.state}" + (f" ({escape(prop.error)})" if prop.error else ""))
     if prop.state == "draft":
         raise typer.Exit(1)

@@ -211,8 +211,192 @@ def _learning(engine, store, settings: Settings, console: Console, *, days: floa
             "alarms": summ["total"], "ranking": [r["facility_id"] for r in doc["ranking"]]}
 
 
+RECIPE_FACILITY = "demo-oh-vertical"
+"""The demo facility whose recipe change goes through the L4 workflow (step 9)."""
+
+
+def _recipe_change(engine, store, settings: Settings, console: Console, *, days: float) -> dict:
+    """Step 9: the L4 workflow on a demo facility with every real part: demo users, the recipe
+    library, three growth cycles entered as demo records, a calibration of the facility's twin on its
+    stored telemetry (step 8's days), an agronomist's proposal, its what-if on the calibrated twin,
+    approval by a second user, deployment to a live edge agent over Zenoh on loopback and its ack,
+    the audit chain verified and anchored."""
+    import copy
+    import socket
+
+    import zenoh
+    from rich.markup import escape
+    from sqlalchemy.orm import Session
+
+    from twin.edge.cli import build_agent
+    from twin.spec.fleet import load_fleet
+    from twin.telemetry.keyspace import zenoh_config
+
+    from . import audit, auth, recipes, workflow
+    from .calibration import calibrate_facility
+    from .principal import AccessRefused
+
+    fleet = load_fleet(DEMO_FLEET)
+    entry = next(e for e in fleet.entries if e.id == RECIPE_FACILITY)
+    fac = entry.facility
+    recipe_id = next(z.recipe for z in fac.zones if z.recipe)
+    with Session(engine) as s, s.begin():
+        creds = auth.ensure_demo_users(s)
+        who = {role: auth.principal_for(s, name) for name, _, role in creds}
+    ana, bob = who["agronomist"], who["approver"]
+    for name, password, role in creds:
+        console.print(f"demo user {name} ({role}, every facility): password {password}", highlight=False)
+    t_start = int(entry.start_utc.timestamp()) * 10**9
+    day = 86_400 * 10**9
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        recipes.import_library(s, ana)
+        recipes.assign(s, bob, RECIPE_FACILITY, recipe_id, reason="demo: the recipe the facility's spec runs")
+        for i in range(3):  # demo records, not measurements: L4 needs three documented cycles
+            c = recipes.start_cycle(s, ana, RECIPE_FACILITY, started_ns=t_start - (3 - i) * 40 * day)
+            recipes.complete_cycle(s, ana, c.id, yield_g_m2=2900.0 + 40 * i, quality="A",
+                                   notes="demo record entered by canopy demo (not a measurement)",
+                                   ended_ns=t_start - (3 - i) * 40 * day + 35 * day)
+        base = recipes.current_recipe(s, RECIPE_FACILITY)
+        base_body, base_version = copy.deepcopy(base.body), base.version
+    console.print(f"{RECIPE_FACILITY} runs {recipe_id} v{base_version}; 3 completed cycles recorded (demo records)")
+
+    t0 = time.perf_counter()
+    cal = calibrate_facility(engine, RECIPE_FACILITY, train_from_ns=t_start + day, train_to_ns=t_start + 3 * day,
+                             heldout_days=min(1.0, days - 3), store=store, max_nfev=4, spinup_h=3)
+    held = cal.errors.get("heldout", {})
+    console.print(f"calibration v{cal.version} of {RECIPE_FACILITY}'s twin on 2 stored days in "
+                  f"{time.perf_counter() - t0:.0f} s: held-out air T RMSE {held.get('air_t_c', {}).get('rmse', float('nan')):.2f} °C, "
+                  f"RH {held.get('rh_pct', {}).get('rmse', float('nan')):.2f} %RH, CO2 "
+                  f"{held.get('co2_ppm', {}).get('rmse', float('nan')):.0f} ppm; not identified: "
+                  f"{', '.join(dict.fromkeys(u['param'] for u in cal.unidentified)) or 'none'}")
+
+    proposed = copy.deepcopy(base_body)
+    stage = proposed["stages"][-1]
+    stage["vpd_day_kpa"] = round(stage["vpd_day_kpa"] + 0.1, 3)
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        p = workflow.propose(s, ana, RECIPE_FACILITY, proposed, note="demo: a drier day in the last stage")
+    console.print(f"proposal {p.id} by {ana.name}: " + "; ".join(recipes.format_diff(p.diff)), highlight=False)
+    t0 = time.perf_counter()
+    p = workflow.simulate(engine, ana, p.id, days=1.0, seed=0, start_ns=t_start)
+    if p.state != "simulated":
+        raise RuntimeError(f"proposal {p.id}: the what-if did not complete: {p.error}")
+    with Session(engine) as s:
+        run = workflow.latest_whatif(s, p.id)
+        m, conf = run.result["metrics"], run.result.get("confidence")
+    def _d(name: str) -> str:
+        d = m[name]["diff"]
+        return f"{name} {d['value']:+.3g}"
+    console.print(f"what-if run {run.id} (1 day, current vs proposed, calibration v{cal.version}) in "
+                  f"{time.perf_counter() - t0:.0f} s: " + ", ".join(_d(k) for k in ("vpd_mean_kpa", "rh_mean_pct", "total_kwh",
+                                                                                   "energy_cost", "yield_proxy_kg") if k in m)
+                  + (f"; confidence {conf['score']:.2f}" if isinstance(conf, dict) and "score" in conf else ""),
+                  highlight=False)
+    try:
+        with Session(engine) as s, s.begin():
+            workflow.approve(s, ana, p.id, "approving my own proposal")
+    except (workflow.ApprovalRefused, AccessRefused) as exc:
+        console.print(f"{ana.name} approving: refused ({escape(str(exc))})", highlight=False)
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        p = workflow.approve(s, bob, p.id, "demo: drier days at no extra energy in the twin")
+    console.print(f"proposal {p.id} approved by {bob.name}")
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    agent = build_agent(fac, buffer_dir=settings.home_dir / "edge-recipe-demo", listen=[f"tcp/127.0.0.1:{port}"],
+                        source="diurnal", fleet=fleet.name)
+    agent.start()
+    cloud = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        end = time.monotonic() + 10
+        while time.monotonic() < end and not cloud.info.peers_zid():
+            time.sleep(0.02)
+        p = workflow.deploy(engine, bob, p.id, zenoh_session=cloud, timeout_s=10)
+    finally:
+        cloud.close()
+        agent.close()
+    console.print(f"deployed to {RECIPE_FACILITY}'s edge agent over Zenoh: ack {p.ack}", highlight=False)
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        rep = audit.verify(s, store=store)
+        a = audit.anchor(s, store)
+    console.print(f"audit chain {'intact' if rep.ok else 'TAMPERED'}: {rep.entries} entries"
+                  + (f", head {a.seq} anchored as {a.archive_key}" if a is not None else ""))
+    return {"users": [c[0] for c in creds], "passwords": {c[0]: c[1] for c in creds}, "proposal": p.id,
+            "state": p.state, "ack": p.ack, "calibration": cal.version, "whatif": run.id, "audit_ok": rep.ok,
+            "audit_entries": rep.entries}
+
+
+def _serve(engine, store, settings: Settings, console: Console, *, summary: dict, serve: bool,
+           port: int = 8000, view_port: int = 8080) -> dict:
+    """Step 10: the web pages (the API server), the 3D view of a demo facility's stored day and its
+    Rerun recording; their URLs, then served until Ctrl-C (``serve``) or stopped at once."""
+    import socket
+
+    import uvicorn
+
+    from viewer.app import FacilityView
+    from viewer.client import fetch_frames
+    from viewer.recording import write_rrd
+    from twin.spec.fleet import load_fleet
+
+    from .api.app import create_app
+
+    def _free(want: int) -> int:
+        with socket.socket() as sk:
+            try:
+                sk.bind(("127.0.0.1", want))
+            except OSError:
+                sk.bind(("127.0.0.1", 0))
+            return sk.getsockname()[1]
+
+    port, view_port = _free(port), _free(view_port)
+    app = create_app(engine)
+    app.state.archive = store
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("the API server did not start within 20 s")
+        time.sleep(0.05)
+    base = f"http://127.0.0.1:{port}"
+    view = None
+    try:
+        fleet = load_fleet(DEMO_FLEET)
+        entry = next(e for e in fleet.entries if e.id == RECIPE_FACILITY)
+        t1 = int(entry.start_utc.timestamp()) * 10**9 + 4 * 86_400 * 10**9
+        frames = fetch_frames(base, entry.id, t1 - 86_400 * 10**9, t1, spec=entry.facility)
+        rrd = write_rrd(frames, settings.home_dir / f"{entry.id}.rrd", spec=entry.facility)
+        view = FacilityView(entry.facility, frames, port=view_port)
+        urls = {"fleet": f"{base}/ui/fleet", "login": f"{base}/login", "alarms": f"{base}/ui/alarms",
+                "api_docs": f"{base}/docs", "view3d": view.url}
+        for name in ("recipes", "approvals"):
+            if any(getattr(r, "name", None) == f"web.{name}" for r in app.routes):
+                urls[name] = f"{base}/ui/{name}"
+        for k, u in urls.items():
+            console.print(f"{k:>10}: {u}", highlight=False)
+        console.print(f"{'rerun':>10}: {rrd.path} (open with: rerun {rrd.path})", highlight=False)
+        for name, pw in summary.get("recipes", {}).get("passwords", {}).items():
+            console.print(f"log in as {name} / {pw}", highlight=False)
+        out = {"urls": urls, "rrd": str(rrd.path), "frames": frames.n}
+        if serve:
+            console.print("serving until Ctrl-C ...")
+            try:
+                while thread.is_alive():
+                    time.sleep(0.5)
+            except KeyboardInterrupt:
+                console.print("stopped")
+        return out
+    finally:
+        if view is not None:
+            view.stop()
+        server.should_exit = True
+        thread.join(timeout=10)
+
+
 def run_demo(*, home: str | None = None, console: Console | None = None, fleet_hours: float = 2.0,
-             live_seconds: float = 10.0, learn_days: float = 4.0) -> dict:
+             live_seconds: float = 10.0, learn_days: float = 4.0, serve: bool = False) -> dict:
     """Run the demo; return a summary dict (used by the tests)."""
     console = console or Console()
     settings = load_settings(home=Path(home)) if home else load_settings()
@@ -303,6 +487,13 @@ def run_demo(*, home: str | None = None, console: Console | None = None, fleet_h
     _step(console, f"8. fleet learning ({learn_days:g} days of the demo fleet at 60 s polling: fleet autoencoder, "
                    "L1 anomaly alarms by category, site ranking)")
     summary["learning"] = _learning(engine, store, settings, console, days=learn_days)
+
+    _step(console, "9. a recipe change through L4 (calibrated twin, what-if, second-user approval, "
+                   "deployment to a live edge, audit)")
+    summary["recipes"] = _recipe_change(engine, store, settings, console, days=learn_days)
+
+    _step(console, "10. web pages, 3D view and Rerun recording" + (" (served until Ctrl-C)" if serve else ""))
+    summary["serve"] = _serve(engine, store, settings, console, summary=summary, serve=serve)
 
     engine.dispose()
     console.rule("[green]demo finished")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -19,7 +20,7 @@ CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
 def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "DATABASE_URL"}
     env["CANOPY_HOME"] = str(tmp_path / "home")
-    r = subprocess.run([CANOPY, "demo", "--fleet-hours", "0.5"], capture_output=True, text=True, env=env,
+    r = subprocess.run([CANOPY, "demo", "--fleet-hours", "0.5", "--no-serve"], capture_output=True, text=True, env=env,
                        timeout=900, cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     out = r.stdout
@@ -48,6 +49,23 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     ranked = [line for line in out.splitlines() if line[:3] in ("1. ", "2. ", "3. ", "4. ")]
     assert sorted(line.split()[1] for line in ranked) == ["demo-fl-lettuce", "demo-mi-greenhouse", "demo-nv-flower",
                                                           "demo-oh-vertical"], ranked
+    # step 9: a recipe change through L4 with every real part
+    assert "demo user demo-agronomist (agronomist" in out and "demo user demo-approver (approver" in out
+    assert "3 completed cycles recorded (demo records)" in out
+    assert re.search(r"calibration v1 of demo-oh-vertical's twin on 2 stored days in \d+ s: held-out air T RMSE "
+                     r"[0-9.]+ °C", out), out[-3000:]
+    assert "proposal 1 by demo-agronomist:   stages[1].vpd_day_kpa: 0.9 -> 1.0" in out
+    assert re.search(r"what-if run 1 \(1 day, current vs proposed, calibration v1\) in \d+ s: vpd_mean_kpa \+", out)
+    assert "demo-agronomist approving: refused" in out and "proposal 1 approved by demo-approver" in out
+    assert "edge agent over Zenoh: ack {'accepted': True, 'reason': 'ok', 'recipe_id': 'lettuce-butterhead'" in out
+    assert re.search(r"audit chain intact: \d+ entries, head \d+ anchored as sha256/", out)
+    # step 10: the URLs of the pages, the 3D view and the recording (then stopped: --no-serve)
+    for page in ("/ui/fleet", "/login", "/ui/alarms", "/docs"):
+        assert re.search(rf"http://127\.0\.0\.1:\d+{page}\b", out), page
+    assert re.search(r"view3d: http://127\.0\.0\.1:\d+", out)
+    rrd = tmp_path / "home" / "demo-oh-vertical.rrd"
+    assert f"rerun: {rrd}" in out and rrd.stat().st_size > 10_000
+    assert "log in as demo-approver / " in out and "serving until Ctrl-C" not in out
     assert "demo finished" in out
     assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()
     # the embedded server was stopped when the demo exited
