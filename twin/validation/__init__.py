@@ -1,0 +1,1 @@
+"""Validation of the twin against reference models (``twin.validation.greenlight``: GreenLight)."""
