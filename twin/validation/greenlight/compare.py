@@ -119,9 +119,10 @@ def _day_rad_sums(series, case: Case, days: float) -> NDArray:
     return ghi.reshape(n_days, 288).sum(axis=1) * 300.0 * 1e-6
 
 
-def canopy_run(case: Case, gl: GreenLightRun, mode: str, *, days: float) -> dict:
+def canopy_run(case: Case, gl: GreenLightRun, mode: str, *, days: float, spinup_s: float = SPINUP_S) -> dict:
     """Run Canopy's :class:`~twin.sim.env.FacilityEnv` on the case (open or closed loop); results
-    of :func:`twin.sim.runner.run_episode` plus ``wall_s``."""
+    of :func:`twin.sim.runner.run_episode` plus ``wall_s`` and ``lai`` (the LAI Canopy held: GreenLight's
+    mean LAI from ``spinup_s`` to the end)."""
     from twin.control.replay import OpenLoopPolicy
     from twin.physics.facility import params_from_facility
     from twin.sim.env import FacilityEnv
@@ -129,10 +130,12 @@ def canopy_run(case: Case, gl: GreenLightRun, mode: str, *, days: float) -> dict
 
     if mode not in MODES:
         raise SpecError(f"mode: expected one of {list(MODES)}, found {mode!r}")
-    # LAI: GreenLight's crop state, day by day (Canopy prescribes LAI)
-    lai_days = np.arange(int(np.ceil(days)) + 1)
-    lai = np.interp(case.start_s + lai_days * 86400.0, gl.time_s, gl["lai"])
-    facility = greenlight_facility(case, lai_points=[(float(d), float(v)) for d, v in zip(lai_days, lai)])
+    # LAI: GreenLight's crop grows (cold week 0.12 -> 1.47); Canopy's FacilityEnv reads the crop's LAI
+    # once, at the start (params_from_facility(day=0)), so it is held at GreenLight's mean over the
+    # compared window
+    lai_t0 = case.start_s + spinup_s
+    lai = integral(gl.time_s, gl["lai"], lai_t0, case.start_s + days * 86400.0) / (case.start_s + days * 86400.0 - lai_t0)
+    facility = greenlight_facility(case, lai_points=[(0.0, float(lai)), (400.0, float(lai))])
     series = read_case_weather(case)
     p = params_from_facility(facility).params.as_dict()
     heat_cap, irr_q = float(p["heat_cap_w"][0]), float(p["irr_flow_m3_s"][0])
@@ -147,7 +150,9 @@ def canopy_run(case: Case, gl: GreenLightRun, mode: str, *, days: float) -> dict
     else:
         policy = GreenLightRulesPolicy(start_s=case.start_s, day_rad_sum=_day_rad_sums(series, case, days),
                                        irrigation_frac=irrigation_for(gl, case.start_s, case.start_s + days * 86400.0, irr_q))
-    return run_episode(env, policy, seed=0)
+    res = run_episode(env, policy, seed=0)
+    res["lai"] = float(lai)
+    return res
 
 
 @dataclass
@@ -184,7 +189,7 @@ def compare_case(name: str, *, modes: tuple[str, ...] = MODES, days: float | Non
     rows = []
     for mode in modes:
         w0 = time.perf_counter()
-        res = canopy_run(case, gl, mode, days=days)
+        res = canopy_run(case, gl, mode, days=days, spinup_s=spinup_s)
         c_wall = time.perf_counter() - w0
         ts = np.concatenate([[case.start_s], res["time_s"]])
 
@@ -197,7 +202,7 @@ def compare_case(name: str, *, modes: tuple[str, ...] = MODES, days: float | Non
             return float((np.interp(t1, ts, v) - np.interp(t0, ts, v)) * 3.6 / FLOOR_M2)
         heat, lamp = meter("e_heating_kwh"), meter("e_lights_kwh")
         transp = integral(ts, series("transp_g_m2_h", 0.0), t0, t1) / 3600.0 / 1000.0
-        row = {"case": name, "mode": mode, "days_compared": (t1 - t0) / 86400.0, "hours": n_h,
+        row = {"case": name, "mode": mode, "days_compared": (t1 - t0) / 86400.0, "hours": n_h, "lai": res["lai"],
                "heating_mj_m2": {"canopy": heat, "greenlight": ref_heat, "err_pct": error_pct(heat, ref_heat)},
                "lamp_mj_m2": {"canopy": lamp, "greenlight": ref_lamp, "err_pct": error_pct(lamp, ref_lamp)},
                "transpiration_kg_m2": {"canopy": transp, "greenlight": ref_transp,
