@@ -14,7 +14,6 @@ and bias (Canopy - GreenLight) [K], RH RMSE and bias [%RH], CO2 RMSE [ppm], and 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -152,13 +151,32 @@ def canopy_run(case: Case, gl: GreenLightRun, mode: str, *, days: float, spinup_
                                        irrigation_frac=irrigation_for(gl, case.start_s, case.start_s + days * 86400.0, irr_q))
     res = run_episode(env, policy, seed=0)
     res["lai"] = float(lai)
+    res["flows"] = {k: float(v[0]) for k, v in env.flows().items()}
     return res
 
 
-@dataclass
-class _Figures:
-    t: NDArray      # hourly window starts
-    cols: dict
+#: GreenLight heat fluxes [W/m2 floor] averaged in :func:`compare_case` (``greenlight_fluxes_w_m2``):
+#: long-wave to the sky from cover, screen, canopy, pipes, floor and lamps; cover-to-outside
+#: convection; ventilation and leakage (air and top compartment); air-floor and floor-soil
+#: conduction; pipe convection and radiation; lamp convection and PAR to the canopy; canopy latent;
+#: solar absorbed by the construction into the air; latent heat of condensation on the cover and screen.
+GL_FLUXES = ("rCovESky", "rThScrSky", "rCanSky", "rPipeSky", "rFlrSky", "rLampSky", "hCovEOut", "hAirOut", "hTopOut",
+             "hAirFlr", "hFlrSo1", "hBoilPipe", "hPipeAir", "rPipeCan", "rPipeFlr", "rPipeCovIn", "rPipeThScr", "hLampAir",
+             "rParLampCan", "lCanAir", "rGlobSunAir", "lTopCovIn", "lAirThScr")
+#: Canopy flow accumulators [J] averaged to W/m2 floor (``canopy_fluxes_w_m2``), sign: into the node.
+CANOPY_FLUXES = ("q_heating_j", "q_lights_air_j", "q_canopy_sensible_j", "q_vent_j", "q_infiltration_j", "q_envelope_j",
+                 "q_mass_to_air_j", "q_surface_condensation_j", "q_solar_mass_j", "q_ground_j", "q_canopy_rad_lights_j",
+                 "q_canopy_rad_solar_j", "q_canopy_latent_j", "q_solar_in_j")
+
+
+def _gl_fluxes(gl: GreenLightRun, t0: float, t1: float) -> dict[str, float]:
+    """Means of :data:`GL_FLUXES` over [t0, t1] [W/m2]; condensation as latent heat (L = 2.45e6 J/kg)."""
+    out = {}
+    for k in GL_FLUXES:
+        src, scale = ({"lTopCovIn": ("mvTopCovIn", 2.45e6), "lAirThScr": ("mvAirThScr", 2.45e6)}).get(k, (k, 1.0))
+        if src in gl.cols:
+            out[k] = scale * integral(gl.time_s, gl[src], t0, t1) / (t1 - t0)
+    return out
 
 
 def _stats(x: NDArray) -> dict:
@@ -213,6 +231,10 @@ def compare_case(name: str, *, modes: tuple[str, ...] = MODES, days: float | Non
                           "rmse": rmse(can["rh_pct"], ref["rh_pct"]), "bias": bias(can["rh_pct"], ref["rh_pct"])},
                "co2_ppm": {"canopy": _stats(can["co2_ppm"]), "greenlight": _stats(ref["co2_ppm"]),
                            "rmse": rmse(can["co2_ppm"], ref["co2_ppm"]), "bias": bias(can["co2_ppm"], ref["co2_ppm"])},
+               # whole run (spin-up included) means [W/m2 floor]: the process breakdown of docs/validation.md
+               "greenlight_fluxes_w_m2": _gl_fluxes(gl, case.start_s, t1),
+               "canopy_fluxes_w_m2": {k: res["flows"][k] / (t1 - case.start_s) / FLOOR_M2 for k in CANOPY_FLUXES
+                                      if k in res["flows"]},
                "canopy_wall_s": c_wall, "greenlight_wall_s": float(gl.meta.get("wall_s", gl_wall)),
                "greenlight_cached": gl_wall < 0.5 * float(gl.meta.get("wall_s", 0.0))}
         rows.append(row)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +42,16 @@ class GreenLightRun:
         return self.cols[k]
 
 
+def _runner_version() -> int:
+    """``RUNNER_VERSION`` of runner.py, read from its text (runner.py runs under GreenLight's python)."""
+    import re
+
+    from twin.validation.greenlight.env import RUNNER
+
+    m = re.search(r"^RUNNER_VERSION = (\d+)", RUNNER.read_text(encoding="utf-8"), re.M)
+    return int(m.group(1)) if m else 0
+
+
 def read_output(path: Path) -> tuple[NDArray, dict[str, NDArray]]:
     data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, encoding="utf-8")
     cols = {n: np.asarray(data[n], dtype=float) for n in data.dtype.names}
@@ -51,11 +62,11 @@ def greenlight_run(case: Case, *, days: float | None = None, options: dict | Non
                    fresh: bool = False, cache_dir: Path = CACHE_DIR) -> GreenLightRun:
     days = case.days if days is None else float(days)
     series = read_case_weather(case)
-    tmp = cache_dir / "_inputs" / f"{case.name}-{days:g}d.csv"
+    tmp = cache_dir / "_inputs" / f"{case.name}-{days:g}d-{os.getpid()}.csv"  # per process: runs may overlap
     greenlight_weather_csv(series, case, tmp, days=days)
     h = hashlib.sha256(tmp.read_bytes())
     h.update(json.dumps({"options": options or {}, "days": days, "version": GREENLIGHT_VERSION,
-                         "step": OUTPUT_STEP_S}, sort_keys=True).encode())
+                         "step": OUTPUT_STEP_S, "runner": _runner_version()}, sort_keys=True).encode())
     d = cache_dir / f"{case.name}-{days:g}d-{h.hexdigest()[:16]}"
     out = d / "greenlight_out.csv"
     meta_p = Path(str(out) + ".meta.json")
@@ -68,5 +79,6 @@ def greenlight_run(case: Case, *, days: float | None = None, options: dict | Non
         meta = run_greenlight(job, d / "job.json")
     else:
         meta = json.loads(meta_p.read_text(encoding="utf-8"))
+    tmp.unlink(missing_ok=True)
     t_rel, cols = read_output(out)
     return GreenLightRun(case, case.start_s + t_rel, cols, meta, d)

@@ -46,7 +46,15 @@ COLUMNS = {
     "uBoil": "-", "uRoof": "-", "uThScr": "-", "uBlScr": "-", "uLamp": "-", "uExtCo2": "-",
     "lai": "m2 m-2", "heatSetPoint": "degC", "isDayInside": "-",
     "tOut": "degC", "iGlob": "W m-2",
+    # diagnostic heat and vapour fluxes (W m-2 floor, kg m-2 s-1), for the process breakdown in docs/validation.md
+    "rCovESky": "W m-2", "rThScrSky": "W m-2", "rCanSky": "W m-2", "rPipeSky": "W m-2", "rFlrSky": "W m-2",
+    "rLampSky": "W m-2", "hCovEOut": "W m-2", "hAirOut": "W m-2", "hTopOut": "W m-2", "hAirFlr": "W m-2",
+    "hFlrSo1": "W m-2", "rPipeCan": "W m-2", "rPipeFlr": "W m-2", "rPipeCovIn": "W m-2", "rPipeThScr": "W m-2",
+    "hLampAir": "W m-2", "rParLampCan": "W m-2", "lCanAir": "W m-2", "rGlobSunAir": "W m-2",
+    "mvTopCovIn": "kg m-2 s-1", "mvAirThScr": "kg m-2 s-1", "mvAirOut": "kg m-2 s-1", "mvTopOut": "kg m-2 s-1",
 }
+#: bump when COLUMNS or the job format change (part of the reference cache key)
+RUNNER_VERSION = 2
 
 
 def main(job_path: str) -> int:
