@@ -23,7 +23,7 @@ TWIN_LAYERS: dict[str, int] = {
     "sensors": 5,
     "control": 6,
     "sim": 7,
-    "fleetgen": 8, "edge": 8,
+    "fleetgen": 8, "edge": 8, "validation": 8,
     "cli": 9,
 }
 #: top-level packages each top-level package may import.
