@@ -75,6 +75,22 @@ def test_summary_takes_the_worst_case():
     assert s["targets_met"]["closed_loop_air_t_rmse_c_max"] is True
 
 
+def test_table_prints_every_row(capsys):
+    from twin.validation.greenlight.bench import _table
+
+    st = {"mean": 20.0, "min": 18.0, "max": 22.0}
+    row = {"case": "maritime", "mode": "closed-loop",
+           "heating_mj_m2": {"canopy": 12.7, "greenlight": 16.0, "err_pct": -20.3},
+           "lamp_mj_m2": {"canopy": 30.2, "greenlight": 30.2, "err_pct": 0.0},
+           "transpiration_kg_m2": {"canopy": 6.7, "greenlight": 5.5, "err_pct": 20.2},
+           "air_t_c": {"canopy": st, "greenlight": st, "rmse": 1.17, "bias": -0.62},
+           "rh_pct": {"canopy": st, "greenlight": st, "rmse": 13.4, "bias": 10.4},
+           "co2_ppm": {"canopy": st, "greenlight": st, "rmse": 43.0, "bias": -24.0}}
+    _table([row, {**row, "case": "hot-desert", "heating_mj_m2": {"canopy": 0.0, "greenlight": 0.0, "err_pct": None}}])
+    out = capsys.readouterr().out
+    assert "maritime" in out and "-20.3" in out and "hot-desert" in out and "n/a" in out
+
+
 @pytest.mark.parametrize("name", sorted(weather.CASES))
 def test_weather_weeks_parse_and_cover_the_run(name):
     from twin.weather.files import load_weather
@@ -168,15 +184,14 @@ def test_compare_checks_its_arguments():
 
 @pytest.mark.slow
 def test_whole_harness_two_hours():
-    """GreenLight (its own venv) and Canopy on the first 2 h of the cold week, both modes: about 60 s
-    with a fresh GreenLight run (its model loading alone is ~30-60 s on a loaded 2-core machine), ~20 s
-    once the run is cached under .gl/cache; creating the venv first adds ~2 min. Skips only if the venv
-    cannot be created."""
+    """GreenLight (its own venv) and Canopy on the first 2 h of the cold week, both modes: 20 s measured
+    with a fresh GreenLight run (up to ~60 s on a loaded 2-core machine: GreenLight's model loading is
+    ~10-60 s); creating the venv first adds ~2 min. Skips only if the venv cannot be created."""
     try:
         ensure_venv()
     except GreenLightUnavailable as exc:
         pytest.skip(f"GreenLight environment cannot be created (no network?): {exc}")
-    rows = compare.compare_case("cold-lamps", days=2.0 / 24.0, spinup_s=0.0)
+    rows = compare.compare_case("cold-lamps", days=2.0 / 24.0, spinup_s=0.0, fresh=True)  # GreenLight really runs
     assert [r["mode"] for r in rows] == ["open-loop", "closed-loop"]
     ol = rows[0]
     # the lamps are replayed exactly: the same electric energy in both models
