@@ -200,3 +200,17 @@ def test_whole_harness_two_hours():
     for r in rows:
         assert r["hours"] == 2 and np.isfinite(r["air_t_c"]["rmse"]) and r["heating_mj_m2"]["greenlight"] > 0
         assert 0 < r["rh_pct"]["canopy"]["mean"] <= 100 and r["co2_ppm"]["greenlight"]["max"] > 400
+
+
+@pytest.mark.slow
+def test_shipped_weeks_regenerate_from_their_sources(tmp_path):
+    """The three files are what write_weeks makes from GreenLight's Bleiswijk data and the generator
+    (needs the venv for the data file; ~2 s once it exists)."""
+    try:
+        ensure_venv()
+    except GreenLightUnavailable as exc:
+        pytest.skip(f"GreenLight environment cannot be created (no network?): {exc}")
+    written = weather.write_weeks(tmp_path)
+    assert len(written) == 3
+    for p in written:
+        assert p.read_bytes() == (weather.WEATHER_DIR / p.name).read_bytes(), p.name
