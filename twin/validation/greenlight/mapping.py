@@ -116,13 +116,13 @@ MAPPING: tuple[MapRow, ...] = (
     MapRow("equipment lamps: count x power_w", LAMP_W, "W", "thetaLampMax = 66.7 W/m2", f"{N_LAMPS} x {LAMP_W / N_LAMPS:.1f} W = thetaLampMax * aFlr (4 entries of 500: at most 500 units of at most 2 kW an entry)"),
     MapRow("equipment lamps: efficacy_umol_j", round(_g("etaLampPar") * _g("zetaLampPar"), 3), "umol/J", "etaLampPar * zetaLampPar", "0.55 x 5.4 (LED)"),
     MapRow("equipment lamps: convective_fraction", round(1 - _g("etaLampPar") - _g("etaLampNir"), 3), "-", "1 - etaLampPar - etaLampNir",
-           "the lamp input not radiated as PAR/NIR (GreenLight splits it into convection and FIR)"),
+           "the lamp input not radiated as PAR/NIR (GreenLight splits it into convection and FIR); not used by Canopy's kernel"),
     MapRow("equipment lamps: photoperiod_h", _g("lampTimeOff"), "h", "lampTimeOn = 0, lampTimeOff = 18", "equal"),
     MapRow("equipment co2: max_rate_kg_h", _g("phiExtCo2") * 3.6e-3, "kg/h", "phiExtCo2 = 2.056e5 mg/s", "x 3600 s/h x 1e-6 kg/mg; 4 x 185 kg/h (at most 200 kg/h a unit)"),
     MapRow("zones[0].crop.r_s_min_s_m", _g("rSMin"), "s/m", "rSMin = 82 s/m", "equal"),
     MapRow("zones[0].crop.extinction_coefficient", _g("k1Par"), "-", "k1Par = 0.7", "equal"),
-    MapRow("zones[0].crop.lai_points", "GreenLight's lai per day", "m2/m2", "lai = cLeaf * sla (crop state)",
-           "the LAI GreenLight's crop has each day of the run (Canopy's crop LAI is a prescribed curve)"),
+    MapRow("zones[0].crop.lai_points", "GreenLight's mean lai", "m2/m2", "lai = cLeaf * sla (crop state)",
+           "held at GreenLight's mean LAI over the compared days (Canopy's FacilityEnv reads the LAI curve once, at the start)"),
     MapRow("zones[0].crop.planted_fraction", 1.0, "-", "(fluxes per m2 floor)", "1"),
 )
 
