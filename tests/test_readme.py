@@ -74,6 +74,9 @@ def _wait_ready(cmd: str, proc: subprocess.Popen, timeout: float = 90.0) -> None
     if words[:2] == ["canopy", "serve"]:
         port = int(words[words.index("--port") + 1]) if "--port" in words else 8000
         probe = ("http", f"http://127.0.0.1:{port}/healthz")
+    elif words[:2] == ["canopy", "view"]:
+        port = int(words[words.index("--port") + 1]) if "--port" in words else 8080
+        probe = ("http", f"http://127.0.0.1:{port}/")
     elif "--listen" in words:
         host, port = words[words.index("--listen") + 1].removeprefix("tcp/").rsplit(":", 1)
         probe = ("tcp", (host, int(port)))
@@ -176,7 +179,50 @@ def _check_anomaly_score(out: str, cwd: Path) -> None:
     assert set(flags) <= {0, 1} and 0 < sum(flags) < len(flags) / 5, sum(flags)
 
 
+def _check_cycles(out: str, cwd: Path) -> None:
+    assert "small-indoor-farm has 3 documented cycle(s) (L4 needs 3)" in out, out[-2000:]
+
+
+def _check_propose(out: str, cwd: Path) -> None:
+    assert "proposal 1 (draft) on small-indoor-farm:" in out and "stages[1].vpd_day_kpa: 0.9 -> 1.0" in out, out
+
+
+def _check_simulate_proposal(out: str, cwd: Path) -> None:
+    row = next(ln for ln in out.splitlines() if ln.startswith("vpd_mean_kpa "))
+    assert float(row.split()[-1]) > 0, row  # a higher VPD target: a higher mean VPD in the proposed arm
+    assert "L3 guardrails:" in out and "confidence " in out and "proposal 1: simulated" in out, out[-2000:]
+
+
+def _check_approve(out: str, cwd: Path) -> None:
+    assert "proposal 1 approved" in out, out
+
+
+def _check_deploy(out: str, cwd: Path) -> None:
+    assert "proposal 1 deployed; the edge accepted lettuce-butterhead" in out, out
+
+
+def _check_audit(out: str, cwd: Path) -> None:
+    assert re.search(r"audit chain intact: \d+ entries", out), out
+
+
+def _check_rerun(out: str, cwd: Path) -> None:
+    assert "360 times x 3 zones" in out and (cwd / "oh.rrd").stat().st_size > 10_000, out
+
+
+def _check_fleet_page(out: str, cwd: Path) -> None:
+    html = (cwd / "fleet.html").read_text()
+    assert "<title>" in html and "Fleet" in html, html[:500]
+
+
 CHECKS: list[tuple[str, callable]] = [
+    (r"^for i in 1 2 3; do canopy recipe cycle", _check_cycles),
+    (r"^canopy recipe propose", _check_propose),
+    (r"^canopy approval simulate", _check_simulate_proposal),
+    (r"^canopy approval approve", _check_approve),
+    (r"canopy approval deploy", _check_deploy),
+    (r"^canopy audit verify", _check_audit),
+    (r"^canopy export rerun", _check_rerun),
+    (r"^curl .*/ui/fleet", _check_fleet_page),
     (r"^canopy ingest --csv .* --suggest-map", _check_suggest_map),
     (r"^canopy ingest --csv .* --map ", _check_legacy_import),
     (r"^canopy sites rank", _check_sites_rank),

@@ -52,9 +52,10 @@ def quiet_stdout():
     return contextlib.redirect_stdout(sys.stderr)
 
 
-def load_facility_spec(facility: Any):
-    """A :class:`twin.spec.Facility` from a spec, a TOML path, or a facility id naming
-    ``datasets/facilities/<id>.toml``."""
+def load_facility_spec(facility: Any, *, api: str | None = None):
+    """A :class:`twin.spec.Facility` from a spec, a TOML path, a facility id naming
+    ``datasets/facilities/<id>.toml``, or (with ``api``, the backend's URL) any registered
+    facility's id: its spec from ``GET /api/v1/facilities/{id}/spec``."""
     from twin.errors import SpecError
     from twin.spec import Facility, load_facility
 
@@ -68,6 +69,21 @@ def load_facility_spec(facility: Any):
     if p.suffix == "" and cand.is_file():
         return load_facility(cand)
     known = sorted(q.stem for q in root.glob("*.toml") if q.stem not in ("equipment-templates", "recipes"))
+    if api is not None and p.suffix == "" and "/" not in str(facility):
+        import httpx
+
+        url = f"{api.rstrip('/')}/api/v1/facilities/{p.name}/spec"
+        try:
+            r = httpx.get(url, timeout=30)
+        except httpx.HTTPError as exc:
+            raise SpecError(f"facility: {str(facility)!r} is not a shipped id and the backend at {api} "
+                            f"could not be asked for it ({exc})") from None
+        if r.status_code == 200:
+            return Facility.model_validate(r.json())
+        detail = r.json().get("detail", r.text) if r.headers.get("content-type", "").startswith("application/json") \
+            else r.text
+        raise SpecError(f"facility: expected a facility TOML file, a shipped id {known} or a facility registered "
+                        f"at {api}, found {str(facility)!r} ({r.status_code}: {detail})")
     raise SpecError(f"facility: expected a facility TOML file or one of the shipped ids {known}, "
                     f"found {str(facility)!r}")
 

@@ -91,7 +91,9 @@ def view(
         raise typer.BadParameter(f"--port: expected an integer in [0, 65535], found {port}")
     if mode not in ("peer", "client"):
         raise typer.BadParameter(f"--mode: expected peer or client, found {mode!r}")
-    fac = load_facility_spec(facility)
+    wants_api = run is not None or start is not None or end is not None
+    fac = load_facility_spec(facility, api=(api or os.environ.get("CANOPY_API_URL") or DEFAULT_API)
+                             if wants_api else None)
     frames = compare = None
     if twin_days is not None:
         if not 0 < twin_days <= 30:

@@ -57,6 +57,21 @@ def list_zones(facility_id: str, session: SessionDep) -> list[Zone]:
     return list(session.scalars(select(Zone).where(Zone.facility_id == facility_id).order_by(Zone.key)))
 
 
+@router.get("/facilities/{facility_id}/spec", summary="The facility spec it was registered from, as JSON")
+def facility_spec(facility_id: str, session: SessionDep) -> dict:
+    """The :class:`twin.spec.Facility` the catalogue's spec hash names (a shipped spec file, or the
+    spec attached to the facility's archived telemetry), as JSON: what the viewers build geometry
+    and VPD targets from. 404 for an unknown facility or one whose spec cannot be found."""
+    from ..errors import NotFound
+    from ..whatif import BadWhatIf, registered_spec
+
+    try:
+        spec = registered_spec(session, facility_id)
+    except BadWhatIf as exc:
+        raise NotFound(str(exc)) from exc
+    return spec.model_dump(mode="json", by_alias=True)
+
+
 @router.get("/zones/{zone_id}/points", response_model=list[PointPublic], summary="Points of a zone")
 def list_points(zone_id: int, session: SessionDep) -> list[Point]:
     if not id_in_range(zone_id) or session.get(Zone, zone_id) is None:
