@@ -18,6 +18,7 @@ variable               default                     meaning
 ``CANOPY_ZENOH_CONNECT`` ``[]``                    Zenoh endpoints to connect to (JSON list)
 ``CANOPY_ZENOH_MODE``  ``peer``                    ``peer`` or ``client``
 ``CANOPY_PROFILE``     ``production``              ``production`` or ``demo`` (demo users allowed)
+``CANOPY_AUDIT_ANCHOR_S`` ``3600``                 seconds between audit-head anchors by the API server; 0: none
 =====================  ==========================  =============================================
 
 S3 credentials come from boto3's own chain (``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``,
@@ -59,6 +60,8 @@ class Settings(BaseSettings):
     zenoh_mode: Literal["peer", "client"] = "peer"
     zenoh_listen: list[str] = Field(default_factory=list)
     zenoh_connect: list[str] = Field(default_factory=list)
+    audit_anchor_s: float = Field(default=3600.0, ge=0, description="seconds between the API server's anchors "
+                                  "of the audit log's head in the archive (backend.audit.anchor); 0: never")
     profile: Literal["production", "demo"] = Field(
         default="production",
         description="demo: 'canopy serve' makes the demo users (printed passwords); production refuses to "

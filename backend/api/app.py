@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -31,8 +33,40 @@ from .whatif import router as whatif_router
 from .workflow import router as workflow_router
 from .. import web
 
+log = logging.getLogger(__name__)
+
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
 STATIC_DIR = Path(__file__).resolve().parent / "static"
+
+
+async def _anchor_audit(app: FastAPI, engine: Engine) -> None:
+    """Every ``CANOPY_AUDIT_ANCHOR_S`` seconds (the settings; 0: never) write the audit log's head
+    hash to the archive (:func:`backend.audit.anchor`), in a worker thread; a failure is logged and
+    retried at the next period."""
+    from ..config import get_settings
+
+    period = get_settings().audit_anchor_s
+    if not period:
+        return
+
+    def once() -> None:
+        from sqlalchemy.orm import Session
+
+        from ..archive.store import open_store
+        from ..audit import anchor
+
+        store = getattr(app.state, "archive", None) or open_store()
+        with Session(engine) as s, s.begin():
+            a = anchor(s, store)
+            if a is not None:
+                log.info("audit head %d anchored as %s", a.seq, a.archive_key)
+
+    while True:
+        await asyncio.sleep(period)
+        try:
+            await asyncio.to_thread(once)
+        except Exception:  # noqa: BLE001 - the next period tries again; the API keeps serving
+            log.exception("anchoring the audit log failed")
 
 
 def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any = None, anomaly_model: Any = None,
@@ -53,7 +87,9 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        anchoring = asyncio.create_task(_anchor_audit(app, engine))
         yield
+        anchoring.cancel()
         jobs = getattr(app.state, "model_jobs", None)
         if jobs is not None:
             jobs.shutdown()

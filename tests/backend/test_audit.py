@@ -158,3 +158,26 @@ def test_cli_verify_reports_tampering_with_exit_status(audit_engine, monkeypatch
         get_settings.cache_clear()
         if hasattr(get_engine, "cache_clear"):
             get_engine.cache_clear()
+
+
+def test_api_server_anchors_the_head_periodically(audit_engine, monkeypatch, tmp_path, wait_for):
+    from fastapi.testclient import TestClient
+
+    from backend.api.app import create_app
+    from backend.config import get_settings
+
+    _fill(audit_engine, 2)
+    monkeypatch.setenv("CANOPY_AUDIT_ANCHOR_S", "0.2")
+    get_settings.cache_clear()
+    try:
+        app = create_app(audit_engine)
+        app.state.archive = LocalStore(tmp_path / "archive")
+        with TestClient(app):  # the lifespan runs the anchoring task while the app serves
+            def anchored() -> bool:
+                with Session(audit_engine) as s:
+                    return s.execute(sa.text("SELECT count(*) FROM audit_anchors")).scalar_one() == 1
+            assert wait_for(anchored, 15)
+        rep = _problems(audit_engine, app.state.archive)
+        assert rep.ok and rep.anchors_checked == 1
+    finally:
+        get_settings.cache_clear()
