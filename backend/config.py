@@ -63,6 +63,9 @@ class Settings(BaseSettings):
         default="production",
         description="demo: 'canopy serve' makes the demo users (printed passwords); production refuses to "
                     "start while an enabled demo user exists (backend.auth.check_no_demo_users)")
+    viewer_url: str = Field(
+        default="http://127.0.0.1:8080",
+        description="base URL of the 3D view ('canopy view', a separate process) that the web pages link to")
 
     @field_validator("database_url")
     @classmethod
@@ -80,6 +83,14 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_is_unset(cls, v: str | None) -> str | None:
         return None if v is None or v.strip() == "" else v.strip()
+
+    @field_validator("viewer_url")
+    @classmethod
+    def _check_viewer_url(cls, v: str) -> str:
+        v = v.strip()
+        if not v.startswith(("http://", "https://")) or len(v) < 9:
+            raise ValueError(f"expected an http:// or https:// URL of the 3D view, found {v!r}")
+        return v.rstrip("/")
 
     @property
     def home_dir(self) -> Path:

@@ -29,6 +29,7 @@ from .models import router as models_router
 from .telemetry import router as telemetry_router
 from .whatif import router as whatif_router
 from .workflow import router as workflow_router
+from .audit import router as audit_router
 from .. import web
 
 #: Swagger UI's script, stylesheet and icon, served locally (``static/swagger-ui/README.md``).
@@ -120,5 +121,6 @@ def create_app(engine: Engine, *, check_schema: bool = True, anomaly_detect: Any
     app.include_router(auth_router)
     app.include_router(whatif_router)
     app.include_router(workflow_router)
+    app.include_router(audit_router)
     web.install(app)  # the web pages at / and /ui/... (backend/web, docs/viewer.md "Web pages")
     return app

@@ -17,6 +17,7 @@ from fastapi.staticfiles import StaticFiles
 
 from .data import router as data_router
 from .pages import router as pages_router
+from .pages_workflow import router as workflow_pages_router
 
 #: Stylesheet, page modules and vendored libraries, served at ``/ui/static``.
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -26,4 +27,5 @@ def install(app: FastAPI) -> None:
     """Serve the pages, their page-data routes and their static files on ``app``."""
     app.mount("/ui/static", StaticFiles(directory=STATIC_DIR), name="web-static")
     app.include_router(pages_router)
+    app.include_router(workflow_pages_router)
     app.include_router(data_router)

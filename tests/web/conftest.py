@@ -197,3 +197,32 @@ def page(browser, live_server):
         pg.console.check()
     finally:
         ctx.close()
+
+
+@pytest.fixture(scope="session")
+def serve_app():
+    """:func:`serve` for a module's own app (one with a database of its own)."""
+    return serve
+
+
+@pytest.fixture
+def page_at(browser):
+    """``page_at(base_url)``: a fresh page on that server, watched like ``page``; every page it
+    made is checked (no unclaimed console error, exception or off-host request) and closed after."""
+    made = []
+
+    def make(base_url: str):
+        ctx = browser.new_context(viewport={"width": 1280, "height": 900}, base_url=base_url)
+        ctx.set_default_timeout(30_000)
+        pg = ctx.new_page()
+        pg.console = ConsoleWatch(pg, urlsplit(base_url).hostname)
+        made.append((ctx, pg))
+        return pg
+
+    yield make
+    try:
+        for _ctx, pg in made:
+            pg.console.check()
+    finally:
+        for ctx, _pg in made:
+            ctx.close()

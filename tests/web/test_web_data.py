@@ -135,20 +135,26 @@ def test_login_follows_only_paths_on_this_server(live_server):
 
 
 def test_nav_links_the_pages_an_app_has_and_greys_out_the_others(engine):
-    app = create_app(engine)
+    from fastapi import FastAPI
+
+    from backend.web.pages import router as pages_router
+
+    bare = FastAPI()  # the fleet manager's pages only: the other parts' nav entries are greyed out
+    bare.include_router(pages_router)
+    with TestClient(bare) as c:
+        html = c.get("/login").text
+        assert '<a href="/ui/fleet">Fleet</a>' in html
+        assert '<span class="nav-off" aria-disabled="true" title="not part of this server yet">Recipes</span>' in html
+    assert [n.label for n in NAV] == ["Fleet", "Sites compare", "Alarms", "Recipes", "Approvals", "3D view"]
+    app = create_app(engine)  # the whole app has every page: every entry is a link
     with TestClient(app) as c:
         html = c.get("/ui/alarms").text
         assert '<a href="/ui/fleet">Fleet</a>' in html and '<a href="/ui/alarms" aria-current="page">Alarms</a>' in html
-        assert '<span class="nav-off" aria-disabled="true" title="not part of this server yet">Recipes</span>' in html
-        assert [n.label for n in NAV] == ["Fleet", "Sites compare", "Alarms", "Recipes", "Approvals", "3D view"]
+        for href, label in (("/ui/recipes", "Recipes"), ("/ui/approvals", "Approvals"), ("/ui/scene", "3D view")):
+            assert f'<a href="{href}">{label}</a>' in html
+        assert "nav-off" not in html
         # without a session cookie: the log-in link, and no call to /api/v1/auth/me
         assert 'data-auth-me="0"' in html and "Log in</a>" in html
-    app = create_app(engine)
-    app.add_api_route("/ui/recipes", lambda: {"ok": True}, name="web.recipes")
-    with TestClient(app) as c:
-        html = c.get("/ui/fleet").text
-        assert '<a href="/ui/recipes">Recipes</a>' in html
-        assert "Log in</a>" in html and 'data-auth-me="0"' in html  # no cookie: the log-in link
         c.cookies.set("canopy_session", "abc")
         assert 'data-auth-me="1"' in c.get("/ui/fleet").text  # a cookie: the page asks who it is
 

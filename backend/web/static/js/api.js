@@ -94,3 +94,32 @@ export function pageData(id) {
   const node = document.getElementById(id);
   return node ? { node, ...node.dataset } : null;
 }
+
+/** showError, plus a log-in link when the API answered 401 (no or expired session). */
+export function showRefusal(where, what, err) {
+  const panel = showError(where, what, err);
+  if (err instanceof ApiError && err.status === 401) {
+    const here = window.location.pathname + window.location.search;
+    panel.append(el("div", {}, el("a", { href: `/login?next=${encodeURIComponent(here)}` }, "Log in"), " to see this."));
+  }
+  return panel;
+}
+
+/** A table: ``heads`` (column titles), ``rows`` (lists of cells: text or nodes), optional id. */
+export function table(heads, rows, attrs = {}) {
+  return el("table", attrs, el("thead", {}, el("tr", {}, heads.map((h) => el("th", { scope: "col" }, h)))),
+    el("tbody", {}, rows));
+}
+
+/** An ISO time as "YYYY-MM-DD HH:MM UTC". */
+export function when(iso) {
+  if (!iso) return "–";
+  const d = new Date(iso);
+  return Number.isNaN(d.getTime()) ? String(iso) : `${d.toISOString().slice(0, 16).replace("T", " ")} UTC`;
+}
+
+/** A JSON value for a table cell (numbers and strings as they are, the rest as JSON). */
+export function show(v) {
+  if (v === null || v === undefined) return "–";
+  return typeof v === "string" || typeof v === "number" || typeof v === "boolean" ? String(v) : JSON.stringify(v);
+}
