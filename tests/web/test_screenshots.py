@@ -31,7 +31,7 @@ def test_screenshots_of_every_key_page_are_small_pngs(live_server, tmp_path):
     r = _run("--base-url", live_server, "--out", str(tmp_path / "img"), "--width", "1000", "--height", "700")
     assert r.returncode == 0, r.stderr
     files = sorted(p.name for p in (tmp_path / "img").iterdir())
-    assert files == ["alarms.png", "compare.png", "fleet.png", "login.png", "site.png", "zone.png"]
+    assert files == ["alarms.png", "compare.png", "fleet.png", "login.png", "scene.png", "site.png", "zone.png"]
     for p in (tmp_path / "img").iterdir():
         data = p.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR", p.name

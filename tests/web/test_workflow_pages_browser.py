@@ -249,8 +249,10 @@ def test_a_user_without_the_approver_role_is_refused_with_the_rule(world, page_a
     _login(page, "ana")
     page.goto(f"/ui/approvals/{world['p1']}")
     _settled(page)
-    page.get_by_label("Reason (required)").fill("looks fine")
-    page.get_by_role("button", name="Approve").click()
+    # by keyboard: focus the reason, type it, Enter sends the form's first action (Approve)
+    page.get_by_label("Reason (required)").focus()
+    page.keyboard.type("looks fine")
+    page.keyboard.press("Enter")
     page.wait_for_selector("#decide-status .error")
     detail = page.locator("#decide-status .error-detail").inner_text()
     assert "refused by rule 'role approver required on facility 'small-indoor-farm''" in detail
@@ -269,3 +271,36 @@ def test_a_user_without_the_approver_role_is_refused_with_the_rule(world, page_a
     page3.wait_for_selector("#queue-status .error")
     assert page3.locator("#queue-status .error a", has_text="Log in").count() == 1
     page3.console.expect("status of 401")
+
+
+@pytest.mark.slow  # ~10 s: a Chromium in a subprocess
+def test_screenshots_of_the_workflow_pages_log_in_first(world, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    names = "recipes,approvals,proposal,whatif,scene"
+
+    def run(*args, password=None):
+        env = {**os.environ, "PYTHONPATH": str(root)}
+        env.pop("CANOPY_SCREENSHOT_PASSWORD", None)
+        if password:
+            env["CANOPY_SCREENSHOT_PASSWORD"] = password
+        return subprocess.run([sys.executable, "-m", "backend.web.screenshots", "--base-url", world["url"], "--out",
+                               str(tmp_path), "--width", "1000", "--height", "700", *args], cwd=root, env=env,
+                              capture_output=True, text=True, timeout=240)
+
+    r = run("--only", names)
+    assert r.returncode == 1 and "--only: expected page names" in r.stderr and "need --user" in r.stderr
+    r = run("--user", "bob", "--only", names)
+    assert r.returncode == 2 and "CANOPY_SCREENSHOT_PASSWORD" in r.stderr
+    r = run("--user", "bob", "--only", names, password="wrong password here")
+    assert r.returncode == 1 and "log-in of 'bob' refused (HTTP 401)" in r.stderr
+    assert not list(tmp_path.iterdir())
+    r = run("--user", "bob", "--only", names, password=PW)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{n}.png" for n in names.split(","))
+    for p in tmp_path.iterdir():
+        data = p.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and 5_000 < len(data) <= 150_000, (p.name, len(data))

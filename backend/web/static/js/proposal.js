@@ -120,8 +120,8 @@ document.getElementById("decide-form").addEventListener("submit", async (event) 
   const reason = event.target.elements.reason.value;
   try {
     const p = await postJSON(`/api/v1/proposals/${pid}/${action}`, { reason });
-    status.replaceChildren(el("p", { id: "decide-done" }, `Proposal ${p.id} is ${p.state} (by ${p.decided_by}).`));
     await load();
+    status.replaceChildren(el("p", { id: "decide-done" }, `Proposal ${p.id} is ${p.state} (by ${p.decided_by}).`));
   } catch (err) {
     showRefusal(status, action === "approve" ? "Approval" : "Rejection", err);
     event.target.elements.reason.focus();
@@ -138,8 +138,8 @@ document.getElementById("deploy-form").addEventListener("submit", async (event) 
   try {
     const body = action === "deploy" ? { timeout_s } : { timeout_s, reason: f.rollback_reason.value };
     const p = await postJSON(`/api/v1/proposals/${pid}/${action}`, body);
-    status.replaceChildren(el("p", { id: "deploy-done" }, `Proposal ${p.id} is ${p.state}; the edge ${p.ack && p.ack.accepted ? "accepted" : "answered"}: ${p.ack ? JSON.stringify(p.ack) : "–"}`));
     await load();
+    status.replaceChildren(el("p", { id: "deploy-done" }, `Proposal ${p.id} is ${p.state}; the edge ${p.ack && p.ack.accepted ? "accepted" : "answered"}: ${p.ack ? JSON.stringify(p.ack) : "–"}`));
   } catch (err) {
     showRefusal(status, action === "deploy" ? "Deployment" : "Rollback", err);
     await load();

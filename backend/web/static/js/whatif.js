@@ -104,6 +104,8 @@ function render(run) {
     el("dt", {}, "Horizon, seed, members"), el("dd", {}, `${run.horizon_days} day, seed ${run.seed}, ${r.members} ensemble member(s)`),
     el("dt", {}, "Twin, calibration"), el("dd", {}, `${run.twin_version}, ${run.calibration_id === null ? "uncalibrated (spec) twin" : `calibration ${run.calibration_id}`}`)),
   el("ul", { class: "note" }, (r.notes || []).map((n) => el("li", {}, n))));
+  const plotNote = r.members === 1 ? el("p", { class: "note", id: "band-note" }, "One ensemble member (the uncalibrated twin, or a calibration without members): each band is that member's value; a calibration with an ensemble gives wider bands.") : null;
+  document.getElementById("run-plots").before(...(plotNote ? [plotNote] : []));
   document.getElementById("run-plots").replaceChildren(...PLOTS.filter(([k]) => r.metrics[k]).map(([k, label]) => intervalPlot(k, label, r.metrics[k])));
   document.getElementById("run-kpis").replaceChildren(kpis(r.metrics));
   document.getElementById("run-guardrails").replaceChildren(...guardrails(r.guardrails || {}));
