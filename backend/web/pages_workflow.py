@@ -35,7 +35,14 @@ from .pages import render
 
 router = APIRouter(include_in_schema=False)
 
-IdPath = Annotated[int, Path(ge=1, le=2**63 - 1)]
+MAX_ID = 2**63 - 1
+
+
+def _id(value: str, what: str) -> tuple[int | None, str | None]:
+    """A page's row id from its path: (id, None), or (None, the error naming it) for a bad one."""
+    if value.isascii() and value.isdigit() and 1 <= int(value) <= MAX_ID:
+        return int(value), None
+    return None, f"{what}: expected a whole number 1..{MAX_ID}, found {value[:40]!r}"
 
 
 def _facilities(engine) -> list:
@@ -74,9 +81,16 @@ def propose_page(request: Request, facility_id: Annotated[str, Path(min_length=1
 
 
 @router.get("/ui/proposals/{proposal_id}", name="web.proposal")
-def proposal_page(request: Request, proposal_id: IdPath) -> HTMLResponse:
-    return render(request, "proposal.html", title=f"Proposal {proposal_id}", current="web.recipes",
-                  proposal_id=proposal_id, decision_first=False)
+def proposal_page(request: Request, proposal_id: str) -> HTMLResponse:
+    return _proposal(request, proposal_id, title="Proposal", current="web.recipes", decision_first=False)
+
+
+def _proposal(request: Request, raw: str, *, title: str, current: str, decision_first: bool) -> HTMLResponse:
+    pid, err = _id(raw, "proposal id")
+    if err:
+        return render(request, "error.html", title=title, current=current, status=422, page_error=err)
+    return render(request, "proposal.html", title=f"{title} {pid}", current=current, proposal_id=pid,
+                  decision_first=decision_first)
 
 
 @router.get("/ui/approvals", name="web.approvals")
@@ -85,14 +99,16 @@ def approvals_page(request: Request) -> HTMLResponse:
 
 
 @router.get("/ui/approvals/{proposal_id}", name="web.approval")
-def approval_page(request: Request, proposal_id: IdPath) -> HTMLResponse:
-    return render(request, "proposal.html", title=f"Approval of proposal {proposal_id}", current="web.approvals",
-                  proposal_id=proposal_id, decision_first=True)
+def approval_page(request: Request, proposal_id: str) -> HTMLResponse:
+    return _proposal(request, proposal_id, title="Approval of proposal", current="web.approvals", decision_first=True)
 
 
 @router.get("/ui/whatif/{run_id}", name="web.whatif")
-def whatif_page(request: Request, run_id: IdPath) -> HTMLResponse:
-    return render(request, "whatif.html", title=f"What-if run {run_id}", current="web.recipes", run_id=run_id,
+def whatif_page(request: Request, run_id: str) -> HTMLResponse:
+    rid, err = _id(run_id, "what-if run id")
+    if err:
+        return render(request, "error.html", title="What-if run", current="web.recipes", status=422, page_error=err)
+    return render(request, "whatif.html", title=f"What-if run {rid}", current="web.recipes", run_id=rid,
                   viewer_url=viewer_url())
 
 

@@ -146,6 +146,16 @@ def test_every_new_page_loads_without_console_errors_and_lights_its_nav(world, p
     assert page.locator("#viewer-url").get_attribute("href") == VIEWER
 
 
+def test_a_page_whose_own_parameter_is_bad_says_which(world):
+    for path, status, message in [("/ui/facilities/nope/propose", 404, "unknown facility &#39;nope&#39;; registered: small-indoor-farm"),
+                                  ("/ui/proposals/abc", 422, "proposal id: expected a whole number 1..9223372036854775807, found &#39;abc&#39;"),
+                                  ("/ui/approvals/0", 422, "proposal id: expected a whole number"),
+                                  ("/ui/whatif/-1", 422, "what-if run id: expected a whole number")]:
+        r = httpx.get(f"{world['url']}{path}", timeout=10)
+        assert r.status_code == status, path
+        assert '<div class="error" role="alert">' in r.text and message in r.text, (path, r.text[-800:])
+
+
 def test_agronomist_edits_a_field_submits_a_proposal_and_sees_the_whatif_plotted(world, page_at):
     page = page_at(world["url"])
     page.goto(f"/login?next=/ui/facilities/{FAC}/propose")
