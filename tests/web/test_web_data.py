@@ -180,7 +180,8 @@ def test_every_asset_a_template_or_module_names_is_served(live_server):
         names |= set(re.findall(r'"(/ui/static/[^"]+)"', p.read_text()))
     for p in (STATIC_DIR / "js").glob("*.js"):
         text = p.read_text()
-        assert not re.search(r"https?://", text), p.name  # nothing fetched from elsewhere
+        # nothing fetched from elsewhere (the SVG namespace is a name, never requested)
+        assert not re.search(r"https?://", text.replace('"http://www.w3.org/2000/svg"', "")), p.name
         names |= {f"/ui/static/js/{m}" for m in re.findall(r'from "\./([^"]+)"', text)}
         names |= {"/ui/static/" + m for m in re.findall(r'from "\.\./([^"]+)"', text)}
     assert "/ui/static/vendor/uplot/uPlot.esm.js" in names and len(names) > 10
