@@ -5,8 +5,8 @@ a live edge agent on 127.0.0.1 that acknowledges deployments over Zenoh.
 
 An agronomist logs in, edits a recipe field, submits a proposal (a bad value is shown at its field in
 the API's words), launches a 0.1-day what-if and sees its result plotted; an approver approves a
-simulated proposal from the queue and deploys it (the edge's ack shown); a user without the approver
-role is refused with the rule; every new page loads without a console error."""
+simulated proposal from the queue, deploys it and rolls it back (the edge's acks shown); a user
+without the approver role is refused with the rule; every new page loads without a console error."""
 
 from __future__ import annotations
 
@@ -147,10 +147,11 @@ def test_every_new_page_loads_without_console_errors_and_lights_its_nav(world, p
 
 
 def test_a_page_whose_own_parameter_is_bad_says_which(world):
-    for path, status, message in [("/ui/facilities/nope/propose", 404, "unknown facility &#39;nope&#39;; registered: small-indoor-farm"),
-                                  ("/ui/proposals/abc", 422, "proposal id: expected a whole number 1..9223372036854775807, found &#39;abc&#39;"),
-                                  ("/ui/approvals/0", 422, "proposal id: expected a whole number"),
-                                  ("/ui/whatif/-1", 422, "what-if run id: expected a whole number")]:
+    for path, status, message in [
+            ("/ui/facilities/nope/propose", 404, "unknown facility &#39;nope&#39;; registered: small-indoor-farm"),
+            ("/ui/proposals/abc", 422, "proposal id: expected a whole number 1..9223372036854775807, found &#39;abc&#39;"),
+            ("/ui/approvals/0", 422, "proposal id: expected a whole number"),
+            ("/ui/whatif/-1", 422, "what-if run id: expected a whole number")]:
         r = httpx.get(f"{world['url']}{path}", timeout=10)
         assert r.status_code == status, path
         assert '<div class="error" role="alert">' in r.text and message in r.text, (path, r.text[-800:])
@@ -218,7 +219,7 @@ def test_agronomist_edits_a_field_submits_a_proposal_and_sees_the_whatif_plotted
     assert page.locator("#viewer-command").inner_text() == f"canopy view --facility {FAC} --twin-days 0.1 --seed 3"
 
 
-def test_approver_approves_from_the_queue_and_deploys_with_the_edges_ack(world, page_at):
+def test_approver_approves_from_the_queue_deploys_and_rolls_back_with_the_edges_acks(world, page_at):
     page = page_at(world["url"])
     _login(page, "bob")
     page.goto("/ui/approvals")
@@ -252,6 +253,12 @@ def test_approver_approves_from_the_queue_and_deploys_with_the_edges_ack(world, 
     page.wait_for_selector("#deploy-status .error")
     assert "reason required" in page.locator("#deploy-status .error-detail").inner_text()
     page.console.expect("status of 403")
+    page.get_by_label("Rollback reason").fill("seedlings stretched")
+    page.get_by_role("button", name="Roll back").click()
+    page.wait_for_selector("#deploy-done", timeout=30_000)
+    assert page.locator("#proposal-state").inner_text() == "rolled_back"
+    assert '"accepted":true' in page.locator("#deploy-done").inner_text()
+    assert page.locator("#audit-table tbody tr").last.get_attribute("data-kind") == "proposal.rolled_back"
 
 
 def test_a_user_without_the_approver_role_is_refused_with_the_rule(world, page_at):
