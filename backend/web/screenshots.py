@@ -9,7 +9,9 @@ Run against a server with data (``canopy demo`` fills the default database; then
 The agronomist's and approver's pages read routes that need a log-in: with ``--user`` (password
 from ``CANOPY_SCREENSHOT_PASSWORD``, never on the command line) the script logs in and also
 captures Recipes, Approvals and, when the user sees a proposal with a finished what-if, that
-proposal and its what-if result; ``--only`` captures just the named pages. It drives Debian's Chromium (``chromium`` on PATH) through Playwright (a test extra, like the
+proposal and its what-if result; ``--only`` captures just the named pages.
+
+It drives Debian's Chromium (``chromium`` on PATH) through Playwright (a test extra, like the
 browser tests), picks the first facility with zones for the Site and Zone pages and the first two
 for Compare, waits until each page has loaded its data and saves the viewport as
 ``<page>.png``. A page that shows an error panel or logs a console error, or a PNG over

@@ -149,7 +149,8 @@ def test_every_new_page_loads_without_console_errors_and_lights_its_nav(world, p
 def test_a_page_whose_own_parameter_is_bad_says_which(world):
     for path, status, message in [
             ("/ui/facilities/nope/propose", 404, "unknown facility &#39;nope&#39;; registered: small-indoor-farm"),
-            ("/ui/proposals/abc", 422, "proposal id: expected a whole number 1..9223372036854775807, found &#39;abc&#39;"),
+            ("/ui/proposals/abc", 422, "proposal id: expected a whole number 1..9223372036854775807, found "
+                                       "&#39;abc&#39;"),
             ("/ui/approvals/0", 422, "proposal id: expected a whole number"),
             ("/ui/whatif/-1", 422, "what-if run id: expected a whole number")]:
         r = httpx.get(f"{world['url']}{path}", timeout=10)
