@@ -3,8 +3,7 @@
 Run against a server with data (``canopy demo`` fills the default database; then ``canopy serve``)::
 
     python -m backend.web.screenshots --base-url http://127.0.0.1:8000 --out docs/img
-    CANOPY_SCREENSHOT_PASSWORD=... python -m backend.web.screenshots --user demo-approver \
-        --only recipes,approvals,proposal,whatif,scene
+    CANOPY_SCREENSHOT_PASSWORD=... python -m backend.web.screenshots --user demo-approver --only whatif
 
 The agronomist's and approver's pages read routes that need a log-in: with ``--user`` (password
 from ``CANOPY_SCREENSHOT_PASSWORD``, never on the command line) the script logs in and also
