@@ -7,7 +7,7 @@ Run against a server with data (``canopy demo`` fills the default database; then
 
 The agronomist's and approver's pages read routes that need a log-in: with ``--user`` (password
 from ``CANOPY_SCREENSHOT_PASSWORD``, never on the command line) the script logs in and also
-captures Recipes, Approvals and, when the user sees a proposal with a finished what-if, that
+captures Recipes, the recipe editor, Approvals and, when the user sees a proposal with a finished what-if, that
 proposal and its what-if result; ``--only`` captures just the named pages.
 
 It drives Debian's Chromium (``chromium`` on PATH) through Playwright (a test extra, like the
@@ -77,6 +77,12 @@ def pages(base_url: str, *, window: dict[str, str] | None = None,
     if cookies is not None:
         out["recipes"] = "/ui/recipes"
         out["approvals"] = "/ui/approvals"
+        for f in facilities:  # the editor of the first facility running a recipe the user may read
+            fid = quote(f["id"], safe="")
+            r = httpx.get(f"{base_url}/api/v1/facilities/{fid}/recipe", cookies=cookies, timeout=30)
+            if r.status_code == 200 and r.json()["current"]:
+                out["propose"] = f"/ui/facilities/{fid}/propose"
+                break
         props = httpx.get(f"{base_url}/api/v1/proposals", cookies=cookies, timeout=30).raise_for_status().json()
         simulated = [p for p in props if p.get("whatif") and p["whatif"]["status"] == "done"]
         if simulated:

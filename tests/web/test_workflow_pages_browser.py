@@ -298,7 +298,7 @@ def test_screenshots_of_the_workflow_pages_log_in_first(world, tmp_path):
     import sys
 
     root = Path(__file__).resolve().parents[2]
-    names = "recipes,approvals,proposal,whatif,scene"
+    names = "recipes,propose,approvals,proposal,whatif,scene"
 
     def run(*args, password=None):
         env = {**os.environ, "PYTHONPATH": str(root)}
