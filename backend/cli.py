@@ -223,3 +223,7 @@ def main() -> None:
         # escape: a message's own brackets ("[0, 80] m/s") are text, not markup
         err_console.print(f"[red]error:[/red] {escape(str(exc))}", soft_wrap=True)
         sys.exit(2)
+
+
+if __name__ == "__main__":  # python -m backend.cli (the demo starts the 3D view this way)
+    main()

@@ -328,15 +328,16 @@ def _recipe_change(engine, store, settings: Settings, console: Console, *, days:
 
 def _serve(engine, store, settings: Settings, console: Console, *, summary: dict, serve: bool,
            port: int = 8000, view_port: int = 8080) -> dict:
-    """Step 10: the web pages (the API server), the 3D view of a demo facility's stored day and its
-    Rerun recording; their URLs, then served until Ctrl-C (``serve``) or stopped at once."""
+    """Step 10: the web pages (the API server, in this process), the 3D view of a demo facility's
+    stored day read back over the API and its Rerun recording (``canopy view ... --rerun``, its own
+    process: the viewer reads the backend over HTTP only); their URLs, then served until Ctrl-C
+    (``serve``) or stopped at once."""
     import socket
+    import subprocess
+    import sys
 
     import uvicorn
 
-    from viewer.app import FacilityView
-    from viewer.client import fetch_frames
-    from viewer.recording import write_rrd
     from twin.spec.fleet import load_fleet
 
     from .api.app import create_app
@@ -365,32 +366,53 @@ def _serve(engine, store, settings: Settings, console: Console, *, summary: dict
     try:
         fleet = load_fleet(DEMO_FLEET)
         entry = next(e for e in fleet.entries if e.id == RECIPE_FACILITY)
-        t1 = int(entry.start_utc.timestamp()) * 10**9 + 4 * 86_400 * 10**9
-        frames = fetch_frames(base, entry.id, t1 - 86_400 * 10**9, t1, spec=entry.facility)
-        rrd = write_rrd(frames, settings.home_dir / f"{entry.id}.rrd", spec=entry.facility)
-        view = FacilityView(entry.facility, frames, port=view_port)
+        t1 = entry.start_utc + timedelta(days=4)
+        rrd = settings.home_dir / f"{entry.id}.rrd"
+        cmd = [sys.executable, "-m", "backend.cli", "view", "--facility", entry.id, "--api", base,
+               "--from", (t1 - timedelta(days=1)).isoformat(), "--to", t1.isoformat(), "--port", str(view_port),
+               "--rerun", str(rrd)] + ([] if serve else ["--no-block"])
+        view = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        lines: list[str] = []
+        view_url = None
+        deadline = time.monotonic() + 120
+        for line in view.stdout:  # type: ignore[union-attr]
+            lines.append(line.rstrip())
+            if line.startswith("open "):
+                view_url = line.split()[1]
+                break
+            if time.monotonic() > deadline:
+                break
+        if view_url is None:
+            view.wait(timeout=30)
+            raise RuntimeError("the 3D view did not start: " + " / ".join(lines[-5:]))
+        wrote = next((ln for ln in lines if ln.startswith("wrote ")), "")
         urls = {"fleet": f"{base}/ui/fleet", "login": f"{base}/login", "alarms": f"{base}/ui/alarms",
-                "api_docs": f"{base}/docs", "view3d": view.url}
-        for name in ("recipes", "approvals"):
-            if any(getattr(r, "name", None) == f"web.{name}" for r in app.routes):
-                urls[name] = f"{base}/ui/{name}"
+                "recipes": f"{base}/ui/recipes", "approvals": f"{base}/ui/approvals", "api_docs": f"{base}/docs",
+                "view3d": view_url}
         for k, u in urls.items():
             console.print(f"{k:>10}: {u}", highlight=False)
-        console.print(f"{'rerun':>10}: {rrd.path} (open with: rerun {rrd.path})", highlight=False)
+        detail = wrote[wrote.find("(") + 1:wrote.rfind(")")] if "(" in wrote else "not written"
+        console.print(f"{'rerun':>10}: {rrd} ({detail}; open it with: rerun {rrd})", highlight=False)
         for name, pw in summary.get("recipes", {}).get("passwords", {}).items():
             console.print(f"log in as {name} / {pw}", highlight=False)
-        out = {"urls": urls, "rrd": str(rrd.path), "frames": frames.n}
+        out = {"urls": urls, "rrd": str(rrd)}
         if serve:
             console.print("serving until Ctrl-C ...")
             try:
-                while thread.is_alive():
+                while thread.is_alive() and view.poll() is None:
                     time.sleep(0.5)
             except KeyboardInterrupt:
                 console.print("stopped")
         return out
     finally:
         if view is not None:
-            view.stop()
+            if view.poll() is None:
+                view.send_signal(2)  # SIGINT: the view stops as on Ctrl-C
+            try:
+                view.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                view.kill()
+                view.communicate()
         server.should_exit = True
         thread.join(timeout=10)
 

@@ -60,11 +60,11 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     assert "edge agent over Zenoh: ack {'accepted': True, 'reason': 'ok', 'recipe_id': 'lettuce-butterhead'" in out
     assert re.search(r"audit chain intact: \d+ entries, head \d+ anchored as sha256/", out)
     # step 10: the URLs of the pages, the 3D view and the recording (then stopped: --no-serve)
-    for page in ("/ui/fleet", "/login", "/ui/alarms", "/docs"):
+    for page in ("/ui/fleet", "/login", "/ui/alarms", "/ui/recipes", "/ui/approvals", "/docs"):
         assert re.search(rf"http://127\.0\.0\.1:\d+{page}\b", out), page
     assert re.search(r"view3d: http://127\.0\.0\.1:\d+", out)
     rrd = tmp_path / "home" / "demo-oh-vertical.rrd"
-    assert f"rerun: {rrd}" in out and rrd.stat().st_size > 10_000
+    assert f"rerun: {rrd} (" in out and " samples, " in out and rrd.stat().st_size > 10_000
     assert "log in as demo-approver / " in out and "serving until Ctrl-C" not in out
     assert "demo finished" in out
     assert (tmp_path / "home" / "pg" / "PG_VERSION").exists()
