@@ -397,12 +397,20 @@ def _serve(engine, store, settings: Settings, console: Console, *, summary: dict
             console.print(f"log in as {name} / {pw}", highlight=False)
         out = {"urls": urls, "rrd": str(rrd)}
         if serve:
+            import signal
+
+            def _stop(signum, frame):  # SIGTERM stops the demo's servers as Ctrl-C does
+                raise KeyboardInterrupt
+
+            previous = signal.signal(signal.SIGTERM, _stop)
             console.print("serving until Ctrl-C ...")
             try:
                 while thread.is_alive() and view.poll() is None:
                     time.sleep(0.5)
             except KeyboardInterrupt:
                 console.print("stopped")
+            finally:
+                signal.signal(signal.SIGTERM, previous)
         return out
     finally:
         if view is not None:
