@@ -122,7 +122,7 @@ def _print(d: dict) -> None:
             e.add_row(k + " [%]", _f(v["error_pct"]), "", _f(spec.get(k, {}).get("error_pct")))
     console.print(e)
     for u in d["unidentified"]:
-        console.print(f"not identified: {u['param']}: {u['why']}")
+        console.print(escape(f"not identified: {u['param']}: {u['why']}"), highlight=False)
 
 
 def _f(x) -> str:

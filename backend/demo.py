@@ -264,11 +264,11 @@ def _recipe_change(engine, store, settings: Settings, console: Console, *, days:
     cal = calibrate_facility(engine, RECIPE_FACILITY, train_from_ns=t_start + day, train_to_ns=t_start + 3 * day,
                              heldout_days=min(1.0, days - 3), store=store, max_nfev=4, spinup_h=3)
     held = cal.errors.get("heldout", {})
-    console.print(f"calibration v{cal.version} of {RECIPE_FACILITY}'s twin on 2 stored days in "
+    console.print(escape(f"calibration v{cal.version} of {RECIPE_FACILITY}'s twin on 2 stored days in "
                   f"{time.perf_counter() - t0:.0f} s: held-out air T RMSE {held.get('air_t_c', {}).get('rmse', float('nan')):.2f} °C, "
                   f"RH {held.get('rh_pct', {}).get('rmse', float('nan')):.2f} %RH, CO2 "
                   f"{held.get('co2_ppm', {}).get('rmse', float('nan')):.0f} ppm; not identified: "
-                  f"{', '.join(dict.fromkeys(u['param'] for u in cal.unidentified)) or 'none'}")
+                  f"{', '.join(u['param'] for u in cal.unidentified) or 'none'}"), highlight=False)
 
     proposed = copy.deepcopy(base_body)
     stage = proposed["stages"][-1]
