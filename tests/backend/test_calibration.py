@@ -27,9 +27,15 @@ FID = "calib-b"
 
 
 @pytest.fixture(scope="module")
-def stored(engine, tmp_path_factory):
-    """The facility registered and its telemetry ingested (removed again afterwards)."""
+def stored(new_database, tmp_path_factory):
+    """The facility registered and its telemetry ingested, in a database of its own (its June 2025
+    rollup partitions would otherwise show in the session database that test_ingest inspects)."""
     from backend.archive import LocalStore
+    from backend.db import migrate
+    from backend.db.engine import make_engine
+
+    engine = make_engine(new_database())
+    migrate.upgrade(engine)
     from backend.catalog import register_spec_toml
     from backend.ingest import ingest_file
     from twin.calibration.truth import generate_truth_known
@@ -47,10 +53,7 @@ def stored(engine, tmp_path_factory):
     ingest_file(path, engine=engine, store=store, source="cli")
     t0 = int(round(entry.start_utc.timestamp())) * NS
     yield engine, store, t0, truth
-    with engine.begin() as c:  # as the committed_engine fixture empties the tables
-        c.execute(sa.text("TRUNCATE facilities, zones, points, archive_objects, archive_channels, zone_coverage, "
-                          "ingest_events, live_samples, rollup_1m, rollup_15m, rollup_1h, alarm_rules, alarms, "
-                          "model_registry, calibrations RESTART IDENTITY CASCADE"))
+    engine.dispose()
 
 
 @pytest.mark.slow
@@ -110,14 +113,14 @@ def test_request_errors(stored):
 
 
 @pytest.mark.slow
-def test_cli_list_show_and_errors(stored, db_url, monkeypatch):
+def test_cli_list_show_and_errors(stored, monkeypatch):
     from backend.cli_calibrate import app
     from backend.config import get_settings
 
     engine, store, t0, _ = stored
     cal = calibrate_facility(engine, FID, train_from_ns=t0, train_to_ns=t0 + 6 * 60 * MIN, heldout_days=0,
                              params=["cool_cop_rated"], store=store, max_nfev=1, spinup_h=1.0)
-    monkeypatch.setenv("DATABASE_URL", db_url)
+    monkeypatch.setenv("DATABASE_URL", engine.url.render_as_string(hide_password=False))
     monkeypatch.setenv("CANOPY_ARCHIVE_DIR", str(store.root))
     monkeypatch.delenv("CANOPY_ARCHIVE_URL", raising=False)
     get_settings.cache_clear()
