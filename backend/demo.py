@@ -261,10 +261,10 @@ def _recipe_change(engine, store, settings: Settings, console: Console, *, days:
     console.print(f"{RECIPE_FACILITY} runs {recipe_id} v{base_version}; 3 completed cycles recorded (demo records)")
 
     t0 = time.perf_counter()
-    cal = calibrate_facility(engine, RECIPE_FACILITY, train_from_ns=t_start + day, train_to_ns=t_start + 3 * day,
-                             heldout_days=min(1.0, days - 3), store=store, max_nfev=4, spinup_h=3)
+    cal = calibrate_facility(engine, RECIPE_FACILITY, train_from_ns=t_start + 2 * day, train_to_ns=t_start + 3 * day,
+                             heldout_days=min(0.5, days - 3), store=store, max_nfev=3, spinup_h=3)
     held = cal.errors.get("heldout", {})
-    console.print(escape(f"calibration v{cal.version} of {RECIPE_FACILITY}'s twin on 2 stored days in "
+    console.print(escape(f"calibration v{cal.version} of {RECIPE_FACILITY}'s twin on 1 stored day in "
                   f"{time.perf_counter() - t0:.0f} s: held-out air T RMSE {held.get('air_t_c', {}).get('rmse', float('nan')):.2f} °C, "
                   f"RH {held.get('rh_pct', {}).get('rmse', float('nan')):.2f} %RH, CO2 "
                   f"{held.get('co2_ppm', {}).get('rmse', float('nan')):.0f} ppm; not identified: "

@@ -52,7 +52,7 @@ def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     # step 9: a recipe change through L4 with every real part
     assert "demo user demo-agronomist (agronomist" in out and "demo user demo-approver (approver" in out
     assert "3 completed cycles recorded (demo records)" in out
-    assert re.search(r"calibration v1 of demo-oh-vertical's twin on 2 stored days in \d+ s: held-out air T RMSE "
+    assert re.search(r"calibration v1 of demo-oh-vertical's twin on 1 stored day in \d+ s: held-out air T RMSE "
                      r"[0-9.]+ °C", out), out[-3000:]
     assert "proposal 1 by demo-agronomist:   stages[1].vpd_day_kpa: 0.9 -> 1.0" in out
     assert re.search(r"what-if run 1 \(1 day, current vs proposed, calibration v1\) in \d+ s: vpd_mean_kpa \+", out)

@@ -4,6 +4,7 @@ the ported control rules, replay, the bench command's input checks, and (slow) t
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -182,7 +183,16 @@ def test_compare_checks_its_arguments():
         compare.compare_case("maritime", days=1.0, spinup_s=86400.0)
 
 
+#: The two tests that run GreenLight itself create its virtual environment first (pip downloads
+#: GreenLight and numpy < 2: about 2 min on a clean clone, then ~20-60 s per run). They run when
+#: CANOPY_TEST_GREENLIGHT=1; the default suite checks the mapping, the weather files and the
+#: metrics without GreenLight (docs/validation.md, "Tests").
+needs_greenlight = pytest.mark.skipif(os.environ.get("CANOPY_TEST_GREENLIGHT") != "1",
+                                      reason="runs GreenLight in its own venv: set CANOPY_TEST_GREENLIGHT=1")
+
+
 @pytest.mark.slow
+@needs_greenlight
 def test_whole_harness_two_hours():
     """GreenLight (its own venv) and Canopy on the first 2 h of the cold week, both modes: 20 s measured
     with a fresh GreenLight run (up to ~60 s on a loaded 2-core machine: GreenLight's model loading is
@@ -203,6 +213,7 @@ def test_whole_harness_two_hours():
 
 
 @pytest.mark.slow
+@needs_greenlight
 def test_shipped_weeks_regenerate_from_their_sources(tmp_path):
     """The three files are what write_weeks makes from GreenLight's Bleiswijk data and the generator
     (needs the venv for the data file; ~2 s once it exists)."""
