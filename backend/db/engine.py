@@ -47,8 +47,11 @@ def make_engine(url: str) -> Engine:
     return sa.create_engine(url, pool_pre_ping=True, pool_size=5, max_overflow=5)
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=None)
 def _cached_engine(url: str) -> Engine:
+    # Never evicted: an evicted engine's pooled connections would be closed only by the garbage
+    # collector (a ResourceWarning at some unrelated moment). A service uses one URL; a test
+    # session a handful.
     return make_engine(url)
 
 
