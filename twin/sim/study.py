@@ -38,11 +38,11 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -212,15 +212,19 @@ def run_episode(
     precool: bool = False,
     nn_tuning: bool = False,
     warmup_h: float = 6.0,
+    policy_factory: Callable[[Any], Any] | None = None,
 ) -> EpisodeResult:
     """Run one controller on one facility episode and compute its metrics.
 
     ``vpd_float``, ``economiser``, ``precool`` and ``nn_tuning`` configure the cascade (see
     :class:`twin.control.policies.CascadePolicy`); they are ignored for the baseline.
+    ``policy_factory(env)``, when given, builds the policy instead (any other controller, e.g.
+    the MPC); ``controller`` is then only the row's label. The policy must have ``act(obs)``,
+    ``targets`` (a :class:`twin.control.recipe_runtime.ZoneTargets`), ``eq`` and ``failsafe``.
     """
     from twin.sim.env import FacilityEnv
 
-    if controller not in ("baseline", "cascade"):
+    if policy_factory is None and controller not in ("baseline", "cascade"):
         raise DomainError(f"controller: expected 'baseline' or 'cascade', found {controller!r}")
     t0 = time.perf_counter()
     ids = [z.id for z in facility.zones]
@@ -228,7 +232,9 @@ def run_episode(
     env = FacilityEnv(facility, start_utc=start, days=days, seed=seed,
                       control_period_s=control_period_s, disturbances=dist)
     obs, _ = env.reset(seed=seed)
-    if controller == "baseline":
+    if policy_factory is not None:
+        pol = policy_factory(env)
+    elif controller == "baseline":
         pol = BaselinePolicy(facility, gains=gains, zone_ids=env.zone_ids,
                              control_period_s=control_period_s)
     else:
