@@ -33,8 +33,11 @@ browser:
 	else echo "make: chromium is missing and cannot be installed here (needs root and apt-get); the browser tests (tests/web) will be skipped" >&2; fi
 
 test: browser
+# The suite runs on every core (pytest-xdist; tests/conftest.py keeps each file on one worker and
+# the files that use fixed ports or the shared MQTT broker together). PYTEST_XDIST= runs it serially.
+PYTEST_XDIST ?= -n auto --dist loadgroup
 test: $(STAMP)
-	@$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	@$(BIN)/python -m pytest $(PYTEST_XDIST) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 lock: $(STAMP)

@@ -33,11 +33,48 @@ def pytest_configure(config) -> None:
     """Give the session its own ``CANOPY_HOME`` (unless one is set): a test that reaches the
     default settings (archive folder, embedded server) must never write to, or start a server in,
     the checkout's ``./.canopy``. Tests of the first-run default remove it from their child's
-    environment themselves (tests/test_readme.py, tests/test_demo.py)."""
+    environment themselves (tests/test_readme.py, tests/test_demo.py).
+
+    Under pytest-xdist (``make test`` runs ``-n auto``) each worker is a session of its own and
+    gets a home of its own, so two workers never start one embedded server in the same folder; a
+    ``CANOPY_HOME`` the user set is kept (and shared)."""
     global _HOME
-    if not os.environ.get("CANOPY_HOME"):
+    inherited = os.environ.get("CANOPY_HOME")
+    ours = inherited is not None and inherited == os.environ.get("_CANOPY_TEST_HOME")
+    if not inherited or (ours and hasattr(config, "workerinput")):
         _HOME = tempfile.mkdtemp(prefix="canopy-test-home-")
         os.environ["CANOPY_HOME"] = _HOME
+        os.environ["_CANOPY_TEST_HOME"] = _HOME
+
+
+#: Test files that use fixed loopback ports (the README's 8000/7447/7448/8080) or the shared MQTT
+#: broker on 1883 with wildcard topics: under pytest-xdist they all run on one worker, one after
+#: the other. Every other file is also kept on one worker (its module fixtures are built once).
+SHARED_RESOURCE_FILES = frozenset({
+    "tests/test_readme.py", "tests/test_demo.py", "tests/backend/test_live.py",
+    "tests/backend/test_live_share.py", "tests/backend/test_live_timebase.py",
+})
+SHARED_GROUP = "fixed-ports-and-mqtt-broker"
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Group the tests for ``--dist loadgroup``: one group per file, and one group for
+    :data:`SHARED_RESOURCE_FILES`, whose tests come first (that group is the longest chain, so
+    it starts first while the other worker takes the files one by one)."""
+    root = Path(str(config.rootpath))
+    shared, rest = [], []
+    for item in items:
+        rel = Path(str(item.path)).resolve().relative_to(root.resolve()).as_posix()
+        if any(True for _ in item.iter_markers("xdist_group")):
+            rest.append(item)
+            continue
+        if rel in SHARED_RESOURCE_FILES:
+            item.add_marker(pytest.mark.xdist_group(SHARED_GROUP))
+            shared.append(item)
+        else:
+            item.add_marker(pytest.mark.xdist_group(rel))
+            rest.append(item)
+    items[:] = shared + rest
 
 
 def pytest_unconfigure(config) -> None:
