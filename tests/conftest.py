@@ -55,14 +55,20 @@ SHARED_RESOURCE_FILES = frozenset({
     "tests/backend/test_live_share.py", "tests/backend/test_live_timebase.py",
 })
 SHARED_GROUP = "fixed-ports-and-mqtt-broker"
+#: Browser tests: Playwright's sync API refuses to start while another sync Playwright is alive in
+#: the process (tests/web's session-scoped browser), so the viewer's own browser test comes first,
+#: and the pages' tests share one worker with the package fixtures they were written against.
+BROWSER_FILES_FIRST = ("tests/viewer/test_browser.py",)
+BROWSER_GROUP = "browser-pages"
 
 
 def pytest_collection_modifyitems(config, items) -> None:
     """Group the tests for ``--dist loadgroup``: one group per file, and one group for
     :data:`SHARED_RESOURCE_FILES`, whose tests come first (that group is the longest chain, so
-    it starts first while the other worker takes the files one by one)."""
+    it starts first while the other worker takes the files one by one), and one for the browser
+    tests (:data:`BROWSER_GROUP`)."""
     root = Path(str(config.rootpath))
-    shared, rest = [], []
+    shared, browser_first, browser, rest = [], [], [], []
     for item in items:
         rel = Path(str(item.path)).resolve().relative_to(root.resolve()).as_posix()
         if any(True for _ in item.iter_markers("xdist_group")):
@@ -71,10 +77,13 @@ def pytest_collection_modifyitems(config, items) -> None:
         if rel in SHARED_RESOURCE_FILES:
             item.add_marker(pytest.mark.xdist_group(SHARED_GROUP))
             shared.append(item)
+        elif rel in BROWSER_FILES_FIRST or rel.startswith("tests/web/"):
+            item.add_marker(pytest.mark.xdist_group(BROWSER_GROUP))
+            (browser_first if rel in BROWSER_FILES_FIRST else browser).append(item)
         else:
             item.add_marker(pytest.mark.xdist_group(rel))
             rest.append(item)
-    items[:] = shared + rest
+    items[:] = shared + browser_first + browser + rest
 
 
 def pytest_unconfigure(config) -> None:
@@ -130,6 +139,21 @@ def new_database(pg_admin_url: str) -> Iterator:
 @pytest.fixture(scope="session")
 def db_url(new_database) -> str:
     """A migrated database shared by the session (tests isolate themselves through the fixtures below)."""
+    return own_database(new_database)
+
+
+@pytest.fixture(scope="session")
+def engine(db_url: str) -> Iterator[Engine]:
+    eng = make_engine(db_url)
+    yield eng
+    eng.dispose()
+
+
+def own_database(new_database) -> str:
+    """A new migrated database: for a test module whose assertions see the whole database (an
+    exact partition list, sums over every point), so what other files on the same worker stored
+    before it cannot change its answer. Use it (the ``migrated_database`` fixture) by overriding
+    ``db_url`` and ``engine`` with module-scoped fixtures (tests/backend/test_ingest.py)."""
     url = new_database()
     eng = make_engine(url)
     migrate.upgrade(eng)
@@ -138,10 +162,9 @@ def db_url(new_database) -> str:
 
 
 @pytest.fixture(scope="session")
-def engine(db_url: str) -> Iterator[Engine]:
-    eng = make_engine(db_url)
-    yield eng
-    eng.dispose()
+def migrated_database(new_database) -> Callable[[], str]:
+    """Factory: ``migrated_database()`` is a new database migrated to head (see :func:`own_database`)."""
+    return lambda: own_database(new_database)
 
 
 @pytest.fixture

@@ -248,6 +248,7 @@ def test_setup_block_is_the_makefile():
 
 @pytest.mark.slow
 @pytest.mark.network
+@pytest.mark.timeout(900)  # every README step in turn: about 4 min on 2 idle cores, more beside other tests
 def test_readme_commands_run_verbatim(tmp_path):
     blocks = sh_blocks(README.read_text())[1:]
     assert blocks, "README shows no command sequence besides the set-up"
