@@ -39,24 +39,16 @@ def _fleet_toml(template: Path, *, fid: str, zones: int, start_utc: str, seed: i
             f'id = "{fid}"\ntemplate = "{template.as_posix()}"\nzones = {zones}\n{crop}')
 
 
-def bench(
-    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
-    path: str = typer.Option("db", "--path", help="db: stored telemetry in PostgreSQL (users' path); twin: file only"),
-    template: str = typer.Option("nevada-desert-40k", "--template", help="facility template in datasets/facilities"),
-    zones: int = typer.Option(1, "--zones", min=1, max=8, help="zones of the simulated facility"),
-    days: float = typer.Option(10.0, "--days", min=2.0, max=31.0, help="simulated days (training + held-out)"),
-    heldout_days: float = typer.Option(3.0, "--heldout-days", min=0.5, max=14.0, help="held-out days at the end"),
-    faults: bool = typer.Option(False, "--faults", help="the generator's default fault rates (default: none)"),
-    facility_id: str = typer.Option("bench-calibrate", "--facility-id", help="facility id of the simulated site"),
-    max_nfev: int = typer.Option(12, "--max-nfev", min=1, max=200, help="most optimiser iterations"),
-    start_utc: str = typer.Option("2025-06-02T00:00:00Z", "--start", help="first simulated time, ISO 8601"),
-) -> None:
-    """Truth-known calibration: recovered parameters and held-out errors, with wall times."""
+def measure(*, path: str = "db", template: str = "nevada-desert-40k", zones: int = 1, days: float = 10.0,
+            heldout_days: float = 3.0, faults: bool = False, facility_id: str = "bench-calibrate",
+            max_nfev: int = 12, start_utc: str = "2025-06-02T00:00:00Z") -> tuple[dict, list[str]]:
+    """The truth-known calibration case (module docstring): its figures and notes.
+
+    Also the calibration half of ``canopy bench whatif`` (:mod:`backend.whatif_bench`)."""
     import numpy as np
 
     from twin.calibration.truth import (DEFAULT_PERTURBATION, generate_truth_known, generator_weather,
                                         observations_from_file, recovery_errors)
-    from twin.figures import emit
     from twin.sensors.faults import FaultRates
     from twin.spec.fleet import load_fleet
 
@@ -149,5 +141,25 @@ def bench(
               "targets (issue): held-out air T RMSE <= 0.5 degC, RH <= 3 %RH, CO2 <= 50 ppm; *_15min: "
               "15-minute means (the minute errors include the replay's switching phase)"]
     notes += [f"not identified: {u['param']}: {u['why']}" for u in unidentified]
-    emit("canopy bench calibrate", fig, json_out=json_out, notes=notes)
+    return fig, notes
 
+
+
+def bench(
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    path: str = typer.Option("db", "--path", help="db: stored telemetry in PostgreSQL (users' path); twin: file only"),
+    template: str = typer.Option("nevada-desert-40k", "--template", help="facility template in datasets/facilities"),
+    zones: int = typer.Option(1, "--zones", min=1, max=8, help="zones of the simulated facility"),
+    days: float = typer.Option(10.0, "--days", min=2.0, max=31.0, help="simulated days (training + held-out)"),
+    heldout_days: float = typer.Option(3.0, "--heldout-days", min=0.5, max=14.0, help="held-out days at the end"),
+    faults: bool = typer.Option(False, "--faults", help="the generator's default fault rates (default: none)"),
+    facility_id: str = typer.Option("bench-calibrate", "--facility-id", help="facility id of the simulated site"),
+    max_nfev: int = typer.Option(12, "--max-nfev", min=1, max=200, help="most optimiser iterations"),
+    start_utc: str = typer.Option("2025-06-02T00:00:00Z", "--start", help="first simulated time, ISO 8601"),
+) -> None:
+    """Truth-known calibration: recovered parameters and held-out errors, with wall times."""
+    from twin.figures import emit
+
+    fig, notes = measure(path=path, template=template, zones=zones, days=days, heldout_days=heldout_days,
+                         faults=faults, facility_id=facility_id, max_nfev=max_nfev, start_utc=start_utc)
+    emit("canopy bench calibrate", fig, json_out=json_out, notes=notes)

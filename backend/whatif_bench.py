@@ -8,6 +8,10 @@ the stored result) and, beside it, :func:`twin.whatif.run_whatif` alone on the s
 (``twin_wall_s``; members split over processes as the backend does, ``workers=None``). The proposal raises every stage's day VPD target by 0.1 kPa. ``--members N``
 adds N-1 parameter sets to the twin-only run (envelope UA scaled 0.8..1.2: the cost of an
 ensemble). Numba compilation is loaded by a short untimed run first.
+
+Then the truth-known calibration case of :mod:`backend.calibration_bench` with its defaults (a
+1-zone Nevada room, 7 days of stored telemetry, 3 held out), unless ``--no-calibration``: its
+figures (``calibrate_wall_s``, ``rmse_*``, ``relerr_*``, ...) are added under the same names.
 """
 
 from __future__ import annotations
@@ -42,9 +46,17 @@ def bench(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     days: float = typer.Option(30.0, "--days", min=0.01, max=365, help="simulated days"),
     members: int = typer.Option(1, "--members", min=1, max=64, help="parameter sets of the twin-only run"),
+    calibration: bool = typer.Option(True, "--calibration/--no-calibration",
+                                     help="also the truth-known calibration case (canopy bench calibrate's defaults)"),
+    calibration_days: float = typer.Option(10.0, "--calibration-days", min=2.0, max=31.0,
+                                           help="simulated days of the calibration case (training + held-out)"),
+    calibration_heldout_days: float = typer.Option(3.0, "--calibration-heldout-days", min=0.5, max=14.0,
+                                                   help="held-out days of the calibration case"),
 ) -> None:
     """What-if speed: `launch_whatif` on the registered 30-zone facility for 30 days (target <= 30 s on
-    2 cores), and the twin-only `run_whatif` beside it."""
+    2 cores), and the twin-only `run_whatif` beside it; then (unless --no-calibration) the truth-known
+    calibration case of `canopy bench calibrate`: calibrate_wall_s, held-out rmse_air_t_c, rmse_rh_pct,
+    rmse_co2_ppm and the recovered parameters' relative errors (relerr_*)."""
     import numpy as np
     from sqlalchemy.orm import Session
 
@@ -90,4 +102,10 @@ def bench(
              "twin_*: twin.whatif.run_whatif alone",
              "*_cpu_s: CPU time of the process and its member processes (a machine shared with other work "
              "inflates wall, not CPU, time)"]
+    if calibration:
+        from .calibration_bench import measure
+
+        cfig, cnotes = measure(days=calibration_days, heldout_days=calibration_heldout_days)
+        fig.update(cfig)
+        notes += [f"calibration: {n}" for n in cnotes]
     emit("canopy bench whatif", fig, json_out=json_out, notes=notes)
