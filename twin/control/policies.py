@@ -336,6 +336,13 @@ class CascadePolicy(_ZonePolicy):
         Replace the cooling loop's fixed relay gains by the 7-3-3 self-tuner (eqs. 12-13),
         gains bounded to the relay gains ± 50 % (Sec. III-D), η = 0.02 (the value measured in
         ``docs/control.md`` not to worsen tracking). One scalar tuner per zone (slower).
+    cost_model : {"paper", "twin"}
+        How the decomposition prices a setpoint: ``"paper"`` the α coefficients of eq. (6)
+        (:func:`twin.control.decomposition.energy_coefficients`, the paper's method, unchanged);
+        ``"twin"`` the steady HVAC power the zone's balances need to hold each candidate on the
+        iso-VPD line (:mod:`twin.control.twin_cost`: lamp and solar gains, transpiration,
+        economiser, dehumidifier reheat, COP at the current outdoor conditions) - the
+        ``cascade-twin-cost`` controller of the study.
     """
 
     name = "cascade"
@@ -354,9 +361,19 @@ class CascadePolicy(_ZonePolicy):
         precool: PreCooling | None = None,
         forecast=None,
         nn_tuning: bool = False,
+        cost_model: Literal["paper", "twin"] = "paper",
     ) -> None:
         super().__init__(facility, gains=gains, zone_ids=zone_ids,
                          control_period_s=control_period_s, lights_on_local_h=lights_on_local_h)
+        if cost_model not in ("paper", "twin"):
+            raise DomainError(f"cost_model: expected 'paper' or 'twin', found {cost_model!r}")
+        self.cost_model = cost_model
+        self.twin_cost = None
+        if cost_model == "twin":
+            from twin.control.twin_cost import TwinCostModel
+
+            self.twin_cost = TwinCostModel(facility, self.zone_ids, has_econ=self.eq.has_econ)
+            self.name = "cascade-twin-cost"
         if outer_period_s < 3.0 * control_period_s:
             raise DomainError(
                 f"outer_period_s: expected >= 3 x control_period_s = {3 * control_period_s:g} s "
@@ -421,15 +438,18 @@ class CascadePolicy(_ZonePolicy):
             t_cur = np.where(np.isfinite(t_air), t_air, 0.5 * (tg.t_min_c + tg.t_max_c))
             rh_cur = np.where(np.isfinite(rh), rh, 0.5 * (tg.rh_min_pct + tg.rh_max_pct))
             price = float(obs["price_usd_kwh"])  # type: ignore[arg-type]
-            ah, ac, ad, am = energy_coefficients(self.eq, price_usd_kwh=price,
-                                                 gas_usd_kwh=self.gas_usd_kwh)
-            # a recipe bound is a hard limit: keep the inner loops' deadband inside it
-            res = solve_decomposition_air(
-                vpd_target_kpa=tg.vpd_kpa, t_cur_c=t_cur, rh_cur_pct=rh_cur,
-                t_min_c=tg.t_min_c + self.margin_t_k, t_max_c=tg.t_max_c - self.margin_t_k,
-                rh_min_pct=tg.rh_min_pct + self.margin_rh_pct,
-                rh_max_pct=tg.rh_max_pct - self.margin_rh_pct,
-                alpha_heat=ah, alpha_cool=ac, alpha_dehum=ad, alpha_hum=am)
+            if self.twin_cost is not None:
+                res = self._solve_twin(obs, tg, t_cur, price)
+            else:
+                ah, ac, ad, am = energy_coefficients(self.eq, price_usd_kwh=price,
+                                                     gas_usd_kwh=self.gas_usd_kwh)
+                # a recipe bound is a hard limit: keep the inner loops' deadband inside it
+                res = solve_decomposition_air(
+                    vpd_target_kpa=tg.vpd_kpa, t_cur_c=t_cur, rh_cur_pct=rh_cur,
+                    t_min_c=tg.t_min_c + self.margin_t_k, t_max_c=tg.t_max_c - self.margin_t_k,
+                    rh_min_pct=tg.rh_min_pct + self.margin_rh_pct,
+                    rh_max_pct=tg.rh_max_pct - self.margin_rh_pct,
+                    alpha_heat=ah, alpha_cool=ac, alpha_dehum=ad, alpha_hum=am)
             self.solves += self.n
             self.infeasible += int((~res.feasible).sum())
             self._held = (res.t_c, res.rh_pct)
@@ -460,6 +480,24 @@ class CascadePolicy(_ZonePolicy):
         return t_sp, rh_sp
 
     _shift_cache: tuple | None = None
+
+    def _solve_twin(self, obs, tg: ZoneTargets, t_cur: Array, price: float):
+        """The decomposition under :class:`twin.control.twin_cost.TwinCostModel`: the cheapest
+        held (T, RH) on the iso-VPD line within the same margins inside the recipe bounds.
+        Solar gain: the observation's GHI for zones with glazing actuators (vents or screens),
+        0 for windowless rooms."""
+        from twin.control.twin_cost import solve_decomposition_twin
+
+        glazed = self.eq.has_vent | self.eq.has_screen
+        ghi = float(obs.get("ghi_w_m2", 0.0)) if hasattr(obs, "get") else 0.0
+        return solve_decomposition_twin(
+            self.twin_cost, vpd_target_kpa=tg.vpd_kpa, t_cur_c=t_cur,
+            t_min_c=tg.t_min_c + self.margin_t_k, t_max_c=tg.t_max_c - self.margin_t_k,
+            rh_min_pct=tg.rh_min_pct + self.margin_rh_pct,
+            rh_max_pct=tg.rh_max_pct - self.margin_rh_pct,
+            t_out_c=float(obs["t_out_c"]), rh_out_pct=float(obs["rh_out_pct"]),
+            light_frac=tg.light_frac, price_usd_kwh=price, gas_usd_kwh=self.gas_usd_kwh,
+            solar_w_m2=np.where(glazed, ghi, 0.0), vent_max=tg.vent_max)
 
     def economiser_ok(self, obs, tg: ZoneTargets) -> BoolArray:
         if self.economiser == "dry_bulb":

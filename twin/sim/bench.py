@@ -125,13 +125,20 @@ def twin(
 
 def control(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
-    days: float = typer.Option(30.0, "--days", help="simulated days per run"),
+    days: float = typer.Option(30.0, "--days", help="simulated days per fault-free run"),
     ablation_days: float = typer.Option(7.0, "--ablation-days",
                                         help="simulated days of each ablation run"),
+    recovery_days: float = typer.Option(7.0, "--recovery-days",
+                                        help="simulated days of each disturbed (recovery) run"),
     seed: int = typer.Option(0, "--seed", help="weather and forecast seed"),
+    workers: int = typer.Option(2, "--workers", min=1, help="worker processes for the runs"),
 ) -> None:
-    """Baseline vs cascade on Nevada, Illinois and Florida, summer and winter."""
+    """Baseline (with its deadband sweep: the energy / VPD-σ frontier), cascade and
+    cascade-twin-cost on Nevada, Illinois and Florida, summer and winter: fault-free runs for
+    energy, VPD σ, in-bounds and alarms, disturbed runs (door-open, cooling trip) for recovery,
+    savings at equal VPD σ and σ reductions at equal energy against the baseline frontier."""
     from twin.sim.study import format_table, run_study, to_json
 
-    result = run_study(days=days, seed=seed, ablation_days=ablation_days)
+    result = run_study(days=days, seed=seed, ablation_days=ablation_days,
+                       recovery_days=recovery_days, workers=workers)
     typer.echo(to_json(result) if json_out else format_table(result))

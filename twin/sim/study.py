@@ -35,10 +35,11 @@ second zone (60 min) on day 5; both well away from the start transient.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -63,11 +64,14 @@ __all__ = [
     "recovery_minutes",
     "run_episode",
     "run_study",
+    "summaries",
     "to_json",
 ]
 
 Array = NDArray[np.float64]
-Controller = Literal["baseline", "cascade"]
+Controller = Literal["baseline", "cascade", "cascade-twin-cost"]
+#: Controllers :func:`run_episode` builds itself (others come with a ``policy_factory``).
+CONTROLLERS: tuple[str, ...] = ("baseline", "cascade", "cascade-twin-cost")
 #: Facilities of the study (file stems in ``datasets/facilities``), by role.
 FACILITIES: dict[str, str] = {
     "nevada": "nevada-desert-40k",
@@ -101,6 +105,12 @@ class RunMetrics:
     in_bounds_pct: float = 0.0
     wall_s: float = 0.0
     variant: str = ""
+    alarms_per_zone_month: float = 0.0
+    n_zones: int = 0
+    days: float = 0.0
+    disturbances: int = 0
+    db_t_k: float | None = None
+    db_rh_pct: float | None = None
 
 
 @dataclass
@@ -213,6 +223,7 @@ def run_episode(
     nn_tuning: bool = False,
     warmup_h: float = 6.0,
     policy_factory: Callable[[Any], Any] | None = None,
+    deadbands: tuple[float, float] | None = None,
 ) -> EpisodeResult:
     """Run one controller on one facility episode and compute its metrics.
 
@@ -221,11 +232,14 @@ def run_episode(
     ``policy_factory(env)``, when given, builds the policy instead (any other controller, e.g.
     the MPC); ``controller`` is then only the row's label. The policy must have ``act(obs)``,
     ``targets`` (a :class:`twin.control.recipe_runtime.ZoneTargets`), ``eq`` and ``failsafe``.
+    ``"cascade-twin-cost"`` is the cascade with ``cost_model="twin"``
+    (:mod:`twin.control.twin_cost`). ``deadbands = (db_t_k, db_rh_pct)`` sets the baseline's
+    half-widths (the frontier sweep; default the class's 1.5 K and 3 %RH).
     """
     from twin.sim.env import FacilityEnv
 
-    if policy_factory is None and controller not in ("baseline", "cascade"):
-        raise DomainError(f"controller: expected 'baseline' or 'cascade', found {controller!r}")
+    if policy_factory is None and controller not in CONTROLLERS:
+        raise DomainError(f"controller: expected one of {list(CONTROLLERS)}, found {controller!r}")
     t0 = time.perf_counter()
     ids = [z.id for z in facility.zones]
     dist = default_disturbances(ids, days=days) if disturbances is None else list(disturbances)
@@ -237,13 +251,16 @@ def run_episode(
     elif controller == "baseline":
         pol = BaselinePolicy(facility, gains=gains, zone_ids=env.zone_ids,
                              control_period_s=control_period_s)
+        if deadbands is not None:
+            pol.db_t_k, pol.db_rh_pct = float(deadbands[0]), float(deadbands[1])
     else:
         pc = PreCooling(facility.tariff, time_zone=facility.location.time_zone) if precool else None
         pol = CascadePolicy(facility, gains=gains, zone_ids=env.zone_ids,
                             control_period_s=control_period_s, vpd_float=vpd_float,
                             economiser=economiser, precool=pc, forecast=env.forecast,
                             nn_tuning=nn_tuning,
-                            outer_period_s=max(900.0, 3.0 * control_period_s))
+                            outer_period_s=max(900.0, 3.0 * control_period_s),
+                            cost_model="twin" if controller == "cascade-twin-cost" else "paper")
     nc, nz = env.n_control, env.n_zones
     tgt = np.empty((nc, nz))
     bounds = np.empty((nc, 4, nz))
@@ -306,7 +323,10 @@ def run_episode(
         conflict_min=conflict_min, on_peak_hvac_kwh=float(hvac_step[on_peak].sum()),
         heating_kwh=float(e_heat.sum()), cooling_kwh=float(e_cool.sum()),
         dehum_kwh=float(e_dh.sum()), fans_kwh=float(e_fan.sum()), in_bounds_pct=in_bounds,
-        wall_s=wall, variant=variant,
+        wall_s=wall, variant=variant, alarms_per_zone_month=alarms * 30.0 / days / nz,
+        n_zones=nz, days=float(days), disturbances=len(dist),
+        db_t_k=float(getattr(pol, "db_t_k", math.nan)) if controller == "baseline" else None,
+        db_rh_pct=float(getattr(pol, "db_rh_pct", math.nan)) if controller == "baseline" else None,
     )
     return EpisodeResult(metrics=m, time_s=res["time_s"], vpd_kpa=vpd, vpd_target_kpa=tgt,
                          hvac_kwh_step=hvac_step, price=price, actions=A,
@@ -321,6 +341,123 @@ ABLATIONS: dict[str, dict] = {
     "pre-cooling": {"precool": False},
     "NN tuning": {"nn_tuning": False},
 }
+#: Baseline deadband half-widths (T [K], RH [%RH]) of the frontier sweep; the second is the
+#: baseline's default (:class:`twin.control.policies.BaselinePolicy`), whose run is the
+#: baseline row. Narrower bands hold VPD tighter and cost more; wider ones the opposite.
+BASELINE_SWEEP: tuple[tuple[float, float], ...] = ((0.5, 1.0), (1.5, 3.0), (2.5, 5.0),
+                                                   (4.0, 8.0))
+DEFAULT_DEADBANDS = (1.5, 3.0)
+
+
+# ----------------------------------------------------------------------------- task runner
+_FAC_CACHE: dict[str, Any] = {}
+
+
+def _facility(fname: str):
+    if fname not in _FAC_CACHE:
+        _FAC_CACHE[fname] = _load(fname)
+    return _FAC_CACHE[fname]
+
+
+def _tune_task(args: tuple[str, float]):
+    fname, control_period_s = args
+    return fname, tune_loops(_facility(fname), control_period_s=control_period_s)
+
+
+def _run_task(task: dict) -> dict:
+    """One episode of the study (a picklable description in, the row dict out); the unit of
+    work of the process pool."""
+    fac = _facility(task["facility"])
+    kw = dict(task["kwargs"])
+    factory = task.get("factory")
+    if factory is not None:
+        kw["policy_factory"] = (lambda env, f=factory, fa=fac, g=task["gains"],
+                                cp=task["control_period_s"]: f(env, facility=fa, gains=g,
+                                                                control_period_s=cp))
+    r = run_episode(fac, controller=task["controller"], gains=task["gains"],
+                    start=SEASON_START[task["season"]], days=task["days"], seed=task["seed"],
+                    control_period_s=task["control_period_s"], season=task["season"],
+                    facility_label=task["facility"], **kw)
+    out = asdict(r.metrics)
+    out["role"] = task["role"]
+    return out
+
+
+def _map(tasks: list, fn, *, pool) -> list:
+    """``[fn(t) for t in tasks]``, on the process pool ``pool`` when given (longest tasks
+    submitted first; results in task order)."""
+    if pool is None or len(tasks) <= 1:
+        return [fn(t) for t in tasks]
+    order = sorted(range(len(tasks)), key=lambda i: -_task_weight(tasks[i]))
+    futs = [(pool.submit(fn, tasks[i]), i) for i in order]
+    out: list = [None] * len(tasks)
+    for f, i in futs:
+        out[i] = f.result()
+    return out
+
+
+def _pool(workers: int):
+    """A spawn-started process pool of ``workers`` (None for 1: run in this process). Numba
+    kernels load from their on-disk cache in each worker."""
+    if workers <= 1:
+        return contextlib.nullcontext(None)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+
+def _task_weight(t) -> float:
+    if isinstance(t, tuple):
+        return 1e9  # tuning first
+    return float(t["days"]) * len(_facility(t["facility"]).zones)
+
+
+def _case_controllers(extra: Mapping[str, Callable] | None) -> list[tuple[str, Callable | None]]:
+    return [("cascade", None), ("cascade-twin-cost", None), *((k, v) for k, v in
+                                                               (extra or {}).items())]
+
+
+def _study_tasks(tuned, *, facilities, seasons, days, seed, control_period_s, ablation,
+                 ablation_days, recovery_days, sweep, ctrls) -> list[dict]:
+    """Every episode of the study as a picklable task description (see :func:`run_study`)."""
+    precool_kw = {"precool": True}
+    tasks: list[dict] = []
+
+    def add(role, fname, season, controller, d, kwargs, factory=None):
+        tasks.append({"role": role, "facility": fname, "season": season, "controller": controller,
+                      "days": d, "seed": seed, "control_period_s": control_period_s,
+                      "gains": tuned[fname], "kwargs": kwargs, "factory": factory})
+
+    for fname in facilities:
+        for season in seasons:
+            for db in sweep:
+                add("sweep", fname, season, "baseline", days,
+                    {"disturbances": [], "deadbands": tuple(db),
+                     "variant": f"db ±{db[0]:g} K/±{db[1]:g} %RH"})
+            for name, fac_fn in ctrls:
+                kw = {"disturbances": []} | ({} if fac_fn else precool_kw)
+                add("main", fname, season, name, days, kw, fac_fn)
+            rd = min(recovery_days, days)
+            for name, fac_fn in [("baseline", None), *ctrls]:
+                kw = {} if fac_fn or name == "baseline" else dict(precool_kw)
+                add("recovery", fname, season, name, rd, kw, fac_fn)
+            if ablation is not None and (fname, season) == tuple(ablation):
+                ad = days if ablation_days is None else ablation_days
+                add("ablation-base", fname, season, "baseline", ad, {"disturbances": []})
+                add("ablation-cascade", fname, season, "cascade", ad,
+                    {"disturbances": [], **precool_kw})
+                full = {"vpd_float": True, "economiser": "differential", "precool": True,
+                        "nn_tuning": False}
+                for mech, change in ABLATIONS.items():
+                    cfg = dict(full)
+                    if mech == "NN tuning":
+                        cfg["nn_tuning"] = True  # the variant adds the tuner
+                    else:
+                        cfg.update(change)
+                    add("ablation", fname, season, "cascade", ad,
+                        {"disturbances": [], "variant": mech, **cfg})
+    return tasks
 
 
 def run_study(
@@ -332,86 +469,186 @@ def run_study(
     control_period_s: float = 120.0,
     ablation: tuple[str, str] | None = ("nevada", "summer"),
     ablation_days: float | None = None,
+    recovery_days: float = 7.0,
+    sweep: Sequence[tuple[float, float]] = BASELINE_SWEEP,
+    workers: int = 2,
+    extra_controllers: Mapping[str, Callable] | None = None,
 ) -> dict:
-    """Run the whole study; returns ``{"wall_s", "rows", "ablation", "settings", "tuning"}``.
+    """Run the whole study; returns ``{"wall_s", "rows", "frontier", "recovery", "cases",
+    "ablation", "settings", "tuning", ...summaries}`` (fields in docs/control.md).
+
+    Energy, VPD σ, in-bounds and alarm figures come from **fault-free** runs of ``days``
+    (no injected disturbance). Recovery comes from separate disturbed runs of
+    ``recovery_days`` (door-open on day 3, cooling trip on day 5,
+    :func:`default_disturbances`) of every controller; their recovery time is copied into the
+    main rows (``recovery_min``) and their whole rows are in ``recovery``.
+
+    The baseline is run at every deadband pair of ``sweep`` (the default pair's run is the
+    baseline row); each case's Pareto frontier of (VPD σ, HVAC kWh) gives every other
+    controller ``saving_at_equal_vpd_sigma_pct`` and ``vpd_sigma_reduction_at_equal_energy_pct``
+    (:mod:`twin.sim.frontier`; None outside the frontier).
 
     The cascade of the main rows has every mechanism on: VPD float (decomposition),
     differential economiser, pre-cooling, and no NN tuning (the tuner is an ablation line of its
-    own: cascade + NN tuning vs cascade). Each ablation line is the cascade with one mechanism
-    replaced by the baseline's version, and its share is (cascade - variant) / baseline HVAC
-    energy (negative = the mechanism saves energy).
+    own: cascade + NN tuning vs cascade); ``cascade-twin-cost`` is the same with the
+    decomposition priced by :mod:`twin.control.twin_cost`. Each ablation line (fault-free,
+    ``ablation_days``) is the cascade with one mechanism replaced by the baseline's version, and
+    its share is (cascade - variant) / baseline HVAC energy (negative = the mechanism saves).
+
+    ``extra_controllers`` maps a row label (e.g. ``"mpc"``) to a factory
+    ``f(env, *, facility, gains, control_period_s) -> policy`` (picklable, i.e. a module-level
+    function, when ``workers > 1``); its rows get the same per-case fields. ``workers``
+    processes (spawn) run the episodes.
     """
     t0 = time.perf_counter()
-    rows: list[dict] = []
+    if DEFAULT_DEADBANDS not in [tuple(x) for x in sweep]:
+        sweep = (DEFAULT_DEADBANDS, *sweep)
+    ctrls = _case_controllers(extra_controllers)
+    with _pool(workers) as pool:
+        tuned = dict(_map([(f, control_period_s) for f in facilities], _tune_task, pool=pool))
+        tasks = _study_tasks(tuned, facilities=facilities, seasons=seasons, days=days, seed=seed,
+                             control_period_s=control_period_s, ablation=ablation,
+                             ablation_days=ablation_days, recovery_days=recovery_days,
+                             sweep=sweep, ctrls=ctrls)
+        results = _map(tasks, _run_task, pool=pool)
+    t_runs = time.perf_counter() - t0
     tuning: dict[str, dict] = {}
-    ablation_rows: list[dict] = []
     for fname in facilities:
-        fac = _load(fname)
-        gains = tune_loops(fac, control_period_s=control_period_s)
-        tuning[fname] = {k: int(v.sum()) for k, v in gains.tuned.items()}
-        tuning[fname]["zones"] = len(fac.zones)
+        tuning[fname] = {k: int(v.sum()) for k, v in tuned[fname].tuned.items()}
+        tuning[fname]["zones"] = len(_facility(fname).zones)
+
+    from twin.sim.frontier import compare_to_frontier, pareto_frontier
+
+    rows: list[dict] = []
+    sweep_rows: list[dict] = []
+    rec_rows: list[dict] = []
+    ablation_rows: list[dict] = []
+    cases: list[dict] = []
+    by = {}
+    for r in results:
+        by.setdefault((r["facility"], r["season"], r["role"]), []).append(r)
+    for fname in facilities:
         for season in seasons:
-            base = run_episode(fac, controller="baseline", gains=gains, start=SEASON_START[season],
-                               days=days, seed=seed, control_period_s=control_period_s,
-                               season=season, facility_label=fname)
-            casc = run_episode(fac, controller="cascade", gains=gains, start=SEASON_START[season],
-                               days=days, seed=seed, control_period_s=control_period_s,
-                               season=season, facility_label=fname, precool=True)
-            rows.append(asdict(base.metrics))
-            rows.append(asdict(casc.metrics))
-            if ablation is not None and (fname, season) == tuple(ablation):
-                ad = days if ablation_days is None else ablation_days
-                if ad != days:
-                    base = run_episode(fac, controller="baseline", gains=gains,
-                                       start=SEASON_START[season], days=ad, seed=seed,
-                                       control_period_s=control_period_s, season=season,
-                                       facility_label=fname)
-                    casc = run_episode(fac, controller="cascade", gains=gains,
-                                       start=SEASON_START[season], days=ad, seed=seed,
-                                       control_period_s=control_period_s, season=season,
-                                       facility_label=fname, precool=True)
-                full = {"vpd_float": True, "economiser": "differential", "precool": True,
-                        "nn_tuning": False}
-                for mech, change in ABLATIONS.items():
-                    cfg = dict(full)
+            sw = by.get((fname, season, "sweep"), [])
+            sweep_rows.extend(sw)
+            base = next(r for r in sw if (r["db_t_k"], r["db_rh_pct"]) == DEFAULT_DEADBANDS)
+            rec = {r["controller"]: r for r in by.get((fname, season, "recovery"), [])}
+            fr = pareto_frontier((r["vpd_sigma_kpa"], r["hvac_kwh"]) for r in sw)
+            case = {"facility": fname, "season": season,
+                    "frontier": [{"vpd_sigma_kpa": s_, "hvac_kwh": e_} for s_, e_ in fr],
+                    "sweep": [{"db_t_k": r["db_t_k"], "db_rh_pct": r["db_rh_pct"],
+                               "vpd_sigma_kpa": r["vpd_sigma_kpa"], "hvac_kwh": r["hvac_kwh"]}
+                              for r in sw],
+                    "controllers": {}}
+            main = [dict(base)] + [dict(r) for r in by.get((fname, season, "main"), [])]
+            for r in main:
+                rr = rec.get(r["controller"])
+                r["recovery_min"] = rr["recovery_min"] if rr is not None else math.nan
+                r["recovery_days"] = rr["days"] if rr is not None else None
+                if r["controller"] == "baseline":
+                    r.update({"saving_at_equal_vpd_sigma_pct": None,
+                              "vpd_sigma_reduction_at_equal_energy_pct": None,
+                              "frontier_note": ""})
+                else:
+                    cmp_ = compare_to_frontier(r, fr)
+                    r.update(cmp_)
+                    case["controllers"][r["controller"]] = cmp_
+                r.pop("role", None)
+                rows.append(r)
+            rec_rows.extend(rec.values())
+            cases.append(case)
+            ab = by.get((fname, season, "ablation"), [])
+            if ab:
+                b = by[(fname, season, "ablation-base")][0]
+                c = by[(fname, season, "ablation-cascade")][0]
+                for v in ab:
+                    mech = v["variant"]
                     if mech == "NN tuning":
-                        cfg["nn_tuning"] = True  # the variant adds the tuner
+                        share = (v["hvac_kwh"] - c["hvac_kwh"]) / b["hvac_kwh"] * 100.0
+                        dcost = v["energy_cost"] - c["energy_cost"]
+                        dsig = v["vpd_sigma_kpa"] - c["vpd_sigma_kpa"]
                     else:
-                        cfg.update(change)
-                    var = run_episode(fac, controller="cascade", gains=gains,
-                                      start=SEASON_START[season], days=ad, seed=seed,
-                                      control_period_s=control_period_s, season=season,
-                                      facility_label=fname, variant=mech, **cfg)
-                    b, c, v = base.metrics, casc.metrics, var.metrics
-                    if mech == "NN tuning":
-                        share = (v.hvac_kwh - c.hvac_kwh) / b.hvac_kwh * 100.0
-                        dcost = v.energy_cost - c.energy_cost
-                        dsig = v.vpd_sigma_kpa - c.vpd_sigma_kpa
-                    else:
-                        share = (c.hvac_kwh - v.hvac_kwh) / b.hvac_kwh * 100.0
-                        dcost = c.energy_cost - v.energy_cost
-                        dsig = c.vpd_sigma_kpa - v.vpd_sigma_kpa
+                        share = (c["hvac_kwh"] - v["hvac_kwh"]) / b["hvac_kwh"] * 100.0
+                        dcost = c["energy_cost"] - v["energy_cost"]
+                        dsig = c["vpd_sigma_kpa"] - v["vpd_sigma_kpa"]
                     ablation_rows.append({
-                        "mechanism": mech, "facility": fname, "season": season, "days": ad,
-                        "hvac_share_pct": share, "cost_change_usd": dcost,
-                        "vpd_sigma_change_kpa": dsig, "on_peak_kwh_variant": v.on_peak_hvac_kwh,
-                        "on_peak_kwh_cascade": c.on_peak_hvac_kwh, "variant_hvac_kwh": v.hvac_kwh,
-                        "wall_s": v.wall_s,
+                        "mechanism": mech, "facility": fname, "season": season,
+                        "days": v["days"], "hvac_share_pct": share, "cost_change_usd": dcost,
+                        "vpd_sigma_change_kpa": dsig,
+                        "on_peak_kwh_variant": v["on_peak_hvac_kwh"],
+                        "on_peak_kwh_cascade": c["on_peak_hvac_kwh"],
+                        "variant_hvac_kwh": v["hvac_kwh"], "wall_s": v["wall_s"],
                     })
-    return {"wall_s": time.perf_counter() - t0, "rows": rows, "ablation": ablation_rows,
-            "settings": {"days": days, "seed": seed, "control_period_s": control_period_s,
-                         "facilities": {f: FACILITIES.get(f, f) for f in facilities},
-                         "seasons": {s: SEASON_START[s].date().isoformat() for s in seasons}},
-            "tuning": tuning}
+    out = {"wall_s": time.perf_counter() - t0, "runs_wall_s": t_runs, "rows": rows,
+           "frontier": sweep_rows, "recovery": rec_rows, "cases": cases,
+           "ablation": ablation_rows,
+           "settings": {"days": days, "recovery_days": min(recovery_days, days), "seed": seed,
+                        "control_period_s": control_period_s, "workers": workers,
+                        "episodes": len(tasks), "fault_free_energy_rows": True,
+                        "baseline_sweep_deadbands": [list(x) for x in sweep],
+                        "facilities": {f: FACILITIES.get(f, f) for f in facilities},
+                        "seasons": {s: SEASON_START[s].date().isoformat() for s in seasons}},
+           "tuning": tuning}
+    out.update(summaries(rows, controllers=[c for c, _ in ctrls]))
+    return out
+
+
+def _mean(xs) -> float | None:
+    v = [x for x in xs if x is not None and math.isfinite(x)]
+    return float(np.mean(v)) if v else None
+
+
+def summaries(rows: Sequence[Mapping], *, controllers: Sequence[str] = ()) -> dict:
+    """Top-level figures of the study over its (fault-free) main rows.
+
+    ``<c>_mean_saving_at_equal_vpd_sigma_pct`` and
+    ``<c>_mean_vpd_sigma_reduction_at_equal_energy_pct`` for every non-baseline controller
+    ``c`` (name with ``-`` as ``_``): the mean over the cases where the figure is defined
+    (inside the frontier), with ``<c>_cases_inside_frontier`` counting them; None when no case
+    is; ``mpc_*`` always present (None without MPC rows). ``min_in_bounds_pct`` and
+    ``max_alarms_per_zone_month`` over every main row (all controllers), and per controller in
+    ``by_controller``.
+    """
+    names = list(dict.fromkeys([*controllers, *(r["controller"] for r in rows)]))
+    names = [n for n in names if n != "baseline"]
+    if "mpc" not in names:
+        names.append("mpc")
+    out: dict = {}
+    for n in names:
+        rs = [r for r in rows if r["controller"] == n]
+        k = n.replace("-", "_")
+        sv = [r.get("saving_at_equal_vpd_sigma_pct") for r in rs]
+        red = [r.get("vpd_sigma_reduction_at_equal_energy_pct") for r in rs]
+        out[f"{k}_mean_saving_at_equal_vpd_sigma_pct"] = _mean(sv)
+        out[f"{k}_mean_vpd_sigma_reduction_at_equal_energy_pct"] = _mean(red)
+        out[f"{k}_cases_inside_frontier"] = {
+            "saving": sum(x is not None for x in sv), "sigma_reduction":
+                sum(x is not None for x in red), "cases": len(rs)}
+    out["min_in_bounds_pct"] = min((r["in_bounds_pct"] for r in rows), default=None)
+    out["max_alarms_per_zone_month"] = max((r["alarms_per_zone_month"] for r in rows),
+                                           default=None)
+    out["by_controller"] = {
+        c: {"min_in_bounds_pct": min(r["in_bounds_pct"] for r in rows if r["controller"] == c),
+            "max_alarms_per_zone_month": max(r["alarms_per_zone_month"] for r in rows
+                                             if r["controller"] == c)}
+        for c in dict.fromkeys(r["controller"] for r in rows)}
+    return out
+
+
+def _f(x, fmt: str, width: int) -> str:
+    return f"{'—':>{width}}" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else f"{format(x, fmt):>{width}}"
 
 
 def format_table(result: dict) -> str:
-    """Plain-text table in the shape of the paper's Tables IV-VI, plus the ablation lines."""
+    """Plain-text table in the shape of the paper's Tables IV-VI (fault-free runs; recovery from
+    the disturbed runs), the equal-quality figures (— = outside the baseline frontier), the
+    frontier points and the ablation lines."""
     rows = result["rows"]
     lines = []
-    hdr = (f"{'facility':<9} {'season':<7} {'controller':<9} {'HVAC kWh':>10} {'HVAC %':>7} "
-           f"{'cost USD':>9} {'water L':>9} {'VPD σ':>6} {'recov min':>9} {'alarms/mo':>9} "
-           f"{'conflict min':>12}")
+    hdr = (f"{'facility':<9} {'season':<7} {'controller':<17} {'HVAC kWh':>10} {'HVAC %':>7} "
+           f"{'cost USD':>9} {'VPD σ':>6} {'in bd %':>7} {'alarm/z·mo':>10} {'recov min':>9} "
+           f"{'conflict':>8} {'save@σ %':>8} {'σ↓@E %':>7}")
     lines.append(hdr)
     lines.append("-" * len(hdr))
     base = {(r["facility"], r["season"]): r for r in rows if r["controller"] == "baseline"}
@@ -420,10 +657,24 @@ def format_table(result: dict) -> str:
         pct = "" if b is None or r["controller"] == "baseline" else \
             f"{(r['hvac_kwh'] - b['hvac_kwh']) / b['hvac_kwh'] * 100:+.1f}"
         lines.append(
-            f"{r['facility']:<9} {r['season']:<7} {r['controller']:<9} {r['hvac_kwh']:>10.0f} "
-            f"{pct:>7} {r['energy_cost']:>9.0f} {r['water_l']:>9.0f} {r['vpd_sigma_kpa']:>6.3f} "
-            f"{r['recovery_min']:>9.1f} {r['alarms_per_month']:>9.1f} {r['conflict_min']:>12.0f}"
+            f"{r['facility']:<9} {r['season']:<7} {r['controller']:<17} {r['hvac_kwh']:>10.0f} "
+            f"{pct:>7} {r['energy_cost']:>9.0f} {r['vpd_sigma_kpa']:>6.3f} "
+            f"{r['in_bounds_pct']:>7.1f} {r['alarms_per_zone_month']:>10.1f} "
+            f"{_f(r.get('recovery_min'), '.1f', 9)} {r['conflict_min']:>8.0f} "
+            f"{_f(r.get('saving_at_equal_vpd_sigma_pct'), '+.1f', 8)} "
+            f"{_f(r.get('vpd_sigma_reduction_at_equal_energy_pct'), '+.1f', 7)}"
         )
+    if result.get("cases"):
+        lines.append("")
+        lines.append("baseline frontier (deadband ±K/±%RH: VPD σ kPa, HVAC kWh):")
+        for c in result["cases"]:
+            pts = ", ".join(f"{p['db_t_k']:g}/{p['db_rh_pct']:g}: {p['vpd_sigma_kpa']:.3f}, "
+                            f"{p['hvac_kwh']:.0f}" for p in c["sweep"])
+            lines.append(f"  {c['facility']}/{c['season']}: {pts}")
+    summ = [(k, v) for k, v in result.items() if k.endswith("_pct") or k.endswith("_month")]
+    if summ:
+        lines.append("")
+        lines.append("  ".join(f"{k} = {'null' if v is None else f'{v:.2f}'}" for k, v in summ))
     if result.get("ablation"):
         lines.append("")
         lines.append("mechanism share of the HVAC-energy change (% of baseline HVAC energy; "
