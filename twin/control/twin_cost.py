@@ -31,10 +31,13 @@ dehumidifier's capacity at the room's vapour pressure (AHAM rating point) and it
 :math:`\lambda m_{dh} + P_{dh}`, adiabatic or isothermal humidifiers, and the supply-air
 limits. The economiser (outdoor air through the fans, where the zone has one and the outdoor
 air is at least 1 K cooler, as the policies' rule) is tried both off and sized to cover the
-sensible load (capped by the fan flow times the recipe's vent limit); the cheaper is kept.
+sensible load (capped by the fan flow times the recipe's vent limit) and at fixed fractions
+0.1 ... 1 of that flow (dry outdoor air also removes moisture, so more air than the sensible
+load needs, with heating, can beat the dehumidifier); the cheapest is kept.
 The coupling (dehumidifier heat -> coil load -> coil condensate -> dehumidifier load; fan heat)
-is solved by a fixed-point iteration (8 passes; the loop gain is below 0.3 for the shipped
-rooms, so it converges to better than 1e-4 relative).
+is solved, for a given outdoor-air flow, by a fixed-point iteration (8 passes; with the flow
+fixed the loop gain is the coil's (1 - SHR) coupling and the dehumidifier's
+heat-to-coil feedback, well below 1 for the shipped rooms).
 
 Cost [USD/h] = electricity price x (coil + heating (electric) + dehumidifier + humidifier + fan
 power) + gas price x fuel heating. A candidate the equipment cannot hold is charged
@@ -90,6 +93,7 @@ Array = NDArray[np.float64]
 SHORTFALL_PRICE_FACTOR = 10.0
 _N_FIXED_POINT = 8
 _ECON_MIN_DT_K = 1.0  # outdoor air must be this much cooler (the policies' economiser rule)
+_N_FAN = 21  # fixed economiser fractions tried: 0, 0.05, ..., 1 of the fan flow
 
 _es = _k.es_pa
 _w_of_e = _k.humidity_ratio
@@ -196,22 +200,45 @@ def _hold_kernel(P, t_c, rh_pct, t_out, rh_out, light, solar, econ_ok, vent_max,
             best_el = 0.0
             best_short = 0.0
             best_q = 0.0
-            n_opt = 2 if (econ_ok[z] and t_out < ta - _ECON_MIN_DT_K
-                          and P[0, z, _k.P_FAN_Q] > 0.0) else 1
+            q_e_max = P[0, z, _k.P_FAN_Q] * min(vent_max[z], 1.0)
+            n_opt = _N_FAN + 2 if (econ_ok[z] and t_out < ta - _ECON_MIN_DT_K
+                                   and q_e_max > 0.0) else 1
+            # the kinks of the cost in the outdoor-air flow q (piecewise linear in q), in closed
+            # form with the coil and heating off: (a) the flow that holds T with no HVAC
+            # sensible power, the vapour balance m(q) = A + B q met by the dehumidifier (its heat
+            # k_dh per kg) or the humidifier (adiabatic: -lambda per kg); (b) the flow at which
+            # the dehumidifier reaches its capacity
+            g_e = rho_cp * (ta - t_out)
+            a_m = e_tr + rho * q_inf * (w_o - w)
+            b_m = rho * (w_o - w)
+            k_dh = lam + (P[0, z, _k.P_DHW] / m_dh_per_a if m_dh_per_a > 0.0 else 0.0)
+            k_hum = lam if P[0, z, _k.P_HUMKIND] == 0.0 else 0.0
+            base = fixed + P[0, z, _k.P_CIRCFAN]
+            q_a = (base + k_dh * a_m) / (g_e - k_dh * b_m) if g_e - k_dh * b_m > 0.0 else -1.0
+            if not a_m + b_m * q_a > 0.0:
+                q_a = (base + k_hum * a_m) / (g_e - k_hum * b_m) if g_e - k_hum * b_m > 0.0 \
+                    else -1.0
+            q_b = (m_dh_per_a - a_m) / b_m if b_m < 0.0 else -1.0
             for opt in range(n_opt):
+                # option 0: no outdoor air; 1, 2: the kinks above; 3..: fixed fractions of the
+                # fan flow (outdoor air also dries the room)
+                q_e = 0.0
+                if opt == 1:
+                    q_e = q_a
+                elif opt == 2:
+                    q_e = q_b
+                elif opt >= 3:
+                    q_e = q_e_max * (opt - 2) / (_N_FAN - 1)
+                if q_e < 0.0 or q_e > q_e_max:
+                    continue
                 q_dh = 0.0
                 q_hum = 0.0
                 q_fan = P[0, z, _k.P_CIRCFAN]
-                q_e = 0.0
                 el_c = el_h = fuel_h = el_dh = el_hum = el_fan = 0.0
                 short = 0.0
                 for _ in range(_N_FIXED_POINT):
-                    load = fixed + q_dh + q_hum + q_fan  # heat to remove [W]
-                    q_e = 0.0
-                    if opt == 1 and load > 0.0:
-                        q_e = min(load / (rho_cp * (ta - t_out)),
-                                  P[0, z, _k.P_FAN_Q] * min(vent_max[z], 1.0))
-                        load -= rho_cp * q_e * (ta - t_out)
+                    # heat to remove [W]
+                    load = fixed + q_dh + q_hum + q_fan - rho_cp * q_e * (ta - t_out)
                     a_f = q_e / P[0, z, _k.P_FAN_Q] if q_e > 0.0 else 0.0
                     el_fan = P[0, z, _k.P_FAN_W] * a_f * a_f * a_f
                     short = 0.0
