@@ -12,12 +12,14 @@ import pytest
 
 from twin.control.relay import tune_loops
 from twin.control.precool import PreCooling
+from twin.sim.frontier import compare_to_frontier, interp_monotone, pareto_frontier
 from twin.sim.study import (
     alarm_episodes,
     format_table,
     recovery_minutes,
     run_episode,
     run_study,
+    summaries,
     to_json,
 )
 from twin.errors import DomainError
@@ -109,18 +111,101 @@ def test_precooling_shifts_energy_off_peak(nevada):
 
 def test_study_rows_and_json(tmp_path):
     res = run_study(facilities=("florida",), seasons=("winter",), days=0.4, ablation=None,
-                    control_period_s=120.0)
+                    control_period_s=120.0, recovery_days=0.4, sweep=((1.5, 3.0), (3.0, 6.0)),
+                    workers=1)
     rows = res["rows"]
-    assert [r["controller"] for r in rows] == ["baseline", "cascade"]
+    assert [r["controller"] for r in rows] == ["baseline", "cascade", "cascade-twin-cost"]
     keys = {"facility", "season", "controller", "hvac_kwh", "energy_cost", "water_l",
-            "vpd_sigma_kpa", "recovery_min", "alarms_per_month", "conflict_min"}
+            "vpd_sigma_kpa", "recovery_min", "alarms_per_month", "conflict_min",
+            "in_bounds_pct", "alarms_per_zone_month", "saving_at_equal_vpd_sigma_pct",
+            "vpd_sigma_reduction_at_equal_energy_pct", "frontier_note", "disturbances"}
     for r in rows:
         assert keys <= set(r)
         assert r["facility"] == "florida" and r["season"] == "winter"
         assert r["hvac_kwh"] > 0 and r["energy_cost"] > 0 and r["vpd_sigma_kpa"] >= 0
+        # energy rows are fault-free
+        assert r["disturbances"] == 0
+        assert r["alarms_per_zone_month"] == pytest.approx(r["alarms_per_month"] / 8)
+    assert len(res["frontier"]) == 2 and all(r["disturbances"] == 0 for r in res["frontier"])
+    assert {r["controller"] for r in res["recovery"]} == {"baseline", "cascade",
+                                                          "cascade-twin-cost"}
     obj = json.loads(to_json(res))
-    assert obj["wall_s"] > 0 and len(obj["rows"]) == 2
-    assert "cascade" in format_table(res)
+    assert obj["wall_s"] > 0 and len(obj["rows"]) == 3
+    for k in ("cascade_mean_saving_at_equal_vpd_sigma_pct",
+              "cascade_mean_vpd_sigma_reduction_at_equal_energy_pct",
+              "cascade_twin_cost_mean_saving_at_equal_vpd_sigma_pct",
+              "mpc_mean_saving_at_equal_vpd_sigma_pct", "min_in_bounds_pct",
+              "max_alarms_per_zone_month"):
+        assert k in obj
+    assert obj["mpc_mean_saving_at_equal_vpd_sigma_pct"] is None
+    assert obj["min_in_bounds_pct"] == pytest.approx(min(r["in_bounds_pct"] for r in rows))
+    c = obj["cases"][0]
+    assert set(c["controllers"]) == {"cascade", "cascade-twin-cost"}
+    table = format_table(res)
+    assert "cascade-twin-cost" in table and "save@σ" in table
+
+
+def test_recovery_runs_are_disturbed_and_energy_runs_are_not(nevada):
+    gains = tune_loops(nevada, control_period_s=120.0)
+    start = datetime(2025, 7, 1, tzinfo=timezone.utc)
+    r = run_episode(nevada, controller="baseline", gains=gains, start=start, days=3.0,
+                    control_period_s=120.0)
+    assert r.metrics.disturbances == 1 and math.isfinite(r.metrics.recovery_min)
+    f = run_episode(nevada, controller="baseline", gains=gains, start=start, days=1.0,
+                    control_period_s=120.0, disturbances=[])
+    assert f.metrics.disturbances == 0 and math.isnan(f.metrics.recovery_min)
+
+
+def test_frontier_interpolation_by_hand():
+    # sweep points (sigma, kWh); (0.30, 1200) is dominated by (0.25, 1100) and dropped
+    pts = [(0.20, 1300.0), (0.25, 1100.0), (0.30, 1200.0), (0.40, 900.0)]
+    assert pareto_frontier(pts) == [(0.20, 1300.0), (0.25, 1100.0), (0.40, 900.0)]
+    fr = pareto_frontier(pts)
+    # cascade at sigma 0.30, 950 kWh: E_f(0.30) = 1100 + (900 - 1100) (0.05 / 0.15) = 1033.33
+    # saving = (1033.33 - 950) / 1033.33 = 8.0645 %; sigma_f(950) on the segment
+    # (0.25, 1100)-(0.40, 900): 0.25 + 0.15 (1100 - 950) / 200 = 0.3625;
+    # reduction = (0.3625 - 0.30) / 0.3625 = 17.241 %
+    c = compare_to_frontier({"vpd_sigma_kpa": 0.30, "hvac_kwh": 950.0}, fr)
+    assert c["baseline_frontier_kwh_at_sigma"] == pytest.approx(1033.3333333)
+    assert c["saving_at_equal_vpd_sigma_pct"] == pytest.approx(8.0645161, rel=1e-6)
+    assert c["baseline_frontier_sigma_at_kwh"] == pytest.approx(0.3625)
+    assert c["vpd_sigma_reduction_at_equal_energy_pct"] == pytest.approx(17.2413793, rel=1e-6)
+    assert c["frontier_note"] == ""
+
+
+def test_frontier_is_null_outside_the_swept_range():
+    fr = pareto_frontier([(0.20, 1300.0), (0.40, 900.0)])
+    # sigma below the swept range, energy inside: saving null, reduction defined
+    c = compare_to_frontier({"vpd_sigma_kpa": 0.10, "hvac_kwh": 1000.0}, fr)
+    assert c["saving_at_equal_vpd_sigma_pct"] is None
+    assert "outside frontier" in c["frontier_note"] and "below" in c["frontier_note"]
+    # sigma_f(1000) = 0.20 + 0.20 * 300 / 400 = 0.35 -> (0.35 - 0.10) / 0.35
+    assert c["vpd_sigma_reduction_at_equal_energy_pct"] == pytest.approx(250 / 3.5)
+    # energy above the swept range: reduction null
+    c = compare_to_frontier({"vpd_sigma_kpa": 0.30, "hvac_kwh": 1500.0}, fr)
+    assert c["vpd_sigma_reduction_at_equal_energy_pct"] is None
+    assert c["saving_at_equal_vpd_sigma_pct"] == pytest.approx((1100 - 1500) / 1100 * 100)
+    assert interp_monotone(0.5, [0.2, 0.4], [1.0, 2.0]) is None
+    assert interp_monotone(0.2, [0.2], [7.0]) == 7.0
+
+
+def test_summaries_handle_other_controllers():
+    rows = [
+        {"controller": "baseline", "in_bounds_pct": 50.0, "alarms_per_zone_month": 3.0},
+        {"controller": "cascade", "in_bounds_pct": 60.0, "alarms_per_zone_month": 2.0,
+         "saving_at_equal_vpd_sigma_pct": 10.0, "vpd_sigma_reduction_at_equal_energy_pct": None},
+        {"controller": "cascade", "in_bounds_pct": 70.0, "alarms_per_zone_month": 5.0,
+         "saving_at_equal_vpd_sigma_pct": 20.0, "vpd_sigma_reduction_at_equal_energy_pct": 4.0},
+        {"controller": "mpc", "in_bounds_pct": 40.0, "alarms_per_zone_month": 1.0,
+         "saving_at_equal_vpd_sigma_pct": None, "vpd_sigma_reduction_at_equal_energy_pct": 8.0},
+    ]
+    s = summaries(rows)
+    assert s["cascade_mean_saving_at_equal_vpd_sigma_pct"] == 15.0
+    assert s["cascade_mean_vpd_sigma_reduction_at_equal_energy_pct"] == 4.0
+    assert s["mpc_mean_saving_at_equal_vpd_sigma_pct"] is None
+    assert s["mpc_mean_vpd_sigma_reduction_at_equal_energy_pct"] == 8.0
+    assert s["min_in_bounds_pct"] == 40.0 and s["max_alarms_per_zone_month"] == 5.0
+    assert summaries(rows[:3])["mpc_mean_saving_at_equal_vpd_sigma_pct"] is None
 
 
 def test_json_is_strict():

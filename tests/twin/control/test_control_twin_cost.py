@@ -190,3 +190,33 @@ def test_twin_cost_sees_lamp_heat_and_free_cooling(nevada):
                          price_usd_kwh=0.12, gas_usd_kwh=0.04)
     assert hc.econ_m3_s[0, 1] > 0
     assert hc.power_w[0, 1] < hc.power_w[0, 0]
+
+
+def test_paper_variant_is_unchanged_and_twin_variant_differs(nevada):
+    from datetime import datetime, timezone
+
+    from twin.control.policies import CascadePolicy
+    from twin.control.relay import tune_loops
+    from twin.errors import DomainError
+    from twin.sim import FacilityEnv
+
+    gains = tune_loops(nevada, control_period_s=120.0)
+    runs = {}
+    for cm in (None, "paper", "twin"):
+        env = FacilityEnv(nevada, start_utc=datetime(2025, 1, 1, tzinfo=timezone.utc),
+                          days=0.3, seed=0, control_period_s=120.0)
+        obs, _ = env.reset(seed=0)
+        kw = {} if cm is None else {"cost_model": cm}
+        pol = CascadePolicy(nevada, gains=gains, zone_ids=env.zone_ids, control_period_s=120.0,
+                            **kw)
+        acts = []
+        for _ in range(env.n_control):
+            a = pol.act(obs)
+            acts.append(a)
+            obs, *_ = env.step(a)
+        runs[cm] = (np.array(acts), pol)
+    np.testing.assert_array_equal(runs[None][0], runs["paper"][0])
+    assert runs["paper"][1].name == "cascade" and runs["twin"][1].name == "cascade-twin-cost"
+    assert not np.array_equal(runs["paper"][0], runs["twin"][0])
+    with pytest.raises(DomainError, match="cost_model"):
+        CascadePolicy(nevada, gains=gains, cost_model="learned")
