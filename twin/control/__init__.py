@@ -13,6 +13,9 @@ against it; the policies' per-period arithmetic is compiled (:mod:`twin.control.
 * :mod:`twin.control.decomposition` - energy-optimal VPD decomposition, eqs. (6)-(9); cascade;
   the air-mode solver over many zones and its α coefficients (``solve_decomposition_air``,
   ``energy_coefficients``)
+* :mod:`twin.control.twin_cost` - the decomposition priced by the zone's own balances (lamp and
+  solar gains, transpiration, economiser, dehumidifier reheat, COP at the outdoor conditions):
+  the ``cascade-twin-cost`` (``CascadePolicy(cost_model="twin")``)
 * :mod:`twin.control.protection` - compressor guard, interlock, failsafe (and their ``Vec*``
   array forms)
 * :mod:`twin.control.equipment` - per-zone equipment facts read from the facility spec

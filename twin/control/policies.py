@@ -55,7 +55,9 @@ Cascade choices:
   the constructor refuses outer < 3 x control period, like
   :class:`twin.control.decomposition.CascadeVPD`;
 * α coefficients from the equipment and the tariff
-  (:func:`twin.control.decomposition.energy_coefficients`);
+  (:func:`twin.control.decomposition.energy_coefficients`); or, with ``cost_model="twin"``
+  (the study's ``cascade-twin-cost``), the steady power the zone's balances need to hold each
+  candidate on the iso-VPD line (:mod:`twin.control.twin_cost`);
 * the decomposition is the exact air-mode solver of eqs. (6)-(9) on arrays
   (:func:`twin.control.decomposition.solve_decomposition_air`), tested against the library's
   scalar exact solver and a brute-force grid.

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
-__all__ = ["compare_to_frontier", "interp_monotone", "pareto_frontier"]
+__all__ = ["compare_to_frontier", "interp_monotone", "pareto_frontier", "plot_frontiers"]
 
 
 def pareto_frontier(points: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -103,3 +103,62 @@ def compare_to_frontier(row: Mapping, frontier: Sequence[tuple[float, float]]) -
             "vpd_sigma_reduction_at_equal_energy_pct": red,
             "baseline_frontier_kwh_at_sigma": e_f, "baseline_frontier_sigma_at_kwh": s_f,
             "frontier_note": "; ".join(notes)}
+
+
+def plot_frontiers(result: Mapping, path) -> None:
+    """PNG of every case's frontier: HVAC energy against VPD σ, the baseline's sweep (Pareto
+    points joined, dominated points hollow, deadbands labelled) and one marker per other
+    controller. Needs matplotlib (Agg backend; not a dependency of the twin: install it to
+    draw the figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(result["cases"])
+    rows = list(result["rows"])
+    n = len(cases)
+    ncol = min(3, n)
+    nrow = -(-n // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.6 * nrow), squeeze=False)
+    markers = {"cascade": ("o", "tab:red"), "cascade-twin-cost": ("s", "tab:green"),
+               "mpc": ("D", "tab:purple")}
+    for ax, case in zip(axes.flat, cases, strict=False):
+        sw = case["sweep"]
+        fr = case["frontier"]
+        on = {(p["vpd_sigma_kpa"], p["hvac_kwh"]) for p in fr}
+        ax.plot([p["vpd_sigma_kpa"] for p in fr], [p["hvac_kwh"] / 1000 for p in fr], "-",
+                color="tab:blue", label="baseline frontier")
+        for p in sw:
+            pt = (p["vpd_sigma_kpa"], p["hvac_kwh"])
+            ax.plot(pt[0], pt[1] / 1000, "o", color="tab:blue",
+                    mfc="tab:blue" if pt in on else "none")
+            ax.annotate(f"±{p['db_t_k']:g} K", (pt[0], pt[1] / 1000), fontsize=7,
+                        xytext=(3, 3), textcoords="offset points", color="tab:blue")
+        for r in rows:
+            if (r["facility"], r["season"]) != (case["facility"], case["season"]) \
+                    or r["controller"] == "baseline":
+                continue
+            mk, col = markers.get(r["controller"], ("^", "black"))
+            ax.plot(r["vpd_sigma_kpa"], r["hvac_kwh"] / 1000, mk, color=col, ms=7,
+                    label=r["controller"])
+        ax.set_title(f"{case['facility']} {case['season']}", fontsize=10)
+        ax.set_xlabel("VPD σ [kPa]")
+        ax.set_ylabel("HVAC energy [MWh]")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    h, lab = axes.flat[0].get_legend_handles_labels()
+    uniq = dict(zip(lab, h, strict=True))
+    fig.legend(uniq.values(), uniq.keys(), loc="lower center", ncol=len(uniq), fontsize=8)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":  # python -m twin.sim.frontier STUDY.json OUT.png
+    import json
+    import sys
+
+    with open(sys.argv[1]) as fh:
+        plot_frontiers(json.load(fh), sys.argv[2])
