@@ -674,7 +674,7 @@ def format_table(result: dict) -> str:
     summ = [(k, v) for k, v in result.items() if k.endswith("_pct") or k.endswith("_month")]
     if summ:
         lines.append("")
-        lines.append("  ".join(f"{k} = {'null' if v is None else f'{v:.2f}'}" for k, v in summ))
+        lines.extend(f"{k} = {'null' if v is None else f'{v:.2f}'}" for k, v in summ)
     if result.get("ablation"):
         lines.append("")
         lines.append("mechanism share of the HVAC-energy change (% of baseline HVAC energy; "
