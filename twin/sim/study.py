@@ -1,10 +1,17 @@
-"""The before/after study: baseline vs cascade on the same facilities, weather and seed.
+"""The before/after study: baseline vs cascade (and other controllers) on the same facilities,
+weather and seed.
 
 For each facility (Nevada desert, Illinois continental, Florida humid-subtropical) and season
-(summer: from 1 July; winter: from 1 January; 2025, ``days`` long) both controllers run on :class:`twin.sim.FacilityEnv` with the same seed (same
-generated weather and forecast errors), the same relay-tuned gains and the same injected
-disturbances. A table in the shape of the paper's Tables IV-VI is built from the runs, plus
-one line per mechanism of the cascade (ablation runs, Nevada summer by default).
+(summer: from 1 July; winter: from 1 January; 2025, ``days`` long) every controller
+(``baseline``, ``cascade``, ``cascade-twin-cost``, plus any given to :func:`run_study`) runs on
+:class:`twin.sim.FacilityEnv` with the same seed (same generated weather and forecast errors)
+and the same relay-tuned gains. Energy, VPD σ, in-bounds and alarm figures come from
+**fault-free** runs; recovery from separate **disturbed** runs (``recovery_days``, the
+disturbances of :func:`default_disturbances`). The baseline also runs at several deadband
+widths (:data:`BASELINE_SWEEP`): its energy / VPD-σ frontier, against which every other
+controller is compared at equal control quality (:mod:`twin.sim.frontier`). A table in the
+shape of the paper's Tables IV-VI is built from the runs, plus one line per mechanism of the
+cascade (ablation runs, Nevada summer by default). The episodes run on a process pool.
 
 Metric definitions (all computed from the recorded samples, one per control period):
 
@@ -19,6 +26,7 @@ Metric definitions (all computed from the recorded samples, one per control peri
   |VPD - target| of its zone enters the band ``band_kpa`` (0.15 kPa) and stays in it for
   ``hold_min`` (15 min); 0 if the zone never left the band; the mean over the disturbances;
   a disturbance not recovered within 6 h counts 360 min (censored).
+* ``alarms_per_zone_month`` - ``alarms_per_month`` divided by the number of zones.
 * ``alarms_per_month`` - alarm episodes per 30 days summed over zones: an episode starts when
   a zone's air T leaves its recipe bounds, its RH leaves its bounds, or |VPD - target| exceeds
   0.3 kPa, continuously for 10 min (the usual alarm delay of climate computers), and ends when
@@ -28,7 +36,7 @@ Metric definitions (all computed from the recorded samples, one per control peri
   > 1 %).
 * ``on_peak_hvac_kwh`` - the HVAC energy in periods priced >= 1.5 x the run's lowest price.
 
-Disturbances (:func:`default_disturbances`): a door-open (10 ACH of outdoor air for 30 min)
+Disturbances (:func:`default_disturbances`, recovery runs only): a door-open (10 ACH of outdoor air for 30 min)
 in the first zone on day 3 at 14:00 UTC+offset, and a trip of the cooling equipment of the
 second zone (60 min) on day 5; both well away from the start transient.
 """

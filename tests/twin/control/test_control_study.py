@@ -112,7 +112,7 @@ def test_precooling_shifts_energy_off_peak(nevada):
 def test_study_rows_and_json(tmp_path):
     res = run_study(facilities=("florida",), seasons=("winter",), days=0.4, ablation=None,
                     control_period_s=120.0, recovery_days=0.4, sweep=((1.5, 3.0), (3.0, 6.0)),
-                    workers=1)
+                    workers=2)  # the spawn-started pool the bench uses
     rows = res["rows"]
     assert [r["controller"] for r in rows] == ["baseline", "cascade", "cascade-twin-cost"]
     keys = {"facility", "season", "controller", "hvac_kwh", "energy_cost", "water_l",
@@ -131,6 +131,7 @@ def test_study_rows_and_json(tmp_path):
                                                           "cascade-twin-cost"}
     obj = json.loads(to_json(res))
     assert obj["wall_s"] > 0 and len(obj["rows"]) == 3
+    assert obj["settings"]["workers"] == 2 and obj["settings"]["episodes"] == 2 + 2 + 3
     for k in ("cascade_mean_saving_at_equal_vpd_sigma_pct",
               "cascade_mean_vpd_sigma_reduction_at_equal_energy_pct",
               "cascade_twin_cost_mean_saving_at_equal_vpd_sigma_pct",
