@@ -36,8 +36,8 @@ Metric definitions (all computed from the recorded samples, one per control peri
   > 1 %).
 * ``on_peak_hvac_kwh`` - the HVAC energy in periods priced >= 1.5 x the run's lowest price.
 
-Disturbances (:func:`default_disturbances`, recovery runs only): a door-open (10 ACH of outdoor air for 30 min)
-in the first zone on day 3 at 14:00 UTC+offset, and a trip of the cooling equipment of the
+Disturbances (:func:`default_disturbances`, recovery runs only): a door-open (10 ACH of
+outdoor air for 30 min) in the first zone on day 3 at 14:00 UTC+offset, and a trip of the cooling equipment of the
 second zone (60 min) on day 5; both well away from the start transient.
 """
 
