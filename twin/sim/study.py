@@ -506,7 +506,8 @@ def run_study(
     ``extra_controllers`` maps a row label (e.g. ``"mpc"``) to a factory
     ``f(env, *, facility, gains, control_period_s) -> policy`` (picklable, i.e. a module-level
     function, when ``workers > 1``); its rows get the same per-case fields. ``workers``
-    processes (spawn) run the episodes.
+    processes (spawn) run the episodes; a script calling this with ``workers > 1`` needs the
+    usual ``if __name__ == "__main__":`` guard (the CLI and pytest have it).
     """
     t0 = time.perf_counter()
     if DEFAULT_DEADBANDS not in [tuple(x) for x in sweep]:
