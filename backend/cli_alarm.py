@@ -10,7 +10,6 @@ can cause (invalid rule, unknown id, bad window) print one red line and exit wit
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
 from datetime import datetime, timezone
 
 import typer
@@ -18,26 +17,11 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import migrated_engine
+
 app = typer.Typer(help="Alarms: threshold rules, anomaly detection, the alarms they found, acknowledgement.",
                   no_args_is_help=True)
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
-
-
-@contextmanager
-def _engine():
-    """The migrated engine; backend errors inside the block become one red line and exit status 2."""
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
-
-    try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
-        yield engine
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
 
 
 def _ns(text: str | None, name: str) -> int | None:
@@ -77,7 +61,7 @@ def rule_add(
 
     spec = al.RuleSpec(name=name, quantity=quantity, unit=unit, low=low, high=high, delay_s=delay,
                        severity=severity, facility_id=facility, zone_key=zone, point_name=point, enabled=not disabled)
-    with _engine() as engine, engine.begin() as conn:
+    with migrated_engine() as engine, engine.begin() as conn:
         r = al.create_rule(conn, spec)
     console.print(f"rule {r['id']} [bold]{escape(r['name'])}[/bold]: {escape(r['quantity'])} outside "
                   f"[{_num(r['low']) or '-inf'}, {_num(r['high']) or '+inf'}] {r['unit']} for {r['delay_s']} s "
@@ -89,7 +73,7 @@ def rule_list(as_json: bool = typer.Option(False, "--json", help="print a JSON l
     """List alarm rules."""
     from . import alarms as al
 
-    with _engine() as engine, engine.connect() as conn:
+    with migrated_engine() as engine, engine.connect() as conn:
         rules = al.list_rules(conn)
     if as_json:
         print(json.dumps(rules, default=str))
@@ -108,7 +92,7 @@ def rule_delete(rule_id: int = typer.Argument(..., help="rule id (see rule-list)
     """Delete a rule and the alarms it found."""
     from . import alarms as al
 
-    with _engine() as engine, engine.begin() as conn:
+    with migrated_engine() as engine, engine.begin() as conn:
         al.delete_rule(conn, rule_id)
     console.print(f"rule {rule_id} deleted")
 
@@ -132,7 +116,7 @@ def list_(
     if state not in (None, "active", "cleared"):
         raise typer.BadParameter(f"expected 'active' or 'cleared', found {state!r}", param_hint="--state")
     s_ns, e_ns = _ns(start, "--start"), _ns(end, "--end")
-    with _engine() as engine, engine.connect() as conn:
+    with migrated_engine() as engine, engine.connect() as conn:
         rows = al.list_alarms(conn, facility_id=facility, zone_id=zone, state=state, start_ns=s_ns, end_ns=e_ns,
                               limit=limit, source=source, category=category)
     if as_json:
@@ -183,7 +167,7 @@ def detect(
     from .errors import NotFound
 
     s_ns, e_ns = _ns(from_, "--from"), _ns(to, "--to")
-    with _engine() as engine:
+    with migrated_engine() as engine:
         with engine.connect() as conn:
             if conn.execute(sa.select(Facility.id).where(Facility.id == facility)).scalar() is None:
                 raise NotFound(f"--facility: unknown facility {facility!r}")
@@ -216,7 +200,7 @@ def ack(
     """Acknowledge an alarm."""
     from . import alarms as al
 
-    with _engine() as engine, engine.begin() as conn:
+    with migrated_engine() as engine, engine.begin() as conn:
         a = al.acknowledge(conn, alarm_id, by=by)
     what = (f"{a['rule_name']}, {a['point']}" if a["source"] == "rule"
             else f"anomaly {a['category']}, {a['facility_id']}/{a['zone_key']}")
@@ -240,7 +224,7 @@ def evaluate(
     from .errors import NotFound
 
     s_ns, e_ns = _ns(start, "--start"), _ns(end, "--end")
-    with _engine() as engine, engine.begin() as conn:
+    with migrated_engine() as engine, engine.begin() as conn:
         zones = None
         if facility is not None:
             if conn.execute(sa.select(Facility.id).where(Facility.id == facility)).scalar() is None:

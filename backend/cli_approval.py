@@ -14,6 +14,7 @@ router or edge) and wait for its acknowledgement.
 from __future__ import annotations
 
 import json
+from typing import Any, Callable
 
 import typer
 from rich.markup import escape
@@ -92,15 +93,21 @@ def simulate_cmd(proposal_id: int, days: float = typer.Option(..., "--days", min
         raise typer.Exit(1)
 
 
+def _decide(decide: Callable[..., Any], done: str, proposal_id: int, reason: str, token: str | None) -> None:
+    """``decide(session, principal, proposal_id, reason)`` (workflow.approve or reject), committed;
+    then says the proposal is ``done``."""
+    with session_and_principal(token) as (s, p):
+        decide(s, p, proposal_id, reason)
+        s.commit()
+    console.print(f"proposal {proposal_id} {done}")
+
+
 @app.command("approve")
 def approve_cmd(proposal_id: int, reason: str = typer.Option(..., "--reason"), token: str = TokenOpt) -> None:
     """Approve a simulated proposal (every approval rule must hold)."""
     from . import workflow
 
-    with session_and_principal(token) as (s, p):
-        workflow.approve(s, p, proposal_id, reason)
-        s.commit()
-    console.print(f"proposal {proposal_id} approved")
+    _decide(workflow.approve, "approved", proposal_id, reason, token)
 
 
 @app.command("reject")
@@ -108,10 +115,7 @@ def reject_cmd(proposal_id: int, reason: str = typer.Option(..., "--reason"), to
     """Reject a draft or simulated proposal."""
     from . import workflow
 
-    with session_and_principal(token) as (s, p):
-        workflow.reject(s, p, proposal_id, reason)
-        s.commit()
-    console.print(f"proposal {proposal_id} rejected")
+    _decide(workflow.reject, "rejected", proposal_id, reason, token)
 
 
 @app.command("deploy")

@@ -9,35 +9,17 @@ edited, moved or removed (exit status 1 when it finds any, 0 when the chain is i
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import migrated_session
+
 app = typer.Typer(help="The audit log: list entries, verify the hash chain, anchor its head in the archive.",
                   no_args_is_help=True)
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
-
-
-@contextmanager
-def _session():
-    from sqlalchemy.orm import Session
-
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
-
-    try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
-        with Session(engine) as s:
-            yield s
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
 
 
 @app.command("verify")
@@ -46,7 +28,7 @@ def verify_cmd(as_json: bool = typer.Option(False, "--json", help="print the rep
     from .archive.store import open_store
     from .audit import verify
 
-    with _session() as s:
+    with migrated_session() as s:
         rep = verify(s, store=open_store())
     if as_json:
         console.print_json(json.dumps(rep.as_dict()))
@@ -67,7 +49,7 @@ def anchor_cmd() -> None:
     from .archive.store import open_store
     from .audit import anchor
 
-    with _session() as s:
+    with migrated_session() as s:
         a = anchor(s, open_store())
         s.commit()
         if a is None:
@@ -84,7 +66,7 @@ def log_cmd(subject: str = typer.Option(None, "--subject", help="e.g. proposal:1
     """The latest entries, newest first."""
     from .audit import entries
 
-    with _session() as s:
+    with migrated_session() as s:
         rows = entries(s, subject=subject, kind=kind, limit=limit)
         out = [{"seq": e.seq, "t": e.t.isoformat(), "actor": e.actor, "kind": e.kind, "subject": e.subject,
                 "payload": e.payload, "hash": e.hash} for e in rows]

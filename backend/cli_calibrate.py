@@ -15,10 +15,11 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import err_console, migrated_engine, migrated_session
+
 app = typer.Typer(help="Calibrated twins: fit a facility twin's physical parameters to its telemetry.",
                   no_args_is_help=True)
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
 NS = 1_000_000_000
 
 
@@ -30,20 +31,6 @@ def _time_ns(text: str, name: str) -> int:
                                  param_hint=name) from exc
     dt = dt if dt.tzinfo is not None else dt.replace(tzinfo=timezone.utc)
     return int(round(dt.timestamp())) * NS
-
-
-def _fail(exc: Exception) -> None:
-    err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-    raise typer.Exit(2) from exc
-
-
-def _engine():
-    from .db import migrate
-    from .db.engine import get_engine
-
-    engine = get_engine()
-    migrate.check_migrated(engine)
-    return engine
 
 
 def _default_window(engine, facility: str, heldout_days: float) -> tuple[int, int]:
@@ -83,11 +70,9 @@ def run(
 ) -> None:
     """Fit the facility's twin to its stored telemetry and store a new calibration version."""
     from .calibration import calibrate_facility, calibration_dict
-    from .errors import BackendError
 
     names = [p.strip() for p in params.split(",") if p.strip()] if params else None
-    try:
-        engine = _engine()
+    with migrated_engine() as engine:
         if (start is None) != (end is None):
             raise typer.BadParameter("give both --from and --to, or neither", param_hint="--from/--to")
         if start is None:
@@ -97,8 +82,6 @@ def run(
         cal = calibrate_facility(engine, facility, train_from_ns=a, train_to_ns=b, heldout_days=heldout_days,
                                  params=names, seed=seed, max_nfev=max_nfev, spinup_h=spinup_h,
                                  progress=lambda m: err_console.print(escape(m)))
-    except BackendError as exc:
-        _fail(exc)
     d = calibration_dict(cal, full=json_out)
     if json_out:
         print(json.dumps(d, default=str))
@@ -133,16 +116,10 @@ def _f(x) -> str:
 def list_(facility: str = typer.Option(..., "--facility", help="facility id"),
           json_out: bool = typer.Option(False, "--json", help="print a JSON list")) -> None:
     """A facility's calibrations, newest first."""
-    from sqlalchemy.orm import Session
-
     from .calibration import calibration_dict, list_calibrations
-    from .errors import BackendError
 
-    try:
-        with Session(_engine()) as s:
-            rows = [calibration_dict(c, full=False) for c in list_calibrations(s, facility)]
-    except BackendError as exc:
-        _fail(exc)
+    with migrated_session() as s:
+        rows = [calibration_dict(c, full=False) for c in list_calibrations(s, facility)]
     if json_out:
         print(json.dumps(rows, default=str))
         return
@@ -161,16 +138,10 @@ def list_(facility: str = typer.Option(..., "--facility", help="facility id"),
 def show(calibration_id: int = typer.Argument(..., help="calibration id", min=1),
          json_out: bool = typer.Option(False, "--json", help="print one JSON object")) -> None:
     """One calibration: fitted parameters, held-out errors, what could not be identified."""
-    from sqlalchemy.orm import Session
-
     from .calibration import calibration_dict, get_calibration
-    from .errors import BackendError
 
-    try:
-        with Session(_engine()) as s:
-            d = calibration_dict(get_calibration(s, calibration_id), full=True)
-    except BackendError as exc:
-        _fail(exc)
+    with migrated_session() as s:
+        d = calibration_dict(get_calibration(s, calibration_id), full=True)
     if json_out:
         print(json.dumps(d, default=str))
         return

@@ -32,16 +32,14 @@ def register(
     from sqlalchemy.orm import Session
 
     from .catalog import library_kind, register_file, register_fleet
-    from .db import migrate
-    from .db.engine import get_engine
+    from .cli_common import checked_engine
 
     paths, fleet = list(paths or []), list(fleet or [])
     if not paths and not fleet:
         console.print("[red]error:[/red] expected facility spec files (datasets/facilities/*.toml) or "
                       "--fleet FILE (datasets/fleets/*.toml), found neither")
         raise typer.Exit(2)
-    engine = get_engine()
-    migrate.check_migrated(engine)
+    engine = checked_engine()
     done = 0
 
     def show(where: str, reg) -> None:
@@ -72,12 +70,10 @@ def list_() -> None:
     from sqlalchemy import func, select
     from sqlalchemy.orm import Session
 
-    from .db import migrate
-    from .db.engine import get_engine
+    from .cli_common import checked_engine
     from .db.models import Facility, Point, Zone
 
-    engine = get_engine()
-    migrate.check_migrated(engine)
+    engine = checked_engine()
     table = Table("id", "name", "kind", "climate zone", "zones", "points")
     with Session(engine) as s:
         rows = s.execute(

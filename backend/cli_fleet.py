@@ -18,11 +18,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import typer
-from rich.markup import escape
 from rich.table import Table
 
 from fleet.cli import app, console, err_console
 
+from .cli_common import backend_errors, checked_engine, fail
 from .model_training import DEFAULT_FLEET
 
 __all__ = ["app"]
@@ -31,17 +31,9 @@ __all__ = ["app"]
 def _backend():
     """(engine, store) of the settings; backend errors become one red line and exit status 2."""
     from .archive.store import open_store
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
 
-    try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
-        return engine, open_store()
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
+    with backend_errors():
+        return checked_engine(), open_store()
 
 
 @app.command("train")
@@ -64,7 +56,6 @@ def train_cmd(
     """Train a model on the fleet's simulated data and register it (a background job with a progress bar)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from .errors import BackendError
     from .model_training import JobManager, TrainRequest, check_request
 
     from .model_training import DEFAULT_DAYS, DEFAULT_EPOCHS
@@ -76,19 +67,15 @@ def train_cmd(
         try:
             t = _dt.fromisoformat(to.replace("Z", "+00:00"))
         except ValueError:
-            err_console.print(f"[red]error:[/red] --to: expected an ISO 8601 time, found {escape(repr(to))}")
-            raise typer.Exit(2) from None
+            fail(f"--to: expected an ISO 8601 time, found {to!r}")
         if t.tzinfo is None:
             t = t.replace(tzinfo=timezone.utc)
         end_ns = int(round(t.timestamp())) * 10**9
     req = TrainRequest(kind=kind, fleet=str(fleet), days=DEFAULT_DAYS.get(kind, 3.0) if days is None else days,
                        val_days=val_days, seed=seed, epochs=DEFAULT_EPOCHS.get(kind, 30) if epochs is None else epochs,
                        facilities=tuple(facility), end_ns=end_ns)
-    try:
+    with backend_errors():
         check_request(req)
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from None
     engine, store = _backend()
     jobs = JobManager(engine, store)
     job = jobs.submit(req)
@@ -101,8 +88,7 @@ def train_cmd(
         bar.update(task, completed=job.progress, description=f"train {kind}: {job.message}"[:70])
     jobs.shutdown()
     if job.state != "succeeded":
-        err_console.print(f"[red]error:[/red] {escape(job.error or 'training failed')}")
-        raise typer.Exit(2)
+        fail(job.error or "training failed")
     row = job.result
     if as_json:
         print(json.dumps(row))
@@ -125,15 +111,11 @@ def models_cmd(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """List the model registry: kind, version, creation time, data window, seed, metrics, weights hash."""
-    from .errors import BackendError
     from .models_registry import list_models
 
     engine, _ = _backend()
-    try:
+    with backend_errors():
         rows = list_models(engine, kind=kind)
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from None
     if as_json:
         print(json.dumps({"models": rows}))
         return

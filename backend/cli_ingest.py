@@ -104,8 +104,7 @@ def _ingest_csv(paths: list[Path], *, facility: str | None, map_path: Path | Non
     from rich.markup import escape
 
     from .archive.store import ArchiveError, open_store
-    from .db import migrate
-    from .db.engine import get_engine
+    from .cli_common import checked_engine
     from .errors import BackendError, ConfigError
 
     def fail(msg: str) -> None:
@@ -125,8 +124,7 @@ def _ingest_csv(paths: list[Path], *, facility: str | None, map_path: Path | Non
     except typer.BadParameter as exc:
         fail(str(exc.message))
     try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
+        engine = checked_engine()
         from .ingest.legacy import import_csv, load_catalogue, suggest_map
 
         if suggest:
@@ -184,8 +182,7 @@ def ingest(
         raise typer.Exit(2)
 
     from .archive.store import ArchiveError, open_store
-    from .db import migrate
-    from .db.engine import get_engine
+    from .cli_common import checked_engine
     from .errors import BackendError, ConfigError, UnknownFacility
     from .ingest.errors import IngestError
     from .ingest.pipeline import ingest_file
@@ -196,8 +193,7 @@ def ingest(
         console.print(f"[red]error:[/red] {escape(str(exc.message))}; nothing ingested")
         raise typer.Exit(2) from None
     try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
+        engine = checked_engine()
         store = open_store(archive_dir=archive)
     except ConfigError:
         raise  # the console script's handler prints it as a configuration error

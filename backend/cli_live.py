@@ -49,8 +49,7 @@ def run(
     from twin.telemetry.keyspace import zenoh_config
 
     from .archive.store import open_store
-    from .db import migrate
-    from .db.engine import get_engine
+    from .cli_common import checked_engine
     from .errors import BackendError
     from .ingest.live.ingest import LiveIngest
     from .ingest.mqtt_bridge import MqttBridge, parse_hostport
@@ -65,8 +64,7 @@ def run(
         connect = [DEFAULT_ROUTER]
     try:
         host_port = parse_hostport(mqtt) if mqtt else None
-        engine = get_engine()
-        migrate.check_migrated(engine)
+        engine = checked_engine()
         store = open_store(archive_dir=archive)
     except BackendError as exc:
         console.print(f"[red]error:[/red] {exc}")

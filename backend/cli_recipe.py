@@ -26,12 +26,13 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import fail, migrated_session
+
 app = typer.Typer(help="Recipe versions, facility assignments, proposals and growth cycles.", no_args_is_help=True)
 cycle_app = typer.Typer(help="Start and complete growth cycles (L4 needs 3 with documented outcomes).",
                         no_args_is_help=True)
 app.add_typer(cycle_app, name="cycle")
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
 
 TokenOpt = typer.Option(None, "--token", envvar="CANOPY_TOKEN", show_envvar=True,
                         help="API token (canopy user token); default $CANOPY_TOKEN")
@@ -40,28 +41,14 @@ TokenOpt = typer.Option(None, "--token", envvar="CANOPY_TOKEN", show_envvar=True
 @contextmanager
 def session_and_principal(token: str | None, *, engine_too: bool = False) -> Iterator[Any]:
     """``(session, principal[, engine])`` for a CLI command; errors print and exit 2."""
-    from sqlalchemy.orm import Session
-
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
-
     if not token:
-        err_console.print("[red]error:[/red] no identity: pass --token or set CANOPY_TOKEN to an API token "
-                          "(canopy user token NAME --name N)")
-        raise typer.Exit(2)
-    try:
-        from .auth import token_principal
+        fail("no identity: pass --token or set CANOPY_TOKEN to an API token (canopy user token NAME --name N)")
+    from .auth import token_principal
 
-        engine = get_engine()
-        migrate.check_migrated(engine)
-        with Session(engine) as s:
-            principal = token_principal(s, token)
-            s.commit()
-            yield (s, principal, engine) if engine_too else (s, principal)
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
+    with migrated_session() as s:
+        principal = token_principal(s, token)
+        s.commit()
+        yield (s, principal, s.get_bind()) if engine_too else (s, principal)
 
 
 def _print_json(obj: Any) -> None:

@@ -15,9 +15,10 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import migrated_engine
+
 app = typer.Typer(help="Site benchmarking: KPIs per site and the ranking against peer groups.", no_args_is_help=True)
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
 
 
 @contextmanager
@@ -25,19 +26,11 @@ def _context():
     """The migrated engine's connection and the archive; backend errors become one red line, exit 2."""
     from .archive.store import open_store
     from .config import get_settings
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
 
-    try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
+    with migrated_engine() as engine:
         store = open_store(get_settings())
         with engine.connect() as conn:
             yield conn, store
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
 
 
 def _time(text: str, name: str) -> datetime:

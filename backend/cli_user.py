@@ -12,39 +12,18 @@ from __future__ import annotations
 
 import json
 import sys
-from contextlib import contextmanager
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import err_console, fail, migrated_session
+
 app = typer.Typer(help="Users: roles with facility scopes, API tokens, the demo users.", no_args_is_help=True)
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
 
 ROLE_HELP = "ROLE or ROLE:FACILITY (agronomist, fleet_manager, approver, admin); repeatable"
-
-
-@contextmanager
-def _session():
-    """An ORM session on the migrated database, committed at the end of the block; backend errors
-    inside it become one red line and exit status 2 (and nothing is committed)."""
-    from sqlalchemy.orm import Session
-
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
-
-    try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
-        with Session(engine) as session:
-            yield session
-            session.commit()
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
 
 
 def _roles(specs: list[str] | None) -> list[tuple[str, str | None]]:
@@ -93,7 +72,7 @@ def add(
         raise typer.BadParameter(str(exc).removeprefix("name: "), param_hint="NAME") from exc
     roles = _roles(role)
     password = _read_password(password_stdin)
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         auth.add_user(s, name, password, roles)
     held = ", ".join(_scope(r, f) for r, f in roles) or "no roles"
     console.print(escape(f"user {name} added with {held}"), highlight=False)
@@ -104,7 +83,7 @@ def list_(as_json: bool = typer.Option(False, "--json", help="print a JSON list"
     """List users: roles with scopes, disabled, demo, unrevoked API tokens."""
     from . import auth
 
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         users = auth.list_users(s)
     if as_json:
         print(json.dumps(users))
@@ -124,7 +103,7 @@ def grant_(name: str = typer.Argument(..., help="user name"),
     from . import auth
 
     r, f = _one_role(role)
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         auth.grant(s, name, r, f)
     console.print(escape(f"user {name} now holds {_scope(r, f)}"), highlight=False)
 
@@ -136,7 +115,7 @@ def revoke_(name: str = typer.Argument(..., help="user name"),
     from . import auth
 
     r, f = _one_role(role)
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         auth.revoke(s, name, r, f)
     console.print(escape(f"user {name} no longer holds {_scope(r, f)}"), highlight=False)
 
@@ -146,7 +125,7 @@ def disable(name: str = typer.Argument(..., help="user name")) -> None:
     """Disable a user: log-ins, sessions and API tokens are refused from now on."""
     from . import auth
 
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         auth.disable_user(s, name)
     console.print(escape(f"user {name} disabled"), highlight=False)
 
@@ -157,7 +136,7 @@ def token(name: str = typer.Argument(..., help="user name"),
     """Make an API token (Authorization: Bearer ...); it is printed once and cannot be shown again."""
     from . import auth
 
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         value = auth.make_token(s, name, token_name)
     err_console.print(escape(f"API token {token_name!r} of {name} (shown once; store it now):"), highlight=False)
     print(value)
@@ -169,7 +148,7 @@ def token_revoke(name: str = typer.Argument(..., help="user name"),
     """Revoke an API token; requests carrying it are refused from now on."""
     from . import auth
 
-    with _session() as s:
+    with migrated_session(commit=True) as s:
         auth.revoke_token(s, name, token_name)
     console.print(escape(f"API token {token_name!r} of {name} revoked"), highlight=False)
 
@@ -182,10 +161,8 @@ def demo() -> None:
 
     profile = get_settings().profile
     if profile != "demo":
-        err_console.print(f"[red]error:[/red] CANOPY_PROFILE={profile!r}: demo users are made only with "
-                          "CANOPY_PROFILE=demo")
-        raise typer.Exit(2)
-    with _session() as s:
+        fail(f"CANOPY_PROFILE={profile!r}: demo users are made only with CANOPY_PROFILE=demo")
+    with migrated_session(commit=True) as s:
         users = auth.ensure_demo_users(s)
     for name, password, role in users:
         print(f"{name}\t{password}\t{role} (every facility)")

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from .cli_common import checked_engine, fail
+
 app = typer.Typer(help="What-if runs: the current and a proposed recipe on a facility's (calibrated) twin.",
                   no_args_is_help=True)
 
@@ -50,8 +52,6 @@ def run(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from . import whatif as wi
-    from .db import migrate
-    from .db.engine import get_engine
     from .errors import NotFound
 
     cal: str | int | None
@@ -66,15 +66,13 @@ def run(
             raise typer.BadParameter(f"expected 'latest', 'none' or a calibration id, found {calibration!r}",
                                      param_hint="--calibration") from None
     recipe = _read_recipe(proposed)
-    engine = get_engine()
-    migrate.check_migrated(engine)
-    err = Console(stderr=True)
+    engine = checked_engine()
     try:
         run_id = wi.create_whatif(engine, facility, recipe, days=days, seed=seed, created_by=created_by,
                                   calibration=cal)
     except (wi.BadWhatIf, NotFound) as exc:
-        err.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        fail(str(exc))
+    err = Console(stderr=True)
     with Progress(TextColumn("what-if"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
                   console=err, transient=True) as bar:
         task = bar.add_task("run", total=1.0)
@@ -125,19 +123,13 @@ def _show(engine, run_id: int, json_out: bool) -> None:
 def show(run_id: int = typer.Argument(..., help="what-if run id"),
          json_out: bool = typer.Option(False, "--json", help="print the stored run as one JSON object")) -> None:
     """Print a stored run: status, progress, and its KPI table once done."""
-    from rich.console import Console
-
-    from .db import migrate
-    from .db.engine import get_engine
     from .errors import NotFound
 
-    engine = get_engine()
-    migrate.check_migrated(engine)
+    engine = checked_engine()
     try:
         _show(engine, run_id, json_out)
     except NotFound as exc:
-        Console(stderr=True).print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        fail(str(exc))
 
 
 if __name__ == "__main__":
