@@ -41,7 +41,7 @@ import logging
 import queue
 import time
 from datetime import datetime, timezone
-from typing import Any
+from typing import Any, Callable
 
 import sqlalchemy as sa
 from sqlalchemy.engine import Engine
@@ -273,8 +273,7 @@ def approval_check(session: Session, principal: Principal, p: Proposal, reason: 
     principal.require("approver", p.facility_id, action=action)
     if principal.name == p.proposer:
         raise _refuse("no self-approval", action, f"{principal.name!r} proposed it; another approver must decide")
-    if not isinstance(reason, str) or not reason.strip():
-        raise _refuse("reason required", action, "expected a non-empty reason for the decision, found an empty one")
+    _require_reason(action, reason)
     _state(p, ("simulated",), "approve")
     cycles = complete_cycles(session, p.facility_id)
     if cycles < L4_MIN_CYCLES:
@@ -297,24 +296,42 @@ def approval_check(session: Session, principal: Principal, p: Proposal, reason: 
         raise _refuse("what-if on the current calibration", action,
                       f"what-if run {run.id} used {used}; the facility's current calibration is {now}: "
                       f"the evidence is stale, simulate again")
+    _check_base(session, p, action, advice="; propose again against the current version")
+    return {"whatif_id": run.id, "calibration_id": cal_id, "calibration_version": None if cal is None else cal.version,
+            "twin_version": tv, "complete_cycles": cycles, "base_version_id": p.base_version_id}
+
+
+def _require_reason(action: str, reason: Any, what: str = "decision") -> None:
+    """The ``reason required`` rule: a non-empty reason for the ``what`` (decision, rollback)."""
+    if not isinstance(reason, str) or not reason.strip():
+        raise _refuse("reason required", action, f"expected a non-empty reason for the {what}, found an empty one")
+
+
+def _check_base(session: Session, p: Proposal, action: str, *, advice: str = "") -> None:
+    """The ``base still current`` rule: the facility still runs the version ``p`` was made against."""
     cur = current_recipe(session, p.facility_id)
     if cur is None or cur.id != p.base_version_id:
         base = session.get(RecipeVersion, p.base_version_id)
         now = "none" if cur is None else f"{cur.recipe_id}@{cur.version}"
-        raise _refuse("base still current", action, f"the proposal changes {base.recipe_id}@{base.version}, the "
-                      f"facility now runs {now}; propose again against the current version")
-    return {"whatif_id": run.id, "calibration_id": cal_id, "calibration_version": None if cal is None else cal.version,
-            "twin_version": tv, "complete_cycles": cycles, "base_version_id": p.base_version_id}
+        raise _refuse("base still current", action,
+                      f"the proposal changes {base.recipe_id}@{base.version}, the facility now runs {now}{advice}")
+
+
+def _decide(session: Session, principal: Principal, p: Proposal, state: str, reason: str,
+            **evidence: Any) -> Proposal:
+    """Record the decision (``state`` approved or rejected) by ``principal`` with its reason, and
+    its audit entry ``proposal.<state>`` (with the evidence it was decided on)."""
+    p.state, p.decided_by, p.decision_reason, p.updated_at = state, principal.name, reason.strip(), _now()
+    session.flush()
+    _audit(session, principal.name, f"proposal.{state}", p, reason=reason.strip(), proposer=p.proposer, **evidence)
+    return p
 
 
 def approve(session: Session, principal: Principal, proposal_id: int, reason: str) -> Proposal:
     """Approve a simulated proposal when every rule holds (module docstring)."""
     p = get_proposal(session, proposal_id, lock=True)
     evidence = approval_check(session, principal, p, reason)
-    p.state, p.decided_by, p.decision_reason, p.updated_at = "approved", principal.name, reason.strip(), _now()
-    session.flush()
-    _audit(session, principal.name, "proposal.approved", p, reason=reason.strip(), proposer=p.proposer, **evidence)
-    return p
+    return _decide(session, principal, p, "approved", reason, **evidence)
 
 
 def reject(session: Session, principal: Principal, proposal_id: int, reason: str) -> Proposal:
@@ -322,13 +339,9 @@ def reject(session: Session, principal: Principal, proposal_id: int, reason: str
     p = get_proposal(session, proposal_id, lock=True)
     action = f"reject proposal {p.id}"
     principal.require("approver", p.facility_id, action=action)
-    if not isinstance(reason, str) or not reason.strip():
-        raise _refuse("reason required", action, "expected a non-empty reason for the decision, found an empty one")
+    _require_reason(action, reason)
     _state(p, ("draft", "simulated"), "reject")
-    p.state, p.decided_by, p.decision_reason, p.updated_at = "rejected", principal.name, reason.strip(), _now()
-    session.flush()
-    _audit(session, principal.name, "proposal.rejected", p, reason=reason.strip(), proposer=p.proposer)
-    return p
+    return _decide(session, principal, p, "rejected", reason)
 
 
 # ------------------------------------------------------------------------------- deploy
@@ -390,6 +403,35 @@ def _send(zenoh_session: Any, facility_id: str, body: dict, timeout_s: float) ->
             zs.close()
 
 
+def _send_and_record(engine: Engine, proposal_id: int, *, step: str, state: str, facility_id: str, body: dict,
+                     zenoh_session: Any, timeout_s: float, ack_on: str,
+                     refused: Callable[[Session, Proposal, dict], None],
+                     accepted: Callable[[Session, Proposal, dict], None]) -> Proposal:
+    """Send ``body`` to the facility's edge and record its answer (:func:`deploy`, :func:`rollback`).
+
+    No ack within ``timeout_s`` → :class:`NoAck` (``ack_on``: where it was awaited, for the
+    message), nothing changed. Else, in one transaction with the proposal locked and still in
+    ``state``: ``refused(session, proposal, ack)`` then :class:`EdgeRefused` with the edge's
+    reason (raised after the commit, so the refusal is stored), or ``accepted(session, proposal, ack)``."""
+    ack = _send(zenoh_session, facility_id, body, timeout_s)
+    if ack is None:
+        raise NoAck(f"{step} proposal {proposal_id}: no acknowledgement from facility {facility_id!r}'s edge{ack_on} "
+                    f"within {timeout_s} s; nothing was changed")
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        p = get_proposal(s, proposal_id, lock=True)
+        _state(p, (state,), step)
+        if not ack["accepted"]:
+            refused(s, p, ack)
+            error = EdgeRefused(f"{step} proposal {proposal_id}: facility {facility_id!r}'s edge refused recipe "
+                                f"{body['id']}: {ack.get('reason')}", ack)
+        else:
+            error = None
+            accepted(s, p, ack)
+    if error is not None:
+        raise error
+    return p
+
+
 def deploy(engine: Engine, principal: Principal, proposal_id: int, *, zenoh_session: Any = None,
            timeout_s: float = 10.0) -> Proposal:
     """Send an approved proposal's recipe to the facility's edge and record the outcome.
@@ -403,45 +445,29 @@ def deploy(engine: Engine, principal: Principal, proposal_id: int, *, zenoh_sess
         p = get_proposal(s, proposal_id)
         principal.require("approver", p.facility_id, action=f"deploy proposal {p.id}")
         _state(p, ("approved",), "deploy")
-        _check_base(s, p, "deploy")
+        _check_base(s, p, f"deploy proposal {p.id}")
         facility_id, body = p.facility_id, dict(p.proposed)
-    ack = _send(zenoh_session, facility_id, body, timeout_s)
-    if ack is None:
-        raise NoAck(f"deploy proposal {proposal_id}: no acknowledgement from facility {facility_id!r}'s edge on "
-                    f"{ack_key(facility_id)} within {timeout_s} s; nothing was changed")
-    with Session(engine, expire_on_commit=False) as s, s.begin():
-        p = get_proposal(s, proposal_id, lock=True)
-        _state(p, ("approved",), "deploy")
-        if not ack["accepted"]:
-            p.ack, p.error, p.updated_at = ack, f"edge refused: {ack.get('reason')}", _now()
-            _audit(s, principal.name, "proposal.deploy_refused", p, ack=ack, reason=ack.get("reason"))
-            refused = EdgeRefused(f"deploy proposal {proposal_id}: facility {facility_id!r}'s edge refused recipe "
-                                  f"{body['id']}: {ack.get('reason')}", ack)
-        else:
-            refused = None
-            # the edge runs this recipe now (its ack says so): record it even if another assignment
-            # landed while we waited, and say so in the audit entry
-            cur = current_recipe(s, facility_id)
-            meanwhile = None if cur is None or cur.id == p.base_version_id else f"{cur.recipe_id}@{cur.version}"
-            sv = store_version(s, body, actor=principal.name, reason=f"proposal {p.id}", proposal_id=p.id)
-            record_assignment(s, facility_id, sv.version, actor=principal.name, reason=f"deployed proposal {p.id}",
-                              kind="")
-            p.state, p.ack, p.error, p.deployed_version_id, p.updated_at = "deployed", ack, None, sv.version.id, _now()
-            _audit(s, principal.name, "proposal.deployed", p, ack=ack, recipe_version_id=sv.version.id,
-                   recipe=f"{sv.version.recipe_id}@{sv.version.version}", approved_by=p.decided_by,
-                   replaced_meanwhile=meanwhile)
-    if refused is not None:
-        raise refused
-    return p
 
+    def refused(s: Session, p: Proposal, ack: dict) -> None:
+        p.ack, p.error, p.updated_at = ack, f"edge refused: {ack.get('reason')}", _now()
+        _audit(s, principal.name, "proposal.deploy_refused", p, ack=ack, reason=ack.get("reason"))
 
-def _check_base(session: Session, p: Proposal, step: str) -> None:
-    cur = current_recipe(session, p.facility_id)
-    if cur is None or cur.id != p.base_version_id:
-        base = session.get(RecipeVersion, p.base_version_id)
-        now = "none" if cur is None else f"{cur.recipe_id}@{cur.version}"
-        raise _refuse("base still current", f"{step} proposal {p.id}",
-                      f"the proposal changes {base.recipe_id}@{base.version}, the facility now runs {now}")
+    def accepted(s: Session, p: Proposal, ack: dict) -> None:
+        # the edge runs this recipe now (its ack says so): record it even if another assignment
+        # landed while we waited, and say so in the audit entry
+        cur = current_recipe(s, facility_id)
+        meanwhile = None if cur is None or cur.id == p.base_version_id else f"{cur.recipe_id}@{cur.version}"
+        sv = store_version(s, body, actor=principal.name, reason=f"proposal {p.id}", proposal_id=p.id)
+        record_assignment(s, facility_id, sv.version, actor=principal.name, reason=f"deployed proposal {p.id}",
+                          kind="")
+        p.state, p.ack, p.error, p.deployed_version_id, p.updated_at = "deployed", ack, None, sv.version.id, _now()
+        _audit(s, principal.name, "proposal.deployed", p, ack=ack, recipe_version_id=sv.version.id,
+               recipe=f"{sv.version.recipe_id}@{sv.version.version}", approved_by=p.decided_by,
+               replaced_meanwhile=meanwhile)
+
+    return _send_and_record(engine, proposal_id, step="deploy", state="approved", facility_id=facility_id, body=body,
+                            zenoh_session=zenoh_session, timeout_s=timeout_s, ack_on=f" on {ack_key(facility_id)}",
+                            refused=refused, accepted=accepted)
 
 
 def rollback(engine: Engine, principal: Principal, proposal_id: int, reason: str, *, zenoh_session: Any = None,
@@ -452,8 +478,7 @@ def rollback(engine: Engine, principal: Principal, proposal_id: int, reason: str
         p = get_proposal(s, proposal_id)
         action = f"roll back proposal {p.id}"
         principal.require("approver", p.facility_id, action=action)
-        if not isinstance(reason, str) or not reason.strip():
-            raise _refuse("reason required", action, "expected a non-empty reason for the rollback, found an empty one")
+        _require_reason(action, reason, "rollback")
         _state(p, ("deployed",), "rollback")
         cur = current_recipe(s, p.facility_id)
         if cur is None or cur.id != p.deployed_version_id:
@@ -461,29 +486,22 @@ def rollback(engine: Engine, principal: Principal, proposal_id: int, reason: str
                                     f"(it runs {None if cur is None else f'{cur.recipe_id}@{cur.version}'})")
         base = version_by_id(s, p.base_version_id)
         facility_id, body, base_id = p.facility_id, dict(base.body), base.id
-    ack = _send(zenoh_session, facility_id, body, timeout_s)
-    if ack is None:
-        raise NoAck(f"rollback proposal {proposal_id}: no acknowledgement from facility {facility_id!r}'s edge within "
-                    f"{timeout_s} s; nothing was changed")
-    with Session(engine, expire_on_commit=False) as s, s.begin():
-        p = get_proposal(s, proposal_id, lock=True)
-        _state(p, ("deployed",), "rollback")
-        if not ack["accepted"]:
-            p.error, p.updated_at = f"edge refused the rollback: {ack.get('reason')}", _now()
-            _audit(s, principal.name, "proposal.rollback_refused", p, ack=ack, reason=reason.strip())
-            refused = EdgeRefused(f"rollback proposal {proposal_id}: facility {facility_id!r}'s edge refused recipe "
-                                  f"{body['id']}: {ack.get('reason')}", ack)
-        else:
-            refused = None
-            base = version_by_id(s, base_id)
-            record_assignment(s, facility_id, base, actor=principal.name, reason=f"rolled back proposal {p.id}: "
-                              f"{reason.strip()}", kind="")
-            p.state, p.error, p.updated_at = "rolled_back", None, _now()
-            _audit(s, principal.name, "proposal.rolled_back", p, ack=ack, reason=reason.strip(),
-                   recipe=f"{base.recipe_id}@{base.version}", recipe_version_id=base.id)
-    if refused is not None:
-        raise refused
-    return p
+
+    def refused(s: Session, p: Proposal, ack: dict) -> None:
+        p.error, p.updated_at = f"edge refused the rollback: {ack.get('reason')}", _now()
+        _audit(s, principal.name, "proposal.rollback_refused", p, ack=ack, reason=reason.strip())
+
+    def accepted(s: Session, p: Proposal, ack: dict) -> None:
+        base = version_by_id(s, base_id)
+        record_assignment(s, facility_id, base, actor=principal.name, reason=f"rolled back proposal {p.id}: "
+                          f"{reason.strip()}", kind="")
+        p.state, p.error, p.updated_at = "rolled_back", None, _now()
+        _audit(s, principal.name, "proposal.rolled_back", p, ack=ack, reason=reason.strip(),
+               recipe=f"{base.recipe_id}@{base.version}", recipe_version_id=base.id)
+
+    return _send_and_record(engine, proposal_id, step="rollback", state="deployed", facility_id=facility_id,
+                            body=body, zenoh_session=zenoh_session, timeout_s=timeout_s, ack_on="",
+                            refused=refused, accepted=accepted)
 
 
 # ------------------------------------------------------------------------------- drift
