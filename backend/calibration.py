@@ -2,9 +2,10 @@
 
 :func:`calibrate_facility` reads a facility's 1-minute rollups (``rollup_1m`` through
 :func:`backend.anomaly.data.facility_minutes`) over the training window and the
-``heldout_days`` after it, the facility spec it was registered from (the ``facility.toml``
-attachment of its archived telemetry, :func:`backend.sites.facility_spec`) and the outdoor
-weather, and runs :func:`twin.calibration.calibrate`; the result is stored as a
+``heldout_days`` after it, the facility spec it was registered from
+(:func:`backend.whatif.registered_spec`: the shipped spec file with the catalogue's hash, else the
+``facility.toml`` attachment of its archived telemetry) and the outdoor weather, and runs
+:func:`twin.calibration.calibrate`; the result is stored as a
 :class:`backend.db.models_twin.Calibration` row with version = the facility's previous + 1
 (under a transaction-scoped advisory lock, as the model registry does), the code version and
 the git commit.
@@ -106,7 +107,7 @@ def calibrate_facility(engine: Engine, facility_id: str, *, train_from_ns: int, 
         No spec, no weather, no data in the window, too few samples, a bad parameter list.
     """
     from .archive.store import open_store
-    from .sites import facility_spec
+    from .whatif import BadWhatIf, registered_spec
 
     a = _int("train_from_ns", train_from_ns)
     b = _int("train_to_ns", train_to_ns)
@@ -124,13 +125,14 @@ def calibrate_facility(engine: Engine, facility_id: str, *, train_from_ns: int, 
     say = progress or (lambda m: None)
     store = open_store() if store is None else store
     with engine.connect() as conn:
-        fac = Session(bind=conn, autoflush=False).get(Facility, facility_id)
-        if fac is None:
+        session = Session(bind=conn, autoflush=False)
+        if session.get(Facility, facility_id) is None:
             known = conn.execute(sa.select(Facility.id).order_by(Facility.id)).scalars().all()
             raise UnknownFacility(f"facility_id: expected a registered facility (one of {known}), found {facility_id!r}")
-        spec, why = facility_spec(conn, store, fac)
-        if spec is None:
-            raise BadCalibrationRequest(f"facility {facility_id!r}: its spec is unknown ({why})")
+        try:
+            spec = registered_spec(session, facility_id, store=store)
+        except BadWhatIf as exc:  # no spec with the catalogue's hash: the message says where it looked
+            raise BadCalibrationRequest(str(exc)) from None
         say(f"reading 1-minute rollups of {facility_id} ({(end - a) / DAY_NS:.3g} days)")
         zms = facility_minutes(conn, facility_id, a, end)
         row = _generator_file(conn, store, facility_id, a, end)

@@ -24,7 +24,7 @@ import time
 from collections.abc import Mapping
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import sqlalchemy as sa
 from pydantic import ValidationError
@@ -39,6 +39,9 @@ from twin.spec.load import DATA_DIR, load_facility
 from .db.models import Facility
 from .db.models_twin import Calibration, WhatIfRun
 from .errors import BackendError, NotFound
+
+if TYPE_CHECKING:
+    from .archive.store import ObjectStore
 
 __all__ = ["BadWhatIf", "MAX_DAYS", "create_whatif", "execute_whatif", "get_whatif", "launch_whatif",
            "registered_spec", "run_row"]
@@ -62,8 +65,10 @@ def _sha(obj: Any) -> str:
 _SPECS: dict[str, FacilitySpec] = {}
 
 
-def registered_spec(session: Session, facility_id: str, *, spec_dirs: list[Path] | None = None) -> FacilitySpec:
-    """The spec ``facility_id`` was registered from (see the module docstring).
+def registered_spec(session: Session, facility_id: str, *, spec_dirs: list[Path] | None = None,
+                    store: ObjectStore | None = None) -> FacilitySpec:
+    """The spec ``facility_id`` was registered from (see the module docstring); ``store``: the
+    archive to read a spec attachment from (default: the settings' archive).
 
     Raises :class:`NotFound` for an unknown facility, :class:`BadWhatIf` when no spec with the
     catalogue's hash can be found."""
@@ -86,10 +91,11 @@ def registered_spec(session: Session, facility_id: str, *, spec_dirs: list[Path]
         from .config import get_settings
         from .sites import facility_spec
 
-        try:
-            store = open_store(get_settings())
-        except ArchiveError:
-            store = None
+        if store is None:
+            try:
+                store = open_store(get_settings())
+            except ArchiveError:
+                store = None
         spec, reason = facility_spec(session.connection(), store, fac)
     except Exception as exc:  # noqa: BLE001 - the archive is a fallback; its failure is the reason
         spec, reason = None, f"{type(exc).__name__}: {exc}"
