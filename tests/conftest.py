@@ -15,6 +15,7 @@ import tempfile
 import time
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
 import pytest
@@ -185,3 +186,54 @@ def register_facility() -> Callable[..., None]:
     with zones of points ``p_0 .. p_<n-1>`` (quantity ``x``, unit ``1``, indices 0..n-1), committed:
     the catalogue a live ingest checks messages against."""
     return _register_facility
+
+
+# ------------------------------------------------------------------ the demo fleet with telemetry
+
+DEMO_FLEET = Path(__file__).resolve().parents[1] / "datasets" / "fleets" / "demo-fleet.toml"
+FLEET_TABLES = ("facilities", "zones", "points", "archive_objects", "archive_channels", "zone_coverage",
+                "ingest_events", "live_samples", "rollup_1m", "rollup_15m", "rollup_1h", "alarm_rules", "alarms")
+
+
+def _truncate(engine: Engine, tables: tuple[str, ...]) -> None:
+    with engine.begin() as conn:
+        conn.execute(sa.text(f"TRUNCATE {', '.join(tables)} RESTART IDENTITY CASCADE"))
+
+
+@contextmanager
+def _ingested_demo_fleet(engine: Engine, tmp: Path, write: Callable[..., None], *,
+                         also_truncate: tuple[str, ...] = ()) -> Iterator[dict]:
+    from backend import alarms as al
+    from backend.archive.store import LocalStore
+    from backend.catalog import register_fleet
+    from backend.ingest.pipeline import ingest_file
+    from twin.spec.fleet import load_fleet
+
+    tables = FLEET_TABLES + also_truncate
+    _truncate(engine, tables)  # peer groups and rankings assume the four demo facilities only
+    store = LocalStore(tmp / "archive")
+    fleet = load_fleet(DEMO_FLEET)
+    with Session(engine) as s:
+        register_fleet(s, DEMO_FLEET)
+        s.commit()
+    with engine.begin() as c:
+        al.create_rule(c, al.RuleSpec(name="nv-hot", quantity="air_t", unit="degC", high=30.0, delay_s=600,
+                                      facility_id="demo-nv-flower", point_name="air_t_1"))
+    for k, e in enumerate(fleet.entries):
+        p = tmp / f"{e.id}.mcap"
+        write(e, p, k)
+        ingest_file(p, engine=engine, store=store)
+    yield {"store": store, "fleet": fleet, "tmp": tmp}
+    _truncate(engine, tables)
+
+
+@pytest.fixture(scope="session")
+def ingested_demo_fleet() -> Callable[..., AbstractContextManager[dict]]:
+    """``with ingested_demo_fleet(engine, tmp, write, also_truncate=()) as world``: the demo fleet
+    (``datasets/fleets/demo-fleet.toml``) registered, an alarm rule ``nv-hot`` (air_t_1 of
+    demo-nv-flower above 30 °C for 600 s), and for each fleet entry ``k`` the telemetry file
+    ``write(entry, tmp / "<id>.mcap", k)`` writes ingested into a local archive under ``tmp``;
+    ``world = {"store", "fleet", "tmp"}``. The fleet tables (and ``also_truncate``) are emptied
+    before and after, so the block sees these four facilities only. A factory, so that a module-
+    or package-scoped fixture can hold the world for as long as it needs."""
+    return _ingested_demo_fleet

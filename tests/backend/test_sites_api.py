@@ -23,24 +23,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import sqlalchemy as sa
 from fastapi.testclient import TestClient
-from sqlalchemy.orm import Session
 from typer.testing import CliRunner
 
-from backend import alarms as al
 from backend.api.app import create_app
-from backend.archive.store import LocalStore
-from backend.catalog import register_fleet
-from backend.ingest.pipeline import ingest_file
 from fleet import benchmark as fb
 from twin.control.relay import tune_loops
 from twin.psychro import rh_for_vpd
 from twin.sensors.measurement import point_infos
-from twin.spec.fleet import load_fleet
 from twin.telemetry.writer import TelemetryWriter
 
-FLEET = Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml"
 T0 = int(datetime(2025, 6, 1, tzinfo=timezone.utc).timestamp())  # [s]
 N = 2 * 1440  # minutes written per zone
 DAY1 = {"start": "2025-06-01T00:00:00Z", "end": "2025-06-02T00:00:00Z"}
@@ -82,31 +74,10 @@ def _write(entry, path: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def world(engine, tmp_path_factory):
+def world(engine, tmp_path_factory, ingested_demo_fleet):
     """The demo fleet registered, one file per facility ingested; tables emptied afterwards."""
-    _truncate(engine)  # the peer groups and rankings below assume these four facilities only
-    tmp = tmp_path_factory.mktemp("sites")
-    store = LocalStore(tmp / "archive")
-    fleet = load_fleet(FLEET)
-    with Session(engine) as s:
-        register_fleet(s, FLEET)
-        s.commit()
-    with engine.begin() as c:
-        al.create_rule(c, al.RuleSpec(name="nv-hot", quantity="air_t", unit="degC", high=30.0, delay_s=600,
-                                      facility_id="demo-nv-flower", point_name="air_t_1"))
-    for e in fleet.entries:
-        p = tmp / f"{e.id}.mcap"
-        _write(e, p)
-        ingest_file(p, engine=engine, store=store)
-    yield {"store": store, "fleet": fleet, "tmp": tmp}
-    _truncate(engine)
-
-
-def _truncate(engine) -> None:
-    with engine.begin() as conn:
-        conn.execute(sa.text("TRUNCATE facilities, zones, points, archive_objects, archive_channels, zone_coverage, "
-                             "ingest_events, live_samples, rollup_1m, rollup_15m, rollup_1h, alarm_rules, alarms "
-                             "RESTART IDENTITY CASCADE"))
+    with ingested_demo_fleet(engine, tmp_path_factory.mktemp("sites"), lambda e, p, _k: _write(e, p)) as w:
+        yield w
 
 
 @pytest.fixture(scope="module")

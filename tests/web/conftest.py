@@ -25,25 +25,15 @@ from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
-import sqlalchemy as sa
-from sqlalchemy.orm import Session
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
-FLEET = Path(__file__).resolve().parents[2] / "datasets" / "fleets" / "demo-fleet.toml"
 T0 = int(datetime(2025, 6, 1, tzinfo=timezone.utc).timestamp())  # [s]
 MINUTES = 1440  # one day of 1-minute samples per zone
 HOT = slice(600, 630)  # minutes of demo-nv-flower/flower-a-01 at 31 °C (one rule alarm)
 OTHER = {"co2": 800.0, "ppfd": 300.0, "vwc": 50.0, "sub_ec": 2.0, "sub_t": 22.0, "sol_ec": 2.0, "sol_ph": 5.8,
          "dp": 2.0, "leaf_t": 23.0, "power": 1000.0, "flow": 2.0}
-TABLES = ("facilities, zones, points, archive_objects, archive_channels, zone_coverage, ingest_events, live_samples, "
-          "rollup_1m, rollup_15m, rollup_1h, alarm_rules, alarms, model_registry")
-
-
-def _truncate(engine) -> None:
-    with engine.begin() as conn:
-        conn.execute(sa.text(f"TRUNCATE {TABLES} RESTART IDENTITY CASCADE"))
 
 
 def _write(entry, path: Path, k: int) -> None:
@@ -77,30 +67,10 @@ def _write(entry, path: Path, k: int) -> None:
 
 
 @pytest.fixture(scope="package")
-def web_world(engine, tmp_path_factory):
+def web_world(engine, tmp_path_factory, ingested_demo_fleet):
     """The demo fleet with one day of telemetry; ``{"store", "fleet", "start", "end"}``."""
-    from backend import alarms as al
-    from backend.archive.store import LocalStore
-    from backend.catalog import register_fleet
-    from backend.ingest.pipeline import ingest_file
-    from twin.spec.fleet import load_fleet
-
-    _truncate(engine)
-    tmp = tmp_path_factory.mktemp("web")
-    store = LocalStore(tmp / "archive")
-    fleet = load_fleet(FLEET)
-    with Session(engine) as s:
-        register_fleet(s, FLEET)
-        s.commit()
-    with engine.begin() as c:
-        al.create_rule(c, al.RuleSpec(name="nv-hot", quantity="air_t", unit="degC", high=30.0, delay_s=600,
-                                      facility_id="demo-nv-flower", point_name="air_t_1"))
-    for k, e in enumerate(fleet.entries):
-        p = tmp / f"{e.id}.mcap"
-        _write(e, p, k)
-        ingest_file(p, engine=engine, store=store)
-    yield {"store": store, "fleet": fleet, "start": "2025-06-01T00:00:00Z", "end": "2025-06-02T00:00:00Z"}
-    _truncate(engine)
+    with ingested_demo_fleet(engine, tmp_path_factory.mktemp("web"), _write, also_truncate=("model_registry",)) as w:
+        yield {"store": w["store"], "fleet": w["fleet"], "start": "2025-06-01T00:00:00Z", "end": "2025-06-02T00:00:00Z"}
 
 
 def serve(app, *, start_timeout_s: float = 20.0):
