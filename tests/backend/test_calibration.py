@@ -112,6 +112,23 @@ def test_request_errors(stored):
         assert list_calibrations(s, FID) == []  # nothing stored by a refused request
 
 
+def test_a_facility_whose_spec_is_neither_shipped_nor_archived_is_refused_by_name(stored):
+    """The spec lookup is backend.whatif.registered_spec's: a facility registered from a spec that
+    no shipped file has (its hash differs) and no archived telemetry carries cannot be calibrated."""
+    from backend.catalog import register_spec_toml
+
+    engine, store, t0, _ = stored
+    raw = (ROOT / "datasets" / "facilities" / "nevada-desert-40k.toml").read_text(encoding="utf-8")
+    spec = raw.replace('id = "nevada-desert-40k"', 'id = "calib-unarchived"', 1)
+    assert spec != raw
+    with Session(engine) as s, s.begin():
+        register_spec_toml(s, spec.encode(), source="test")
+    with pytest.raises(BadCalibrationRequest, match=r"facility 'calib-unarchived': the spec it was registered from "
+                       r"\(sha256 [0-9a-f]{64}\) is neither a shipped spec file nor attached to its archived telemetry"):
+        calibrate_facility(engine, "calib-unarchived", train_from_ns=t0, train_to_ns=t0 + 600 * MIN, heldout_days=0,
+                           store=store)
+
+
 @pytest.mark.slow
 def test_cli_list_show_and_errors(stored, monkeypatch):
     from backend.cli_calibrate import app
