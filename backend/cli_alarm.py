@@ -17,7 +17,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from .cli_common import migrated_engine
+from .cli_common import iso_time, migrated_engine
 
 app = typer.Typer(help="Alarms: threshold rules, anomaly detection, the alarms they found, acknowledgement.",
                   no_args_is_help=True)
@@ -27,13 +27,7 @@ console = Console(soft_wrap=True)
 def _ns(text: str | None, name: str) -> int | None:
     if text is None:
         return None
-    try:
-        dt = datetime.fromisoformat(text)
-    except ValueError as exc:
-        raise typer.BadParameter(f"expected an ISO 8601 time such as 2026-05-28T20:00:00Z, found {text!r}",
-                                 param_hint=name) from exc
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=timezone.utc)
+    dt = iso_time(text, name, example="2026-05-28T20:00:00Z")
     delta = dt - datetime(1970, 1, 1, tzinfo=timezone.utc)
     return (delta.days * 86_400 + delta.seconds) * 10**9 + delta.microseconds * 1000
 

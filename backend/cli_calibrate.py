@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from .cli_common import err_console, migrated_engine, migrated_session
+from .cli_common import err_console, iso_time, migrated_engine, migrated_session
 
 app = typer.Typer(help="Calibrated twins: fit a facility twin's physical parameters to its telemetry.",
                   no_args_is_help=True)
@@ -24,13 +24,7 @@ NS = 1_000_000_000
 
 
 def _time_ns(text: str, name: str) -> int:
-    try:
-        dt = datetime.fromisoformat(text)
-    except ValueError as exc:
-        raise typer.BadParameter(f"expected an ISO 8601 time such as 2025-06-02T00:00:00Z, found {text!r}",
-                                 param_hint=name) from exc
-    dt = dt if dt.tzinfo is not None else dt.replace(tzinfo=timezone.utc)
-    return int(round(dt.timestamp())) * NS
+    return int(round(iso_time(text, name).timestamp())) * NS
 
 
 def _default_window(engine, facility: str, heldout_days: float) -> tuple[int, int]:

@@ -7,6 +7,8 @@ it, and the one way a backend error reaches the user (one red line on stderr, ex
   :func:`fail`'s red line and exit status 2.
 - :func:`migrated_engine` / :func:`migrated_session`: both together, as context managers.
 - :func:`fail`: print ``error: MESSAGE`` (markup in the message is text) and exit.
+- :func:`iso_time`: an ISO 8601 option value as an aware time (naive = UTC), or the option's
+  usage error.
 
 The database modules are imported inside the functions, so that ``canopy --help`` and the
 commands that never touch the database do not pay for SQLAlchemy.
@@ -15,6 +17,7 @@ commands that never touch the database do not pay for SQLAlchemy.
 from __future__ import annotations
 
 from contextlib import contextmanager
+from datetime import datetime, timezone
 from typing import TYPE_CHECKING, Iterator, NoReturn
 
 import typer
@@ -25,7 +28,8 @@ if TYPE_CHECKING:
     from sqlalchemy.engine import Engine
     from sqlalchemy.orm import Session
 
-__all__ = ["err_console", "fail", "checked_engine", "backend_errors", "migrated_engine", "migrated_session"]
+__all__ = ["err_console", "fail", "checked_engine", "backend_errors", "migrated_engine", "migrated_session",
+           "iso_time"]
 
 err_console = Console(stderr=True, soft_wrap=True)
 """stderr; ``soft_wrap``: an error stays one line whatever the terminal's width."""
@@ -78,3 +82,14 @@ def migrated_session(*, commit: bool = False) -> Iterator[Session]:
         yield session
         if commit:
             session.commit()
+
+
+def iso_time(text: str, param: str, *, example: str = "2025-06-02T00:00:00Z") -> datetime:
+    """``text`` (ISO 8601; without an offset it is UTC) as an aware time; a :class:`typer.BadParameter`
+    on ``param`` (e.g. ``--from``) that shows ``example`` when it is not one."""
+    try:
+        dt = datetime.fromisoformat(text)
+    except ValueError as exc:
+        raise typer.BadParameter(f"expected an ISO 8601 time such as {example}, found {text!r}",
+                                 param_hint=param) from exc
+    return dt if dt.tzinfo is not None else dt.replace(tzinfo=timezone.utc)

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import json
 from contextlib import contextmanager
-from datetime import datetime, timezone
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from .cli_common import migrated_engine
+from .cli_common import iso_time, migrated_engine
 
 app = typer.Typer(help="Site benchmarking: KPIs per site and the ranking against peer groups.", no_args_is_help=True)
 console = Console(soft_wrap=True)
@@ -33,15 +32,6 @@ def _context():
             yield conn, store
 
 
-def _time(text: str, name: str) -> datetime:
-    try:
-        dt = datetime.fromisoformat(text)
-    except ValueError as exc:
-        raise typer.BadParameter(f"expected an ISO 8601 time such as 2025-06-02T00:00:00Z, found {text!r}",
-                                 param_hint=name) from exc
-    return dt if dt.tzinfo is not None else dt.replace(tzinfo=timezone.utc)
-
-
 def _n(v, fmt: str = ".3g") -> str:
     return "" if v is None else format(v, fmt)
 
@@ -56,7 +46,7 @@ def kpis_cmd(
     """KPIs per site for a window (HVAC energy per m² and per degree day, cost, water, VPD, alarms...)."""
     from . import sites
 
-    s, e = _time(start, "--from"), _time(end, "--to")
+    s, e = iso_time(start, "--from"), iso_time(end, "--to")
     with _context() as (conn, store):
         doc = sites.clean(sites.kpis(conn, store, start=s, end=e, facility=facility))
     if as_json:
@@ -83,7 +73,7 @@ def rank_cmd(
     """Rank the sites against their peer groups and say why a site is behind."""
     from . import sites
 
-    s, e = _time(start, "--from"), _time(end, "--to")
+    s, e = iso_time(start, "--from"), iso_time(end, "--to")
     with _context() as (conn, store):
         doc = sites.clean(sites.ranking(conn, store, start=s, end=e))
     if as_json:
