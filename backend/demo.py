@@ -21,25 +21,33 @@ def _step(console: Console, title: str) -> None:
     console.rule(f"[bold]{title}")
 
 
+def _start_api(app, port: int) -> tuple:
+    """Run ``app`` with uvicorn on ``127.0.0.1:port`` in a daemon thread; ``(server, thread, base
+    URL)`` once it serves (RuntimeError, the server stopped, if it does not within 20 s)."""
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            server.should_exit = True
+            thread.join(timeout=10)
+            raise RuntimeError("the API server did not start within 20 s")
+        time.sleep(0.05)
+    return server, thread, f"http://127.0.0.1:{port}"
+
+
 def _serve_once(app, console: Console, summary: dict | None = None) -> dict:
     """Run the API on a loopback port in a thread, query /healthz, stop it."""
     import socket
 
-    import uvicorn
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
+    server, thread, base = _start_api(app, port)
     try:
-        deadline = time.monotonic() + 20
-        while not server.started:
-            if time.monotonic() > deadline or not thread.is_alive():
-                raise RuntimeError("the API server did not start within 20 s")
-            time.sleep(0.05)
-        base = f"http://127.0.0.1:{port}"
         health = httpx.get(f"{base}/healthz", timeout=10).json()
         for upload in (summary or {}).get("upload", []):
             for attempt in ("upload", "upload again"):
@@ -336,8 +344,6 @@ def _serve(engine, store, settings: Settings, console: Console, *, summary: dict
     import subprocess
     import sys
 
-    import uvicorn
-
     from twin.spec.fleet import load_fleet
 
     from .api.app import create_app
@@ -353,15 +359,7 @@ def _serve(engine, store, settings: Settings, console: Console, *, summary: dict
     port, view_port = _free(port), _free(view_port)
     app = create_app(engine)
     app.state.archive = store
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("the API server did not start within 20 s")
-        time.sleep(0.05)
-    base = f"http://127.0.0.1:{port}"
+    server, thread, base = _start_api(app, port)
     view = None
     try:
         fleet = load_fleet(DEMO_FLEET)
