@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import json
 from contextlib import contextmanager
-from datetime import datetime, timezone
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .cli_common import iso_time, migrated_engine
+
 app = typer.Typer(help="Site benchmarking: KPIs per site and the ranking against peer groups.", no_args_is_help=True)
 console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
 
 
 @contextmanager
@@ -25,28 +25,11 @@ def _context():
     """The migrated engine's connection and the archive; backend errors become one red line, exit 2."""
     from .archive.store import open_store
     from .config import get_settings
-    from .db import migrate
-    from .db.engine import get_engine
-    from .errors import BackendError
 
-    try:
-        engine = get_engine()
-        migrate.check_migrated(engine)
+    with migrated_engine() as engine:
         store = open_store(get_settings())
         with engine.connect() as conn:
             yield conn, store
-    except BackendError as exc:
-        err_console.print(f"[red]error:[/red] {escape(str(exc))}")
-        raise typer.Exit(2) from exc
-
-
-def _time(text: str, name: str) -> datetime:
-    try:
-        dt = datetime.fromisoformat(text)
-    except ValueError as exc:
-        raise typer.BadParameter(f"expected an ISO 8601 time such as 2025-06-02T00:00:00Z, found {text!r}",
-                                 param_hint=name) from exc
-    return dt if dt.tzinfo is not None else dt.replace(tzinfo=timezone.utc)
 
 
 def _n(v, fmt: str = ".3g") -> str:
@@ -63,7 +46,7 @@ def kpis_cmd(
     """KPIs per site for a window (HVAC energy per m² and per degree day, cost, water, VPD, alarms...)."""
     from . import sites
 
-    s, e = _time(start, "--from"), _time(end, "--to")
+    s, e = iso_time(start, "--from"), iso_time(end, "--to")
     with _context() as (conn, store):
         doc = sites.clean(sites.kpis(conn, store, start=s, end=e, facility=facility))
     if as_json:
@@ -90,7 +73,7 @@ def rank_cmd(
     """Rank the sites against their peer groups and say why a site is behind."""
     from . import sites
 
-    s, e = _time(start, "--from"), _time(end, "--to")
+    s, e = iso_time(start, "--from"), iso_time(end, "--to")
     with _context() as (conn, store):
         doc = sites.clean(sites.ranking(conn, store, start=s, end=e))
     if as_json:
