@@ -18,7 +18,7 @@ from twin.errors import TwinError
 
 app = typer.Typer(help="The simulated fleet: fleet files and their telemetry.", no_args_is_help=True)
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)  # an error line stays one line (tests and scripts read it)
 
 
 def _fail(exc: Exception) -> None:
