@@ -137,29 +137,60 @@ def new_database(pg_admin_url: str) -> Iterator:
         _drop_database(pg_admin_url, name)
 
 
-@pytest.fixture(scope="session")
-def db_url(new_database) -> str:
-    """A migrated database shared by the session (tests isolate themselves through the fixtures below)."""
-    return own_database(new_database)
-
-
-@pytest.fixture(scope="session")
-def engine(db_url: str) -> Iterator[Engine]:
-    eng = make_engine(db_url)
-    yield eng
-    eng.dispose()
-
-
 def own_database(new_database) -> str:
-    """A new migrated database: for a test module whose assertions see the whole database (an
-    exact partition list, sums over every point), so what other files on the same worker stored
-    before it cannot change its answer. Use it (the ``migrated_database`` fixture) by overriding
-    ``db_url`` and ``engine`` with module-scoped fixtures (tests/backend/test_ingest.py)."""
+    """A new database migrated to head (Alembic, the users' path)."""
     url = new_database()
     eng = make_engine(url)
     migrate.upgrade(eng)
     eng.dispose()
     return url
+
+
+@pytest.fixture(scope="session")
+def template_database(new_database) -> str:
+    """Name of a database migrated once per session that :func:`clone_database` copies."""
+    return make_url(own_database(new_database)).database
+
+
+@pytest.fixture(scope="session")
+def clone_database(pg_admin_url: str, template_database: str) -> Callable[[], AbstractContextManager[str]]:
+    """``with clone_database() as url``: a database of its own, migrated (a copy of
+    :func:`template_database`, a fraction of a second where migrating takes one), dropped after
+    the block on a server given by ``DATABASE_URL`` (the embedded server's folder is deleted at
+    the end of the session anyway, and a drop costs a checkpoint)."""
+
+    @contextmanager
+    def clone() -> Iterator[str]:
+        name = f"canopy_test_{uuid.uuid4().hex[:12]}"
+        admin = sa.create_engine(pg_admin_url, isolation_level="AUTOCOMMIT")
+        try:
+            with admin.connect() as conn:
+                conn.execute(sa.text(f'CREATE DATABASE "{name}" TEMPLATE "{template_database}"'))
+        finally:
+            admin.dispose()
+        try:
+            yield make_url(pg_admin_url).set(database=name).render_as_string(hide_password=False)
+        finally:
+            if os.environ.get("DATABASE_URL"):
+                _drop_database(pg_admin_url, name)
+
+    return clone
+
+
+@pytest.fixture(scope="module")
+def db_url(clone_database) -> Iterator[str]:
+    """A migrated database for each test module: what another file stored (on the same
+    pytest-xdist worker, in whatever order the files come) can never change a module's answers;
+    tests inside a module isolate themselves through the fixtures below."""
+    with clone_database() as url:
+        yield url
+
+
+@pytest.fixture(scope="module")
+def engine(db_url: str) -> Iterator[Engine]:
+    eng = make_engine(db_url)
+    yield eng
+    eng.dispose()
 
 
 @pytest.fixture(scope="session")

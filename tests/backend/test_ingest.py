@@ -37,21 +37,6 @@ ZONES = {"bay-1": (500.0, 2500.0), "bay-2": (250.0, 1000.0)}
 FAC = "gh-1"
 
 
-@pytest.fixture(scope="module")
-def db_url(migrated_database) -> str:
-    """A database of this module's own: its assertions see the whole database."""
-    return migrated_database()
-
-
-@pytest.fixture(scope="module")
-def engine(db_url):
-    from backend.db.engine import make_engine
-
-    eng = make_engine(db_url)
-    yield eng
-    eng.dispose()
-
-
 @pytest.fixture
 def store(tmp_path) -> LocalStore:
     return LocalStore(tmp_path / "archive")

@@ -23,21 +23,6 @@ FAC = "cli-fac"
 pytestmark = pytest.mark.network
 
 
-@pytest.fixture(scope="module")
-def db_url(migrated_database) -> str:
-    """A database of this module's own: its assertions see the whole database."""
-    return migrated_database()
-
-
-@pytest.fixture(scope="module")
-def engine(db_url):
-    from backend.db.engine import make_engine
-
-    eng = make_engine(db_url)
-    yield eng
-    eng.dispose()
-
-
 def test_cli_run_ingests_for_its_duration_and_archives_the_segment(committed_engine, db_url, tmp_path: Path,
                                                                    free_port, register_facility) -> None:
     import zenoh

@@ -26,6 +26,8 @@ from urllib.parse import urlsplit
 import numpy as np
 import pytest
 
+from backend.db.engine import make_engine
+
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
@@ -64,6 +66,20 @@ def _write(entry, path: Path, k: int) -> None:
                               else co2 if p.quantity == "co2" else OTHER[p.quantity])
             t_ns = (T0 + 60 * minute.astype(np.int64)) * 10**9
             w.write_block(z.id, t_ns, vals.astype(np.float32))
+
+
+@pytest.fixture(scope="package")
+def db_url(clone_database):
+    """One database for the pages' package (``web_world`` is package-scoped)."""
+    with clone_database() as url:
+        yield url
+
+
+@pytest.fixture(scope="package")
+def engine(db_url):
+    eng = make_engine(db_url)
+    yield eng
+    eng.dispose()
 
 
 @pytest.fixture(scope="package")
