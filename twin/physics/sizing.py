@@ -37,7 +37,8 @@ Sensible gains to the zone air, the kernel's balance (``twin/physics/kernel.py``
   :math:`\rho c_p\,V\,(ACH + c_w u)/3600\,(T_o - T_i)` [1]_ ch. 16; ground
   :math:`UA_g (T_i - T_g)` only as a heating load (no credit in cooling);
 * HVAC indoor fans at full duty and circulation fans; dehumidifier electric power plus the
-  latent heat of the water it condenses; solar :math:`G\,\tau\,A_{floor}` in glazed zones;
+  latent heat of the water it condenses; in heating, the evaporation heat of adiabatic
+  humidifiers (ultrasonic, fog) at the humidification duty; solar :math:`G\,\tau\,A_{floor}` in glazed zones;
 * partitions between conditioned zones are neglected (neighbours at similar temperature).
 
 Latent gain: transpiration :math:`E` of the twin's Penman--Monteith / Stanghellini canopy
@@ -67,7 +68,8 @@ outdoor cut-out), dehumidifiers derated from their AHAM rating point by the vapo
 driving force of the kernel, humidifiers at their rating. Greenhouse zones without mechanical
 cooling are checked for ventilation instead: the roof-vent (plus exhaust fan) flow needed to
 hold the air ``4 K`` above the design outdoor temperature under the design solar gain
-(ASABE EP406 [3]_), vents fully open at the mean coincident wind and a 4 K stack.
+(ASABE EP406 [3]_), vents fully open at the mean coincident wind and a 4 K stack; a greenhouse
+dehumidifies by venting, so it gets no dehumidification check.
 
 Design margins (:data:`DEFAULT_MARGINS`): 15 % on cooling and heating, 20 % on dehumidification
 and humidification, the range the ASHRAE handbooks describe as common practice for safety
@@ -392,7 +394,9 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
     dh_w = sum(e.count * e.power_w for e in dehus)
     if dh_kg_rated <= 0:  # class values of the 500-pint template for a zone without one
         dh_kg_rated, dh_w = 239.0 / 86400.0, 2770.0
-        res.notes.append("no dehumidifier installed: dehumidifier heat from the dehu-500pt class")
+        if zone.kind != "greenhouse":
+            res.notes.append("no dehumidifier installed: dehumidifier heat from the dehu-500pt "
+                             "class")
     hum_kg = sum(e.count * e.capacity_kg_h for e in hums) / 3600.0
     hum_adiabatic = any(e.adiabatic for e in hums)
 
@@ -485,6 +489,8 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
         if dname == "heating":
             # no credit for internal gains: lights, fans and dehumidifier heat not counted
             loss = -(q_env + q_infs) + ua_g * (t_in - t_g)
+            if hum_adiabatic:  # adiabatic humidifiers take their evaporation heat from the air
+                loss += max(-l0, 0.0) * LATENT_HEAT_J_KG
             cap_h = heat_capacity(t_in, out.t_c)
             check("heating", "W", case, max(loss, 0.0), cap_h, m["heating"])
             # humidification: dry outdoor air, least transpiration, coil off
@@ -502,9 +508,7 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
                 vent_q += e.count * e.area_m2 * 0.5 * e.discharge_coefficient * math.sqrt(drive)
             vent_q += sum(e.count * e.airflow_m3_s for e in exhaust)
             check("ventilation", "m3/s", case, q_need, vent_q, m["ventilation"])
-            check("dehumidification", "kg/h", case, 0.0, dh_avail * 3600.0,
-                  m["dehumidification"])
-            continue
+            continue  # a greenhouse dehumidifies by venting (no dehumidification check)
         # coil + dehumidifier steady balance (module docstring, eq. 1)
         if s0 + max(l0, 0.0) * h_d <= 0.0:
             q_c, d = 0.0, max(l0, 0.0)
@@ -532,7 +536,7 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
                                 "dehumidifier_available_kg_h": dh_avail * 3600.0,
                                 "indoor_wet_bulb_c": t_wb})
     if hum_adiabatic:
-        res.notes.append("adiabatic humidifier: its evaporative cooling is not counted")
+        res.notes.append("adiabatic humidifier: its evaporation heat is a heating load")
     if is_gh:
         res.notes.append("greenhouse without mechanical cooling: cooling checked as ventilation "
                          f"for a {GH_VENT_RISE_K:g} K rise over outdoor (ASABE EP406)")
