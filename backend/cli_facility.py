@@ -8,7 +8,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-app = typer.Typer(help="Facility catalogue: register specs, list what is registered.", no_args_is_help=True)
+app = typer.Typer(help="Facility catalogue: register specs, list what is registered, size equipment.", no_args_is_help=True)
 console = Console(soft_wrap=True)
 
 
@@ -88,3 +88,71 @@ def list_() -> None:
         for fac, nz, npts in rows:
             table.add_row(fac.id, fac.name, fac.kind, fac.climate_zone, str(nz), str(npts))
     console.print(table)
+
+
+@app.command()
+def sizing(
+    path: Path = typer.Argument(..., help="facility spec TOML file (datasets/facilities/*.toml)", show_default=False),
+    as_json: bool = typer.Option(False, "--json", help="one JSON object instead of the tables"),
+) -> None:
+    """Size every zone's equipment to its design loads (twin.physics.sizing) and check what is installed.
+
+    Design conditions come from a year of the twin's weather for the site (cooling 0.4 %, heating 99.6 %);
+    per zone the design duties, the capacity required with the margin, the installed capacity at the design
+    condition and OK / UNDERSIZED. Exit status 1 when a zone is undersized, 2 on a missing or invalid spec.
+    """
+    import json
+    import math
+
+    from rich.markup import escape
+
+    from twin.physics.sizing import size_facility
+    from twin.spec import load_facility
+
+    if not path.is_file():
+        console.print(f"[red]error:[/red] facility spec {escape(str(path))}: expected a TOML file, found "
+                      f"{'a directory' if path.exists() else 'no such file'}", soft_wrap=True)
+        raise typer.Exit(2)
+    fac = load_facility(path)  # SpecError -> one red line, exit 2 (backend.cli.main)
+    res = size_facility(fac)
+    zones = res["zones"]
+    d = res["design"]
+    ok = all(z.ok for z in zones)
+    if as_json:
+        def clean(x):
+            if isinstance(x, float) and not math.isfinite(x):
+                return None
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            if isinstance(x, list):
+                return [clean(v) for v in x]
+            return x
+
+        design = {"station": d.station, "pressure_kpa": d.p_kpa, "source": d.source,
+                  "ghi_design_w_m2": d.ghi_design_w_m2,
+                  **{k: {"t_c": p.t_c, "w_kg_kg": p.w_kg_kg, "dew_point_c": p.dew_point_c(d.p_kpa),
+                         "wind_m_s": p.wind_m_s}
+                     for k, p in (("cooling", d.cooling), ("dehumidification", d.dehumidification),
+                                  ("heating", d.heating))}}
+        typer.echo(json.dumps(clean({"facility": fac.id, "status": "OK" if ok else "UNDERSIZED",
+                                     "design": design, "zones": [z.to_dict() for z in zones]})))
+    else:
+        console.print(f"[bold]{escape(fac.id)}[/bold] design conditions ({escape(d.station)}): cooling "
+                      f"{d.cooling.t_c:.1f} C / dew point {d.cooling.dew_point_c(d.p_kpa):.1f} C; "
+                      f"dehumidification dew point {d.dehumidification.dew_point_c(d.p_kpa):.1f} C at "
+                      f"{d.dehumidification.t_c:.1f} C; heating {d.heating.t_c:.1f} C")
+        table = Table("zone", "check", "design case", "duty", "required", "installed", "margin", "unit", "status")
+        for z in zones:
+            if not z.checks:
+                table.add_row(z.zone_id, "-", escape("; ".join(z.notes)), "", "", "", "", "", "n/a")
+            for c in z.checks:
+                scale, unit = (1e-3, "kW") if c.unit == "W" else (1.0, c.unit)
+                margin = "" if math.isinf(c.margin) else f"{c.margin * 100:+.0f} %"
+                table.add_row(z.zone_id, c.name, escape(c.case), f"{c.duty * scale:.1f}",
+                              f"{c.required * scale:.1f}", f"{c.installed * scale:.1f}", margin, unit,
+                              "OK" if c.ok else "[red]UNDERSIZED[/red]")
+        Console(width=max(console.width, 150)).print(table)  # wide enough for one row per check
+        n_bad = sum(not z.ok for z in zones)
+        console.print("every zone covers its design loads" if ok else f"[red]{n_bad} zone(s) undersized[/red]")
+    if not ok:
+        raise typer.Exit(1)

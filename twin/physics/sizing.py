@@ -445,7 +445,7 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
     skip_hum = banded and (sp is None or sp.rh_min_pct is None)
     is_gh = zone.kind == "greenhouse" and not cool_units
     for dname, label, t_in, vpd_kpa, is_day, out in cases:
-        case = f"{dname} design, {label}"
+        case = f"{dname}: {label}"
         e_s = float(_k.es_pa(t_in))
         e_a = e_s - vpd_kpa * 1000.0
         w_in = EPSILON_MW_RATIO * e_a / (p_pa - e_a)
