@@ -6,7 +6,8 @@ Two references:
   ``solve_decomposition_air_reference``), run in lock-step on the same observations;
 * ``data/closed_loop_reference.npz``: actions, outputs, cost and reward of three short runs
   (``canopy twin simulate``'s path) recorded with the code as it was *before* the fast path
-  existed (commit ad33149, the parent of the change), so a change of the environment, the
+  existed (commit ad33149, the parent of the change), on the facility specs of that time (kept
+  in ``data/pre-sizing/``), so a change of the environment, the
   runtime or the kernel glue that the lock-step comparison cannot see still shows.
 
 The stored runs match to the last bit on the x86-64 machines this project runs on; numpy's
@@ -34,6 +35,10 @@ from twin.spec import load_facility
 
 DATA = Path(__file__).resolve().parents[3] / "datasets" / "facilities"
 REF = Path(__file__).resolve().parent / "data" / "closed_loop_reference.npz"
+# The facility specs the stored runs were recorded with: the shipped specs as they were before
+# their equipment was sized to the design loads (twin.physics.sizing, docs/facility-spec.md
+# "Sizing"); the stored runs are of that equipment.
+PRE_SIZING = Path(__file__).resolve().parent / "data" / "pre-sizing"
 
 
 def _reference() -> dict[str, np.ndarray]:
@@ -163,7 +168,7 @@ def test_simulate_reproduces_the_runs_recorded_before_the_fast_path(tmp_path, fa
     ref = _reference()
     key = f"{fac}__{ctrl}"
     out = tmp_path / "run.parquet"
-    r = CliRunner().invoke(app, ["simulate", "--facility", str(DATA / f"{fac}.toml"),
+    r = CliRunner().invoke(app, ["simulate", "--facility", str(PRE_SIZING / f"{fac}.toml"),
                                  "--days", str(days), "--controller", ctrl, "--out", str(out)])
     assert r.exit_code == 0, r.output
     cols, _ = read_parquet(out)
