@@ -5,7 +5,7 @@ changes (default). For each zone and each failing check, the count of the unit t
 is raised to ``ceil(count * required / installed)`` (cooling: the zone's first cooling unit;
 heating: its first heating unit or pipe-rail boiler; dehumidification / humidification: its
 dehumidifier / humidifier, added from the ``dehu-500pt`` / ``humidifier-ultrasonic-5kg``
-(greenhouses: ``fog-hp-100kg``) templates when the zone has none; ventilation: roof vents), then the zone is sized again,
+templates when the zone has none; ventilation: roof vents), then the zone is sized again,
 until every check passes. Counts are never lowered. Prints ``zone, equipment, old -> new``.
 
     PYTHONPATH=$PWD python scripts/resize_facilities.py datasets/facilities/nevada-desert-40k.toml --write
@@ -113,8 +113,6 @@ def resize(path: Path) -> tuple[str, list[str]]:
                     if c.name not in _ADD:
                         raise SystemExit(f"{path.name} {z0.id}: {c.name} undersized and no unit to scale")
                     tpl, eid = _ADD[c.name]
-                    if c.name == "humidification" and zone.kind == "greenhouse":
-                        tpl = "fog-hp-100kg"
                     block = _add_unit(block, tpl, eid, 1)
                     changes.setdefault((z0.id, eid), [0, 1, tpl])
                     continue

@@ -40,6 +40,16 @@ def _farm(**zone_changes) -> dict:
 NO_CROP = {"recipe": None, "crop": None}
 
 
+def _equipment(zone_id: str, **counts: int) -> list[dict]:
+    """The zone's equipment list with some unit counts replaced (by unit id)."""
+    z = next(z for z in BASE["zones"] if z["id"] == zone_id)
+    eq = copy.deepcopy(z["equipment"])
+    for e in eq:
+        if e["id"] in counts:
+            e["count"] = counts[e["id"]]
+    return eq
+
+
 def _write(tmp_path: Path, data: dict, name: str = "farm.toml") -> Path:
     p = tmp_path / name
     p.write_bytes(tomli_w.dumps(data).encode())
@@ -51,7 +61,11 @@ def _write(tmp_path: Path, data: dict, name: str = "farm.toml") -> Path:
 def test_band_zone_is_held_in_its_band_and_unconditioned_zone_gets_nothing(tmp_path, controller):
     # grow-a becomes a cool processing room (14-18 degC, RH <= 55 %), grow-b an unconditioned store
     band = {"t_min_c": 14.0, "t_max_c": 18.0, "rh_max_pct": 55.0, "source": "test: cool processing room"}
-    spec = _write(tmp_path, _farm(grow_a={**NO_CROP, "setpoints": band},
+    # a processing room keeps the 4 heat pumps and 2 dehumidifiers of the pre-sizing grow room:
+    # grow-a is now sized for a transpiring lettuce crop (9 dehumidifiers), whose smallest stage
+    # alone would overheat a room without one
+    room = _equipment("grow-a", hp=4, dehu=2)
+    spec = _write(tmp_path, _farm(grow_a={**NO_CROP, "setpoints": band, "equipment": room},
                                   grow_b={**NO_CROP, "conditioned": False}))
     out = tmp_path / "run.parquet"
     res = CliRunner().invoke(app, ["twin", "simulate", "--facility", str(spec), "--days", "0.5",

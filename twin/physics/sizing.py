@@ -69,7 +69,8 @@ driving force of the kernel, humidifiers at their rating. Greenhouse zones witho
 cooling are checked for ventilation instead: the roof-vent (plus exhaust fan) flow needed to
 hold the air ``4 K`` above the design outdoor temperature under the design solar gain
 (ASABE EP406 [3]_), vents fully open at the mean coincident wind and a 4 K stack; a greenhouse
-dehumidifies by venting, so it gets no dehumidification check.
+dehumidifies by venting, so it gets no dehumidification check, and no humidification check
+either (the vapour deficit at the heating design stays in the reported loads).
 
 Design margins (:data:`DEFAULT_MARGINS`): 15 % on cooling and heating, 20 % on dehumidification
 and humidification, the range the ASHRAE handbooks describe as common practice for safety
@@ -443,6 +444,10 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
             cases.append((dname, label, t_in, vpd_kpa, is_day, out))
     skip_dh = banded and (sp is None or sp.rh_max_pct is None)
     skip_hum = banded and (sp is None or sp.rh_min_pct is None)
+    if zone.kind == "greenhouse":
+        # humidity of a greenhouse is managed with its vents and screens; its humidification
+        # need at the heating design is reported in the loads (vapour_gain_kg_h < 0), not checked
+        skip_hum = True
     is_gh = zone.kind == "greenhouse" and not cool_units
     for dname, label, t_in, vpd_kpa, is_day, out in cases:
         case = f"{dname}: {label}"

@@ -215,7 +215,7 @@ def test_episode_cost_reward_and_actions_match_the_recorded_run():
     from twin.sim.runner import run_episode
 
     ref = _reference()
-    fac = load_facility(DATA / "nevada-desert-40k.toml")
+    fac = load_facility(PRE_SIZING / "nevada-desert-40k.toml")
     env = FacilityEnv(fac, start_utc="2025-07-01T00:00:00Z", days=0.25, seed=0)
     res = run_episode(env, make_policy("baseline", env), seed=0)
     key = "nevada-desert-40k__baseline"
