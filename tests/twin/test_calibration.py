@@ -28,7 +28,11 @@ def case(tmp_path_factory):
     from twin.spec.fleet import load_fleet
 
     d = tmp_path_factory.mktemp("calib")
-    tpl = (ROOT / "datasets" / "facilities" / "nevada-desert-40k.toml").as_posix()
+    # the flower room as it was before it was sized to its design loads (3 RTUs and economisers,
+    # 3 dehumidifiers; tests/twin/data/pre-sizing/), which this case was built on: with the
+    # resized room the true-parameter replay's CO2 error was 6.9 ppm against 3.6 ppm with the
+    # spec's infiltration (measured 2026-12-17), so the case would need re-deriving
+    tpl = (ROOT / "tests" / "twin" / "data" / "pre-sizing" / "nevada-desert-40k.toml").as_posix()
     (d / "fleet.toml").write_text(f'name = "t"\nseed = 5\nstart_utc = "2025-06-02T00:00:00Z"\n\n[[facilities]]\n'
                                   f'id = "calib-t"\ntemplate = "{tpl}"\nzones = 1\ncrop = "cannabis"\n')
     entry = load_fleet(d / "fleet.toml").entries[0]

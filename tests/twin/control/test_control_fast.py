@@ -7,7 +7,7 @@ Two references:
 * ``data/closed_loop_reference.npz``: actions, outputs, cost and reward of three short runs
   (``canopy twin simulate``'s path) recorded with the code as it was *before* the fast path
   existed (commit ad33149, the parent of the change), on the facility specs of that time (kept
-  in ``data/pre-sizing/``), so a change of the environment, the
+  in ``tests/twin/data/pre-sizing/``), so a change of the environment, the
   runtime or the kernel glue that the lock-step comparison cannot see still shows.
 
 The stored runs match to the last bit on the x86-64 machines this project runs on; numpy's
@@ -38,7 +38,7 @@ REF = Path(__file__).resolve().parent / "data" / "closed_loop_reference.npz"
 # The facility specs the stored runs were recorded with: the shipped specs as they were before
 # their equipment was sized to the design loads (twin.physics.sizing, docs/facility-spec.md
 # "Sizing"); the stored runs are of that equipment.
-PRE_SIZING = Path(__file__).resolve().parent / "data" / "pre-sizing"
+PRE_SIZING = Path(__file__).resolve().parents[1] / "data" / "pre-sizing"
 
 
 def _reference() -> dict[str, np.ndarray]:
