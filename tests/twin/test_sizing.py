@@ -47,7 +47,7 @@ def test_flower_room_cooling_case_by_hand():
     outdoor 40 C / W 0.008, no wind; every number written out."""
     fac = load_facility(DATA / "nevada-desert-40k.toml")
     res = size_zone(fac, "flower-a-01", design=DESIGN)
-    case = res.loads["cooling: flush/day"]
+    case = res.loads["cooling: flush/day, LAI 4.5"]
     # site pressure, ASHRAE Fundamentals 2017 ch. 1 eq. 3 at 664 m
     p = 101325.0 * (1.0 - 2.25577e-5 * 664.0) ** 5.2559
     rho = p / (8.314462618 / 0.028966 * 293.15)  # dry air at the kernel's 20 C reference [kg/m3]

@@ -43,8 +43,12 @@ Sensible gains to the zone air, the kernel's balance (``twin/physics/kernel.py``
 
 Latent gain: transpiration :math:`E` of the twin's Penman--Monteith / Stanghellini canopy
 (:func:`twin.physics.kernel.penman_monteith_w_m2`, :func:`~twin.physics.kernel.stanghellini_rs_s_m`)
-at the peak LAI of the crop curve, lights at full output by day and off at night, plus the
-infiltration vapour exchange :math:`\rho V ACH/3600\,(W_o - W_i)`.
+lights at full output by day and off at night, plus the
+infiltration vapour exchange :math:`\rho V ACH/3600\,(W_o - W_i)`. The LAI is read from the
+crop's LAI curve over each recipe stage's days (recipe day 0 = crop day 0): cooling and
+dehumidification are evaluated at both ends of the stage's range (the high end has the most
+latent load, the low end the most sensible load and the most over-drying by the coil), heating
+and humidification at the low end.
 
 Capacities (:func:`size_zone`)
 ------------------------------
@@ -58,7 +62,8 @@ solve the two steady balances together,
 (:math:`S_0`, :math:`L_0` sensible and vapour gains, :math:`D` dehumidifier water removal,
 :math:`h_d = \lambda + P_{dh}/\dot m_{dh}` the heat a dehumidifier returns per kg removed); a
 negative :math:`D` means the coil alone over-dries the room (the difference is a humidification
-load); a room whose gains cannot balance its losses needs heat and no cooling. Heating design
+load; an adiabatic humidifier's evaporation also cools the air, which lowers the coil duty and
+the load to SHR times that difference); a room whose gains cannot balance its losses needs heat and no cooling. Heating design
 credits no internal gain (lights off, fans and dehumidifiers not counted) [2]_.
 
 The installed capacities are evaluated at each case's design condition with the datasheet
@@ -297,19 +302,27 @@ class ZoneSizing:
 
 
 # --- the zone's design points -----------------------------------------------------------------
-def _indoor_points(zone: Any, facility: Any) -> list[tuple[str, float, float, bool]]:
-    """(label, T [degC], VPD [kPa], is_day) of the zone's design setpoints."""
+def _indoor_points(zone: Any, facility: Any) -> list[tuple[str, float, float, bool, tuple]]:
+    """(label, T [degC], VPD [kPa], is_day, (LAI low, LAI high) over the stage) of the zone's
+    design setpoints; the LAI range is read from the crop's LAI curve over the stage's days."""
     if zone.recipe is not None:
         rec = facility.recipes[zone.recipe]
         out = []
+        xs = [p_[0] for p_ in zone.crop.lai_points] if zone.crop else [0.0]
+        ys = [p_[1] for p_ in zone.crop.lai_points] if zone.crop else [0.0]
+        d0 = 0.0
         for st in rec.stages:
+            days = np.linspace(d0, d0 + st.duration_days, 50)
+            lai_st = np.interp(days, xs, ys)
+            lai_rng = (float(lai_st.min()), float(lai_st.max()))
+            d0 += st.duration_days
             mid = 0.5 * (st.t_min_c + st.t_max_c)
             for day, t, vpd in ((True, mid, st.vpd_day_kpa),
                                 (False, max(mid - NIGHT_DROP_K, st.t_min_c), st.vpd_night_kpa)):
                 rh = float(psychro.rh_for_vpd(t, vpd, check=False))
                 rh = min(max(rh, st.rh_min_pct), st.rh_max_pct)
                 vpd_c = float(psychro.vpd_air_kpa(t, rh, check=False))
-                out.append((f"{st.name}/{'day' if day else 'night'}", t, vpd_c, day))
+                out.append((f"{st.name}/{'day' if day else 'night'}", t, vpd_c, day, lai_rng))
         return out
     sp = zone.setpoints
     if sp is None:
@@ -321,8 +334,8 @@ def _indoor_points(zone: Any, facility: Any) -> list[tuple[str, float, float, bo
         rh = min(rh, sp.rh_max_pct)
     elif sp.rh_min_pct is not None:
         rh = max(rh, sp.rh_min_pct)
-    return [("band-max", sp.t_max_c, float(psychro.vpd_air_kpa(sp.t_max_c, rh)), True),
-            ("band-min", sp.t_min_c, float(psychro.vpd_air_kpa(sp.t_min_c, rh)), False)]
+    return [("band-max", sp.t_max_c, float(psychro.vpd_air_kpa(sp.t_max_c, rh)), True, (0.0, 0.0)),
+            ("band-min", sp.t_min_c, float(psychro.vpd_air_kpa(sp.t_min_c, rh)), False, (0.0, 0.0))]
 
 
 def _p(params: Any, name: str, i: int) -> float:
@@ -363,8 +376,6 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
     t_g = _p(P, "t_ground_c", i)
     ach, ach_w = _p(P, "ach_infiltration_per_h", i), _p(P, "ach_infiltration_wind_per_m_s", i)
     crop = _p(P, "crop_area_m2", i)
-    lai = max((pt[1] for pt in zone.crop.lai_points), default=0.0) if zone.crop else 0.0
-    lai_min = min((pt[1] for pt in zone.crop.lai_points), default=0.0) if zone.crop else 0.0
     r_b, r_smin = _p(P, "r_b_s_m", i), _p(P, "r_s_min_s_m", i)
     k_ext, refl = _p(P, "k_ext", i), _p(P, "canopy_reflectance", i)
     led_w = _p(P, "light_power_w", i)
@@ -435,13 +446,20 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
     banded = zone.recipe is None  # a [setpoints] band: cool to t_max, heat to t_min
     sp = zone.setpoints
     cases = []
-    for label, t_in, vpd_kpa, is_day in points:
+    for label, t_in, vpd_kpa, is_day, (lai_lo, lai_hi) in points:
         for dname, out in (("cooling", design.cooling),
                            ("dehumidification", design.dehumidification),
                            ("heating", design.heating)):
             if banded and (dname == "heating") == (label == "band-max"):
                 continue
-            cases.append((dname, label, t_in, vpd_kpa, is_day, out))
+            if dname == "heating" or banded:  # heating / humidification: least transpiration
+                cases.append((dname, label, t_in, vpd_kpa, is_day, out, lai_lo))
+                continue
+            # both ends of the stage's LAI: most latent at the high end, most sensible (and the
+            # coil's over-drying) at the low end
+            for lai_c in sorted({lai_lo, lai_hi}, reverse=True):
+                cases.append((dname, f"{label}, LAI {lai_c:.1f}", t_in, vpd_kpa, is_day, out,
+                              lai_c))
     skip_dh = banded and (sp is None or sp.rh_max_pct is None)
     skip_hum = banded and (sp is None or sp.rh_min_pct is None)
     if zone.kind == "greenhouse":
@@ -449,7 +467,7 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
         # need at the heating design is reported in the loads (vapour_gain_kg_h < 0), not checked
         skip_hum = True
     is_gh = zone.kind == "greenhouse" and not cool_units
-    for dname, label, t_in, vpd_kpa, is_day, out in cases:
+    for dname, label, t_in, vpd_kpa, is_day, out, lai_case in cases:
         case = f"{dname}: {label}"
         e_s = float(_k.es_pa(t_in))
         e_a = e_s - vpd_kpa * 1000.0
@@ -458,11 +476,8 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
         light = led_w if is_day else 0.0
         solar = (out.ghi_w_m2 * tau * floor) if (glazed and is_day) else 0.0
         rad_can = (photons / _p(P, "light_umol_per_j_radiant", i) if is_day else 0.0) \
-            * f_abs(lai) + solar * min(crop / floor, 1.0) * f_abs(lai)
+            * f_abs(lai_case) + solar * min(crop / floor, 1.0) * f_abs(lai_case)
         rn = rad_can / crop if crop > 0 else 0.0
-        lai_case = lai if dname != "heating" else lai_min  # humidification: least transpiration
-        if dname == "heating" and lai_case != lai:
-            rn = rn * f_abs(lai_case) / f_abs(lai) if f_abs(lai) > 0 else 0.0
         e_tr = transpiration_kg_s(t_air_c=t_in, vpd_pa=vpd_kpa * 1000.0, rn_w_m2=rn,
                                   lai=lai_case, r_b_s_m=r_b, r_s_min_s_m=r_smin, p_pa=p_pa,
                                   crop_area_m2=crop)
@@ -527,6 +542,11 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
             q_c = (s0 + d * h_d) / shr_eff
             m_coil = (1.0 - shr_eff) * q_c / LATENT_HEAT_J_KG
             over_dry = max(m_coil - l0, 0.0)
+            if over_dry > 0 and (hum_adiabatic or not hums):
+                # an adiabatic humidifier's evaporation cools the air, so the coil runs less:
+                # SHR Q = S0 - m_h lambda, (1 - SHR) Q / lambda = L0 + m_h
+                # -> m_h = (1 - SHR) S0 / lambda - SHR L0 = SHR x over_dry
+                over_dry *= shr_eff
             if over_dry > 0:
                 check("humidification", "kg/h", case, over_dry * 3600.0, hum_kg * 3600.0,
                       m["humidification"])
