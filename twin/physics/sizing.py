@@ -18,10 +18,12 @@ hourly values, with mean coincident values):
 * dehumidification: the 0.4 % dew point with the mean coincident dry-bulb;
 * heating: the 99.6 % dry-bulb (the 0.4th percentile) with the mean coincident humidity ratio
   of the hours at or below it;
-* wind: the mean coincident wind of each design set; solar: the 99.6th percentile of hourly
-  global horizontal irradiance (glazed zones only).
+* wind and global horizontal irradiance: the mean coincident values of each design set (the
+  solar gain of glazed zones by day uses the coincident irradiance; the 99.6th percentile of
+  hourly irradiance is reported as ``ghi_design_w_m2``, not used: with it a 4 K ventilation rise
+  would need roof vents over ~40 % of a Venlo floor, beyond the 10-25 % built).
 
-Loads (:func:`zone_loads`), per design case
+Loads (:func:`size_zone`), per design case
 -------------------------------------------
 Indoor design point: the controllers' nominal setpoints
 (:func:`twin.control.recipe_runtime.nominal_setpoints`: middle of the recipe stage's T band by
@@ -519,7 +521,7 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
             continue
         if is_gh:
             # ventilation: hold T_out + rise under the design gains (ASABE EP406)
-            q_need = max(s0 + l0 * 0.0, 0.0) / (rho_cp * GH_VENT_RISE_K)  # m3/s
+            q_need = max(s0, 0.0) / (rho_cp * GH_VENT_RISE_K)  # sensible gains [m3/s]
             dtk = GH_VENT_RISE_K / (out.t_c + GH_VENT_RISE_K / 2 + 273.15)
             vent_q = 0.0
             for e in vents:
