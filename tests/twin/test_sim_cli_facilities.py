@@ -32,17 +32,7 @@ def _simulate(tmp_path, facility, controller, *extra):
     return read_parquet(out)
 
 
-# The glass greenhouse on 1 July: its compartments reach 33 degC (tomato t_max 27 degC) with the
-# roof vents shut all day, so no actuator runs and "something ran" fails. The vents follow the
-# cooling loop's output u_cool, which the policies zero where a zone has neither cooling nor an
-# economiser (twin.control.equipment.ZoneEquipment.has_econ is not set by roof vents), so a
-# greenhouse never vents. Before its pipe rail was sized to the heating load (docs/facility-spec.md,
-# "Sizing") the undersized heating could not be relay-tuned and its default-gain loop ran once at
-# the start, which is what satisfied the check. Strict: passes again once the vents are driven.
-_VENTS_NEVER_OPEN = pytest.mark.xfail(strict=True, reason="greenhouse roof vents never open: u_cool is "
-                                      "zeroed without cooling or an economiser (policies.py)")
-_FILE_PARAMS = [pytest.param(p, id=p.stem, marks=_VENTS_NEVER_OPEN if p.stem == "glass-greenhouse" else ())
-                for p in FILES]
+_FILE_PARAMS = [pytest.param(p, id=p.stem) for p in FILES]
 
 
 @pytest.mark.slow
@@ -58,14 +48,18 @@ def test_every_shipped_facility_simulates_under_every_controller(tmp_path, facil
         for name in ACTION_NAMES:  # the actuator columns an --actions file needs
             a = cols[name]
             assert a.size == cols["t_air_c"].size and np.all((a >= 0) & (a <= 1)), name
-        assert cols["heat_frac"].max() + cols["cool_frac"].max() + cols["fan_frac"].max() > 0  # something ran
+        assert (cols["heat_frac"].max() + cols["cool_frac"].max() + cols["fan_frac"].max()
+                + cols["vent_open"].max() > 0)  # something ran (a greenhouse in July: its roof vents)
     # replay the baseline's recorded actuator columns open-loop, same (generated) weather
     base, _ = runs["baseline"]
     replay, md = _simulate(tmp_path, facility, "open-loop", "--actions",
                            str(tmp_path / f"{facility.stem}-baseline.parquet"))
     assert md["canopy.controller"] == "open-loop"
     for name in ACTION_NAMES:  # the replay applied what was recorded
-        np.testing.assert_allclose(replay[name], base[name], atol=2e-3, err_msg=name)
+        # vents and screens are MuJoCo mechanisms: the recorded column is the reached position,
+        # and commanding it again lands within a few thousandths of it (the actuator's servo)
+        tol = 5e-3 if name in ("vent_open", "screen_pos") else 2e-3
+        np.testing.assert_allclose(replay[name], base[name], atol=tol, err_msg=name)
     dt = np.abs(replay["t_air_c"] - base["t_air_c"])
     drh = np.abs(replay["rh_pct"] - base["rh_pct"])
     if spec.kind == "greenhouse":

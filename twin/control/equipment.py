@@ -87,7 +87,11 @@ class ZoneEquipment:
                 elif e.type == "fan" and e.kind != "circulation":
                     econ = True
                 elif e.type == "roof_vent":
+                    # natural ventilation is the greenhouse's outdoor-air (economiser) cooling:
+                    # the cooling loop's first half opens the vents when outdoor air cools
+                    # (ASHRAE Handbook HVAC Applications ch. 25, greenhouse ventilation)
                     vent = True
+                    econ = True
                 elif e.type == "screen":
                     screen = True
             vals["has_heat"].append(qh > 0)
@@ -97,7 +101,10 @@ class ZoneEquipment:
             vals["has_econ"].append(econ)
             vals["has_vent"].append(vent)
             vals["has_screen"].append(screen)
-            vals["econ_high_limit_c"].append(hl if math.isfinite(hl) else 24.0)
+            # a dry-bulb economiser's high limit (24 degC when its datasheet gives none); roof
+            # vents alone have none: natural ventilation admits outdoor air whenever it is the
+            # cooler (the differential t_out < t_air - 1 K test still applies)
+            vals["econ_high_limit_c"].append(hl if math.isfinite(hl) else (math.inf if vent else 24.0))
             vals["cop_cool"].append(cop_c / qc if qc > 0 else 3.0)
             vals["heat_fuel"].append(fuel)
             vals["eff_heat"].append(eff_h / qh if qh > 0 else 1.0)
