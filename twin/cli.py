@@ -107,7 +107,7 @@ def simulate(
     days: float = typer.Option(1.0, min=0.001, max=366, help="simulated days"),
     out: Path = typer.Option(Path("run.parquet"), help="output Parquet file (one row per sample and zone: zone state, "
                              "actuator fractions, outdoor weather; replayable with --controller open-loop --actions)"),
-    controller: str = typer.Option("baseline", help="baseline | cascade | open-loop"),
+    controller: str = typer.Option("baseline", help="baseline | cascade | mpc | open-loop"),
     actions: Path = typer.Option(None, exists=True, dir_okay=False,
                                  help="recorded actuator signals (CSV/Parquet) for --controller open-loop"),
     start: str = typer.Option("2025-07-01T00:00:00Z", help="start time (ISO 8601, UTC)"),

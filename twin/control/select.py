@@ -20,12 +20,14 @@ from twin.physics import ACTION_NAMES
 
 __all__ = ["CONTROLLERS", "SubsetPolicy", "make_controller", "make_policy"]
 
-CONTROLLERS = ("baseline", "cascade", "open-loop")
+CONTROLLERS = ("baseline", "cascade", "mpc", "open-loop")
 
 
 def make_policy(name: str, env: Any, *, actions_path: str | Path | None = None, facility: Any = None):
     """The policy called ``name`` for ``env``: ``baseline`` (static setpoints, independent loops),
-    ``cascade`` (the paper's VPD cascade) or ``open-loop`` (replay ``actions_path``).
+    ``cascade`` (the paper's VPD cascade), ``mpc`` (the cascade with its outer setpoint layer chosen
+    by the twin-in-the-loop economic MPC, :mod:`twin.control.mpc`) or ``open-loop`` (replay
+    ``actions_path``).
 
     ``facility`` (default ``env.facility``) is the facility whose recipes and equipment the
     policy follows (a live source whose recipes changed since the environment was built)."""
@@ -43,6 +45,10 @@ def make_policy(name: str, env: Any, *, actions_path: str | Path | None = None, 
         # loops are relay-tuned on the facility's own zone physics at the env's control period
         return make_zone_policy(name, env.facility if facility is None else facility, zone_ids=env.zone_ids,
                                 control_period_s=env.control_period_s, forecast=env.forecast)
+    if name == "mpc":
+        from twin.control.mpc import make_mpc_policy
+
+        return make_mpc_policy(env, facility=env.facility if facility is None else facility)
     from difflib import get_close_matches
 
     hint = get_close_matches(name, CONTROLLERS, n=1)
