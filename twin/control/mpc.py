@@ -426,7 +426,7 @@ def cem_minimise(
     mean, sigma : ndarray
         Initial sampling distribution.
     incumbents : tuple of ndarray
-        Points evaluated in every iteration (e.g. the reference and the last plan).
+        Points evaluated in the first iteration (e.g. the reference and the last plan).
 
     Returns
     -------
@@ -440,10 +440,11 @@ def cem_minimise(
     best = np.clip(mu, lo, hi)
     best_cost = np.full(nz, np.inf)
     zi = np.arange(nz)
-    for _ in range(iterations):
+    for it in range(iterations):
         x = mu + sg * rng.standard_normal((n_candidates,) + mu.shape)
-        for j, inc in enumerate(incumbents[:n_candidates]):
-            x[j] = inc
+        if it == 0:  # later iterations keep them through ``best``
+            for j, inc in enumerate(incumbents[:n_candidates]):
+                x[j] = inc
         x = np.clip(x, lo, hi)
         c = np.asarray(cost_fn(x), dtype=float)
         i_min = np.argmin(c, axis=0)
@@ -491,7 +492,7 @@ class MPCPolicy(CascadePolicy):
     def __init__(self, facility, *, gains: LoopGains, forecast, zone_ids: list[str] | None = None,
                  control_period_s: float = 60.0, lights_on_local_h: float = 19.0,
                  outer_period_s: float = 900.0, horizon_h: float = 6.0, n_blocks: int = 3,
-                 n_candidates: int = 16, iterations: int = 2, seed: int = 0,
+                 n_candidates: int = 12, iterations: int = 2, seed: int = 0,
                  guardrails: Guardrails | None = None, weights: MPCWeights | None = None,
                  record: bool = False) -> None:
         super().__init__(facility, gains=gains, zone_ids=zone_ids,
@@ -746,7 +747,7 @@ class MPCPolicy(CascadePolicy):
 
 
 def make_mpc_policy(env: Any, *, gains: LoopGains | None = None, horizon_h: float = 6.0,
-                    n_candidates: int = 16, iterations: int = 2, seed: int = 0,
+                    n_candidates: int = 12, iterations: int = 2, seed: int = 0,
                     n_blocks: int = 3, facility: Any = None, record: bool = False) -> MPCPolicy:
     """The MPC for a :class:`twin.sim.FacilityEnv` (its ``facility``, ``zone_ids``,
     ``control_period_s`` and ``forecast``); ``gains`` default to the relay tuning on the twin

@@ -28,7 +28,7 @@ __all__ = ["run_mpc_case", "run_mpc_cases"]
 
 def run_mpc_case(facility: str, season: str, *, days: float = 30.0, seed: int = 0,
                  control_period_s: float = 120.0, disturbances: Sequence | None = None,
-                 horizon_h: float = 6.0, n_candidates: int = 16, iterations: int = 2) -> dict:
+                 horizon_h: float = 6.0, n_candidates: int = 12, iterations: int = 2) -> dict:
     """One MPC case: ``asdict(RunMetrics)`` plus ``solves`` (outer-layer solves) and
     ``model_dt_s`` (the step of the MPC's predictive physics)."""
     fac = _load(facility)
@@ -65,7 +65,7 @@ def run_mpc_cases(
     disturbances: Sequence | None = None,
     workers: int = 2,
     horizon_h: float = 6.0,
-    n_candidates: int = 16,
+    n_candidates: int = 12,
     iterations: int = 2,
 ) -> dict:
     """Run the MPC on every facility x season case; returns ``{"rows", "mpc_wall_s",
