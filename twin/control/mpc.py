@@ -412,7 +412,7 @@ class _PlantModel:
 def cem_minimise(
     cost_fn, *, lo: Array, hi: Array, mean: Array, sigma: Array, n_candidates: int,
     iterations: int, rng: np.random.Generator, elite_frac: float = 0.25,
-    incumbents: tuple[Array, ...] = (),
+    smoothing: float = 0.7, incumbents: tuple[Array, ...] = (),
 ) -> tuple[Array, Array]:
     """Per-zone cross-entropy minimisation (Rubinstein & Kroese 2004, ch. 4).
 
@@ -425,6 +425,10 @@ def cem_minimise(
         Box bounds, shape of ``mean`` (candidates are clipped to them).
     mean, sigma : ndarray
         Initial sampling distribution.
+    elite_frac : float
+        Share of the candidates whose mean and spread give the next distribution.
+    smoothing : float
+        Weight of the elites' statistics against the previous distribution's (0.7).
     incumbents : tuple of ndarray
         Points evaluated in the first iteration (e.g. the reference and the last plan).
 
@@ -454,8 +458,10 @@ def cem_minimise(
         best_cost = np.where(better, c[i_min, zi], best_cost)
         el = np.argsort(c, axis=0, kind="stable")[:n_el]  # (n_el, nz)
         xe = np.take_along_axis(x, el.reshape((n_el,) + (1,) * (x.ndim - 2) + (nz,)), axis=0)
-        mu = xe.mean(axis=0)
-        sg = np.maximum(xe.std(axis=0), 0.05 * (hi - lo))
+        # smoothed update (de Boer et al. 2005, Ann. Oper. Res. 134, eq. 12-13): keeps the
+        # spread from collapsing before the elites have found the corner of a box
+        mu = smoothing * xe.mean(axis=0) + (1.0 - smoothing) * mu
+        sg = np.maximum(smoothing * xe.std(axis=0) + (1.0 - smoothing) * sg, 0.01 * (hi - lo))
     return best, best_cost
 
 
