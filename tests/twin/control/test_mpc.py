@@ -195,3 +195,22 @@ def test_registry_builds_mpc_and_rejects_unknown_names(small):
     assert a.shape == (env.n_zones, 10) and np.all((a >= 0) & (a <= 1))
     with pytest.raises(SpecError, match=r"expected one of .*'mpc'.*did you mean 'mpc'"):
         make_policy("mcp", env)
+
+
+def test_cli_simulate_with_the_mpc(tmp_path):
+    from typer.testing import CliRunner
+
+    from backend.cli import app
+    from twin.sim.runner import read_parquet
+
+    out = tmp_path / "mpc.parquet"
+    res = CliRunner().invoke(app, ["twin", "simulate", "--facility", str(SMALL), "--days", "0.05",
+                                   "--controller", "mpc", "--control-period-s", "120",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output[-1500:]
+    cols, md = read_parquet(out)
+    assert md["canopy.controller"] == "mpc"
+    bad = CliRunner().invoke(app, ["twin", "simulate", "--facility", str(SMALL), "--days", "0.05",
+                                   "--controller", "mcp", "--out", str(tmp_path / "x.parquet")])
+    assert bad.exit_code != 0
+    assert "mpc" in (bad.output + repr(bad.exception))
