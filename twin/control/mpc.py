@@ -754,7 +754,8 @@ class MPCPolicy(CascadePolicy):
 
 def make_mpc_policy(env: Any, *, gains: LoopGains | None = None, horizon_h: float = 6.0,
                     n_candidates: int = 12, iterations: int = 2, seed: int = 0,
-                    n_blocks: int = 3, facility: Any = None, record: bool = False) -> MPCPolicy:
+                    n_blocks: int = 3, facility: Any = None, record: bool = False,
+                    weights: MPCWeights | None = None) -> MPCPolicy:
     """The MPC for a :class:`twin.sim.FacilityEnv` (its ``facility``, ``zone_ids``,
     ``control_period_s`` and ``forecast``); ``gains`` default to the relay tuning on the twin
     at the environment's control period (as for the cascade)."""
@@ -764,4 +765,4 @@ def make_mpc_policy(env: Any, *, gains: LoopGains | None = None, horizon_h: floa
                      control_period_s=env.control_period_s,
                      outer_period_s=max(900.0, 3.0 * env.control_period_s), horizon_h=horizon_h,
                      n_candidates=n_candidates, iterations=iterations, seed=seed,
-                     n_blocks=n_blocks, record=record)
+                     n_blocks=n_blocks, record=record, weights=weights)
