@@ -531,10 +531,11 @@ class MPCPolicy(CascadePolicy):
         self.issued: list[dict] = []
         self.n_solves = 0
         self.last_costs: dict | None = None
-        steps = self.control_period_s_model()
+        steps = self._model_substeps()
         self._sub = steps
 
-    def control_period_s_model(self) -> int:
+    def _model_substeps(self) -> int:
+        """Physics steps of the model per control period (the model step divides the period)."""
         r = self.dt_s / self.model.dt_s
         if abs(r - round(r)) > 1e-9:
             # fall back to a model step that divides the control period
