@@ -214,3 +214,20 @@ def test_cli_simulate_with_the_mpc(tmp_path):
                                    "--controller", "mcp", "--out", str(tmp_path / "x.parquet")])
     assert bad.exit_code != 0
     assert "mpc" in (bad.output + repr(bad.exception))
+
+
+def test_mpc_study_rows_in_worker_processes():
+    from twin.sim.mpc_study import run_mpc_cases
+    from twin.sim.study import RunMetrics
+
+    res = run_mpc_cases(facilities=("florida",), seasons=("summer", "winter"), days=0.3,
+                        disturbances=[], workers=2)
+    rows = res["rows"]
+    assert [(r["facility"], r["season"], r["controller"]) for r in rows] == [
+        ("florida", "summer", "mpc"), ("florida", "winter", "mpc")]
+    fields = set(RunMetrics.__dataclass_fields__)
+    assert all(fields <= set(r) for r in rows)
+    # 0.3 d (past the 6 h warm-up of the metrics) = 216 periods of 120 s: a solve every 8th
+    # period -> 27, plus target changes
+    assert all(r["solves"] >= 27 for r in rows)
+    assert res["mpc_wall_s"] > 0
