@@ -458,7 +458,7 @@ def cem_minimise(
         best_cost = np.where(better, c[i_min, zi], best_cost)
         el = np.argsort(c, axis=0, kind="stable")[:n_el]  # (n_el, nz)
         xe = np.take_along_axis(x, el.reshape((n_el,) + (1,) * (x.ndim - 2) + (nz,)), axis=0)
-        # smoothed update (de Boer et al. 2005, Ann. Oper. Res. 134, eq. 12-13): keeps the
+        # smoothed updating (de Boer et al. 2005, Ann. Oper. Res. 134:19-67): keeps the
         # spread from collapsing before the elites have found the corner of a box
         mu = smoothing * xe.mean(axis=0) + (1.0 - smoothing) * mu
         sg = np.maximum(smoothing * xe.std(axis=0) + (1.0 - smoothing) * sg, 0.01 * (hi - lo))
