@@ -132,13 +132,21 @@ def control(
                                         help="simulated days of each disturbed (recovery) run"),
     seed: int = typer.Option(0, "--seed", help="weather and forecast seed"),
     workers: int = typer.Option(2, "--workers", min=1, help="worker processes for the runs"),
+    mpc: bool = typer.Option(False, "--mpc", help="also the twin-in-the-loop MPC on every case (timed "
+                                                  "separately: mpc_wall_s; about 10 min more on 2 cores)"),
 ) -> None:
     """Baseline (with its deadband sweep: the energy / VPD-σ frontier), cascade and
     cascade-twin-cost on Nevada, Illinois and Florida, summer and winter: fault-free runs for
     energy, VPD σ, in-bounds and alarms, disturbed runs (door-open, cooling trip) for recovery,
-    savings at equal VPD σ and σ reductions at equal energy against the baseline frontier."""
+    savings at equal VPD σ and σ reductions at equal energy against the baseline frontier; with
+    --mpc the twin-in-the-loop MPC too (its own fault-free and recovery runs, mpc_wall_s)."""
     from twin.sim.study import format_table, run_study, to_json
 
+    extra = None
+    if mpc:
+        from twin.sim.mpc_study import study_factory
+
+        extra = {"mpc": study_factory}
     result = run_study(days=days, seed=seed, ablation_days=ablation_days,
-                       recovery_days=recovery_days, workers=workers)
+                       recovery_days=recovery_days, workers=workers, extra_controllers=extra)
     typer.echo(to_json(result) if json_out else format_table(result))

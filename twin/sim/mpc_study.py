@@ -23,7 +23,14 @@ from twin.control.mpc import make_mpc_policy
 from twin.control.relay import tune_loops
 from twin.sim.study import SEASON_START, _load, run_episode
 
-__all__ = ["run_mpc_case", "run_mpc_cases"]
+__all__ = ["run_mpc_case", "run_mpc_cases", "study_factory"]
+
+
+def study_factory(env, *, facility, gains, control_period_s):
+    """The MPC as an extra controller of :func:`twin.sim.study.run_study` (``canopy bench control
+    --mpc``): the default MPC on the study's relay-tuned ``gains``; module-level, so the study's
+    worker processes can unpickle it."""
+    return make_mpc_policy(env, gains=gains, facility=facility)
 
 
 def run_mpc_case(facility: str, season: str, *, days: float = 30.0, seed: int = 0,

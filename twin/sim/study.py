@@ -505,7 +505,9 @@ def run_study(
 
     ``extra_controllers`` maps a row label (e.g. ``"mpc"``) to a factory
     ``f(env, *, facility, gains, control_period_s) -> policy`` (picklable, i.e. a module-level
-    function, when ``workers > 1``); its rows get the same per-case fields. ``workers``
+    function, when ``workers > 1``); its rows get the same per-case fields, and its episodes run
+    after the others, timed on their own: ``<label>_wall_s`` (e.g. ``mpc_wall_s``), not counted in
+    ``wall_s``. ``workers``
     processes (spawn) run the episodes; a script calling this with ``workers > 1`` needs the
     usual ``if __name__ == "__main__":`` guard (the CLI and pytest have it).
     """
@@ -519,8 +521,14 @@ def run_study(
                              control_period_s=control_period_s, ablation=ablation,
                              ablation_days=ablation_days, recovery_days=recovery_days,
                              sweep=sweep, ctrls=ctrls)
-        results = _map(tasks, _run_task, pool=pool)
-    t_runs = time.perf_counter() - t0
+        extra = set(extra_controllers or ())
+        results = _map([t for t in tasks if t["controller"] not in extra], _run_task, pool=pool)
+        t_runs = time.perf_counter() - t0
+        extra_wall: dict[str, float] = {}
+        for name in extra_controllers or ():  # each timed on its own (e.g. mpc_wall_s)
+            t1 = time.perf_counter()
+            results += _map([t for t in tasks if t["controller"] == name], _run_task, pool=pool)
+            extra_wall[name] = time.perf_counter() - t1
     tuning: dict[str, dict] = {}
     for fname in facilities:
         tuning[fname] = {k: int(v.sum()) for k, v in tuned[fname].tuned.items()}
@@ -588,7 +596,8 @@ def run_study(
                         "on_peak_kwh_cascade": c["on_peak_hvac_kwh"],
                         "variant_hvac_kwh": v["hvac_kwh"], "wall_s": v["wall_s"],
                     })
-    out = {"wall_s": time.perf_counter() - t0, "runs_wall_s": t_runs, "rows": rows,
+    out = {"wall_s": time.perf_counter() - t0 - sum(extra_wall.values()), "runs_wall_s": t_runs,
+           **{f"{k.replace('-', '_')}_wall_s": v for k, v in extra_wall.items()}, "rows": rows,
            "frontier": sweep_rows, "recovery": rec_rows, "cases": cases,
            "ablation": ablation_rows,
            "settings": {"days": days, "recovery_days": min(recovery_days, days), "seed": seed,
@@ -693,7 +702,9 @@ def format_table(result: dict) -> str:
                 f"  {a['mechanism']:<12} {a['facility']}/{a['season']} ({a['days']:g} d): "
                 f"{a['hvac_share_pct']:+.2f} %, {a['cost_change_usd']:+.0f} USD, "
                 f"{a['vpd_sigma_change_kpa']:+.4f} kPa")
-    lines.append(f"wall {result['wall_s']:.1f} s")
+    lines.append(f"wall {result['wall_s']:.1f} s" + "".join(
+        f", {k} {v:.1f} s" for k, v in result.items()
+        if k.endswith("_wall_s") and k not in ("runs_wall_s",) and isinstance(v, float)))
     return "\n".join(lines)
 
 

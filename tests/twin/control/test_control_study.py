@@ -215,3 +215,22 @@ def test_json_is_strict():
     obj = json.loads(s)
     assert obj["rows"][0] == {"recovery_min": None, "n": 3, "x": 2.5}
     assert "NaN" not in s
+
+
+def test_an_extra_controller_is_timed_on_its_own_with_its_rows_compared():
+    """``canopy bench control --mpc``'s path: the extra controller's episodes (fault-free and
+    recovery) run after the study's, ``<label>_wall_s`` times them alone, and its row gets the
+    per-case fields (here the MPC on a short Florida case)."""
+    from twin.sim.mpc_study import study_factory
+
+    res = run_study(facilities=("florida",), seasons=("winter",), days=0.3, ablation=None,
+                    control_period_s=120.0, recovery_days=0.3, sweep=((1.5, 3.0),), workers=1,
+                    extra_controllers={"mpc": study_factory})
+    rows = {r["controller"]: r for r in res["rows"]}
+    assert set(rows) == {"baseline", "cascade", "cascade-twin-cost", "mpc"}
+    assert rows["mpc"]["disturbances"] == 0 and rows["mpc"]["hvac_kwh"] > 0
+    assert "mpc" in {r["controller"] for r in res["recovery"]}
+    assert res["mpc_wall_s"] > 0 and res["wall_s"] > 0
+    assert "mpc" in res["cases"][0]["controllers"]
+    assert res["mpc_cases_inside_frontier"]["cases"] == 1
+    assert "mpc_wall_s" in format_table(res)
