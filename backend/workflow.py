@@ -213,6 +213,13 @@ def sync_simulation(session: Session, p: Proposal) -> Proposal:
     failed → ``draft`` with the run's error; queued or running: unchanged."""
     if p.state != "simulating":
         return p
+    # the run's own last step and any reader (GET /proposals/{id}, `canopy approval show`) may
+    # both get here: the row lock makes the second wait and then find the state moved on, so the
+    # transition (and its audit entry) happens once
+    session.flush()
+    session.refresh(p, with_for_update=True)
+    if p.state != "simulating":
+        return p
     run = latest_whatif(session, p.id)
     if run is None or run.status in ("queued", "running"):
         return p

@@ -122,17 +122,20 @@ def test_diff_lists_fields_stages_and_rules(s):
     b["stages"][1]["vpd_day_kpa"] = 1.0
     b["stages"][0]["irrigation"]["volume_l_m2"] = 0.2
     b["stages"].append(dict(b["stages"][1], name="finish"))
-    b["rules"][0]["then"]["light_scale"] = 0.7
-    del b["rules"][1]
+    conds = [r["if"] for r in a["rules"]]
+    il, ip = conds.index("outdoor_t_c > 35"), conds.index("price_usd_kwh > 0.25")
+    assert il < ip  # deleting ip leaves il's index as it was
+    b["rules"][il]["then"]["light_scale"] = 0.7
+    del b["rules"][ip]
     b["rules"].append({"if": "rh_pct > 85", "then": {"vent_max_fraction": 0.5}, "else": None})
     changes = recipes.diff(a, b)
     d = {c["path"]: c for c in changes if c["change"] != "rule_added"}
     assert d["stages[1].vpd_day_kpa"]["old"] == 0.9 and d["stages[1].vpd_day_kpa"]["new"] == 1.0
     assert d["stages[0].irrigation.volume_l_m2"]["new"] == 0.2
     assert d["stages[2]"]["change"] == "stage_added"
-    assert d["rules[0].then.light_scale"] == {"path": "rules[0].then.light_scale", "old": 0.8, "new": 0.7,
-                                              "change": "changed"}
-    assert d["rules[1]"]["change"] == "rule_removed" and d["rules[1]"]["old"]["if"] == "price_usd_kwh > 0.25"
+    assert d[f"rules[{il}].then.light_scale"] == {"path": f"rules[{il}].then.light_scale", "old": 0.8, "new": 0.7,
+                                                  "change": "changed"}
+    assert d[f"rules[{ip}]"]["change"] == "rule_removed" and d[f"rules[{ip}]"]["old"]["if"] == "price_usd_kwh > 0.25"
     assert any(c["change"] == "rule_added" and c["new"]["if"] == "rh_pct > 85" for c in changes)
     assert recipes.diff(a, a) == []
     assert [c["change"] for c in recipes.diff(b, a) if c["path"] == "stages[2]"] == ["stage_removed"]
@@ -312,3 +315,48 @@ def test_queue_shows_simulated_proposals_in_scope_with_blocking_rule(s):
     assert workflow.approval_queue(s, BOB)[0]["blocked_by"] is None
     d = workflow.proposal_dict(s, p)
     assert [e["kind"] for e in d["audit"]] == ["proposal.created", "proposal.simulated"]
+
+
+def test_two_concurrent_syncs_move_a_finished_simulation_on_once(committed_engine):
+    """The what-if's background task and a page polling GET /proposals/{id} both sync the same
+    finished run: the proposal becomes ``simulated`` once, with one audit entry (a reader that
+    read ``simulating`` before the other committed waits for the row lock, then finds it done)."""
+    import threading
+
+    import sqlalchemy as sa
+    from sqlalchemy.orm import Session
+
+    with Session(committed_engine) as s0, s0.begin():
+        _facility(s0, FAC)
+        recipes.import_library(s0, ANA)
+        recipes.assign(s0, BOB, FAC, "lettuce-butterhead", reason="commissioning")
+        p = workflow.propose(s0, ANA, FAC, _proposal_body(s0))
+        p.state = "simulating"
+        _run(s0, p)
+        pid = p.id
+    a = Session(committed_engine)
+    pa = workflow.get_proposal(a, pid)
+    workflow.sync_simulation(a, pa)  # holds the row lock until a commits
+    assert pa.state == "simulated"
+    seen: dict = {}
+
+    def reader():
+        with Session(committed_engine) as b:
+            pb = workflow.get_proposal(b, pid)
+            seen["read"] = pb.state  # read before a committed
+            workflow.sync_simulation(b, pb)
+            b.commit()
+            seen["after"] = pb.state
+
+    t = threading.Thread(target=reader)
+    t.start()
+    t.join(timeout=1.0)
+    assert t.is_alive(), "the second sync did not wait for the first one's row lock"
+    a.commit()
+    a.close()
+    t.join(timeout=30)
+    assert not t.is_alive() and seen == {"read": "simulating", "after": "simulated"}
+    with committed_engine.connect() as c:
+        n = c.execute(sa.text("SELECT count(*) FROM audit_log WHERE kind = 'proposal.simulated' "
+                              "AND subject = :s"), {"s": f"proposal:{pid}"}).scalar()
+    assert n == 1
