@@ -3,8 +3,8 @@
 Paper, Section IV, Table "L3 Autonomy Guardrails": an L3 system may move air temperature ±2 °C
 and relative humidity ±5 % from the recipe, irrigation volume ±20 % and EC ±0.3 mS/cm; it may
 never change the photoperiod or the growth-stage transitions. The bounds are those of
-:class:`twin.edge.guardrails.Guardrails` (the edge checks the same table), applied by building
-the recipe with the change and running :func:`twin.edge.guardrails.check_recipe` with
+:class:`twin.control.guardrails.Guardrails` (the edge checks the same table), applied by building
+the recipe with the change and running :func:`twin.control.guardrails.check_recipe` with
 ``autonomy="L3"`` against the facility's current recipe: the bound is always relative to the
 recipe, so repeated small steps cannot walk a setpoint out of it.
 
@@ -28,7 +28,7 @@ from typing import Union
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from twin.edge.guardrails import Guardrails, check_recipe
+from twin.control.guardrails import Guardrails, check_recipe
 
 from . import audit
 from .db.models_workflow import AutonomousAction, GrowthCycle

@@ -47,7 +47,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from twin.edge.guardrails import Guardrails, check_recipe
+from twin.control.guardrails import Guardrails, check_recipe
 from twin.telemetry.keyspace import ack_key, recipe_key
 
 from . import audit
@@ -171,7 +171,7 @@ def propose(session: Session, principal: Principal, facility_id: str, proposed: 
     Agronomist on the facility. The base is the version the facility runs now; the proposed
     recipe must validate (:class:`backend.recipes.RecipeInvalid` names each field), keep the
     base's recipe id, change something, and stay within the recipe envelope the edge enforces
-    (:func:`twin.edge.guardrails.check_recipe`; for ``autonomy="L3"`` also the L3 change
+    (:func:`twin.control.guardrails.check_recipe`; for ``autonomy="L3"`` also the L3 change
     bounds against the base)."""
     principal.require("agronomist", facility_id, action=f"propose a recipe change on facility {facility_id!r}")
     if autonomy not in ("L2", "L3", "L4"):

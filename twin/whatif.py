@@ -237,10 +237,10 @@ def _stack(arms: Sequence, n_copies: int):
 
 def guardrail_findings(proposed, current) -> dict:
     """The proposal against the current recipe under the paper's L3 guardrails (Table III,
-    :class:`twin.edge.guardrails.Guardrails` limits): every changed field with its limit and
-    whether it exceeds it, plus :func:`twin.edge.guardrails.check_recipe`'s decision (its first
+    :class:`twin.control.guardrails.Guardrails` limits): every changed field with its limit and
+    whether it exceeds it, plus :func:`twin.control.guardrails.check_recipe`'s decision (its first
     violation) under ``autonomy="L3"``."""
-    from twin.edge.guardrails import Guardrails, check_recipe
+    from twin.control.guardrails import Guardrails, check_recipe
 
     g = Guardrails(autonomy="L3")
     dec = check_recipe(proposed, current=current, guardrails=g)

@@ -22,7 +22,7 @@ from backend.db.models_twin import WhatIfRun
 from backend.db.models_workflow import RecipeVersion
 from backend.principal import AccessRefused, Principal
 from twin.edge import EdgeAgent
-from twin.edge.guardrails import Guardrails
+from twin.control.guardrails import Guardrails
 from twin.telemetry.keyspace import zenoh_config
 from twin.telemetry.schema import PointInfo
 

@@ -23,7 +23,7 @@ the MPC's choice never costs more than the cascade's.
 Guardrails (clipped before evaluating, asserted on every issued setpoint): T* within the recipe
 bounds less the cascade's margins (``t_min + 1 K`` .. ``t_max - 1 K``), RH* within
 ``rh_min + 2 %`` .. ``rh_max - 2 %``, both within the operator envelope
-(:class:`twin.edge.guardrails.Guardrails`: 12-35 °C, 30-95 %RH) and within the paper's L3 autonomy
+(:class:`twin.control.guardrails.Guardrails`: 12-35 °C, 30-95 %RH) and within the paper's L3 autonomy
 bounds of the reference operating point (|dT| <= 2 K, |dRH| <= 5 %RH; the L3 table bounds changes
 of the recipe's T and RH by these amounts). CO2* is the recipe's setpoint, passed through and checked
 against the envelope's ``co2_max_ppm``: CO2 does not enter the HVAC energy (the kernel's heat and
@@ -92,7 +92,7 @@ from numpy.typing import NDArray
 from twin.control.policies import MIN_STAGE, CascadePolicy
 from twin.control.recipe_runtime import ZoneTargets
 from twin.control.relay import LoopGains, tune_loops
-from twin.edge.guardrails import Guardrails
+from twin.control.guardrails import Guardrails
 from twin.errors import DomainError, SpecError
 from twin.physics import kernel as _k
 from twin.physics.facility import params_from_facility

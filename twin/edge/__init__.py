@@ -7,7 +7,7 @@ See ``docs/edge.md`` for payloads and buffer policy; the key space is
 from twin.edge.agent import EdgeAgent, MultiAgentLauncher, SampleSource
 from twin.edge.buffer import EdgeBufferError, RollingBuffer
 from twin.edge.cli import build_agent, run_agent_cli
-from twin.edge.guardrails import Guardrails, RecipeDecision, check_recipe
+from twin.control.guardrails import Guardrails, RecipeDecision, check_recipe
 from twin.edge.sources import DiurnalSource
 
 __all__ = [

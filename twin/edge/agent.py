@@ -13,7 +13,7 @@ optional :class:`twin.sensors.SensorSimulator` s, encodes each zone sample with
   ``start <= t < end``, each optional): one reply per buffered sample, in time order per zone,
   with the very bytes that were published;
 - subscribes to ``canopy/<facility>/recipe``; each recipe is checked by
-  :func:`twin.edge.guardrails.check_recipe`, applied to the source when accepted, cached in
+  :func:`twin.control.guardrails.check_recipe`, applied to the source when accepted, cached in
   ``<buffer_dir>/recipe.json`` (an agent that restarts resumes from it) and answered on
   ``canopy/<facility>/ack``.
 
@@ -44,7 +44,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from twin.edge.buffer import RollingBuffer
-from twin.edge.guardrails import Guardrails, RecipeDecision, check_recipe
+from twin.control.guardrails import Guardrails, RecipeDecision, check_recipe
 from twin.errors import SimulationError, TwinError
 from twin.sensors.simulate import SensorSimulator
 from twin.spec.recipe import Recipe

@@ -11,7 +11,7 @@ import pytest
 
 from twin.control.mpc import MPCPolicy, MPCWeights, cem_minimise, make_mpc_policy
 from twin.control.select import CONTROLLERS, make_policy
-from twin.edge.guardrails import Guardrails
+from twin.control.guardrails import Guardrails
 from twin.errors import SpecError
 from twin.psychro import saturation_vapour_pressure_kpa
 from twin.sim.env import FacilityEnv

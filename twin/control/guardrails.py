@@ -1,4 +1,6 @@
-"""Recipe guardrails of the edge: validate a received recipe before it is used.
+"""Recipe guardrails: validate a recipe before it is used (the edge on every received recipe,
+the backend before it proposes or applies one, the MPC on every setpoint it issues). In
+``twin.control`` because the controllers below the edge use the same limits.
 
 Three layers, checked in order; the first failure is the reason of the rejection:
 
