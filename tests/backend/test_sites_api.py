@@ -110,9 +110,12 @@ def test_kpis_of_the_florida_site_equal_the_hand_computed_values(client, world):
     assert doc["minutes"] == 1440 and len(doc["sites"]) == 1
     s = _site(doc, "demo-fl-lettuce")
     area = 3 * 186.0
-    # clamps: lights, cooling, heating, dehum, fans, pump -> 4 of 6 are HVAC; 1 kW each for 24 h
-    assert s["hvac_kwh_m2"] == pytest.approx(3 * 4 * 24.0 / area, rel=1e-6)
+    # 6 CT clamps per room, 1 kW each for 24 h, over 7 metered classes (lights, cooling, heating,
+    # dehum, the humidifiers of the sizing, fans, pump; twin.sensors.truth.ct_circuits): 5 clamps
+    # carry an HVAC class, one of them on a panel shared with a non-HVAC class
+    assert s["hvac_kwh_m2"] == pytest.approx(3 * 5 * 24.0 / area, rel=1e-6)
     assert s["energy_kwh_m2"] == pytest.approx(3 * 6 * 24.0 / area, rel=1e-6)
+    assert s["hvac_includes_shared_panel"] is True
     assert s["water_l_m2"] == pytest.approx(3 * 2.0 * 1440 / area, rel=1e-6)
     assert s["vpd_sigma_kpa"] == pytest.approx(0.05, abs=2e-4)
     assert s["vpd_in_band"] == 1.0 and s["recovery_min"] is None and s["excursions"] == 0
@@ -228,9 +231,13 @@ def test_pid_prior_aggregates_the_tuned_loops_of_the_model(client, world):
     assert list((get_settings().home_dir / "priors").glob("pid-*.json"))
 
 
-def test_pid_prior_says_when_no_loop_was_tuned_and_404s_an_unknown_model(client):
+def test_pid_prior_of_the_sized_humidifiers_and_404s_an_unknown_model(client):
+    # the humidifiers sized to the design loads (docs/facility-spec.md, "Sizing") pass the relay
+    # experiment in some zones; a model none of whose loops passed is refused with the reason
+    # (fleet.priors.aggregate_pid, tests/fleet/test_benchmark.py)
     hum = client.get("/api/v1/priors/pid", params={"equipment_model": "humidifier-ultrasonic-5kg"}).json()
-    assert hum["loops"]["hum"]["available"] is False and "fallback gains" in hum["loops"]["hum"]["reason"]
+    h = hum["loops"]["hum"]
+    assert h["available"] is True and h["zones"] >= 1 and h["kp"]["min"] <= h["kp"]["median"] <= h["kp"]["max"]
     r = client.get("/api/v1/priors/pid", params={"equipment_model": "warp-core"})
     assert r.status_code == 404 and "rtu-10ton-gas" in r.json()["detail"]
     assert client.get("/api/v1/priors/pid", params={"equipment_model": " "}).status_code == 422
@@ -290,7 +297,7 @@ def test_cli_kpis_and_rank(world, db_url, monkeypatch):
                                 "--json"])
         assert r.exit_code == 0, r.output
         (s,) = json.loads(r.output)["sites"]
-        assert s["hvac_kwh_m2"] == pytest.approx(12 * 24.0 / 558.0, rel=1e-6)
+        assert s["hvac_kwh_m2"] == pytest.approx(3 * 5 * 24.0 / 558.0, rel=1e-6)  # as in the API test above
         r = runner.invoke(app, ["rank", "--from", DAY1["start"], "--to", DAY1["end"]])
         assert r.exit_code == 0, r.output
         assert "demo-nv-flower: VPD σ" in r.output
