@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 
 from twin.control.mpc import make_mpc_policy
 from twin.control.relay import tune_loops
-from twin.sim.study import SEASON_START, _load, run_episode
+from twin.sim.study import SEASON_START, _load, _map, _pool, run_episode
 
 __all__ = ["run_mpc_case", "run_mpc_cases", "study_factory"]
 
@@ -82,11 +81,8 @@ def run_mpc_cases(
           "disturbances": disturbances, "horizon_h": horizon_h, "n_candidates": n_candidates,
           "iterations": iterations}
     cases = [(f, s, kw) for f in facilities for s in seasons]
-    if workers <= 1 or len(cases) == 1:
-        rows = [_case(c) for c in cases]
-    else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(cases))) as ex:
-            rows = list(ex.map(_case, cases))
+    with _pool(min(workers, len(cases))) as pool:  # the study's spawn pool and task map
+        rows = _map(cases, _case, pool=pool)
     return {"rows": rows, "mpc_wall_s": time.perf_counter() - t0,
             "settings": {"days": days, "seed": seed, "control_period_s": control_period_s,
                          "workers": workers, "horizon_h": horizon_h,
