@@ -1,5 +1,6 @@
-"""Tables of alarms (migrations ``0004_alarms``, ``0006_anomaly_alarms``): threshold rules, the
-episodes they found, and the anomalies the L1 detectors found.
+"""Tables of alarms (migrations ``0004_alarms``, ``0006_anomaly_alarms``, ``0012_drift_alarms_l3_edge``):
+threshold rules, the episodes they found, the anomalies the L1 detectors found, and the drifts of
+a deployed recipe's live KPIs from its what-if band.
 
 A rule selects points by ``quantity`` (and optionally facility, zone key and point name) and
 names a ``low`` and/or ``high`` limit in the points' ``unit``. :func:`backend.alarms.evaluate_alarms`
@@ -7,8 +8,11 @@ turns runs of 1-minute means beyond a limit that last at least ``delay_s`` into 
 with ``source = 'rule'``. :func:`backend.anomaly.store.store_detections` turns the detections of
 :mod:`fleet.anomaly` into ``alarms`` rows with ``source = 'anomaly'`` (no rule, no single point:
 a category, a detector, the zone's points it names, a score against a threshold, evidence).
-The CHECK ``kind`` keeps the two apart: a rule alarm has exactly the columns it had before
-``0006`` (and NULL anomaly columns), an anomaly alarm has no rule, peak or limit.
+:func:`backend.drift.store_drift_alarms` stores ``source = 'drift'`` rows: facility-level (no
+zone: the KPIs are facility aggregates), keyed by the deployed ``proposal_id`` and the ``kpi``.
+The CHECK ``kind`` keeps the three apart: a rule alarm has exactly the columns it had before
+``0006`` (and NULL anomaly and drift columns), an anomaly alarm has no rule, peak or limit, and
+only a drift alarm may have no zone.
 """
 
 from __future__ import annotations
@@ -25,19 +29,26 @@ from .models import Base
 SEVERITIES = ("warning", "critical")
 LIMITS = ("low", "high")
 ALARM_STATES = ("active", "cleared")
-ALARM_SOURCES = ("rule", "anomaly")
+ALARM_SOURCES = ("rule", "anomaly", "drift")
 ANOMALY_CATEGORIES = ("sensor_drift", "equipment_degradation", "environmental", "irrigation")
 """The categories of :data:`fleet.anomaly.types.CATEGORIES` (a test checks they agree)."""
+DRIFT_CATEGORY = "recipe_drift"
+"""The category of every drift alarm (``source = 'drift'``)."""
 
 _KIND_CHECK = (
-    "(source = 'rule' AND rule_id IS NOT NULL AND point_id IS NOT NULL AND peak IS NOT NULL "
-    "AND limit_crossed IS NOT NULL AND category IS NULL AND detector IS NULL AND severity IS NULL "
-    "AND score IS NULL AND threshold IS NULL AND points IS NULL AND evidence IS NULL) OR "
-    "(source = 'anomaly' AND rule_id IS NULL AND peak IS NULL AND limit_crossed IS NULL "
-    "AND category IS NOT NULL AND detector IS NOT NULL AND severity IS NOT NULL AND score IS NOT NULL "
-    "AND threshold IS NOT NULL AND points IS NOT NULL AND cardinality(points) > 0 AND evidence IS NOT NULL "
-    "AND last_seen_ns IS NOT NULL)")
-"""An alarm is a rule episode or an anomaly, each with its own columns (``ck_alarms_kind``)."""
+    "(source = 'rule' AND zone_id IS NOT NULL AND rule_id IS NOT NULL AND point_id IS NOT NULL "
+    "AND peak IS NOT NULL AND limit_crossed IS NOT NULL AND category IS NULL AND detector IS NULL "
+    "AND severity IS NULL AND score IS NULL AND threshold IS NULL AND points IS NULL AND evidence IS NULL "
+    "AND proposal_id IS NULL AND kpi IS NULL) OR "
+    "(source = 'anomaly' AND zone_id IS NOT NULL AND rule_id IS NULL AND peak IS NULL AND limit_crossed IS NULL "
+    "AND category IS NOT NULL AND category <> 'recipe_drift' AND detector IS NOT NULL AND severity IS NOT NULL "
+    "AND score IS NOT NULL AND threshold IS NOT NULL AND points IS NOT NULL AND cardinality(points) > 0 "
+    "AND evidence IS NOT NULL AND last_seen_ns IS NOT NULL AND proposal_id IS NULL AND kpi IS NULL) OR "
+    "(source = 'drift' AND zone_id IS NULL AND rule_id IS NULL AND point_id IS NULL AND peak IS NULL "
+    "AND limit_crossed IS NOT NULL AND category = 'recipe_drift' AND detector IS NULL AND severity IS NOT NULL "
+    "AND score IS NULL AND threshold IS NULL AND points IS NULL AND explanation IS NOT NULL "
+    "AND evidence IS NOT NULL AND last_seen_ns IS NULL AND proposal_id IS NOT NULL AND kpi IS NOT NULL)")
+"""An alarm is a rule episode, an anomaly or a drift, each with its own columns (``ck_alarms_kind``)."""
 
 
 class AlarmRule(Base):
@@ -76,14 +87,16 @@ class Alarm(Base):
     __tablename__ = "alarms"
 
     id: Mapped[int] = mapped_column(sa.BigInteger, primary_key=True)
-    source: Mapped[str] = mapped_column(sa.String(8), server_default="rule", comment="rule | anomaly")
+    source: Mapped[str] = mapped_column(sa.String(8), server_default="rule", comment="rule | anomaly | drift")
     rule_id: Mapped[int | None] = mapped_column(sa.ForeignKey("alarm_rules.id", ondelete="CASCADE"),
                                                 comment="the rule (source rule); NULL for anomalies")
     point_id: Mapped[int | None] = mapped_column(
         sa.ForeignKey("points.id", ondelete="CASCADE"),
         comment="the point (source rule); NULL for anomalies, whose points are in points")
     facility_id: Mapped[str] = mapped_column(sa.ForeignKey("facilities.id", ondelete="CASCADE"))
-    zone_id: Mapped[int] = mapped_column(sa.ForeignKey("zones.id", ondelete="CASCADE"))
+    zone_id: Mapped[int | None] = mapped_column(
+        sa.ForeignKey("zones.id", ondelete="CASCADE"),
+        comment="the zone; NULL only for a facility-level drift alarm (source drift)")
     start_ns: Mapped[int] = mapped_column(
         sa.BigInteger, comment="start of the first minute beyond the limit (or flagged) [ns]")
     end_ns: Mapped[int | None] = mapped_column(
@@ -112,6 +125,10 @@ class Alarm(Base):
         sa.Integer, server_default="0", comment="later detections folded into this alarm (repeat suppression)")
     last_seen_ns: Mapped[int | None] = mapped_column(
         sa.BigInteger, comment="end of the last flagged minute seen [ns] (anomaly; = end_ns once cleared)")
+    proposal_id: Mapped[int | None] = mapped_column(
+        sa.ForeignKey("proposals.id", ondelete="CASCADE"),
+        comment="the deployed proposal whose live KPIs left the what-if band (source drift)")
+    kpi: Mapped[str | None] = mapped_column(sa.String(32), comment="the KPI outside its predicted band (source drift)")
 
     __table_args__ = (
         sa.UniqueConstraint("rule_id", "point_id", "start_ns", name="uq_alarms_rule_point_start"),
@@ -119,10 +136,10 @@ class Alarm(Base):
         sa.CheckConstraint("state IN ('active', 'cleared')", name="state"),
         sa.CheckConstraint("(state = 'active') = (end_ns IS NULL)", name="open_end"),
         sa.CheckConstraint("end_ns IS NULL OR end_ns > start_ns", name="order"),
-        sa.CheckConstraint("source IN ('rule', 'anomaly')", name="source"),
+        sa.CheckConstraint("source IN ('rule', 'anomaly', 'drift')", name="source"),
         sa.CheckConstraint(_KIND_CHECK, name="kind"),
         sa.CheckConstraint("category IS NULL OR category IN ("
-                           + ", ".join(f"'{c}'" for c in ANOMALY_CATEGORIES) + ")", name="category"),
+                           + ", ".join(f"'{c}'" for c in (*ANOMALY_CATEGORIES, DRIFT_CATEGORY)) + ")", name="category"),
         sa.CheckConstraint("severity IS NULL OR severity IN ('warning', 'critical')", name="severity"),
         sa.CheckConstraint("repeat_count >= 0", name="repeat_count"),
         sa.CheckConstraint("last_seen_ns IS NULL OR (last_seen_ns > start_ns AND (end_ns IS NULL OR "
@@ -132,6 +149,7 @@ class Alarm(Base):
         sa.Index("ix_alarms_active", "rule_id", "point_id", postgresql_where=sa.text("state = 'active'")),
         sa.Index("uq_alarms_anomaly_start", "facility_id", "zone_id", "category", "detector", "points", "start_ns",
                  unique=True, postgresql_where=sa.text("source = 'anomaly'")),
+        sa.Index("uq_alarms_drift", "proposal_id", "kpi", unique=True, postgresql_where=sa.text("source = 'drift'")),
     )
 
 

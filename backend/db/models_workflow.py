@@ -127,6 +127,21 @@ class AutonomousAction(Base):
     confidence: Mapped[float] = mapped_column(sa.Float)
     undone_at: Mapped[datetime | None] = mapped_column(sa.DateTime(timezone=True))
     undone_by: Mapped[str | None] = mapped_column(sa.String(64))
+    edge_status: Mapped[str | None] = mapped_column(
+        sa.String(16),
+        comment="pending | acked | refused | no_ack | not_sent: the edge's answer to the change; NULL before 0012")
+    edge: Mapped[dict | None] = mapped_column(
+        postgresql.JSONB, comment="recipe id sent, the edge's ack, reason or why not sent, when")
+    undo_edge_status: Mapped[str | None] = mapped_column(
+        sa.String(16), comment="the edge's answer to the undo (as edge_status)")
+    undo_edge: Mapped[dict | None] = mapped_column(postgresql.JSONB, comment="as edge, for the undo")
+
+    __table_args__ = (
+        sa.CheckConstraint("edge_status IS NULL OR edge_status IN "
+                           "('pending', 'acked', 'refused', 'no_ack', 'not_sent')", name="edge_status"),
+        sa.CheckConstraint("undo_edge_status IS NULL OR undo_edge_status IN "
+                           "('pending', 'acked', 'refused', 'no_ack', 'not_sent')", name="undo_edge_status"),
+    )
 
 
 class AuditEntry(Base):
