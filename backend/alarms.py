@@ -28,8 +28,11 @@ data window by window (file by file, live fold by live fold) gives the same alar
 it all at once. See ``docs/ingest.md`` ("Alarms").
 
 The same ``alarms`` table holds the anomalies the L1 detectors found (``source = 'anomaly'``,
-stored by :mod:`backend.anomaly.store`); :func:`list_alarms`, :func:`get_alarm` and
-:func:`acknowledge` serve both kinds, the evaluation here reads and writes rule alarms only.
+stored by :mod:`backend.anomaly.store`) and the drifts of a deployed recipe's live KPIs from its
+what-if band (``source = 'drift'``, facility-level: ``zone_id`` and ``zone_key`` are None; stored
+by :func:`backend.drift.store_drift_alarms`; ``proposal_id``, ``kpi`` and, while the proposal is
+still deployed, ``rollback``: how to roll it back). :func:`list_alarms`, :func:`get_alarm` and
+:func:`acknowledge` serve every kind, the evaluation here reads and writes rule alarms only.
 """
 
 from __future__ import annotations
@@ -48,7 +51,8 @@ from sqlalchemy.engine import Connection
 from sqlalchemy.exc import IntegrityError
 
 from .db.models import Facility, Point, Zone
-from .db.models_alarms import ALARM_SOURCES, ANOMALY_CATEGORIES, SEVERITIES, Alarm, AlarmRule
+from .db.models_alarms import ALARM_SOURCES, ANOMALY_CATEGORIES, DRIFT_CATEGORY, SEVERITIES, Alarm, AlarmRule
+from .db.models_workflow import Proposal
 from .errors import BackendError, Conflict, NotFound, UnknownFacility
 
 log = logging.getLogger(__name__)
@@ -250,13 +254,24 @@ _ALARM_COLS = (Alarm.id, Alarm.source, Alarm.rule_id, AlarmRule.name.label("rule
                Point.quantity, Point.unit, Alarm.start_ns, Alarm.end_ns, Alarm.peak, Alarm.limit_crossed,
                AlarmRule.low, AlarmRule.high, Alarm.state, Alarm.acknowledged_at, Alarm.ack_by, Alarm.category,
                Alarm.detector, Alarm.score, Alarm.threshold, Alarm.points, Alarm.explanation, Alarm.evidence,
-               Alarm.repeat_count, Alarm.last_seen_ns)
+               Alarm.repeat_count, Alarm.last_seen_ns, Alarm.proposal_id, Alarm.kpi,
+               Proposal.state.label("proposal_state"))
 
 
 def _alarm_query() -> sa.Select:
-    # outer joins: an anomaly alarm (source 'anomaly') has no rule and no single point
+    # outer joins: an anomaly alarm (source 'anomaly') has no rule and no single point; a drift
+    # alarm (source 'drift') has neither and no zone either (it is the facility's)
     return (sa.select(*_ALARM_COLS).outerjoin(AlarmRule, AlarmRule.id == Alarm.rule_id)
-            .outerjoin(Point, Point.id == Alarm.point_id).join(Zone, Zone.id == Alarm.zone_id))
+            .outerjoin(Point, Point.id == Alarm.point_id).outerjoin(Zone, Zone.id == Alarm.zone_id)
+            .outerjoin(Proposal, Proposal.id == Alarm.proposal_id))
+
+
+def rollback_offer(proposal_id: int | None, proposal_state: str | None) -> dict[str, Any] | None:
+    """How the approver rolls back the deployment a drift alarm names, while it is still deployed."""
+    if proposal_id is None or proposal_state != "deployed":
+        return None
+    return {"proposal_id": proposal_id, "api": f"POST /api/v1/proposals/{proposal_id}/rollback",
+            "cli": f"canopy approval rollback {proposal_id} --reason TEXT"}
 
 
 def _alarm_dict(r: Any) -> dict[str, Any]:
@@ -269,6 +284,7 @@ def _alarm_dict(r: Any) -> dict[str, Any]:
     d["end"] = None if d["end_ns"] is None else iso_utc(d["end_ns"])
     d["last_seen"] = None if d["last_seen_ns"] is None else iso_utc(d["last_seen_ns"])
     d["points"] = None if d["points"] is None else list(d["points"])
+    d["rollback"] = rollback_offer(d["proposal_id"], d["proposal_state"])
     return d
 
 
@@ -278,9 +294,9 @@ def iso_utc(t_ns: int) -> str:
 
 def list_alarms(conn: Connection, *, facility_id: str | None = None, zone_id: int | None = None,
                 state: Literal["active", "cleared"] | None = None, start_ns: int | None = None,
-                end_ns: int | None = None, limit: int = 1000, source: Literal["rule", "anomaly"] | None = None,
+                end_ns: int | None = None, limit: int = 1000, source: Literal["rule", "anomaly", "drift"] | None = None,
                 category: str | None = None, acknowledged: bool | None = None) -> list[dict[str, Any]]:
-    """Alarms of both sources, newest first, that overlap ``[start_ns, end_ns)`` (an active alarm
+    """Alarms of every source, newest first, that overlap ``[start_ns, end_ns)`` (an active alarm
     extends to now); ``source``, ``category`` (anomaly alarms only) and ``acknowledged`` narrow it.
 
     Raises
@@ -297,8 +313,9 @@ def list_alarms(conn: Connection, *, facility_id: str | None = None, zone_id: in
         raise NotFound(f"unknown zone id {zone_id}")
     if source is not None and source not in ALARM_SOURCES:
         raise BadRule(f"source: expected one of {', '.join(map(repr, ALARM_SOURCES))}, found {source!r}")
-    if category is not None and category not in ANOMALY_CATEGORIES:
-        raise BadRule(f"category: expected one of {', '.join(map(repr, ANOMALY_CATEGORIES))}, found {category!r}")
+    if category is not None and category not in (*ANOMALY_CATEGORIES, DRIFT_CATEGORY):
+        raise BadRule(f"category: expected one of {', '.join(map(repr, (*ANOMALY_CATEGORIES, DRIFT_CATEGORY)))}, "
+                      f"found {category!r}")
     q = _alarm_query()
     if facility_id is not None:
         q = q.where(Alarm.facility_id == facility_id)

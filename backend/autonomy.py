@@ -14,6 +14,28 @@ Each change is a row of ``autonomous_actions`` (old and new value, reason, confi
 audit entry ``l3.setpoint_changed``; :func:`undo_l3` marks it undone (``l3.undone``) and the
 value returns to what it was before. Only the latest active change of a parameter can be undone.
 Changes made before the facility's current recipe was assigned no longer apply.
+
+**The edge.** :func:`apply_and_publish` / :func:`undo_and_publish` (what the API and ``canopy
+recipe l3`` run) log the change (or undo) and commit it first, then publish the facility's
+*effective recipe* (:func:`effective_body`: the recipe in force with the active facility-wide
+L3 overrides applied) to the edge exactly as a deployment does
+(:func:`backend.workflow.send_to_edge`: ``canopy/<facility>/recipe``, the edge validates it
+against its own guardrails and answers on ``canopy/<facility>/ack``), and store the answer on the
+action (``edge_status`` / ``edge``, for the undo ``undo_edge_status`` / ``undo_edge``) with an
+audit entry ``l3.edge_<status>`` / ``l3.undo_edge_<status>``:
+
+- ``acked``: the edge runs the effective recipe;
+- ``refused``: ``edge.reason`` is the edge's reason; the change is not in force (a refused
+  change is no longer active: the effective recipe and value leave it out; a refused undo puts
+  the change back in force, since the edge still runs it);
+- ``no_ack``: no answer within the timeout; the logged change (or undo) stays as it is and
+  ``edge.detail`` says so: whether the edge runs it is unknown until the next publish;
+- ``not_sent``: a zone-scoped change (``zone_id``: the edge takes one recipe per facility, so a
+  zone's override cannot be carried; it is logged only), or no Zenoh endpoint was configured or
+  the publish failed (``edge.detail``).
+
+:func:`apply_l3` / :func:`undo_l3` alone (in the caller's transaction) only log; a change logged
+so has ``edge_status = 'pending'`` until published.
 """
 
 from __future__ import annotations
@@ -23,9 +45,10 @@ import math
 import re
 import time
 from datetime import datetime, timezone
-from typing import Union
+from typing import Any, Union
 
 import sqlalchemy as sa
+from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
 from twin.control.guardrails import Guardrails, check_recipe
@@ -36,14 +59,17 @@ from .errors import BackendError, Conflict, NotFound
 from .principal import AccessRefused, Principal
 from .recipes import current_assignment, current_recipe, validate_recipe
 
-__all__ = ["L3_PARAMETERS", "NEVER", "L3Refused", "L3Invalid", "apply_l3", "undo_l3", "active_actions",
-           "effective_value", "list_actions"]
+__all__ = ["L3_PARAMETERS", "NEVER", "EDGE_STATUSES", "L3Refused", "L3Invalid", "apply_l3", "undo_l3",
+           "apply_and_publish", "undo_and_publish", "effective_body", "active_actions", "effective_value",
+           "list_actions", "action_dict"]
 
 L3_PARAMETERS = ("t_min_c", "t_max_c", "rh_min_pct", "rh_max_pct", "ec_ms_cm", "irrigation.volume_l_m2")
 """Stage fields an L3 change may move (paper's Table: T, RH, irrigation volume, EC)."""
 NEVER = {"photoperiod_h": "photoperiod", "duration_days": "growth-stage transitions",
          "name": "growth-stage transitions", "stage": "growth-stage transitions"}
 """Fields L3 may never change, with the paper's wording."""
+EDGE_STATUSES = ("pending", "acked", "refused", "no_ack", "not_sent")
+"""What the edge answered to an L3 change or undo (``autonomous_actions.edge_status``)."""
 SYSTEM = "system"
 _PATH = re.compile(r"^(?:stages\[(\d+)\]\.)?([a-z_][a-z0-9_]*(?:\.[a-z_0-9]+)?)$")
 
@@ -117,10 +143,13 @@ def _set(body: dict, idx: int, field: str, value: float) -> None:
 
 def active_actions(session: Session, facility_id: str, *, zone_id: str | None = None,
                    parameter: str | None = None) -> list[AutonomousAction]:
-    """Changes not undone and made since the facility's current recipe was assigned, oldest first."""
+    """Changes not undone, not refused by the edge and made since the facility's current recipe
+    was assigned, oldest first (``zone_id`` only narrows together with ``parameter``)."""
     a = current_assignment(session, facility_id)
     q = sa.select(AutonomousAction).where(AutonomousAction.facility_id == facility_id,
-                                          AutonomousAction.undone_at.is_(None))
+                                          AutonomousAction.undone_at.is_(None),
+                                          sa.or_(AutonomousAction.edge_status.is_(None),
+                                                 AutonomousAction.edge_status != "refused"))
     if a is not None:
         q = q.where(AutonomousAction.t >= a.assigned_at)
     if parameter is not None:
@@ -168,7 +197,7 @@ def apply_l3(session: Session, who: Actor, facility_id: str, parameter: str, new
         raise L3Refused(f"L3 change of {path} to {new_value}: refused by rule 'L3 guardrails': {decision.reason}")
     act = AutonomousAction(facility_id=facility_id, zone_id=zone_id, parameter=path, old_value=old,
                            new_value=float(new_value), reason=reason.strip(), confidence=float(confidence),
-                           t=datetime.now(timezone.utc))
+                           t=datetime.now(timezone.utc), edge_status="pending")
     session.add(act)
     session.flush()
     audit.append(session, actor=actor, kind="l3.setpoint_changed", subject=f"l3:{act.id}",
@@ -191,7 +220,11 @@ def undo_l3(session: Session, who: Actor, action_id: int, *, reason: str = "") -
     if later:
         raise Conflict(f"L3 action {action_id}: {act.parameter} was changed again by action {later[-1].id}; "
                        f"undo that one first")
+    if act.edge_status == "refused":
+        raise Conflict(f"L3 action {action_id}: the edge refused it ({(act.edge or {}).get('reason')}); "
+                       f"it never was in force, there is nothing to undo")
     act.undone_at, act.undone_by = datetime.now(timezone.utc), actor
+    act.undo_edge_status, act.undo_edge = "pending", None
     session.flush()
     audit.append(session, actor=actor, kind="l3.undone", subject=f"l3:{act.id}",
                  payload={"facility_id": act.facility_id, "zone_id": act.zone_id, "parameter": act.parameter,
@@ -203,9 +236,109 @@ def action_dict(a: AutonomousAction) -> dict:
     return {"id": a.id, "facility_id": a.facility_id, "zone_id": a.zone_id, "t": a.t.isoformat(),
             "parameter": a.parameter, "old_value": a.old_value, "new_value": a.new_value, "reason": a.reason,
             "confidence": a.confidence, "undone_at": a.undone_at.isoformat() if a.undone_at else None,
-            "undone_by": a.undone_by}
+            "undone_by": a.undone_by, "edge": {"status": a.edge_status, **(a.edge or {})},
+            "undo_edge": None if a.undo_edge_status is None else {"status": a.undo_edge_status, **(a.undo_edge or {})}}
 
 
 def list_actions(session: Session, facility_id: str, *, limit: int = 100) -> list[AutonomousAction]:
     return list(session.execute(sa.select(AutonomousAction).where(AutonomousAction.facility_id == facility_id)
                                 .order_by(AutonomousAction.id.desc()).limit(limit)).scalars())
+
+
+# ------------------------------------------------------------------------------- the edge
+
+
+def effective_body(session: Session, facility_id: str) -> dict | None:
+    """The facility's recipe body with its active facility-wide L3 overrides applied (oldest
+    first, so the latest change of a parameter wins); None when it runs no recipe. Zone-scoped
+    changes are not in it: a facility recipe has no per-zone setpoints."""
+    base = current_recipe(session, facility_id)
+    if base is None:
+        return None
+    body = copy.deepcopy(base.body)
+    for a in active_actions(session, facility_id):
+        m = _PATH.match(a.parameter)
+        if a.zone_id is None and m is not None and m.group(1) is not None:
+            _set(body, int(m.group(1)), m.group(2), a.new_value)
+    return body
+
+
+def _publish(engine: Engine, action_id: int, step: str, actor: str, *, zenoh_session: Any,
+             timeout_s: float) -> AutonomousAction:
+    """Publish the facility's effective recipe after an L3 change or undo (``step`` apply |
+    undo) and store the edge's answer on the action (module docstring)."""
+    from twin.telemetry.keyspace import ack_key
+
+    from .workflow import send_to_edge  # noqa: PLC0415 - workflow's one send/ack path
+
+    with Session(engine) as s:
+        act = s.get(AutonomousAction, action_id)
+        facility_id, zone_id = act.facility_id, act.zone_id
+        body = None if zone_id is not None else effective_body(s, facility_id)
+    t_sent = datetime.now(timezone.utc)
+    ack, detail = None, None
+    if zone_id is not None:
+        detail = (f"zone-scoped change (zone {zone_id!r}): the edge takes one recipe per facility on "
+                  f"canopy/{facility_id}/recipe, which cannot carry one zone's setpoint; logged, not published")
+    elif body is None:
+        detail = f"facility {facility_id!r} runs no recipe to publish"
+    else:
+        try:
+            ack = send_to_edge(zenoh_session, facility_id, body, timeout_s)
+        except Exception as exc:  # noqa: BLE001 - the logged change must stay, with why it was not sent
+            detail = f"not published: {exc}"
+    if detail is not None:
+        status = "not_sent"
+    elif ack is None:
+        status = "no_ack"
+        detail = (f"no acknowledgement from facility {facility_id!r}'s edge on {ack_key(facility_id)} within "
+                  f"{timeout_s} s; the {'change' if step == 'apply' else 'undo'} stays logged, whether the edge "
+                  f"runs it is unknown")
+    else:
+        status = "acked" if ack["accepted"] else "refused"
+    outcome = {"recipe_id": None if body is None else body.get("id"), "sent_at": t_sent.isoformat(),
+               "timeout_s": timeout_s, "ack": ack, "reason": None if ack is None else ack.get("reason"),
+               "detail": detail}
+    with Session(engine, expire_on_commit=False) as s, s.begin():
+        act = s.get(AutonomousAction, action_id, with_for_update=True)
+        payload = {"facility_id": facility_id, "zone_id": zone_id, "parameter": act.parameter,
+                   "status": status, **outcome}
+        if step == "apply":
+            act.edge_status, act.edge = status, outcome
+            audit.append(s, actor=actor, kind=f"l3.edge_{status}", subject=f"l3:{act.id}",
+                         payload={**payload, "value": act.new_value})
+        else:
+            act.undo_edge_status, act.undo_edge = status, outcome
+            if status == "refused":  # the edge still runs the change: it is in force again
+                act.undone_at, act.undone_by = None, None
+            audit.append(s, actor=actor, kind=f"l3.undo_edge_{status}", subject=f"l3:{act.id}",
+                         payload={**payload, "restored": act.old_value, "reinstated": status == "refused"})
+    return act
+
+
+def apply_and_publish(engine: Engine, who: Actor, facility_id: str, parameter: str, new_value: float, *,
+                      reason: str, confidence: float, zone_id: str | None = None, zenoh_session: Any = None,
+                      timeout_s: float = 10.0, now_ns: int | None = None) -> AutonomousAction:
+    """:func:`apply_l3`, committed, then the effective recipe published to the edge and its
+    answer stored on the action (module docstring, "The edge"); returns the action.
+    ``zenoh_session`` None: one is opened from the ``CANOPY_ZENOH_*`` settings."""
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) or not 0 < timeout_s <= 600:
+        raise L3Invalid(f"timeout_s: expected within (0, 600] s, found {timeout_s!r}")
+    with Session(engine) as s, s.begin():
+        act = apply_l3(s, who, facility_id, parameter, new_value, reason=reason, confidence=confidence,
+                       zone_id=zone_id, now_ns=now_ns)
+        action_id = act.id
+    actor = who.name if isinstance(who, Principal) else SYSTEM
+    return _publish(engine, action_id, "apply", actor, zenoh_session=zenoh_session, timeout_s=timeout_s)
+
+
+def undo_and_publish(engine: Engine, who: Actor, action_id: int, *, reason: str = "", zenoh_session: Any = None,
+                     timeout_s: float = 10.0) -> AutonomousAction:
+    """:func:`undo_l3`, committed, then the effective recipe without the change published to the
+    edge and its answer stored on the action (module docstring, "The edge")."""
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) or not 0 < timeout_s <= 600:
+        raise L3Invalid(f"timeout_s: expected within (0, 600] s, found {timeout_s!r}")
+    with Session(engine) as s, s.begin():
+        undo_l3(s, who, action_id, reason=reason)
+    actor = who.name if isinstance(who, Principal) else SYSTEM
+    return _publish(engine, action_id, "undo", actor, zenoh_session=zenoh_session, timeout_s=timeout_s)

@@ -98,3 +98,80 @@ def live_kpis(session: Session, facility_id: str, *, start_ns: int, end_ns: int 
             "vpd_mean_kpa": float(np.mean(allv)) if allv else None,
             "vpd_std_kpa": float(np.mean(stds)) if stds else None,
             "minutes": sum(len(v) for v in by_zone.values())}
+
+
+# ------------------------------------------------------------------------------- alarms
+
+UNITS = {"t_mean_c": "°C", "rh_mean_pct": "%", "vpd_mean_kpa": "kPa", "vpd_std_kpa": "kPa"}
+_SEV_RANK = {"warning": 0, "critical": 1}
+
+
+def drift_severity(live: float, lo: float, hi: float) -> str:
+    """``critical`` when the live value lies beyond the (widened) band by more than the band's
+    own width, else ``warning``: a KPI a whole band-width off is not twin error any more."""
+    off = lo - live if live < lo else live - hi
+    return "critical" if off > hi - lo else "warning"
+
+
+def store_drift_alarms(session: Session, *, proposal_id: int, facility_id: str, whatif_id: int, since_ns: int,
+                       checked_ns: int, outside: list[dict]) -> list[tuple[str, int]]:
+    """Store one ``source = 'drift'`` alarm per KPI in ``outside`` (``{kpi, live, band}``) of
+    the deployed proposal, in the caller's transaction; returns ``(event, alarm id)`` to publish.
+
+    Repeat suppression: one alarm per (proposal, KPI) (the partial unique index
+    ``uq_alarms_drift``). A later check that finds the same KPI outside again folds into it:
+    ``repeat_count`` + 1, ``evidence.latest`` the newest check, the worse severity; it is
+    published again (``extended``) only when its severity rose. The first finding is published
+    as ``raised``. Facility-level: ``zone_id`` is NULL (migration ``0012``)."""
+    from sqlalchemy.dialects.postgresql import insert
+
+    from .db.models_alarms import DRIFT_CATEGORY, Alarm
+
+    out: list[tuple[str, int]] = []
+    for o in outside:
+        kpi, live, (lo, hi) = o["kpi"], float(o["live"]), o["band"]
+        side = "low" if live < lo else "high"
+        sev = drift_severity(live, lo, hi)
+        unit = UNITS.get(kpi, "")
+        window = {"start_ns": int(since_ns), "end_ns": int(checked_ns)}
+        ev = {"proposal_id": proposal_id, "whatif_id": whatif_id, "kpi": kpi, "unit": unit,
+              "predicted_band": [lo, hi], "live": live, "limit_crossed": side, "window": window,
+              "rollback": {"proposal_id": proposal_id, "api": f"POST /api/v1/proposals/{proposal_id}/rollback",
+                           "cli": f"canopy approval rollback {proposal_id} --reason TEXT"}}
+        text = (f"{kpi} {live:.3g} {unit} since proposal {proposal_id} was deployed is "
+                f"{'below' if side == 'low' else 'above'} the what-if's predicted band [{lo:.3g}, {hi:.3g}] {unit}; "
+                f"the approver may roll it back")
+        row = session.execute(
+            insert(Alarm).values(source="drift", facility_id=facility_id, zone_id=None, proposal_id=proposal_id,
+                                 kpi=kpi, category=DRIFT_CATEGORY, severity=sev, limit_crossed=side,
+                                 start_ns=int(checked_ns), state="active", explanation=text, evidence=ev)
+            .on_conflict_do_nothing(index_elements=["proposal_id", "kpi"],
+                                    index_where=sa.text("source = 'drift'"))
+            .returning(Alarm.id)).scalar()
+        if row is not None:
+            out.append(("raised", row))
+            continue
+        a = session.execute(sa.select(Alarm).where(Alarm.source == "drift", Alarm.proposal_id == proposal_id,
+                                                   Alarm.kpi == kpi).with_for_update()).scalars().one()
+        rose = _SEV_RANK[sev] > _SEV_RANK[a.severity]
+        a.repeat_count += 1
+        a.evidence = {**a.evidence, "latest": {"live": live, "predicted_band": [lo, hi], "window": window,
+                                               "severity": sev, "whatif_id": whatif_id}}
+        if rose:
+            a.severity = sev
+            out.append(("extended", a.id))
+    session.flush()
+    return out
+
+
+def clear_drift_alarms(session: Session, proposal_id: int, *, now_ns: int) -> list[int]:
+    """End the active drift alarms of a proposal (it was rolled back); returns their ids."""
+    from .db.models_alarms import Alarm
+
+    ids = []
+    for a in session.execute(sa.select(Alarm).where(Alarm.source == "drift", Alarm.proposal_id == proposal_id,
+                                                    Alarm.state == "active").with_for_update()).scalars():
+        a.end_ns, a.state = max(int(now_ns), a.start_ns + 1), "cleared"
+        ids.append(a.id)
+    session.flush()
+    return ids

@@ -62,7 +62,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["IllegalTransition", "ApprovalRefused", "ProposalInvalid", "DeployError", "EdgeRefused", "NoAck",
            "current_twin_version", "propose", "simulate", "sync_simulation", "approve", "reject", "deploy",
-           "rollback", "check_drift", "get_proposal", "proposal_dict", "approval_queue", "latest_whatif",
+           "rollback", "check_drift", "send_to_edge", "publish_and_wait", "get_proposal", "proposal_dict", "approval_queue", "latest_whatif",
            "current_calibration"]
 
 DEPLOY_RESEND_S = 1.0
@@ -400,7 +400,13 @@ def publish_and_wait(zenoh_session: Any, facility_id: str, body: dict, *, timeou
         sub.undeclare()
 
 
-def _send(zenoh_session: Any, facility_id: str, body: dict, timeout_s: float) -> dict | None:
+def send_to_edge(zenoh_session: Any, facility_id: str, body: dict, timeout_s: float) -> dict | None:
+    """Publish a recipe to the facility's edge and wait for its ack (:func:`publish_and_wait`);
+    the ack, or None when none came within ``timeout_s``. ``zenoh_session`` None: one is opened
+    from the settings (:class:`DeployError` when none is configured) and closed afterwards.
+
+    The one way a recipe reaches an edge: :func:`deploy`, :func:`rollback` and the L3 changes
+    of :mod:`backend.autonomy` all send through it."""
     own = zenoh_session is None
     zs = _open_zenoh() if own else zenoh_session
     try:
@@ -420,7 +426,7 @@ def _send_and_record(engine: Engine, proposal_id: int, *, step: str, state: str,
     message), nothing changed. Else, in one transaction with the proposal locked and still in
     ``state``: ``refused(session, proposal, ack)`` then :class:`EdgeRefused` with the edge's
     reason (raised after the commit, so the refusal is stored), or ``accepted(session, proposal, ack)``."""
-    ack = _send(zenoh_session, facility_id, body, timeout_s)
+    ack = send_to_edge(zenoh_session, facility_id, body, timeout_s)
     if ack is None:
         raise NoAck(f"{step} proposal {proposal_id}: no acknowledgement from facility {facility_id!r}'s edge{ack_on} "
                     f"within {timeout_s} s; nothing was changed")
@@ -503,8 +509,11 @@ def rollback(engine: Engine, principal: Principal, proposal_id: int, reason: str
         record_assignment(s, facility_id, base, actor=principal.name, reason=f"rolled back proposal {p.id}: "
                           f"{reason.strip()}", kind="")
         p.state, p.error, p.updated_at = "rolled_back", None, _now()
+        from .drift import clear_drift_alarms  # noqa: PLC0415
+
+        cleared = clear_drift_alarms(s, p.id, now_ns=time.time_ns())
         _audit(s, principal.name, "proposal.rolled_back", p, ack=ack, reason=reason.strip(),
-               recipe=f"{base.recipe_id}@{base.version}", recipe_version_id=base.id)
+               recipe=f"{base.recipe_id}@{base.version}", recipe_version_id=base.id, drift_alarms_cleared=cleared)
 
     return _send_and_record(engine, proposal_id, step="rollback", state="deployed", facility_id=facility_id,
                             body=body, zenoh_session=zenoh_session, timeout_s=timeout_s, ack_on="",
@@ -514,15 +523,24 @@ def rollback(engine: Engine, principal: Principal, proposal_id: int, reason: str
 # ------------------------------------------------------------------------------- drift
 
 
-def check_drift(engine: Engine, proposal_id: int, *, now_ns: int | None = None) -> dict:
+def check_drift(engine: Engine, proposal_id: int, *, now_ns: int | None = None, zenoh_session: Any = None,
+                publish: bool = True) -> dict:
     """Compare the live climate since deployment with the what-if's predicted band.
 
     Reads the facility's stored 1-minute rollups since the deployment (air temperature, RH and
     VPD points, by ``points.quantity``) and the what-if result's ``band`` (see
     :func:`predicted_band`). A KPI outside its band records the drift on the proposal
-    (``proposals.drift`` with ``offers_rollback = true``) and an audit entry
-    ``proposal.drift_detected``; the result is returned either way."""
-    from .drift import live_kpis, predicted_band  # noqa: PLC0415
+    (``proposals.drift`` with ``offers_rollback = true``), an audit entry
+    ``proposal.drift_detected`` and a facility-level alarm per KPI (``source = 'drift'``,
+    :func:`backend.drift.store_drift_alarms`: one per proposal and KPI, repeats folded in), all
+    in one transaction; new alarms (and ones whose severity rose) are then published on the
+    facility's alarm key (:func:`twin.telemetry.keyspace.alarm_key`) with ``zenoh_session``, or
+    one opened from the ``CANOPY_ZENOH_*`` settings when None and ``publish`` (best effort: the
+    stored alarm is the record). The result is returned either way, with ``alarms`` (the
+    stored drift alarms of this check, as ``GET /api/v1/alarms`` lists them), ``raised`` (ids
+    of the new ones) and ``published`` (puts made)."""
+    from .alarms import get_alarm  # noqa: PLC0415
+    from .drift import live_kpis, predicted_band, store_drift_alarms  # noqa: PLC0415
 
     with Session(engine, expire_on_commit=False) as s, s.begin():
         p = get_proposal(s, proposal_id, lock=True)
@@ -539,13 +557,47 @@ def check_drift(engine: Engine, proposal_id: int, *, now_ns: int | None = None) 
             v = kpis.get(k)
             if v is not None and not lo <= v <= hi:
                 outside.append({"kpi": k, "live": v, "band": [lo, hi]})
+        checked_ns = time.time_ns() if now_ns is None else int(now_ns)
         result = {"checked_at": _now().isoformat(), "since_ns": deployed_at, "whatif_id": run.id, "kpis": kpis,
                   "band": {k: list(v) for k, v in band.items()}, "outside": outside,
                   "offers_rollback": bool(outside)}
         p.drift = result
+        events: list[tuple[str, int]] = []
         if outside:
-            _audit(s, "system", "proposal.drift_detected", p, **result)
+            events = store_drift_alarms(s, proposal_id=p.id, facility_id=p.facility_id, whatif_id=run.id,
+                                        since_ns=deployed_at, checked_ns=max(checked_ns, deployed_at + 1),
+                                        outside=outside)
+            _audit(s, "system", "proposal.drift_detected", p, **result, alarms=[i for _e, i in events])
+        from .db.models_alarms import Alarm  # noqa: PLC0415
+
+        ids = s.execute(sa.select(Alarm.id).where(Alarm.source == "drift", Alarm.proposal_id == p.id,
+                                                  Alarm.kpi.in_([o["kpi"] for o in outside]))
+                        .order_by(Alarm.id)).scalars().all() if outside else []
+        conn = s.connection()
+        alarms = [get_alarm(conn, i) for i in ids]
+        by_id = {a["id"]: a for a in alarms}
+    result = {**result, "alarms": alarms, "raised": [i for e, i in events if e == "raised"],
+              "published": _publish_alarms(zenoh_session, [(e, by_id[i]) for e, i in events], publish)}
     return result
+
+
+def _publish_alarms(zenoh_session: Any, items: list[tuple[str, dict]], publish: bool) -> int:
+    """Put drift alarms on their facility's alarm key like anomaly alarms (best effort)."""
+    from .anomaly.publish import publish_alarms, session_from_settings  # noqa: PLC0415
+
+    if not items or (zenoh_session is None and not publish):
+        return 0
+    own = zenoh_session is None
+    try:
+        zs = session_from_settings() if own else zenoh_session
+    except Exception as exc:  # noqa: BLE001 - the stored alarm is the record; the put is a notification
+        log.warning("drift alarms %s: no Zenoh session to publish them: %s", [a["id"] for _e, a in items], exc)
+        return 0
+    try:
+        return publish_alarms(zs, items)
+    finally:
+        if own and zs is not None:
+            zs.close()
 
 
 def _deployed_at(s: Session, p: Proposal) -> int:

@@ -1,7 +1,7 @@
 """Alarm routes: threshold rules and the alarm episodes found on ingested telemetry.
 
 =================================  =====================================================================
-``GET /api/v1/alarms``             alarms of both sources (rule episodes, anomalies), newest first;
+``GET /api/v1/alarms``             alarms of every source (rule episodes, anomalies, recipe drifts), newest first;
                                    filters ``facility``, ``zone`` (id), ``state``, ``source``,
                                    ``category``, ``acknowledged``, ``start``/``end`` (alarms
                                    overlapping the window), ``limit``
@@ -29,7 +29,7 @@ from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
 from .. import alarms as al
-from ..db.models_alarms import ANOMALY_CATEGORIES, SEVERITIES
+from ..db.models_alarms import ANOMALY_CATEGORIES, DRIFT_CATEGORY, SEVERITIES
 from .deps import EngineDep
 
 router = APIRouter(prefix="/api/v1", tags=["alarms"])
@@ -81,18 +81,21 @@ class AlarmRuleCreated(AlarmRulePublic):
 class AlarmPublic(BaseModel):
     """One alarm. ``source`` tells a threshold-rule episode (``rule``: rule, point, peak and limit
     set) from an anomaly a detector found (``anomaly``: category, detector, score, threshold,
-    points, explanation, evidence set; no rule, no single point)."""
+    points, explanation, evidence set; no rule, no single point) and from the drift of a deployed
+    recipe's live KPIs out of its what-if band (``drift``: facility-level, no zone; category
+    ``recipe_drift``, ``proposal_id``, ``kpi``, ``limit_crossed`` the side of the band, evidence,
+    and ``rollback`` while the proposal is still deployed)."""
 
     id: int
-    source: Literal["rule", "anomaly"]
+    source: Literal["rule", "anomaly", "drift"]
     rule_id: int | None = Field(description="the rule (source rule); null for anomalies")
     rule_name: str | None
     severity: str = Field(description="warning | critical (a rule alarm: the rule's)")
     point_id: int | None = Field(description="the point (source rule); null for anomalies")
     point: str | None = Field(description="facility/zone/point name (source rule)")
     facility_id: str
-    zone_id: int
-    zone_key: str
+    zone_id: int | None = Field(description="the zone; null for a facility-level drift alarm")
+    zone_key: str | None = Field(description="the zone's key; null for a facility-level drift alarm")
     point_name: str | None
     quantity: str | None
     unit: str | None
@@ -107,8 +110,8 @@ class AlarmPublic(BaseModel):
     state: Literal["active", "cleared"]
     acknowledged_at: datetime | None
     ack_by: str | None
-    category: str | None = Field(None, description="anomaly category (source anomaly)",
-                                 json_schema_extra={"enum": list(ANOMALY_CATEGORIES)})
+    category: str | None = Field(None, description="anomaly category (source anomaly); recipe_drift (source drift)",
+                                 json_schema_extra={"enum": [*ANOMALY_CATEGORIES, DRIFT_CATEGORY]})
     detector: str | None = Field(None, description="detector that found it (source anomaly)")
     score: float | None = Field(None, description="highest score folded in, on the detector's own scale")
     threshold: float | None = Field(None, description="the detector's threshold (an alarm means score > threshold)")
@@ -119,6 +122,11 @@ class AlarmPublic(BaseModel):
     repeat_count: int = Field(0, description="repeat detections folded into this alarm (suppression)")
     last_seen_ns: int | None = Field(None, description="end of the last flagged minute seen [ns] (source anomaly)")
     last_seen: str | None = None
+    proposal_id: int | None = Field(None, description="the deployed proposal whose KPIs drifted (source drift)")
+    kpi: str | None = Field(None, description="the KPI outside its predicted band (source drift)")
+    proposal_state: str | None = Field(None, description="that proposal's state now (source drift)")
+    rollback: dict | None = Field(None, description="while the proposal is deployed: how the approver rolls it back "
+                                                    "({proposal_id, api, cli}); else null")
 
 
 class AckRequest(BaseModel):
@@ -143,9 +151,10 @@ def get_alarms(
     facility: Annotated[str | None, Query(description="facility id")] = None,
     zone: Annotated[int | None, Query(description="zone id")] = None,
     state: Annotated[Literal["active", "cleared"] | None, Query()] = None,
-    source: Annotated[Literal["rule", "anomaly"] | None, Query(description="rule episodes or anomalies")] = None,
-    category: Annotated[Literal[ANOMALY_CATEGORIES] | None,  # type: ignore[valid-type]
-                        Query(description="anomaly category (only anomaly alarms have one)")] = None,
+    source: Annotated[Literal["rule", "anomaly", "drift"] | None,
+                      Query(description="rule episodes, anomalies or recipe drifts")] = None,
+    category: Annotated[Literal[(*ANOMALY_CATEGORIES, DRIFT_CATEGORY)] | None,  # type: ignore[valid-type]
+                        Query(description="anomaly category, or recipe_drift (rule alarms have none)")] = None,
     acknowledged: Annotated[bool | None,
                             Query(description="true: acknowledged only; false: unacknowledged only")] = None,
     start: Annotated[datetime | None, Query(description="alarms going on at or after this time (ISO 8601)")] = None,

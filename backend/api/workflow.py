@@ -24,10 +24,15 @@ recipe is 409 with the edge's reason; no acknowledgement in time is 504 (nothing
 ``POST /api/v1/proposals/{id}/approve|reject``         ``{reason}``
 ``POST /api/v1/proposals/{id}/deploy``                 ``{timeout_s}``: waits for the edge's ack
 ``POST /api/v1/proposals/{id}/rollback``               ``{reason, timeout_s}``
-``POST /api/v1/proposals/{id}/drift``                  compare live KPIs with the what-if band
+``POST /api/v1/proposals/{id}/drift``                  compare live KPIs with the what-if band; a KPI
+                                                       outside stores a drift alarm (``alarms``,
+                                                       ``raised``) published on the alarm key
 ``GET  /api/v1/approvals/queue``                       simulated proposals the caller may approve
-``GET|POST /api/v1/facilities/{fid}/l3-actions``       L3 changes; make one
-``POST /api/v1/l3-actions/{id}/undo``                  ``{reason}``
+``GET|POST /api/v1/facilities/{fid}/l3-actions``       L3 changes; make one (``{parameter, new_value,
+                                                       reason, confidence, zone_id, timeout_s}``: 201,
+                                                       logged, published to the edge; ``edge.status``
+                                                       acked | refused | no_ack | not_sent)
+``POST /api/v1/l3-actions/{id}/undo``                  ``{reason, timeout_s}``: ``undo_edge.status``
 ``GET  /api/v1/recommendations``                       open/scheduled L2 recommendations in scope
 ``POST /api/v1/facilities/{fid}/recommendations``      ``{change, confidence, evidence}``
 ``POST /api/v1/recommendations/{id}/accept|dismiss``   accept → draft proposal; dismiss ``{reason}``
@@ -103,10 +108,12 @@ class L3Change(BaseModel):
     reason: str = Field(min_length=1, max_length=2000)
     confidence: float = Field(ge=0, le=1)
     zone_id: str | None = Field(None, min_length=1, max_length=64)
+    timeout_s: float = Field(10.0, gt=0, le=120, description="how long to wait for the edge's ack [s]")
 
 
 class Undo(BaseModel):
     reason: str = Field("", max_length=2000)
+    timeout_s: float = Field(10.0, gt=0, le=120, description="how long to wait for the edge's ack [s]")
 
 
 class RecommendationCreate(BaseModel):
@@ -273,10 +280,10 @@ def rollback(proposal_id: int, body: Rollback, request: Request, engine: EngineD
 
 
 @router.post("/proposals/{proposal_id}/drift")
-def drift(proposal_id: int, engine: EngineDep, session: SessionDep, principal: PrincipalDep) -> dict:
+def drift(proposal_id: int, request: Request, engine: EngineDep, session: SessionDep, principal: PrincipalDep) -> dict:
     p = workflow.get_proposal(session, proposal_id)
     _read(principal, p.facility_id, f"check drift of proposal {proposal_id}")
-    return workflow.check_drift(engine, proposal_id)
+    return workflow.check_drift(engine, proposal_id, zenoh_session=_zenoh(request), publish=False)
 
 
 @router.get("/approvals/queue")
@@ -294,17 +301,17 @@ def l3_actions(facility_id: str, session: SessionDep, principal: PrincipalDep) -
 
 
 @router.post("/facilities/{facility_id}/l3-actions", status_code=201)
-def l3_apply(facility_id: str, body: L3Change, session: SessionDep, principal: PrincipalDep) -> dict:
-    a = autonomy.apply_l3(session, principal, facility_id, body.parameter, body.new_value, reason=body.reason,
-                          confidence=body.confidence, zone_id=body.zone_id)
-    session.commit()
+def l3_apply(facility_id: str, body: L3Change, request: Request, engine: EngineDep, principal: PrincipalDep) -> dict:
+    a = autonomy.apply_and_publish(engine, principal, facility_id, body.parameter, body.new_value,
+                                   reason=body.reason, confidence=body.confidence, zone_id=body.zone_id,
+                                   zenoh_session=_zenoh(request), timeout_s=body.timeout_s)
     return autonomy.action_dict(a)
 
 
 @router.post("/l3-actions/{action_id}/undo")
-def l3_undo(action_id: int, body: Undo, session: SessionDep, principal: PrincipalDep) -> dict:
-    a = autonomy.undo_l3(session, principal, action_id, reason=body.reason)
-    session.commit()
+def l3_undo(action_id: int, body: Undo, request: Request, engine: EngineDep, principal: PrincipalDep) -> dict:
+    a = autonomy.undo_and_publish(engine, principal, action_id, reason=body.reason, zenoh_session=_zenoh(request),
+                                  timeout_s=body.timeout_s)
     return autonomy.action_dict(a)
 
 
