@@ -122,8 +122,11 @@ def test_recipes_l3_and_l2_over_http(api):
     r = c.post(f"/api/v1/facilities/{FAC}/l3-actions", headers=tok["ana"],
                json={"parameter": "stages[1].t_max_c", "new_value": 26, "reason": "heat", "confidence": 0.9})
     assert r.status_code == 201 and r.json()["old_value"] == 25.0
+    # logged, and the response says why it did not reach an edge (this app has no Zenoh endpoint)
+    assert r.json()["edge"]["status"] == "not_sent" and "Zenoh" in r.json()["edge"]["detail"]
     r = c.post(f"/api/v1/l3-actions/{r.json()['id']}/undo", json={"reason": "cooler now"}, headers=tok["ana"])
     assert r.status_code == 200 and r.json()["undone_by"] == "ana"
+    assert r.json()["undo_edge"]["status"] == "not_sent"
 
     r = c.post(f"/api/v1/facilities/{FAC}/recommendations", headers=tok["ana"],
                json={"change": {"parameter": "stages[1].vpd_day_kpa", "value": 1.0}, "confidence": 0.6,

@@ -242,3 +242,101 @@ def test_simulate_that_cannot_run_returns_to_draft_with_the_error(eng):
     assert kinds[:2] == ["proposal.created", "proposal.simulating"] and kinds[-1] == "proposal.simulation_failed"
     with Session(eng) as s:
         assert audit.verify(s).ok
+
+
+# ------------------------------------------------------------------------------- drift alarms
+
+
+def _drift_alarms(eng):
+    from backend import alarms as al
+
+    with eng.connect() as c:
+        return al.list_alarms(c, facility_id=FAC, source="drift")
+
+
+def test_drift_alarm_is_stored_once_published_and_offers_the_rollback(eng, edge, free_port, wait_for):
+    import json
+
+    import zenoh
+    from fastapi.testclient import TestClient
+
+    from backend.api.app import create_app
+
+    _agent, cloud = edge
+    pid = _approved(eng, vpd_day_kpa=1.0)
+    workflow.deploy(eng, BOB, pid, zenoh_session=cloud, timeout_s=10)
+    now = time.time_ns()
+    _rollups(eng, now, 22.0, 68.0)
+    # within the band: no alarm
+    ok = workflow.check_drift(eng, pid, publish=False)
+    assert ok["outside"] == [] and ok["alarms"] == [] and _drift_alarms(eng) == []
+
+    port = free_port()
+    got: list[dict] = []
+    probes: list[bytes] = []
+    listener = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    pub = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        listener.declare_subscriber(
+            "canopy/*/alarm", lambda s: (probes if str(s.key_expr) == "canopy/probe/alarm" else got).append(
+                (str(s.key_expr), json.loads(s.payload.to_bytes()))))
+        assert wait_for(lambda: pub.put("canopy/probe/alarm", b"{}") or bool(probes), 10, 0.1)
+        _rollups(eng, now + 10 * 60 * NS, 26.0, 68.0)  # a hot spell: the mean 24.05 °C leaves [20.5, 23.5]
+        bad = workflow.check_drift(eng, pid, zenoh_session=pub)
+        assert [o["kpi"] for o in bad["outside"]] == ["t_mean_c"] and bad["published"] == 1
+        (a,) = _drift_alarms(eng)
+        assert bad["raised"] == [a["id"]] and [x["id"] for x in bad["alarms"]] == [a["id"]]
+        assert (a["source"], a["category"], a["zone_id"], a["zone_key"], a["kpi"], a["proposal_id"]) == \
+            ("drift", "recipe_drift", None, None, "t_mean_c", pid)
+        assert a["state"] == "active" and a["limit_crossed"] == "high" and a["severity"] == "warning"
+        ev = a["evidence"]
+        assert ev["proposal_id"] == pid and ev["kpi"] == "t_mean_c" and ev["predicted_band"] == [20.5, 23.5]
+        assert ev["live"] == pytest.approx(24.05) and ev["whatif_id"] == bad["whatif_id"]
+        assert ev["window"]["start_ns"] == bad["since_ns"] and ev["window"]["end_ns"] > ev["window"]["start_ns"]
+        assert a["rollback"] == {"proposal_id": pid, "api": f"POST /api/v1/proposals/{pid}/rollback",
+                                 "cli": f"canopy approval rollback {pid} --reason TEXT"}
+        assert wait_for(lambda: len(got) >= 1, 10)
+        ((key, msg),) = got
+        assert key == f"canopy/{FAC}/alarm" and msg["event"] == "raised" and msg["alarm"]["id"] == a["id"]
+        assert msg["alarm"]["evidence"]["proposal_id"] == pid
+
+        # the same check again: no second alarm, the repeat counted, nothing published
+        again = workflow.check_drift(eng, pid, zenoh_session=pub)
+        assert again["raised"] == [] and again["published"] == 0
+        (a2,) = _drift_alarms(eng)
+        assert a2["id"] == a["id"] and a2["repeat_count"] == 1 and a2["evidence"]["latest"]["live"] == \
+            pytest.approx(24.05)
+        time.sleep(0.3)
+        assert len(got) == 1
+    finally:
+        pub.close()
+        listener.close()
+
+    # the alarm list of the API shows it (a facility-level alarm: no zone) with its rollback
+    with TestClient(create_app(eng)) as c:
+        r = c.get(f"/api/v1/alarms?facility={FAC}&source=drift")
+        assert r.status_code == 200, r.text
+        (la,) = r.json()
+        assert la["zone_id"] is None and la["zone_key"] is None and la["rollback"]["proposal_id"] == pid
+        assert [x["source"] for x in c.get(f"/api/v1/alarms?facility={FAC}").json()] == ["drift"]
+
+    # the approver rolls back from the alarm through the ordinary rollback: the alarm clears
+    p = workflow.rollback(eng, BOB, a["rollback"]["proposal_id"], "drift alarm: too hot", zenoh_session=cloud,
+                          timeout_s=10)
+    assert p.state == "rolled_back"
+    (a3,) = _drift_alarms(eng)
+    assert a3["state"] == "cleared" and a3["end_ns"] > a3["start_ns"] and a3["rollback"] is None
+    with Session(eng) as s:
+        e = audit.entries(s, subject=f"proposal:{pid}")[0]
+        assert e.kind == "proposal.rolled_back" and e.payload["drift_alarms_cleared"] == [a["id"]]
+        assert audit.verify(s).ok
+
+
+def test_drift_alarm_severity_is_critical_a_band_width_off(eng, edge):
+    _agent, cloud = edge
+    pid = _approved(eng, vpd_day_kpa=1.0)
+    workflow.deploy(eng, BOB, pid, zenoh_session=cloud, timeout_s=10)
+    _rollups(eng, time.time_ns(), 27.0, 68.0)  # 27.05 °C: 3.55 °C above [20.5, 23.5], more than its 3 °C width
+    res = workflow.check_drift(eng, pid, publish=False)
+    (a,) = res["alarms"]
+    assert a["severity"] == "critical" and a["limit_crossed"] == "high"
