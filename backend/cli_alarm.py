@@ -3,7 +3,8 @@
 Alarms are evaluated on the 1-minute rollups after each ingest; ``canopy alarm evaluate``
 evaluates stored telemetry again (e.g. history ingested before a rule existed). ``canopy alarm
 detect`` runs the L1 anomaly detectors on a facility's stored minutes and stores what they find
-as anomaly alarms (``backend.anomaly``). ``canopy alarm list`` lists both kinds. Errors a user
+as anomaly alarms (``backend.anomaly``). ``canopy alarm list`` lists every kind, with the
+facility-level drift alarms of ``canopy approval drift`` (and the rollback each offers). Errors a user
 can cause (invalid rule, unknown id, bad window) print one red line and exit with status 2.
 """
 
@@ -96,9 +97,9 @@ def list_(
     facility: str = typer.Option(None, help="facility id"),
     zone: int = typer.Option(None, help="zone id"),
     state: str = typer.Option(None, help="active | cleared"),
-    source: str = typer.Option(None, help="rule | anomaly"),
+    source: str = typer.Option(None, help="rule | anomaly | drift"),
     category: str = typer.Option(None, help="anomaly category: sensor_drift | equipment_degradation | "
-                                            "environmental | irrigation"),
+                                            "environmental | irrigation; recipe_drift for drift alarms"),
     start: str = typer.Option(None, help="alarms going on at or after this ISO 8601 time"),
     end: str = typer.Option(None, help="alarms starting before this ISO 8601 time"),
     limit: int = typer.Option(1000, min=1, max=10_000, help="at most this many"),
@@ -123,6 +124,9 @@ def list_(
         if a["source"] == "anomaly":
             _print_anomaly(a, sev, ack)
             continue
+        if a["source"] == "drift":
+            _print_drift(a, sev, ack)
+            continue
         console.print(f"{a['id']} {sev} {escape(repr(a['rule_name']))} {escape(a['point'])}: "
                       f"{a['limit_crossed']} {_num(a['limit_value'])} {a['unit']}, peak "
                       f"{a['peak']:.4g} {a['unit']}, {a['start']} .. {a['end'] or 'now'} ({a['state']}{ack})",
@@ -136,6 +140,17 @@ def _print_anomaly(a: dict, sev: str, ack: str) -> None:
                   f"{escape(a['facility_id'])}/{escape(a['zone_key'])} {escape('[' + ', '.join(a['points']) + ']')}: "
                   f"score {a['score']:.4g} > {a['threshold']:.4g}, {a['start']} .. {a['end'] or 'now'} "
                   f"({a['state']}{repeats}{ack}): {escape(a['explanation'] or '')}", highlight=False)
+
+
+def _print_drift(a: dict, sev: str, ack: str) -> None:
+    ev = a["evidence"] or {}
+    lo, hi = ev.get("predicted_band") or (float("nan"), float("nan"))
+    repeats = f", {a['repeat_count']} repeats" if a["repeat_count"] else ""
+    offer = f"; roll back: {a['rollback']['cli']}" if a.get("rollback") else ""
+    console.print(f"{a['id']} {sev} drift {escape(a['facility_id'])} (facility) proposal {a['proposal_id']} "
+                  f"({a['proposal_state']}): {a['kpi']} {ev.get('live', float('nan')):.4g} {ev.get('unit', '')} "
+                  f"outside [{lo:.4g}, {hi:.4g}], {a['start']} .. {a['end'] or 'now'} ({a['state']}{repeats}{ack})"
+                  f"{escape(offer)}", highlight=False)
 
 
 @app.command()

@@ -9,6 +9,9 @@ router or edge) and wait for its acknowledgement.
 - ``canopy approval simulate ID --days N [--seed S]``
 - ``canopy approval approve ID --reason TEXT`` / ``reject ID --reason TEXT``
 - ``canopy approval deploy ID [--timeout S]`` / ``rollback ID --reason TEXT [--timeout S]``
+- ``canopy approval drift ID [--json]``: live KPIs since deployment against the what-if band; a KPI
+  outside stores a drift alarm (one per proposal and KPI), published on ``canopy/<facility>/alarm``
+  when a ``CANOPY_ZENOH_*`` endpoint is set, and prints the rollback command; exit status 1 then
 """
 
 from __future__ import annotations
@@ -142,3 +145,38 @@ def rollback_cmd(proposal_id: int, reason: str = typer.Option(..., "--reason"),
 
 if __name__ == "__main__":
     app()
+
+
+@app.command("drift")
+def drift_cmd(proposal_id: int, as_json: bool = typer.Option(False, "--json"), token: str = TokenOpt) -> None:
+    """Compare a deployed proposal's live KPIs with its what-if band; store and publish drift alarms."""
+    from . import workflow
+
+    with session_and_principal(token, engine_too=True) as (s, p, engine):
+        prop = workflow.get_proposal(s, proposal_id)
+        if not any(p.has(r, prop.facility_id) for r in ("agronomist", "approver", "fleet_manager")):
+            p.require("approver", prop.facility_id, action=f"check drift of proposal {proposal_id}")
+        res = workflow.check_drift(engine, proposal_id)
+    if as_json:
+        console.print_json(json.dumps(res, default=str))
+    else:
+        t = Table("KPI", "live", "predicted band", "")
+        out = {o["kpi"] for o in res["outside"]}
+        for k, (lo, hi) in res["band"].items():
+            v = res["kpis"].get(k)
+            t.add_row(k, "-" if v is None else f"{v:.4g}", f"[{lo:.4g}, {hi:.4g}]",
+                      "[red]outside[/red]" if k in out else ("no data" if v is None else "within"))
+        console.print(f"proposal {proposal_id}: {res['kpis'].get('minutes', 0)} minutes since deployment "
+                      f"(what-if {res['whatif_id']})")
+        console.print(t)
+        for a in res["alarms"]:
+            new = "new" if a["id"] in res["raised"] else f"already raised, {a['repeat_count']} repeats"
+            console.print(f"drift alarm {a['id']} ({a['severity']}, {new}): {escape(a['explanation'])}",
+                          highlight=False)
+        if res["alarms"]:
+            console.print(f"published {res['published']} alarm(s) on canopy/{escape(prop.facility_id)}/alarm")
+            console.print(f"roll back: canopy approval rollback {proposal_id} --reason TEXT", highlight=False)
+        else:
+            console.print("within the predicted band: no drift")
+    if res["outside"]:
+        raise typer.Exit(1)

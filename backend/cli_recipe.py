@@ -10,6 +10,11 @@ rule that refused it and exits with status 2; nothing is stored then.
 - ``canopy recipe assign FACILITY RECIPE [--version N] --reason TEXT``
 - ``canopy recipe propose FACILITY (FILE | --set stages[1].vpd_day_kpa=1.0 ...)``: a draft proposal
 - ``canopy recipe cycle start FACILITY`` / ``cycle complete ID --yield G_M2 --quality Q [--notes]``
+- ``canopy recipe l3 apply FACILITY PARAMETER VALUE --reason TEXT --confidence C [--zone Z] [--timeout S]``:
+  an L3 setpoint change inside the guardrails, logged, then the effective recipe published to the
+  facility's edge (``CANOPY_ZENOH_*``); prints the edge's answer (acked, refused with its reason,
+  no answer within the timeout, not sent) and exits 1 unless acked
+- ``canopy recipe l3 undo ID [--reason TEXT] [--timeout S]`` / ``l3 list FACILITY [--json]``
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ app = typer.Typer(help="Recipe versions, facility assignments, proposals and gro
 cycle_app = typer.Typer(help="Start and complete growth cycles (L4 needs 3 with documented outcomes).",
                         no_args_is_help=True)
 app.add_typer(cycle_app, name="cycle")
+l3_app = typer.Typer(help="L3 setpoint changes inside the guardrails, published to the edge; undo; list.",
+                     no_args_is_help=True)
+app.add_typer(l3_app, name="l3")
 console = Console(soft_wrap=True)
 
 TokenOpt = typer.Option(None, "--token", envvar="CANOPY_TOKEN", show_envvar=True,
@@ -224,6 +232,86 @@ def cycle_complete(cycle_id: int, yield_g_m2: float = typer.Option(..., "--yield
         n = recipes.complete_cycles(s, c.facility_id)
         console.print(f"cycle {c.id} completed; {c.facility_id} has {n} documented cycle(s) "
                       f"(L4 needs {recipes.L4_MIN_CYCLES})")
+
+
+def _edge_line(what: str, e: dict | None) -> tuple[str, bool]:
+    """One line saying what the edge answered, and whether it took the recipe."""
+    if e is None or e.get("status") is None:
+        return f"{what}: not published", False
+    st = e["status"]
+    if st == "acked":
+        return f"{what}: the edge accepted {e.get('recipe_id')}", True
+    if st == "refused":
+        return f"{what}: the edge REFUSED {e.get('recipe_id')}: {e.get('reason')}", False
+    if st == "pending":
+        return f"{what}: sent, no answer recorded yet", False
+    return f"{what}: {'NO ANSWER' if st == 'no_ack' else 'not sent'}: {e.get('detail')}", False
+
+
+@l3_app.command("apply")
+def l3_apply_cmd(facility_id: str, parameter: str = typer.Argument(..., help="e.g. t_max_c or stages[1].t_max_c"),
+                 value: float = typer.Argument(...), reason: str = typer.Option(..., "--reason"),
+                 confidence: float = typer.Option(..., "--confidence", min=0, max=1),
+                 zone: str = typer.Option(None, "--zone", help="a zone key (logged only: the edge takes one "
+                                                               "recipe per facility)"),
+                 timeout: float = typer.Option(10.0, "--timeout", min=0.1, max=120),
+                 as_json: bool = typer.Option(False, "--json"), token: str = TokenOpt) -> None:
+    """Change one setpoint within the L3 guardrails and publish the effective recipe to the edge."""
+    from . import autonomy
+
+    with session_and_principal(token, engine_too=True) as (_s, p, engine):
+        a = autonomy.apply_and_publish(engine, p, facility_id, parameter, value, reason=reason,
+                                       confidence=confidence, zone_id=zone, timeout_s=timeout)
+    d = autonomy.action_dict(a)
+    line, ok = _edge_line(f"L3 action {a.id} {a.parameter} {a.old_value:g} -> {a.new_value:g} logged", d["edge"])
+    if as_json:
+        _print_json(d)
+    else:
+        console.print(escape(line), highlight=False)
+    if not ok:
+        raise typer.Exit(1)
+
+
+@l3_app.command("undo")
+def l3_undo_cmd(action_id: int, reason: str = typer.Option("", "--reason"),
+                timeout: float = typer.Option(10.0, "--timeout", min=0.1, max=120),
+                as_json: bool = typer.Option(False, "--json"), token: str = TokenOpt) -> None:
+    """Undo an L3 change and publish the effective recipe without it to the edge."""
+    from . import autonomy
+
+    with session_and_principal(token, engine_too=True) as (_s, p, engine):
+        a = autonomy.undo_and_publish(engine, p, action_id, reason=reason, timeout_s=timeout)
+    d = autonomy.action_dict(a)
+    state = "undone" if a.undone_at is not None else "NOT undone (the edge still runs it)"
+    line, ok = _edge_line(f"L3 action {a.id} {a.parameter} {state}, back to {a.old_value:g}", d["undo_edge"])
+    if as_json:
+        _print_json(d)
+    else:
+        console.print(escape(line), highlight=False)
+    if not ok:
+        raise typer.Exit(1)
+
+
+@l3_app.command("list")
+def l3_list_cmd(facility_id: str, as_json: bool = typer.Option(False, "--json"), token: str = TokenOpt) -> None:
+    """The facility's L3 changes, newest first, with the edge's answer to each."""
+    from . import autonomy
+
+    with session_and_principal(token) as (s, p):
+        if not any(p.has(r, facility_id) for r in ("agronomist", "approver", "fleet_manager")):
+            p.require("agronomist", facility_id, action=f"read facility {facility_id!r}'s L3 actions")
+        rows = [autonomy.action_dict(a) for a in autonomy.list_actions(s, facility_id)]
+    if as_json:
+        _print_json(rows)
+        return
+    t = Table("id", "t", "zone", "parameter", "old", "new", "edge", "undone", "undo edge")
+    for d in rows:
+        t.add_row(str(d["id"]), d["t"][:19], d["zone_id"] or "-", d["parameter"], f"{d['old_value']:g}",
+                  f"{d['new_value']:g}", escape(str(d["edge"]["status"] or "-")
+                                                + (f": {d['edge']['reason']}" if d["edge"].get("reason")
+                                                   and d["edge"]["status"] == "refused" else "")),
+                  (d["undone_at"] or "")[:19], escape(str((d["undo_edge"] or {}).get("status") or "")))
+    console.print(t)
 
 
 if __name__ == "__main__":
