@@ -30,7 +30,7 @@ from jinja2 import Environment, FileSystemLoader, select_autoescape
 
 from ..api.deps import EngineDep
 from ..db.models import Facility, Zone
-from ..db.models_alarms import ANOMALY_CATEGORIES
+from ..db.models_alarms import ANOMALY_CATEGORIES, DRIFT_CATEGORY
 from .data import BadPageQuery, Window, page_window
 
 router = APIRouter(include_in_schema=False)
@@ -177,4 +177,4 @@ def alarms_page(request: Request, engine: EngineDep) -> HTMLResponse:
         facilities = conn.execute(sa.select(Facility.id, Facility.name).order_by(Facility.id)).all()
     filters = {k: request.query_params.get(k, "") for k in ALARM_FILTERS}
     return render(request, "alarms.html", title="Alarms", current="web.alarms", facilities=facilities,
-                  categories=list(ANOMALY_CATEGORIES), filters=filters)
+                  categories=[*ANOMALY_CATEGORIES, DRIFT_CATEGORY], filters=filters)

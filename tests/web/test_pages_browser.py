@@ -143,6 +143,53 @@ def test_alarm_page_shows_the_rule_alarm_and_every_anomaly_category(page, live_s
     assert page.locator("#alarm-status").inner_text() == "No alarm matches these filters."
 
 
+def test_alarm_page_shows_a_facility_level_drift_alarm_with_its_rollback(page, engine):
+    """A drift alarm has no zone: the list renders it (zone cell "whole facility"), with the live
+    KPI against its band and a link to roll the proposal back; the rows are removed afterwards."""
+    import sqlalchemy as sa
+    from sqlalchemy.orm import Session
+
+    from backend import recipes, workflow
+    from backend.db.models_alarms import Alarm
+    from backend.db.models_workflow import FacilityRecipe, Proposal, RecipeVersion
+    from backend.drift import store_drift_alarms
+    from backend.principal import Principal
+
+    fac, root = "demo-nv-flower", Principal("root", {"admin": None})
+    with Session(engine) as s, s.begin():
+        recipes.import_library(s, root)
+        recipes.assign(s, root, fac, "lettuce-butterhead", reason="drift alarm page test")
+        body = recipes.current_recipe(s, fac).body
+        body = {**body, "stages": [dict(st) for st in body["stages"]]}
+        body["stages"][1]["vpd_day_kpa"] = 1.0
+        p = workflow.propose(s, root, fac, body)
+        p.state = "deployed"
+        pid = p.id
+        ((_, aid),) = store_drift_alarms(s, proposal_id=pid, facility_id=fac, whatif_id=1, since_ns=10**18,
+                                         checked_ns=10**18 + 3_600 * 10**9,
+                                         outside=[{"kpi": "t_mean_c", "live": 24.05, "band": [20.5, 23.5]}])
+    try:
+        page.goto("/ui/alarms?source=drift")
+        _settled(page)
+        rows = page.locator("#alarm-table tbody tr")
+        assert rows.count() == 1
+        cells = rows.first.locator("td").all_inner_texts()
+        assert cells[2:5] == [fac, "whole facility", "drift"]
+        assert "recipe_drift: t_mean_c 24" in cells[5] and f"roll back proposal {pid}" in cells[5]
+        assert cells[7] == "24.05 °C vs [20.50, 23.50]"
+        assert rows.first.locator(f"a[data-rollback='{pid}']").get_attribute("href") == f"/ui/approvals/{pid}"
+        page.goto("/ui/alarms")  # every source together: the zone-less row among the rule alarm's
+        _settled(page)
+        assert page.locator(f"#alarm-table tbody tr[data-alarm='{aid}']").count() == 1
+        assert page.locator("#alarm-table tbody tr").count() == 2
+    finally:
+        with Session(engine) as s, s.begin():
+            s.execute(sa.delete(Alarm).where(Alarm.id == aid))
+            s.execute(sa.delete(Proposal).where(Proposal.id == pid))
+            s.execute(sa.delete(FacilityRecipe).where(FacilityRecipe.facility_id == fac))
+            s.execute(sa.delete(RecipeVersion))
+
+
 def test_keyboard_reaches_every_nav_link_and_follows_one(page):
     page.goto("/ui/alarms")
     _settled(page)

@@ -1,5 +1,7 @@
 // Alarms: anomaly alarms counted by category (/api/v1/anomalies/summary) and the alarm list
-// (/api/v1/alarms) with the page's filters passed to the API as given.
+// (/api/v1/alarms) with the page's filters passed to the API as given. A drift alarm (source
+// "drift") belongs to the facility, not a zone: its zone cell says so, its value is the live KPI
+// against the predicted band, and while its proposal is deployed it links to the rollback.
 import { el, getJSON, num, query, showError } from "./api.js";
 import { zoneHref } from "./kpis.js";
 
@@ -19,17 +21,35 @@ function summary(doc, facility) {
       el("td", { class: "num" }, String(doc.active)), el("td", { class: "num" }, String(doc.unacknowledged)))));
 }
 
+function what(a) {
+  if (a.source === "rule") return `${a.rule_name}: ${a.point_name} ${a.limit_crossed} limit ${num(a.limit_value, 2)} ${a.unit}`;
+  const text = `${a.category}: ${a.explanation || a.detector}`;
+  if (a.source !== "drift" || !a.rollback) return text;
+  return [text, " ", el("a", { href: `/ui/approvals/${a.rollback.proposal_id}`, "data-rollback": String(a.rollback.proposal_id) },
+    `roll back proposal ${a.rollback.proposal_id}`)];
+}
+
+function value(a) {
+  if (a.source === "rule") return `${num(a.peak, 2)} ${a.unit}`;
+  if (a.source === "drift") {
+    const ev = a.evidence || {};
+    const [lo, hi] = ev.predicted_band || [null, null];
+    return `${num(ev.live, 2)} ${ev.unit || ""} vs [${num(lo, 2)}, ${num(hi, 2)}]`;
+  }
+  return `score ${num(a.score, 2)} > ${num(a.threshold, 2)}`;
+}
+
 function list(alarms) {
   const head = el("tr", {}, ["Start (UTC)", "End", "Site", "Zone", "Source", "What", "Severity", "Value", "Acknowledged"].map((h) => el("th", { scope: "col" }, h)));
   const rows = alarms.map((a) => el("tr", { "data-alarm": a.id },
     el("td", {}, a.start.replace("T", " ").replace("Z", "")),
     el("td", {}, a.end ? a.end.replace("T", " ").replace("Z", "") : "active"),
     el("td", {}, el("a", { href: `/ui/sites/${encodeURIComponent(a.facility_id)}` }, a.facility_id)),
-    el("td", {}, el("a", { href: zoneHref(a.facility_id, a.zone_key) }, a.zone_key)),
+    el("td", {}, a.zone_key == null ? "whole facility" : el("a", { href: zoneHref(a.facility_id, a.zone_key) }, a.zone_key)),
     el("td", {}, a.source),
-    el("td", {}, a.source === "rule" ? `${a.rule_name}: ${a.point_name} ${a.limit_crossed} limit ${num(a.limit_value, 2)} ${a.unit}` : `${a.category}: ${a.explanation || a.detector}`),
+    el("td", {}, what(a)),
     el("td", {}, a.severity),
-    el("td", { class: "num" }, a.source === "rule" ? `${num(a.peak, 2)} ${a.unit}` : `score ${num(a.score, 2)} > ${num(a.threshold, 2)}`),
+    el("td", { class: "num" }, value(a)),
     el("td", {}, a.acknowledged_at ? `by ${a.ack_by}` : "no")));
   return el("table", { id: "alarm-table" }, el("thead", {}, head), el("tbody", {}, rows));
 }
