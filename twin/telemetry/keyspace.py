@@ -22,7 +22,7 @@ key                                      direction         payload
 ``canopy/<facility>/ack``                edge -> cloud     JSON ``{accepted, reason, recipe_id,
                                                            facility_id, t_ns}``
 ``canopy/<facility>/alarm``              cloud -> anyone   JSON of one new or changed anomaly
-                                                           alarm (``backend.anomaly.publish``:
+                                                           or drift alarm (``backend.anomaly.publish``:
                                                            ``event``, ``alarm``)
 =======================================  ================  ========================================
 
@@ -110,7 +110,8 @@ def ack_key(facility_id: str) -> str:
 
 
 def alarm_key(facility_id: str) -> str:
-    """``canopy/<facility>/alarm``: the cloud publishes each new or extended anomaly alarm here."""
+    """``canopy/<facility>/alarm``: the cloud publishes each new or extended anomaly alarm, and each
+    new drift alarm of a deployed recipe (``backend.workflow.check_drift``), here."""
     return f"{PREFIX}/{check_id(facility_id, what='facility_id')}/alarm"
 
 
