@@ -29,7 +29,12 @@ edge's acknowledgement on ``canopy/<facility>/ack`` (same facility and recipe id
 written before the ack arrives, so an edge that does not answer leaves everything as it was;
 a refusal is stored (the ack, its reason) and the proposal stays approved; an acceptance stores
 the new recipe version, makes it the facility's current recipe and moves the proposal to
-``deployed``, all in one transaction with its audit entry.
+``deployed``, all in one transaction with its audit entry. :func:`send_to_edge` is the one
+publish-and-wait path: rollback and the L3 changes of :mod:`backend.autonomy` use it too.
+
+**Drift** (:func:`check_drift`): live KPIs outside the what-if band store one facility-level
+alarm per deployment and KPI (``alarms.source = 'drift'``), published on the facility's alarm
+key; the alarm names the proposal to roll back, and an accepted rollback clears it.
 
 Every step appends an audit entry (:mod:`backend.audit`) in the transaction that makes it.
 """
@@ -62,7 +67,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["IllegalTransition", "ApprovalRefused", "ProposalInvalid", "DeployError", "EdgeRefused", "NoAck",
            "current_twin_version", "propose", "simulate", "sync_simulation", "approve", "reject", "deploy",
-           "rollback", "check_drift", "send_to_edge", "publish_and_wait", "get_proposal", "proposal_dict", "approval_queue", "latest_whatif",
+           "rollback", "check_drift", "send_to_edge", "publish_and_wait", "get_proposal", "proposal_dict",
+           "approval_queue", "latest_whatif",
            "current_calibration"]
 
 DEPLOY_RESEND_S = 1.0

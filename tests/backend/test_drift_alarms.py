@@ -77,8 +77,10 @@ def test_migration_keeps_rule_and_anomaly_alarms_and_downgrade_drops_only_drift(
                                        checked_ns=T0 + 60 * MIN,
                                        outside=[{"kpi": "t_mean_c", "live": 25.0, "band": [20.5, 23.5]}])
             assert ev[0] == "raised"
-        with eng.connect() as c:
+        with eng.begin() as c:
             assert sorted(a["source"] for a in al.list_alarms(c, facility_id="mg")) == ["anomaly", "drift", "rule"]
+            acked = al.acknowledge(c, ev[1], by="op")  # a zone-less alarm is acknowledged like any other
+            assert (acked["source"], acked["zone_id"], acked["ack_by"]) == ("drift", None, "op")
         cfg = migrate.alembic_config(eng)
         with eng.begin() as c:
             cfg.attributes["connection"] = c
