@@ -17,6 +17,7 @@ CANOPY = shutil.which("canopy", path=str(Path(sys.executable).parent))
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # the whole demo: about 4 min on 2 idle cores, more beside other tests
 def test_demo_runs_end_to_end_on_embedded_postgres(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "DATABASE_URL"}
     env["CANOPY_HOME"] = str(tmp_path / "home")
