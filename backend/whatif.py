@@ -241,9 +241,14 @@ def create_whatif(engine: Engine, facility_id: str, proposed: Any, *, proposal_i
         return int(run.id)
 
 
-def execute_whatif(engine: Engine, run_id: int) -> None:
-    """Run a stored ``queued`` run to ``done`` or ``failed`` (the error is stored, not raised)."""
-    from twin.whatif import run_whatif
+def execute_whatif(engine: Engine, run_id: int, *, store: ObjectStore | None = None) -> None:
+    """Run a stored ``queued`` run to ``done`` or ``failed`` (the error is stored, not raised).
+
+    The nominal member's time series of both arms go to the archive (``store``, default the
+    settings' archive; :mod:`backend.whatif_series`) and the result references them under
+    ``series`` (its SHA-256 and key). An archive that cannot take them leaves the run ``done``
+    with ``series`` None and the reason under ``series_error`` (the metrics do not depend on it)."""
+    from twin.whatif import SERIES_PERIOD_S, run_whatif
 
     with Session(engine) as s:
         run = s.get(WhatIfRun, run_id)
@@ -278,9 +283,12 @@ def execute_whatif(engine: Engine, run_id: int) -> None:
         current = spec.recipes[inputs["current_recipe"]]
         res = run_whatif(spec, proposed, current=current, zones=inputs.get("zones"), start_s=start_ns / 1e9,
                          days=days, seed=seed, params=params, ensemble=ensemble or None, progress=progress,
-                         heldout_rmse=rmse or None, workers=None)
+                         heldout_rmse=rmse or None, workers=None, series_period_s=SERIES_PERIOD_S)
         result = res.to_dict()
         result["calibration"] = {"id": cal_id, "version": inputs.get("calibration_version")}
+        result["series"], err = _store_series(res.series, facility_id, store)
+        if err is not None:
+            result["series_error"] = err
         with Session(engine) as s:
             run = s.get(WhatIfRun, run_id)
             run.inputs = {**inputs, "weather_sha256": res.weather_sha256}
@@ -299,14 +307,33 @@ def execute_whatif(engine: Engine, run_id: int) -> None:
             s.commit()
 
 
+def _store_series(series: dict | None, facility_id: str, store: ObjectStore | None) -> tuple[dict | None, str | None]:
+    """The archive reference of a run's series (:func:`backend.whatif_series.store`), or the reason there is none."""
+    if series is None:
+        return None, "the twin kept no series"
+    try:
+        from . import whatif_series
+
+        if store is None:
+            from .archive.store import open_store
+            from .config import get_settings
+
+            store = open_store(get_settings())
+        return whatif_series.store(store, series, facility_id=facility_id), None
+    except Exception as exc:  # noqa: BLE001 - the metrics stand without the series; the reason is stored
+        log.warning("what-if series of %s not stored: %s", facility_id, exc)
+        return None, f"the archive did not take the series: {type(exc).__name__}: {exc}"
+
+
 def launch_whatif(engine: Engine, facility_id: str, proposed: Any, *, proposal_id: int | None = None,
                   days: float, seed: int = 0, start_ns: int | None = None, created_by: str,
-                  calibration: str | int | None = "latest", zones: list[str] | None = None) -> WhatIfRun:
+                  calibration: str | int | None = "latest", zones: list[str] | None = None,
+                  store: ObjectStore | None = None) -> WhatIfRun:
     """Store a queued run and run it here (synchronously); returns the finished row (``done``
     or ``failed``). Bad requests raise :class:`BadWhatIf` / :class:`NotFound` and store nothing."""
     run_id = create_whatif(engine, facility_id, proposed, proposal_id=proposal_id, days=days, seed=seed,
                            start_ns=start_ns, created_by=created_by, calibration=calibration, zones=zones)
-    execute_whatif(engine, run_id)
+    execute_whatif(engine, run_id, store=store)
     with Session(engine, expire_on_commit=False) as s:
         run = s.get(WhatIfRun, run_id)
         s.expunge(run)

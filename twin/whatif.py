@@ -69,7 +69,7 @@ import hashlib
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -128,6 +128,84 @@ _HVAC_J = np.array([_F[n] for n in ("el_heating_j", "fuel_heating_j", "el_coolin
                                     "el_humidifier_j", "el_fans_j")])
 _J_PER_KWH = 3.6e6
 _O_WATER = OUTPUT_NAMES.index("water_use_l")
+
+SERIES_PERIOD_S = 900.0
+"""Default averaging period of a run's stored time series [s]: 15-minute means (a 30-day run of
+a 30-zone facility is 2,880 rows per zone and arm)."""
+#: Climate series of a run: (name as in viewer frames, observation, unit); ``vpd_target`` is the
+#: controller's VPD target of the arm's recipe (``pol.targets.vpd_kpa``).
+SERIES_CLIMATE: tuple[tuple[str, str | None, str], ...] = (
+    ("air_t", "t_air_c", "°C"), ("air_rh", "rh_pct", "%"), ("vpd", "vpd_air_kpa", "kPa"),
+    ("co2", "co2_ppm", "ppm"), ("ppfd", "ppfd_umol_m2_s", "µmol/m²/s"), ("vpd_target", None, "kPa"))
+#: Mean power per equipment class over a series period [W], from the kernel's flow accumulators
+#: (:data:`twin.physics.layout.FLOW_NAMES`): energy in the period / its length.
+SERIES_POWER: tuple[tuple[str, str], ...] = (
+    ("heating", "el_heating_j"), ("heating_fuel", "fuel_heating_j"), ("cooling", "el_cooling_j"),
+    ("dehumidifier", "el_dehum_j"), ("humidifier", "el_humidifier_j"), ("lights", "el_lights_j"),
+    ("fans", "el_fans_j"), ("pump", "el_pump_j"))
+
+
+class _SeriesRecorder:
+    """Means over ``period_s`` of the zones ``sl`` of an environment: the observations of
+    :data:`SERIES_CLIMATE` after each control period, and the energy per equipment class from
+    the kernel's flow accumulators ``acc`` (read at each period's end). Period ``b`` holds the
+    control periods ``[b m, (b + 1) m)`` (``m = period_s / 60 s``); it is labelled by its start
+    ``start_s + b period_s``; the last one may be shorter (``count``)."""
+
+    def __init__(self, acc: NDArray, sl: slice, period_s: float, *, start_s: float, n_control: int) -> None:
+        self.m = int(round(period_s / CONTROL_PERIOD_S))
+        self.period_s, self.start_s = float(period_s), float(start_s)
+        nb = -(-int(n_control) // self.m)
+        nsel = sl.stop - sl.start
+        self.acc, self.sl = acc, sl
+        self.flows = np.array([_F[f] for _, f in SERIES_POWER], dtype=np.int64)
+        self.clim = np.full((len(SERIES_CLIMATE), nb, nsel), np.nan)
+        self.energy = np.zeros((len(SERIES_POWER), nb, nsel))
+        self.count = np.zeros(nb, dtype=np.int64)
+        self.sum = np.zeros((len(SERIES_CLIMATE), nsel))
+        self.obs_names = [o for _, o, _ in SERIES_CLIMATE if o is not None]
+        self.mark = acc[0, sl][:, self.flows]
+        self.k = 0
+        self.b = 0
+
+    def add(self, obs: Mapping, vpd_target: NDArray) -> None:
+        s, sl = self.sum, self.sl
+        for i, name in enumerate(self.obs_names):
+            s[i] += obs[name][sl]
+        s[-1] += np.asarray(vpd_target, dtype=float)[sl]
+        self.k += 1
+        if self.k == self.m:
+            self._close()
+
+    def _close(self) -> None:
+        b = self.b
+        self.clim[:, b] = self.sum / self.k
+        e = self.acc[0, self.sl][:, self.flows]
+        self.energy[:, b] = (e - self.mark).T
+        self.mark = e
+        self.count[b] = self.k
+        self.sum[:] = 0.0
+        self.k = 0
+        self.b += 1
+
+    def finish(self) -> dict:
+        if self.k:
+            self._close()
+        nb = self.b
+        dur_s = self.count[:nb] * CONTROL_PERIOD_S
+        return {"period_s": self.period_s, "t_s": self.start_s + np.arange(nb) * self.period_s,
+                "count": self.count[:nb].copy(),
+                "values": {n: self.clim[i, :nb] for i, (n, _, _) in enumerate(SERIES_CLIMATE)},
+                "power_w": {n: self.energy[i, :nb] / dur_s[:, None] for i, (n, _) in enumerate(SERIES_POWER)}}
+
+
+def _split_series(g: dict, offsets: Sequence[int], n: int) -> list[dict]:
+    """Per offset, the zones ``offset:offset + n`` of a recorded series."""
+    out = []
+    for o in offsets:
+        out.append({"values": {k: np.ascontiguousarray(v[:, o:o + n]) for k, v in g["values"].items()},
+                    "power_w": {k: np.ascontiguousarray(v[:, o:o + n]) for k, v in g["power_w"].items()}})
+    return out
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -373,9 +451,15 @@ class WhatIfResult:
     batch: dict
     wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    series: dict | None = None
+    """The nominal member's time series of both arms (``run_whatif(series_period_s=...)``):
+    ``period_s``, ``t_s`` (period starts [s since the epoch]), ``count`` (control periods in
+    each), ``zones`` (every zone, the facility's order), ``units``, and ``arms[arm]`` (``current``,
+    ``proposed``) with ``recipe``, ``values[name]`` and ``power_w[class]``, arrays (n, zones).
+    Arrays, not JSON: :meth:`to_dict` leaves it out (the backend stores it in the archive)."""
 
     def to_dict(self) -> dict:
-        return _clean(asdict(self))
+        return _clean({f.name: getattr(self, f.name) for f in fields(self) if f.name != "series"})
 
 
 def _clean(x: Any) -> Any:
@@ -421,7 +505,7 @@ def _init_worker(shared) -> None:
     _SHARED = shared
 
 
-def _group_job(i: int, arms, base, members, n_base, start_s, days, seed, weather) -> dict:
+def _group_job(i: int, arms, base, members, n_base, start_s, days, seed, weather, series=None) -> dict:
     n = 2 * len(members)
 
     def prog(f: float) -> None:
@@ -429,11 +513,13 @@ def _group_job(i: int, arms, base, members, n_base, start_s, days, seed, weather
 
     return _run_group(_stack(arms, n), [members[v // 2] for v in range(n)], base=base, n_base=n_base,
                       start_s=start_s, days=days, seed=seed, weather=weather, progress=prog,
-                      done_before=0.0, share=1.0)
+                      done_before=0.0, share=1.0, series=series)
 
 
-def _run_parallel(arms, base, members, groups, *, n_base, start_s, days, seed, weather, progress) -> list[dict]:
-    """Each group of members in its own process (``spawn``: safe from a threaded server)."""
+def _run_parallel(arms, base, members, groups, *, n_base, start_s, days, seed, weather, progress,
+                  series_period_s: float | None = None) -> list[dict]:
+    """Each group of members in its own process (``spawn``: safe from a threaded server); the
+    group holding the nominal member (the first) records the series of both its arms."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
@@ -441,7 +527,8 @@ def _run_parallel(arms, base, members, groups, *, n_base, start_s, days, seed, w
     shared = ctx.Array("d", len(groups), lock=False)
     with ProcessPoolExecutor(max_workers=len(groups), mp_context=ctx, initializer=_init_worker,
                              initargs=(shared,)) as ex:
-        futs = [ex.submit(_group_job, i, arms, base, [members[m] for m in grp], n_base, start_s, days, seed, weather)
+        futs = [ex.submit(_group_job, i, arms, base, [members[m] for m in grp], n_base, start_s, days, seed, weather,
+                          (0, 2 * n_base, series_period_s) if series_period_s and grp[0] == 0 else None)
                 for i, grp in enumerate(groups)]
         pending = set(futs)
         while pending:
@@ -492,9 +579,12 @@ def _controller(env, base, n_copies: int, make_controller):
 
 def _run_group(fac, member_params: list[dict | None], *, base, n_base: int, start_s: float, days: float,
                seed: int, weather, progress: Callable[[float], None] | None,
-               done_before: float, share: float) -> dict:
+               done_before: float, share: float, series: tuple[int, int, float] | None = None) -> dict:
     """One environment over ``fac`` (``len(member_params)`` copies of ``n_base`` zones, copy
-    ``v`` with parameters ``member_params[v]``); per-zone totals and counters."""
+    ``v`` with parameters ``member_params[v]``); per-zone totals and counters.
+
+    ``series = (first, stop, period_s)``: also keep the time series of the environment's zones
+    ``first:stop`` as ``period_s`` means (:class:`_SeriesRecorder`), under ``"series"``."""
     from twin.control.select import make_controller
     from twin.sim.env import FacilityEnv
 
@@ -507,6 +597,8 @@ def _run_group(fac, member_params: list[dict | None], *, base, n_base: int, star
             cur[v * n_base:(v + 1) * n_base] = np.broadcast_to(np.asarray(vals, dtype=float), (n_base,))
             env._params.set(name, cur)
     obs, _ = env.reset()
+    srec = None if series is None else _SeriesRecorder(env._model.acc, slice(series[0], series[1]), series[2],
+                                                       start_s=start_s, n_control=env.n_control)
     pol = _controller(env, base, len(member_params), make_controller)
     if hasattr(pol, "reset"):
         pol.reset(env, obs)
@@ -557,6 +649,8 @@ def _run_group(fac, member_params: list[dict | None], *, base, n_base: int, star
                 e_mark = e
             price_now = price
         obs, _, _, _, _ = env.step(a)
+        if srec is not None:
+            srec.add(obs, tg[0])
         if k == nc - 1:
             water = rec.outputs[rec.n - 1][:, _O_WATER].copy()
         # the samples are read here, one period at a time: rewind the recorder so a long
@@ -597,6 +691,7 @@ def _run_group(fac, member_params: list[dict | None], *, base, n_base: int, star
         "alarms": alarm_episodes_fast(bad, delay_steps=max(1, int(round(ALARM_DELAY_S / CONTROL_PERIOD_S))))
         + failsafe,
         "weather_sha256": weather_digest(env.weather),
+        "series": None if srec is None else srec.finish(),
     }
 
 
@@ -634,6 +729,7 @@ def run_whatif(
     heldout_rmse: Mapping[str, float] | None = None,
     batch: bool = True,
     workers: int | None = 1,
+    series_period_s: float | None = SERIES_PERIOD_S,
 ) -> WhatIfResult:
     """Run the current and the proposed recipe on ``facility``'s twin (see the module docstring).
 
@@ -674,6 +770,10 @@ def run_whatif(
         started with ``spawn`` (safe from a threaded server), which re-imports the caller's main
         module: a script calling this with ``workers != 1`` needs the ``if __name__ ==
         "__main__":`` guard.
+    series_period_s : float or None
+        Keep the nominal member's time series of both arms, every zone, as means over this
+        period [s] (a multiple of the 60 s control period, at most a day): the result's
+        :attr:`WhatIfResult.series` (:data:`SERIES_CLIMATE`, :data:`SERIES_POWER`). None: none.
     """
     from twin.spec import Facility, Recipe
 
@@ -710,6 +810,12 @@ def run_whatif(
             if facility.zone(z).recipe != cur.id:
                 _fail(f"zones: expected zones following the current recipe {cur.id!r} ({following}); "
                       f"zone {z!r} follows {facility.zone(z).recipe!r}")
+    if series_period_s is not None:
+        sp = series_period_s
+        if isinstance(sp, bool) or not isinstance(sp, (int, float)) or not math.isfinite(sp) \
+                or not CONTROL_PERIOD_S <= sp <= 86_400.0 or abs(sp / CONTROL_PERIOD_S - round(sp / CONTROL_PERIOD_S)) > 1e-9:
+            _fail(f"series_period_s: expected a multiple of {CONTROL_PERIOD_S:g} s in [{CONTROL_PERIOD_S:g}, 86400] "
+                  f"or None, found {sp!r}")
     members = _check_members(facility, params, ensemble)
     prop_fac = _proposed_facility(facility, cur, proposed, zones)
     arms = [facility, prop_fac]
@@ -727,7 +833,9 @@ def run_whatif(
         # result is bit-identical to one environment per variant, so the split changes nothing)
         groups = [list(range(len(members)))[i::n_workers] for i in range(n_workers)]
         outs = _run_parallel(arms, facility, members, groups, n_base=n_base, start_s=start_s, days=days,
-                             seed=int(seed), weather=weather, progress=progress)
+                             seed=int(seed), weather=weather, progress=progress, series_period_s=series_period_s)
+        rec = outs[0]["series"]
+        arm_series = _split_series(rec, (0, n_base), n_base) if rec is not None else None
         for grp, g in zip(groups, outs):
             if w_sha is None:
                 w_sha = g["weather_sha256"]
@@ -740,16 +848,23 @@ def run_whatif(
         fac = _stack(arms, n_var)
         g = _run_group(fac, [members[v // 2] for v in range(n_var)], base=facility, n_base=n_base, start_s=start_s,
                        days=days, seed=int(seed), weather=weather, progress=progress, done_before=0.0,
-                       share=1.0)
+                       share=1.0, series=(0, 2 * n_base, series_period_s) if series_period_s else None)
         w_sha = g["weather_sha256"]
+        arm_series = _split_series(g["series"], (0, n_base), n_base) if series_period_s else None
+        rec = g["series"]
         for v in range(n_var):
             per_var[v] = _variant_metrics(g, v * n_base + idx)
         mode = {"mode": "stacked-zones", "environments": 1, "processes": 1, "zones_per_environment": n_var * n_base}
     else:
+        arm_series = [None, None] if series_period_s else None
+        rec = None
         for v in range(n_var):
             g = _run_group(arms[v % 2], [members[v // 2]], base=facility, n_base=n_base, start_s=start_s, days=days,
                            seed=int(seed), weather=weather, progress=progress, done_before=v / n_var,
-                           share=1.0 / n_var)
+                           share=1.0 / n_var, series=(0, n_base, series_period_s) if series_period_s and v < 2 else None)
+            if arm_series is not None and v < 2:
+                rec = g["series"]
+                arm_series[v] = _split_series(rec, (0,), n_base)[0]
             if w_sha is None:
                 w_sha = g["weather_sha256"]
             elif g["weather_sha256"] != w_sha:  # a generated series must not differ between arms
@@ -780,11 +895,18 @@ def run_whatif(
     notes = [f"metrics over zones {list(zones)}; climate metrics after a "
              f"{min(WARMUP_H, 6.0 * days):g} h start transient",
              "yield_proxy_kg: gross CO2 assimilation x 30/44 g CH2O/g CO2, not harvested mass"]
+    series = None
+    if arm_series is not None:
+        series = {"period_s": float(series_period_s), "t_s": rec["t_s"], "count": rec["count"],
+                  "zones": [z.id for z in facility.zones],
+                  "units": {**{n: u for n, _, u in SERIES_CLIMATE}, "power": "W"},
+                  "arms": {"current": {"recipe": cur.id, **arm_series[0]},
+                           "proposed": {"recipe": proposed.id, **arm_series[1]}}}
     return WhatIfResult(
         facility_id=facility.id, current_recipe=cur.id, proposed_recipe=proposed.id, zones=list(zones),
         start_s=float(start_s), days=float(days), seed=int(seed), members=n_mem, metrics=metrics,
         per_member=per_member, guardrails=gr, confidence=conf, weather_sha256=w_sha or "",
-        batch=mode, wall_s=time.perf_counter() - t0, notes=notes)
+        batch=mode, wall_s=time.perf_counter() - t0, notes=notes, series=series)
 
 
 def format_table(result: Mapping) -> str:

@@ -154,15 +154,26 @@ class FacilityView:
     env_map : bool
         Image-based lighting (viser's bundled HDRI); False draws with the default lights only,
         which software WebGL (headless Chromium, no GPU) renders an order of magnitude faster.
+    overlay : {"side by side", "difference"}, optional
+        With ``compare``: start with the what-if overlay on, in this display (default off).
+    note : str, optional
+        A line under the title (what is shown, e.g. the what-if run and its recipes).
     """
 
+    OVERLAY_MODES = ("side by side", "difference")
+
     def __init__(self, facility_spec, frames: Frames | None, *, port: int, host: str = "127.0.0.1",
-                 compare: Frames | None = None, env_map: bool = True) -> None:
+                 compare: Frames | None = None, env_map: bool = True, overlay: str | None = None,
+                 note: str | None = None) -> None:
         import viser
 
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"port: expected an integer in [0, 65535], found {port!r}")
         self.facility = load_facility_spec(facility_spec)
+        if overlay is not None and (compare is None or overlay not in self.OVERLAY_MODES):
+            raise ValueError(f"overlay: expected one of {list(self.OVERLAY_MODES)} with a compare run, found "
+                             f"{overlay!r}" + ("" if compare is not None else " without one"))
+        self._overlay0, self._note = overlay, note
         for name, fr in (("frames", frames), ("compare", compare)):
             if fr is not None and fr.n == 0:
                 raise ValueError(f"{name}: expected at least one frame, found none")
@@ -225,7 +236,8 @@ class FacilityView:
 
     def _gui(self) -> None:  # noqa: C901 - the panel, top to bottom
         gui = self.server.gui
-        self.title = gui.add_markdown(f"**{self.facility.id}**: {len(self.zone_ids)} zones")
+        self.title = gui.add_markdown(f"**{self.facility.id}**: {len(self.zone_ids)} zones"
+                                      + (f"  \n{self._note}" if self._note else ""))
         self.clock = gui.add_markdown("live: waiting for telemetry" if self.data is None else "")
         n = 1 if self.data is None else self.data.frames.n
         self.slider = gui.add_slider("Frame", min=0, max=max(n - 1, 1), step=1, initial_value=0,
@@ -244,9 +256,9 @@ class FacilityView:
             self.set_playing(not self._playing.is_set())
 
         if self.compare is not None:
-            self.overlay = gui.add_checkbox("What-if overlay (proposed arm)", initial_value=False)
-            self.overlay_mode = gui.add_dropdown("What-if display", ("side by side", "difference"),
-                                                 initial_value="side by side")
+            self.overlay = gui.add_checkbox("What-if overlay (proposed arm)", initial_value=self._overlay0 is not None)
+            self.overlay_mode = gui.add_dropdown("What-if display", self.OVERLAY_MODES,
+                                                 initial_value=self._overlay0 or "side by side")
 
             @self.overlay.on_update
             def _(_event) -> None:

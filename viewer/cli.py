@@ -1,7 +1,7 @@
 """``canopy view``: the facility's 3D view in a browser (Viser).
 
-``canopy view --facility FILE_OR_ID [--live | --run RUN_ID | --from T --to T | --twin-days N]
-[--port P] [--host H] [--api URL] [--connect EP] [--listen EP] [--no-block]``
+``canopy view --facility FILE_OR_ID [--live | --run RUN_ID | --from T --to T | --twin-days N |
+--whatif RUN_ID] [--port P] [--host H] [--api URL] [--token T] [--connect EP] [--listen EP] [--no-block]``
 
 Exactly one data source:
 
@@ -14,7 +14,11 @@ Exactly one data source:
 ``--run RUN_ID``
     a stored simulated run (its whole time axis, or ``--from/--to`` of it);
 ``--live``
-    the facility's live Zenoh telemetry (:class:`viewer.live.LiveFeed`).
+    the facility's live Zenoh telemetry (:class:`viewer.live.LiveFeed`);
+``--whatif RUN_ID``
+    a stored what-if run of the facility (``GET /api/v1/whatif/{id}/frames`` of ``--api``, with
+    ``--token`` / ``CANOPY_TOKEN``): its current arm on the slider and its proposed arm in the
+    what-if overlay, on from the start (``--whatif-display side-by-side`` or ``difference``).
 
 ``--no-block`` builds the view, prints its URL and what it loaded, and exits (scripts, checks).
 """
@@ -64,6 +68,11 @@ def view(
     start: Optional[str] = typer.Option(None, "--from", help="start time (ISO 8601 or ns)"),
     end: Optional[str] = typer.Option(None, "--to", help="end time (ISO 8601 or ns), exclusive"),
     twin_days: Optional[float] = typer.Option(None, "--twin-days", help="simulate N days with the twin (no backend)"),
+    whatif: Optional[int] = typer.Option(None, "--whatif", help="show a stored what-if run: current vs proposed"),
+    whatif_display: str = typer.Option("side-by-side", "--whatif-display",
+                                       help="what-if overlay at the start: side-by-side or difference"),
+    token: Optional[str] = typer.Option(None, "--token", envvar="CANOPY_TOKEN",
+                                        help="API token for --whatif (canopy user token); default $CANOPY_TOKEN"),
     seed: int = typer.Option(0, "--seed", help="weather/sensor seed of --twin-days"),
     period_s: float = typer.Option(60.0, "--period", help="frame period of --twin-days in seconds, a multiple of 10"),
     port: int = typer.Option(8080, "--port", help="TCP port of the view (0: any free port)"),
@@ -83,19 +92,36 @@ def view(
 
     sources = [n for n, on in (("--live", live), ("--run", run is not None),
                                ("--from/--to", (start is not None or end is not None) and run is None),
-                               ("--twin-days", twin_days is not None)) if on]
+                               ("--twin-days", twin_days is not None), ("--whatif", whatif is not None)) if on]
     if len(sources) != 1:
-        raise typer.BadParameter(f"source: expected exactly one of --live, --run, --from/--to, --twin-days; "
-                                 f"found {sources or 'none'}")
+        raise typer.BadParameter(f"source: expected exactly one of --live, --run, --from/--to, --twin-days, "
+                                 f"--whatif; found {sources or 'none'}")
+    displays = {"side-by-side": "side by side", "difference": "difference"}
+    if whatif_display not in displays:
+        raise typer.BadParameter(f"--whatif-display: expected side-by-side or difference, found {whatif_display!r}")
     if not 0 <= port <= 65535:
         raise typer.BadParameter(f"--port: expected an integer in [0, 65535], found {port}")
     if mode not in ("peer", "client"):
         raise typer.BadParameter(f"--mode: expected peer or client, found {mode!r}")
-    wants_api = run is not None or start is not None or end is not None
+    wants_api = run is not None or start is not None or end is not None or whatif is not None
     fac = load_facility_spec(facility, api=(api or os.environ.get("CANOPY_API_URL") or DEFAULT_API)
                              if wants_api else None)
     frames = compare = None
-    if twin_days is not None:
+    overlay = note = None
+    if whatif is not None:
+        from viewer.client import FramesError, fetch_whatif_frames
+
+        url = api or os.environ.get("CANOPY_API_URL") or DEFAULT_API
+        try:
+            frames, compare, info = fetch_whatif_frames(url, whatif, token=token, facility_id=fac.id, spec=fac)
+        except FramesError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--whatif") from None
+        overlay = displays[whatif_display]
+        rec = info.get("recipes", {})
+        note = (f"what-if run {whatif}: current {rec.get('current')} vs proposed {rec.get('proposed')} "
+                f"({info.get('period_s', 0) / 60:g}-min means)")
+        typer.echo(f"{note}; series sha256 {info.get('series_sha256')}")
+    elif twin_days is not None:
         if not 0 < twin_days <= 30:
             raise typer.BadParameter(f"--twin-days: expected in (0, 30] day, found {twin_days}")
         from viewer.twin_source import frames_from_twin
@@ -122,13 +148,13 @@ def view(
             raise typer.BadParameter(f"source: expected telemetry for {fac.id} in the window, found none")
     if rerun_out is not None:
         if frames is None:
-            raise typer.BadParameter("--rerun: expected a recorded source (--from/--to, --run or --twin-days), "
-                                     "found --live")
+            raise typer.BadParameter("--rerun: expected a recorded source (--from/--to, --run, --twin-days or "
+                                     "--whatif), found --live")
         from viewer.recording import write_rrd
 
         rec = write_rrd(frames, rerun_out, spec=fac)
         typer.echo(f"wrote {rec.path} ({sum(rec.samples.values())} samples, {rec.size_bytes / 1e6:.1f} MB)")
-    v = FacilityView(fac, frames, port=port, host=host, compare=compare, env_map=env_map)
+    v = FacilityView(fac, frames, port=port, host=host, compare=compare, env_map=env_map, overlay=overlay, note=note)
     feed = None
     if live:
         from viewer.live import LiveFeed

@@ -27,7 +27,8 @@ from twin import psychro
 
 from .frames import AlarmMark, Frames
 
-__all__ = ["FramesError", "fetch_frames", "frames_from_mcap", "vpd_targets", "LIGHTS_ON_LOCAL_H"]
+__all__ = ["FramesError", "fetch_frames", "fetch_whatif_frames", "frames_from_mcap", "frames_from_parquet",
+           "vpd_targets", "LIGHTS_ON_LOCAL_H"]
 
 from .targets import LIGHTS_ON_LOCAL_H  # noqa: E402 - local hour the light period starts [h]
 
@@ -68,9 +69,6 @@ def fetch_frames(api_url: str, facility_id: str, start_ns: int, end_ns: int, *, 
     FramesError
         A bad argument, an unreachable server or an error answer (its status and detail).
     """
-    import httpx
-    import pyarrow.parquet as pq
-
     if resolution not in _RESOLUTIONS:
         raise FramesError(f"resolution: expected one of {', '.join(_RESOLUTIONS)}, found {resolution!r}")
     if int(end_ns) <= int(start_ns):
@@ -84,8 +82,17 @@ def fetch_frames(api_url: str, facility_id: str, start_ns: int, end_ns: int, *, 
     if max_buckets is not None:
         params["max_buckets"] = int(max_buckets)
     url = f"{api_url.rstrip('/')}/api/v1/facilities/{facility_id}/frames"
+    content = _get(url, params, timeout_s)
+    frames, _ = frames_from_parquet(content, facility_id, spec=spec, where=url,
+                                    cycle_start_ns=int(start_ns) if cycle_start_ns is None else int(cycle_start_ns))
+    return frames
+
+
+def _get(url: str, params: dict, timeout_s: float, headers: dict | None = None) -> bytes:
+    import httpx
+
     try:
-        r = httpx.get(url, params=params, timeout=timeout_s)
+        r = httpx.get(url, params=params, timeout=timeout_s, headers=headers)
     except httpx.HTTPError as exc:
         raise FramesError(f"api_url: could not get {url}: {type(exc).__name__}: {exc}") from exc
     if r.status_code != 200:
@@ -94,11 +101,25 @@ def fetch_frames(api_url: str, facility_id: str, start_ns: int, end_ns: int, *, 
         except ValueError:
             detail = r.text
         raise FramesError(f"{url} answered {r.status_code}: {detail}")
-    table = pq.read_table(io.BytesIO(r.content))
+    return r.content
+
+
+def frames_from_parquet(content: bytes, facility_id: str, *, spec: Any = None, where: str = "frames",
+                        cycle_start_ns: int | None = None) -> tuple[Frames, dict]:
+    """A :class:`Frames` and the ``canopy.frames`` metadata of a frames answer (Parquet: the long
+    table ``point, t_ns, value, count|quality``) of ``GET /api/v1/facilities/{id}/frames`` or
+    ``GET /api/v1/whatif/{id}/frames``. A ``vpd`` point (a what-if run's own VPD) is kept rather
+    than derived; ``vpd_target`` points become :attr:`Frames.vpd_target_kpa` (the spec's target
+    where they are NaN). ``cycle_start_ns``: day 0 of the spec's targets (default: the window start)."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(io.BytesIO(content))
     raw_meta = (table.schema.metadata or {}).get(b"canopy.frames")
     if raw_meta is None:
-        raise FramesError(f"{url}: expected Parquet metadata 'canopy.frames', found none")
+        raise FramesError(f"{where}: expected Parquet metadata 'canopy.frames', found none")
     meta = json.loads(raw_meta)
+    if meta.get("facility_id", facility_id) != facility_id:
+        raise FramesError(f"{where}: expected frames of facility {facility_id!r}, found {meta['facility_id']!r}")
     cat = meta["points"]
     zones = list(meta["zones"])
     pidx = table.column("point").to_numpy().astype(np.int64)
@@ -116,8 +137,38 @@ def fetch_frames(api_url: str, facility_id: str, start_ns: int, end_ns: int, *, 
         qual[rows, pidx] = q
     alarms = [AlarmMark(t_ns=int(a["start_ns"]), zone_id=a["zone"], category=str(a["category"]),
                         severity=str(a["severity"]), message=str(a["message"])) for a in meta["alarms"]]
+    start = int(meta.get("start_ns", t_axis[0] if t_axis.size else 0))
     return _assemble(facility_id, t_axis, zones, cat, vals, qual, alarms, spec=spec,
-                     cycle_start_ns=int(start_ns) if cycle_start_ns is None else int(cycle_start_ns))
+                     cycle_start_ns=start if cycle_start_ns is None else int(cycle_start_ns)), meta
+
+
+def fetch_whatif_frames(api_url: str, run_id: int, *, token: str | None, facility_id: str, spec: Any = None,
+                        timeout_s: float = 60) -> tuple[Frames, Frames, dict]:
+    """A stored what-if run's two arms (``current``, ``proposed``) from ``GET
+    /api/v1/whatif/{run_id}/frames``, and the proposed answer's ``whatif`` metadata (run id, the
+    arms' recipes, the series' SHA-256). ``token``: an API token (``canopy user token``); the
+    runs are readable with any role on their facility.
+
+    Raises
+    ------
+    FramesError
+        An unknown run, a run without stored series, one of another facility, a refusal (the
+        server's detail), or an unreachable server.
+    """
+    if isinstance(run_id, bool) or not isinstance(run_id, int) or run_id < 1:
+        raise FramesError(f"run_id: expected a what-if run id (an integer >= 1), found {run_id!r}")
+    if not (timeout_s > 0):
+        raise FramesError(f"timeout_s: expected > 0 s, found {timeout_s!r}")
+    headers = {"Authorization": f"Bearer {token}"} if token else None
+    url = f"{api_url.rstrip('/')}/api/v1/whatif/{run_id}/frames"
+    out, info = [], {}
+    for arm in ("current", "proposed"):
+        content = _get(url, {"arm": arm, "format": "parquet"}, timeout_s, headers)
+        fr, meta = frames_from_parquet(content, facility_id, spec=spec, where=f"{url}?arm={arm}")
+        out.append(fr)
+        info[arm] = meta.get("whatif", {})
+    info = {**info["proposed"], "recipes": {a: info[a].get("recipe") for a in ("current", "proposed")}}
+    return out[0], out[1], info
 
 
 def frames_from_mcap(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], *, spec: Any = None,
@@ -215,6 +266,7 @@ def _assemble(facility_id: str, t_axis: NDArray[np.int64], zones: list[str], cat
         units.setdefault(c["quantity"], c["unit"])
     values: dict[str, NDArray[np.float64]] = {}
     quality: dict[str, NDArray[np.uint8]] = {}
+    given_vpd = "vpd" in groups  # a source's own VPD (a what-if run's): kept, not derived
     for qty, by_zone in groups.items():
         out = np.full((n, nz), np.nan)
         qo = np.zeros((n, nz), np.uint8) if qual is not None else None
@@ -229,7 +281,7 @@ def _assemble(facility_id: str, t_axis: NDArray[np.int64], zones: list[str], cat
         values[qty] = out
         if qo is not None:
             quality[qty] = qo
-    if "air_t" in values and "air_rh" in values:
+    if "air_t" in values and "air_rh" in values and not given_vpd:
         with np.errstate(invalid="ignore"):
             rh = np.clip(values["air_rh"], 0.0, 100.0)
             values["vpd"] = np.asarray(psychro.vpd_air_kpa(values["air_t"], rh, check=False), dtype=np.float64)
@@ -237,6 +289,10 @@ def _assemble(facility_id: str, t_axis: NDArray[np.int64], zones: list[str], cat
     points = {(c["zone"], c["point"]): vals[:, i] for i, c in enumerate(cat)}
     target = vpd_targets(spec, zones, t_axis, cycle_start_ns=cycle_start_ns) if spec is not None else (
         np.full((n, nz), np.nan))
+    given_target = values.pop("vpd_target", None)  # the source's own target (a what-if arm's recipe)
+    quality.pop("vpd_target", None)
+    if given_target is not None:
+        target = np.where(np.isfinite(given_target), given_target, target)
     return Frames(facility_id=facility_id, t_ns=t_axis, zone_ids=list(zones), values=values,
                   units={k: units[k] for k in values}, quality=quality, points=points, vpd_target_kpa=target,
                   alarms=alarms)
