@@ -172,10 +172,15 @@ def load(archive: ObjectStore, sha256: str) -> tuple[pa.Table, dict]:
     return table, json.loads(raw)
 
 
-def arm_columns(table: pa.Table, arm: str, *, start_ns: int | None = None,
-                end_ns: int | None = None) -> dict[str, np.ndarray]:
+def arm_columns(table: pa.Table, arm: str, *, start_ns: int | None = None, end_ns: int | None = None,
+                points: list[int] | None = None, max_buckets: int | None = None) -> tuple[dict[str, np.ndarray], int]:
     """One arm's rows in ``[start_ns, end_ns)`` as the frames endpoint's columns (``point,
-    t_ns, value, count``), catalogue then time order."""
+    t_ns, value, count``), catalogue then time order, and how many stored periods each row
+    averages (1, or ``k`` when coarsened).
+
+    ``points``: only these catalogue rows. ``max_buckets``: at most this many times per point:
+    ``k = ceil(n / max_buckets)`` consecutive periods are merged into one row (the count-weighted
+    mean, so power stays energy / time; labelled by the first period's start)."""
     if arm not in ARMS:
         raise SeriesError(f"arm: expected one of {', '.join(ARMS)}, found {arm!r}")
     a = table.column("arm").to_numpy()
@@ -185,8 +190,30 @@ def arm_columns(table: pa.Table, arm: str, *, start_ns: int | None = None,
         keep &= t >= int(start_ns)
     if end_ns is not None:
         keep &= t < int(end_ns)
-    out: dict[str, Any] = {"point": table.column("point").to_numpy()[keep].astype(np.uint32),
-                           "t_ns": t[keep].astype(np.int64),
+    pt = table.column("point").to_numpy()
+    if points is not None:
+        keep &= np.isin(pt, np.asarray(points, dtype=pt.dtype))
+    out: dict[str, Any] = {"point": pt[keep].astype(np.uint32), "t_ns": t[keep].astype(np.int64),
                            "value": table.column("value").to_numpy()[keep].astype(np.float64),
                            "count": table.column("count").to_numpy()[keep].astype(np.int64)}
-    return out
+    n_pts = np.unique(out["point"]).size
+    m = out["point"].size // n_pts if n_pts else 0
+    if not max_buckets or m <= max_buckets:
+        return out, 1
+    k = -(-m // int(max_buckets))
+    nb = -(-m // k)
+    pad = nb * k - m
+
+    def grid(x: np.ndarray, fill) -> np.ndarray:
+        g = x.reshape(n_pts, m)
+        return np.concatenate([g, np.full((n_pts, pad), fill, dtype=g.dtype)], axis=1).reshape(n_pts, nb, k)
+
+    c = grid(out["count"], 0)
+    v = grid(out["value"], 0.0)
+    tot = c.sum(axis=2)
+    with np.errstate(invalid="ignore"):
+        mean = np.where(tot > 0, (np.nan_to_num(v) * c).sum(axis=2) / np.maximum(tot, 1), np.nan)
+    # a merged period with a NaN member (no value) stays NaN
+    mean = np.where(np.isnan(v).any(axis=2), np.nan, mean)
+    return {"point": grid(out["point"], 0)[:, :, 0].ravel(), "t_ns": grid(out["t_ns"], 0)[:, :, 0].ravel(),
+            "value": mean.ravel(), "count": tot.ravel()}, k

@@ -7,7 +7,8 @@
                                            background task; 404 unknown facility, 422 a bad body
 ``GET /api/v1/whatif/{id}``                the run: status, progress [0, 1], inputs, result / error
 ``GET /api/v1/whatif/{id}/frames``         one arm's time series (``arm=current|proposed``,
-                                           optional ``start``/``end``, ``format=parquet|json``) in
+                                           optional ``start``/``end``, ``quantity`` (repeatable),
+                                           ``max_buckets``, ``format=parquet|json``) in
                                            the shape of ``GET /api/v1/facilities/{id}/frames``;
                                            404 unknown run or a run without stored series, 409 a
                                            run not done yet, 503 the archive cannot give them
@@ -109,6 +110,9 @@ def whatif_frames(
     arm: Annotated[Literal["current", "proposed"], Query(description="current or proposed recipe")] = "current",
     start: Annotated[datetime | None, Query(description="window start (inclusive), ISO 8601; default the run's")] = None,
     end: Annotated[datetime | None, Query(description="window end (exclusive), ISO 8601; default the run's")] = None,
+    quantity: Annotated[list[str] | None, Query(description="only points of these quantities (repeatable)")] = None,
+    max_buckets: Annotated[int | None, Query(ge=10, le=1_000_000, description=(
+        "at most this many times per point: consecutive periods merged (count-weighted means)"))] = None,
     format: Annotated[Literal["parquet", "json"], Query()] = "parquet",
 ) -> Response:
     from .ingest import get_store
@@ -134,9 +138,16 @@ def whatif_frames(
     if s_ns is not None and e_ns is not None and e_ns <= s_ns:
         raise HTTPException(422, detail=f"end: expected a time after start {start.isoformat()}, found {end.isoformat()}")
     table, meta = ws.load(get_store(request), ref["sha256"])
-    cols = ws.arm_columns(table, arm, start_ns=s_ns, end_ns=e_ns)
-    out = {"facility_id": facility_id, "resolution": _resolution(meta["period_s"]),
-           "requested_resolution": "auto", "run": None,
+    pts = None
+    if quantity:
+        known = sorted({p["quantity"] for p in meta["points"]})
+        bad = [q for q in quantity if q not in known]
+        if bad:
+            raise HTTPException(422, detail=f"quantity: expected some of {known}, found {bad}")
+        pts = [p["index"] for p in meta["points"] if p["quantity"] in quantity]
+    cols, k = ws.arm_columns(table, arm, start_ns=s_ns, end_ns=e_ns, points=pts, max_buckets=max_buckets)
+    out = {"facility_id": facility_id, "resolution": _resolution(meta["period_s"] * k),
+           "requested_resolution": "auto" if max_buckets else "stored", "run": None,
            "start_ns": meta["start_ns"] if s_ns is None else s_ns, "end_ns": meta["end_ns"] if e_ns is None else e_ns,
            "zones": meta["zones"], "points": meta["points"], "alarms": [],
            "whatif": {"run_id": run_id, "arm": arm, "recipe": meta["arms"][arm], "period_s": meta["period_s"],

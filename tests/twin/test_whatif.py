@@ -97,6 +97,40 @@ def test_identical_proposal_gives_zero_difference(fac, current):
     assert res.confidence["score"] == 0.25  # no ensemble (0.5) x uncalibrated (0.5)
 
 
+def _assert_same_series(a, b) -> None:
+    """Both arms' series bit for bit (the nominal member of each arm)."""
+    assert a is not None and b is not None
+    np.testing.assert_array_equal(a["t_s"], b["t_s"])
+    np.testing.assert_array_equal(a["count"], b["count"])
+    for arm in ("current", "proposed"):
+        for part in ("values", "power_w"):
+            assert list(a["arms"][arm][part]) == list(b["arms"][arm][part])
+            for k, x in a["arms"][arm][part].items():
+                np.testing.assert_array_equal(x, b["arms"][arm][part][k], err_msg=f"{arm}.{part}.{k}")
+
+
+def test_series_of_both_arms_cover_every_zone_and_the_horizon(fac, higher_vpd):
+    prop, res, _ = higher_vpd
+    s = res.series
+    assert s["period_s"] == 900.0 and s["zones"] == [z.id for z in fac.zones]
+    assert len(s["t_s"]) == 96 and s["t_s"][0] == START_S and np.all(np.diff(s["t_s"]) == 900.0)
+    assert np.all(s["count"] == 15)  # fifteen 60 s control periods in each mean
+    for arm in ("current", "proposed"):
+        for k, x in (*s["arms"][arm]["values"].items(), *s["arms"][arm]["power_w"].items()):
+            assert x.shape == (96, 3) and np.all(np.isfinite(x)), (arm, k)
+        kwh = sum(x.sum() for x in s["arms"][arm]["power_w"].values()) * 900.0 / 3.6e6
+        assert kwh == pytest.approx(res.metrics["total_kwh"][arm]["value"], rel=1e-9)  # energy conserved
+        # after the 6 h start transient the metric leaves out, the series hold the metric's samples
+        rh = s["arms"][arm]["values"]["air_rh"][24:]
+        assert rh.mean() == pytest.approx(res.metrics["rh_mean_pct"][arm]["value"], rel=1e-9)
+    assert "series" not in res.to_dict()
+    d = s["arms"]["proposed"]["values"]["vpd_target"] - s["arms"]["current"]["values"]["vpd_target"]
+    # the proposed arm follows its own targets: +0.25 kPa by day, +0.2 kPa by night
+    assert d.min() == pytest.approx(0.2, abs=1e-9) and d.max() == pytest.approx(0.25, abs=1e-9)
+    off = run_whatif(fac, prop, start_s=START_S, days=0.1, seed=5, series_period_s=None)
+    assert off.series is None
+
+
 @pytest.mark.slow
 def test_stacked_batch_equals_one_environment_per_variant(fac, current, ensemble):
     prop = _variant(current, vpd_day_kpa=0.2)
@@ -104,6 +138,7 @@ def test_stacked_batch_equals_one_environment_per_variant(fac, current, ensemble
     b = run_whatif(fac, prop, start_s=START_S, days=0.2, seed=2, ensemble=ensemble[:1], batch=False)
     assert a.batch["mode"] == "stacked-zones" and b.batch["mode"] == "per-variant"
     assert a.per_member == b.per_member
+    _assert_same_series(a.series, b.series)
 
 
 @pytest.mark.slow
@@ -114,6 +149,7 @@ def test_members_split_over_processes_give_the_same_numbers(fac, current, ensemb
     b = run_whatif(fac, prop, start_s=START_S, days=0.1, seed=4, ensemble=ensemble, workers=2, progress=seen.append)
     assert b.batch["processes"] == 2 and a.batch["processes"] == 1
     assert a.per_member == b.per_member and a.weather_sha256 == b.weather_sha256
+    _assert_same_series(a.series, b.series)
     assert seen[-1] == pytest.approx(1.0)
     with pytest.raises(SpecError, match="workers: expected an integer >= 1, found 0"):
         run_whatif(fac, prop, start_s=START_S, days=0.1, seed=4, ensemble=ensemble, workers=0)
@@ -148,6 +184,9 @@ def test_bad_inputs(fac, current):
             run_whatif(fac, current, start_s=START_S, days=days, seed=0)
     with pytest.raises(SpecError, match="seed"):
         run_whatif(fac, current, start_s=START_S, days=0.1, seed=-1)
+    for bad in (90.0, 0.0, 172_800.0, True):
+        with pytest.raises(SpecError, match=r"series_period_s: expected a multiple of 60 s in \[60, 86400\]"):
+            run_whatif(fac, current, series_period_s=bad, **ok)
     with pytest.raises(SpecError, match=r"params: unknown twin parameter 'ua_envelope'.*ua_envelope_w_k"):
         run_whatif(fac, current, params={"ua_envelope": [1.0, 2.0, 3.0]}, **ok)
     with pytest.raises(SpecError, match=r"ensemble\[0\].ua_envelope_w_k: expected 3 per-zone values"):

@@ -160,6 +160,18 @@ def test_endpoint_serves_each_arm_in_the_frames_shape_and_refuses_bad_runs(world
     assert j["n"] == 4 * len(j["points"]) and set(j["columns"]["t_ns"]) == {START_NS + k * 900 * 10**9
                                                                               for k in range(4, 8)}
 
+    # fewer, coarser rows for a plot: 3 stored periods merged (count-weighted), one quantity
+    c = httpx.get(f"{url}/api/v1/whatif/{run.id}/frames", params={"arm": "proposed", "format": "json",
+                  "quantity": "air_rh", "max_buckets": 10}, headers=h, timeout=30).json()
+    assert c["resolution"] == "45m"
+    pts = [p["index"] for p in c["points"] if p["quantity"] == "air_rh"]
+    assert sorted(set(c["columns"]["point"])) == pts and c["n"] == len(pts) * 8 and set(c["columns"]["count"]) == {45}
+    full = got["proposed"]
+    sel = full.column("point").to_numpy() == pts[0]
+    want = full.column("value").to_numpy()[sel].reshape(8, 3).mean(axis=1)
+    have = [v for p, v in zip(c["columns"]["point"], c["columns"]["value"]) if p == pts[0]]
+    np.testing.assert_allclose(have, want, rtol=1e-12)
+
     def refused(rid, params=None, headers=h):
         r = httpx.get(f"{url}/api/v1/whatif/{rid}/frames", params=params or {}, headers=headers, timeout=30)
         return r.status_code, r.json()["detail"]
@@ -167,6 +179,8 @@ def test_endpoint_serves_each_arm_in_the_frames_shape_and_refuses_bad_runs(world
     assert refused(987654) == (404, "what-if run 987654 does not exist")
     code, msg = refused(world["queued"])
     assert code == 409 and f"what-if run {world['queued']} is queued" in msg
+    code, msg = refused(run.id, {"quantity": "wind"})
+    assert code == 422 and "quantity: expected some of" in msg and "['wind']" in msg
     code, msg = refused(run.id, {"arm": "both"})
     assert code == 422 and "arm" in json.dumps(msg)
     code, msg = refused(run.id, headers={"Authorization": f"Bearer {world['other']}"})

@@ -217,7 +217,18 @@ def test_agronomist_edits_a_field_submits_a_proposal_and_sees_the_whatif_plotted
     score = run["result"]["confidence"]["score"]
     assert page.locator("#confidence dd[data-field='score']").inner_text() == f"{score:.3f}"
     assert page.locator("#viewer-link").get_attribute("href") == f"{VIEWER}/"
-    assert page.locator("#viewer-command").inner_text() == f"canopy view --facility {FAC} --twin-days 0.1 --seed 3"
+    # the run's stored series: plotted over time for both arms, and the command that opens them in 3D
+    assert len(run["result"]["series"]["sha256"]) == 64 and "series_error" not in run["result"]
+    page.wait_for_selector("#run-series figure svg polyline.line-proposed")
+    series = page.locator("#run-series figure")
+    assert series.locator("figcaption").all_inner_texts() == [
+        "Air temperature [°C]", "Relative humidity [%]", "VPD [kPa]", "CO₂ [ppm]", "Power, all equipment [kW]"]
+    assert page.locator("#run-series polyline.line-current").count() == 5
+    assert int(page.locator("#run-series figure[data-quantity='vpd'] polyline.line-proposed").get_attribute(
+        "points").count(",")) == round(0.1 * 96)  # one vertex per 15-minute mean
+    assert "15-minute means" in page.locator("#series-note").inner_text()
+    assert page.locator("#viewer-command").inner_text() == (
+        f"canopy view --facility {FAC} --whatif {run['id']} --api {world['url'].rstrip('/')}")
 
 
 def test_approver_approves_from_the_queue_deploys_and_rolls_back_with_the_edges_acks(world, page_at):

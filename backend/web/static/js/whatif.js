@@ -1,6 +1,7 @@
 // A what-if result (/api/v1/whatif/{id}): progress while it runs, then interval plots of current vs
-// proposed (nominal member and ensemble band per metric), the KPI table, the guardrail findings, the
-// confidence and a link to the 3D view (a separate program at the configured viewer URL).
+// proposed (nominal member and ensemble band per metric), the time series of both arms (15-minute
+// means from /api/v1/whatif/{id}/frames), the KPI table, the guardrail findings, the confidence and
+// the command that opens the run in the 3D view (a separate program at the configured viewer URL).
 import { el, getJSON, num, showRefusal, table } from "./api.js";
 
 const section = document.getElementById("whatif");
@@ -12,6 +13,10 @@ const PLOTS = [["vpd_mean_kpa", "Mean VPD"], ["rh_mean_pct", "Mean RH"], ["vpd_s
   ["in_bounds_pct", "Time with T and RH in bounds"], ["total_kwh", "Energy"], ["hvac_kwh", "HVAC energy"],
   ["energy_cost", "Energy cost"], ["water_l", "Water"], ["yield_proxy_kg", "Yield proxy"]];
 const COLORS = { current: "#4c6ef5", proposed: "#d9480f" };
+/** Time series plotted (quantities of the run's frames): the mean over the run's zones, power summed. */
+const MAX_BUCKETS = 200;
+const SERIES = [["air_t", "Air temperature"], ["air_rh", "Relative humidity"], ["vpd", "VPD"], ["co2", "CO₂"],
+  ["power", "Power, all equipment"]];
 
 function svg(tag, attrs = {}, text) {
   const n = document.createElementNS(SVG, tag);
@@ -85,14 +90,117 @@ function confidence(c) {
   return dl;
 }
 
+/** One arm's series per quantity over the run's zones: {t: [ns], y: {quantity: [value]}}. */
+export function armSeries(frames, zones) {
+  const pts = frames.points;
+  const c = frames.columns;
+  const times = [...new Set(c.t_ns)].sort((a, b) => a - b);
+  const row = new Map(times.map((t, i) => [t, i]));
+  const y = {}, n = {};
+  for (const [q] of SERIES) { y[q] = new Array(times.length).fill(0); n[q] = new Array(times.length).fill(0); }
+  for (let k = 0; k < c.point.length; k++) {
+    const p = pts[c.point[k]];
+    const q = p.quantity;
+    if (!(q in y) || !zones.has(p.zone) || c.value[k] === null) continue;
+    const i = row.get(c.t_ns[k]);
+    y[q][i] += c.value[k];
+    n[q][i] += 1;
+  }
+  for (const [q] of SERIES) {
+    if (q === "power") {
+      y[q] = y[q].map((v, i) => (n[q][i] ? v / 1000 : null)); // summed, in kW
+    } else {
+      y[q] = y[q].map((v, i) => (n[q][i] ? v / n[q][i] : null));
+    }
+  }
+  const units = {};
+  for (const p of pts) units[p.quantity] = p.unit;
+  units.power = "kW";
+  return { t: times, y, units };
+}
+
+function hhmm(ns) {
+  return new Date(ns / 1e6).toISOString().slice(0, 16).replace("T", " ");
+}
+
+/** Current and proposed of one quantity over time: two lines. */
+export function linePlot(key, label, arms, unit) {
+  const W = 440, H = 150, L = 52, R = 12, T = 10, B = 24;
+  const fig = el("figure", { class: "plot series", "data-quantity": key });
+  fig.append(el("figcaption", {}, `${label} [${unit}]`));
+  const t = arms.current.t;
+  const vals = ["current", "proposed"].flatMap((a) => arms[a].y[key]).filter((v) => v !== null && Number.isFinite(v));
+  if (t.length < 2 || !vals.length) {
+    fig.append(el("div", { class: "empty" }, "no values in the run's series"));
+    return fig;
+  }
+  let lo = Math.min(...vals), hi = Math.max(...vals);
+  const pad = (hi - lo) * 0.06 || Math.abs(hi) * 0.05 || 1;
+  lo -= pad; hi += pad;
+  const x = (i) => L + (i / (t.length - 1)) * (W - L - R);
+  const yy = (v) => T + (1 - (v - lo) / (hi - lo)) * (H - T - B);
+  const d = digits(hi - lo);
+  const mean = (a) => { const v = arms[a].y[key].filter((q) => q !== null); return v.reduce((s, q) => s + q, 0) / v.length; };
+  const g = svg("svg", { viewBox: `0 0 ${W} ${H}`, width: W, height: H, role: "img",
+    "aria-label": `${label} over the run: current mean ${num(mean("current"), d)}, proposed mean ${num(mean("proposed"), d)} ${unit}` });
+  g.append(svg("line", { x1: L, x2: W - R, y1: H - B, y2: H - B, stroke: "#888" }));
+  g.append(svg("line", { x1: L, x2: L, y1: T, y2: H - B, stroke: "#888" }));
+  for (const v of [lo + pad, hi - pad]) {
+    g.append(svg("text", { x: L - 6, y: yy(v) + 4, "text-anchor": "end", "font-size": 11, fill: "#4d5d54" }, num(v, d)));
+  }
+  g.append(svg("text", { x: L, y: H - 6, "font-size": 11, fill: "#4d5d54" }, hhmm(t[0])));
+  g.append(svg("text", { x: W - R, y: H - 6, "text-anchor": "end", "font-size": 11, fill: "#4d5d54" }, hhmm(t[t.length - 1])));
+  for (const a of ["current", "proposed"]) {
+    const pts = arms[a].y[key].map((v, i) => (v === null ? null : `${x(i).toFixed(1)},${yy(v).toFixed(1)}`)).filter((p) => p);
+    g.append(svg("polyline", { points: pts.join(" "), fill: "none", stroke: COLORS[a], "stroke-width": 1.5, class: `line line-${a}` }));
+  }
+  fig.append(g);
+  return fig;
+}
+
+async function seriesPlots(run) {
+  const where = document.getElementById("run-series");
+  const r = run.result;
+  if (!r.series) {
+    where.replaceChildren(el("p", { class: "note", id: "series-missing" }, "This run has no stored time series (",
+      r.series_error || "it ran before what-if runs kept them", "); run the what-if again to get them."));
+    return;
+  }
+  let frames;
+  try {
+    frames = await Promise.all(["current", "proposed"].map((a) => getJSON(`/api/v1/whatif/${rid}/frames?arm=${a}&format=json&max_buckets=${MAX_BUCKETS}&${SERIES.map(([q]) => `quantity=${q}`).join("&")}`)));
+  } catch (err) {
+    showRefusal(where, "The run's time series", err);
+    return;
+  }
+  const zones = new Set(r.zones);
+  const arms = { current: armSeries(frames[0], zones), proposed: armSeries(frames[1], zones) };
+  const t = arms.current.t;
+  const minutes = t.length > 1 ? (t[1] - t[0]) / 6e10 : frames[0].whatif.period_s / 60;
+  where.replaceChildren(el("p", { class: "note", id: "series-note" }, `${Math.round(minutes)}-minute means over zones ${r.zones.join(", ")} `,
+    "(the nominal member; power summed over them): ", el("span", { style: `color:${COLORS.current}` }, "current"), ", ",
+    el("span", { style: `color:${COLORS.proposed}` }, "proposed"), "."),
+  el("div", { class: "plots" }, SERIES.map(([q, label]) => linePlot(q, label, arms, arms.current.units[q] || ""))));
+}
+
 function scene(run) {
-  const days = Math.min(Number(run.horizon_days), 30);
-  return [el("p", {}, "The 3D view is a separate program (", el("code", {}, "canopy view"), "), not part of this server. Start it, then ",
+  const note = el("p", { class: "note" }, "More about the 3D view: ", el("a", { href: "/ui/scene" }, "the 3D view page"), ".");
+  const start = [el("p", {}, "The 3D view is a separate program (", el("code", {}, "canopy view"), "), not part of this server. Start it, then ",
     el("a", { href: `${viewer}/`, id: "viewer-link" }, `open it at ${viewer}`), " (set ", el("code", {}, "CANOPY_VIEWER_URL"),
-    " when it runs elsewhere; the link answers only while it runs):"),
-  el("pre", {}, el("code", { id: "viewer-command" }, `canopy view --facility ${run.facility_id} --twin-days ${days} --seed ${run.seed}`)),
-  el("p", { class: "note" }, "It simulates the facility's twin with its spec recipe for the run's horizon and seed (at most 30 days); the proposed arm is not drawn in 3D. ",
-    el("a", { href: "/ui/scene" }, "More about the 3D view."))];
+    " when it runs elsewhere; the link answers only while it runs):")];
+  if (run.result.series) {
+    return [...start,
+      el("pre", {}, el("code", { id: "viewer-command" }, `canopy view --facility ${run.facility_id} --whatif ${run.id} --api ${window.location.origin}`)),
+      el("p", { class: "note" }, "It loads this run's stored series (", el("code", {}, run.result.series.sha256.slice(0, 12)), "…): the current recipe on the time slider, ",
+        "the proposed one side by side (east of the facility) or, with ", el("code", {}, "--whatif-display difference"), ", as the colour of proposed − current VPD. ",
+        "It reads the run with an API token: set ", el("code", {}, "CANOPY_TOKEN"), " (", el("code", {}, "canopy user token NAME --name view"), ") or pass ", el("code", {}, "--token"), "."),
+      note];
+  }
+  const days = Math.min(Number(run.horizon_days), 30);
+  return [...start,
+    el("pre", {}, el("code", { id: "viewer-command" }, `canopy view --facility ${run.facility_id} --twin-days ${days} --seed ${run.seed}`)),
+    el("p", { class: "note" }, "This run has no stored series, so the 3D view can only simulate the facility's twin with its spec recipe for the run's horizon and seed (at most 30 days); the proposed arm is not drawn. "),
+    note];
 }
 
 function render(run) {
@@ -112,6 +220,7 @@ function render(run) {
   document.getElementById("run-confidence").replaceChildren(confidence(r.confidence));
   document.getElementById("run-scene").replaceChildren(...scene(run));
   document.getElementById("run-result").hidden = false;
+  seriesPlots(run);
 }
 
 async function main() {
