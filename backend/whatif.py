@@ -12,6 +12,11 @@ register FILE``), else the ``facility.toml`` attached to one of its archived tel
 (:func:`backend.sites.facility_spec`). ``inputs`` holds the SHA-256 of the spec, of both recipes,
 of the calibration's parameters and of the weather the arms ran on, the calibration id and
 version, and the run's options, so a re-run can be checked to be identical.
+
+A done run's ``result["series"]`` references the nominal member's time series of both arms
+(15-minute means per zone), stored content-addressed in the archive by
+:mod:`backend.whatif_series` (its SHA-256 and key, and the SHA-256 of the numbers themselves);
+``GET /api/v1/whatif/{id}/frames`` serves them and ``canopy view --whatif ID`` shows them.
 """
 
 from __future__ import annotations

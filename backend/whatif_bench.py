@@ -52,6 +52,8 @@ def bench(
                                            help="simulated days of the calibration case (training + held-out)"),
     calibration_heldout_days: float = typer.Option(3.0, "--calibration-heldout-days", min=0.5, max=14.0,
                                                    help="held-out days of the calibration case"),
+    series_overhead: bool = typer.Option(False, "--series-overhead/--no-series-overhead",
+                                         help="also time run_whatif without its series (twin_noseries_wall_s)"),
 ) -> None:
     """What-if speed: `launch_whatif` on the registered 30-zone facility for 30 days (target <= 30 s on
     2 cores), and the twin-only `run_whatif` beside it; then (unless --no-calibration) the truth-known
@@ -86,6 +88,10 @@ def bench(
                  "whatif_status": run.status, "whatif_wall_s": wall, "whatif_cpu_s": cpu}
     if run.status != "done":
         fig["whatif_error"] = run.error
+    ref = (run.result or {}).get("series")
+    if ref:
+        fig.update(whatif_series_bytes=float(ref["bytes"]), whatif_series_rows=float(ref["rows"]),
+                   whatif_series_period_s=float(ref["period_s"]))
     ens = None
     if members > 1:
         ua = params_from_facility(spec).params.ua_envelope_w_k
@@ -93,7 +99,19 @@ def bench(
     t0, c0 = time.perf_counter(), _cpu()
     res = run_whatif(spec, Recipe.model_validate(prop), current=cur, start_s=START_NS / 1e9, days=days, seed=0,
                      ensemble=ens, workers=None)
-    fig.update(twin_wall_s=time.perf_counter() - t0, twin_cpu_s=_cpu() - c0,
+    twin_wall, twin_cpu = time.perf_counter() - t0, _cpu() - c0
+    if res.series is not None:
+        from .whatif_series import encode
+
+        t1 = time.perf_counter()
+        encode(res.series, facility_id=FACILITY)
+        fig["series_encode_s"] = time.perf_counter() - t1
+    if series_overhead:
+        t1 = time.perf_counter()
+        run_whatif(spec, Recipe.model_validate(prop), current=cur, start_s=START_NS / 1e9, days=days, seed=0,
+                   ensemble=ens, workers=None, series_period_s=None)
+        fig["twin_noseries_wall_s"] = time.perf_counter() - t1
+    fig.update(twin_wall_s=twin_wall, twin_cpu_s=twin_cpu,
                twin_members=float(members), twin_batch=res.batch["mode"],
                twin_zones_per_environment=float(res.batch["zones_per_environment"]),
                twin_processes=float(res.batch.get("processes", 1)),
@@ -101,7 +119,9 @@ def bench(
     notes = ["whatif_*: backend.whatif.launch_whatif (the CLI/API path, nominal twin: no calibration), "
              "twin_*: twin.whatif.run_whatif alone",
              "*_cpu_s: CPU time of the process and its member processes (a machine shared with other work "
-             "inflates wall, not CPU, time)"]
+             "inflates wall, not CPU, time)",
+             "whatif_series_*: the stored series of both arms (backend.whatif_series); series_encode_s: their "
+             "Parquet encoding; twin_noseries_wall_s (--series-overhead): run_whatif without series"]
     if calibration:
         from .calibration_bench import measure
 
