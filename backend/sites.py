@@ -53,7 +53,13 @@ from .ingest.query import BadQuery
 log = logging.getLogger(__name__)
 
 MAX_WINDOW_DAYS = 92
-"""Longest KPI window [day]: minute series of a quarter (~132,000 minutes per point)."""
+"""Longest window read from the 1-minute rollups [day]: minute series of a quarter (~132,000
+minutes per point). The fleet priors stop here; the KPIs (:func:`kpi_window`) read a longer window
+from the hourly rollups."""
+MAX_KPI_WINDOW_DAYS = 3_660
+"""Longest KPI window [day]: ten years of hourly means (87,840 per point), as the pages allow."""
+LONG_WINDOW_ROLLUP = ("1h", 3600)
+"""Rollup (table suffix, step [s]) the KPIs of a window over :data:`MAX_WINDOW_DAYS` are read from."""
 PRIOR_DEFAULT_DAYS = 31
 """Window of the VPD prior when none is given [day]: the last month of stored data."""
 T_QUANTITIES = ("air_t", "air_temperature")
@@ -88,6 +94,35 @@ def window(start: datetime, end: datetime) -> tuple[int, int]:
         raise BadQuery(f"window: expected at most {MAX_WINDOW_DAYS} days, found {days:.1f} days "
                        f"({start.isoformat()} to {end.isoformat()})")
     return s // 10**9, (e - s) // (60 * 10**9)
+
+
+def kpi_window(start: datetime, end: datetime) -> tuple[int, int, int, list[str]]:
+    """``(start_s, n_steps, step_s, notes)`` of a KPI window ``[start, end)`` (whole minutes, UTC
+    when no offset is given): up to :data:`MAX_WINDOW_DAYS` days the minute grid of
+    :func:`window`; longer (up to :data:`MAX_KPI_WINDOW_DAYS`) the hourly grid of the ``rollup_1h``
+    means, the window widened to whole hours (said in ``notes``). Memory per zone: its points x
+    the steps (a year of hours is 8,760 per point)."""
+    s, e = _ns(start), _ns(end)
+    if e <= s:
+        raise BadQuery(f"window: expected end after start, found start {start.isoformat()} >= end {end.isoformat()}")
+    days = (e - s) / 86_400e9
+    if days <= MAX_WINDOW_DAYS:
+        start_s, n = window(start, end)
+        return start_s, n, 60, []
+    if days > MAX_KPI_WINDOW_DAYS:
+        raise BadQuery(f"window: expected at most {MAX_KPI_WINDOW_DAYS} days, found {days:.1f} days "
+                       f"({start.isoformat()} to {end.isoformat()})")
+    if s % (60 * 10**9) or e % (60 * 10**9):
+        raise BadQuery(f"window: expected start and end on whole minutes, found start {start.isoformat()}, "
+                       f"end {end.isoformat()}")
+    step = LONG_WINDOW_ROLLUP[1]
+    s_s, e_s = s // 10**9, e // 10**9
+    a, b = s_s - s_s % step, -(-e_s // step) * step
+    notes = [f"window: {days:.1f} days is over {MAX_WINDOW_DAYS}, so the KPIs are read from the hourly rollups "
+             f"(rollup_{LONG_WINDOW_ROLLUP[0]})"]
+    if (a, b) != (s_s, e_s):
+        notes.append(f"window: widened to whole hours, {_iso(a)} to {_iso(b)}")
+    return a, (b - a) // step, step, notes
 
 
 _SPEC_LOCK = threading.Lock()
@@ -164,8 +199,9 @@ def _main_crop(spec: FacilitySpec | None) -> str | None:
     return max(sorted(area), key=lambda c: area[c]) if area else None
 
 
-def _minute_matrix(conn: Connection, point_ids: Sequence[int], start_s: int, n: int, table: str = "rollup_1m") -> dict[int, np.ndarray]:
-    """Minute means per point over the grid (NaN: no row)."""
+def _minute_matrix(conn: Connection, point_ids: Sequence[int], start_s: int, n: int, table: str = "rollup_1m",
+                   step_s: int = 60) -> dict[int, np.ndarray]:
+    """Minute (``table``'s step ``step_s``) means per point over the grid (NaN: no row)."""
     out = {p: np.full(n, np.nan) for p in point_ids}
     if not point_ids:
         return out
@@ -173,9 +209,9 @@ def _minute_matrix(conn: Connection, point_ids: Sequence[int], start_s: int, n: 
         f"SELECT point_id, array_agg(CAST(EXTRACT(EPOCH FROM bucket) AS bigint)), array_agg(vsum / n) FROM {table} "
         "WHERE point_id = ANY(:ids) AND bucket >= :s AND bucket < :e AND n > 0 GROUP BY point_id"),
         {"ids": list(point_ids), "s": datetime.fromtimestamp(start_s, tz=timezone.utc),
-         "e": datetime.fromtimestamp(start_s + 60 * n, tz=timezone.utc)}).all()
+         "e": datetime.fromtimestamp(start_s + step_s * n, tz=timezone.utc)}).all()
     for pid, ts, vals in rows:
-        idx = (np.asarray(ts, dtype=np.int64) - start_s) // 60
+        idx = (np.asarray(ts, dtype=np.int64) - start_s) // step_s
         out[int(pid)][idx] = np.asarray(vals, dtype=float)
     return out
 
@@ -195,11 +231,13 @@ def _circuits(spec: FacilitySpec) -> dict[str, dict[str, dict[str, float]]]:
     return out
 
 
-def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facility, start_s: int, n: int
-                         ) -> tuple[Iterator[tuple[fb.ZoneSeries, list[str] | None]], dict]:
+def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facility, start_s: int, n: int,
+                         step_s: int = 60) -> tuple[Iterator[tuple[fb.ZoneSeries, list[str] | None]], dict]:
     """The zones' minute series of the window, one zone at a time (a zone's points in one query,
     so memory holds one zone's series: ~1 MB per point for a 92-day window), with each zone's stage
-    names per minute (None without a recipe), and the context (spec, notes)."""
+    names per minute (None without a recipe), and the context (spec, notes). ``step_s`` 3600: ``n``
+    hours of the hourly rollups instead (:func:`kpi_window`)."""
+    table = "rollup_1m" if step_s == 60 else {900: "rollup_15m", 3600: "rollup_1h"}[step_s]
     spec, reason = facility_spec(conn, store, fac)
     notes = [] if reason is None else [reason]
     zones = _orm(conn).scalars(sa.select(Zone).where(Zone.facility_id == fac.id).order_by(Zone.key)).all()
@@ -212,7 +250,7 @@ def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facil
             notes.append(f"point {keys[p.zone_id]}/{p.name}: unit {p.unit!r}, expected {UNITS[p.quantity]!r}; left out")
     wanted = [p for p in wanted if p.unit == UNITS[p.quantity]]
     alarms = dict(conn.execute(sa.select(Alarm.zone_id, sa.func.count()).where(
-        Alarm.facility_id == fac.id, Alarm.start_ns >= start_s * 10**9, Alarm.start_ns < (start_s + 60 * n) * 10**9)
+        Alarm.facility_id == fac.id, Alarm.start_ns >= start_s * 10**9, Alarm.start_ns < (start_s + step_s * n) * 10**9)
         .group_by(Alarm.zone_id)).all())
     first = dict(conn.execute(sa.select(ZoneCoverage.zone_id, sa.func.min(ZoneCoverage.start_ns))
                               .where(ZoneCoverage.zone_id.in_([z.id for z in zones])).group_by(ZoneCoverage.zone_id)).all()) if zones else {}
@@ -224,11 +262,12 @@ def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facil
             notes.append(f"CT wiring of the spec could not be worked out: {exc}")
     prices = None
     if spec is not None:
-        prices = fb.tariff_prices(spec.tariff, start_s=start_s, n_minutes=n, time_zone=spec.location.time_zone)
+        prices = fb.tariff_prices(spec.tariff, start_s=start_s, n_minutes=n, time_zone=spec.location.time_zone,
+                                  step_s=step_s)
 
     def zone_series(z: Zone) -> tuple[fb.ZoneSeries, list[str] | None]:
         mine = [p for p in wanted if p.zone_id == z.id]
-        series = _minute_matrix(conn, [p.id for p in mine], start_s, n)
+        series = _minute_matrix(conn, [p.id for p in mine], start_s, n, table, step_s)
 
         def mean_of(qs):
             cols = [series[p.id] for p in mine if p.quantity in qs]
@@ -260,12 +299,12 @@ def load_facility_series(conn: Connection, store: ObjectStore | None, fac: Facil
         if zspec is not None and zspec.recipe is not None and z.id in first:
             target, names = fb.vpd_targets(spec.recipes[zspec.recipe], day_at_start=zspec.crop.day_at_start,
                                            cycle_start_s=first[z.id] / 1e9, start_s=start_s, n_minutes=n,
-                                           time_zone=spec.location.time_zone)
+                                           time_zone=spec.location.time_zone, step_s=step_s)
         return fb.ZoneSeries(
             zone=z.key, floor_area_m2=z.floor_area_m2, start_s=start_s, air_t_c=t, rh_pct=rh, power_w=power,
             circuits=circuits.get(z.key, {}), flow_l_min=flow, present=present, vpd_target_kpa=target,
             price_usd_kwh=prices, water_usd_m3=None if spec is None else spec.tariff.water_usd_m3,
-            alarms=int(alarms.get(z.id, 0))), names
+            alarms=int(alarms.get(z.id, 0)), step_s=step_s), names
 
     return (zone_series(z) for z in zones), {"spec": spec, "notes": notes}
 
@@ -278,18 +317,20 @@ _PUBLIC_ZONE_KEYS = ("zone", "floor_area_m2", "minutes", "minutes_with_data", "d
                      "recovery_censored", "alarms", "alarms_per_zone_month")
 
 
-def _info(fac: Facility, spec: FacilitySpec | None, start_s: int, n: int) -> fb.SiteInfo:
+def _info(fac: Facility, spec: FacilitySpec | None, start_s: int, n: int, step_s: int = 60) -> fb.SiteInfo:
     norm = _normals(spec)
     hdd = cdd = None
     if norm is not None:
-        dd = fb.normal_degree_days((norm.t_max_c + norm.t_min_c) / 2.0, start_s=start_s, end_s=start_s + 60 * n)
+        dd = fb.normal_degree_days((norm.t_max_c + norm.t_min_c) / 2.0, start_s=start_s,
+                                   end_s=start_s + step_s * n)
         hdd, cdd = dd["hdd"], dd["cdd"]
     return fb.SiteInfo(fac.id, fac.kind, fac.climate_zone, _main_crop(spec), hdd, cdd)
 
 
-def facility_kpis(conn: Connection, store: ObjectStore | None, fac: Facility, start_s: int, n: int) -> tuple[dict, fb.SiteInfo]:
-    zs, ctx = load_facility_series(conn, store, fac, start_s, n)
-    info = _info(fac, ctx["spec"], start_s, n)
+def facility_kpis(conn: Connection, store: ObjectStore | None, fac: Facility, start_s: int, n: int,
+                  step_s: int = 60) -> tuple[dict, fb.SiteInfo]:
+    zs, ctx = load_facility_series(conn, store, fac, start_s, n, step_s)
+    info = _info(fac, ctx["spec"], start_s, n, step_s)
     zk = [fb.zone_kpis(z) for z, _ in zs]
     site = fb.site_kpis(info, zk)
     site["notes"] = ctx["notes"] + site["notes"]
@@ -304,24 +345,27 @@ def _iso(s: int) -> str:
 
 def kpis(conn: Connection, store: ObjectStore | None, *, start: datetime, end: datetime,
          facility: str | None = None) -> dict:
-    """KPIs of one facility or of every registered facility for ``[start, end)``."""
-    start_s, n = window(start, end)
+    """KPIs of one facility or of every registered facility for ``[start, end)`` (a window over
+    :data:`MAX_WINDOW_DAYS` from the hourly rollups: :func:`kpi_window`, said in ``notes``)."""
+    start_s, n, step, wnotes = kpi_window(start, end)
     facs = ([_facility(conn, facility)] if facility is not None else
             _orm(conn).scalars(sa.select(Facility).order_by(Facility.id)).all())
-    sites = [facility_kpis(conn, store, f, start_s, n)[0] for f in facs]
-    return {"start": _iso(start_s), "end": _iso(start_s + 60 * n), "minutes": n,
+    sites = [facility_kpis(conn, store, f, start_s, n, step)[0] for f in facs]
+    return {"start": _iso(start_s), "end": _iso(start_s + step * n), "minutes": n * step // 60,
+            "resolution": "1m" if step == 60 else LONG_WINDOW_ROLLUP[0], "notes": wnotes,
             "degree_day_base_c": {"heating": fb.HDD_BASE_C, "cooling": fb.CDD_BASE_C}, "sites": sites}
 
 
 def ranking(conn: Connection, store: ObjectStore | None, *, start: datetime, end: datetime) -> dict:
-    """Every facility with data in the window, ranked against its peers with the reasons."""
-    start_s, n = window(start, end)
+    """Every facility with data in the window, ranked against its peers with the reasons (a window
+    over :data:`MAX_WINDOW_DAYS` from the hourly rollups, as :func:`kpis`)."""
+    start_s, n, step, wnotes = kpi_window(start, end)
     facs = _orm(conn).scalars(sa.select(Facility).order_by(Facility.id)).all()
     res = {}
     infos = []
     without = []
     for f in facs:
-        site, info = facility_kpis(conn, store, f, start_s, n)
+        site, info = facility_kpis(conn, store, f, start_s, n, step)
         if site["downtime"] is None or site["downtime"] >= 1.0:
             without.append(f.id)
             continue
@@ -330,7 +374,8 @@ def ranking(conn: Connection, store: ObjectStore | None, *, start: datetime, end
     rows = fb.rank_sites(res, infos)
     for r in rows:
         r["kpis"] = {k.key: res[r["facility_id"]].get(k.key) for k in fb.KPI_SPECS}
-    return {"start": _iso(start_s), "end": _iso(start_s + 60 * n), "ranking": rows,
+    return {"start": _iso(start_s), "end": _iso(start_s + step * n), "ranking": rows,
+            "resolution": "1m" if step == 60 else LONG_WINDOW_ROLLUP[0], "notes": wnotes,
             "facilities_without_data": without,
             "method": ("gap = (value - peer median)/|peer median|, positive = worse; score = mean gap clipped "
                        "to [-1, 1]; rank 1 = best; reasons list KPIs >= 10 % worse than the peer median")}

@@ -107,10 +107,10 @@ def bench(
         encode(res.series, facility_id=FACILITY)
         fig["series_encode_s"] = time.perf_counter() - t1
     if series_overhead:
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), _cpu()
         run_whatif(spec, Recipe.model_validate(prop), current=cur, start_s=START_NS / 1e9, days=days, seed=0,
                    ensemble=ens, workers=None, series_period_s=None)
-        fig["twin_noseries_wall_s"] = time.perf_counter() - t1
+        fig["twin_noseries_wall_s"], fig["twin_noseries_cpu_s"] = time.perf_counter() - t1, _cpu() - c1
     fig.update(twin_wall_s=twin_wall, twin_cpu_s=twin_cpu,
                twin_members=float(members), twin_batch=res.batch["mode"],
                twin_zones_per_environment=float(res.batch["zones_per_environment"]),

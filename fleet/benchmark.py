@@ -4,7 +4,13 @@ learning needs KPIs that are comparable across sites).
 
 Pure computations on arrays and records (the backend loads the series from PostgreSQL and calls
 these). Every series is on one **minute grid** of the window: element ``i`` is the minute that
-starts at ``start_s + 60 i``; a minute without data is NaN.
+starts at ``start_s + 60 i``; a minute without data is NaN. A long window may instead be on a
+coarser grid of ``step_s`` (:attr:`ZoneSeries.step_s`: the 15-minute or hourly rollups' means):
+energy, cost and water are then the same sums (a mean times its duration), time shares are
+weighted by ``step_s`` (counts below stay in minutes), the VPD statistics are those of the
+coarser means (ripple inside a step is averaged out, so ``vpd_sigma_kpa`` is lower and
+``vpd_in_band`` higher than on minutes), prices and targets are those at each step's start, and
+``recovery_min`` (a minute-scale rule) is not computed (null, with a note).
 
 KPI definitions (units in brackets; the same text is in ``docs/fleet.md``, "Site benchmarking"):
 
@@ -185,10 +191,12 @@ def monthly_outdoor_rh_pct(t_mean_c: ArrayLike, dewpoint_c: ArrayLike) -> Array:
 # ------------------------------------------------------------------------- tariff and targets
 
 
-def _local_hours(start_s: int, n_minutes: int, time_zone: str) -> tuple[Array, NDArray[np.bool_], NDArray[np.int64]]:
-    """Local hour (fractional), weekday flag and month of every minute of the grid."""
+def _local_hours(start_s: int, n_minutes: int, time_zone: str, step_s: int = MINUTE_S
+                 ) -> tuple[Array, NDArray[np.bool_], NDArray[np.int64]]:
+    """Local hour (fractional), weekday flag and month of every step (``n_minutes`` of them,
+    ``step_s`` apart; minutes by default) of the grid."""
     tz = ZoneInfo(time_zone)
-    n_h = (n_minutes + 59) // 60 + 1
+    n_h = (n_minutes * step_s + 3599) // 3600 + 1
     base_h = start_s - start_s % 3600
     hours, wd, mon, offs = [], [], [], []
     for k in range(n_h):
@@ -197,17 +205,17 @@ def _local_hours(start_s: int, n_minutes: int, time_zone: str) -> tuple[Array, N
         wd.append(dt.weekday() < 5)
         mon.append(dt.month)
         offs.append(dt.minute)  # zones with half-hour offsets
-    t = start_s + MINUTE_S * np.arange(n_minutes, dtype=np.int64)
+    t = start_s + step_s * np.arange(n_minutes, dtype=np.int64)
     idx = (t - base_h) // 3600
     frac = ((t - base_h) % 3600) / 3600.0
     local_h = (np.asarray(hours, float)[idx] + np.asarray(offs, float)[idx] / 60.0 + frac) % 24.0
     return local_h, np.asarray(wd)[idx], np.asarray(mon)[idx]
 
 
-def tariff_prices(tariff, *, start_s: int, n_minutes: int, time_zone: str) -> Array:
-    """Energy price of every minute of the grid [USD/kWh] from a ``twin.spec.facility.Tariff``
-    (its time-of-use period at the local hour, day type and month)."""
-    local_h, weekday, month = _local_hours(start_s, n_minutes, time_zone)
+def tariff_prices(tariff, *, start_s: int, n_minutes: int, time_zone: str, step_s: int = MINUTE_S) -> Array:
+    """Energy price of every minute (every ``step_s``, at its start) of the grid [USD/kWh] from a
+    ``twin.spec.facility.Tariff`` (its time-of-use period at the local hour, day type and month)."""
+    local_h, weekday, month = _local_hours(start_s, n_minutes, time_zone, step_s)
     hour = np.floor(local_h).astype(int)
     table = {}
     out = np.empty(n_minutes)
@@ -220,17 +228,18 @@ def tariff_prices(tariff, *, start_s: int, n_minutes: int, time_zone: str) -> Ar
 
 
 def vpd_targets(recipe, *, day_at_start: float, cycle_start_s: float, start_s: int, n_minutes: int,
-                time_zone: str, lights_on_local_h: float = LIGHTS_ON_LOCAL_H) -> tuple[Array, list[str]]:
+                time_zone: str, lights_on_local_h: float = LIGHTS_ON_LOCAL_H,
+                step_s: int = MINUTE_S) -> tuple[Array, list[str]]:
     """The recipe's VPD target of every minute [kPa] and the stage name of every minute.
 
     The day of the cycle at time t is ``(day_at_start + (t - cycle_start_s)/86400) mod
     cycle_days`` (how ``twin.control.recipe_runtime`` counts it, with ``cycle_start_s`` the start
     of the zone's run); the stage is ``recipe.stage_at(day)``; the day target applies while the
     light period is on (``photoperiod_h`` hours from ``lights_on_local_h`` local time), the night
-    target otherwise."""
-    t = start_s + MINUTE_S * np.arange(n_minutes, dtype=np.int64)
+    target otherwise. ``step_s``: a coarser grid (the value at each step's start)."""
+    t = start_s + step_s * np.arange(n_minutes, dtype=np.int64)
     day = np.mod(day_at_start + (t - cycle_start_s) / 86_400.0, recipe.cycle_days)
-    local_h, _, _ = _local_hours(start_s, n_minutes, time_zone)
+    local_h, _, _ = _local_hours(start_s, n_minutes, time_zone, step_s)
     ends = np.cumsum([s.duration_days for s in recipe.stages])
     k = np.minimum(np.searchsorted(ends, day, side="right"), len(recipe.stages) - 1)
     vday = np.array([s.vpd_day_kpa for s in recipe.stages])[k]
@@ -274,6 +283,9 @@ class ZoneSeries:
         Water price [USD/m³].
     alarms : int
         Alarm episodes of the zone that started in the window.
+    step_s : int
+        Grid step [s]: 60 (minutes, the default) or a rollup's (900, 3600); every array then has
+        one entry per step (module docstring).
     """
 
     zone: str
@@ -289,10 +301,15 @@ class ZoneSeries:
     price_usd_kwh: Array | None = None
     water_usd_m3: float | None = None
     alarms: int = 0
+    step_s: int = MINUTE_S
+
+    @property
+    def n_steps(self) -> int:
+        return int(np.asarray(self.air_t_c).size)
 
     @property
     def n_minutes(self) -> int:
-        return int(np.asarray(self.air_t_c).size)
+        return self.n_steps * self.step_s // MINUTE_S
 
 
 def vpd_error(air_t_c: ArrayLike, rh_pct: ArrayLike, target_kpa: ArrayLike) -> Array:
@@ -347,19 +364,24 @@ def recovery_times(err_kpa: ArrayLike, *, band_kpa: float = VPD_BAND_KPA, min_ex
     return times, censored
 
 
-def _fill_energy_kwh(p_w: Array) -> tuple[Array, bool]:
-    """Per-minute energy [kWh] with gaps filled by the mean of the observed minutes."""
+def _fill_energy_kwh(p_w: Array, step_s: int = MINUTE_S) -> tuple[Array, bool]:
+    """Per-step energy [kWh] with gaps filled by the mean of the observed steps."""
     p = np.asarray(p_w, dtype=float)
     ok = np.isfinite(p)
     if not ok.any():
         return np.zeros(p.shape), False
     filled = np.where(ok, p, float(np.mean(p[ok])))
-    return filled / 60_000.0, True  # W × 1 min = W/60 Wh
+    return filled * (step_s / 3.6e6), True  # W × step_s s / (3.6e6 J/kWh)
 
 
 def zone_kpis(z: ZoneSeries) -> dict:
-    """The KPIs of one zone (absolute sums as well as per-m² values, so zones can be pooled)."""
-    n = z.n_minutes
+    """The KPIs of one zone (absolute sums as well as per-m² values, so zones can be pooled).
+    Counts (``minutes``, ``minutes_with_data``, ``vpd_minutes``, ...) are minutes whatever the
+    grid step; on a coarser grid each step counts ``step_s / 60`` minutes."""
+    n_steps = z.n_steps
+    step = int(z.step_s)
+    w = step / MINUTE_S  # minutes per step
+    n = n_steps * step // MINUTE_S
     area = float(z.floor_area_m2)
     present = np.asarray(z.present if z.present is not None else np.isfinite(z.air_t_c), dtype=bool)
     hvac_kwh = 0.0
@@ -367,9 +389,9 @@ def zone_kpis(z: ZoneSeries) -> dict:
     shared = False
     metered = False
     by_class: dict[str, float] = {}
-    minute_kwh = np.zeros(n)
+    minute_kwh = np.zeros(n_steps)
     for name, p in z.power_w.items():
-        e, ok = _fill_energy_kwh(p)
+        e, ok = _fill_energy_kwh(p, step)
         if not ok:
             continue
         metered = True
@@ -391,7 +413,7 @@ def zone_kpis(z: ZoneSeries) -> dict:
         f = np.asarray(z.flow_l_min, dtype=float)
         if np.isfinite(f).any():
             ok = np.isfinite(f)
-            water_l = float(np.where(ok, f, f[ok].mean()).sum())  # L/min × 1 min
+            water_l = float(np.where(ok, f, f[ok].mean()).sum()) * w  # L/min × minutes per step
     cost = None
     if z.price_usd_kwh is not None and metered:
         cost = float(np.sum(minute_kwh * np.asarray(z.price_usd_kwh, dtype=float)))
@@ -402,8 +424,8 @@ def zone_kpis(z: ZoneSeries) -> dict:
         err = vpd_error(z.air_t_c, z.rh_pct, z.vpd_target_kpa)
     classified = metered and all(name in z.circuits for name in z.power_w)
     out: dict = {
-        "zone": z.zone, "floor_area_m2": area, "minutes": n, "minutes_with_data": int(present.sum()),
-        "downtime": float(1.0 - present.mean()) if n else None,
+        "zone": z.zone, "floor_area_m2": area, "minutes": n, "minutes_with_data": int(round(present.sum() * w)),
+        "downtime": float(1.0 - present.mean()) if n else None, "step_s": step,
         "metered": metered, "hvac_kwh": hvac_kwh if classified else None, "energy_kwh": all_kwh if metered else None,
         "energy_by_class_kwh": by_class, "hvac_includes_shared_panel": shared,
         "hvac_kwh_m2": hvac_kwh / area if classified else None,
@@ -415,16 +437,20 @@ def zone_kpis(z: ZoneSeries) -> dict:
     }
     if err is not None and np.isfinite(err).any():
         e = err[np.isfinite(err)]
-        times, cens = recovery_times(err)
+        if step == MINUTE_S:
+            times, cens = recovery_times(err)
+            rec = {"recovery_min": float(np.median(times)) if times else None, "recovery_times_min": times,
+                   "recovery_censored": cens, "excursions": len(times) + cens}
+        else:  # the recovery rule counts minutes: not on a coarser grid
+            rec = {"recovery_min": None, "recovery_times_min": [], "recovery_censored": None, "excursions": None}
         out.update(vpd_sigma_kpa=float(np.std(e)), vpd_in_band=float(np.mean(np.abs(e) <= VPD_BAND_KPA)),
-                   vpd_minutes=int(e.size), vpd_sq_sum=float(np.sum(e * e)), vpd_sum=float(np.sum(e)),
-                   vpd_in_band_minutes=int(np.sum(np.abs(e) <= VPD_BAND_KPA)),
-                   recovery_min=float(np.median(times)) if times else None, recovery_times_min=times,
-                   recovery_censored=cens, excursions=len(times) + cens)
+                   vpd_minutes=int(round(e.size * w)), vpd_sq_sum=float(np.sum(e * e)) * w,
+                   vpd_sum=float(np.sum(e)) * w,
+                   vpd_in_band_minutes=int(round(np.sum(np.abs(e) <= VPD_BAND_KPA) * w)), **rec)
     else:
         out.update(vpd_sigma_kpa=None, vpd_in_band=None, vpd_minutes=0, vpd_sq_sum=0.0, vpd_sum=0.0,
-                   vpd_in_band_minutes=0, recovery_min=None, recovery_times_min=[], recovery_censored=0,
-                   excursions=0)
+                   vpd_in_band_minutes=0, recovery_min=None, recovery_times_min=[],
+                   recovery_censored=0 if step == MINUTE_S else None, excursions=0 if step == MINUTE_S else None)
     return out
 
 
@@ -506,9 +532,18 @@ def site_kpis(info: SiteInfo, zones: Sequence[Mapping]) -> dict:
         out["vpd_sigma_kpa"] = out["vpd_in_band"] = None
         notes.append("VPD: no recipe zone with air T and RH data in the window (or no recipe known)")
     times = [t for z in zones for t in z["recovery_times_min"]]
-    out["recovery_min"] = float(np.median(times)) if times else None
-    out["excursions"] = sum(z["excursions"] for z in zones)
-    out["recovery_censored"] = sum(z["recovery_censored"] for z in zones)
+    coarse = sorted({int(z.get("step_s", MINUTE_S)) for z in zones} - {MINUTE_S})
+    if coarse:
+        out["recovery_min"] = out["excursions"] = out["recovery_censored"] = None
+        notes.append(f"recovery_min: needs minute data; this window is read from {coarse[0] // 60}-minute rollup "
+                     "means, on which the recovery rule is not defined (shorten the window to at most "
+                     "92 days for it)")
+        notes.append(f"vpd_sigma_kpa, vpd_in_band: from {coarse[0] // 60}-minute means (ripple inside a "
+                     "step is averaged out: sigma lower, in-band share higher than on minutes)")
+    else:
+        out["recovery_min"] = float(np.median(times)) if times else None
+        out["excursions"] = sum(z["excursions"] for z in zones)
+        out["recovery_censored"] = sum(z["recovery_censored"] for z in zones)
     minutes = sum(z["minutes"] for z in zones)
     out["alarms"] = sum(z["alarms"] for z in zones)
     out["alarms_per_zone_month"] = out["alarms"] / (minutes / 1440.0 / 30.0) if minutes else None

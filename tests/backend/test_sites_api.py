@@ -158,6 +158,38 @@ def test_nevada_kpis_recovery_alarms_and_the_shared_clamp_split(client):
     assert z["hvac_includes_shared_panel"] is True
 
 
+def test_a_half_year_window_is_read_from_the_hourly_rollups(client):
+    """Over 92 days the KPIs come from rollup_1h: energy, water and downtime are the same sums on
+    whole hours (the two stored days, the rest filled with the observed mean power), the VPD
+    statistics are those of hourly means, and the recovery rule (minutes) is not applied."""
+    days = 184  # 2025-03-01 .. 2025-09-01
+    half = {"start": "2025-03-01T00:20:00Z", "end": "2025-09-01T00:00:00Z"}
+    r = client.get("/api/v1/sites/kpis", params=half)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert doc["resolution"] == "1h" and doc["minutes"] == days * 1440
+    assert doc["start"] == "2025-03-01T00:00:00Z" and doc["end"] == "2025-09-01T00:00:00Z"
+    assert any("hourly rollups" in n for n in doc["notes"]) and any("widened to whole hours" in n for n in doc["notes"])
+    fl = _site(doc, "demo-fl-lettuce")
+    area = 3 * 186.0
+    # every clamp reads 1 kW whenever it reads: 1 kW over the whole window (the fill), by hand
+    assert fl["energy_kwh_m2"] == pytest.approx(3 * 6 * 24.0 * days / area, rel=1e-6)
+    assert fl["water_l_m2"] == pytest.approx(3 * 2.0 * 1440 * days / area, rel=1e-6)
+    # grow-02 misses 01:40-04:04 of day 1: hours 02 and 03 hold no sample at all
+    assert fl["downtime"] == pytest.approx(1 - (3 * 48 - 2) * 60 / (3 * days * 1440))
+    # FL's error alternates +-0.05 kPa minute by minute: hourly means are on target
+    assert fl["vpd_sigma_kpa"] < 0.01 and fl["vpd_in_band"] == 1.0
+    assert fl["recovery_min"] is None and fl["excursions"] is None
+    assert any(n.startswith("recovery_min: needs minute data") for n in fl["notes"])
+    nv = _site(doc, "demo-nv-flower")
+    # 20 min at +0.3 and 40 min at +-0.05 make every hourly mean +0.1 kPa: constant, in the band
+    assert nv["vpd_sigma_kpa"] < 0.01 and nv["vpd_in_band"] == 1.0
+    assert nv["alarms"] == 1 and nv["alarms_per_zone_month"] == pytest.approx(1 / (2 * days / 30))
+    rk = client.get("/api/v1/sites/ranking", params=half)
+    assert rk.status_code == 200 and rk.json()["resolution"] == "1h"
+    assert {row["facility_id"] for row in rk.json()["ranking"]} >= {"demo-fl-lettuce", "demo-nv-flower"}
+
+
 def test_ranking_says_nevada_is_behind_on_vpd_against_its_indoor_peers(client):
     r = client.get("/api/v1/sites/ranking", params=DAY1)
     assert r.status_code == 200, r.text
@@ -193,7 +225,7 @@ def test_ranking_says_nevada_is_behind_on_vpd_against_its_indoor_peers(client):
 @pytest.mark.parametrize(("params", "status", "words"), [
     ({"start": "2025-06-02T00:00:00Z", "end": "2025-06-01T00:00:00Z"}, 422, "expected end after start"),
     ({"start": "2025-06-01T00:00:30Z", "end": "2025-06-02T00:00:00Z"}, 422, "whole minutes"),
-    ({"start": "2025-01-01T00:00:00Z", "end": "2025-06-02T00:00:00Z"}, 422, "at most 92 days"),
+    ({"start": "2015-01-01T00:00:00Z", "end": "2025-06-02T00:00:00Z"}, 422, "at most 3660 days"),
     ({**DAY1, "facility": "atlantis"}, 404, "found 'atlantis'"),
     ({"start": "yesterday", "end": "2025-06-02T00:00:00Z"}, 422, "start"),
 ])
