@@ -134,6 +134,52 @@ def test_zone_energy_split_by_the_ct_wiring_with_gaps_filled():
     assert fb.zone_kpis(z)["hvac_kwh"] is None
 
 
+def test_hourly_grid_gives_the_minute_grids_sums_and_leaves_recovery_out():
+    """The same zone on minutes and as hourly means: energy, cost, water, minutes and downtime are
+    conserved by averaging (each a mean times its duration); recovery needs minutes."""
+    rng = np.random.default_rng(4)
+    n = 6 * 60
+    p = 800.0 + 400.0 * rng.random(n)
+    f = 2.0 + rng.random(n)
+    price = np.repeat([0.1, 0.1, 0.3, 0.3, 0.1, 0.2], 60)  # constant within each hour
+    err = np.where(np.arange(n) % 60 < 20, 0.3, 0.0)  # 20 out-of-band minutes an hour: excursions
+    t = np.full(n, 24.0)
+    rh = 100.0 * (1 - (1.0 + err) / saturation_vapour_pressure_kpa(24.0))  # VPD = 1.0 + err
+    present = np.ones(n, bool)
+    present[120:180] = False  # a whole hour without data
+    for a in (p, f, t, rh):
+        a[120:180] = np.nan
+
+    def zone(step: int, k: int) -> fb.ZoneSeries:
+        import warnings
+
+        m = lambda a: np.nanmean(a.reshape(-1, k), axis=1) if k > 1 else a  # noqa: E731
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the hour without data: its mean is NaN
+            return fb.ZoneSeries(zone="z", floor_area_m2=10.0, start_s=JUNE_1, air_t_c=m(t), rh_pct=m(rh),
+                                 power_w={"power_1": m(p)}, circuits={"power_1": {"cooling": 1.0}},
+                                 flow_l_min=m(f), present=present.reshape(-1, k).any(axis=1),
+                                 vpd_target_kpa=np.full(n // k, 1.0), price_usd_kwh=price[::k], water_usd_m3=1.5,
+                                 step_s=step)
+
+    mk, hk = fb.zone_kpis(zone(60, 1)), fb.zone_kpis(zone(3600, 60))
+    fill = np.where(np.isnan(p), np.nanmean(p), p)  # the minute grid's fill, by hand
+    assert mk["energy_kwh"] == pytest.approx(fill.sum() * 60 / 3.6e6, rel=1e-12)
+    assert hk["energy_kwh"] == pytest.approx(mk["energy_kwh"], rel=1e-12)
+    assert hk["energy_cost_usd"] == pytest.approx(mk["energy_cost_usd"], rel=1e-12)
+    assert hk["water_l"] == pytest.approx(mk["water_l"], rel=1e-12)
+    assert hk["minutes"] == mk["minutes"] == n and hk["minutes_with_data"] == mk["minutes_with_data"] == n - 60
+    assert hk["downtime"] == pytest.approx(mk["downtime"]) and hk["step_s"] == 3600
+    assert hk["vpd_minutes"] == mk["vpd_minutes"] == n - 60
+    # minutes: 5 hours of a 20-minute excursion each; hourly means sit at +0.1 kPa, in band
+    assert mk["excursions"] == 5 and mk["vpd_in_band"] == pytest.approx(2 / 3)
+    assert hk["vpd_in_band"] == 1.0 and hk["vpd_sigma_kpa"] == pytest.approx(0.0, abs=1e-3)
+    assert hk["recovery_min"] is None and hk["excursions"] is None and hk["recovery_times_min"] == []
+    site = fb.site_kpis(fb.SiteInfo("s", "indoor", "3B", "lettuce"), [hk])
+    assert site["recovery_min"] is None and any(x.startswith("recovery_min: needs minute data") for x in site["notes"])
+    assert site["energy_kwh_m2"] == pytest.approx(mk["energy_kwh"] / 10.0)
+
+
 def test_tariff_prices_follow_local_time_of_use():
     tariff = Tariff(periods=[
         {"name": "peak", "price_usd_kwh": 0.3, "start_hour": 13, "end_hour": 19, "days": "weekday"},

@@ -178,16 +178,15 @@ def test_api_refusal_is_shown_with_the_apis_message(page, live_server):
     page.wait_for_function("() => document.querySelectorAll('#fleet-trends article canvas').length == 8")
 
 
-def test_a_year_on_the_fleet_page_draws_hourly_trends_and_shows_why_kpis_are_refused(page, live_server):
+def test_a_year_on_the_fleet_page_draws_hourly_trends_and_its_kpis_from_the_hourly_rollups(page, live_server):
     year = {"start": "2025-01-01T00:00:00Z", "end": "2026-01-01T00:00:00Z"}
-    api = httpx.get(f"{live_server}/api/v1/sites/kpis", params=year, timeout=10)
+    api = httpx.get(f"{live_server}/api/v1/sites/kpis", params=year, timeout=60)
+    assert api.status_code == 200, api.text
+    assert api.json()["resolution"] == "1h" and api.json()["minutes"] == 365 * 1440
     page.goto("/ui/fleet?start=2025-01-01T00:00:00Z&end=2026-01-01T00:00:00Z")
     _settled(page)
-    if api.status_code == 422:  # today the KPI routes refuse windows over 92 days: the page says so
-        assert page.locator("#fleet-status .error-detail").inner_text() == api.json()["detail"]
-        page.console.expect("status of 422")
-    else:  # once they accept a year, the page shows its KPIs
-        assert api.status_code == 200 and page.locator("#fleet-kpis tbody tr").count() == 4
+    assert page.locator("#fleet-kpis tbody tr").count() == 4
+    assert "hourly rollups" in page.locator("#fleet-window-note").inner_text()
     page.wait_for_function("() => document.querySelectorAll('#fleet-trends article canvas').length == 8")
     captions = page.locator("#fleet-trends figcaption").all_inner_texts()
     assert captions[:2] == ["VPD (1h) [kPa]", "Air temperature (1h) [°C]"]

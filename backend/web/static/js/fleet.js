@@ -61,6 +61,11 @@ async function kpiTable(win) {
   }
   const sites = kpis.value.sites;
   status.textContent = sites.length ? `${sites.length} sites, ${kpis.value.minutes} minutes` : "No facility is registered.";
+  const notes = kpis.value.notes || [];
+  if (sites.length && notes.length) {
+    // a long window: the KPIs come from the hourly rollups (recovery needs minutes), said here
+    status.append(el("div", { class: "note", id: "fleet-window-note" }, notes.join("; "), "."));
+  }
   document.getElementById("fleet-table").replaceChildren(table(sites, ranking.value, win));
   document.getElementById("fleet-method").textContent = ranking.value.method;
 }
