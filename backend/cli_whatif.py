@@ -113,6 +113,13 @@ def _show(engine, run_id: int, json_out: bool) -> None:
                    f"{row['calibration_id'] if row['calibration_id'] is not None else 'none'})")
         if row["result"]:
             typer.echo(format_table(row["result"]))
+            ser = row["result"].get("series")
+            if ser:
+                typer.echo(f"time series: {ser['rows']} rows ({ser['period_s'] / 60:g}-min means of both arms, "
+                           f"{len(ser['zones'])} zones), archive {ser['key']} ({ser['bytes'] / 1e6:.2f} MB); "
+                           f"3D view: canopy view --facility {row['facility_id']} --whatif {row['id']}")
+            elif row["status"] == "done":
+                typer.echo(f"time series: none stored ({row['result'].get('series_error') or 'run before series were kept'})")
         if row["error"]:
             typer.echo(f"error: {row['error']}")
     if row["status"] == "failed":

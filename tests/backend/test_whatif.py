@@ -65,6 +65,8 @@ def test_launch_stores_a_done_run_with_its_inputs(registered):
     assert rerun.id != run.id and rerun.inputs == inp
     strip = lambda d: {k: v for k, v in d.items() if k != "wall_s"}  # noqa: E731
     assert strip(rerun.result) == strip(r)
+    # ... the stored series too: the same bytes under the same archive key
+    assert len(r["series"]["sha256"]) == 64 and rerun.result["series"]["sha256"] == r["series"]["sha256"]
 
 
 def test_calibration_parameters_are_used_and_a_bad_one_fails_the_run(registered):
@@ -169,6 +171,8 @@ def test_cli_run_and_show(registered, db_url, monkeypatch, tmp_path):
         shown = runner.invoke(app, ["show", str(row["id"])])
         assert shown.exit_code == 0, shown.output
         assert "rh_mean_pct" in shown.stdout and "confidence" in shown.stdout and "L3 guardrails" in shown.stdout
+        assert f"3D view: canopy view --facility {FAC} --whatif {row['id']}" in shown.stdout
+        assert row["result"]["series"]["key"] in shown.stdout
         bad = runner.invoke(app, ["run", "--facility", FAC, "--proposed", str(path), "--days", "0"])
         assert bad.exit_code == 2 and "days" in bad.output
         assert runner.invoke(app, ["show", "999999"]).exit_code == 2
