@@ -82,3 +82,43 @@ def test_view_renders_zone_colours_without_console_errors():
             assert page.errors == [], page.errors
     finally:
         view.stop()
+
+
+@pytest.mark.timeout(120)
+def test_what_if_difference_overlay_is_drawn_in_the_canvas():
+    """A what-if view (current arm on the slider, proposed as the overlay, started in "difference"
+    as ``canopy view --whatif --whatif-display difference`` does): the zone where the proposal is
+    drier than the current recipe shows the dry colour, though the current arm is on target."""
+    fac = load_facility_spec("small-indoor-farm")
+    z = [zz.id for zz in fac.zones]
+    t0 = 1_750_000_000 * 10**9
+    t = np.array([t0, t0 + 900 * 10**9])
+    cur = Frames(fac.id, t, z, {"vpd": np.full((2, 3), 1.0)}, vpd_target_kpa=np.full((2, 3), 1.0))
+    prop = Frames(fac.id, t, z, {"vpd": np.array([[3.0, 1.0, 1.0]] * 2)}, vpd_target_kpa=np.full((2, 3), 1.0))
+    view = FacilityView(fac, cur, port=0, env_map=False, compare=prop, overlay="difference")
+    try:
+        with headless_page(view.url, width=800, height=500, timeout_s=60) as page:
+            page.wait_for_selector("canvas", timeout=60_000)
+            deadline = time.monotonic() + 30
+            while not view.server.get_clients() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert view.server.get_clients(), "the page did not connect to the view's websocket"
+            cdp = page.context.new_cdp_session(page)
+            dry = 0
+            deadline = time.monotonic() + 30
+            while dry < 150 and time.monotonic() < deadline:
+                time.sleep(0.5)
+                dry = _dry_pixels(base64.b64decode(cdp.send("Page.captureScreenshot", {"format": "png"})["data"]))
+            assert dry >= 150, dry
+            # the overlay off: the current arm alone, on target, no dry colour
+            view.overlay.value = False
+            view.show_frame(view.index)
+            clear = dry
+            deadline = time.monotonic() + 30
+            while clear >= 50 and time.monotonic() < deadline:
+                time.sleep(0.5)
+                clear = _dry_pixels(base64.b64decode(cdp.send("Page.captureScreenshot", {"format": "png"})["data"]))
+            assert clear < 50, clear
+            assert page.errors == [], page.errors
+    finally:
+        view.stop()
