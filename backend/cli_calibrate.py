@@ -60,9 +60,16 @@ def run(
     max_nfev: int = typer.Option(12, "--max-nfev", min=1, max=200, help="most optimiser iterations"),
     spinup_h: float = typer.Option(6.0, "--spinup-h", min=0.0, max=48.0,
                                    help="hours at the start excluded from the fit (mass temperature, loops settle)"),
+    spec: str = typer.Option(None, "--spec", help="the spec file the facility was registered from, when it is not "
+                                                  "a shipped one (checked against the catalogue's sha256)"),
     json_out: bool = typer.Option(False, "--json", help="print the stored calibration as one JSON object"),
 ) -> None:
-    """Fit the facility's twin to its stored telemetry and store a new calibration version."""
+    """Fit the facility's twin to its stored telemetry and store a new calibration version.
+
+    A facility imported from a greenhouse climate computer's export (``canopy ingest --csv`` with
+    ``[records]`` for vents, screen, lamps, pipe temperature, outdoor T and radiation) is replayed
+    open loop from those records; the report names every actuator the export lacks and the
+    parameters it leaves unidentified."""
     from .calibration import calibrate_facility, calibration_dict
 
     names = [p.strip() for p in params.split(",") if p.strip()] if params else None
@@ -75,8 +82,8 @@ def run(
             a, b = _time_ns(start, "--from"), _time_ns(end, "--to")
         cal = calibrate_facility(engine, facility, train_from_ns=a, train_to_ns=b, heldout_days=heldout_days,
                                  params=names, seed=seed, max_nfev=max_nfev, spinup_h=spinup_h,
-                                 progress=lambda m: err_console.print(escape(m)))
-    d = calibration_dict(cal, full=json_out)
+                                 progress=lambda m: err_console.print(escape(m)), spec_path=spec)
+    d = calibration_dict(cal, full=True)
     if json_out:
         print(json.dumps(d, default=str))
         return
@@ -86,10 +93,23 @@ def run(
 def _print(d: dict) -> None:
     console.print(f"calibration {d['id']}: facility {d['facility_id']} version {d['version']} "
                   f"({d['code_version']}, {d['git_commit'] or 'no git commit'})")
-    t = Table("parameter", "zone values", title="fitted parameters (SI units)")
+    rep = d.get("report") or {}
+    why = {u["param"]: u["why"] for u in d["unidentified"]}
+    t = Table("parameter", "spec", "fitted", "sd", "identified", title="parameters (SI units)")
+    zones = rep.get("zones") or []
     for k, v in d["params"].items():
-        t.add_row(k, ", ".join(f"{x:.4g}" for x in v))
+        spec = rep.get("spec", {}).get(k, [None] * len(v))
+        for i, x in enumerate(v):
+            label = f"{k}[{zones[i]}]" if i < len(zones) else f"{k}[{i}]"
+            sd = rep.get("sd", {}).get(label)
+            t.add_row(label, _f(spec[i] if i < len(spec) else None), _f(x), _f(sd),
+                      "no" if label in why else ("yes" if label in rep.get("fitted", []) else "not fitted"))
     console.print(t)
+    for m in rep.get("missing_actuators", []):
+        console.print(escape(f"missing actuator channel: {m['zone']}/{m['channel']} (zone has {m['equipment']}); "
+                             f"replayed off; not fitted: {', '.join(m['params'])}"), highlight=False)
+    for c in rep.get("dropped_channels", []):
+        console.print(escape(f"residuals dropped: {c['channel']}: {c['why']}"), highlight=False)
     e = Table("quantity", "held-out RMSE", "bias", "spec twin RMSE", title="held-out errors")
     held, spec = d["errors"].get("heldout", {}), d["errors"].get("heldout_spec", {})
     for k, v in held.items():

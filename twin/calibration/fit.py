@@ -48,9 +48,10 @@ from twin.physics import PARAM_NAMES, PARAM_SPECS
 from twin.weather.series import WeatherSeries
 
 from .observations import CHANNELS, Observations, nanmean
+from .openloop import ACTS_THROUGH, DROPS_CHANNEL, OpenLoopReplay, RecordedInputs
 from .replay import ClosedLoopReplay
 
-__all__ = ["CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "INFORMED_BY", "SIGMA", "calibrate",
+__all__ = ["CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "OPEN_LOOP_PARAMS", "INFORMED_BY", "SIGMA", "calibrate",
            "heldout_errors"]
 
 #: Parameters fitted by default: envelope conductance, thermal capacitance, infiltration,
@@ -58,6 +59,12 @@ __all__ = ["CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "INFORMED_
 #: ``cool_eta`` is unused) and the stomatal resistance setting transpiration.
 DEFAULT_PARAMS: tuple[str, ...] = ("ua_envelope_w_k", "c_mass_j_k", "ach_infiltration_per_h", "cool_cop_rated",
                                    "r_s_min_s_m")
+#: Parameters fitted by default in an open-loop replay of recorded actuators (a greenhouse export):
+#: envelope, capacitance, infiltration, the pipe heating's conductance (``heat_cap_w``: the replay's
+#: heat is ``heat_cap_w / heat_supply_rise_k * (T_pipe - T_air)``), the screen's insulation,
+#: the lamps' power and the stomatal resistance.
+OPEN_LOOP_PARAMS: tuple[str, ...] = ("ua_envelope_w_k", "c_mass_j_k", "ach_infiltration_per_h", "heat_cap_w",
+                                     "screen_ua_reduction", "light_power_w", "r_s_min_s_m")
 #: Which recorded channels carry information on each fittable parameter (a parameter whose
 #: channels are all missing is not fitted and reported as not identified).
 INFORMED_BY: dict[str, tuple[str, ...]] = {
@@ -85,6 +92,10 @@ INFORMED_BY: dict[str, tuple[str, ...]] = {
     "alpha_quantum": ("co2_ppm",),
     "r_dark_umol_m2_s": ("co2_ppm",),
     "volume_m3": ("air_t_c", "rh_pct", "co2_ppm"),
+    "screen_ua_reduction": ("air_t_c", "power_w"),
+    "screen_solar_transmissivity": ("air_t_c", "rh_pct"),
+    "glazing_solar_frac": ("air_t_c", "rh_pct", "co2_ppm"),
+    "vent_cd": ("air_t_c", "rh_pct", "co2_ppm"),
 }
 #: Residual scale of each channel: about twice the Table I accuracy of a 15-minute mean of the
 #: zone's sensors (air T ±0.1-0.3 °C, RH ±2-3 %RH, CO2 ±30-50 ppm) [°C, %RH, ppm].
@@ -150,9 +161,11 @@ def _check_params(names: Sequence[str] | None) -> list[str]:
     return names
 
 
-def _block_means(x: NDArray, mask: NDArray, block: int, lo: int, hi: int) -> tuple[NDArray, NDArray]:
+def _block_means(x: NDArray, mask: NDArray, block: int, lo: int, hi: int,
+                 per_min: float = 1.0) -> tuple[NDArray, NDArray]:
     """Means over blocks of ``block`` minutes of ``x[..., lo:hi, zone]`` where ``mask``; and the
-    blocks' validity (at least half the minutes recorded)."""
+    blocks' validity (at least half the expected samples recorded: ``block * per_min``, with
+    ``per_min`` = samples per minute, 0.1 for a 10-minute export)."""
     n = (hi - lo) // block
     if n <= 0:
         shape = x.shape[:-2] + (0, x.shape[-1])
@@ -163,7 +176,12 @@ def _block_means(x: NDArray, mask: NDArray, block: int, lo: int, hi: int) -> tup
     cnt = ms.reshape(n, block, -1).sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = xs.sum(axis=-2) / cnt
-    return mean, cnt >= block / 2
+    return mean, cnt >= max(block * min(per_min, 1.0) / 2, 1.0)
+
+
+def _per_min(obs: Observations) -> float:
+    """Recorded samples per minute of the observations (1 up to 60 s sampling)."""
+    return min(1.0, 60.0 / float(obs.sample_period_s))
 
 
 @dataclass
@@ -175,6 +193,7 @@ class _Problem:
     pairs: list[tuple[str, int]]  # fitted (param, zone) pairs
     p0: NDArray               # spec values of the pairs
     channels: list[str]
+    per_min: float = 1.0
 
     def residual_targets(self) -> list[tuple[str, NDArray, NDArray, NDArray, float | NDArray]]:
         """Per channel: (name, record block means, valid, mask, sigma)."""
@@ -185,12 +204,12 @@ class _Problem:
             b = BLOCK_MIN[ch]
             if ch == "power_w":
                 # hourly energy [kWh] = mean power [W] x 1 h / 1000
-                mean, ok = _block_means(np.nan_to_num(x), mask, b, self.lo, self.hi)
+                mean, ok = _block_means(np.nan_to_num(x), mask, b, self.lo, self.hi, self.per_min)
                 mean = mean / 1000.0
                 zmean = nanmean(np.where(ok, mean, np.nan), axis=0)
                 sigma = np.maximum(ENERGY_REL_SIGMA * np.nan_to_num(zmean), ENERGY_MIN_SIGMA_KWH)
             else:
-                mean, ok = _block_means(np.nan_to_num(x), mask, b, self.lo, self.hi)
+                mean, ok = _block_means(np.nan_to_num(x), mask, b, self.lo, self.hi, self.per_min)
                 sigma = SIGMA[ch]
             out.append((ch, mean, ok, mask, sigma))
         return out
@@ -223,16 +242,16 @@ def heldout_errors(model: dict[str, NDArray], obs: Observations, lo: int, hi: in
     for ch in ("air_t_c", "rh_pct", "co2_ppm"):
         out[ch] = _stats(model[ch], obs.values[ch], lo, hi)
         mask = np.isfinite(obs.values[ch])
-        mm, ok = _block_means(model[ch][None], mask, 15, lo, hi)
-        rr, _ = _block_means(np.nan_to_num(obs.values[ch]), mask, 15, lo, hi)
+        mm, ok = _block_means(model[ch][None], mask, 15, lo, hi, _per_min(obs))
+        rr, _ = _block_means(np.nan_to_num(obs.values[ch]), mask, 15, lo, hi, _per_min(obs))
         d = (mm[0] - rr)[ok]
         out[ch + "_15min"] = {"rmse": float(np.sqrt(np.mean(d**2))) if d.size else math.nan,
                               "bias": float(np.mean(d)) if d.size else math.nan, "n": int(d.size)}
     p_rec = obs.values["power_w"]
     mask = np.isfinite(p_rec)
     if mask[lo:hi].any():
-        m_e, ok = _block_means(model["power_w"][None], mask, 60, lo, hi)
-        r_e, _ = _block_means(np.nan_to_num(p_rec), mask, 60, lo, hi)
+        m_e, ok = _block_means(model["power_w"][None], mask, 60, lo, hi, _per_min(obs))
+        r_e, _ = _block_means(np.nan_to_num(p_rec), mask, 60, lo, hi, _per_min(obs))
         d = (m_e[0] - r_e)[ok] / 1000.0
         e_mod = float(np.sum(np.where(mask[lo:hi], model["power_w"][lo:hi], 0.0)) / 60.0 / 1000.0)
         e_rec = float(np.nansum(p_rec[lo:hi]) / 60.0 / 1000.0)
@@ -249,7 +268,8 @@ def heldout_errors(model: dict[str, NDArray], obs: Observations, lo: int, hi: in
 def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Sequence[str] | None = None,
               heldout_days: float = 3.0, spinup_h: float = 6.0, seed: int = 0, n_ensemble: int = 16,
               max_nfev: int = 12, max_rel_sd: float = 0.5,
-              progress: Callable[[str], None] | None = None) -> CalibrationResult:
+              progress: Callable[[str], None] | None = None,
+              inputs: RecordedInputs | None = None) -> CalibrationResult:
     """Fit ``params`` (default :data:`DEFAULT_PARAMS`) of every zone of ``facility`` to ``obs``.
 
     Parameters
@@ -276,12 +296,23 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
         Posterior sd / value above which a parameter is reported as not identified.
     progress : callable, optional
         ``progress(message)`` after each replay.
+    inputs : RecordedInputs, optional
+        Recorded actuator positions and outdoor conditions (a greenhouse export): the replay is
+        then open loop (:class:`~twin.calibration.openloop.OpenLoopReplay`), ``weather`` only
+        fills outdoor channels the record lacks, ``params`` defaults to :data:`OPEN_LOOP_PARAMS`,
+        and every actuator the zone has but the record lacks is reported with the parameters
+        acting through it (not fitted).
     """
     from scipy.optimize import least_squares
 
     t_wall = time.perf_counter()
     say = progress or (lambda m: None)
-    names = _check_params(params)
+    names = _check_params(params if params is not None or inputs is None else OPEN_LOOP_PARAMS)
+    gh = [z.id for z in facility.zones if z.kind == "greenhouse"]
+    if gh and inputs is None:
+        raise CalibrationError(f"facility {facility.id!r}: greenhouse zones {gh} need their recorded actuators "
+                               "(vents, screen, pipe temperature, lamps) and outdoor T and radiation; import the "
+                               "export's columns as [records.\"<header>\"] of the legacy CSV mapping (docs/ingest.md)")
     if list(obs.zone_ids) != [z.id for z in facility.zones]:
         raise CalibrationError(f"obs.zone_ids: expected the facility's zones {[z.id for z in facility.zones]}, "
                                f"found {obs.zone_ids}")
@@ -299,14 +330,38 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
         raise CalibrationError(f"window: expected at least 4 h of training after the {spinup_h:g} h spin-up, found "
                                f"{max(hi - lo, 0) / 60:.3g} h ({m / 1440:.3g} days recorded, {heldout_days:g} held out)")
     nz = len(obs.zone_ids)
-    present = {ch: obs.channel_present(ch) & np.isfinite(obs.values[ch][lo:hi]).any(axis=0) for ch in CHANNELS}
+    from twin.physics.facility import params_from_facility
+
+    base = params_from_facility(facility).params
+    # open loop: actuators the zone has and the record lacks (replayed off), the parameters acting
+    # only through them, and fitted channels an unrecorded source would corrupt (CO2 dosing)
+    missing: list[tuple[int, str, str, tuple[str, ...]]] = []
+    dropped: list[dict[str, str]] = []
+    if inputs is not None:
+        vals = dict(obs.values)
+        for z, zid in enumerate(obs.zone_ids):
+            for ch, (action, equip, acts) in ACTS_THROUGH.items():
+                cap = float(np.asarray(getattr(base, equip))[z])
+                if cap > 0 and not inputs.recorded(zid, ch):
+                    missing.append((z, ch, f"{equip} = {cap:.4g} {_SPEC[equip].unit}", acts))
+                    fitted_ch = DROPS_CHANNEL.get(ch)
+                    if fitted_ch is not None and np.isfinite(vals[fitted_ch][:, z]).any():
+                        vals[fitted_ch] = vals[fitted_ch].copy()
+                        vals[fitted_ch][:, z] = np.nan
+                        dropped.append({"channel": f"{fitted_ch}[{zid}]",
+                                        "why": f"the record has no {ch!r} channel ({action}) and the zone has the "
+                                               f"equipment ({equip} = {cap:.4g} {_SPEC[equip].unit}): an unrecorded "
+                                               "source would be absorbed by the fitted parameters"})
+        fit_obs = Observations(obs.t_s, list(obs.zone_ids), {k: v for k, v in vals.items()}, list(obs.notes),
+                               obs.sample_period_s)
+    else:
+        fit_obs = obs
+    present = {ch: fit_obs.channel_present(ch) & np.isfinite(fit_obs.values[ch][lo:hi]).any(axis=0)
+               for ch in CHANNELS}
     channels = [ch for ch in CHANNELS if present[ch].any()]
     if not channels:
         raise CalibrationError("obs: no recorded air T, RH, CO2 or power in the training window")
     # which (param, zone) pairs any recorded channel informs
-    from twin.physics.facility import params_from_facility
-
-    base = params_from_facility(facility).params
     pairs: list[tuple[str, int]] = []
     unidentified: list[dict[str, str]] = []
     for n in names:
@@ -314,7 +369,13 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
             label = f"{n}[{obs.zone_ids[z]}]"
             chans = [ch for ch in INFORMED_BY[n] if present[ch][z]]
             p_spec = float(np.asarray(getattr(base, n))[z])
-            if not chans:
+            through = [(ch, eq) for zz, ch, eq, acts in missing if zz == z and n in acts]
+            if through:
+                ch, eq = through[0]
+                unidentified.append({"param": label, "why": f"the record has no {ch!r} channel for this zone, which "
+                                     f"has the equipment ({eq}); the replay holds it off/closed, so {n} (acting "
+                                     "only through it) cannot be identified; held at the spec value"})
+            elif not chans:
                 unidentified.append({"param": label, "why": f"none of its channels {list(INFORMED_BY[n])} is "
                                      "recorded in this zone's training window; held at the spec value"})
             elif p_spec <= 0:
@@ -328,14 +389,18 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
     p0 = np.array([float(np.asarray(getattr(base, n))[z]) for n, z in pairs])
     lo_b = np.array([max(math.log(1 / FACTOR), math.log(max(_SPEC[n].lo, 1e-300) / p)) for (n, _), p in zip(pairs, p0)])
     hi_b = np.array([min(math.log(FACTOR), math.log(_SPEC[n].hi / p)) for (n, _), p in zip(pairs, p0)])
-    prob = _Problem(obs, lo, hi, names, pairs, p0, channels)
+    prob = _Problem(fit_obs, lo, hi, names, pairs, p0, channels, _per_min(obs))
     targets = prob.residual_targets()
     n_res = sum(int(ok.sum()) for _, _, ok, _, _ in targets)
     if n_res < 4 * len(pairs):
         raise CalibrationError(f"obs: too few recorded samples: {n_res} residual blocks for {len(pairs)} unknowns "
                                f"(expected at least {4 * len(pairs)})")
     init = obs.initial()
-    replay = ClosedLoopReplay(facility, weather=weather, start_s=float(obs.t_s[0]), n_control=hi, initial=init)
+    if inputs is not None:
+        replay = OpenLoopReplay(facility, inputs=inputs, weather=weather, start_s=float(obs.t_s[0]), n_control=hi,
+                                initial=init, air_t_record=obs.values["air_t_c"][:hi])
+    else:
+        replay = ClosedLoopReplay(facility, weather=weather, start_s=float(obs.t_s[0]), n_control=hi, initial=init)
     fitted_names = sorted({n for n, _ in pairs}, key=names.index)
     counts = {"replays": 0, "variants": 0}
 
@@ -454,7 +519,11 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
     ensemble = [as_lists(ens_vals, i) for i in range(n_ensemble)]
     # held-out errors: the whole window, continuous, fitted and spec twin in one replay
     errors: dict[str, Any] = {}
-    full = ClosedLoopReplay(facility, weather=weather, start_s=float(obs.t_s[0]), n_control=m, initial=init)
+    if inputs is not None:
+        full = OpenLoopReplay(facility, inputs=inputs, weather=weather, start_s=float(obs.t_s[0]), n_control=m,
+                              initial=init, air_t_record=obs.values["air_t_c"])
+    else:
+        full = ClosedLoopReplay(facility, weather=weather, start_s=float(obs.t_s[0]), n_control=m, initial=init)
     say("held-out replay of the whole window (fitted and spec twin)")
     both = full.run(values_of(np.stack([x, np.zeros_like(x)])), sample_period_s=obs.sample_period_s)
     fit_run = {k: v[0] for k, v in both.items()}
@@ -468,11 +537,18 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
     report = {
         "method": "scipy.optimize.least_squares trf, log-scaled bounded parameters, forward-difference "
                   "Jacobian as batch-kernel variants",
-        "replay": "closed loop: the facility's own controller (twin.control.select.make_controller) runs in the "
-                  "loop, one copy per variant; the telemetry records no actuator commands",
+        "replay": ("open loop: recorded actuators and outdoor conditions (" + inputs.source + "); " +
+                   "; ".join(replay.notes) if inputs is not None else
+                   "closed loop: the facility's own controller (twin.control.select.make_controller) runs in the "
+                   "loop, one copy per variant; the telemetry records no actuator commands"),
+        "missing_actuators": [{"zone": obs.zone_ids[z], "channel": ch, "equipment": eq, "params": list(acts)}
+                              for z, ch, eq, acts in missing],
+        "dropped_channels": dropped,
+        "held_minutes": dict(getattr(replay, "held_minutes", {})),
         "initial_state": "air T/RH/CO2 from the first 30 recorded minutes; mass temperature from sub_t where "
                          "recorded, else the air temperature; substrate water from vwc where recorded",
         "fitted": labels,
+        "zones": list(obs.zone_ids),
         "spec": spec_vals,
         "value": {lab: float(v) for lab, v in zip(labels, p_fit)},
         "sd": {lab: float(v * s) for lab, v, s in zip(labels, p_fit, rel_sd)},

@@ -93,6 +93,9 @@ class TelemetryWriter:
     timebase : mapping of str to str, optional
         A simulated run's declared clock, written as the metadata record ``canopy.timebase``
         (:meth:`twin.telemetry.timebase.Timebase.metadata`); absent for real-time data.
+    attachments : mapping of name to (media type, bytes), optional
+        Further attachments (written in name order, log/create time 0: deterministic bytes), e.g.
+        the legacy CSV importer's ``legacy-records.json``.
 
     Notes
     -----
@@ -113,6 +116,7 @@ class TelemetryWriter:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
         timebase: Mapping[str, str] | None = None,
+        attachments: Mapping[str, tuple[str, bytes]] | None = None,
     ) -> None:
         self.facility_id = check_id(facility_id, what="facility_id")
         comp = {"zstd": "zstd", "lz4": "lz4", "none": ""}
@@ -165,6 +169,11 @@ class TelemetryWriter:
                 create_time=0, log_time=0, name=SPEC_ATTACHMENT_NAME,
                 media_type=SPEC_MEDIA_TYPE, data=bytes(spec_toml),
             )
+        for name, (media, data) in sorted((attachments or {}).items()):  # e.g. legacy-records.json
+            if name == SPEC_ATTACHMENT_NAME:
+                raise TelemetryFormatError(f"attachments: {name!r} is the spec attachment; pass spec_toml")
+            self._mcap.add_attachment(create_time=0, log_time=0, name=str(name), media_type=str(media),
+                                      data=bytes(data))
         self._zones: dict[str, _Zone] = {}
         self._last_t: dict[str, int] = {}
         self._next_seq: dict[str, int] = {}

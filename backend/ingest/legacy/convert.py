@@ -16,6 +16,7 @@ through :func:`backend.ingest.pipeline.ingest_file` (archive, index, coverage, r
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import tempfile
 import time
@@ -40,6 +41,8 @@ from .parse import ParsedFile, parse_file, utc_text
 
 GENERATOR_VERSION = "canopy-legacy-csv/1"
 """``generator_version`` of the files this importer writes (``canopy`` metadata record)."""
+RECORDS_ATTACHMENT = "legacy-records.json"
+"""Attachment holding the mapping's ``[records]`` channels (actuators, outdoor conditions)."""
 
 
 @dataclass
@@ -69,6 +72,8 @@ class Converted:
     repeated hour) over the merged samples."""
     ignored: dict[str, int]
     """Columns of the exports that feed no point -> in how many files."""
+    records: dict | None = None
+    """The ``[records]`` channels (:func:`_records`), written as the ``legacy-records.json`` attachment."""
 
 
 def _merge(files: list[ParsedFile], columns: list[str]) -> tuple[NDArray[np.int64], NDArray[np.float64],
@@ -135,8 +140,11 @@ def convert(paths: list[Path], mapping: Mapping, catalogue: Catalogue) -> Conver
     if not paths:
         raise LegacyCsvError("--csv: expected at least one CSV export, found none")
     files = [parse_file(Path(p), mapping.spec) for p in paths]
-    cols = [c.column for c in mapping.columns]
-    t, v, f, dups = _merge(files, cols)
+    cols = list(mapping.spec.columns)  # the point columns, then the record columns
+    t, v_all, f_all, dups = _merge(files, cols)
+    n_pts = len(mapping.columns)
+    v, f = v_all[:, :n_pts], f_all[:, :n_pts]
+    records = _records(t, v_all[:, n_pts:], mapping)
     scale = np.array([c.scale for c in mapping.columns])
     offset = np.array([c.offset for c in mapping.columns])
     v = v * scale + offset
@@ -175,13 +183,36 @@ def convert(paths: list[Path], mapping: Mapping, catalogue: Catalogue) -> Conver
                "empty": int(sum(int(pf.empty.sum()) for pf in files))}
     return Converted(facility_id=catalogue.facility_id, files=files, t_ns=t, zones=zones,
                      rows_read=sum(int(pf.t_ns.size) for pf in files), duplicate_rows=dups, per_point=per_point,
-                     flagged=flagged, ignored=ignored)
+                     flagged=flagged, ignored=ignored, records=records)
+
+
+def _records(t: NDArray[np.int64], v: NDArray[np.float64], mapping: Mapping) -> dict | None:
+    """The ``[records]`` columns (scaled) as the JSON document of the ``legacy-records.json``
+    attachment: ``{"version", "t_ns", "site": {channel: [...]}, "zones": {zone: {channel: [...]}},
+    "columns": {"zone/channel" or "site/channel": header}}``, NaN (gaps, sentinels, all-zero rows)
+    as null. None when the mapping has no records."""
+    if not mapping.records:
+        return None
+    doc: dict = {"version": 1, "t_ns": [int(x) for x in t], "site": {}, "zones": {}, "columns": {}}
+    for j, r in enumerate(mapping.records):
+        x = v[:, j] * r.scale + r.offset
+        vals = [None if not math.isfinite(float(a)) else round(float(a), 6) for a in x]
+        if r.zone is None:
+            doc["site"][r.channel] = vals
+        else:
+            doc["zones"].setdefault(r.zone, {})[r.channel] = vals
+        doc["columns"][f"{r.zone or 'site'}/{r.channel}"] = r.column
+    return doc
 
 
 def write_mcap(conv: Converted, out: Path) -> None:
     """Write the converted samples as a Canopy telemetry file (deterministic bytes)."""
+    extra = None
+    if conv.records is not None:
+        extra = {RECORDS_ATTACHMENT: ("application/json",
+                                      json.dumps(conv.records, sort_keys=True, separators=(",", ":")).encode())}
     with TelemetryWriter(out, facility_id=conv.facility_id, fleet="", seed=0,
-                         generator_version=GENERATOR_VERSION) as w:
+                         generator_version=GENERATOR_VERSION, attachments=extra) as w:
         for z in conv.zones:
             w.add_zone(z.key, z.points)
             if z.t_ns.size:
@@ -218,6 +249,11 @@ class ImportResult:
         out.append(f"flagged: {fl['sentinel']} sentinel values, {fl['all_zero_row']} all-zero rows, "
                    f"{fl['out_of_range']} out of range, {fl['dst_repeated_hour']} rows in a DST repeated hour "
                    f"(placed by row order), {fl['empty']} empty cells")
+        if c.records is not None:
+            out.append("recorded channels (values / missing): " + ", ".join(
+                f"{k}: {sum(x is not None for x in vals)} / {sum(x is None for x in vals)}"
+                for k, vals in sorted([(f"site/{n}", a) for n, a in c.records["site"].items()]
+                                      + [(f"{z}/{n}", a) for z, d in c.records["zones"].items() for n, a in d.items()])))
         if c.ignored:
             out.append("ignored columns (no point mapped): " + ", ".join(repr(h) for h in sorted(c.ignored)))
         out.append(f"MCAP: {self.mcap_path} ({self.mcap_bytes} bytes, sha256 {self.mcap_sha256[:12]})")

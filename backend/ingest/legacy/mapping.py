@@ -36,8 +36,27 @@ from .parse import (
 )
 
 _TOP_KEYS = {"timezone", "delimiter", "encoding", "date_column", "time_column", "datetime_column", "date_format",
-             "time_format", "datetime_format", "missing_values", "zero_rows", "skip_after_header", "columns", "ignore"}
+             "time_format", "datetime_format", "missing_values", "zero_rows", "skip_after_header", "columns", "ignore",
+             "records"}
 _COLUMN_KEYS = {"zone", "point", "scale", "offset", "range"}
+_RECORD_KEYS = {"zone", "channel", "scale", "offset"}
+#: Channels a ``[records."<header>"]`` table may feed: recorded actuator positions per zone and the
+#: site's outdoor conditions, which no catalogue point holds. They are kept beside the telemetry
+#: (the ``legacy-records.json`` attachment of the import's MCAP) for the calibrator's open-loop
+#: replay (:mod:`twin.calibration.openloop`). Units after ``scale``/``offset``.
+RECORD_ZONE_CHANNELS: dict[str, str] = {
+    "vent_open": "roof vent opening, 0 closed .. 1 fully open [-] (a % column: scale = 0.01)",
+    "screen_pos": "screen position, 0 open .. 1 fully closed [-]",
+    "light_frac": "lamps on (or dimming) fraction, 0 .. 1 [-]",
+    "pipe_t_c": "heating pipe (water) temperature [degC]",
+    "co2_frac": "CO2 dosing valve, 0 .. 1 of capacity [-]",
+}
+RECORD_SITE_CHANNELS: dict[str, str] = {
+    "outdoor_t_c": "outdoor air temperature [degC]",
+    "outdoor_rh_pct": "outdoor relative humidity [%]",
+    "solar_w_m2": "outdoor global (horizontal) radiation [W/m2]",
+    "wind_m_s": "wind speed [m/s]",
+}
 _ENCODINGS = {"utf-8", "utf-8-sig", "cp1252", "latin-1", "iso-8859-1", "iso-8859-15"}
 
 
@@ -127,6 +146,20 @@ class Mapping:
     spec: ParseSpec
     columns: tuple[ColumnMap, ...]
     ignore: tuple[str, ...] = ()
+    records: tuple["RecordMap", ...] = ()
+    """Actuator and outdoor columns kept beside the telemetry (``[records."<header>"]``)."""
+
+
+@dataclass(frozen=True)
+class RecordMap:
+    """A column that feeds a recorded actuator / outdoor channel (:data:`RECORD_ZONE_CHANNELS`,
+    :data:`RECORD_SITE_CHANNELS`) instead of a catalogue point; ``zone`` is None for the site."""
+
+    column: str
+    zone: str | None
+    channel: str
+    scale: float = 1.0
+    offset: float = 0.0
 
 
 def _line_of(text: str, needle: str, *, key: bool = False) -> int | None:
@@ -267,13 +300,57 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
             span = plausible_range(cp.quantity, cp.unit)
             lo, hi, rsrc = (span[0], span[1], "Table I transmitter span") if span else (-math.inf, math.inf, "none")
         out.append(ColumnMap(col, zone, point, nums["scale"], nums["offset"], lo, hi, rsrc))
+    recs: list[RecordMap] = []
+    rdoc = doc.get("records", {})
+    if not isinstance(rdoc, dict):
+        raise err("records", f"expected tables [records.\"<header>\"] with channel (and zone), found {rdoc!r}")
+    seen_rec: dict[tuple[str | None, str], str] = {}
+    for raw, entry in rdoc.items():
+        key = f"records.{json.dumps(raw, ensure_ascii=False)}"
+        needle = json.dumps(raw, ensure_ascii=False)
+        col = normalise_header(raw)
+        if not col:
+            raise err(key, "expected a column name, found an empty one", needle)
+        if col in seen_cols:
+            raise err(key, f"column {col!r} is mapped twice (after whitespace normalisation)", needle)
+        if col in time_cols:
+            raise err(key, "expected a value column, found the date/time column", needle)
+        seen_cols.add(col)
+        if not isinstance(entry, dict):
+            raise err(key, f"expected a table with channel (and zone), found {entry!r}", needle)
+        bad = sorted(set(entry) - _RECORD_KEYS)
+        if bad:
+            raise err(f"{key}.{bad[0]}", f"unknown key; expected one of {sorted(_RECORD_KEYS)}", needle)
+        zone, channel = entry.get("zone"), entry.get("channel")
+        if zone is not None and (not isinstance(zone, str) or zone not in catalogue.zones):
+            raise err(f"{key}.zone", f"expected a zone of facility {catalogue.facility_id!r} "
+                                     f"({sorted(catalogue.zones)}) or no zone (a site channel), found {zone!r}", needle)
+        allowed = RECORD_ZONE_CHANNELS if zone is not None else RECORD_SITE_CHANNELS
+        if channel not in allowed:
+            other = RECORD_SITE_CHANNELS if zone is not None else RECORD_ZONE_CHANNELS
+            hint = (" (a site channel: leave zone out)" if zone is not None else " (a zone channel: set zone)") \
+                if channel in other else ""
+            raise err(f"{key}.channel", f"expected one of {sorted(allowed)}{hint}, found {channel!r}", needle)
+        if (zone, channel) in seen_rec:
+            raise err(f"{key}.channel", f"channel {zone or 'site'}/{channel} is already fed by column "
+                                        f"{seen_rec[zone, channel]!r}", needle)
+        seen_rec[zone, channel] = col
+        nums = {}
+        for k, default in (("scale", 1.0), ("offset", 0.0)):
+            v = entry.get(k, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (k == "scale" and v == 0):
+                raise err(f"{key}.{k}", f"expected a finite number{' other than 0' if k == 'scale' else ''}, "
+                                        f"found {v!r}", needle)
+            nums[k] = float(v)
+        recs.append(RecordMap(col, zone, str(channel), nums["scale"], nums["offset"]))
     spec = ParseSpec(
-        timezone=tz, columns=tuple(c.column for c in out),
+        timezone=tz, columns=tuple(c.column for c in out) + tuple(r.column for r in recs),
         date_column=normalise_header(dcol) if dcol else None, time_column=normalise_header(tcol) if tcol else None,
         datetime_column=normalise_header(dtcol) if dtcol else None, date_format=fmts["date_format"],
         time_format=fmts["time_format"], datetime_format=fmts["datetime_format"], delimiter=delim, encoding=enc,
         missing_values=tuple(float(x) for x in mv), zero_rows_missing=zr == "missing", skip_after_header=skip)
-    return Mapping(path=src, spec=spec, columns=tuple(out), ignore=tuple(normalise_header(x) for x in ign))
+    return Mapping(path=src, spec=spec, columns=tuple(out), ignore=tuple(normalise_header(x) for x in ign),
+                   records=tuple(recs))
 
 
 # ---------------------------------------------------------------------------------- suggestion
