@@ -135,3 +135,58 @@ def test_too_little_data_is_a_clear_error(case, monkeypatch):
     # the wrong spec file is refused by name
     r = _cli(case, monkeypatch, ["calibrate", "run", "--facility", fid, "--spec", str(case["spec"])], "archive-short")
     assert r.exit_code == 2 and "is not the file facility" in " ".join((r.stdout + getattr(r, "stderr", "")).split())
+
+
+def _catalogue():
+    from backend.ingest.legacy.mapping import Catalogue, CatPoint, CatZone
+
+    pts = (CatPoint("air_t_1", "air_t", "degC", "x", 0), CatPoint("air_rh_1", "air_rh", "%", "x", 1),
+           CatPoint("co2_1", "co2", "ppm", "x", 2))
+    return Catalogue(FID, "America/Detroit", {"compartment-1": CatZone(1, "compartment-1", "Compartment 1", pts)})
+
+
+@pytest.mark.parametrize("table, message", [
+    ('[records."Buitentemp [°C]"]\nzone = "compartment-1"\nchannel = "outdoor_t_c"',
+     r"records\.\"Buitentemp \[°C\]\"\.channel: expected one of .*\(a site channel: leave zone out\), "
+     r"found 'outdoor_t_c'"),
+    ('[records."Afd 1 Raamstand [%]"]\nchannel = "vent_open"',
+     r"\.channel: expected one of \['outdoor_rh_pct', .*\] \(a zone channel: set zone\), found 'vent_open'"),
+    ('[records."Afd 1 Raamstand [%]"]\nzone = "kas-9"\nchannel = "vent_open"',
+     r"\.zone: expected a zone of facility 'gh-compartment' \(\['compartment-1'\]\) or no zone"),
+    ('[records."Afd 1 Raamstand [%]"]\nzone = "compartment-1"\nchannel = "vent_open"\nscale = 0',
+     r"\.scale: expected a finite number other than 0, found 0"),
+    ('[records."Afd 1 Kasluchttemp [°C]"]\nchannel = "outdoor_t_c"', r"is mapped twice"),
+    ('[records."Buitentemp [°C]"]\nchannel = "outdoor_t_c"\n[records."Afd 1 Buistemp [°C]"]\nchannel = "outdoor_t_c"',
+     r"channel site/outdoor_t_c is already fed by column 'Buitentemp \[°C\]'"),
+    ('[records."Afd 1 Raamstand [%]"]\nzone = "compartment-1"\nchannel = "vent_open"\nunit = "%"',
+     r"\.unit: unknown key; expected one of \['channel', 'offset', 'scale', 'zone'\]"),
+])
+def test_record_tables_are_checked_by_name(tmp_path, table, message):
+    from backend.ingest.legacy import MappingError
+    from backend.ingest.legacy.mapping import load_mapping
+
+    head = MAP_TOML.split("[records.")[0]
+    p = tmp_path / "map.toml"
+    p.write_text(head + table + "\n", encoding="utf-8")
+    with pytest.raises(MappingError, match=message):
+        load_mapping(p, _catalogue())
+
+
+def test_suggested_records_uncommented_are_a_valid_mapping(case, tmp_path):
+    import tomllib
+
+    from backend.ingest.legacy.mapping import load_mapping, suggest_map
+
+    text = suggest_map([case["export"]], _catalogue())
+    block = text.split("uncomment the ones to keep:\n")[1].split("\n# Columns of the other")[0]
+    assert '# [records."Afd 1 Buistemp [°C]"]\n# zone = "compartment-1"\n# channel = "pipe_t_c"' in block
+    assert '# [records."Afd 1 Raamstand [%]"]\n# zone = "compartment-1"\n# channel = "vent_open"\n# scale = 0.01' in block
+    assert '# [records."Straling buiten [W/m²]"]\n# channel = "solar_w_m2"' in block
+    lines = text.split("uncomment the ones to keep:\n")[0].splitlines()
+    p = tmp_path / "m.toml"
+    p.write_text("\n".join(lines + [ln[2:] for ln in block.splitlines()]) + "\n", encoding="utf-8")
+    m = load_mapping(p, _catalogue())
+    assert {(r.zone, r.channel, r.scale) for r in m.records} == {
+        ("compartment-1", "vent_open", 0.01), ("compartment-1", "screen_pos", 0.01),
+        ("compartment-1", "pipe_t_c", 1.0), (None, "outdoor_t_c", 1.0), (None, "solar_w_m2", 1.0)}
+    assert tomllib.loads(p.read_text(encoding="utf-8"))["columns"]["Afd 1 RV [%]"]["point"] == "air_rh_1"

@@ -437,6 +437,30 @@ def classify(header: str) -> tuple[int | None, str | None, str | None]:
     return comp, kind, unit
 
 
+_RECORD_OF_KIND = {"vent_position": "vent_open", "screen_position": "screen_pos", "lamp": "light_frac",
+                   "pipe_t": "pipe_t_c", "outdoor_t": "outdoor_t_c", "outdoor_rh": "outdoor_rh_pct",
+                   "radiation": "solar_w_m2"}
+
+
+def _record_for(h: str, comp: int | None, kind: str | None, unit_text: str | None,
+                catalogue: Catalogue) -> str | None:
+    """A commented ``[records]`` table for an actuator or outdoor column (None for others)."""
+    ch = _RECORD_OF_KIND.get(kind or "")
+    if ch is None:
+        return None
+    site = ch in RECORD_SITE_CHANNELS
+    if kind == "radiation" and comp is not None:
+        return None  # a compartment's own radiation sensor is not the outdoor radiation
+    zone = None
+    if not site:
+        zone, _ = _zone_for(comp, catalogue)
+        if zone is None:
+            return None
+    pct = unit_text is not None and unit_text.strip() == "%" and ch in ("vent_open", "screen_pos", "light_frac")
+    out = [f"# [records.{_q(h)}]"] + ([f"# zone = {_q(zone)}"] if zone else []) + [f"# channel = {_q(ch)}"]
+    return "\n".join(out + (["# scale = 0.01  # % -> 0..1"] if pct else []))
+
+
 def _zone_for(comp: int | None, catalogue: Catalogue) -> tuple[str | None, str]:
     keys = sorted(catalogue.zones)
     if comp is None:
@@ -545,10 +569,14 @@ def suggest_map(paths: list[Path], catalogue: Catalogue) -> str:
     used: set[tuple[str, str]] = set()
     unmatched: list[str] = []
     time_cols = {c for c in (dt, dcol, tcol) if c}
+    records: list[str] = []
     for h in header:
         if not h or h in time_cols:
             continue
         comp, kind, unit_text = classify(h)
+        rec = _record_for(h, comp, kind, unit_text, catalogue)
+        if rec is not None:
+            records.append(rec)
         if kind is None:
             unmatched.append(f"# {_q(h)}: no known keyword")
             continue
@@ -582,6 +610,11 @@ def suggest_map(paths: list[Path], catalogue: Catalogue) -> str:
     if unmatched:
         lines.append("# Not mapped (add a [columns.\"...\"] table to map one to a point of the catalogue):")
         lines.extend(unmatched)
+    if records:
+        lines.append("")
+        lines.append("# Actuator and outdoor columns the calibrator replays (`canopy calibrate run`, docs/calibration.md)")
+        lines.append("# are kept beside the telemetry as [records]; uncomment the ones to keep:")
+        lines.extend(records)
     others = []
     for extra in paths[1:]:
         try:
