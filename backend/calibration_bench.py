@@ -145,8 +145,88 @@ def measure(*, path: str = "db", template: str = "nevada-desert-40k", zones: int
 
 
 
+def measure_legacy_csv(*, days: float = 10.0, heldout_days: float = 3.0, max_nfev: int = 12,
+                       facility_id: str = "bench-gh-csv", start_utc: str = "2025-10-06T00:00:00Z") -> tuple[dict, list[str]]:
+    """The truth-known greenhouse export case (:mod:`twin.calibration.greenhouse_case`): compartment 1
+    of the glass greenhouse simulated with scaled UA, capacitance, infiltration and pipe conductance,
+    written as a messy 10-minute climate-computer export without its lamp column (and, as usual, no
+    CO2 dosing channel), imported with the legacy CSV importer into the configured database and
+    calibrated from it (open-loop replay of the recorded vents, screen, pipe temperature, outdoor T
+    and radiation)."""
+    from datetime import datetime
+
+    from sqlalchemy.orm import Session
+
+    from twin.calibration.greenhouse_case import (MAP_TOML, PERTURBATION, one_compartment_spec,
+                                                  simulate_compartment, write_export)
+    from twin.spec.load import load_facility
+
+    from .archive.store import open_store
+    from .calibration import calibrate_facility
+    from .catalog import register_spec_toml
+    from .db import migrate
+    from .db.engine import get_engine
+    from .ingest.legacy import import_csv
+
+    if heldout_days >= days - 1:
+        raise typer.BadParameter(f"expected fewer than days - 1 = {days - 1:g} held-out days, found {heldout_days:g}",
+                                 param_hint="--heldout-days")
+    start_s = datetime.fromisoformat(start_utc.replace("Z", "+00:00")).timestamp()
+    fig: dict = {}
+    with tempfile.TemporaryDirectory(prefix="canopy-bench-calibrate-csv-") as tmp:
+        d = Path(tmp)
+        spec_path = d / f"{facility_id}.toml"
+        spec_path.write_bytes(one_compartment_spec(facility_id))
+        fac = load_facility(spec_path)
+        t0 = time.perf_counter()
+        run = simulate_compartment(fac, start_s=start_s, days=days)
+        export = write_export(run, d / "export.csv")
+        (d / "map.toml").write_text(MAP_TOML, encoding="utf-8")
+        fig["generate_wall_s"] = time.perf_counter() - t0
+        engine = get_engine()
+        migrate.check_migrated(engine)
+        store = open_store()
+        t0 = time.perf_counter()
+        with Session(engine) as s, s.begin():
+            register_spec_toml(s, spec_path.read_bytes(), source=str(spec_path), replace=True)
+        imp = import_csv([export], facility_id=facility_id, map_path=d / "map.toml", engine=engine, store=store)
+        fig["import_wall_s"] = time.perf_counter() - t0
+        fig["import_status"] = imp.status
+        a = int(round(start_s)) * NS
+        b = a + int(round((days - heldout_days) * 1440)) * 60 * NS
+        t0 = time.perf_counter()
+        cal = calibrate_facility(engine, facility_id, train_from_ns=a, train_to_ns=b, heldout_days=heldout_days,
+                                 store=store, max_nfev=max_nfev, spec_path=str(spec_path))
+        fig["calibrate_wall_s"] = time.perf_counter() - t0
+    held, spec = cal.errors.get("heldout", {}), cal.errors.get("heldout_spec", {})
+    for key in ("air_t_c", "rh_pct", "co2_ppm"):
+        fig[f"rmse_{key}"] = held.get(key, {}).get("rmse")
+        fig[f"bias_{key}"] = held.get(key, {}).get("bias")
+        fig[f"spec_rmse_{key}"] = spec.get(key, {}).get("rmse")
+    rep_ = cal.report
+    for label in rep_.get("fitted", []):
+        name = label.split("[")[0]
+        true = run["truth"].get(name, rep_["spec"][name])[0]
+        fig[f"relerr_{label}"] = cal.params[name][0] / true - 1.0
+        fig[f"spec_relerr_{label}"] = rep_["spec"][name][0] / true - 1.0
+        fig[f"rel_sd_{label}"] = rep_["rel_sd"][label]
+    fig["unidentified"] = ", ".join(u["param"] for u in cal.unidentified) or "none"
+    fig["replays"] = rep_.get("replays")
+    fig["calibration_id"] = cal.id
+    notes = [f"truth: {PERTURBATION} x spec; compartment 1 of glass-greenhouse, {days:g} days of 10-minute export "
+             f"from {start_utc}, {heldout_days:g} held out; no lamp column, no CO2 dosing channel",
+             "path: canopy ingest --csv (import_csv) into PostgreSQL, then calibrate_facility (open-loop replay)"]
+    notes += [f"not identified: {u['param']}: {u['why']}" for u in cal.unidentified]
+    notes += [f"residuals dropped: {c['channel']}: {c['why']}" for c in rep_.get("dropped_channels", [])]
+    return fig, notes
+
+
 def bench(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    case: str = typer.Option("simulated", "--case", help="simulated: a fleet-generator room (default); legacy-csv: a "
+                                                        "greenhouse compartment's 10-minute export imported with "
+                                                        "canopy ingest --csv (--template, --zones, --faults, "
+                                                        "--path and --start do not apply)"),
     path: str = typer.Option("db", "--path", help="db: stored telemetry in PostgreSQL (users' path); twin: file only"),
     template: str = typer.Option("nevada-desert-40k", "--template", help="facility template in datasets/facilities"),
     zones: int = typer.Option(1, "--zones", min=1, max=8, help="zones of the simulated facility"),
@@ -160,6 +240,12 @@ def bench(
     """Truth-known calibration: recovered parameters and held-out errors, with wall times."""
     from twin.figures import emit
 
+    if case == "legacy-csv":
+        fig, notes = measure_legacy_csv(days=days, heldout_days=heldout_days, max_nfev=max_nfev)
+        emit("canopy bench calibrate --case legacy-csv", fig, json_out=json_out, notes=notes)
+        return
+    if case != "simulated":
+        raise typer.BadParameter(f"expected 'simulated' or 'legacy-csv', found {case!r}", param_hint="--case")
     fig, notes = measure(path=path, template=template, zones=zones, days=days, heldout_days=heldout_days,
                          faults=faults, facility_id=facility_id, max_nfev=max_nfev, start_utc=start_utc)
     emit("canopy bench calibrate", fig, json_out=json_out, notes=notes)

@@ -15,7 +15,8 @@ the phase of on/off cycling can differ from the record (the fit compares 15-minu
 means for that reason, :mod:`twin.calibration.fit`); (2) disturbances the record does not show
 (doors opened, equipment trips, manual overrides) are not replayed; (3) greenhouse zones are
 refused: their transmitted solar comes from the MuJoCo scene's ray casting and their vent and
-screen positions from its mechanisms, neither of which runs batched.
+screen positions from its mechanisms, neither of which runs batched. A greenhouse whose climate
+computer recorded its actuators is replayed open loop instead (:mod:`twin.calibration.openloop`).
 """
 
 from __future__ import annotations
