@@ -181,7 +181,8 @@ class ClosedLoopReplay:
                 model._P[:, :, i_co2] = co2_out[k]
             i0 = k * spc
             out = model.advance_checked(acts, env._t_out[i0:i0 + spc], env._rh_out[i0:i0 + spc],
-                                        env._wind[i0:i0 + spc], env._no_solar, n_steps=spc, record_every=1)
+                                        env._wind[i0:i0 + spc], env._no_solar, n_steps=spc, record_every=1,
+                                        t_sky_c=env._t_sky[i0:i0 + spc])
             e = electric_energy_kwh(out, self.heat_electric[None, None])  # (nv, spc, nz)
             p = np.diff(np.concatenate([e_prev[:, None], e], axis=1), axis=1) * 3.6e6 / dt
             e_prev = e[:, -1]

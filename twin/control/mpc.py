@@ -151,7 +151,8 @@ def _rollout(P, ea, eb, eua, state0, n_flows, t_sp, d_rh, blk, vpd_tgt, light, t
 
     ``t_sp (nv, nb, nz)`` T* per block, ``d_rh (nv, nb, nz)`` RH* offsets, ``blk (nc,)`` block
     of each control step, per-step schedules ``vpd_tgt, light (nc, nz)``, ``price (nc,)``,
-    physics-step weather ``t_out, rh_out, wind (nc*sub,)``, ``solar (nc*sub, nz)``. Writes the
+    physics-step weather ``t_out, rh_out, wind (nc*sub,)``, ``solar (nc*sub, nz)`` (the forecast
+    has no sky temperature: greenhouse covers see a sky at the outdoor air temperature). Writes the
     per-zone costs [USD] into ``cost``, ``cost_energy`` and ``cost_vpd`` (nv, nz).
     """
     nv, nb_, nz = t_sp.shape
@@ -301,8 +302,8 @@ def _rollout(P, ea, eb, eua, state0, n_flows, t_sp, d_rh, blk, vpd_tgt, light, t
                 el0[v, z] = s
                 fu0[v, z] = acc[v, z, f_fuel]
         _k.run_kernel(P, ea, eb, eua, state, acc, act, sub, t_out[s0:s0 + sub],
-                      rh_out[s0:s0 + sub], wind[s0:s0 + sub], solar[s0:s0 + sub], dt, sub,
-                      sub, 0, out)
+                      rh_out[s0:s0 + sub], wind[s0:s0 + sub], solar[s0:s0 + sub],
+                      t_out[s0:s0 + sub], dt, sub, sub, 0, out)
         pk = price[k]
         for v in range(nv):
             for z in range(nz):

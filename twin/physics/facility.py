@@ -147,6 +147,11 @@ def params_from_facility(
         v["p_atm_pa"] = p_atm
         env = z.envelope
         ua = env.ua_outdoor_w_k()
+        # a glazed cover is a node of its own (kernel: convection, FIR to the sky, condensation);
+        # its U-value then leaves the envelope conductance, which keeps walls and opaque roof
+        if env.glazing_area_m2 > 0:
+            v["cover_area_m2"] = env.glazing_area_m2
+            ua = env.wall_area_m2 * env.wall_u_w_m2k + env.roof_area_m2 * env.roof_u_w_m2k
         v["ua_envelope_w_k"] = ua
         v["ua_ground_w_k"] = env.ground_u_w_m2k * z.floor_area_m2
         v["c_mass_j_k"] = z.thermal_mass.heat_capacity_j_k
@@ -302,7 +307,11 @@ def params_from_facility(
             v["vent_cw"] = vent_cw / vent_a
         if has_screen:
             v["screen_solar_transmissivity"] = scr_tau
-            roof_ua = env.roof_area_m2 * env.roof_u_w_m2k + env.glazing_area_m2 * env.glazing_u_w_m2k
+            if env.glazing_area_m2 > 0:  # the screen shields the cover node and the opaque roof
+                roof_ua = env.roof_area_m2 * env.roof_u_w_m2k
+                v["screen_cover_reduction"] = scr_save
+            else:
+                roof_ua = env.roof_area_m2 * env.roof_u_w_m2k + env.glazing_area_m2 * env.glazing_u_w_m2k
             v["screen_ua_reduction"] = scr_save * (roof_ua / ua if ua > 0 else 0.0)
         else:
             v["screen_solar_transmissivity"] = 1.0

@@ -10,6 +10,12 @@ temperature is quasi-steady (no heat storage in leaves). Each step:
 2. The two-node sensible-heat balance (air + mass, with envelope, ventilation, infiltration,
    air--mass and mass--ground conductances) is advanced with the trapezoidal (Crank--Nicolson)
    rule: A-stable and second order; partitions between zones use start-of-step temperatures.
+   Zones with a glazed cover (``cover_area_m2 > 0``, greenhouses) have a third node, the cover
+   (Vanthoor 2011, ch. 8): convection to the air inside and to the wind outside, far-infrared
+   exchange with the sky, the canopy and the floor (mass node), and condensation of the air's
+   vapour when the cover is below its dew point (latent heat into the cover). Convective and
+   radiative conductances are evaluated at the start of the step and the three temperatures
+   advanced together with the same trapezoidal rule; opaque zones keep the two-node path.
 3. Vapour and CO2 balances, linear in the state with exchange rate :math:`k` [1/s], are advanced
    exactly with the exponential integrator :math:`x_1 = x_0 + r\,\Delta t\,\varphi_1(k\Delta t)`.
 4. Every flow is accumulated with the very values used in the update, so storage change equals the
@@ -71,6 +77,9 @@ __all__ = [
     "phi2",
     "biquadratic",
     "wet_bulb_c",
+    "fir_w",
+    "fir_conductance_w_k",
+    "cover_condensation_kg_s",
     "run_kernel",
 ]
 
@@ -96,6 +105,28 @@ _DH_CUTOUT_BAND_K = 5.0
 # Stanghellini (1987) radiation response of stomatal resistance [W/m2]; Vanthoor et al. 2011.
 _RS_C1_W_M2 = 4.30
 _RS_C2_W_M2 = 0.54
+# --- greenhouse cover node (zones with cover_area_m2 > 0); Vanthoor, "A model-based greenhouse
+# design method", PhD thesis, Wageningen 2011, ch. 8 (the model GreenLight implements):
+# inside convection air -> cover h = 1.86 |T_a - T_c|^0.33 [W/(m2 cover K)] (cHecIn, Table 8.4,
+# after Stanghellini 1987 and Bot 1983); outside h = 2.8 + 1.2 u_wind [W/(m2 cover K)] (cHecOut1,
+# cHecOut2, eq. 8.40 and Table 8.2).
+_C_HEC_IN = 1.86
+_C_HEC_IN_EXP = 0.33
+_C_HEC_OUT1 = 2.8
+_C_HEC_OUT2 = 1.2
+# Stefan-Boltzmann constant [W/(m2 K4)]; CODATA 2018.
+_SIGMA_W_M2_K4 = 5.670374419e-8
+# FIR extinction coefficient of the canopy (kFir, Table 8.1), FIR emissivities of canopy and floor
+# (epsCan, epsFlr = 1, Tables 8.1-8.2) and FIR transmission of a closed thermal screen
+# (tauThScrFir = 0.15, Table 8.2; a screen at position u passes 1 - u (1 - 0.15), eq. 8.39).
+_K_FIR = 0.94
+_EPS_CAN = 1.0
+_EPS_FLR = 1.0
+_TAU_SCR_FIR = 0.15
+# Chilton-Colburn (Lewis) analogy between heat and vapour transfer: h / (h_m rho c_p) = Le^(2/3)
+# (Incropera & DeWitt, Fundamentals of Heat and Mass Transfer, 6th ed., eq. 6.92); Le = alpha / D
+# for water vapour in air at 300 K = 2.25e-5 / 2.6e-5 = 0.865 (Incropera Tables A.4 and A.8).
+_LEWIS_23 = 0.865 ** (2.0 / 3.0)
 
 # --- parameter indices (see twin.physics.params.PARAM_SPECS) --------------------------------
 _I = PARAM_INDEX
@@ -170,6 +201,10 @@ P_CURVES = _I["hvac_curves"]
 P_CCOPR = _I["cool_cop_rated"]
 P_HCOPR = _I["heat_cop_rated"]
 P_HMINOUT = _I["heat_min_out_c"]
+P_COVA = _I["cover_area_m2"]
+P_COVC = _I["cover_heat_cap_j_m2k"]
+P_COVE = _I["cover_emissivity_fir"]
+P_SCRCOV = _I["screen_cover_reduction"]
 # each curve: 10 consecutive parameters a, b, c, d, e, f, x_min, x_max, y_min, y_max
 P_CC0 = _I["cc_a"]
 P_CE0 = _I["ce_a"]
@@ -194,8 +229,8 @@ _PSY_DH = 2.326
 
 # --- state, flow and output indices (see twin.physics.layout; action indices are there) ----
 assert len(ACTION_NAMES) == 10
-S_TA, S_TM, S_W, S_X, S_WAT, S_SALT, S_TL = range(7)
-assert len(STATE_NAMES) == 7
+S_TA, S_TM, S_W, S_X, S_WAT, S_SALT, S_TL, S_TC = range(8)
+assert len(STATE_NAMES) == 8
 _F = {n: i for i, n in enumerate(FLOW_NAMES)}
 F_HEAT = _F["q_heating_j"]
 F_COOLS = _F["q_cooling_sensible_j"]
@@ -248,6 +283,13 @@ F_LIMC = _F["cool_limited_s"]
 F_LIML = _F["light_derated_s"]
 F_LIMDH = _F["dehum_cutout_s"]
 F_BOIL = _F["above_boiling_s"]
+F_COVA = _F["q_cover_to_air_j"]
+F_COVO = _F["q_cover_outside_j"]
+F_COVS = _F["q_cover_sky_j"]
+F_COVM = _F["q_cover_fir_mass_j"]
+F_COVC = _F["q_cover_fir_canopy_j"]
+F_COVQ = _F["q_cover_condensation_j"]
+F_MCOV = _F["m_cover_condensate_kg"]
 N_FLOWS = len(FLOW_NAMES)
 _O = {n: i for i, n in enumerate(OUTPUT_NAMES)}
 O_TA = _O["t_air_c"]
@@ -361,6 +403,51 @@ def _acock(ppfd: float, p_m: float, alpha: float, k_ext: float, e_kl: float) -> 
 
 
 @nb.njit(cache=True)
+def fir_w(area_m2: float, eps1: float, eps2: float, view: float, t1_c: float, t2_c: float) -> float:
+    r"""Far-infrared net exchange [W] from surface 1 to surface 2, Vanthoor (2011) eq. 8.38:
+
+    .. math:: R_{12} = A_1\,arepsilon_1arepsilon_2\,F_{12}\,\sigma\,(T_1^4 - T_2^4)
+
+    ``area_m2`` the emitting area, emissivities ``eps1, eps2`` [-], view factor ``view`` [-],
+    temperatures ``t1_c, t2_c`` [degC]."""
+    k1 = t1_c + T_ZERO_CELSIUS_K
+    k2 = t2_c + T_ZERO_CELSIUS_K
+    return area_m2 * eps1 * eps2 * view * _SIGMA_W_M2_K4 * (k1 * k1 * k1 * k1 - k2 * k2 * k2 * k2)
+
+
+@nb.njit(cache=True)
+def fir_conductance_w_k(area_eps_view: float, t1_c: float, t2_c: float) -> float:
+    r"""Radiative conductance [W/K] :math:`G = Aarepsilon_1arepsilon_2 F\,\sigma
+    (T_1^2 + T_2^2)(T_1 + T_2)`, so that :math:`G (T_1 - T_2)` equals :func:`fir_w` exactly at
+    ``t1_c, t2_c`` [degC] (the identity :math:`(T_1^2 + T_2^2)(T_1 + T_2)(T_1 - T_2) = T_1^4 - T_2^4`);
+    ``area_eps_view`` = :math:`Aarepsilon_1arepsilon_2 F` [m2]."""
+    k1 = t1_c + T_ZERO_CELSIUS_K
+    k2 = t2_c + T_ZERO_CELSIUS_K
+    return area_eps_view * _SIGMA_W_M2_K4 * (k1 * k1 + k2 * k2) * (k1 + k2)
+
+
+@nb.njit(cache=True)
+def cover_condensation_kg_s(h_w_k: float, w_air: float, t_cover_c: float, p_pa: float) -> float:
+    r"""Vapour condensing on a cover [kg/s] from air of humidity ratio ``w_air`` [kg/kg], with the
+    air--cover convective conductance ``h_w_k`` = h A [W/K], cover temperature ``t_cover_c``
+    [degC], pressure ``p_pa`` [Pa]. Lewis (Chilton--Colburn) analogy, mass-transfer conductance
+    :math:`h A / (c_p Le^{2/3})` [kg/s] on the humidity-ratio difference to saturation at the
+    cover:
+
+    .. math:: \dot m = \frac{hA}{c_p\,Le^{2/3}}\,\max(W_a - W_s(T_c), 0)
+
+    (Vanthoor 2011 eq. 8.43--8.44 writes the same as 6.4e-9 hA (e_a - e_s(T_c)) with a smooth
+    switch; 0 when the cover is at or above the air's dew point, or at or above boiling)."""
+    e_sc = es_pa(t_cover_c)
+    if e_sc >= p_pa or h_w_k <= 0.0:
+        return 0.0
+    d = w_air - humidity_ratio(e_sc, p_pa)
+    if d <= 0.0:
+        return 0.0
+    return h_w_k / (CP_DRY_AIR_J_KG_K * _LEWIS_23) * d
+
+
+@nb.njit(cache=True)
 def phi1(x: float) -> float:
     """(1 - exp(-x)) / x, with its series near 0 [-]."""
     if x < 1e-4:
@@ -436,7 +523,7 @@ def wet_bulb_c(t_c: float, w: float, p_pa: float) -> float:
 
 @nb.njit(cache=True)
 def _variant(
-    v, P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar,
+    v, P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar, t_sky,
     dt, n_steps, rec_every, rec_start, out,
 ):
     nz = P.shape[1]
@@ -457,7 +544,14 @@ def _variant(
     e_kl = np.empty(nz)
     t_wb_prev = np.empty(nz)  # last wet-bulb per zone: Newton's starting point [degC]
     ln_q10 = np.empty(nz)
+    c_cov = np.empty(nz)  # cover heat capacity [J/K]
+    f_can_fir = np.empty(nz)  # floor fraction whose FIR view to the cover is the canopy's [-]
     for z in range(nz):
+        c_cov[z] = P[v, z, P_COVA] * P[v, z, P_COVC]
+        f_can_fir[z] = 0.0
+        if P[v, z, P_LAI] > 0.0 and P[v, z, P_CROP] > 0.0 and P[v, z, P_FLOOR] > 0.0:
+            f_can_fir[z] = (min(P[v, z, P_CROP] / P[v, z, P_FLOOR], 1.0)
+                            * (1.0 - math.exp(-_K_FIR * P[v, z, P_LAI])))
         p = P[v, z, P_PATM]
         rho = p / (R_DRY_AIR_J_KG_K * T_REF_AIR_K)
         m_air[z] = rho * P[v, z, P_VOL]
@@ -482,6 +576,7 @@ def _variant(
 
     for s in range(n_steps):
         to = t_out[s]
+        tsky = t_sky[s]
         u = max(wind[s], 0.0)
         c = s // hold
         e_out = es_pa(to) * rh_out[s] * 0.01
@@ -561,6 +656,15 @@ def _variant(
             e_tr = 0.0  # kg/s
             h_can = 0.0  # W
             t_leaf = ta
+            # greenhouse cover node: FIR screen factor (eq. 8.39) and canopy -> cover FIR from
+            # the start-of-step leaf and cover temperatures (explicit, like the other sources)
+            a_cov = P[v, z, P_COVA]
+            tc = state[v, z, S_TC]
+            tau_fir = 1.0 - a_scr * (1.0 - _TAU_SCR_FIR)
+            r_lc = 0.0
+            if a_cov > 0.0 and f_abs[z] > 0.0:
+                r_lc = fir_w(floor * f_can_fir[z], _EPS_CAN, P[v, z, P_COVE], tau_fir,
+                             state[v, z, S_TL], tc)
             p_gross = 0.0  # umol/(m2 s)
             resp = 0.0
             f_w = 0.0
@@ -571,7 +675,8 @@ def _variant(
                     f_w = min(max((theta - thwp) / (thcrit - thwp), 0.0), 1.0)
                 else:
                     f_w = 1.0 if theta > thwp else 0.0
-                rn = (sol_can + rad_led) / crop  # W/m2 ground
+                rn = (sol_can + rad_led) / crop  # W/m2 ground, short-wave (stomata respond to it)
+                rn_net = rn - r_lc / crop  # less the canopy's net FIR to the cover
                 r_a = P[v, z, P_RB] / (2.0 * lai)
                 le = 0.0
                 if f_w > 1e-9:
@@ -579,15 +684,15 @@ def _variant(
                     tk = ta + MAGNUS_C_C
                     delta = e_s * MAGNUS_B * MAGNUS_C_C / (tk * tk)
                     gamma = CP_DRY_AIR_J_KG_K * p_atm / (EPSILON_MW_RATIO * LATENT_HEAT_J_KG)
-                    le = penman_monteith_w_m2(rn, e_s - e_a, delta, gamma, rho_cp[z], r_a, r_c)
+                    le = penman_monteith_w_m2(rn_net, e_s - e_a, delta, gamma, rho_cp[z], r_a, r_c)
                     le = max(le, 0.0)
                 e_tr = le * crop / LATENT_HEAT_J_KG
                 avail = max(wat - P[v, z, P_THWP] * vsub, 0.0) * RHO_WATER_KG_M3 / dt
                 if e_tr > avail:
                     e_tr = avail
                 le = e_tr * LATENT_HEAT_J_KG / crop
-                h_can = (rn - le) * crop
-                t_leaf = ta + (rn - le) * r_a / rho_cp[z]
+                h_can = (rn_net - le) * crop
+                t_leaf = ta + (rn_net - le) * r_a / rho_cp[z]
                 # photosynthesis, Acock et al. 1978; stomatal closure scales it with f_w
                 p_m = min(P[v, z, P_GCO2] * (n_air[z] / vol) * max(x0 - P[v, z, P_GAMMA], 0.0),
                           P[v, z, P_PMAX])
@@ -724,17 +829,58 @@ def _variant(
             a22 = 2.0 * cm / dt + h + gg
             b1 = s_air + g_ao * to + 2.0 * c_air[z] * ta / dt
             b2 = sol_mass + gg * tg + 2.0 * cm * tm / dt
-            det = a11 * a22 - h * h
-            xm = (b1 * a22 + h * b2) / det
-            ym = (a11 * b2 + h * b1) / det
+            g_ac = 0.0
+            g_co = 0.0
+            g_cs = 0.0
+            g_mc = 0.0
+            m_cov = 0.0
+            q_cov_lat = 0.0
+            zc = 0.0
+            tc1 = tc
+            if a_cov > 0.0:
+                # cover node: air -> cover convection (a closed screen removes a fraction),
+                # cover -> outside air convection (wind), cover -> sky and mass -> cover FIR as
+                # conductances at the start-of-step temperatures; condensation on the cover
+                # (Lewis analogy) removes vapour from the air, its latent heat warms the cover
+                g_ac = (_C_HEC_IN * abs(ta - tc) ** _C_HEC_IN_EXP * a_cov
+                        * (1.0 - a_scr * P[v, z, P_SCRCOV]))
+                g_co = (_C_HEC_OUT1 + _C_HEC_OUT2 * u) * a_cov
+                eps_c = P[v, z, P_COVE]
+                g_cs = fir_conductance_w_k(floor * eps_c, tc, tsky)
+                g_mc = fir_conductance_w_k(floor * (1.0 - f_can_fir[z]) * _EPS_FLR * eps_c * tau_fir,
+                                           tm, tc)
+                if e_s < p_atm:
+                    m_cov = cover_condensation_kg_s(g_ac, w0, tc, p_atm)
+                    if m_cov > 0.0:
+                        m_cov = min(m_cov, m_air[z] * (w0 - humidity_ratio(es_pa(tc), p_atm)) / dt)
+                q_cov_lat = m_cov * LATENT_HEAT_J_KG
+                # trapezoidal rule on three nodes: eliminate the cover, then the 2 x 2 solve
+                a33 = 2.0 * c_cov[z] / dt + g_ac + g_co + g_cs + g_mc
+                b3 = r_lc + q_cov_lat + g_co * to + g_cs * tsky + 2.0 * c_cov[z] * tc / dt
+                a11 += g_ac - g_ac * g_ac / a33
+                a22 += g_mc - g_mc * g_mc / a33
+                h12 = h + g_ac * g_mc / a33
+                b1 += g_ac * b3 / a33
+                b2 += g_mc * b3 / a33
+                det = a11 * a22 - h12 * h12
+                xm = (b1 * a22 + h12 * b2) / det
+                ym = (a11 * b2 + h12 * b1) / det
+                zc = (b3 + g_ac * xm + g_mc * ym) / a33
+                tc1 = 2.0 * zc - tc
+            else:
+                det = a11 * a22 - h * h
+                xm = (b1 * a22 + h * b2) / det
+                ym = (a11 * b2 + h * b1) / det
             ta1 = 2.0 * xm - ta
             tm1 = 2.0 * ym - tm
+            if a_cov <= 0.0:
+                tc1 = ta1
 
             # --- vapour, exponential integrator
             kdt = k_ex * dt
             f1 = dt * phi1(kdt)
             f2 = dt * dt * phi2(kdt)
-            s_w = e_tr + m_hum - m_cond - m_dh - m_surf
+            s_w = e_tr + m_hum - m_cond - m_dh - m_surf - m_cov
             r_w = s_w / m_air[z] + k_ex * (w_o - w0)
             w1 = w0 + r_w * f1
             int_w = w0 * dt + r_w * f2
@@ -771,6 +917,7 @@ def _variant(
             state[v, z, S_WAT] = wat1
             state[v, z, S_SALT] = salt1
             state[v, z, S_TL] = t_leaf
+            state[v, z, S_TC] = tc1
 
             # --- accumulate flows with the values used above
             share_v = q_vent / q_ex if q_ex > 0.0 else 0.0
@@ -826,6 +973,14 @@ def _variant(
             a[F_LIML] += lim_l
             a[F_LIMDH] += lim_dh
             a[F_BOIL] += boil
+            if a_cov > 0.0:
+                a[F_COVA] += g_ac * (zc - xm) * dt
+                a[F_COVO] += g_co * (to - zc) * dt
+                a[F_COVS] += g_cs * (tsky - zc) * dt
+                a[F_COVM] += g_mc * (ym - zc) * dt
+                a[F_COVC] += r_lc * dt
+                a[F_COVQ] += q_cov_lat * dt
+                a[F_MCOV] += m_cov * dt
 
             # --- record
             if record:
@@ -862,7 +1017,7 @@ def _variant(
 
 @nb.njit(cache=True)
 def run_kernel(
-    P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar,
+    P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar, t_sky,
     dt, n_steps, rec_every, rec_start, out,
 ):
     """Advance every variant ``n_steps`` steps in place (serial over variants).
@@ -870,20 +1025,21 @@ def run_kernel(
     Shapes: ``P (nv, nz, n_params)``, ``edge_a/edge_b (ne,)`` int64, ``edge_ua (nv, ne)`` [W/K],
     ``state (nv, nz, n_state)``, ``acc (nv, nz, n_flows)``, ``actions (n_ctrl, 1|nv, nz, 10)``
     held ``hold`` steps each, weather ``t_out/rh_out/wind (n_steps,)`` [degC, %, m/s],
-    ``solar (n_steps, nz)`` [W/m2], ``out (nv, n_samples, nz, n_outputs)`` written at samples
+    ``solar (n_steps, nz)`` [W/m2], sky temperature ``t_sky (n_steps,)`` [degC] (read by zones
+    with a cover node only), ``out (nv, n_samples, nz, n_outputs)`` written at samples
     ``rec_start + (s+1)//rec_every - 1``. Python wrappers validate everything first.
     """
     for v in range(P.shape[0]):
         _variant(v, P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out,
-                 wind, solar, dt, n_steps, rec_every, rec_start, out)
+                 wind, solar, t_sky, dt, n_steps, rec_every, rec_start, out)
 
 
 @nb.njit(cache=True, parallel=True)
 def run_kernel_parallel(
-    P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar,
+    P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out, wind, solar, t_sky,
     dt, n_steps, rec_every, rec_start, out,
 ):
     """Same as :func:`run_kernel`, variants spread over threads (results are identical)."""
     for v in nb.prange(P.shape[0]):
         _variant(np.int64(v), P, edge_a, edge_b, edge_ua, state, acc, actions, hold, t_out, rh_out,
-                 wind, solar, dt, n_steps, rec_every, rec_start, out)
+                 wind, solar, t_sky, dt, n_steps, rec_every, rec_start, out)

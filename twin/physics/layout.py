@@ -78,6 +78,8 @@ STATE: tuple[Channel, ...] = (
     Channel("sub_water_m3", "m3", "water held in the substrate"),
     Channel("sub_salt_ds_m_m3", "dS/m*m3", "salt content as EC times water volume"),
     Channel("t_leaf_c", "degC", "canopy temperature (diagnostic, quasi-steady)"),
+    Channel("t_cover_c", "degC", "greenhouse cover temperature (zones with cover_area_m2 > 0; "
+            "others: equal to the air temperature, no heat capacity)"),
 )
 STATE_NAMES: tuple[str, ...] = tuple(c.name for c in STATE)
 
@@ -150,6 +152,17 @@ FLOWS: tuple[Channel, ...] = (
             "dh_t_max_c, high-pressure cut-out)"),
     Channel("above_boiling_s", "s", "air at or above its boiling point at the zone pressure "
             "(e_s >= p: no saturation, no surface condensation)"),
+    # greenhouse cover node [J] (0 in zones without a cover node); into the node named
+    Channel("q_cover_to_air_j", "J", "convection cover -> air (into the air node)"),
+    Channel("q_cover_outside_j", "J", "convection outside air -> cover (into the cover)"),
+    Channel("q_cover_sky_j", "J", "far-infrared sky -> cover (into the cover; negative)"),
+    Channel("q_cover_fir_mass_j", "J", "far-infrared floor/mass node -> cover (into the cover, "
+            "out of the mass node)"),
+    Channel("q_cover_fir_canopy_j", "J", "far-infrared canopy -> cover (into the cover, out of "
+            "the canopy's net radiation)"),
+    Channel("q_cover_condensation_j", "J", "latent heat released on the cover by condensation "
+            "(into the cover)"),
+    Channel("m_cover_condensate_kg", "kg", "vapour condensed on the cover (removed from the air)"),
 )
 FLOW_NAMES: tuple[str, ...] = tuple(c.name for c in FLOWS)
 

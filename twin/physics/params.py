@@ -32,6 +32,8 @@ References
    slab volume about 9-12 L per m of slab.
 .. [10] DLC (DesignLights Consortium) horticultural lighting qualified products list, 2023:
    LED fixtures 2.3-3.1 umol/J photosynthetic photon efficacy.
+.. [11] B. H. E. Vanthoor, "A model-based greenhouse design method," PhD thesis, Wageningen
+   University, 2011, ch. 8 (the greenhouse climate model; Tables 8.1-8.4, eqs. 8.18-8.44).
 """
 
 from __future__ import annotations
@@ -282,7 +284,23 @@ PARAM_SPECS = PARAM_SPECS + (
               "(curve mode)"),
     ParamSpec("heat_min_out_c", "degC", -60.0, -60.0, 20.0, "datasheet (spec "
               "min_outdoor_heating_c)", "outdoor cut-out of heat-pump heating in curve mode"),
-) + _curve_specs()
+) + _curve_specs() + (
+    # --- greenhouse cover node (0 glazed area: no cover node; opaque rooms) ---------------
+    ParamSpec("cover_area_m2", "m2", 0.0, 0.0, 1e7, "facility spec (envelope glazing_area_m2)",
+              "glazed cover area modelled as its own thermal node (convection inside and "
+              "outside, long-wave exchange with sky, canopy and floor, condensation); its "
+              "U-value is then not part of ua_envelope_w_k. 0: no cover node"),
+    ParamSpec("cover_heat_cap_j_m2k", "J/(m2 K)", 8736.0, 1.0, 1e6, "Vanthoor 2011 [11] Table "
+              "8.2: 4 mm float glass, h 4e-3 m * rho 2.6e3 kg/m3 * c_p 840 J/(kg K)",
+              "heat capacity of the cover per m2 of glass"),
+    ParamSpec("cover_emissivity_fir", "-", 0.85, 0.0, 1.0, "Vanthoor 2011 [11] Table 8.2 and "
+              "p. 209: glass FIR transmission 0, reflection 0.15, emissivity 1 - 0 - 0.15",
+              "far-infrared emissivity of the cover"),
+    ParamSpec("screen_cover_reduction", "-", 0.0, 0.0, 1.0, "screen datasheet (energy saving "
+              "40-75 %; spec energy_saving_fraction)", "fraction of the inside air-cover "
+              "convection (and of the condensation on the cover it drives) removed by a fully "
+              "closed screen (the screen is no node of its own)"),
+)
 
 PARAM_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS)
 PARAM_INDEX: dict[str, int] = {n: i for i, n in enumerate(PARAM_NAMES)}

@@ -53,12 +53,26 @@ class ZoneWeather:
     solar_w_m2 : ndarray, shape (n_steps, n_zones)
         Transmitted solar irradiance at the canopy/floor plane of each zone [W/m2], screen open
         (from the MuJoCo scene, or 0 for windowless rooms). The kernel applies screen position.
+    t_sky_c : ndarray, shape (n_steps,), optional
+        Apparent sky temperature [degC] for the long-wave loss of greenhouse covers (the weather
+        file's ``t_sky_c``); None: estimated by :func:`twin.weather.sky.sky_temperature_c` from
+        air temperature and humidity as a clear sky (use :attr:`sky_c`).
     """
 
     t_out_c: NDArray[np.float64]
     rh_out_pct: NDArray[np.float64]
     wind_m_s: NDArray[np.float64]
     solar_w_m2: NDArray[np.float64]
+    t_sky_c: NDArray[np.float64] | None = None
+
+    @property
+    def sky_c(self) -> NDArray[np.float64]:
+        """The sky temperature the kernel gets [degC]: ``t_sky_c`` or the clear-sky estimate."""
+        if self.t_sky_c is not None:
+            return np.ascontiguousarray(self.t_sky_c, dtype=np.float64)
+        from twin.weather.sky import sky_temperature_c
+
+        return np.ascontiguousarray(sky_temperature_c(self.t_out_c, self.rh_out_pct))
 
     @classmethod
     def constant(
@@ -79,8 +93,10 @@ class ZoneWeather:
     def check(self, *, n_zones: int) -> None:
         """Raise :class:`SimulationError` on wrong shapes or out-of-range values."""
         n = self.n_steps
-        for name in ("t_out_c", "rh_out_pct", "wind_m_s"):
+        for name in ("t_out_c", "rh_out_pct", "wind_m_s", "t_sky_c"):
             a = getattr(self, name)
+            if a is None:
+                continue
             if a.shape != (n,):
                 raise SimulationError(f"weather {name}: expected shape ({n},), found {a.shape}")
         if self.solar_w_m2.shape != (n, n_zones):
@@ -88,8 +104,11 @@ class ZoneWeather:
                 f"weather solar_w_m2: expected shape ({n}, {n_zones}), found {self.solar_w_m2.shape}"
             )
         for name, lo, hi in (("t_out_c", -60.0, 60.0), ("rh_out_pct", 0.0, 100.0),
-                             ("wind_m_s", 0.0, 80.0), ("solar_w_m2", 0.0, 1500.0)):
+                             ("wind_m_s", 0.0, 80.0), ("solar_w_m2", 0.0, 1500.0),
+                             ("t_sky_c", -100.0, 60.0)):
             a = getattr(self, name)
+            if a is None:
+                continue
             if a.size and (not np.all(np.isfinite(a)) or a.min() < lo or a.max() > hi):
                 raise SimulationError(
                     f"weather {name}: expected finite values in [{lo:g}, {hi:g}], "
@@ -101,6 +120,7 @@ class ZoneWeather:
         return ZoneWeather(
             self.t_out_c[start:stop], self.rh_out_pct[start:stop], self.wind_m_s[start:stop],
             self.solar_w_m2[start:stop],
+            None if self.t_sky_c is None else self.t_sky_c[start:stop],
         )
 
 
@@ -113,6 +133,7 @@ def initial_state(
     vwc_m3_m3: ArrayLike | None = None,
     ec_ds_m: ArrayLike | None = None,
     t_mass_c: ArrayLike | None = None,
+    t_cover_c: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """Initial state, shape ``(n_variants, n_zones, n_state)``.
 
@@ -131,6 +152,8 @@ def initial_state(
         Substrate EC [dS/m]; default ``irr_ec_ds_m``.
     t_mass_c : numeric, optional
         Thermal-mass temperature [degC].
+    t_cover_c : numeric, optional
+        Cover temperature [degC] of zones with a cover node (default: the air temperature).
     """
     nv, nz = params.n_variants, params.n_zones
     shape = (nv, nz)
@@ -151,6 +174,7 @@ def initial_state(
     st[..., 4] = vwc * vsub
     st[..., 5] = ec * vwc * vsub
     st[..., 6] = ta
+    st[..., 7] = ta if t_cover_c is None else b(t_cover_c)
     if not np.all(np.isfinite(st)):
         raise SimulationError("initial state: expected finite values, found NaN or inf")
     return st
@@ -216,28 +240,36 @@ class SimResult:
         m_air = p / (R_DRY_AIR_J_KG_K * T_REF_AIR_K) * vol
         n_air = p / (R_UNIVERSAL_J_MOL_K * T_REF_AIR_K) * vol
         c_mass = np.broadcast_to(self.params.c_mass_j_k, (nv, nz))
-        return {"m_air": m_air, "n_air": n_air, "c_air": m_air * CP_DRY_AIR_J_KG_K, "c_mass": c_mass}
+        c_cover = np.broadcast_to(self.params.cover_area_m2 * self.params.cover_heat_cap_j_m2k, (nv, nz))
+        return {"m_air": m_air, "n_air": n_air, "c_air": m_air * CP_DRY_AIR_J_KG_K, "c_mass": c_mass,
+                "c_cover": c_cover}
 
     def heat_budget(self) -> dict[str, NDArray[np.float64]]:
-        """Sensible-heat budget of air + mass nodes and of the canopy [J], per zone.
+        """Sensible-heat budget of air + mass (+ cover) nodes and of the canopy [J], per zone.
 
-        Returns ``storage_j`` (C_a dT_a + C_m dT_m), ``flows_j`` (sum of all external flows),
+        Returns ``storage_j`` (C_a dT_a + C_m dT_m + C_c dT_c), ``flows_j`` (sum of all external flows),
         ``throughput_j`` (sum of absolute flows), ``residual_j`` and ``canopy_residual_j``
         (absorbed radiation minus latent minus sensible).
         """
         c = self._zone_constants()
         s0, s1 = self.state_start, self.state_end
-        storage = c["c_air"] * (s1[..., 0] - s0[..., 0]) + c["c_mass"] * (s1[..., 1] - s0[..., 1])
+        storage = (c["c_air"] * (s1[..., 0] - s0[..., 0]) + c["c_mass"] * (s1[..., 1] - s0[..., 1])
+                   + c["c_cover"] * (s1[..., 7] - s0[..., 7]))
         f = self.flows
         air = ["q_heating_j", "q_cooling_sensible_j", "q_dehum_j", "q_humidifier_j",
                "q_lights_air_j", "q_fans_air_j", "q_canopy_sensible_j", "q_vent_j", "q_infiltration_j",
                "q_envelope_j", "q_partition_j", "q_surface_condensation_j"]
         mass = ["q_solar_mass_j", "q_ground_j"]
-        terms = [f[n] for n in air + mass]
+        # cover node: the sky, outside air, condensation and the canopy's FIR come from outside
+        # the air + mass + cover system; cover <-> air and mass <-> cover are internal
+        cover = ["q_cover_outside_j", "q_cover_sky_j", "q_cover_condensation_j",
+                 "q_cover_fir_canopy_j"]
+        terms = [f[n] for n in air + mass + cover]
         total = np.sum(terms, axis=0)
-        through = np.sum(np.abs(terms), axis=0) + np.abs(f["q_mass_to_air_j"])
+        through = (np.sum(np.abs(terms), axis=0) + np.abs(f["q_mass_to_air_j"])
+                   + np.abs(f["q_cover_to_air_j"]) + np.abs(f["q_cover_fir_mass_j"]))
         canopy = (f["q_canopy_rad_lights_j"] + f["q_canopy_rad_solar_j"]
-                  - f["q_canopy_latent_j"] - f["q_canopy_sensible_j"])
+                  - f["q_canopy_latent_j"] - f["q_canopy_sensible_j"] - f["q_cover_fir_canopy_j"])
         return {"storage_j": storage, "flows_j": total, "throughput_j": through,
                 "residual_j": storage - total, "canopy_residual_j": canopy}
 
@@ -249,7 +281,7 @@ class SimResult:
         st_sub = RHO_WATER_KG_M3 * (s1[..., 4] - s0[..., 4])
         f = self.flows
         terms = [f["m_humidifier_kg"], -f["m_condensate_kg"], -f["m_dehum_kg"],
-                 -f["m_surface_condensate_kg"],
+                 -f["m_surface_condensate_kg"], -f["m_cover_condensate_kg"],
                  f["m_vent_vapour_kg"], f["m_inf_vapour_kg"], f["m_irrigation_kg"],
                  -f["m_drain_kg"]]
         total = np.sum(terms, axis=0)
@@ -431,8 +463,8 @@ class ZoneModel:
         self._run(
             self._P, self.adjacency.zone_a, self.adjacency.zone_b, self._edge_ua, self.state,
             self.acc, a, hold, np.ascontiguousarray(w.t_out_c), np.ascontiguousarray(w.rh_out_pct),
-            np.ascontiguousarray(w.wind_m_s), np.ascontiguousarray(w.solar_w_m2), self.dt_s, n,
-            rec, 0, out,
+            np.ascontiguousarray(w.wind_m_s), np.ascontiguousarray(w.solar_w_m2), w.sky_c, self.dt_s,
+            n, rec, 0, out,
         )
         if not np.all(np.isfinite(self.state)):
             raise SimulationError("state: expected finite values after the step, found NaN or inf")
@@ -442,21 +474,24 @@ class ZoneModel:
         self, actions: NDArray[np.float64], t_out_c: NDArray[np.float64],
         rh_out_pct: NDArray[np.float64], wind_m_s: NDArray[np.float64],
         solar_w_m2: NDArray[np.float64], *, n_steps: int, record_every: int,
+        t_sky_c: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """:meth:`advance` for a caller that has already validated its inputs once, e.g.
         :class:`twin.sim.FacilityEnv` stepping one control period at a time: ``actions`` of
         shape ``(1, 1 | n_variants, n_zones, 10)`` in [0, 1] held for all ``n_steps``, weather
         arrays of ``n_steps`` rows in the ranges :meth:`ZoneWeather.check` enforces, all
-        C-contiguous float64. Skips those checks (they cost more than the kernel for one control
-        period of a few dozen zones); the state is still checked to be finite afterwards.
+        C-contiguous float64; ``t_sky_c`` the sky temperature [degC] (default: the outdoor air
+        temperature, no sky depression, for callers of zones without a cover node). Skips those
+        checks (they cost more than the kernel for one control period of a few dozen zones); the
+        state is still checked to be finite afterwards.
         Returns the recorded samples
         ``(n_variants, n_steps // record_every, n_zones, n_outputs)``."""
         n, rec = int(n_steps), int(record_every)
         out = np.zeros((self.n_variants, n // rec, self.n_zones, len(OUTPUT_NAMES)))
         self._run(
             self._P, self.adjacency.zone_a, self.adjacency.zone_b, self._edge_ua, self.state,
-            self.acc, actions, n, t_out_c, rh_out_pct, wind_m_s, solar_w_m2, self.dt_s, n, rec, 0,
-            out,
+            self.acc, actions, n, t_out_c, rh_out_pct, wind_m_s, solar_w_m2,
+            t_out_c if t_sky_c is None else t_sky_c, self.dt_s, n, rec, 0, out,
         )
         if not np.isfinite(self.state).all():
             raise SimulationError("state: expected finite values after the step, found NaN or inf")

@@ -303,6 +303,16 @@ class FacilityEnv(gym.Env):
         self._wind = np.ascontiguousarray(on.wind_m_s)
         self._ghi = on.ghi_w_m2
         self._step_times = t_steps
+        # apparent sky temperature for greenhouse covers: the file's t_sky_c where it has one,
+        # else clear-sky emissivity from the dew point with the cloud fraction from the
+        # clear-sky index (twin.weather.sky)
+        if on.t_sky_c is not None:
+            self._t_sky = np.ascontiguousarray(on.t_sky_c, dtype=np.float64)
+        else:
+            from twin.weather.sky import cloud_fraction, sky_temperature_c
+
+            cloud = cloud_fraction(on.ghi_w_m2, w.clear_sky_ghi(t_steps))
+            self._t_sky = np.ascontiguousarray(sky_temperature_c(self._t_out, self._rh_out, cloud))
         # outdoor CO2 from the weather, where it has it: the co2_outdoor_ppm parameter of every
         # zone, set each control period to the mid-period value [umol/mol]
         self._co2_out = None
@@ -310,7 +320,8 @@ class FacilityEnv(gym.Env):
             t_ctl = self.start_s + (np.arange(self.n_control) + 0.5) * self.control_period_s
             self._co2_out = np.interp(t_ctl, w.time_s, w.co2_ppm)
         # checked once here, so that each step can hand its slice to the kernel unchecked
-        ZoneWeather(self._t_out, self._rh_out, self._wind, np.zeros((t_steps.size, 0))).check(n_zones=0)
+        ZoneWeather(self._t_out, self._rh_out, self._wind, np.zeros((t_steps.size, 0)),
+                    self._t_sky).check(n_zones=0)
 
     def _build_scene(self) -> None:
         from twin.scene.facility import layout_from_facility
@@ -532,7 +543,7 @@ class FacilityEnv(gym.Env):
         # the weather was checked in reset(), the action above and the solar where it is made
         out = self._model.advance_checked(a.reshape(1, 1, self.n_zones, N_ACTIONS), self._t_out[i0:i1], self._rh_out[i0:i1],
                                           self._wind[i0:i1], solar, n_steps=self.steps_per_control,
-                                          record_every=self.record_every)
+                                          record_every=self.record_every, t_sky_c=self._t_sky[i0:i1])
         out = out[0]  # one variant
         last = out[-1]
         ew = last[:, _ENERGY_WATER_IDX]  # the energy meters and the water meter, one gather

@@ -47,7 +47,7 @@ def _step(P, st0, a, t_out, rh_out):
     out = np.zeros((1, 1, 1, len(OUTPUT_NAMES)))
     K.run_kernel(P, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((1, 0)), st, acc,
                  a.reshape(1, 1, 1, 10), 1, np.array([t_out]), np.array([rh_out]),
-                 np.zeros(1), np.zeros((1, 1)), DT, 1, 1, 0, out)
+                 np.zeros(1), np.zeros((1, 1)), np.array([t_out]), DT, 1, 1, 0, out)
     return st, acc
 
 
