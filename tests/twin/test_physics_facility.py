@@ -35,9 +35,10 @@ def test_mapping_matches_the_spec(path: Path) -> None:
     assert fp.zone_ids == [z.id for z in fac.zones]
     for i, z in enumerate(fac.zones):
         env = z.envelope
-        ua = (env.wall_area_m2 * env.wall_u_w_m2k + env.roof_area_m2 * env.roof_u_w_m2k
-              + env.glazing_area_m2 * env.glazing_u_w_m2k)
+        # a glazed cover is the kernel's cover node (its own convection and FIR), not UA
+        ua = env.wall_area_m2 * env.wall_u_w_m2k + env.roof_area_m2 * env.roof_u_w_m2k
         assert p.ua_envelope_w_k[i] == pytest.approx(ua)
+        assert p.cover_area_m2[i] == env.glazing_area_m2
         assert p.volume_m3[i] == z.volume_m3
         leds = [e for e in z.equipment if e.type == "led"]
         assert p.light_power_w[i] == pytest.approx(sum(e.count * e.power_w for e in leds))

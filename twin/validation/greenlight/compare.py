@@ -166,7 +166,8 @@ GL_FLUXES = ("rCovESky", "rThScrSky", "rCanSky", "rPipeSky", "rFlrSky", "rLampSk
 #: Canopy flow accumulators [J] averaged to W/m2 floor (``canopy_fluxes_w_m2``), sign: into the node.
 CANOPY_FLUXES = ("q_heating_j", "q_lights_air_j", "q_canopy_sensible_j", "q_vent_j", "q_infiltration_j", "q_envelope_j",
                  "q_mass_to_air_j", "q_surface_condensation_j", "q_solar_mass_j", "q_ground_j", "q_canopy_rad_lights_j",
-                 "q_canopy_rad_solar_j", "q_canopy_latent_j", "q_solar_in_j")
+                 "q_canopy_rad_solar_j", "q_canopy_latent_j", "q_solar_in_j", "q_cover_to_air_j", "q_cover_outside_j",
+                 "q_cover_sky_j", "q_cover_fir_mass_j", "q_cover_fir_canopy_j", "q_cover_condensation_j")
 
 
 def _gl_fluxes(gl: GreenLightRun, t0: float, t1: float) -> dict[str, float]:
