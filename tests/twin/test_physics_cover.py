@@ -41,13 +41,14 @@ def test_condensation_zero_above_dew_point_and_lewis_closed_form_below():
     td = float(psychro.dew_point_c(t_air, rh))
     h_a = 3.0 * 1000.0  # h A [W/K]: 3 W/m2K on 1000 m2 of glass
     # cover at or above the dew point: nothing condenses
-    assert K.cover_condensation_kg_s(h_a, w, td + 0.01, p) == 0.0
-    assert K.cover_condensation_kg_s(h_a, w, 25.0, p) == 0.0
+    g = K.lewis_vapour_conductance_kg_s(h_a)
+    assert K.cover_condensation_kg_s(g, w, td + 0.01, p) == 0.0
+    assert K.cover_condensation_kg_s(g, w, 25.0, p) == 0.0
     assert K.cover_condensation_kg_s(0.0, w, 2.0, p) == 0.0
     # below: h A / (c_p Le^(2/3)) (W_a - W_s(T_c)), Le = 0.865 (Incropera Tables A.4, A.8)
     t_c = 6.0
     ws = float(psychro.humidity_ratio_kg_per_kg(t_c, 100.0, p_kpa=p / 1000.0))
-    m = K.cover_condensation_kg_s(h_a, w, t_c, p)
+    m = K.cover_condensation_kg_s(g, w, t_c, p)
     assert m == pytest.approx(h_a / (1006.0 * 0.865 ** (2 / 3)) * (w - ws), rel=1e-3)
     # Vanthoor (2011) eq. 8.43-8.44: 6.4e-9 h A (e_a - e_s(T_c)) [kg/s], the same physics
     e_a = rh / 100.0 * float(psychro.saturation_vapour_pressure_kpa(t_air)) * 1000.0
@@ -108,7 +109,7 @@ def _greenhouse_week(screen: float = 0.5):
     p = _cover_zone(crop_area_m2=1000.0, lai=2.5, sub_volume_m3=13.0, c_mass_j_k=2.0e8,
                     ua_envelope_w_k=300.0, vent_area_m2=50.0, ach_infiltration_per_h=0.3,
                     light_power_w=50000.0, heat_cap_w=3.0e5, heat_kind=1.0, heat_eta=0.9,
-                    heat_supply_max_c=80.0, heat_supply_rise_k=60.0, screen_cover_reduction=0.45,
+                    heat_supply_max_c=80.0, heat_supply_rise_k=60.0, screen_under_cover=1.0,
                     hum_cap_kg_s=0.01)
     n = 3 * 8640
     t = np.arange(n) * 10.0
@@ -206,3 +207,27 @@ def test_facility_greenhouse_gets_a_cover_node():
             continue
         assert fp.params.ua_envelope_w_k[i] == pytest.approx(
             env.wall_area_m2 * env.wall_u_w_m2k + env.roof_area_m2 * env.roof_u_w_m2k)
+
+
+def test_closed_screen_puts_its_air_exchange_in_series():
+    """One step under a fully closed screen: the condensation equals the series of the screen's
+    air passage (k |dT/2|^0.66, Katzin 2020) with the top compartment's Lewis-analogy flux to
+    the cover, recomputed here from the published coefficients."""
+    p = _cover_zone(screen_under_cover=1.0)
+    ta, tc, rh = 20.0, 4.0, 90.0
+    s0 = initial_state(p, t_air_c=ta, rh_pct=rh, t_mass_c=20.0, t_cover_c=tc)
+    w = ZoneWeather(np.array([0.0]), np.array([80.0]), np.array([2.0]), np.zeros((1, 1)),
+                    np.array([-15.0]))
+    a = np.zeros((1, 10))
+    a[0, ACTION_NAMES.index("screen_pos")] = 1.0
+    res = simulate(p, w, a, state=s0)
+    w0 = s0[0, 0, 2]
+    ws = float(psychro.humidity_ratio_kg_per_kg(tc, 100.0))
+    rho = 101325.0 / (287.055 * 293.15)
+    d = 0.5 * (ta - tc)
+    g_thr = rho * 5e-4 * d ** 0.66 * 1000.0  # kg/s of dry air through the screen
+    g_top = 1.86 * d ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
+    m_ref = g_thr * g_top / (g_thr + g_top) * (w0 - ws)
+    assert res.flows["m_cover_condensate_kg"][0, 0] / 10.0 == pytest.approx(m_ref, rel=1e-3)
+    g_open = 1.86 * (ta - tc) ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
+    assert m_ref < 0.5 * g_open * (w0 - ws)  # the screen more than halves it

@@ -309,7 +309,7 @@ def params_from_facility(
             v["screen_solar_transmissivity"] = scr_tau
             if env.glazing_area_m2 > 0:  # the screen shields the cover node and the opaque roof
                 roof_ua = env.roof_area_m2 * env.roof_u_w_m2k
-                v["screen_cover_reduction"] = scr_save
+                v["screen_under_cover"] = 1.0
             else:
                 roof_ua = env.roof_area_m2 * env.roof_u_w_m2k + env.glazing_area_m2 * env.glazing_u_w_m2k
             v["screen_ua_reduction"] = scr_save * (roof_ua / ua if ua > 0 else 0.0)

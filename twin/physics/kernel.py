@@ -79,6 +79,7 @@ __all__ = [
     "wet_bulb_c",
     "fir_w",
     "fir_conductance_w_k",
+    "lewis_vapour_conductance_kg_s",
     "cover_condensation_kg_s",
     "run_kernel",
 ]
@@ -127,6 +128,12 @@ _TAU_SCR_FIR = 0.15
 # (Incropera & DeWitt, Fundamentals of Heat and Mass Transfer, 6th ed., eq. 6.92); Le = alpha / D
 # for water vapour in air at 300 K = 2.25e-5 / 2.6e-5 = 0.865 (Incropera Tables A.4 and A.8).
 _LEWIS_23 = 0.865 ** (2.0 / 3.0)
+# A closed screen under the cover (Vanthoor 2011 sec. 8.6, Table 8.4): air passes it at
+# f = k_ThScr |dT|^0.66 [m3/(m2 s)] (eq. 8.41) and its two faces convect at 1.7 |dT|^0.33
+# [W/(m2 K)] each (hAirThScr, hThScrTop); the top compartment above it is taken midway between the
+# air and the cover.
+_C_HEC_SCR = 1.7
+_SCR_F_EXP = 0.66
 
 # --- parameter indices (see twin.physics.params.PARAM_SPECS) --------------------------------
 _I = PARAM_INDEX
@@ -204,7 +211,8 @@ P_HMINOUT = _I["heat_min_out_c"]
 P_COVA = _I["cover_area_m2"]
 P_COVC = _I["cover_heat_cap_j_m2k"]
 P_COVE = _I["cover_emissivity_fir"]
-P_SCRCOV = _I["screen_cover_reduction"]
+P_SCRCOV = _I["screen_under_cover"]
+P_SCRK = _I["screen_air_exchange"]
 # each curve: 10 consecutive parameters a, b, c, d, e, f, x_min, x_max, y_min, y_max
 P_CC0 = _I["cc_a"]
 P_CE0 = _I["ce_a"]
@@ -427,24 +435,31 @@ def fir_conductance_w_k(area_eps_view: float, t1_c: float, t2_c: float) -> float
 
 
 @nb.njit(cache=True)
-def cover_condensation_kg_s(h_w_k: float, w_air: float, t_cover_c: float, p_pa: float) -> float:
-    r"""Vapour condensing on a cover [kg/s] from air of humidity ratio ``w_air`` [kg/kg], with the
-    air--cover convective conductance ``h_w_k`` = h A [W/K], cover temperature ``t_cover_c``
-    [degC], pressure ``p_pa`` [Pa]. Lewis (Chilton--Colburn) analogy, mass-transfer conductance
-    :math:`h A / (c_p Le^{2/3})` [kg/s] on the humidity-ratio difference to saturation at the
-    cover:
+def lewis_vapour_conductance_kg_s(h_w_k: float) -> float:
+    r"""Mass-transfer conductance [kg/s] (on humidity-ratio differences) of a surface with the
+    convective conductance ``h_w_k`` = h A [W/K], Lewis (Chilton--Colburn) analogy:
+    :math:`g = h A / (c_p\,Le^{2/3})`."""
+    return h_w_k / (CP_DRY_AIR_J_KG_K * _LEWIS_23)
 
-    .. math:: \dot m = \frac{hA}{c_p\,Le^{2/3}}\,\max(W_a - W_s(T_c), 0)
 
-    (Vanthoor 2011 eq. 8.43--8.44 writes the same as 6.4e-9 hA (e_a - e_s(T_c)) with a smooth
-    switch; 0 when the cover is at or above the air's dew point, or at or above boiling)."""
+@nb.njit(cache=True)
+def cover_condensation_kg_s(g_kg_s: float, w_air: float, t_cover_c: float, p_pa: float) -> float:
+    r"""Vapour condensing on a cover [kg/s] from air of humidity ratio ``w_air`` [kg/kg] through
+    the vapour conductance ``g_kg_s`` [kg/s] (:func:`lewis_vapour_conductance_kg_s` of the
+    air--cover convection), cover temperature ``t_cover_c`` [degC], pressure ``p_pa`` [Pa]:
+
+    .. math:: \dot m = g\,\max(W_a - W_s(T_c), 0)
+
+    With :math:`g = hA/(c_p Le^{2/3})` this is the Lewis-analogy flux that Vanthoor (2011) eqs.
+    8.43--8.44 write as 6.4e-9 hA (e_a - e_s(T_c)) with a smooth switch; 0 when the cover is at or
+    above the air's dew point, or at or above boiling."""
     e_sc = es_pa(t_cover_c)
-    if e_sc >= p_pa or h_w_k <= 0.0:
+    if e_sc >= p_pa or g_kg_s <= 0.0:
         return 0.0
     d = w_air - humidity_ratio(e_sc, p_pa)
     if d <= 0.0:
         return 0.0
-    return h_w_k / (CP_DRY_AIR_J_KG_K * _LEWIS_23) * d
+    return g_kg_s * d
 
 
 @nb.njit(cache=True)
@@ -660,7 +675,8 @@ def _variant(
             # the start-of-step leaf and cover temperatures (explicit, like the other sources)
             a_cov = P[v, z, P_COVA]
             tc = state[v, z, S_TC]
-            tau_fir = 1.0 - a_scr * (1.0 - _TAU_SCR_FIR)
+            s_cov = a_scr * P[v, z, P_SCRCOV]  # closed fraction of a screen under the cover
+            tau_fir = 1.0 - s_cov * (1.0 - _TAU_SCR_FIR)
             r_lc = 0.0
             if a_cov > 0.0 and f_abs[z] > 0.0:
                 r_lc = fir_w(floor * f_can_fir[z], _EPS_CAN, P[v, z, P_COVE], tau_fir,
@@ -838,19 +854,34 @@ def _variant(
             zc = 0.0
             tc1 = tc
             if a_cov > 0.0:
-                # cover node: air -> cover convection (a closed screen removes a fraction),
-                # cover -> outside air convection (wind), cover -> sky and mass -> cover FIR as
-                # conductances at the start-of-step temperatures; condensation on the cover
-                # (Lewis analogy) removes vapour from the air, its latent heat warms the cover
-                g_ac = (_C_HEC_IN * abs(ta - tc) ** _C_HEC_IN_EXP * a_cov
-                        * (1.0 - a_scr * P[v, z, P_SCRCOV]))
+                # cover node: air -> cover convection, cover -> outside air convection (wind),
+                # cover -> sky and mass -> cover FIR as conductances at the start-of-step
+                # temperatures; condensation on the cover (Lewis analogy) removes vapour from
+                # the air, its latent heat warms the cover
+                d_ac = abs(ta - tc)
+                g_ac = _C_HEC_IN * d_ac ** _C_HEC_IN_EXP * a_cov
+                g_v = lewis_vapour_conductance_kg_s(g_ac)
+                if s_cov > 0.0:
+                    # through a closed screen: air -> top compartment (air passing the screen,
+                    # and convection onto and off the screen in series) in series with the top
+                    # compartment -> cover convection
+                    d_s = 0.5 * d_ac
+                    f_scr = P[v, z, P_SCRK] * d_s ** _SCR_F_EXP * floor  # m3/s
+                    g_thr = rho_cp[z] * f_scr + 0.5 * _C_HEC_SCR * d_s ** _C_HEC_IN_EXP * floor
+                    h_top = _C_HEC_IN * d_s ** _C_HEC_IN_EXP * a_cov
+                    g_sh = g_thr * h_top / (g_thr + h_top) if g_thr + h_top > 0.0 else 0.0
+                    gv_thr = rho_cp[z] / CP_DRY_AIR_J_KG_K * f_scr
+                    gv_top = lewis_vapour_conductance_kg_s(h_top)
+                    gv_sh = gv_thr * gv_top / (gv_thr + gv_top) if gv_thr + gv_top > 0.0 else 0.0
+                    g_ac = (1.0 - s_cov) * g_ac + s_cov * g_sh
+                    g_v = (1.0 - s_cov) * g_v + s_cov * gv_sh
                 g_co = (_C_HEC_OUT1 + _C_HEC_OUT2 * u) * a_cov
                 eps_c = P[v, z, P_COVE]
                 g_cs = fir_conductance_w_k(floor * eps_c, tc, tsky)
                 g_mc = fir_conductance_w_k(floor * (1.0 - f_can_fir[z]) * _EPS_FLR * eps_c * tau_fir,
                                            tm, tc)
                 if e_s < p_atm:
-                    m_cov = cover_condensation_kg_s(g_ac, w0, tc, p_atm)
+                    m_cov = cover_condensation_kg_s(g_v, w0, tc, p_atm)
                     if m_cov > 0.0:
                         m_cov = min(m_cov, m_air[z] * (w0 - humidity_ratio(es_pa(tc), p_atm)) / dt)
                 q_cov_lat = m_cov * LATENT_HEAT_J_KG

@@ -34,6 +34,9 @@ References
    LED fixtures 2.3-3.1 umol/J photosynthetic photon efficacy.
 .. [11] B. H. E. Vanthoor, "A model-based greenhouse design method," PhD thesis, Wageningen
    University, 2011, ch. 8 (the greenhouse climate model; Tables 8.1-8.4, eqs. 8.18-8.44).
+.. [12] D. Katzin, S. van Mourik, F. Kempkes, and E. J. van Henten, "GreenLight - An open source
+   model for greenhouses with supplemental lighting: Evaluation of heat requirements under LED and
+   HPS lamps," *Biosyst. Eng.*, vol. 194, pp. 61--81, 2020.
 """
 
 from __future__ import annotations
@@ -296,16 +299,20 @@ PARAM_SPECS = PARAM_SPECS + (
     ParamSpec("cover_emissivity_fir", "-", 0.85, 0.0, 1.0, "Vanthoor 2011 [11] Table 8.2 and "
               "p. 209: glass FIR transmission 0, reflection 0.15, emissivity 1 - 0 - 0.15",
               "far-infrared emissivity of the cover"),
-    ParamSpec("screen_cover_reduction", "-", 0.0, 0.0, 1.0, "screen datasheet (energy saving "
-              "40-75 %; spec energy_saving_fraction)", "fraction of the inside air-cover "
-              "convection (and of the condensation on the cover it drives) removed by a fully "
-              "closed screen (the screen is no node of its own)"),
+    ParamSpec("screen_under_cover", "0/1", 0.0, 0.0, 1.0, "facility spec (a thermal/shade "
+              "screen in a zone with a cover node)", "1: a closed screen separates the air from "
+              "the cover (the cover's inside convection and condensation then pass through the "
+              "screen, its FIR is screened); 0: the screen action does not affect the cover"),
+    ParamSpec("screen_air_exchange", "m3/(m2 s K^0.66)", 5.0e-4, 0.0, 0.1, "Katzin et al. 2020 [12] "
+              "Table 1 (kThScr; Vanthoor 2011 [11] eq. 8.41 after De Zwart 1996 eq. 5.68)",
+              "air exchange through a closed screen per m2 floor, f = k |T_below - T_above|^0.66"),
 )
 
 PARAM_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS)
 PARAM_INDEX: dict[str, int] = {n: i for i, n in enumerate(PARAM_NAMES)}
 _SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}
-_INTEGER_CODES = {"heat_kind", "hum_kind", "condensate_recovered", "hvac_curves"}
+_INTEGER_CODES = {"heat_kind", "hum_kind", "condensate_recovered", "hvac_curves",
+                  "screen_under_cover"}
 
 
 def _did_you_mean(name: str) -> str:
