@@ -143,9 +143,6 @@ def simulate(
         loc = spec.location
         series = load_weather(weather, start_s=start_s, end_s=end_s, latitude_deg=loc.latitude_deg,
                               longitude_deg=loc.longitude_deg, elevation_m=loc.elevation_m)
-        if series.t_sky_c is not None:
-            console.print(f"note: {weather}: column t_sky_c is checked but not used (the zone physics has no "
-                          "long-wave exchange with the sky)")
     env = FacilityEnv(spec, start_utc=start_s, days=days, seed=seed, control_period_s=control_period_s,
                       weather=series)
     policy = make_policy(controller, env, actions_path=actions)
