@@ -374,6 +374,8 @@ def size_zone(facility: Any, zone_id: str, *, design: DesignConditions | None = 
     vol = _p(P, "volume_m3", i)
     floor = _p(P, "floor_area_m2", i)
     ua = _p(P, "ua_envelope_w_k", i)
+    if _p(P, "cover_area_m2", i) > 0:  # the kernel's cover node; a steady design balance uses its U
+        ua += zone.envelope.glazing_area_m2 * zone.envelope.glazing_u_w_m2k
     ua_g = _p(P, "ua_ground_w_k", i)
     t_g = _p(P, "t_ground_c", i)
     ach, ach_w = _p(P, "ach_infiltration_per_h", i), _p(P, "ach_infiltration_wind_per_m_s", i)

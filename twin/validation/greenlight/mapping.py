@@ -91,7 +91,7 @@ MAPPING: tuple[MapRow, ...] = (
     MapRow("zones[0].volume_m3", A * _g("hGh"), "m3", "aFlr * hGh (hGh = 6.9 m)", "whole air volume incl. the top compartment"),
     MapRow("zones[0].envelope.glazing_area_m2", _g("aCov"), "m2", "aCov = 4.84e4 m2", "equal"),
     MapRow("zones[0].envelope.glazing_u_w_m2k", 6.0, "W/(m2 K)", "(none: cover is a node with convection cHecIn/cHecOut + FIR to the sky)",
-           "Canopy's single-glass value (ASABE EP406.4 ~6.2), no longer read by the physics: the kernel makes the glazed area a "
+           "Canopy's single-glass value (ASABE EP406.4 ~6.2), read by the steady design-load sizing only: the kernel makes the glazed area a "
            "cover node with GreenLight's cHecIn = 1.86, cHecOut = 2.8 + 1.2 wind, epsCov 0.85, hRf rhoRf cPRf "
            "(twin.physics.params cover_*)"),
     MapRow("zones[0].envelope.glazing_transmissivity", _g("tauRfPar"), "-", "tauRfPar = tauRfNir = 0.85", "equal (glass only; lamps shade aLamp = 2 %)"),
