@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import fsolve
 
 from twin import psychro
@@ -231,3 +233,32 @@ def test_closed_screen_puts_its_air_exchange_in_series():
     assert res.flows["m_cover_condensate_kg"][0, 0] / 10.0 == pytest.approx(m_ref, rel=1e-3)
     g_open = 1.86 * (ta - tc) ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
     assert m_ref < 0.5 * g_open * (w0 - ws)  # the screen more than halves it
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    acts=st.lists(st.floats(0.0, 1.0), min_size=10, max_size=10),
+    t_out=st.floats(-25.0, 45.0),
+    sky_dep=st.floats(0.0, 30.0),
+    rh_out=st.floats(5.0, 100.0),
+    wind=st.floats(0.0, 15.0),
+    sun=st.floats(0.0, 1000.0),
+    t_in=st.floats(5.0, 35.0),
+    t_cov=st.floats(-20.0, 40.0),
+    rh_in=st.floats(10.0, 99.0),
+    lai=st.floats(0.0, 6.0),
+)
+def test_cover_budgets_close_for_any_inputs(acts, t_out, sky_dep, rh_out, wind, sun, t_in, t_cov,
+                                            rh_in, lai):
+    p = _cover_zone(crop_area_m2=1000.0, lai=lai, sub_volume_m3=13.0, vent_area_m2=40.0,
+                    ach_infiltration_per_h=0.5, screen_under_cover=1.0, light_power_w=3e4)
+    n = 360
+    w = ZoneWeather(np.full(n, t_out), np.full(n, rh_out), np.full(n, wind), np.full((n, 1), sun),
+                    np.full(n, t_out - sky_dep))
+    s0 = initial_state(p, t_air_c=t_in, rh_pct=rh_in, t_cover_c=t_cov)
+    res = simulate(p, w, np.array(acts)[None], state=s0, record_every=36)
+    hb, wb = res.heat_budget(), res.water_budget()
+    assert abs(hb["residual_j"][0, 0]) <= 1e-9 * hb["throughput_j"][0, 0] + 1e-6
+    assert abs(wb["residual_kg"][0, 0]) <= 1e-9 * wb["throughput_kg"][0, 0] + 1e-12
+    assert np.all(np.isfinite(res.state_end))
+    assert t_out - sky_dep - 1.0 < res.state_end[0, 0, 7] < max(t_in, t_cov, t_out, 40.0) + 60.0
