@@ -32,6 +32,11 @@ References
    slab volume about 9-12 L per m of slab.
 .. [10] DLC (DesignLights Consortium) horticultural lighting qualified products list, 2023:
    LED fixtures 2.3-3.1 umol/J photosynthetic photon efficacy.
+.. [11] B. H. E. Vanthoor, "A model-based greenhouse design method," PhD thesis, Wageningen
+   University, 2011, ch. 8 (the greenhouse climate model; Tables 8.1-8.4, eqs. 8.18-8.44).
+.. [12] D. Katzin, S. van Mourik, F. Kempkes, and E. J. van Henten, "GreenLight - An open source
+   model for greenhouses with supplemental lighting: Evaluation of heat requirements under LED and
+   HPS lamps," *Biosyst. Eng.*, vol. 194, pp. 61--81, 2020.
 """
 
 from __future__ import annotations
@@ -282,12 +287,32 @@ PARAM_SPECS = PARAM_SPECS + (
               "(curve mode)"),
     ParamSpec("heat_min_out_c", "degC", -60.0, -60.0, 20.0, "datasheet (spec "
               "min_outdoor_heating_c)", "outdoor cut-out of heat-pump heating in curve mode"),
-) + _curve_specs()
+) + _curve_specs() + (
+    # --- greenhouse cover node (0 glazed area: no cover node; opaque rooms) ---------------
+    ParamSpec("cover_area_m2", "m2", 0.0, 0.0, 1e7, "facility spec (envelope glazing_area_m2)",
+              "glazed cover area modelled as its own thermal node (convection inside and "
+              "outside, long-wave exchange with sky, canopy and floor, condensation); its "
+              "U-value is then not part of ua_envelope_w_k. 0: no cover node"),
+    ParamSpec("cover_heat_cap_j_m2k", "J/(m2 K)", 8736.0, 1.0, 1e6, "Vanthoor 2011 [11] Table "
+              "8.2: 4 mm float glass, h 4e-3 m * rho 2.6e3 kg/m3 * c_p 840 J/(kg K)",
+              "heat capacity of the cover per m2 of glass"),
+    ParamSpec("cover_emissivity_fir", "-", 0.85, 0.0, 1.0, "Vanthoor 2011 [11] Table 8.2 and "
+              "p. 209: glass FIR transmission 0, reflection 0.15, emissivity 1 - 0 - 0.15",
+              "far-infrared emissivity of the cover"),
+    ParamSpec("screen_under_cover", "0/1", 0.0, 0.0, 1.0, "facility spec (a thermal/shade "
+              "screen in a zone with a cover node)", "1: a closed screen separates the air from "
+              "the cover (the cover's inside convection and condensation then pass through the "
+              "screen, its FIR is screened); 0: the screen action does not affect the cover"),
+    ParamSpec("screen_air_exchange", "m3/(m2 s K^0.66)", 5.0e-4, 0.0, 0.1, "Katzin et al. 2020 [12] "
+              "Table 1 (kThScr; Vanthoor 2011 [11] eq. 8.41 after De Zwart 1996 eq. 5.68)",
+              "air exchange through a closed screen per m2 floor, f = k |T_below - T_above|^0.66"),
+)
 
 PARAM_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS)
 PARAM_INDEX: dict[str, int] = {n: i for i, n in enumerate(PARAM_NAMES)}
 _SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}
-_INTEGER_CODES = {"heat_kind", "hum_kind", "condensate_recovered", "hvac_curves"}
+_INTEGER_CODES = {"heat_kind", "hum_kind", "condensate_recovered", "hvac_curves",
+                  "screen_under_cover"}
 
 
 def _did_you_mean(name: str) -> str:
