@@ -19,7 +19,14 @@ Workload (nothing here is tuned to the results):
    that overlap it)
    (:func:`fleet.anomaly.evaluate.evaluate`); the same on the fault-free run's days
    ``[days, days + eval_days)`` -> ``false_alarms_per_zone_month`` (data no model or threshold saw).
-   ``score_facility_day_s`` is the median over facilities of the scoring wall time per facility-day.
+   ``score_facility_day_s`` is the median over facilities of the scoring wall time per facility-day
+   of that one call over the ``eval_days`` (the baseline statistics derived once per call).
+   The product path scores one day per call: each facility's eval days are also scored one day
+   per call with a fresh :class:`fleet.anomaly.baseline.BaselineCache` ->
+   ``score_facility_day_cold_s`` (median over facilities of the first day: the 14-day baseline
+   statistics derived) and ``score_facility_day_warm_s`` (median over facilities of the median of
+   the later days: the statistics read from the cache, as for every later call on the same
+   baseline window).
 
 4. **Scoring any CSV** (:func:`fleet.anomaly.bench_csv.run_csv_benchmark`): ``canopy anomaly
    score`` as a subprocess (start-up included) on a 10,000-row, 8-column CSV with planted
@@ -166,6 +173,25 @@ def run_benchmark(*, days: float = 14, facilities: int = 30, eval_days: float = 
         n_zones += len(ev)
         span = hi - lo
         end_max = max(end_max, hi)
+    # the product path scores one day per call against a fixed baseline window: the first call
+    # derives the baseline statistics (cold), later calls on the same window read them from the
+    # cache (warm; fleet.anomaly.baseline); a fresh cache per facility so the first day is cold
+    from fleet.anomaly.baseline import BaselineCache
+
+    cold_walls, warm_walls = [], []
+    for fid in ids:
+        ev = fault_eval[fid]
+        cache_f = BaselineCache()
+        t_first = int(ev[0].t_ns[0])
+        n_days = max(1, int(round((int(ev[0].t_ns[-1]) + 60 * 10**9 - t_first) / NS_PER_DAY)))
+        warm = []
+        for k in range(n_days):
+            day = [slice_time(z, t_first + k * NS_PER_DAY, t_first + (k + 1) * NS_PER_DAY) for z in ev]
+            t_s = time.perf_counter()
+            detect_facility(day, model, base[fid], cache=cache_f)
+            (cold_walls if k == 0 else warm).append(time.perf_counter() - t_s)
+        if warm:
+            warm_walls.append(statistics.median(warm))
     res = evaluate(dets, labels, zones=n_zones, span_ns=span, data_end_ns=end_max)
     from fleet.anomaly.evaluate import false_alarms_per_zone_month
 
@@ -187,6 +213,8 @@ def run_benchmark(*, days: float = 14, facilities: int = 30, eval_days: float = 
         "train_epochs": epochs, "threshold": model.threshold,
         "score_facility_day_s": statistics.median(score_walls) if score_walls else None,
         "score_facility_day_s_max": max(score_walls) if score_walls else None,
+        "score_facility_day_cold_s": statistics.median(cold_walls) if cold_walls else None,
+        "score_facility_day_warm_s": statistics.median(warm_walls) if warm_walls else None,
         "facilities": n_fac, "zones": n_zones, "days": days, "eval_days": eval_days, "sample_period_s": PERIOD_S,
         "torch_threads": threads, "labels": len(labels), "detections": len(dets),
         "generate_wall_s": gen_wall, "generated_runs": len(gen_walls), "load_wall_s": load_wall,

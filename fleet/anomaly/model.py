@@ -120,13 +120,15 @@ class FleetAutoencoder:
         key = f"{zone.facility_id}/{zone.zone_id}"
         return self.norms[key] if key in self.norms else fit_norm(zone)
 
-    def score(self, zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None
+    def score(self, zone: ZoneMinutes, *, baseline: ZoneMinutes | None = None, norm: Norm | None = None
               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Per-minute score (n,), per-minute per-feature squared error (n, F) and mask (n, F).
 
-        Minutes no window covers (zones shorter than :data:`WINDOW`) score NaN.
+        ``norm`` (e.g. ``fit_norm(baseline)`` kept by a caller's cache) overrides
+        :meth:`norm_for`. Minutes no window covers (zones shorter than :data:`WINDOW`) score NaN.
         """
-        norm = self.norm_for(zone, baseline)
+        if norm is None:
+            norm = self.norm_for(zone, baseline)
         x, m = feature_matrix(zone, norm)
         c = context_matrix(zone)
         n, w = x.shape[0], self.net.window

@@ -490,6 +490,27 @@ def test_default_detector_is_imported_at_call_time(committed_engine, fac, monkey
         service.detect_and_store(committed_engine, "gh-a", T0, T0 + 60 * MIN)
 
 
+def test_default_detection_shares_the_detectors_baseline_cache(committed_engine, fac):
+    """The product path (default detector, stored 14-day baseline) keeps the baseline statistics in
+    the detectors' process-wide cache: the same window again derives nothing, another baseline
+    window or a changed stored minute inside it is derived afresh."""
+    from fleet.anomaly.baseline import BASELINE_CACHE
+
+    BASELINE_CACHE.clear()
+    w = (T0 + 40 * MIN, T0 + 60 * MIN)
+    first = service.detect_and_store(committed_engine, "gh-a", *w)
+    assert (BASELINE_CACHE.misses, BASELINE_CACHE.hits) == (2, 0)  # two zones with stored baseline minutes
+    again = service.detect_and_store(committed_engine, "gh-a", *w)
+    assert (BASELINE_CACHE.misses, BASELINE_CACHE.hits) == (2, 2)
+    assert again["detections"] == first["detections"]
+    service.detect_and_store(committed_engine, "gh-a", T0 + 45 * MIN, T0 + 60 * MIN)  # the baseline window moved
+    assert (BASELINE_CACHE.misses, BASELINE_CACHE.hits) == (4, 2)
+    with committed_engine.begin() as c:  # a late rollup inside the first baseline window, zone bay-1 only
+        _minutes(c, fac[("bay-1", "air_t_1")], [21.0], first=5)
+    service.detect_and_store(committed_engine, "gh-a", *w)
+    assert (BASELINE_CACHE.misses, BASELINE_CACHE.hits) == (5, 3)
+
+
 # ------------------------------------------------------------------------------------- Zenoh
 
 

@@ -22,6 +22,8 @@ def test_bench_prints_the_figures_as_one_json_object(tmp_path, capsys):
     assert out["facilities"] == 1 and out["zones"] == 3 and out["train_wall_s"] > 0
     assert out["note"].startswith("SUBSET")
     assert out["score_facility_day_s"] > 0 and out["false_alarms_per_zone_month"] >= 0
+    # half a scored day is one per-day call: cold (baseline statistics derived), no warm call
+    assert out["score_facility_day_cold_s"] > 0 and out["score_facility_day_warm_s"] is None
     assert 0 < out["csv_score_wall_s"] < 120 and out["csv_rows"] == 10_000 and "transfer_speedup" not in out
     # the generated data is cached: a second run generates nothing
     bench(json_=True, days=1.0, facilities=1, eval_days=0.5, epochs=1, threads=1, workers=1,
