@@ -22,15 +22,17 @@ with a physical floor from the sensors' stated accuracy, so nothing is tuned per
     against a least-squares model of the zone's other sensors (``model_drift``) and one-minute
     spikes against the running median of the neighbouring minutes (``lone_step``).
 ``equipment_degradation`` (:func:`detect_equipment`)
-    Each power point's trailing 1-hour and 6-hour mean against the baseline's daily profile at
-    that minute of the day (median over the baseline days: the photoperiod and setpoint
-    schedule) plus a least-squares term in the outdoor-temperature anomaly (a hot day draws more
-    cooling), as a fraction of the point's running power (95th percentile), scored against its
-    baseline spread (more power for the same conditions: falling COP; less or none: lost
-    capacity or a trip); the threshold is :data:`EQ_MARGIN` × the baseline's :data:`EQ_Q` quantile
-    with floors in :data:`EQ_REL` units. The zone's response, the air temperature's deviation from
-    its own baseline profile, is the setpoint-achievement term (evidence; it cannot raise the
-    alarm alone, a hot day does that too).
+    Each CT clamp's **energy signature**: its hourly mean power regressed (least squares) on the
+    load drivers of the room's heat balance -- lights (PPFD), indoor temperature, indoor-outdoor
+    difference, irradiance, outdoor humidity and the daily schedule (two harmonics of the time of
+    day) -- so that ``P = Q / COP`` at the baseline's COP and capacity (the inverse model of ASHRAE
+    Handbook Fundamentals ch. 19 / Guideline 14). The residual as a fraction of the clamp's running
+    power, averaged over trailing windows of :data:`ES_WINDOWS_H` hours (hourly means average the
+    control cycling out, which a per-minute daily profile could not), is the delivered capacity per
+    unit power: more power for the same load is a falling COP, less is lost capacity or a trip.
+    Thresholds come from out-of-sample residuals of the baseline (:data:`ES_FOLDS` contiguous
+    folds): the Gaussian quantile for :data:`EQ_FA_TARGET` false alarms per zone-month, never below
+    the largest held-out departure, with the floors :data:`ES_FLOOR`.
 ``environmental`` (:func:`detect_environmental`)
     Abrupt joint changes of air temperature, humidity, CO2 and room pressure (``transient``:
     doors, vents; not right after the recipe switches the lights), and the fleet autoencoder's
@@ -46,7 +48,14 @@ with a physical floor from the sensors' stated accuracy, so nothing is tuned per
 
 :func:`detect_facility` runs all four on every zone and keeps the most specific explanation: an
 ``environmental`` detection overlapping another category's detection in the same zone is dropped
-(the sensor, equipment or irrigation detector says why).
+(the sensor, equipment or irrigation detector says why); equipment and irrigation detections that
+:data:`COMMON_MODE_PEERS` or more like zones share at the same time are a common cause (weather,
+recipe) and dropped.
+
+The baseline statistics of every detector are derived once per baseline and kept in a
+:class:`fleet.anomaly.baseline.BaselineCache` (``cache=``; default the process-wide
+:data:`fleet.anomaly.baseline.BASELINE_CACHE`, ``None`` derives them afresh): the same detections,
+without re-deriving the 14-day baseline on every call.
 """
 
 from __future__ import annotations
@@ -91,15 +100,12 @@ STUCK_BASELINE_FACTOR = 2
 """A stuck run must also be this many times the longest run of repeats the baseline shows at the
 same level (repeats are correlated in time, so the independent-minute chance alone is optimistic) [-]."""
 EQ_Q = 0.999
-"""Quantile of the baseline's |residual| that sets the equipment threshold [-]: residual means of
-power and temperature carry the weather's and the schedule's day-to-day variation, heavy-tailed,
-so the threshold is a margin over the baseline's own extremes rather than a multiple of a spread."""
+"""Quantile of the baseline's |hourly-mean residual| that sets the lone-sensor drift threshold
+(``model_drift``) [-]: the residual of a zone model carries the weather's and the schedule's
+day-to-day variation, heavy-tailed, so the threshold is a margin over the baseline's own extremes
+rather than a multiple of a spread."""
 EQ_MARGIN = 2.0
 """Margin over that quantile [-]."""
-EQ_REL = 0.1
-"""Equipment floor unit: 10 % of the point's running power [-]; the 6-hour mean must depart by
-2 units (a 20 % loss of COP or capacity, the middle of the 10-40 % of interest), the 1-hour mean
-by 5 (a trip of half an hour or more of a unit that was running)."""
 IRR_EVENTS = 3
 """Events in the irrigation statistic's running median [-]."""
 IRR_K = 4.0
