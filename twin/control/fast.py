@@ -92,7 +92,7 @@ def act_kernel(
     cascade, econ_kind,
     t_air, rh, co2, t_out, time_s,
     t_sp, rh_sp, db_t, db_rh,
-    t_min, vent_max, light_frac, co2_sp, irr_frac, screen_close, is_day,
+    t_min, sw_t_lo, sw_t_hi, sw_rh_lo, sw_rh_hi, vent_max, light_frac, co2_sp, irr_frac, screen_close, is_day,
     rh_out,
     has_heat, has_cool, has_dehum, has_hum, has_econ, has_vent, has_screen, econ_high_limit,
     kp, ki, kd, sign, u, e1, e2, u_min, u_max,
@@ -112,15 +112,19 @@ def act_kernel(
     ``mode_cool`` / ``mode_dehum`` must already be initialised by the caller (first call).
     Non-finite readings are replaced by 24 degC and 60 %RH for the loops (the failsafe holds
     those zones' outputs anyway); ``rh_out`` [%] with ``t_out`` gives the outdoor vapour
-    pressure of the differential economiser (unused for ``econ_kind`` 0).
+    pressure of the differential economiser (unused for ``econ_kind`` 0). ``db_t``, ``db_rh``
+    are the zones' effective deadbands [K], [%RH] and ``sw_*`` the range every loop setpoint is
+    clipped into (:meth:`~twin.control.policies._ZonePolicy.bands`).
     """
     n = t_air.shape[0]
     e_out = es_kpa(t_out) * rh_out / 100.0 if econ_kind == 1 else 0.0
-    w_t = 2.0 * db_t
-    w_rh = 2.0 * db_rh
     for z in range(n):
         ts = t_sp[z]
         rs = rh_sp[z]
+        dbt = db_t[z]
+        dbr = db_rh[z]
+        w_t = 2.0 * dbt
+        w_rh = 2.0 * dbr
         t_okz = t_air[z] if np.isfinite(t_air[z]) else 24.0
         rh_okz = rh[z] if np.isfinite(rh[z]) else 60.0
         # ---- loop setpoints and process values (heat, cool, dehum, hum)
@@ -129,13 +133,19 @@ def act_kernel(
             md = mode_dehum[z]
             sp0 = ts - w_t if mc else ts
             sp1 = ts if mc else ts + w_t
-            sp2 = rs if md else rs - w_rh
-            sp3 = rs + w_rh if md else rs
+            sp2 = rs if md else rs + w_rh
+            sp3 = rs - w_rh if md else rs
         else:
-            sp0 = ts - db_t
-            sp1 = ts + db_t
-            sp2 = rs + db_rh
-            sp3 = rs - db_rh
+            sp0 = ts - dbt
+            sp1 = ts + dbt
+            sp2 = rs + dbr
+            sp3 = rs - dbr
+        # every switch point at least the on/off swing inside the recipe bounds
+        # (twin.control.bands rule 2)
+        sp0 = min(max(sp0, sw_t_lo[z]), sw_t_hi[z])
+        sp1 = min(max(sp1, sw_t_lo[z]), sw_t_hi[z])
+        sp2 = min(max(sp2, sw_rh_lo[z]), sw_rh_hi[z])
+        sp3 = min(max(sp3, sw_rh_lo[z]), sw_rh_hi[z])
         # ---- velocity PID (VecVelocityPID.step), element z of each of the four loops
         uu0 = 0.0
         uu1 = 0.0
@@ -179,7 +189,7 @@ def act_kernel(
             ok = (t_out < econ_high_limit[z]) and (t_out < t_air[z] - 1.0)
         else:
             e_in = es_kpa(t_air[z]) * rh[z] / 100.0
-            too_dry = rh[z] < rs - db_rh
+            too_dry = rh[z] < rs - dbr
             if too_dry:
                 moisture_ok = e_out >= e_in
             else:

@@ -20,9 +20,10 @@ Trajectory parameterisation. Per zone, ``n_blocks`` (3) piecewise-constant block
 ``dT = dRH = 0`` is the cascade's setpoint: that candidate is in every population, so in the model
 the MPC's choice never costs more than the cascade's.
 
-Guardrails (clipped before evaluating, asserted on every issued setpoint): T* within the recipe
-bounds less the cascade's margins (``t_min + 1 K`` .. ``t_max - 1 K``), RH* within
-``rh_min + 2 %`` .. ``rh_max - 2 %``, both within the operator envelope
+Guardrails (clipped before evaluating, asserted on every issued setpoint): T* and RH* within the
+cascade's setpoint box (:mod:`twin.control.bands`: the recipe bounds less the larger of the
+deadband and the on/off swing, ``t_min + 1.5 K`` .. ``t_max - 1.5 K`` and ``rh_min + 3 %`` ..
+``rh_max - 3 %`` with the default deadbands), both within the operator envelope
 (:class:`twin.control.guardrails.Guardrails`: 12-35 °C, 30-95 %RH) and within the paper's L3 autonomy
 bounds of the reference operating point (|dT| <= 2 K, |dRH| <= 5 %RH; the L3 table bounds changes
 of the recipe's T and RH by these amounts). CO2* is the recipe's setpoint, passed through and checked
@@ -143,7 +144,8 @@ class MPCWeights:
 # ------------------------------------------------------------------------------ the rollout
 @nb.njit(cache=True)
 def _rollout(P, ea, eb, eua, state0, n_flows, t_sp, d_rh, blk, vpd_tgt, light, t_out, rh_out,
-             wind, solar, price, gas, t_lo, t_hi, rh_lo, rh_hi, rh_sp_lo, rh_sp_hi, kp, ki, kd,
+             wind, solar, price, gas, t_lo, t_hi, rh_lo, rh_hi, rh_sp_lo, rh_sp_hi,
+             sw_t_lo, sw_t_hi, sw_rh_lo, sw_rh_hi, kp, ki, kd,
              u0, e10, e20, mc0, md0, has_heat, has_cool, has_dehum, has_hum, has_econ, has_vent,
              vent_max, db_t, db_rh, min_stage, sub, dt, w_vpd, w_t, w_rh, f_elec, f_fuel,
              cost, cost_energy, cost_vpd):
@@ -203,10 +205,12 @@ def _rollout(P, ea, eb, eua, state0, n_flows, t_sp, d_rh, blk, vpd_tgt, light, t
                 rsp = 100.0 * (1.0 - vpd_tgt[k, z] / es_sp) + d_rh[v, b, z]
                 rsp = min(max(rsp, rh_sp_lo[z]), rh_sp_hi[z])
                 wt, wr = 2.0 * db_t, 2.0 * db_rh
-                sp0 = tsp - wt if mc[v, z] else tsp
-                sp1 = tsp if mc[v, z] else tsp + wt
-                sp2 = rsp if md[v, z] else rsp + wr
-                sp3 = rsp - wr if md[v, z] else rsp
+                # the waiting loop of the hysteresis, clipped into the recipe bounds less the
+                # on/off swing (twin.control.bands rule 2, as CascadePolicy.switch_points)
+                sp0 = max(tsp - wt, sw_t_lo[z]) if mc[v, z] else tsp
+                sp1 = tsp if mc[v, z] else min(tsp + wt, sw_t_hi[z])
+                sp2 = rsp if md[v, z] else min(rsp + wr, sw_rh_hi[z])
+                sp3 = max(rsp - wr, sw_rh_lo[z]) if md[v, z] else rsp
                 for j in range(4):
                     i = j * nz + z
                     spj = sp0 if j == 0 else (sp1 if j == 1 else (sp2 if j == 2 else sp3))
@@ -347,6 +351,7 @@ def rollout_costs(model: "_PlantModel", *, t_sp: Array, d_rh: Array, sched: dict
              sched["vpd"], sched["light"], sched["t_out"], sched["rh_out"], sched["wind"],
              sched["solar"], sched["price"], float(sched["gas"]), sched["t_lo"], sched["t_hi"],
              sched["rh_lo"], sched["rh_hi"], sched["rh_sp_lo"], sched["rh_sp_hi"],
+             sched["sw_t_lo"], sched["sw_t_hi"], sched["sw_rh_lo"], sched["sw_rh_hi"],
              loops["kp"], loops["ki"], loops["kd"], loops["u"], loops["e1"], loops["e2"],
              loops["mode_cool"], loops["mode_dehum"], eq.has_heat, eq.has_cool, eq.has_dehum,
              eq.has_hum, eq.has_econ, eq.has_vent, sched["vent_max"], float(loops["db_t"]),
@@ -571,10 +576,11 @@ class MPCPolicy(CascadePolicy):
     # ---------------------------------------------------------------- the outer layer
     def _bounds(self, tg: ZoneTargets) -> tuple[Array, Array, Array, Array]:
         g = self.guardrails
-        t_lo = np.maximum(tg.t_min_c + self.margin_t_k, g.t_min_c)
-        t_hi = np.minimum(tg.t_max_c - self.margin_t_k, g.t_max_c)
-        rh_lo = np.maximum(tg.rh_min_pct + self.margin_rh_pct, g.rh_min_pct)
-        rh_hi = np.minimum(tg.rh_max_pct - self.margin_rh_pct, g.rh_max_pct)
+        b = self.bands(tg)  # the cascade's setpoint box (twin.control.bands rule 1)
+        t_lo = np.maximum(b.t_lo, g.t_min_c)
+        t_hi = np.minimum(b.t_hi, g.t_max_c)
+        rh_lo = np.maximum(b.rh_lo, g.rh_min_pct)
+        rh_hi = np.minimum(b.rh_hi, g.rh_max_pct)
         return t_lo, t_hi, rh_lo, rh_hi
 
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
@@ -668,6 +674,7 @@ class MPCPolicy(CascadePolicy):
         rh_out = np.clip(np.interp(ts, ft, np.asarray(fc["rh_out_pct"], dtype=float)), 0.0, 100.0)
         ghi = np.clip(np.interp(ts, ft, np.asarray(fc["ghi_w_m2"], dtype=float)), 0.0, 1400.0)
         t_lo, t_hi, rh_lo, rh_hi = self._bounds(tg)
+        bands = self.bands(tg)
         st0 = self.model.state0(
             t_air_c=np.where(np.isfinite(obs["t_air_c"]), obs["t_air_c"], t_ref),
             rh_pct=np.where(np.isfinite(obs["rh_pct"]), obs["rh_pct"], 60.0),
@@ -686,6 +693,8 @@ class MPCPolicy(CascadePolicy):
             "rh_hi": np.ascontiguousarray(tg.rh_max_pct, dtype=float),
             "rh_sp_lo": np.ascontiguousarray(rh_lo), "rh_sp_hi": np.ascontiguousarray(rh_hi),
             "t_sp_lo": t_lo, "t_sp_hi": t_hi,
+            **{k: np.ascontiguousarray(getattr(bands, k), dtype=float)
+               for k in ("sw_t_lo", "sw_t_hi", "sw_rh_lo", "sw_rh_hi")},
             "vent_max": np.ascontiguousarray(tg.vent_max, dtype=float), "sub": sub,
             "time_s": tk,
         }

@@ -38,10 +38,11 @@ NN gain tuning            no                                   optional (7-3-3 t
 Baseline choices (a competent conventional static-setpoint system, each a documented choice):
 
 * setpoints: T_day = middle of the stage's T bounds, T_night = 2 K lower (a common day/night DIF),
-  RH = RH*(T) of eq. (8) so the VPD target is met at that point, clipped to the RH bounds;
-* deadbands: heating starts below T_sp - 0.5 K, cooling above T_sp + 0.5 K; dehumidifying above
+  RH = RH*(T) of eq. (8) so the VPD target is met at that point, both clipped into the setpoint
+  box that keeps the band inside the recipe bounds (below);
+* deadbands: heating starts below T_sp - 1.5 K, cooling above T_sp + 1.5 K; dehumidifying above
   RH_sp + 3 %RH, humidifying below RH_sp - 3 %RH (typical thermostat/humidistat deadbands of
-  0.5-1 K and 3-5 %RH; ASHRAE Handbook HVAC Applications ch. 48 describes the deadband practice);
+  0.5-2 K and 3-5 %RH; ASHRAE Handbook HVAC Applications ch. 48 describes the deadband practice);
 * loops: independent PI(D) per actuator, gains from the same relay procedure as the cascade;
 * protection: same compressor guard (5 min on, 3 min off), same interlock and failsafe.
 
@@ -62,9 +63,18 @@ Cascade choices:
   (:func:`twin.control.decomposition.solve_decomposition_air`), tested against the library's
   scalar exact solver and a brute-force grid.
 
+Band inside the bounds (both, :mod:`twin.control.bands`): the setpoint keeps setpoint ±
+deadband inside the recipe bounds and every loop's switch point at least the on/off swing of a
+running compressor stage (1 K, 2 %RH) inside them: the baseline's setpoint box is the bounds less
+deadband + swing, the cascade's the bounds less the larger of deadband and swing, and the
+cascade's waiting loop (2 deadbands from the setpoint) is clipped to the bounds less the swing.
+Where the VPD target cannot be met in the box the controllers hold the box corner nearest to it;
+where a stage is too narrow for the deadband the deadband is narrowed there and
+``band_notes`` says so.
+
 Actuator mapping (both): compressors (cooling coil, dehumidifier) get the guard; a running
-compressor runs at least its lowest stage (``MIN_STAGE = 0.25``, one of the four stages of a
-typical multi-unit room); lights and CO2 follow the recipe (CO2 by a proportional rule, no
+compressor runs at least its lowest stage (``MIN_STAGE = 0.15``, one compressor of about six in
+the shipped flower rooms); lights and CO2 follow the recipe (CO2 by a proportional rule, no
 injection while outdoor air is being drawn); irrigation follows the recipe's events; vents and
 screens (greenhouses) follow the economiser decision and a night energy-screen rule.
 """
@@ -78,6 +88,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from twin.control.bands import ZoneBands, nearest_vpd_in_box, recipe_band_notes, zone_bands
 from twin.control.decomposition import energy_coefficients, solve_decomposition_air
 from twin.control.equipment import ZoneEquipment
 from twin.control.fast import act_kernel
@@ -126,6 +137,14 @@ class _ZonePolicy:
     #: Deadbands: T ±1.5 K, RH ±3 %RH around the setpoints (module docstring).
     db_t_k = 1.5
     db_rh_pct = 3.0
+    #: On/off swing of a running compressor stage about its loop's switch point [K], [%RH]
+    #: (lowest stage MIN_STAGE, 5 min minimum run): kept between every switch point and the
+    #: recipe bounds (:mod:`twin.control.bands`).
+    swing_t_k = 1.0
+    swing_rh_pct = 2.0
+    #: Switch points at setpoint ± deadband (the baseline); False: the running loop switches at
+    #: the setpoint (the cascade's mode-aware loops).
+    symmetric_band = True
 
     def __init__(
         self,
@@ -135,8 +154,22 @@ class _ZonePolicy:
         zone_ids: list[str] | None = None,
         control_period_s: float = 60.0,
         lights_on_local_h: float = 19.0,
+        deadbands: tuple[float, float] | None = None,
     ) -> None:
         ids = [z.id for z in facility.zones] if zone_ids is None else list(zone_ids)
+        if deadbands is not None:
+            db_t, db_rh = (float(x) for x in deadbands)
+            if not (db_t > 0 and db_rh > 0):
+                raise DomainError(f"deadbands: expected (T [K], RH [%RH]) > 0, found {deadbands!r}")
+            self.db_t_k, self.db_rh_pct = db_t, db_rh
+        # a band that cannot lie inside a recipe stage's bounds is narrowed there and said so
+        # (or refused when nothing fits), never regulated outside them (twin.control.bands)
+        self.band_notes: list[str] = recipe_band_notes(
+            facility, ids, db_t_k=self.db_t_k, db_rh_pct=self.db_rh_pct,
+            swing_t_k=self.swing_t_k, swing_rh_pct=self.swing_rh_pct,
+            symmetric=self.symmetric_band, controller=self.name)
+        self._bands_key: tuple | None = None
+        self._bands: ZoneBands | None = None
         self.facility = facility
         self.zone_ids = ids
         self.n = len(ids)
@@ -182,10 +215,38 @@ class _ZonePolicy:
     def coordinate(self, heat: Array, dehum: Array, tg: ZoneTargets, t_air: Array) -> Array:
         return heat
 
-    def loop_setpoints(self, t_sp: Array, rh_sp: Array, t_air: Array, rh: Array) -> Array:
-        """Setpoints of the stacked loops (heat, cool, dehum, hum): a symmetric deadband."""
-        return np.concatenate([t_sp - self.db_t_k, t_sp + self.db_t_k, rh_sp + self.db_rh_pct,
-                               rh_sp - self.db_rh_pct])
+    def loop_setpoints(self, t_sp: Array, rh_sp: Array, t_air: Array, rh: Array,
+                       b: ZoneBands) -> Array:
+        """Setpoints of the stacked loops (heat, cool, dehum, hum): a symmetric deadband (the
+        zones' effective deadbands ``b``)."""
+        return np.concatenate([t_sp - b.db_t_k, t_sp + b.db_t_k, rh_sp + b.db_rh_pct,
+                               rh_sp - b.db_rh_pct])
+
+    def bands(self, tg: ZoneTargets) -> ZoneBands:
+        """The zones' effective deadbands, setpoint box and switch-point range for the current
+        bounds (:func:`twin.control.bands.zone_bands`; recomputed when the bounds change)."""
+        src = (tg.t_min_c, tg.t_max_c, tg.rh_min_pct, tg.rh_max_pct)
+        k = self._bands_key
+        db = (self.db_t_k, self.db_rh_pct)
+        if (k is not None and self._bands is not None and k[4] == db
+                and all(a is b or np.array_equal(a, b) for a, b in zip(k[:4], src, strict=True))):
+            return self._bands
+        self._bands = zone_bands(*src, db_t_k=float(db[0]), db_rh_pct=float(db[1]),
+                                 swing_t_k=self.swing_t_k, swing_rh_pct=self.swing_rh_pct,
+                                 symmetric=self.symmetric_band)
+        self._bands_key = (*src, db)
+        return self._bands
+
+    def switch_points(self, t_sp: Array, rh_sp: Array, t_air: Array, rh: Array,
+                      tg: ZoneTargets) -> Array:
+        """The loops' setpoints ``(4, n)`` (heat, cool, dehum, hum) as the loops get them: each
+        clipped into the recipe bounds less the on/off swing (:mod:`twin.control.bands`
+        rule 2). The compiled path computes the same (tested in lock-step)."""
+        b = self.bands(tg)
+        sp = self.loop_setpoints(t_sp, rh_sp, t_air, rh, b)
+        lo = np.concatenate([b.sw_t_lo, b.sw_t_lo, b.sw_rh_lo, b.sw_rh_lo])
+        hi = np.concatenate([b.sw_t_hi, b.sw_t_hi, b.sw_rh_hi, b.sw_rh_hi])
+        return np.minimum(np.maximum(sp, lo), hi).reshape(4, self.n)
 
     def after(self, heat: Array, cool: Array, hum: Array, dehum: Array) -> None:
         """Hook called with the applied outputs."""
@@ -226,12 +287,14 @@ class _ZonePolicy:
             self._no_mode, self._no_mode)
         eq, pid, gc, gd, il, fs = (self.eq, self.pid, self.guard_cool, self.guard_dehum,
                                    self.interlock, self.failsafe)
+        b = self.bands(tg)
         out = np.empty((self.n, len(ACTION_NAMES)))
         act_kernel(
             cascade, econ_kind, t_air, rh, np.asarray(obs["co2_ppm"], dtype=float),
             t_out, float(obs["time_s"]),  # type: ignore[arg-type]
-            np.asarray(t_sp, dtype=float), np.asarray(rh_sp, dtype=float), self.db_t_k,
-            self.db_rh_pct, tg.t_min_c, tg.vent_max, tg.light_frac, tg.co2_ppm,
+            np.asarray(t_sp, dtype=float), np.asarray(rh_sp, dtype=float), b.db_t_k,
+            b.db_rh_pct, tg.t_min_c, b.sw_t_lo, b.sw_t_hi, b.sw_rh_lo, b.sw_rh_hi, tg.vent_max,
+            tg.light_frac, tg.co2_ppm,
             tg.irrigation_frac, tg.screen_close, tg.is_day, rh_out,
             eq.has_heat, eq.has_cool, eq.has_dehum, eq.has_hum, eq.has_econ, eq.has_vent,
             eq.has_screen, eq.econ_high_limit_c,
@@ -255,7 +318,7 @@ class _ZonePolicy:
         self.t_sp, self.rh_sp = t_sp, rh_sp
         eq = self.eq
         n = self.n
-        sp = self.loop_setpoints(t_sp, rh_sp, t_ok, rh_ok)
+        sp = self.switch_points(t_sp, rh_sp, t_ok, rh_ok, tg).reshape(-1)
         if self._band4 is not None:
             sp = np.where(self._band4, self._band_sp, sp)
         pv = np.concatenate([t_ok, t_ok, rh_ok, rh_ok])
@@ -302,12 +365,18 @@ class _ZonePolicy:
 
 
 class BaselinePolicy(_ZonePolicy):
-    """Conventional static-setpoint control; choices in the module docstring."""
+    """Conventional static-setpoint control; choices in the module docstring.
+
+    ``deadbands = (db_t_k, db_rh_pct)`` [K], [%RH] replaces the default half-widths (1.5 K,
+    3 %RH; the study's frontier sweep); where a recipe stage cannot hold that band inside its
+    bounds the zone's deadband is narrowed there and :attr:`band_notes` lists each case
+    (:mod:`twin.control.bands`)."""
 
     name = "baseline"
 
     def setpoints(self, obs, tg: ZoneTargets) -> tuple[Array, Array]:
-        return nominal_setpoints(tg)
+        b = self.bands(tg)
+        return nominal_setpoints(tg, box=(b.t_lo, b.t_hi, b.rh_lo, b.rh_hi))
 
     def economiser_ok(self, obs, tg: ZoneTargets) -> BoolArray:
         """Fixed dry-bulb high limit (ASHRAE 90.1-2019 Table 6.5.1.1.3), outdoor below indoor."""
@@ -364,9 +433,11 @@ class CascadePolicy(_ZonePolicy):
         forecast=None,
         nn_tuning: bool = False,
         cost_model: Literal["paper", "twin"] = "paper",
+        deadbands: tuple[float, float] | None = None,
     ) -> None:
         super().__init__(facility, gains=gains, zone_ids=zone_ids,
-                         control_period_s=control_period_s, lights_on_local_h=lights_on_local_h)
+                         control_period_s=control_period_s, lights_on_local_h=lights_on_local_h,
+                         deadbands=deadbands)
         if cost_model not in ("paper", "twin"):
             raise DomainError(f"cost_model: expected 'paper' or 'twin', found {cost_model!r}")
         self.cost_model = cost_model
@@ -433,28 +504,35 @@ class CascadePolicy(_ZonePolicy):
             self._held_nan = bool(np.isnan(key).any())
         self._held_src = src
         if not self.vpd_float:
-            t_sp, rh_sp = nominal_setpoints(tg)
+            t_sp, rh_sp = nominal_setpoints(tg, box=self._box(tg))
         elif self._held is None or t >= self._next_outer or changed:
             t_air = np.asarray(obs["t_air_c"], dtype=float)
             rh = np.asarray(obs["rh_pct"], dtype=float)
             t_cur = np.where(np.isfinite(t_air), t_air, 0.5 * (tg.t_min_c + tg.t_max_c))
             rh_cur = np.where(np.isfinite(rh), rh, 0.5 * (tg.rh_min_pct + tg.rh_max_pct))
             price = float(obs["price_usd_kwh"])  # type: ignore[arg-type]
+            # a recipe bound is a hard limit: the setpoint box keeps the band inside it
+            # (twin.control.bands rule 1)
+            box = self._box(tg)
             if self.twin_cost is not None:
-                res = self._solve_twin(obs, tg, t_cur, price)
+                res = self._solve_twin(obs, tg, t_cur, price, box)
             else:
                 ah, ac, ad, am = energy_coefficients(self.eq, price_usd_kwh=price,
                                                      gas_usd_kwh=self.gas_usd_kwh)
-                # a recipe bound is a hard limit: keep the inner loops' deadband inside it
                 res = solve_decomposition_air(
                     vpd_target_kpa=tg.vpd_kpa, t_cur_c=t_cur, rh_cur_pct=rh_cur,
-                    t_min_c=tg.t_min_c + self.margin_t_k, t_max_c=tg.t_max_c - self.margin_t_k,
-                    rh_min_pct=tg.rh_min_pct + self.margin_rh_pct,
-                    rh_max_pct=tg.rh_max_pct - self.margin_rh_pct,
+                    t_min_c=box[0], t_max_c=box[1], rh_min_pct=box[2], rh_max_pct=box[3],
                     alpha_heat=ah, alpha_cool=ac, alpha_dehum=ad, alpha_hum=am)
             self.solves += self.n
             self.infeasible += int((~res.feasible).sum())
-            self._held = (res.t_c, res.rh_pct)
+            t_c, rh_c = res.t_c, res.rh_pct
+            if not res.feasible.all():
+                # no point of the box meets the VPD target: the box corner nearest to it
+                # (rule 3), not the solver's clip of T_cur
+                t_n, rh_n = nearest_vpd_in_box(tg.vpd_kpa, *box)
+                t_c = np.where(res.feasible, t_c, t_n)
+                rh_c = np.where(res.feasible, rh_c, rh_n)
+            self._held = (t_c, rh_c)
             self._next_outer = t + self.outer_period_s
             t_sp, rh_sp = self._held
         else:
@@ -472,18 +550,17 @@ class CascadePolicy(_ZonePolicy):
                     x is y for x, y in zip(c[1], ck, strict=True)):
                 return c[2]
             shift = pc.shift_k(obs, forecast=self.forecast, n=self.n)  # type: ignore[union-attr]
-            t_new = np.clip(t_sp + shift, tg.t_min_c + self.margin_t_k,
-                            tg.t_max_c - self.margin_t_k)
-            # keep the VPD target: RH follows T on the constraint curve (eq. 8)
-            rh_new = np.clip(rh_for_vpd(t_new, tg.vpd_kpa, check=False), tg.rh_min_pct,
-                             tg.rh_max_pct)
+            t_lo, t_hi, rh_lo, rh_hi = self._box(tg)
+            t_new = np.clip(t_sp + shift, t_lo, t_hi)
+            # keep the VPD target: RH follows T on the constraint curve (eq. 8), in the box
+            rh_new = np.clip(rh_for_vpd(t_new, tg.vpd_kpa, check=False), rh_lo, rh_hi)
             t_sp, rh_sp = np.where(shift != 0, t_new, t_sp), np.where(shift != 0, rh_new, rh_sp)
             self._shift_cache = (off, ck, (t_sp, rh_sp))
         return t_sp, rh_sp
 
     _shift_cache: tuple | None = None
 
-    def _solve_twin(self, obs, tg: ZoneTargets, t_cur: Array, price: float):
+    def _solve_twin(self, obs, tg: ZoneTargets, t_cur: Array, price: float, box):
         """The decomposition under :class:`twin.control.twin_cost.TwinCostModel`: the cheapest
         held (T, RH) on the iso-VPD line within the same margins inside the recipe bounds.
         Solar gain: the observation's GHI for zones with glazing actuators (vents or screens),
@@ -494,9 +571,7 @@ class CascadePolicy(_ZonePolicy):
         ghi = float(obs.get("ghi_w_m2", 0.0)) if hasattr(obs, "get") else 0.0
         return solve_decomposition_twin(
             self.twin_cost, vpd_target_kpa=tg.vpd_kpa, t_cur_c=t_cur,
-            t_min_c=tg.t_min_c + self.margin_t_k, t_max_c=tg.t_max_c - self.margin_t_k,
-            rh_min_pct=tg.rh_min_pct + self.margin_rh_pct,
-            rh_max_pct=tg.rh_max_pct - self.margin_rh_pct,
+            t_min_c=box[0], t_max_c=box[1], rh_min_pct=box[2], rh_max_pct=box[3],
             t_out_c=float(obs["t_out_c"]), rh_out_pct=float(obs["rh_out_pct"]),
             light_frac=tg.light_frac, price_usd_kwh=price, gas_usd_kwh=self.gas_usd_kwh,
             solar_w_m2=np.where(glazed, ghi, 0.0), vent_max=tg.vent_max)
@@ -512,28 +587,37 @@ class CascadePolicy(_ZonePolicy):
         e_in = saturation_vapour_pressure_kpa(t_air, check=False) * rh / 100.0
         # refuse outdoor air only where it would push the moisture the wrong way: wetter air
         # into a zone above its RH setpoint, or drier air into a zone already below its band
-        too_dry = rh < self.rh_sp - self.db_rh_pct
+        too_dry = rh < self.rh_sp - self.bands(tg).db_rh_pct
         moisture_ok = np.where(too_dry, e_out >= e_in, (e_out <= e_in) | (rh < self.rh_sp))
         return (t_out < t_air - 1.0) & moisture_ok
 
-    #: Margins kept between the decomposition's setpoints and the recipe bounds [K], [%RH]
-    #: (the inner loops swing about ±1 K around T* under the compressor guard).
-    margin_t_k = 1.0
-    margin_rh_pct = 2.0
+    #: The running loop switches at the setpoint; the waiting one 2 deadbands away.
+    symmetric_band = False
 
-    def loop_setpoints(self, t_sp: Array, rh_sp: Array, t_air: Array, rh: Array) -> Array:
+    def _box(self, tg: ZoneTargets) -> tuple[Array, Array, Array, Array]:
+        """The setpoint box ``(t_lo, t_hi, rh_lo, rh_hi)`` of the zones' current bounds: the
+        larger of the deadband and the on/off swing from each bound
+        (:mod:`twin.control.bands` rule 1)."""
+        b = self.bands(tg)
+        return b.t_lo, b.t_hi, b.rh_lo, b.rh_hi
+
+    def loop_setpoints(self, t_sp: Array, rh_sp: Array, t_air: Array, rh: Array,
+                       b: ZoneBands) -> Array:
         """Mode-aware inner-loop setpoints: the loop of the zone's current mode (cooling or
         heating, dehumidifying or humidifying) tracks the outer loop's setpoint exactly; the
         opposite loop waits 2 x deadband away (the same total band as the baseline, so the
-        two loops cannot fight). The mode switches when the opposite actuator starts."""
+        two loops cannot fight): below T* for heating while cooling, above RH* for
+        dehumidifying while humidifying and vice versa. The mode switches when the opposite
+        actuator starts. The caller clips the waiting loop into the recipe bounds
+        (:mod:`twin.control.bands` rule 2)."""
         if self._mode_cool is None:
             self._mode_cool = t_air > t_sp
             self._mode_dehum = rh > rh_sp
         mc, md = self._mode_cool, self._mode_dehum
-        w_t, w_rh = 2.0 * self.db_t_k, 2.0 * self.db_rh_pct
+        w_t, w_rh = 2.0 * b.db_t_k, 2.0 * b.db_rh_pct
         return np.concatenate([np.where(mc, t_sp - w_t, t_sp), np.where(mc, t_sp, t_sp + w_t),
-                               np.where(md, rh_sp, rh_sp - w_rh),
-                               np.where(md, rh_sp + w_rh, rh_sp)])
+                               np.where(md, rh_sp, rh_sp + w_rh),
+                               np.where(md, rh_sp - w_rh, rh_sp)])
 
     def after(self, heat: Array, cool: Array, hum: Array, dehum: Array) -> None:
         assert self._mode_cool is not None and self._mode_dehum is not None

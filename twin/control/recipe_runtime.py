@@ -737,15 +737,21 @@ class RecipeRuntime:
         )
 
 
-def nominal_setpoints(targets: ZoneTargets, *, night_drop_k: float = 2.0) -> tuple[Array, Array]:
+def nominal_setpoints(targets: ZoneTargets, *, night_drop_k: float = 2.0,
+                      box: tuple | None = None) -> tuple[Array, Array]:
     """Fixed (static) T and RH setpoints that meet the VPD target at the nominal point.
 
-    T_nom = the middle of the T bounds by day, ``night_drop_k`` lower at night (clipped to the
-    bounds); RH_nom = RH*(T_nom) of eq. (8) (paper eq. 5 in ``twin.psychro``), clipped to the RH
-    bounds. Returns ``(t_sp_c, rh_sp_pct)``.
+    T_nom = the middle of the T bounds by day, ``night_drop_k`` lower at night; RH_nom =
+    RH*(T_nom) of eq. (8) (paper eq. 5 in ``twin.psychro``). Both are clipped into
+    ``box = (t_lo, t_hi, rh_lo, rh_hi)``, a controller's setpoint box
+    (:func:`twin.control.bands.zone_bands`: its band inside the recipe bounds), or without it
+    into the recipe bounds themselves (as the sizing calculation uses it). Returns
+    ``(t_sp_c, rh_sp_pct)``.
     """
+    if box is None:
+        box = (targets.t_min_c, targets.t_max_c, targets.rh_min_pct, targets.rh_max_pct)
+    t_lo, t_hi, rh_lo, rh_hi = box
     mid = 0.5 * (targets.t_min_c + targets.t_max_c)
-    t_sp = np.clip(np.where(targets.is_day, mid, mid - night_drop_k), targets.t_min_c,
-                   targets.t_max_c)
+    t_sp = np.clip(np.where(targets.is_day, mid, mid - night_drop_k), t_lo, t_hi)
     rh = psychro.rh_for_vpd(t_sp, targets.vpd_kpa, check=False)
-    return t_sp, np.clip(rh, targets.rh_min_pct, targets.rh_max_pct)
+    return t_sp, np.clip(rh, rh_lo, rh_hi)

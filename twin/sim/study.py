@@ -119,6 +119,9 @@ class RunMetrics:
     disturbances: int = 0
     db_t_k: float | None = None
     db_rh_pct: float | None = None
+    #: Recipe stages where the controller's deadband was narrowed to keep its band inside the
+    #: bounds (:func:`twin.control.bands.recipe_band_notes`), one message each.
+    band_notes: list = field(default_factory=list)
 
 
 @dataclass
@@ -258,9 +261,7 @@ def run_episode(
         pol = policy_factory(env)
     elif controller == "baseline":
         pol = BaselinePolicy(facility, gains=gains, zone_ids=env.zone_ids,
-                             control_period_s=control_period_s)
-        if deadbands is not None:
-            pol.db_t_k, pol.db_rh_pct = float(deadbands[0]), float(deadbands[1])
+                             control_period_s=control_period_s, deadbands=deadbands)
     else:
         pc = PreCooling(facility.tariff, time_zone=facility.location.time_zone) if precool else None
         pol = CascadePolicy(facility, gains=gains, zone_ids=env.zone_ids,
@@ -335,6 +336,7 @@ def run_episode(
         n_zones=nz, days=float(days), disturbances=len(dist),
         db_t_k=float(getattr(pol, "db_t_k", math.nan)) if controller == "baseline" else None,
         db_rh_pct=float(getattr(pol, "db_rh_pct", math.nan)) if controller == "baseline" else None,
+        band_notes=list(getattr(pol, "band_notes", [])),
     )
     return EpisodeResult(metrics=m, time_s=res["time_s"], vpd_kpa=vpd, vpd_target_kpa=tgt,
                          hvac_kwh_step=hvac_step, price=price, actions=A,
@@ -351,7 +353,11 @@ ABLATIONS: dict[str, dict] = {
 }
 #: Baseline deadband half-widths (T [K], RH [%RH]) of the frontier sweep; the second is the
 #: baseline's default (:class:`twin.control.policies.BaselinePolicy`), whose run is the
-#: baseline row. Narrower bands hold VPD tighter and cost more; wider ones the opposite.
+#: baseline row. Narrower bands hold VPD tighter and cost more; wider ones the opposite. Where a
+#: recipe stage cannot hold a band inside its bounds (setpoint ± (deadband + on/off swing),
+#: :mod:`twin.control.bands`) the zone's deadband is narrowed there and the row's
+#: ``band_notes`` says so: the two widest pairs are 2.5 K at most in the 7 K flower bands,
+#: 2 K in the 6 K vegetative and 1.5 K in the 5 K clone bands.
 BASELINE_SWEEP: tuple[tuple[float, float], ...] = ((0.5, 1.0), (1.5, 3.0), (2.5, 5.0),
                                                    (4.0, 8.0))
 DEFAULT_DEADBANDS = (1.5, 3.0)

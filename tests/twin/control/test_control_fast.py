@@ -8,7 +8,11 @@ Two references:
   (``canopy twin simulate``'s path) recorded with the code as it was *before* the fast path
   existed (commit ad33149, the parent of the change), on the facility specs of that time (kept
   in ``tests/twin/data/pre-sizing/``), so a change of the environment, the
-  runtime or the kernel glue that the lock-step comparison cannot see still shows.
+  runtime or the kernel glue that the lock-step comparison cannot see still shows. Re-recorded
+  once since, on purpose, by ``data/record_closed_loop_reference.py`` (which reproduces the
+  ad33149 file bit for bit on the code before the change) when the controllers' bands were put
+  inside the recipe bounds (twin.control.bands: new setpoints and switch points, branch
+  ``ctrlbounds``).
 
 The stored runs match to the last bit on the x86-64 machines this project runs on; numpy's
 AVX-512 ``exp``/``log`` may differ from libm's by an ulp, hence the 1e-9 tolerance there.

@@ -55,8 +55,10 @@ def test_every_issued_setpoint_within_recipe_bounds_envelope_and_l3(small):
         # L3: T* within 2 K of the cascade's own point; RH* within 5 %RH of the VPD curve
         # RH = 100 (1 - VPD / e_s(T)) (independent of the policy's psychrometrics helper)
         assert np.all(np.abs(t - e["t_ref"]) <= g.l3_t_c + 1e-9)
+        # the cascade's setpoint box: the larger of deadband (3 %RH) and swing (2 %RH) inside
+        m_rh = max(pol.db_rh_pct, pol.swing_rh_pct)
         curve = np.clip(100.0 * (1.0 - e["vpd"] / saturation_vapour_pressure_kpa(t)),
-                        e["rh_min"] + 2.0, e["rh_max"] - 2.0)
+                        e["rh_min"] + m_rh, e["rh_max"] - m_rh)
         assert np.all(np.abs(rh - curve) <= g.l3_rh_pct + 1e-6)
         co2 = e["co2_sp"]
         assert np.all(np.isnan(co2) | (co2 <= g.co2_max_ppm))
