@@ -122,6 +122,10 @@ class RunMetrics:
     #: Recipe stages where the controller's deadband was narrowed to keep its band inside the
     #: bounds (:func:`twin.control.bands.recipe_band_notes`), one message each.
     band_notes: list = field(default_factory=list)
+    #: Outer-layer solves and the step of the predictive model [s] of a controller that has them
+    #: (the MPC: ``n_solves``, ``model.dt_s``); None for the others.
+    solves: int | None = None
+    model_dt_s: float | None = None
 
 
 @dataclass
@@ -337,6 +341,8 @@ def run_episode(
         db_t_k=float(getattr(pol, "db_t_k", math.nan)) if controller == "baseline" else None,
         db_rh_pct=float(getattr(pol, "db_rh_pct", math.nan)) if controller == "baseline" else None,
         band_notes=list(getattr(pol, "band_notes", [])),
+        solves=getattr(pol, "n_solves", None),
+        model_dt_s=getattr(getattr(pol, "model", None), "dt_s", None),
     )
     return EpisodeResult(metrics=m, time_s=res["time_s"], vpd_kpa=vpd, vpd_target_kpa=tgt,
                          hvac_kwh_step=hvac_step, price=price, actions=A,

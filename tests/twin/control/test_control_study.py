@@ -221,11 +221,14 @@ def test_an_extra_controller_is_timed_on_its_own_with_its_rows_compared():
     """``canopy bench control --mpc``'s path: the extra controller's episodes (fault-free and
     recovery) run after the study's, ``<label>_wall_s`` times them alone, and its row gets the
     per-case fields (here the MPC on a short Florida case)."""
+    from functools import partial
+
     from twin.sim.mpc_study import study_factory
 
+    short = partial(study_factory, horizon_h=2.0, n_candidates=4, iterations=1)
     res = run_study(facilities=("florida",), seasons=("winter",), days=0.3, ablation=None,
                     control_period_s=120.0, recovery_days=0.3, sweep=((1.5, 3.0),), workers=1,
-                    extra_controllers={"mpc": study_factory})
+                    extra_controllers={"mpc": short})
     rows = {r["controller"]: r for r in res["rows"]}
     assert set(rows) == {"baseline", "cascade", "cascade-twin-cost", "mpc"}
     assert rows["mpc"]["disturbances"] == 0 and rows["mpc"]["hvac_kwh"] > 0

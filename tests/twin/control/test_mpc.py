@@ -223,17 +223,25 @@ def test_cli_simulate_with_the_mpc(tmp_path):
 
 
 def test_mpc_study_rows_in_worker_processes():
-    from twin.sim.mpc_study import run_mpc_cases
-    from twin.sim.study import RunMetrics
+    """The MPC's study rows (the study's path, ``run_study(extra_controllers=...)``), with a short
+    horizon, in two worker processes (the factory is pickled to them)."""
+    from functools import partial
 
-    res = run_mpc_cases(facilities=("florida",), seasons=("summer", "winter"), days=0.3,
-                        disturbances=[], workers=2)
-    rows = res["rows"]
-    assert [(r["facility"], r["season"], r["controller"]) for r in rows] == [
-        ("florida", "summer", "mpc"), ("florida", "winter", "mpc")]
+    from twin.sim.mpc_study import study_factory
+    from twin.sim.study import RunMetrics, run_study
+
+    short = partial(study_factory, horizon_h=2.0, n_candidates=4, iterations=1)
+    res = run_study(facilities=("florida",), seasons=("summer", "winter"), days=0.3, ablation=None,
+                    control_period_s=CP, recovery_days=0.3, sweep=((1.5, 3.0),), workers=2,
+                    extra_controllers={"mpc": short})
+    rows = [r for r in res["rows"] if r["controller"] == "mpc"]
+    assert [(r["facility"], r["season"]) for r in rows] == [("florida", "summer"),
+                                                            ("florida", "winter")]
     fields = set(RunMetrics.__dataclass_fields__)
     assert all(fields <= set(r) for r in rows)
+    assert all(r["disturbances"] == 0 for r in rows)  # the energy rows are fault-free
     # 0.3 d (past the 6 h warm-up of the metrics) = 216 periods of 120 s: a solve every 8th
     # period -> 27, plus target changes
     assert all(r["solves"] >= 27 for r in rows)
+    assert all(r["model_dt_s"] in (10.0, 20.0, 30.0, 60.0) for r in rows)
     assert res["mpc_wall_s"] > 0
