@@ -127,9 +127,11 @@ def zone_bands(t_min_c, t_max_c, rh_min_pct, rh_max_pct, *, db_t_k: float, db_rh
 def recipe_band_notes(facility, zone_ids: Iterable[str], *, db_t_k: float, db_rh_pct: float,
                       swing_t_k: float, swing_rh_pct: float, symmetric: bool,
                       controller: str) -> list[str]:
-    """Rule 4 over every stage of the recipes of ``zone_ids``: one message per zone, stage and
-    quantity whose bounds narrow the controller's deadband (rule offsets move both bounds
-    together and keep the spans).
+    """Rule 4 over every stage of the recipes of ``zone_ids``: one message per recipe stage and
+    quantity (naming the zones that follow it) whose bounds narrow the controller's deadband (rule offsets move both bounds
+    together and keep the spans), and one per stage and day/night VPD target that the
+    setpoint box cannot meet (rule 3: the controller then holds the nearest corner; computed
+    for the stage's own bounds, before rule offsets).
 
     Raises
     ------
@@ -139,18 +141,24 @@ def recipe_band_notes(facility, zone_ids: Iterable[str], *, db_t_k: float, db_rh
     """
     by_id = {z.id: z for z in facility.zones}
     notes: list[str] = []
+    done: set[str] = set()
     for zid in zone_ids:
         z = by_id.get(zid)
         if z is None or z.recipe is None:
             continue
         rec = facility.recipes[z.recipe]
+        if rec.id in done:  # one message per recipe stage, naming every zone it concerns
+            continue
+        done.add(rec.id)
+        zids = [i for i in zone_ids if i in by_id and by_id[i].recipe == z.recipe]
+        zid = ", ".join(repr(i) for i in zids)
         for st in rec.stages:
             for q, lo, hi, db, h, unit, fields in (
                     ("T", st.t_min_c, st.t_max_c, db_t_k, swing_t_k, "K", "t_min_c/t_max_c"),
                     ("RH", st.rh_min_pct, st.rh_max_pct, db_rh_pct, swing_rh_pct, "%RH",
                      "rh_min_pct/rh_max_pct")):
                 span = hi - lo
-                where = (f"zone {zid!r}, recipe {rec.id!r} stage {st.name!r}: {q} bounds "
+                where = (f"zones {zid}, recipe {rec.id!r} stage {st.name!r}: {q} bounds "
                          f"[{lo:g}, {hi:g}] span {span:g} {unit}")
                 if span < 2.0 * h - 1e-9:
                     raise SpecError(
@@ -164,4 +172,21 @@ def recipe_band_notes(facility, zone_ids: Iterable[str], *, db_t_k: float, db_rh
                     notes.append(
                         f"{where} cannot hold the {controller} controller's band ({need}): its "
                         f"deadband there is narrowed to ± {float(d):g} {unit}")
+            b = zone_bands(np.array([st.t_min_c]), np.array([st.t_max_c]),
+                           np.array([st.rh_min_pct]), np.array([st.rh_max_pct]), db_t_k=db_t_k,
+                           db_rh_pct=db_rh_pct, swing_t_k=swing_t_k, swing_rh_pct=swing_rh_pct,
+                           symmetric=symmetric)
+            t_lo, t_hi, rh_lo, rh_hi = (float(x[0]) for x in (b.t_lo, b.t_hi, b.rh_lo, b.rh_hi))
+            v_lo = float(saturation_vapour_pressure_kpa(t_lo, check=False)) * (1 - rh_hi / 100)
+            v_hi = float(saturation_vapour_pressure_kpa(t_hi, check=False)) * (1 - rh_lo / 100)
+            for part, vpd in (("day", st.vpd_day_kpa), ("night", st.vpd_night_kpa)):
+                if v_lo - 1e-9 <= vpd <= v_hi + 1e-9:
+                    continue
+                tc, rc, vc = (t_lo, rh_hi, v_lo) if vpd < v_lo else (t_hi, rh_lo, v_hi)
+                notes.append(
+                    f"zones {zid}, recipe {rec.id!r} stage {st.name!r}: the {part} VPD target "
+                    f"{vpd:g} kPa lies outside what the {controller} controller's setpoint box "
+                    f"(T [{t_lo:g}, {t_hi:g}] degC x RH [{rh_lo:g}, {rh_hi:g}] %) can hold "
+                    f"(VPD {v_lo:.3f}-{v_hi:.3f} kPa): it holds {tc:g} degC / {rc:g} % "
+                    f"(VPD {vc:.3f} kPa); the bounds win over the target")
     return notes

@@ -150,9 +150,18 @@ def test_a_band_wider_than_a_stage_is_narrowed_and_said(nevada, nevada_gains):
     notes = " | ".join(pol.band_notes)
     # flower-early spans 7 K: ±4 K + 1 K swing does not fit, ±2.5 K does
     assert "recipe 'cannabis-flower' stage 'flower-early': T bounds [21, 28] span 7 K" in notes
+    assert "'flower-a-01'" in notes
     assert "narrowed to ± 2.5 K" in notes
     assert "stage 'rooting'" in notes and "narrowed to ± 1.5 K" in notes
-    assert not BaselinePolicy(nevada, gains=nevada_gains, control_period_s=120.0).band_notes
+    default = " | ".join(BaselinePolicy(nevada, gains=nevada_gains,
+                                        control_period_s=120.0).band_notes)
+    assert "narrowed" not in default  # every shipped stage holds the default band
+    # ... but the flower-early night target (1.0 kPa) lies outside the baseline's setpoint box
+    # T 23.5-25.5 degC x RH 50-60 %: its nearest corner 23.5 degC / 60 % has
+    # VPD = 0.61094 exp(17.625 * 23.5 / 266.54) * 0.4 = 1.156 kPa
+    assert ("stage 'flower-early': the night VPD target 1 kPa lies outside what the baseline "
+            "controller's setpoint box (T [23.5, 25.5] degC x RH [50, 60] %)") in default
+    assert "it holds 23.5 degC / 60 % (VPD 1.156 kPa)" in default
 
 
 def test_a_stage_narrower_than_the_swing_is_refused(nevada):
