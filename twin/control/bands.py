@@ -25,9 +25,13 @@ zone and quantity (T, RH) with bounds [lo, hi] (:func:`zone_bands`):
    nominal point is clamped into the box
    (:func:`twin.control.recipe_runtime.nominal_setpoints`), the cascade solves its decomposition
    (eqs. 6-9) in it.
-2. **Switch points.** Every loop's setpoint is clipped into ``[lo + swing, hi - swing]`` (for the
-   cascade: the waiting loop of its hysteresis, 2 db from the setpoint; for the baseline this
-   already holds after 1).
+2. **Switch points.** Every loop's setpoint is clipped into the bounds. A loop that regulates
+   keeps the swing from them: the baseline's loops all do (``[lo + swing, hi - swing]``, already
+   true after 1); the cascade's running loop switches at the setpoint (inside by 1), its
+   waiting loop (2 db from the setpoint) only triggers the mode change and is clipped into
+   ``[lo, hi]``, so it stays at least ``max(db, swing)`` from the running one and the two cannot
+   fight (clipping it to ``[lo + swing, hi - swing]`` put it 0.5 K from a setpoint at the
+   box's edge: heating and cooling alternated, measured in the Nevada winter).
 3. **Target not reachable in the box.** Where no point of the box meets the VPD target, the
    controller holds the box corner nearest to it (:func:`nearest_vpd_in_box`): VPD = e_s(T)
    (1 - RH/100) increases with T and decreases with RH, so the box's VPD range is
@@ -108,7 +112,9 @@ def _effective(lo, hi, db: float, swing: float, symmetric: bool):
     half = 0.5 * (np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float))
     d = np.clip(np.minimum(db, half - swing if symmetric else half), 0.0, db)
     m = d + swing if symmetric else np.maximum(d, swing)
-    return d, setpoint_box(lo, hi, m), setpoint_box(lo, hi, swing)
+    # switch points: the baseline's loops all regulate (each at least the swing inside); the
+    # cascade's waiting loop only triggers the mode change, inside the bounds
+    return d, setpoint_box(lo, hi, m), setpoint_box(lo, hi, swing if symmetric else 0.0)
 
 
 def zone_bands(t_min_c, t_max_c, rh_min_pct, rh_max_pct, *, db_t_k: float, db_rh_pct: float,

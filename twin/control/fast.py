@@ -140,8 +140,7 @@ def act_kernel(
             sp1 = ts + dbt
             sp2 = rs + dbr
             sp3 = rs - dbr
-        # every switch point at least the on/off swing inside the recipe bounds
-        # (twin.control.bands rule 2)
+        # every switch point inside its range (twin.control.bands rule 2)
         sp0 = min(max(sp0, sw_t_lo[z]), sw_t_hi[z])
         sp1 = min(max(sp1, sw_t_lo[z]), sw_t_hi[z])
         sp2 = min(max(sp2, sw_rh_lo[z]), sw_rh_hi[z])

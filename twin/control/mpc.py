@@ -205,8 +205,8 @@ def _rollout(P, ea, eb, eua, state0, n_flows, t_sp, d_rh, blk, vpd_tgt, light, t
                 rsp = 100.0 * (1.0 - vpd_tgt[k, z] / es_sp) + d_rh[v, b, z]
                 rsp = min(max(rsp, rh_sp_lo[z]), rh_sp_hi[z])
                 wt, wr = 2.0 * db_t, 2.0 * db_rh
-                # the waiting loop of the hysteresis, clipped into the recipe bounds less the
-                # on/off swing (twin.control.bands rule 2, as CascadePolicy.switch_points)
+                # the waiting loop of the hysteresis, clipped into its range (the recipe
+                # bounds; twin.control.bands rule 2, as CascadePolicy.switch_points)
                 sp0 = max(tsp - wt, sw_t_lo[z]) if mc[v, z] else tsp
                 sp1 = tsp if mc[v, z] else min(tsp + wt, sw_t_hi[z])
                 sp2 = rsp if md[v, z] else min(rsp + wr, sw_rh_hi[z])

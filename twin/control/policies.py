@@ -64,10 +64,11 @@ Cascade choices:
   scalar exact solver and a brute-force grid.
 
 Band inside the bounds (both, :mod:`twin.control.bands`): the setpoint keeps setpoint ±
-deadband inside the recipe bounds and every loop's switch point at least the on/off swing of a
-running compressor stage (1 K, 2 %RH) inside them: the baseline's setpoint box is the bounds less
+deadband inside the recipe bounds, every loop's switch point inside them and the switch point of
+a regulating loop at least the on/off swing of a running compressor stage (1 K, 2 %RH) inside
+them: the baseline's setpoint box is the bounds less
 deadband + swing, the cascade's the bounds less the larger of deadband and swing, and the
-cascade's waiting loop (2 deadbands from the setpoint) is clipped to the bounds less the swing.
+cascade's waiting loop (2 deadbands from the setpoint) is clipped into the bounds.
 Where the VPD target cannot be met in the box the controllers hold the box corner nearest to it;
 where a stage is too narrow for the deadband the deadband is narrowed there and
 ``band_notes`` says so.
@@ -240,7 +241,7 @@ class _ZonePolicy:
     def switch_points(self, t_sp: Array, rh_sp: Array, t_air: Array, rh: Array,
                       tg: ZoneTargets) -> Array:
         """The loops' setpoints ``(4, n)`` (heat, cool, dehum, hum) as the loops get them: each
-        clipped into the recipe bounds less the on/off swing (:mod:`twin.control.bands`
+        clipped into the switch-point range of :meth:`bands` (:mod:`twin.control.bands`
         rule 2). The compiled path computes the same (tested in lock-step)."""
         b = self.bands(tg)
         sp = self.loop_setpoints(t_sp, rh_sp, t_air, rh, b)

@@ -46,6 +46,8 @@ def test_zone_bands_by_hand():
     assert (b.db_t_k[0], b.db_rh_pct[0]) == (1.5, 3.0)
     c = zone_bands(*lo_hi, symmetric=False, **kw)  # cascade: less max(deadband, swing)
     assert (c.t_lo[0], c.t_hi[0], c.rh_lo[0], c.rh_hi[0]) == (22.5, 26.5, 48.0, 62.0)
+    # its waiting loop only triggers the mode change: clipped into the bounds themselves
+    assert (c.sw_t_lo[0], c.sw_t_hi[0], c.sw_rh_lo[0], c.sw_rh_hi[0]) == (21.0, 28.0, 45.0, 65.0)
     # the clone rooting stage spans 5 K: a ±2.5 K baseline band narrows to 5/2 - 1 = 1.5 K, its
     # setpoint box shrinks to the middle
     n = zone_bands(np.array([22.0]), np.array([27.0]), np.array([70.0]), np.array([90.0]),
@@ -97,8 +99,9 @@ def test_night_target_near_the_rh_max_gives_a_band_inside_the_bounds(nevada, nev
     assert np.all(t_sp + pol.db_t_k <= tg.t_max_c + 1e-9)
     assert np.all(rh_sp - pol.db_rh_pct >= tg.rh_min_pct - 1e-9)
     assert np.all(rh_sp + pol.db_rh_pct <= tg.rh_max_pct + 1e-9)
-    # every loop's switch point at least the on/off swing inside the bounds, in every mode of
-    # the cascade's hysteresis
+    # every loop's switch point inside the bounds, in every mode of the cascade's hysteresis;
+    # the baseline's (all regulating) at least the on/off swing inside them, the cascade's
+    # running loop at its setpoint, its waiting loop at least max(deadband, swing) from it
     t_air = np.asarray(obs["t_air_c"], dtype=float)
     rh = np.asarray(obs["rh_pct"], dtype=float)
     modes = [(True, True), (True, False), (False, True), (False, False)]
@@ -108,9 +111,23 @@ def test_night_target_near_the_rh_max_gives_a_band_inside_the_bounds(nevada, nev
             pol._mode_dehum = np.full(pol.n, md)
         sp = pol.switch_points(t_sp, rh_sp, t_air, rh, tg)
         h_t, h_rh = pol.swing_t_k, pol.swing_rh_pct
-        assert np.all(sp[:2] >= tg.t_min_c + h_t - 1e-9) and np.all(sp[:2] <= tg.t_max_c - h_t + 1e-9)
-        assert np.all(sp[2:] >= tg.rh_min_pct + h_rh - 1e-9)
-        assert np.all(sp[2:] <= tg.rh_max_pct - h_rh + 1e-9)
+        if cls is BaselinePolicy:
+            assert np.all(sp[:2] >= tg.t_min_c + h_t - 1e-9)
+            assert np.all(sp[:2] <= tg.t_max_c - h_t + 1e-9)
+            assert np.all(sp[2:] >= tg.rh_min_pct + h_rh - 1e-9)
+            assert np.all(sp[2:] <= tg.rh_max_pct - h_rh + 1e-9)
+        else:
+            assert np.all(sp[:2] >= tg.t_min_c - 1e-9) and np.all(sp[:2] <= tg.t_max_c + 1e-9)
+            assert np.all(sp[2:] >= tg.rh_min_pct - 1e-9)
+            assert np.all(sp[2:] <= tg.rh_max_pct + 1e-9)
+            run_t, run_rh = (sp[1] if mc else sp[0]), (sp[2] if md else sp[3])
+            np.testing.assert_allclose(run_t, t_sp)
+            np.testing.assert_allclose(run_rh, rh_sp)
+            assert np.all(t_sp >= tg.t_min_c + h_t - 1e-9) and np.all(rh_sp <= tg.rh_max_pct - h_rh)
+            gap_t = np.abs(sp[1] - sp[0])
+            gap_rh = np.abs(sp[2] - sp[3])
+            assert np.all(gap_t >= max(pol.db_t_k, h_t) - 1e-9), (mc, md)
+            assert np.all(gap_rh >= max(pol.db_rh_pct, h_rh) - 1e-9), (mc, md)
         # heating below cooling, humidifying below dehumidifying: the loops cannot share a point
         assert np.all(sp[0] < sp[1]) and np.all(sp[3] < sp[2]), (mc, md)
     # where the box cannot meet the VPD target, the setpoint is the box point nearest to it
@@ -127,7 +144,7 @@ def test_night_target_near_the_rh_max_gives_a_band_inside_the_bounds(nevada, nev
 def test_cascade_humidity_loops_wait_on_the_far_side(nevada, nevada_gains):
     """The cascade's hysteresis: while dehumidifying the humidifier waits 2 deadbands *below*
     RH*, while humidifying the dehumidifier waits 2 deadbands *above* it (as heating waits below
-    T* while cooling), clipped to the bounds less the swing."""
+    T* while cooling), clipped to the bounds."""
     env, obs = _night_obs(nevada)
     pol = CascadePolicy(nevada, gains=nevada_gains, zone_ids=env.zone_ids, control_period_s=120.0)
     pol.act(obs)
@@ -138,11 +155,11 @@ def test_cascade_humidity_loops_wait_on_the_far_side(nevada, nevada_gains):
     pol._mode_cool, pol._mode_dehum = np.full(pol.n, True), np.full(pol.n, True)
     sp = pol.switch_points(pol.t_sp, pol.rh_sp, t_air, rh, tg)
     np.testing.assert_allclose(sp[2], pol.rh_sp)
-    np.testing.assert_allclose(sp[3], np.maximum(pol.rh_sp - w, tg.rh_min_pct + pol.swing_rh_pct))
+    np.testing.assert_allclose(sp[3], np.maximum(pol.rh_sp - w, tg.rh_min_pct))
     pol._mode_dehum = np.full(pol.n, False)
     sp = pol.switch_points(pol.t_sp, pol.rh_sp, t_air, rh, tg)
     np.testing.assert_allclose(sp[3], pol.rh_sp)
-    np.testing.assert_allclose(sp[2], np.minimum(pol.rh_sp + w, tg.rh_max_pct - pol.swing_rh_pct))
+    np.testing.assert_allclose(sp[2], np.minimum(pol.rh_sp + w, tg.rh_max_pct))
 
 
 def test_a_band_wider_than_a_stage_is_narrowed_and_said(nevada, nevada_gains):
