@@ -48,7 +48,9 @@ Example (the defect this fixes, docs/control.md "Effect of sizing"): flower-earl
 T 21-28 degC, RH 45-65 %, VPD 1.0 kPa. The baseline's nominal T = 22.5 degC gives RH* = 63.2 %,
 and it dehumidified only above 63.2 + 3 = 66.2 %, above the bound: the room sat out of bounds by
 design. With the rule T_sp >= 21 + 2.5 = 23.5 degC, RH_sp <= 65 - 5 = 60 %: the dehumidifier
-starts at 63 % and its swing stays below 65 %.
+starts at 63 %, leaving its on/off swing 2 %RH below the bound. The VPD target is then missed
+(23.5 degC / 60 %: 1.16 kPa): the recipe's night target cannot be met with any band inside its
+bounds, and :func:`recipe_band_notes` says so.
 """
 
 from __future__ import annotations
