@@ -136,10 +136,10 @@ def recipe_band_notes(facility, zone_ids: Iterable[str], *, db_t_k: float, db_rh
                       swing_t_k: float, swing_rh_pct: float, symmetric: bool,
                       controller: str) -> list[str]:
     """Rule 4 over every stage of the recipes of ``zone_ids``: one message per recipe stage and
-    quantity (naming the zones that follow it) whose bounds narrow the controller's deadband (rule offsets move both bounds
-    together and keep the spans), and one per stage and day/night VPD target that the
-    setpoint box cannot meet (rule 3: the controller then holds the nearest corner; computed
-    for the stage's own bounds, before rule offsets).
+    quantity (naming the zones that follow it) whose bounds narrow the controller's deadband
+    (rule offsets move both bounds together and keep the spans), and one per stage and
+    day/night VPD target that the setpoint box cannot meet (rule 3: the controller then holds
+    the nearest corner; computed for the stage's own bounds, before rule offsets).
 
     Raises
     ------
