@@ -55,8 +55,10 @@ def test_every_issued_setpoint_within_recipe_bounds_envelope_and_l3(small):
         # L3: T* within 2 K of the cascade's own point; RH* within 5 %RH of the VPD curve
         # RH = 100 (1 - VPD / e_s(T)) (independent of the policy's psychrometrics helper)
         assert np.all(np.abs(t - e["t_ref"]) <= g.l3_t_c + 1e-9)
+        # the cascade's setpoint box: the larger of deadband (3 %RH) and swing (2 %RH) inside
+        m_rh = max(pol.db_rh_pct, pol.swing_rh_pct)
         curve = np.clip(100.0 * (1.0 - e["vpd"] / saturation_vapour_pressure_kpa(t)),
-                        e["rh_min"] + 2.0, e["rh_max"] - 2.0)
+                        e["rh_min"] + m_rh, e["rh_max"] - m_rh)
         assert np.all(np.abs(rh - curve) <= g.l3_rh_pct + 1e-6)
         co2 = e["co2_sp"]
         assert np.all(np.isnan(co2) | (co2 <= g.co2_max_ppm))
@@ -221,17 +223,25 @@ def test_cli_simulate_with_the_mpc(tmp_path):
 
 
 def test_mpc_study_rows_in_worker_processes():
-    from twin.sim.mpc_study import run_mpc_cases
-    from twin.sim.study import RunMetrics
+    """The MPC's study rows (the study's path, ``run_study(extra_controllers=...)``), with a short
+    horizon, in two worker processes (the factory is pickled to them)."""
+    from functools import partial
 
-    res = run_mpc_cases(facilities=("florida",), seasons=("summer", "winter"), days=0.3,
-                        disturbances=[], workers=2)
-    rows = res["rows"]
-    assert [(r["facility"], r["season"], r["controller"]) for r in rows] == [
-        ("florida", "summer", "mpc"), ("florida", "winter", "mpc")]
+    from twin.sim.mpc_study import study_factory
+    from twin.sim.study import RunMetrics, run_study
+
+    short = partial(study_factory, horizon_h=2.0, n_candidates=4, iterations=1)
+    res = run_study(facilities=("florida",), seasons=("summer", "winter"), days=0.3, ablation=None,
+                    control_period_s=CP, recovery_days=0.3, sweep=((1.5, 3.0),), workers=2,
+                    extra_controllers={"mpc": short})
+    rows = [r for r in res["rows"] if r["controller"] == "mpc"]
+    assert [(r["facility"], r["season"]) for r in rows] == [("florida", "summer"),
+                                                            ("florida", "winter")]
     fields = set(RunMetrics.__dataclass_fields__)
     assert all(fields <= set(r) for r in rows)
+    assert all(r["disturbances"] == 0 for r in rows)  # the energy rows are fault-free
     # 0.3 d (past the 6 h warm-up of the metrics) = 216 periods of 120 s: a solve every 8th
     # period -> 27, plus target changes
     assert all(r["solves"] >= 27 for r in rows)
+    assert all(r["model_dt_s"] in (10.0, 20.0, 30.0, 60.0) for r in rows)
     assert res["mpc_wall_s"] > 0
