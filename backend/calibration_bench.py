@@ -148,7 +148,8 @@ def measure(*, path: str = "db", template: str = "nevada-desert-40k", zones: int
 def measure_legacy_csv(*, days: float = 10.0, heldout_days: float = 3.0, max_nfev: int = 12,
                        facility_id: str = "bench-gh-csv", start_utc: str = "2025-10-06T00:00:00Z") -> tuple[dict, list[str]]:
     """The truth-known greenhouse export case (:mod:`twin.calibration.greenhouse_case`): compartment 1
-    of the glass greenhouse simulated with scaled UA, capacitance, infiltration and pipe conductance,
+    of the glass greenhouse simulated with scaled air -> cover convection (``cover_h_in_scale``:
+    the glazing is a cover node), capacitance, infiltration and pipe conductance,
     written as a messy 10-minute climate-computer export without its lamp column (and, as usual, no
     CO2 dosing channel), imported with the legacy CSV importer into the configured database and
     calibrated from it (open-loop replay of the recorded vents, screen, pipe temperature, outdoor T

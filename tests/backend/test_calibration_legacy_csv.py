@@ -2,9 +2,10 @@
 
 End to end through the CLI (``canopy facility register``, ``canopy ingest --csv``, ``canopy
 calibrate run``) on a truth-known export: compartment 1 of the Venlo glass greenhouse simulated by
-the zone physics with scaled envelope UA, capacitance, infiltration and pipe conductance
-(:mod:`twin.calibration.greenhouse_case`), sampled every 10 minutes and written in the messy
-legacy format (decimal commas, local time, a preamble, cp1252, a sentinel, an all-zero dropout
+the zone physics with scaled air -> cover convection (the glazing is the compartment's cover
+node: ``cover_h_in_scale`` x1.3, in place of a room's envelope UA), capacitance, infiltration
+and pipe conductance (:mod:`twin.calibration.greenhouse_case`), sampled every 10 minutes and
+written in the messy legacy format (decimal commas, local time, a preamble, cp1252, a sentinel, an all-zero dropout
 row, a 3-hour logger gap) **without the lamp column** (the compartment has lamps) and without any
 CO2 dosing channel (it has a CO2 tank).
 """
@@ -94,7 +95,11 @@ def test_import_then_calibrate_names_the_unidentified_and_recovers_the_rest(case
     # every parameter reported identified is closer to the truth than the (perturbed) spec start
     truth = case["run"]["truth"]
     identified = [p for p in rep["fitted"] if p not in why]
-    assert {"ua_envelope_w_k[compartment-1]", "heat_cap_w[compartment-1]"} <= set(identified), why
+    # the glazed compartment's heat loss is fitted on the cover path, not as envelope UA
+    assert truth["cover_h_in_scale"] == [pytest.approx(1.3)]
+    assert {"cover_h_in_scale[compartment-1]", "heat_cap_w[compartment-1]"} <= set(identified), why
+    assert "ua_envelope_w_k" not in cal["params"] and "screen_ua_reduction" not in cal["params"]
+    assert "screen_air_exchange[compartment-1]" in rep["fitted"]
     for label in identified:
         name = label.split("[")[0]
         spec, fit = rep["spec"][name][0], cal["params"][name][0]

@@ -76,7 +76,11 @@ def test_positions_interpolate_switches_hold_and_missing_equipment_is_listed(fac
     assert np.all(r.actions[:, 0, A_SCREEN] == 0.0)  # not recorded: open
     missing = {ch: params for _, ch, _, params in r.missing()}
     assert set(missing) == {"screen_pos", "pipe_t_c", "co2_frac"}  # the zone has all three; no HVAC
-    assert "heat_cap_w" in missing["pipe_t_c"] and "screen_ua_reduction" in missing["screen_pos"]
+    assert "heat_cap_w" in missing["pipe_t_c"]
+    # the glazed zone's screen acts through its air passage in series with the cover node
+    assert "screen_air_exchange" in missing["screen_pos"]
+    equip = {ch: eq for _, ch, eq, _ in r.missing()}
+    assert equip["screen_pos"] == "screen_under_cover"
     assert r.held_minutes["compartment-1/vent_open"] > 0
     assert any("outdoor_rh_pct: fallback weather" in x for x in r.notes)
 
@@ -111,3 +115,41 @@ def test_block_validity_follows_the_sample_period():
     assert mm[0, 0] == 20.0  # the model's unobserved minutes (5.0) do not enter the block mean
     _, ok1 = _block_means(np.nan_to_num(x), mask, 60, 0, m)  # as if every minute were expected: none valid
     assert not ok1.any()
+
+
+def test_each_zone_fits_the_heat_loss_and_screen_parameters_that_act_in_it():
+    """The glass greenhouse's glazed compartments (cover nodes: the glazing's U-value is not in
+    ua_envelope_w_k, the screen shields the cover) fit the air -> cover convection and the
+    screen's air passage; its unglazed zone keeps envelope UA and the screen's UA reduction.
+    Checked against the spec file's own envelope (glazing area) and equipment, not the builder."""
+    from twin.calibration.fit import OPEN_LOOP_PARAMS, zone_params
+    from twin.calibration.openloop import acts_through
+    from twin.physics.facility import params_from_facility
+    from twin.spec.load import load_facility
+
+    spec = tomllib.loads(GLASS_SPEC.read_text(encoding="utf-8"))
+    fac = load_facility(GLASS_SPEC)
+    p = params_from_facility(fac).params
+    glazed = [z.get("envelope", {}).get("glazing_area_m2", 0.0) > 0 for z in spec["zones"]]
+    assert any(glazed) and not all(glazed)
+    for i, g in enumerate(glazed):
+        names = zone_params(OPEN_LOOP_PARAMS, p, i)
+        assert len(names) == len(OPEN_LOOP_PARAMS) and "c_mass_j_k" in names and "heat_cap_w" in names
+        screen = acts_through(p, i)["screen_pos"]
+        if g:
+            assert "cover_h_in_scale" in names and "ua_envelope_w_k" not in names
+            assert "screen_air_exchange" in names and "screen_ua_reduction" not in names
+            assert screen[1] == "screen_under_cover" and "screen_air_exchange" in screen[2]
+        else:
+            assert names == list(OPEN_LOOP_PARAMS)
+            assert screen[1] == "screen_ua_reduction" and "screen_air_exchange" not in screen[2]
+
+
+def test_zone_params_substitute_only_where_there_is_a_cover_node():
+    from twin.calibration.fit import zone_params
+    from twin.physics import ZoneParams
+
+    p = ZoneParams(2, cover_area_m2=np.array([0.0, 100.0]))
+    both = ["ua_envelope_w_k", "cover_h_in_scale", "c_mass_j_k"]
+    assert zone_params(both, p, 0) == both
+    assert zone_params(both, p, 1) == ["cover_h_in_scale", "c_mass_j_k"]  # not listed twice

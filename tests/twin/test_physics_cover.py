@@ -67,11 +67,14 @@ def _cover_zone(**kw):
     return ZoneParams(1, **base)
 
 
-def test_steady_state_matches_the_nonlinear_balances_solved_independently():
+@pytest.mark.parametrize("h_in_scale, h_out_scale", [(1.0, 1.0), (1.0, 1.7), (1.4, 1.0), (0.6, 0.5)])
+def test_steady_state_matches_the_nonlinear_balances_solved_independently(h_in_scale, h_out_scale):
     """No sun, no heating, dry air (no condensation): after a long run the kernel's air, mass
     and cover temperatures solve the three full T^4 heat balances (scipy), and over the last
-    hour the cover's flows sum to its storage (about 0)."""
-    p = _cover_zone()
+    hour the cover's flows sum to its storage (about 0). ``cover_h_in_scale`` and
+    ``cover_h_out_scale`` multiply Vanthoor's 1.86 |dT|^0.33 and 2.8 + 1.2 u in the reference
+    balances as well."""
+    p = _cover_zone(cover_h_in_scale=h_in_scale, cover_h_out_scale=h_out_scale)
     t_out, t_sky, u = 0.0, -18.0, 3.0
     n = 8640 * 2
     w = ZoneWeather(np.full(n, t_out), np.full(n, 5.0), np.full(n, u), np.zeros((n, 1)),
@@ -83,11 +86,11 @@ def test_steady_state_matches_the_nonlinear_balances_solved_independently():
 
     def res(x):
         a, ms, c = x
-        hin = 1.86 * abs(a - c) ** 0.33 * a_c
+        hin = h_in_scale * 1.86 * abs(a - c) ** 0.33 * a_c
         fir_mc = fl * eps * SIGMA * ((ms + T0) ** 4 - (c + T0) ** 4)
         return [2500.0 * (ms - a) + hin * (c - a),
                 500.0 * (15.0 - ms) + 2500.0 * (a - ms) - fir_mc,
-                hin * (a - c) + fir_mc + (2.8 + 1.2 * u) * a_c * (t_out - c)
+                hin * (a - c) + fir_mc + h_out_scale * (2.8 + 1.2 * u) * a_c * (t_out - c)
                 - fl * eps * SIGMA * ((c + T0) ** 4 - (t_sky + T0) ** 4)]
 
     ref = fsolve(res, [5.0, 8.0, 0.0], xtol=1e-12)
@@ -104,11 +107,14 @@ def test_steady_state_matches_the_nonlinear_balances_solved_independently():
                 + f["q_cover_fir_mass_j"] + f["q_cover_fir_canopy_j"] + f["q_cover_condensation_j"])
     storage = a_c * 8736.0 * (m.state[0, 0, 7] - st0[0, 0, 7])
     assert cover_in == pytest.approx(storage, abs=1e-6 * abs(f["q_cover_sky_j"]))
+    # the cover's outside convection over that hour is the scaled correlation at its temperature
+    assert f["q_cover_outside_j"] == pytest.approx(
+        h_out_scale * (2.8 + 1.2 * u) * a_c * (t_out - m.state[0, 0, 7]) * 3600.0, rel=1e-6)
 
 
-def _greenhouse_week(screen: float = 0.5):
+def _greenhouse_week(screen: float = 0.5, h_in_scale: float = 1.0, h_out_scale: float = 1.0):
     """A planted greenhouse zone with sun, lamps, vents, heating and a screen, humid air."""
-    p = _cover_zone(crop_area_m2=1000.0, lai=2.5, sub_volume_m3=13.0, c_mass_j_k=2.0e8,
+    p = _cover_zone(cover_h_in_scale=h_in_scale, cover_h_out_scale=h_out_scale,crop_area_m2=1000.0, lai=2.5, sub_volume_m3=13.0, c_mass_j_k=2.0e8,
                     ua_envelope_w_k=300.0, vent_area_m2=50.0, ach_infiltration_per_h=0.3,
                     light_power_w=50000.0, heat_cap_w=3.0e5, heat_kind=1.0, heat_eta=0.9,
                     heat_supply_max_c=80.0, heat_supply_rise_k=60.0, screen_under_cover=1.0,
@@ -130,8 +136,9 @@ def _greenhouse_week(screen: float = 0.5):
     return simulate(p, w, a, state=s0, hold_steps=30, record_every=30)
 
 
-def test_energy_and_water_budgets_close_with_the_cover_node():
-    res = _greenhouse_week()
+@pytest.mark.parametrize("h_in_scale, h_out_scale", [(1.0, 1.0), (1.0, 0.4), (2.5, 2.5), (0.4, 1.0)])
+def test_energy_and_water_budgets_close_with_the_cover_node(h_in_scale, h_out_scale):
+    res = _greenhouse_week(h_in_scale=h_in_scale, h_out_scale=h_out_scale)
     f = res.flows
     assert f["m_cover_condensate_kg"][0, 0] > 0.0  # the cold cover condenses the humid air
     assert f["q_cover_condensation_j"][0, 0] == pytest.approx(
@@ -211,11 +218,12 @@ def test_facility_greenhouse_gets_a_cover_node():
             env.wall_area_m2 * env.wall_u_w_m2k + env.roof_area_m2 * env.roof_u_w_m2k)
 
 
-def test_closed_screen_puts_its_air_exchange_in_series():
+@pytest.mark.parametrize("h_in_scale", [1.0, 1.5])
+def test_closed_screen_puts_its_air_exchange_in_series(h_in_scale):
     """One step under a fully closed screen: the condensation equals the series of the screen's
     air passage (k |dT/2|^0.66, Katzin 2020) with the top compartment's Lewis-analogy flux to
-    the cover, recomputed here from the published coefficients."""
-    p = _cover_zone(screen_under_cover=1.0)
+    the cover (times ``cover_h_in_scale``), recomputed here from the published coefficients."""
+    p = _cover_zone(screen_under_cover=1.0, cover_h_in_scale=h_in_scale)
     ta, tc, rh = 20.0, 4.0, 90.0
     s0 = initial_state(p, t_air_c=ta, rh_pct=rh, t_mass_c=20.0, t_cover_c=tc)
     w = ZoneWeather(np.array([0.0]), np.array([80.0]), np.array([2.0]), np.zeros((1, 1)),
@@ -228,10 +236,10 @@ def test_closed_screen_puts_its_air_exchange_in_series():
     rho = 101325.0 / (287.055 * 293.15)
     d = 0.5 * (ta - tc)
     g_thr = rho * 5e-4 * d ** 0.66 * 1000.0  # kg/s of dry air through the screen
-    g_top = 1.86 * d ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
+    g_top = h_in_scale * 1.86 * d ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
     m_ref = g_thr * g_top / (g_thr + g_top) * (w0 - ws)
     assert res.flows["m_cover_condensate_kg"][0, 0] / 10.0 == pytest.approx(m_ref, rel=1e-3)
-    g_open = 1.86 * (ta - tc) ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
+    g_open = h_in_scale * 1.86 * (ta - tc) ** 0.33 * 1210.0 / (1006.0 * 0.865 ** (2 / 3))
     assert m_ref < 0.5 * g_open * (w0 - ws)  # the screen more than halves it
 
 

@@ -48,11 +48,11 @@ from twin.physics import PARAM_NAMES, PARAM_SPECS
 from twin.weather.series import WeatherSeries
 
 from .observations import CHANNELS, Observations, nanmean
-from .openloop import ACTS_THROUGH, DROPS_CHANNEL, OpenLoopReplay, RecordedInputs
+from .openloop import DROPS_CHANNEL, OpenLoopReplay, RecordedInputs, acts_through
 from .replay import ClosedLoopReplay
 
-__all__ = ["CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "OPEN_LOOP_PARAMS", "INFORMED_BY", "SIGMA", "calibrate",
-           "heldout_errors"]
+__all__ = ["COVER_ZONE_PARAMS", "CalibrationError", "CalibrationResult", "DEFAULT_PARAMS", "OPEN_LOOP_PARAMS",
+           "INFORMED_BY", "NEEDS", "SIGMA", "calibrate", "heldout_errors", "zone_params"]
 
 #: Parameters fitted by default: envelope conductance, thermal capacitance, infiltration,
 #: cooling efficiency (the rated COP: the facilities' HVAC runs on performance curves, where
@@ -62,9 +62,25 @@ DEFAULT_PARAMS: tuple[str, ...] = ("ua_envelope_w_k", "c_mass_j_k", "ach_infiltr
 #: Parameters fitted by default in an open-loop replay of recorded actuators (a greenhouse export):
 #: envelope, capacitance, infiltration, the pipe heating's conductance (``heat_cap_w``: the replay's
 #: heat is ``heat_cap_w / heat_supply_rise_k * (T_pipe - T_air)``), the screen's insulation,
-#: the lamps' power and the stomatal resistance.
+#: the lamps' power and the stomatal resistance. In a zone with a cover node the envelope and
+#: screen entries are replaced per :data:`COVER_ZONE_PARAMS` (:func:`zone_params`).
 OPEN_LOOP_PARAMS: tuple[str, ...] = ("ua_envelope_w_k", "c_mass_j_k", "ach_infiltration_per_h", "heat_cap_w",
                                      "screen_ua_reduction", "light_power_w", "r_s_min_s_m")
+#: Default parameter -> the one fitted in its place in a zone with a cover node
+#: (``cover_area_m2 > 0``, docs/physics.md): the glazing's heat loss is the cover node's, not part
+#: of ``ua_envelope_w_k`` (left with the opaque walls only, which a greenhouse's air temperature
+#: does not resolve), so the envelope's calibratable conductance is the multiplier on the
+#: air -> cover convection ``cover_h_in_scale``, the bottleneck of the glazing's heat loss (the
+#: outside convection, ``cover_h_out_scale``, is a heat *gain* of a sky-cooled cover on clear
+#: nights and a loss by day: the air temperature hardly resolves it, and a fit of it on the
+#: truth-known export went +19 % off its truth with a 18 % sd); a closed screen acts through its
+#: air passage in series with the cover (``screen_air_exchange``), ``screen_ua_reduction`` only on
+#: an opaque roof.
+COVER_ZONE_PARAMS: dict[str, str] = {"ua_envelope_w_k": "cover_h_in_scale",
+                                     "screen_ua_reduction": "screen_air_exchange"}
+#: Parameters that act only where the zone has the property named (a positive value).
+NEEDS: dict[str, str] = {"cover_h_in_scale": "cover_area_m2", "cover_h_out_scale": "cover_area_m2",
+                         "screen_air_exchange": "screen_under_cover"}
 #: Which recorded channels carry information on each fittable parameter (a parameter whose
 #: channels are all missing is not fitted and reported as not identified).
 INFORMED_BY: dict[str, tuple[str, ...]] = {
@@ -93,6 +109,9 @@ INFORMED_BY: dict[str, tuple[str, ...]] = {
     "r_dark_umol_m2_s": ("co2_ppm",),
     "volume_m3": ("air_t_c", "rh_pct", "co2_ppm"),
     "screen_ua_reduction": ("air_t_c", "power_w"),
+    "cover_h_in_scale": ("air_t_c", "rh_pct", "power_w"),
+    "cover_h_out_scale": ("air_t_c", "rh_pct", "power_w"),
+    "screen_air_exchange": ("air_t_c", "rh_pct", "power_w"),
     "screen_solar_transmissivity": ("air_t_c", "rh_pct"),
     "glazing_solar_frac": ("air_t_c", "rh_pct", "co2_ppm"),
     "vent_cd": ("air_t_c", "rh_pct", "co2_ppm"),
@@ -159,6 +178,22 @@ def _check_params(names: Sequence[str] | None) -> list[str]:
     if len(set(names)) != len(names):
         raise CalibrationError(f"params: expected distinct names, found {names}")
     return names
+
+
+def zone_params(names: Sequence[str], params, zone: int) -> list[str]:
+    """The default parameter list ``names`` for zone ``zone`` (index) of ``params``
+    (:class:`~twin.physics.ZoneParams`): :data:`COVER_ZONE_PARAMS` substituted where the zone has
+    a cover node, as given elsewhere."""
+    from .openloop import has_cover
+
+    if not has_cover(params, zone):
+        return list(names)
+    out: list[str] = []
+    for n in names:
+        n = COVER_ZONE_PARAMS.get(n, n)
+        if n not in out:
+            out.append(n)
+    return out
 
 
 def _block_means(x: NDArray, mask: NDArray, block: int, lo: int, hi: int,
@@ -307,6 +342,7 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
 
     t_wall = time.perf_counter()
     say = progress or (lambda m: None)
+    default_names = params is None
     names = _check_params(params if params is not None or inputs is None else OPEN_LOOP_PARAMS)
     gh = [z.id for z in facility.zones if z.kind == "greenhouse"]
     if gh and inputs is None:
@@ -340,7 +376,7 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
     if inputs is not None:
         vals = dict(obs.values)
         for z, zid in enumerate(obs.zone_ids):
-            for ch, (action, equip, acts) in ACTS_THROUGH.items():
+            for ch, (action, equip, acts) in acts_through(base, z).items():
                 cap = float(np.asarray(getattr(base, equip))[z])
                 if cap > 0 and not inputs.recorded(zid, ch):
                     missing.append((z, ch, f"{equip} = {cap:.4g} {_SPEC[equip].unit}", acts))
@@ -362,10 +398,19 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
     if not channels:
         raise CalibrationError("obs: no recorded air T, RH, CO2 or power in the training window")
     # which (param, zone) pairs any recorded channel informs
+    # the default list per zone (a zone with a cover node fits the cover path's parameters);
+    # names asked for explicitly are fitted as asked in every zone
+    per_zone = [zone_params(names, base, z) if default_names else list(names) for z in range(nz)]
+    all_names: list[str] = []
+    for zn in per_zone:
+        all_names += [n for n in zn if n not in all_names]
+    names = all_names
     pairs: list[tuple[str, int]] = []
     unidentified: list[dict[str, str]] = []
     for n in names:
         for z in range(nz):
+            if n not in per_zone[z]:
+                continue
             label = f"{n}[{obs.zone_ids[z]}]"
             chans = [ch for ch in INFORMED_BY[n] if present[ch][z]]
             p_spec = float(np.asarray(getattr(base, n))[z])
@@ -375,6 +420,9 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
                 unidentified.append({"param": label, "why": f"the record has no {ch!r} channel for this zone, which "
                                      f"has the equipment ({eq}); the replay holds it off/closed, so {n} (acting "
                                      "only through it) cannot be identified; held at the spec value"})
+            elif n in NEEDS and float(np.asarray(getattr(base, NEEDS[n]))[z]) <= 0:
+                unidentified.append({"param": label, "why": f"the zone has no {NEEDS[n]} ({NEEDS[n]} = 0), so "
+                                     f"{n} does not act in it; held at the spec value"})
             elif not chans:
                 unidentified.append({"param": label, "why": f"none of its channels {list(INFORMED_BY[n])} is "
                                      "recorded in this zone's training window; held at the spec value"})
@@ -409,7 +457,8 @@ def calibrate(facility, obs: Observations, *, weather: WeatherSeries, params: Se
         nv = X.shape[0]
         out = {n: np.broadcast_to(np.asarray(getattr(base, n), dtype=float), (nv, nz)).copy() for n in fitted_names}
         for j, (n, z) in enumerate(pairs):
-            out[n][:, z] = p0[j] * np.exp(X[:, j])
+            # inside the parameter's range (p0 exp(ln(hi / p0)) may round past hi)
+            out[n][:, z] = np.clip(p0[j] * np.exp(X[:, j]), _SPEC[n].lo, _SPEC[n].hi)
         return out
 
     def replay_residuals(X: NDArray) -> NDArray:

@@ -4,7 +4,8 @@
 (``datasets/facilities/glass-greenhouse.toml``) as a facility of its own (no neighbours, so the
 record is the whole story). :func:`simulate_compartment` runs the zone physics
 (:class:`twin.physics.ZoneModel`, the kernel's public run interface) with **true** parameters
-(the spec's, some scaled by :data:`PERTURBATION`) over the facility's climate-normals weather
+(the spec's, some scaled by :data:`PERTURBATION`: the air -> cover convection, the thermal
+mass, infiltration and the pipe conductance) over the facility's climate-normals weather
 under a simple climate-computer rule set (pipe heating to 18 °C at night / 19 °C by day, vents
 opening above 23 °C, thermal screen closed at night below 10 °C outside, lamps and CO2 dosing
 off), and samples what the export holds every 10 minutes: air T (sensor noise 0.1 °C), RH,
@@ -30,7 +31,11 @@ __all__ = ["COLUMNS", "MAP_TOML", "PERTURBATION", "one_compartment_spec", "simul
 
 GLASS_SPEC = Path(__file__).resolve().parents[2] / "datasets" / "facilities" / "glass-greenhouse.toml"
 #: True / spec ratio of the perturbed parameters of the truth run.
-PERTURBATION: dict[str, float] = {"ua_envelope_w_k": 1.3, "c_mass_j_k": 0.8, "ach_infiltration_per_h": 1.5,
+#: The glazing is the compartment's cover node (its heat loss is the cover's convection to the
+#: outside air and FIR to the sky, not part of ``ua_envelope_w_k``, which keeps only the opaque
+#: walls), so the truth scales the air -> cover convection (``cover_h_in_scale``, the bottleneck
+#: of that path) where a room's truth scales its envelope UA.
+PERTURBATION: dict[str, float] = {"cover_h_in_scale": 1.3, "c_mass_j_k": 0.8, "ach_infiltration_per_h": 1.5,
                                   "heat_cap_w": 0.85}
 #: Export columns: header, record key, decimals.
 COLUMNS: list[tuple[str, str, int]] = [

@@ -35,7 +35,8 @@ controller held them) until the next sample; a gap bridges linearly / holds the 
 
 A **missing actuator channel** whose equipment the zone has (vents, screens, lamps, heating,
 CO2 dosing, or any HVAC/fan the export cannot show) is replayed as off/closed; :meth:`missing`
-lists it with the parameters that act only through it (:data:`ACTS_THROUGH`), which the fit then
+lists it with the parameters that act only through it (:func:`acts_through`: :data:`ACTS_THROUGH`,
+in a zone with a cover node :data:`COVER_ACTS_THROUGH` for the screen), which the fit then
 holds at the spec value and reports as not identified, naming the channel. CO2 dosing is never
 in the usual exports: a zone with CO2 equipment and no ``co2_frac`` record has its CO2 residuals
 dropped (:data:`DROPS_CHANNEL`), since an unknown source would be absorbed by infiltration.
@@ -59,8 +60,8 @@ from twin.physics import OUTPUT_NAMES, PARAM_NAMES, ZoneModel, ZoneParams, initi
 from twin.physics.layout import ACTION_NAMES, STATE_NAMES
 from twin.weather.series import WeatherSeries
 
-__all__ = ["ACTS_THROUGH", "DROPS_CHANNEL", "OpenLoopReplay", "RecordedInputs", "SITE_CHANNELS",
-           "ZONE_CHANNELS"]
+__all__ = ["ACTS_THROUGH", "COVER_ACTS_THROUGH", "DROPS_CHANNEL", "OpenLoopReplay", "RecordedInputs", "SITE_CHANNELS",
+           "ZONE_CHANNELS", "acts_through", "has_cover"]
 
 MINUTE_S = 60.0
 DT_S = 10.0
@@ -86,6 +87,30 @@ ACTS_THROUGH: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "humid_frac": ("humid_frac", "hum_cap_kg_s", ("hum_cap_kg_s",)),
     "fan_frac": ("fan_frac", "fan_flow_m3_s", ("fan_flow_m3_s", "fan_power_w")),
 }
+#: In a zone with a cover node (``cover_area_m2 > 0``: the glazing is a thermal node of its own,
+#: docs/physics.md) a closed screen acts through its air passage in series with the cover
+#: (``screen_air_exchange``, Katzin 2020) rather than by removing envelope UA, and the zone has a
+#: screen when ``screen_under_cover`` is 1 (``screen_ua_reduction`` then covers only an opaque
+#: roof, 0 for an all-glass house): these entries replace those of :data:`ACTS_THROUGH`.
+COVER_ACTS_THROUGH: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "screen_pos": ("screen_pos", "screen_under_cover",
+                   ("screen_solar_transmissivity", "screen_air_exchange", "screen_ua_reduction")),
+}
+
+
+def has_cover(params, zone: int) -> bool:
+    """Whether zone ``zone`` (index) of ``params`` (:class:`~twin.physics.ZoneParams`) has a cover node."""
+    return float(np.asarray(params.cover_area_m2)[zone]) > 0.0
+
+
+def acts_through(params, zone: int) -> dict[str, tuple[str, str, tuple[str, ...]]]:
+    """:data:`ACTS_THROUGH` for zone ``zone`` of ``params``: with :data:`COVER_ACTS_THROUGH`'s
+    entries in a zone with a cover node."""
+    if not has_cover(params, zone):
+        return dict(ACTS_THROUGH)
+    return {**ACTS_THROUGH, **COVER_ACTS_THROUGH}
+
+
 #: Missing recorded channel -> fitted channel whose residuals are dropped in that zone.
 DROPS_CHANNEL: dict[str, str] = {"co2_frac": "co2_ppm", "humid_frac": "rh_pct", "dehum_frac": "rh_pct"}
 #: Channels interpolated linearly between samples (the others are held).
@@ -231,7 +256,7 @@ class OpenLoopReplay:
             air_t_record = np.full((n, nz), np.nan)
         for zi, z in enumerate(self.zone_ids):
             rec = inputs.zones.get(z, {})
-            for ch, (action, equip, params) in ACTS_THROUGH.items():
+            for ch, (action, equip, params) in acts_through(b, zi).items():
                 has_equip = float(np.asarray(getattr(b, equip))[zi]) > 0
                 x = rec.get(ch)
                 if x is None or not np.isfinite(x).any():

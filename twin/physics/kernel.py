@@ -110,7 +110,10 @@ _RS_C2_W_M2 = 0.54
 # design method", PhD thesis, Wageningen 2011, ch. 8 (the model GreenLight implements):
 # inside convection air -> cover h = 1.86 |T_a - T_c|^0.33 [W/(m2 cover K)] (cHecIn, Table 8.4,
 # after Stanghellini 1987 and Bot 1983); outside h = 2.8 + 1.2 u_wind [W/(m2 cover K)] (cHecOut1,
-# cHecOut2, eq. 8.40 and Table 8.2).
+# cHecOut2, eq. 8.40 and Table 8.2); each times its calibration multiplier cover_h_in_scale /
+# cover_h_out_scale (1: the correlation as published; x * 1.0 is exact, so the defaults leave
+# every result bit-identical). The inside one also scales the top compartment -> cover
+# convection above a closed screen and, through the Lewis analogy, the condensation.
 _C_HEC_IN = 1.86
 _C_HEC_IN_EXP = 0.33
 _C_HEC_OUT1 = 2.8
@@ -213,6 +216,8 @@ P_COVC = _I["cover_heat_cap_j_m2k"]
 P_COVE = _I["cover_emissivity_fir"]
 P_SCRCOV = _I["screen_under_cover"]
 P_SCRK = _I["screen_air_exchange"]
+P_COVHS = _I["cover_h_out_scale"]
+P_COVHI = _I["cover_h_in_scale"]
 # each curve: 10 consecutive parameters a, b, c, d, e, f, x_min, x_max, y_min, y_max
 P_CC0 = _I["cc_a"]
 P_CE0 = _I["ce_a"]
@@ -859,7 +864,7 @@ def _variant(
                 # temperatures; condensation on the cover (Lewis analogy) removes vapour from
                 # the air, its latent heat warms the cover
                 d_ac = abs(ta - tc)
-                g_ac = _C_HEC_IN * d_ac ** _C_HEC_IN_EXP * a_cov
+                g_ac = _C_HEC_IN * d_ac ** _C_HEC_IN_EXP * P[v, z, P_COVHI] * a_cov
                 g_v = lewis_vapour_conductance_kg_s(g_ac)
                 if s_cov > 0.0:
                     # through a closed screen: air -> top compartment (air passing the screen,
@@ -868,14 +873,14 @@ def _variant(
                     d_s = 0.5 * d_ac
                     f_scr = P[v, z, P_SCRK] * d_s ** _SCR_F_EXP * floor  # m3/s
                     g_thr = rho_cp[z] * f_scr + 0.5 * _C_HEC_SCR * d_s ** _C_HEC_IN_EXP * floor
-                    h_top = _C_HEC_IN * d_s ** _C_HEC_IN_EXP * a_cov
+                    h_top = _C_HEC_IN * d_s ** _C_HEC_IN_EXP * P[v, z, P_COVHI] * a_cov
                     g_sh = g_thr * h_top / (g_thr + h_top) if g_thr + h_top > 0.0 else 0.0
                     gv_thr = rho_cp[z] / CP_DRY_AIR_J_KG_K * f_scr
                     gv_top = lewis_vapour_conductance_kg_s(h_top)
                     gv_sh = gv_thr * gv_top / (gv_thr + gv_top) if gv_thr + gv_top > 0.0 else 0.0
                     g_ac = (1.0 - s_cov) * g_ac + s_cov * g_sh
                     g_v = (1.0 - s_cov) * g_v + s_cov * gv_sh
-                g_co = (_C_HEC_OUT1 + _C_HEC_OUT2 * u) * a_cov
+                g_co = (_C_HEC_OUT1 + _C_HEC_OUT2 * u) * P[v, z, P_COVHS] * a_cov
                 eps_c = P[v, z, P_COVE]
                 g_cs = fir_conductance_w_k(floor * eps_c, tc, tsky)
                 g_mc = fir_conductance_w_k(floor * (1.0 - f_can_fir[z]) * _EPS_FLR * eps_c * tau_fir,

@@ -306,6 +306,19 @@ PARAM_SPECS = PARAM_SPECS + (
     ParamSpec("screen_air_exchange", "m3/(m2 s K^0.66)", 5.0e-4, 0.0, 0.1, "Katzin et al. 2020 [12] "
               "Table 1 (kThScr; Vanthoor 2011 [11] eq. 8.41 after De Zwart 1996 eq. 5.68)",
               "air exchange through a closed screen per m2 floor, f = k |T_below - T_above|^0.66"),
+    ParamSpec("cover_h_in_scale", "-", 1.0, 0.3, 3.0, "calibration multiplier; 1 = Vanthoor "
+              "2011 [11] Table 8.4 (cHecIn = 1.86, after Stanghellini 1987 and Bot 1983)",
+              "multiplier on the air -> cover convection h = 1.86 |T_air - T_cover|^0.33 (and the "
+              "top compartment -> cover convection above a closed screen; the cover's condensation "
+              "follows by the Lewis analogy): the bottleneck of the glazing's heat loss (inside "
+              "~3 W/(m2 K) in series with outside convection + FIR to the sky ~10-15), so the "
+              "glazed zone's calibratable heat-loss parameter"),
+    ParamSpec("cover_h_out_scale", "-", 1.0, 0.3, 3.0, "calibration multiplier; 1 = Vanthoor "
+              "2011 [11] eq. 8.40 with Table 8.2 (cHecOut1 = 2.8, cHecOut2 = 1.2)",
+              "multiplier on the cover -> outside air convection h = 2.8 + 1.2 u_wind; stands for "
+              "what the correlation leaves out (site exposure, leaks through the glazing bars, "
+              "frames); on a clear night it is a heat gain of the sky-cooled cover, so air "
+              "temperature records resolve it poorly (not fitted by default)"),
 )
 
 PARAM_NAMES: tuple[str, ...] = tuple(s.name for s in PARAM_SPECS)
