@@ -69,7 +69,11 @@ class Runs:
         self.t0_ns = _t0(entry)
         fz = zone_minutes_from_mcap(faulty)
         cz = zone_minutes_from_mcap(clean) if clean is not None else fz
-        self.baseline = {z.zone_id: slice_time(z, None, self.split_ns) for z in cz}
+        # the baseline starts an hour in: the twin starts from an arbitrary state, and its first
+        # minutes' settling (2-minute climate changes of up to 25 robust SD) is not normal
+        # operation; left in, it alone set the transient detector's threshold above the door
+        self.baseline_start_ns = int(entry.start_utc.timestamp()) * 10**9 + NS_H
+        self.baseline = {z.zone_id: slice_time(z, self.baseline_start_ns, self.split_ns) for z in cz}
         self.clean_eval = [slice_time(z, self.split_ns, None) for z in cz] if clean is not None else []
         self.faulty_eval = [slice_time(z, self.split_ns, None) for z in fz]
 

@@ -51,8 +51,10 @@ def test_series_shapes_and_targets_follow_the_state(series):
 def test_trained_model_beats_persistence_on_held_out_day(series):
     tr = [s.days(0, 1.5) for s in series]
     va = [s.days(1.5, 2) for s in series]
-    model, rec = train(tr, TrainConfig(epochs=25, seed=3))
-    assert rec["epochs"] == 25 and rec["loss"][-1] < rec["loss"][0]
+    # 60 epochs: at 25 the CO2-change skill varied 0.70-1.07 over seeds 3-5 once the controllers
+    # kept their bands inside the recipe bounds (under-trained); at 60 it is 0.69-0.88 over seeds 3-8
+    model, rec = train(tr, TrainConfig(epochs=60, seed=3))
+    assert rec["epochs"] == 60 and rec["loss"][-1] < rec["loss"][0]
     ev = evaluate(model, va)
     for k in TARGET_NAMES:
         assert ev["skill"][k] < 1.0, (k, ev)  # every target better than the naive baseline
