@@ -248,6 +248,17 @@ def _edge_line(what: str, e: dict | None) -> tuple[str, bool]:
     return f"{what}: {'NO ANSWER' if st == 'no_ack' else 'not sent'}: {e.get('detail')}", False
 
 
+def _report_l3(d: dict, what: str, edge_field: str, as_json: bool) -> None:
+    """Print an L3 action (JSON or one line with the edge's answer); exit 1 unless the edge took it."""
+    line, ok = _edge_line(what, d[edge_field])
+    if as_json:
+        _print_json(d)
+    else:
+        console.print(escape(line), highlight=False)
+    if not ok:
+        raise typer.Exit(1)
+
+
 @l3_app.command("apply")
 def l3_apply_cmd(facility_id: str, parameter: str = typer.Argument(..., help="e.g. t_max_c or stages[1].t_max_c"),
                  value: float = typer.Argument(...), reason: str = typer.Option(..., "--reason"),
@@ -262,14 +273,8 @@ def l3_apply_cmd(facility_id: str, parameter: str = typer.Argument(..., help="e.
     with session_and_principal(token, engine_too=True) as (_s, p, engine):
         a = autonomy.apply_and_publish(engine, p, facility_id, parameter, value, reason=reason,
                                        confidence=confidence, zone_id=zone, timeout_s=timeout)
-    d = autonomy.action_dict(a)
-    line, ok = _edge_line(f"L3 action {a.id} {a.parameter} {a.old_value:g} -> {a.new_value:g} logged", d["edge"])
-    if as_json:
-        _print_json(d)
-    else:
-        console.print(escape(line), highlight=False)
-    if not ok:
-        raise typer.Exit(1)
+    _report_l3(autonomy.action_dict(a), f"L3 action {a.id} {a.parameter} {a.old_value:g} -> {a.new_value:g} logged",
+               "edge", as_json)
 
 
 @l3_app.command("undo")
@@ -281,15 +286,9 @@ def l3_undo_cmd(action_id: int, reason: str = typer.Option("", "--reason"),
 
     with session_and_principal(token, engine_too=True) as (_s, p, engine):
         a = autonomy.undo_and_publish(engine, p, action_id, reason=reason, timeout_s=timeout)
-    d = autonomy.action_dict(a)
     state = "undone" if a.undone_at is not None else "NOT undone (the edge still runs it)"
-    line, ok = _edge_line(f"L3 action {a.id} {a.parameter} {state}, back to {a.old_value:g}", d["undo_edge"])
-    if as_json:
-        _print_json(d)
-    else:
-        console.print(escape(line), highlight=False)
-    if not ok:
-        raise typer.Exit(1)
+    _report_l3(autonomy.action_dict(a), f"L3 action {a.id} {a.parameter} {state}, back to {a.old_value:g}",
+               "undo_edge", as_json)
 
 
 @l3_app.command("list")

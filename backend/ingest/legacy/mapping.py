@@ -253,8 +253,11 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
     seen_points: dict[tuple[str, str], str] = {}
     seen_cols: set[str] = set()
     time_cols = {normalise_header(c) for c in (dcol, tcol, dtcol) if c}
-    for raw, entry in cols.items():
-        key = f"columns.{json.dumps(raw, ensure_ascii=False)}"
+
+    def value_column(table: str, raw: str) -> tuple[str, str, str]:
+        """The ``[<table>."<raw>"]`` entry's key, error needle and normalised column name, checked
+        against the date/time columns and every value column mapped so far (points and records)."""
+        key = f"{table}.{json.dumps(raw, ensure_ascii=False)}"
         needle = json.dumps(raw, ensure_ascii=False)
         col = normalise_header(raw)
         if not col:
@@ -264,6 +267,21 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
         if col in time_cols:
             raise err(key, "expected a value column, found the date/time column", needle)
         seen_cols.add(col)
+        return key, needle, col
+
+    def scale_offset(entry: dict, key: str, needle: str) -> tuple[float, float]:
+        """The entry's ``scale`` (finite, not 0; default 1) and ``offset`` (finite; default 0)."""
+        nums: dict[str, float] = {}
+        for k, default in (("scale", 1.0), ("offset", 0.0)):
+            v = entry.get(k, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (k == "scale" and v == 0):
+                raise err(f"{key}.{k}", f"expected a finite number{' other than 0' if k == 'scale' else ''}, "
+                                        f"found {v!r}", needle)
+            nums[k] = float(v)
+        return nums["scale"], nums["offset"]
+
+    for raw, entry in cols.items():
+        key, needle, col = value_column("columns", raw)
         if not isinstance(entry, dict):
             raise err(key, f"expected a table with zone and point, found {entry!r}", needle)
         bad = sorted(set(entry) - _COLUMN_KEYS)
@@ -281,13 +299,7 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
             raise err(f"{key}.point", f"point {zone}/{point} is already fed by column {seen_points[zone, point]!r}",
                       needle)
         seen_points[zone, point] = col
-        nums: dict[str, float] = {}
-        for k, default in (("scale", 1.0), ("offset", 0.0)):
-            v = entry.get(k, default)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (k == "scale" and v == 0):
-                raise err(f"{key}.{k}", f"expected a finite number{' other than 0' if k == 'scale' else ''}, "
-                                        f"found {v!r}", needle)
-            nums[k] = float(v)
+        scale, offset = scale_offset(entry, key, needle)
         cp = z.point(point)
         assert cp is not None
         rng = entry.get("range")
@@ -299,23 +311,14 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
         else:
             span = plausible_range(cp.quantity, cp.unit)
             lo, hi, rsrc = (span[0], span[1], "Table I transmitter span") if span else (-math.inf, math.inf, "none")
-        out.append(ColumnMap(col, zone, point, nums["scale"], nums["offset"], lo, hi, rsrc))
+        out.append(ColumnMap(col, zone, point, scale, offset, lo, hi, rsrc))
     recs: list[RecordMap] = []
     rdoc = doc.get("records", {})
     if not isinstance(rdoc, dict):
         raise err("records", f"expected tables [records.\"<header>\"] with channel (and zone), found {rdoc!r}")
     seen_rec: dict[tuple[str | None, str], str] = {}
     for raw, entry in rdoc.items():
-        key = f"records.{json.dumps(raw, ensure_ascii=False)}"
-        needle = json.dumps(raw, ensure_ascii=False)
-        col = normalise_header(raw)
-        if not col:
-            raise err(key, "expected a column name, found an empty one", needle)
-        if col in seen_cols:
-            raise err(key, f"column {col!r} is mapped twice (after whitespace normalisation)", needle)
-        if col in time_cols:
-            raise err(key, "expected a value column, found the date/time column", needle)
-        seen_cols.add(col)
+        key, needle, col = value_column("records", raw)
         if not isinstance(entry, dict):
             raise err(key, f"expected a table with channel (and zone), found {entry!r}", needle)
         bad = sorted(set(entry) - _RECORD_KEYS)
@@ -335,14 +338,8 @@ def load_mapping(path: Path, catalogue: Catalogue) -> Mapping:
             raise err(f"{key}.channel", f"channel {zone or 'site'}/{channel} is already fed by column "
                                         f"{seen_rec[zone, channel]!r}", needle)
         seen_rec[zone, channel] = col
-        nums = {}
-        for k, default in (("scale", 1.0), ("offset", 0.0)):
-            v = entry.get(k, default)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (k == "scale" and v == 0):
-                raise err(f"{key}.{k}", f"expected a finite number{' other than 0' if k == 'scale' else ''}, "
-                                        f"found {v!r}", needle)
-            nums[k] = float(v)
-        recs.append(RecordMap(col, zone, str(channel), nums["scale"], nums["offset"]))
+        scale, offset = scale_offset(entry, key, needle)
+        recs.append(RecordMap(col, zone, str(channel), scale, offset))
     spec = ParseSpec(
         timezone=tz, columns=tuple(c.column for c in out) + tuple(r.column for r in recs),
         date_column=normalise_header(dcol) if dcol else None, time_column=normalise_header(tcol) if tcol else None,
