@@ -75,7 +75,10 @@ def test_view_renders_zone_colours_without_console_errors():
             ys, xs = np.nonzero(_dry_mask(png))
             page.mouse.click(int(np.median(xs)) + X0, int(np.median(ys)) + Y0)
             deadline = time.monotonic() + 15
-            while view.selected is None and time.monotonic() < deadline:
+            # the click handler sets `selected` and then writes the readout (on viser's thread):
+            # wait for both
+            while (view.selected is None or f"Zone {z[0]}" not in view.readout.content) \
+                    and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert view.selected == z[0]
             assert f"Zone {z[0]}" in view.readout.content
