@@ -21,16 +21,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from .archive.store import ObjectStore, object_key
+from .archive.store import ObjectStore, object_key, put_bytes
 from .db.models_workflow import AuditAnchor, AuditEntry
 from .errors import BackendError
 
@@ -218,14 +216,7 @@ def anchor(session: Session, store: ObjectStore) -> AuditAnchor | None:
     doc = {"kind": "canopy.audit.anchor", "seq": head.seq, "head_hash": head.hash, "t": _iso(head.t),
            "anchored_at": _iso(datetime.now(timezone.utc))}
     data = json.dumps(doc, sort_keys=True).encode()
-    sha = hashlib.sha256(data).hexdigest()
-    with tempfile.NamedTemporaryFile("wb", suffix=".json", delete=False) as fh:
-        fh.write(data)
-        tmp = Path(fh.name)
-    try:
-        store.put_file(tmp, sha256=sha, move=False)
-    finally:
-        tmp.unlink(missing_ok=True)
+    sha = put_bytes(store, data, suffix=".json")
     a = AuditAnchor(seq=head.seq, head_hash=head.hash, archive_key=object_key(sha))
     session.add(a)
     session.flush()

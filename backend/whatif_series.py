@@ -35,16 +35,14 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import tempfile
 from collections.abc import Mapping
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .archive.store import ArchiveIntegrityError, check_sha256, object_key
+from .archive.store import ArchiveIntegrityError, check_sha256, object_key, put_bytes
 from .errors import BackendError
 
 if TYPE_CHECKING:
@@ -137,14 +135,7 @@ def encode(series: Mapping, *, facility_id: str, run_id: int | None = None) -> t
 def store(archive: ObjectStore, series: Mapping, *, facility_id: str) -> dict:
     """Put the series in the archive; the reference a run's result keeps (module docstring)."""
     data, meta = encode(series, facility_id=facility_id)
-    sha = hashlib.sha256(data).hexdigest()
-    with tempfile.NamedTemporaryFile("wb", suffix=".parquet", delete=False) as fh:
-        fh.write(data)
-        tmp = Path(fh.name)
-    try:
-        archive.put_file(tmp, sha256=sha, move=False)
-    finally:
-        tmp.unlink(missing_ok=True)
+    sha = put_bytes(archive, data, suffix=".parquet")
     return {"sha256": sha, "key": object_key(sha), "bytes": len(data), "format": FORMAT,
             "values_sha256": meta["values_sha256"], "period_s": meta["period_s"],
             "rows": int(len(meta["points"]) * meta["n_times"] * len(ARMS)),

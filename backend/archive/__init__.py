@@ -15,6 +15,7 @@ from .store import (
     object_key,
     open_store,
     parse_archive_url,
+    put_bytes,
     sha256_file,
 )
 
@@ -22,7 +23,7 @@ if TYPE_CHECKING:
     from .s3 import S3Store
 
 __all__ = ["ArchiveError", "ArchiveIntegrityError", "LocalStore", "ObjectStore", "PutResult", "S3Store", "object_key",
-           "open_store", "parse_archive_url", "sha256_file"]
+           "open_store", "parse_archive_url", "put_bytes", "sha256_file"]
 
 
 def __getattr__(name: str) -> Any:

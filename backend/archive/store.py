@@ -61,6 +61,22 @@ def object_key(sha256: str) -> str:
     return f"sha256/{sha256[:2]}/{sha256[2:]}.mcap"
 
 
+def put_bytes(store: "ObjectStore", data: bytes, *, suffix: str = "") -> str:
+    """Put ``data`` (a small document: an audit anchor, a what-if's series) into ``store`` through
+    a temporary file (the stores take files); returns its SHA-256."""
+    import tempfile
+
+    sha = hashlib.sha256(data).hexdigest()
+    with tempfile.NamedTemporaryFile("wb", suffix=suffix, delete=False) as fh:
+        fh.write(data)
+        tmp = Path(fh.name)
+    try:
+        store.put_file(tmp, sha256=sha, move=False)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return sha
+
+
 def sha256_file(path: str | os.PathLike[str]) -> tuple[str, int]:
     """Stream-hash a file: ``(hex digest, size in bytes)``."""
     h = hashlib.sha256()
