@@ -245,6 +245,58 @@ def free_port() -> Callable[[], int]:
     return _free_port
 
 
+class RecordingSource:
+    """The sample source of the workflow tests' real :class:`twin.edge.agent.EdgeAgent`: one zone
+    ``z1`` reading 21 °C; keeps every recipe the agent applies (``applied``)."""
+
+    def __init__(self) -> None:
+        self.applied: list = []
+
+    def next_sample(self, t_ns: int) -> dict:
+        import numpy as np
+
+        return {"z1": np.array([21.0])}
+
+    def apply_recipe(self, recipe) -> None:
+        self.applied.append(recipe)
+
+
+@pytest.fixture
+def edge_link(tmp_path: Path) -> Callable[..., AbstractContextManager]:
+    """``with edge_link(facility_id, recipe, guardrails=None, t0_ns=..., cloud=True) as (agent, source,
+    cloud, port):`` a real edge agent (zone ``z1``, a :class:`RecordingSource`) listening on a free
+    loopback port, and (``cloud=True``) a cloud-side Zenoh session connected to it (bounded wait
+    for the peer); both closed on exit."""
+
+    @contextmanager
+    def start(facility_id: str, recipe, *, guardrails=None, t0_ns: int = 1_700_000_000 * 10**9, cloud: bool = True):
+        import zenoh
+
+        from twin.edge.agent import EdgeAgent
+        from twin.telemetry.keyspace import zenoh_config
+        from twin.telemetry.schema import PointInfo
+
+        port = _free_port()
+        src = RecordingSource()
+        agent = EdgeAgent(facility_id, {"z1": [PointInfo(index=0, name="t", quantity="air_t", unit="degC")]}, src,
+                          session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
+                          buffer_dir=tmp_path / "edge-buf", guardrails=guardrails, current_recipe=recipe,
+                          t0_ns=t0_ns)
+        agent.start()
+        session = None
+        try:
+            if cloud:
+                session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+                _wait_for(lambda: bool(session.info.peers_zid()), 5.0, 0.02)
+            yield agent, src, session, port
+        finally:
+            if session is not None:
+                session.close()
+            agent.close()
+
+    return start
+
+
 @pytest.fixture
 def wait_for() -> Callable[..., bool]:
     """``wait_for(pred, timeout_s, step_s=0.05)``: poll ``pred`` every ``step_s`` until it is true or

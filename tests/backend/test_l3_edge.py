@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
@@ -21,26 +20,12 @@ from backend.db.models import Facility
 from backend.db.models_workflow import AutonomousAction, RecipeVersion
 from backend.principal import Principal
 from twin.control.guardrails import Guardrails
-from twin.edge import EdgeAgent
-from twin.telemetry.keyspace import zenoh_config
-from twin.telemetry.schema import PointInfo
 
 FAC = "l3-edge"
 SILENT = "l3-silent"
 ANA = Principal("ana", {"agronomist": frozenset({FAC, SILENT})})
 BOB = Principal("bob", {"approver": frozenset({FAC, SILENT})})
 NS = 10**9
-
-
-class Source:
-    def __init__(self) -> None:
-        self.applied: list = []
-
-    def next_sample(self, t_ns: int) -> dict[str, np.ndarray]:
-        return {"z1": np.array([21.0])}
-
-    def apply_recipe(self, recipe) -> None:
-        self.applied.append(recipe)
 
 
 @pytest.fixture(scope="module")
@@ -68,27 +53,12 @@ def eng(_db):
 
 
 @pytest.fixture
-def edge(tmp_path, free_port, eng):
-    import zenoh
-
-    port = free_port()
+def edge(edge_link, eng):
     with Session(eng) as s:
         base = recipes.validate_recipe(recipes.current_recipe(s, FAC).body)
     assert base.stages[1].t_max_c == 25.0
-    agent = EdgeAgent(FAC, {"z1": [PointInfo(index=0, name="t", quantity="air_t", unit="degC")]}, Source(),
-                      session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), buffer_dir=tmp_path / "buf",
-                      guardrails=Guardrails(t_max_c=26.0, autonomy="L3"), current_recipe=base,
-                      t0_ns=1_700_000_000 * NS)
-    agent.start()
-    cloud = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
-    end = time.monotonic() + 5
-    while time.monotonic() < end and not cloud.info.peers_zid():
-        time.sleep(0.02)
-    try:
+    with edge_link(FAC, base, guardrails=Guardrails(t_max_c=26.0, autonomy="L3")) as (agent, _src, cloud, _port):
         yield agent, cloud
-    finally:
-        cloud.close()
-        agent.close()
 
 
 def _kinds(eng, aid):

@@ -6,10 +6,8 @@ chain verified. The approval rules one by one are in test_workflow.py."""
 from __future__ import annotations
 
 import copy
-import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from sqlalchemy.orm import Session
 
@@ -17,9 +15,6 @@ from backend import audit, recipes, workflow
 from backend.catalog import register_file
 from backend.db.models_twin import WhatIfRun
 from backend.principal import Principal
-from twin.edge import EdgeAgent
-from twin.telemetry.keyspace import zenoh_config
-from twin.telemetry.schema import PointInfo
 
 DATA = Path(__file__).resolve().parents[2] / "datasets" / "facilities"
 FAC = "small-indoor-farm"
@@ -29,20 +24,9 @@ NS = 10**9
 START_NS = 1_751_328_000 * NS
 
 
-class _Source:
-    def __init__(self) -> None:
-        self.applied: list = []
-
-    def next_sample(self, t_ns: int) -> dict[str, np.ndarray]:
-        return {"z1": np.array([21.0])}
-
-    def apply_recipe(self, recipe) -> None:
-        self.applied.append(recipe)
-
-
 @pytest.mark.slow  # ~10 s: a real what-if (0.2 day) and a Zenoh round trip
 @pytest.mark.network
-def test_propose_simulate_approve_deploy_ack(committed_engine, tmp_path, free_port):
+def test_propose_simulate_approve_deploy_ack(committed_engine, edge_link):
     eng = committed_engine
     with Session(eng) as s, s.begin():
         register_file(s, DATA / f"{FAC}.toml")
@@ -75,23 +59,8 @@ def test_propose_simulate_approve_deploy_ack(committed_engine, tmp_path, free_po
         p = workflow.approve(s, BOB, p.id, "drier air at equal energy in the twin")
     assert p.state == "approved"
 
-    import zenoh
-
-    port = free_port()
-    src = _Source()
-    agent = EdgeAgent(FAC, {"z1": [PointInfo(index=0, name="t", quantity="air_t", unit="degC")]}, src,
-                      session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), buffer_dir=tmp_path / "buf",
-                      current_recipe=recipes.validate_recipe(base), t0_ns=START_NS)
-    agent.start()
-    cloud = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
-    try:
-        end = time.monotonic() + 5
-        while time.monotonic() < end and not cloud.info.peers_zid():
-            time.sleep(0.02)
+    with edge_link(FAC, recipes.validate_recipe(base), t0_ns=START_NS) as (_agent, src, cloud, _port):
         p = workflow.deploy(eng, BOB, p.id, zenoh_session=cloud, timeout_s=10)
-    finally:
-        cloud.close()
-        agent.close()
     assert p.state == "deployed" and p.ack["accepted"] is True
     # the edge applied its cached recipe at start, then the deployed one
     assert [r.stages[0].vpd_day_kpa for r in src.applied][-1] == proposed["stages"][0]["vpd_day_kpa"]

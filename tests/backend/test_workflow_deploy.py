@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import time
 
-import numpy as np
 import pytest
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
@@ -21,26 +20,13 @@ from backend.db.models import Facility
 from backend.db.models_twin import WhatIfRun
 from backend.db.models_workflow import RecipeVersion
 from backend.principal import AccessRefused, Principal
-from twin.edge import EdgeAgent
 from twin.control.guardrails import Guardrails
 from twin.telemetry.keyspace import zenoh_config
-from twin.telemetry.schema import PointInfo
 
 FAC = "wf-edge"
 ANA = Principal("ana", {"agronomist": frozenset({FAC})})
 BOB = Principal("bob", {"approver": frozenset({FAC})})
 NS = 10**9
-
-
-class Source:
-    def __init__(self) -> None:
-        self.applied: list = []
-
-    def next_sample(self, t_ns: int) -> dict[str, np.ndarray]:
-        return {"z1": np.array([21.0])}
-
-    def apply_recipe(self, recipe) -> None:
-        self.applied.append(recipe)
 
 
 @pytest.fixture(scope="module")
@@ -75,26 +61,11 @@ def eng(_db):
 
 
 @pytest.fixture
-def edge(tmp_path, free_port, eng):
-    import zenoh
-
-    port = free_port()
+def edge(edge_link, eng):
     with Session(eng) as s:
         base = recipes.validate_recipe(recipes.current_recipe(s, FAC).body)
-    src = Source()
-    agent = EdgeAgent(FAC, {"z1": [PointInfo(index=0, name="t", quantity="air_t", unit="degC")]}, src,
-                      session_config=zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), buffer_dir=tmp_path / "buf",
-                      guardrails=Guardrails(co2_max_ppm=1100), current_recipe=base, t0_ns=1_700_000_000 * NS)
-    agent.start()
-    cloud = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
-    end = time.monotonic() + 5
-    while time.monotonic() < end and not cloud.info.peers_zid():
-        time.sleep(0.02)
-    try:
+    with edge_link(FAC, base, guardrails=Guardrails(co2_max_ppm=1100)) as (agent, _src, cloud, _port):
         yield agent, cloud
-    finally:
-        cloud.close()
-        agent.close()
 
 
 def _approved(eng, facility=FAC, **stage1):
